@@ -1,0 +1,96 @@
+"""Communication graph: adjacency, Laplacian and the check of Assumption 1."""
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["GraphError", "adjacency_from_edges", "laplacian", "check_assumption1", "ring", "ring_with_chords"]
+
+
+class GraphError(ValueError):
+    """The graph violates Assumption 1 (undirected, connected) or is malformed."""
+
+
+def adjacency_from_edges(n: int, edges, weights=None) -> np.ndarray:
+    """Symmetric adjacency from undirected edges (i, j), 0-based, a_ij = a_ji = weight (default 1)."""
+    if n < 1:
+        raise GraphError(f"a graph needs at least one vertex (got n={n})")
+    A = np.zeros((n, n))
+    weights = [1.0] * len(edges) if weights is None else list(weights)
+    if len(weights) != len(edges):
+        raise GraphError(f"{len(edges)} edges but {len(weights)} weights")
+    for (i, j), w in zip(edges, weights):
+        if not (0 <= i < n and 0 <= j < n):
+            raise GraphError(f"edge ({i + 1}, {j + 1}) names a vehicle outside 1..{n}")
+        if i == j:
+            raise GraphError(f"edge ({i + 1}, {j + 1}) is a self-loop")
+        if not (np.isfinite(w) and w > 0):
+            raise GraphError(f"edge ({i + 1}, {j + 1}) has weight {w!r}; weights must be > 0")
+        if A[i, j] != 0:
+            raise GraphError(f"edge ({i + 1}, {j + 1}) is given twice")
+        A[i, j] = A[j, i] = w
+    return A
+
+
+def laplacian(A: np.ndarray) -> np.ndarray:
+    """L = D - A with l_ii = sum_{j != i} a_ij, l_ij = -a_ij."""
+    A = np.asarray(A, dtype=float)
+    return np.diag(A.sum(axis=1)) - A
+
+
+def check_assumption1(A: np.ndarray) -> np.ndarray:
+    """Check Assumption 1: A is square, non-negative, symmetric (undirected), without
+    self-loops, and the graph is connected (L has exactly one zero eigenvalue).
+    Returns A as a float array; raises :class:`GraphError` otherwise."""
+    A = np.asarray(A, dtype=float)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise GraphError(f"adjacency must be square (got shape {A.shape})")
+    n = A.shape[0]
+    if not np.all(np.isfinite(A)) or np.any(A < 0):
+        raise GraphError("adjacency entries must be finite and >= 0")
+    if np.any(np.diag(A) != 0):
+        i = int(np.flatnonzero(np.diag(A))[0])
+        raise GraphError(f"vehicle {i + 1} has a self-loop (a_ii != 0)")
+    if not np.array_equal(A, A.T):
+        i, j = np.argwhere(A != A.T)[0]
+        raise GraphError(f"graph is directed: a_{i + 1}{j + 1} = {A[i, j]:g} but a_{j + 1}{i + 1} = {A[j, i]:g}")
+    # connectivity by breadth-first search (exact, no eigenvalue tolerance)
+    seen = {0}
+    frontier = [0]
+    while frontier:
+        k = frontier.pop()
+        for j in np.flatnonzero(A[k]):
+            if int(j) not in seen:
+                seen.add(int(j))
+                frontier.append(int(j))
+    if len(seen) != n:
+        missing = sorted(set(range(n)) - seen)
+        raise GraphError(
+            f"graph is not connected: vehicle(s) {', '.join(str(m + 1) for m in missing)} "
+            f"cannot be reached from vehicle 1"
+        )
+    return A
+
+
+def ring(n: int) -> list:
+    """Edges of the ring 1-2-...-n-1 (0-based pairs)."""
+    if n == 1:
+        return []
+    if n == 2:
+        return [(0, 1)]
+    return [(i, (i + 1) % n) for i in range(n)]
+
+
+def ring_with_chords(n: int, hop: int | None = None) -> list:
+    """A ring plus chords from every even vehicle to the one ``hop`` places ahead
+    (default n // 2), a connected graph with a short diameter for large fleets."""
+    edges = ring(n)
+    if n < 5:
+        return edges
+    hop = n // 2 if hop is None else hop
+    have = {tuple(sorted(e)) for e in edges}
+    for i in range(0, n, 2):
+        e = tuple(sorted((i, (i + hop) % n)))
+        if e[0] != e[1] and e not in have:
+            have.add(e)
+            edges.append(e)
+    return edges

@@ -1,0 +1,79 @@
+"""Cooperative weight law (`weight_updating_law`) and the W_bar window average (`W_bar`)."""
+from __future__ import annotations
+
+import numpy as np
+
+from .params import ControllerParams
+
+__all__ = ["weight_updating_law", "weight_law_linear_form", "WBarAccumulator"]
+
+
+def weight_updating_law(W, S, u_tilde, neighbour_sum, degree, cp: ControllerParams) -> np.ndarray:
+    """dW_hat_i/dt = Gamma S(X_i) u_tilde_i^T - gamma W_hat_i - beta sum_j a_ij (W_hat_i - W_hat_j).
+
+    The Laplacian term is written with the node's own data only:
+    sum_j a_ij (W_i - W_j) = degree_i W_i - sum_j a_ij W_j, so a controller needs
+    its degree and the neighbour sum ``neighbour_sum = sum_j a_ij W_hat_j``.
+
+    Parameters
+    ----------
+    W, neighbour_sum : array (..., N, 2)
+    S : array (..., N)
+    u_tilde : array (..., 2)
+    degree : float or array (...,)
+    """
+    degree = np.asarray(degree, dtype=float)[..., None, None]
+    # gains may be per-vehicle arrays (..., ): give them the two trailing axes of W
+    Gamma, gamma, beta = (np.asarray(g, dtype=float)[..., None, None] for g in (cp.Gamma, cp.gamma, cp.beta))
+    return (
+        Gamma * S[..., :, None] * u_tilde[..., None, :]
+        - gamma * W
+        - beta * (degree * W - neighbour_sum)
+    )
+
+
+def weight_law_linear_form(S, u_tilde, neighbour_sum, degree, cp: ControllerParams):
+    """`weight_updating_law` written as W_dot = c - a W_hat for held S, u_tilde and neighbour sum:
+    c = Gamma S u_tilde^T + beta sum_j a_ij W_hat_j, a = gamma + beta degree (scalars per vehicle)."""
+    c = cp.Gamma * S[..., :, None] * u_tilde[..., None, :] + cp.beta * neighbour_sum
+    a = cp.gamma + cp.beta * degree
+    return c, a
+
+
+class WBarAccumulator:
+    """Running mean of W_hat(t) over a window [t_a, t_b] (`W_bar`), by the trapezoidal rule
+    on the communication points (linear interpolation where a step straddles an end).
+
+    Before any part of the window has passed, :attr:`mean` is zero and :attr:`covered` 0.
+    """
+
+    def __init__(self, shape, t_a: float, t_b: float):
+        if not t_b > t_a:
+            raise ValueError(f"W_bar window end ({t_b!r}) must be after its start ({t_a!r})")
+        self.t_a, self.t_b = float(t_a), float(t_b)
+        self.integral = np.zeros(shape)
+        self.covered = 0.0
+
+    def update(self, t0: float, W0: np.ndarray, t1: float, W1: np.ndarray) -> None:
+        """Add the segment from (t0, W0) to (t1, W1)."""
+        lo, hi = max(t0, self.t_a), min(t1, self.t_b)
+        if hi <= lo or t1 <= t0:
+            return
+        a, b = (lo - t0) / (t1 - t0), (hi - t0) / (t1 - t0)
+        Wlo = W0 + a * (W1 - W0)
+        Whi = W0 + b * (W1 - W0)
+        self.integral += 0.5 * (hi - lo) * (Wlo + Whi)
+        self.covered += hi - lo
+
+    @property
+    def mean(self) -> np.ndarray:
+        if self.covered <= 0.0:
+            return np.zeros_like(self.integral)
+        return self.integral / self.covered
+
+    def get_state(self) -> dict:
+        return {"integral": self.integral.copy(), "covered": self.covered}
+
+    def set_state(self, state: dict) -> None:
+        self.integral = np.array(state["integral"], dtype=float).reshape(self.integral.shape)
+        self.covered = float(state["covered"])

@@ -1,0 +1,341 @@
+"""A table-backed PythonFMU slave base: the thin, fast and standard-clean layer under every FMU.
+
+* Every Real variable lives in one float64 array indexed by its value reference, so
+  ``fmi2GetReal``/``fmi2SetReal`` on 50-weight vectors are one NumPy indexing each,
+  not 50 Python getter calls.
+* Outputs with direct feedthrough are recomputed lazily on ``fmi2GetReal`` after an
+  input changed (the Reference-FMUs ``calculateValues`` pattern).
+* The modelDescription is written here, not by PythonFMU 0.7: units, descriptions,
+  ``ModelStructure/Outputs`` with the real dependencies and ``InitialUnknowns``, so
+  ``fmpy validate`` reports no problem and masters see no false algebraic loop.
+* The FMU state covers the value table and every internal array of the slave
+  (``_internal_state``), not only registered variables.
+
+Subclasses are declared in their scripts as ``class Name(Fmi2Slave):`` with this
+class imported *as* ``Fmi2Slave``: PythonFMU's C++ loader finds the slave class by
+that literal pattern.
+"""
+from __future__ import annotations
+
+import datetime
+import json
+import math
+from dataclasses import dataclass
+from typing import ClassVar, Optional, Sequence
+from xml.etree.ElementTree import Element, SubElement
+
+import numpy as np
+from pythonfmu import Fmi2Slave as _PythonFmuSlave
+from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
+from pythonfmu.variables import Real, String
+
+__all__ = ["Var", "TableSlave", "FmuInputError"]
+
+GENERATION_TOOL = "cdl-fmu"
+
+
+class FmuInputError(ValueError):
+    """An input or parameter of the FMU is invalid (NaN, infinite, out of domain)."""
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMU variable.
+
+    causality : "parameter", "input" or "output".
+    depends : for outputs, the names of the inputs it depends on directly
+        (empty: no direct feedthrough, a function of the state only).
+    """
+
+    name: str
+    causality: str
+    description: str
+    unit: str = ""
+    start: object = 0.0
+    type: str = "Real"
+    depends: tuple = ()
+    variability: Optional[str] = None  # default: fixed for parameters, continuous otherwise
+
+    @property
+    def fmi_variability(self) -> str:
+        if self.variability is not None:
+            return self.variability
+        if self.causality == "parameter":
+            return "fixed"
+        return "continuous" if self.type == "Real" else "discrete"
+
+
+def array_vars(prefix: str, rows: int, cols: int, causality: str, description: str,
+               units: Sequence[str], col_names: Sequence[str], depends=()) -> list:
+    """Variables ``prefix[i,j]`` (1-based, i = neuron, j = column) for a rows x cols matrix."""
+    out = []
+    for i in range(1, rows + 1):
+        for j in range(1, cols + 1):
+            out.append(Var(f"{prefix}[{i},{j}]", causality,
+                           f"{description}, neuron {i}, {col_names[j - 1]} column",
+                           units[j - 1], 0.0, depends=tuple(depends)))
+    return out
+
+
+_CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
+              "output": Fmi2Causality.output}
+_VARIABILITY = {"fixed": Fmi2Variability.fixed, "tunable": Fmi2Variability.tunable,
+                "continuous": Fmi2Variability.continuous, "discrete": Fmi2Variability.discrete,
+                "constant": Fmi2Variability.constant}
+
+
+class TableSlave(_PythonFmuSlave):
+    """Base of the cdl-fmu slaves; see the module docstring."""
+
+    #: The variables of the FMU, Real ones first (their index is their value reference).
+    VARIABLES: ClassVar[tuple] = ()
+    author = "cdl-fmu"
+    license = "MIT"
+    version = "0.1.0"
+    description = ""
+    capabilities = {"canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
+                    "canHandleVariableCommunicationStepSize": "true"}
+
+    def __init__(self, **kwargs):
+        super().__init__(**kwargs)
+        reals = [v for v in self.VARIABLES if v.type == "Real"]
+        others = [v for v in self.VARIABLES if v.type != "Real"]
+        self._vars = reals + others
+        self._n_real = len(reals)
+        self._values = np.array([float(v.start) for v in reals])
+        self._strings = {v.name: str(v.start) for v in others}
+        self.vr = {v.name: k for k, v in enumerate(self._vars)}
+        settable = [v.causality in ("input", "parameter") for v in reals]
+        self._settable = np.array(settable, dtype=bool)
+        self._inputs = np.array([k for k, v in enumerate(reals) if v.causality == "input"], dtype=np.intp)
+        # outputs with direct feedthrough: recomputed on read after an input changed
+        self._ft_mask = np.array([v.causality == "output" and bool(v.depends) for v in reals], dtype=bool)
+        self._has_ft = bool(self._ft_mask.any())
+        self._dirty = True
+        self._initialized = False
+        for k, v in enumerate(self._vars):
+            if v.type == "Real":
+                var = Real(v.name, causality=_CAUSALITY[v.causality], description=v.description,
+                           variability=_VARIABILITY[v.fmi_variability],
+                           getter=(lambda k=k: float(self._values[k])),
+                           setter=(lambda x, k=k: self._set_one(k, x)))
+            else:
+                var = String(v.name, causality=_CAUSALITY[v.causality], description=v.description,
+                             variability=_VARIABILITY[v.fmi_variability],
+                             getter=(lambda n=v.name: self._strings[n]),
+                             setter=(lambda x, n=v.name: self._set_string(n, x)))
+            self.register_variable(var, nested=False)
+
+    # ------------------------------------------------------------------ values
+    def _set_one(self, k: int, x: float) -> None:
+        self._values[k] = x
+        self._dirty = True
+
+    def _set_string(self, name: str, x: str) -> None:
+        self._strings[name] = x
+        self._dirty = True
+
+    def idx(self, name: str) -> int:
+        return self.vr[name]
+
+    def block(self, first: str, count: int) -> slice:
+        """Slice of ``count`` consecutive Real variables starting at ``first``."""
+        k = self.vr[first]
+        return slice(k, k + count)
+
+    def get_real(self, vrs):
+        try:
+            if self._dirty and self._has_ft and self._initialized and self._ft_mask[vrs].any():
+                self._refresh()
+                self._dirty = False
+            return self._values[vrs].tolist()
+        except IndexError:
+            bad = [vr for vr in vrs if not 0 <= vr < self._n_real]
+            raise TypeError(f"value reference(s) {bad} are not Real variables of {self.modelName}") from None
+
+    def set_real(self, vrs, values):
+        try:
+            ok = self._settable[vrs]
+        except IndexError:
+            bad = [vr for vr in vrs if not 0 <= vr < self._n_real]
+            raise TypeError(f"value reference(s) {bad} are not Real variables of {self.modelName}") from None
+        if not ok.all():
+            names = [self._vars[vr].name for vr, o in zip(vrs, ok) if not o]
+            raise FmuInputError(f"{', '.join(names)} cannot be set (outputs)")
+        self._values[vrs] = values
+        self._dirty = True
+
+    # --------------------------------------------------------------- lifecycle
+    def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
+        self.start_time = float(start_time)
+
+    def exit_initialization_mode(self):
+        try:
+            self._initialize()
+        except ValueError as exc:
+            self.log(f"{self.instance_name}: {exc}", Fmi2Status.error)
+            raise
+        self._initialized = True
+        self._refresh()
+        self._dirty = False
+
+    def do_step(self, current_time: float, step_size: float) -> bool:
+        u = self._values[self._inputs]
+        if not np.isfinite(u).all():
+            bad = [self._vars[self._inputs[i]].name for i in np.flatnonzero(~np.isfinite(u))]
+            msg = f"{self.instance_name}: non-finite input {', '.join(bad[:5])} at t={current_time:g}"
+            self.log(msg, Fmi2Status.error)
+            raise FmuInputError(msg)
+        self._step(float(current_time), float(step_size))
+        self._dirty = True
+        return True
+
+    # ---------------------------------------------------------- for subclasses
+    def _initialize(self) -> None:
+        """Validate parameters, set up the internal state (inputs hold their start values)."""
+
+    def _refresh(self) -> None:
+        """Recompute all outputs from the inputs and the internal state."""
+
+    def _step(self, t: float, h: float) -> None:
+        """Advance the internal state from t to t + h with the inputs held, and update
+        every output without direct feedthrough (the others are refreshed on read)."""
+        raise NotImplementedError
+
+    def _internal_state(self) -> dict:
+        """Internal arrays and scalars that make up the state besides the value table."""
+        return {}
+
+    def _restore_internal_state(self, state: dict) -> None:
+        pass
+
+    def param(self, name: str) -> float:
+        return float(self._values[self.vr[name]])
+
+    def params(self, cls, prefix: str = "", **renames):
+        """Build a parameter dataclass from the parameters named like its fields."""
+        import dataclasses
+
+        kw = {}
+        for f in dataclasses.fields(cls):
+            name = renames.get(f.name, prefix + f.name)
+            value = self.param(name)
+            kw[f.name] = int(value) if f.type in ("int", int) else value
+        return cls(**kw)
+
+    # ------------------------------------------------------------------- state
+    def _get_fmu_state(self):
+        return {
+            "values": self._values.copy(),
+            "strings": dict(self._strings),
+            "initialized": self._initialized,
+            "internal": _deep_copy(self._internal_state()) if self._initialized else {},
+        }
+
+    def _set_fmu_state(self, state):
+        self._values = np.array(state["values"], dtype=float)
+        self._strings = dict(state["strings"])
+        self._initialized = bool(state["initialized"])
+        if self._initialized:
+            self._restore_internal_state(_deep_copy(state["internal"]))
+        self._dirty = True
+
+    @staticmethod
+    def _fmu_state_to_bytes(state) -> bytes:
+        return json.dumps(_to_jsonable(state), allow_nan=True).encode("utf-8")
+
+    @staticmethod
+    def _fmu_state_from_bytes(data: bytes):
+        return _from_jsonable(json.loads(data.decode("utf-8")))
+
+    # --------------------------------------------------------- model description
+    def to_xml(self, model_options=None) -> Element:
+        t = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
+        cls = type(self)  # PythonFMU's __init__ shadows these class attributes with None
+        root = Element("fmiModelDescription", dict(
+            fmiVersion="2.0", modelName=self.modelName, guid=f"{self.guid!s}",
+            description=cls.description, author=cls.author, version=cls.version,
+            license=cls.license, generationTool=GENERATION_TOOL, generationDateAndTime=t,
+            variableNamingConvention="structured", numberOfEventIndicators="0"))
+        cs = {"modelIdentifier": self.modelName, "needsExecutionTool": "true",
+              "canBeInstantiatedOnlyOncePerProcess": "false", "canNotUseMemoryManagementFunctions": "true",
+              "canInterpolateInputs": "false"}
+        cs.update(self.capabilities)
+        SubElement(root, "CoSimulation", cs)
+        units = sorted({v.unit for v in self._vars if v.unit})
+        if units:
+            ud = SubElement(root, "UnitDefinitions")
+            for u in units:
+                SubElement(ud, "Unit", {"name": u})
+        cats = SubElement(root, "LogCategories")
+        for name, desc in self.log_categories.items():
+            SubElement(cats, "Category", {"name": name, "description": desc})
+        de = getattr(self, "default_experiment", None)
+        if de is not None:
+            attrs = {k: str(getattr(de, a)) for k, a in
+                     (("startTime", "start_time"), ("stopTime", "stop_time"), ("stepSize", "step_size"))
+                     if getattr(de, a) is not None}
+            SubElement(root, "DefaultExperiment", attrs)
+        mv = SubElement(root, "ModelVariables")
+        index = {}
+        for k, v in enumerate(self._vars):
+            index[v.name] = k + 1
+            attrs = {"name": v.name, "valueReference": str(k), "description": v.description,
+                     "causality": v.causality, "variability": v.fmi_variability}
+            if v.causality == "parameter":
+                attrs["initial"] = "exact"
+            sv = SubElement(mv, "ScalarVariable", attrs)
+            tattrs = {}
+            if v.type == "Real" and v.unit:
+                tattrs["unit"] = v.unit
+            if v.causality in ("parameter", "input"):
+                tattrs["start"] = repr(float(v.start)) if v.type == "Real" else str(v.start)
+            SubElement(sv, v.type, tattrs)
+        ms = SubElement(root, "ModelStructure")
+        outputs = [v for v in self._vars if v.causality == "output"]
+        if outputs:
+            on = SubElement(ms, "Outputs")
+            for v in outputs:
+                deps = [index[d] for d in v.depends]
+                attrs = {"index": str(index[v.name]), "dependencies": " ".join(map(str, deps))}
+                if deps:
+                    attrs["dependenciesKind"] = " ".join(["dependent"] * len(deps))
+                SubElement(on, "Unknown", attrs)
+            iu = SubElement(ms, "InitialUnknowns")
+            for v in outputs:
+                SubElement(iu, "Unknown", {"index": str(index[v.name])})
+        return root
+
+
+def _deep_copy(obj):
+    if isinstance(obj, np.ndarray):
+        return obj.copy()
+    if isinstance(obj, dict):
+        return {k: _deep_copy(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return type(obj)(_deep_copy(v) for v in obj)
+    return obj
+
+
+def _to_jsonable(obj):
+    if isinstance(obj, np.ndarray):
+        return {"__ndarray__": obj.ravel().tolist(), "shape": list(obj.shape)}
+    if isinstance(obj, dict):
+        return {k: _to_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_to_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating,)):
+        return float(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    return obj
+
+
+def _from_jsonable(obj):
+    if isinstance(obj, dict):
+        if "__ndarray__" in obj:
+            return np.array(obj["__ndarray__"], dtype=float).reshape(obj["shape"])
+        return {k: _from_jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_from_jsonable(v) for v in obj]
+    return obj

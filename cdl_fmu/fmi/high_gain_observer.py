@@ -1,0 +1,55 @@
+"""HighGainObserver FMU: velocity estimates from the measured pose (`observer_omega`, `observer_v`)."""
+import numpy as np
+
+from cdl_fmu.core.integrators import rk4_step
+from cdl_fmu.core.observer import observer_init, observer_rhs, saturate_estimates
+from cdl_fmu.core.params import ObserverParams
+from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
+from cdl_fmu.fmi.base import Var
+
+VARIABLES = (
+    Var("x", "input", "Measured position x", "m"),
+    Var("y", "input", "Measured position y", "m"),
+    Var("theta", "input", "Measured heading (wrapped or unwrapped)", "rad"),
+    Var("v_hat", "output", "Estimated linear velocity, saturated to +-v_max", "m/s"),
+    Var("omega_hat", "output", "Estimated angular velocity, saturated to +-omega_max", "rad/s"),
+    Var("theta_hat", "output", "Estimated heading", "rad"),
+    Var("p_x_hat", "output", "Estimated rotating-frame coordinate p_x = x cos(theta) + y sin(theta)", "m"),
+    Var("eps", "parameter", "High-gain parameter (delta in the design, epsilon in the simulation)", "s", 0.01),
+    Var("l1", "parameter", "Observer gain l1 ([[-l1, 1], [-l2, 0]] must be Hurwitz)", "1", 1.0),
+    Var("l2", "parameter", "Observer gain l2 ([[-l1, 1], [-l2, 0]] must be Hurwitz)", "1", 1.0),
+    Var("v_max", "parameter", "Saturation bound of the v estimate handed to the controller", "m/s", 6.0),
+    Var("omega_max", "parameter", "Saturation bound of the omega estimate handed to the controller", "rad/s", 4.0),
+)
+
+
+class HighGainObserver(Fmi2Slave):
+    """Khalil high-gain observer of (v, omega) from the pose; initialised from the first measurement."""
+
+    description = "High-gain observer of linear and angular velocity from the measured pose (CDL paper)"
+    VARIABLES = VARIABLES
+
+    def _initialize(self):
+        self.p = self.params(ObserverParams).validate()
+        self._pose = self.block("x", 3)
+        self._out = self.block("v_hat", 4)
+        # theta_hat(0) = theta(0), p_x_hat(0) = p_x(0), v_hat = omega_hat = 0 (avoids peaking)
+        self.x_hat = observer_init(self._values[self._pose].copy())
+
+    def _refresh(self):
+        v, w = saturate_estimates(self.x_hat, self.p)
+        self._values[self._out] = (v, w, self.x_hat[0], self.x_hat[2])
+
+    def _step(self, t, h):
+        pose = self._values[self._pose].copy()
+        self.x_hat = rk4_step(lambda _t, xh: observer_rhs(xh, pose, self.p), t, self.x_hat, h)
+        self._refresh()
+
+    def _internal_state(self):
+        return {"x_hat": self.x_hat}
+
+    def _restore_internal_state(self, s):
+        self.p = self.params(ObserverParams)
+        self._pose = self.block("x", 3)
+        self._out = self.block("v_hat", 4)
+        self.x_hat = np.array(s["x_hat"], dtype=float)

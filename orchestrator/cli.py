@@ -1,0 +1,199 @@
+"""``cdl-cosim``: build and validate the FMUs, run scenarios. The only place that talks to the user.
+
+Exit codes: 0 success, 1 a run failed mid-way (outputs kept, marked incomplete),
+2 bad input (one line on stderr, nothing run), 130/143 interrupted by SIGINT/SIGTERM.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+__all__ = ["main"]
+
+EXIT_BAD_INPUT = 2
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not (value > 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (got {text})")
+    return value
+
+
+def _nonneg_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
+    if not (value >= 0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0 (got {text})")
+    return value
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1 (got {text})")
+    return value
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse's own convention)
+        self.exit(EXIT_BAD_INPUT, f"cdl-cosim: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="cdl-cosim", description="Cooperative deterministic learning control of UGV fleets "
+                                              "as FMI 2.0 co-simulation FMUs.")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    b = sub.add_parser("build", help="build the four FMUs")
+    b.add_argument("--out", type=Path, default=Path("fmus"), help="output folder (default: fmus/)")
+
+    v = sub.add_parser("validate", help="check FMUs with fmpy (zero problems expected)")
+    v.add_argument("fmus", nargs="*", type=Path, help="FMU files (default: fmus/*.fmu)")
+
+    r = sub.add_parser("run", help="run a scenario: learning, then experience")
+    r.add_argument("scenario", nargs="?", default="paper",
+                   help="built-in name (paper, ablation, fleet) or a TOML file (default: paper)")
+    r.add_argument("--out", type=Path, help="output folder (default: results/<scenario name>)")
+    r.add_argument("--engine", choices=("cosim", "monolithic"), default="cosim")
+    r.add_argument("--t-learn", type=_nonneg_float, metavar="S", help="learning phase [s]")
+    r.add_argument("--t-exp", type=_nonneg_float, metavar="S", help="experience phase [s]")
+    r.add_argument("--step", type=_positive_float, metavar="S", help="communication step [s]")
+    r.add_argument("--window", type=_positive_float, metavar="S", help="W_bar window, ending with learning [s]")
+    r.add_argument("--output-interval", type=_positive_float, metavar="S", help="recording interval [s]")
+    r.add_argument("--stepping", choices=("feedthrough", "jacobi"), help="master algorithm")
+    r.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
+    r.add_argument("--weights", type=Path, metavar="FILE", help="skip learning: experience from a weights.npz")
+    r.add_argument("--fmus", type=Path, metavar="DIR", help="folder with the four FMUs (default: build cache)")
+    r.add_argument("--no-figures", action="store_true", help="do not draw the figures")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def _cmd_build(args) -> int:
+    from cdl_fmu.build import build_all, validate
+
+    paths = build_all(args.out)
+    bad = 0
+    for p in paths:
+        problems = validate(p)
+        bad += len(problems)
+        print(f"{p}: {'ok' if not problems else f'{len(problems)} problem(s)'}")
+    return 1 if bad else 0
+
+
+def _cmd_validate(args) -> int:
+    from .validate import validate_fmu_file
+
+    files = list(args.fmus) or sorted(Path("fmus").glob("*.fmu"))
+    if not files:
+        print("cdl-cosim: error: no FMU given and none in fmus/ (run 'cdl-cosim build' first)", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    total = 0
+    for f in files:
+        problems = validate_fmu_file(f)
+        total += len(problems)
+        print(f"{f}: {'ok' if not problems else f'{len(problems)} problem(s)'}")
+        for prob in problems:
+            print(f"  - {prob}")
+    return 1 if total else 0
+
+
+def _resolve_scenario(args):
+    from .scenario import builtin, load_scenario, with_overrides, ScenarioError
+
+    name = args.scenario
+    if name.endswith(".toml") or Path(name).exists():
+        if args.vehicles is not None:
+            raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
+        rs = load_scenario(Path(name))
+    else:
+        if args.vehicles is not None and name != "fleet":
+            raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
+        rs = builtin(name, args.vehicles)
+    return with_overrides(rs, step=args.step, t_learn=args.t_learn, t_exp=args.t_exp, wbar_window=args.window,
+                          output_interval=args.output_interval, stepping=args.stepping)
+
+
+def _cmd_run(args) -> int:
+    from .runner import run_scenario
+
+    rs = _resolve_scenario(args)
+    if args.weights is not None and rs.model.kind == "ablation":
+        from .scenario import ScenarioError
+
+        raise ScenarioError("the ablation scenario learns both ways itself; it takes no --weights")
+    out = args.out or Path("results") / rs.model.name
+    models = None
+    if args.engine == "cosim":
+        from .fmu_cache import load_models
+
+        models = load_models(rs, args.fmus, quiet=args.quiet)
+    try:
+        outcome = run_scenario(rs, out, engine=args.engine, weights=args.weights, figures=not args.no_figures,
+                               progress=not args.quiet and sys.stderr.isatty(), models=models)
+    finally:
+        for m in (models or {}).values():
+            m.cleanup()
+    if outcome.exit_code:
+        print(f"cdl-cosim: run incomplete: {outcome.message} (recorded series and metrics.json kept in {out})",
+              file=sys.stderr)
+        return outcome.exit_code
+    _summary(outcome.metrics, out)
+    return 0
+
+
+def _summary(m: dict, out: Path) -> None:
+    def fmt(xs):
+        return "[" + ", ".join(f"{x:.4g}" for x in xs) + "]"
+
+    print(f"{m['scenario']} ({m['engine']}, step {m['step']:g} s, {m['steps']} steps, {m['wall_time_s']:.1f} s wall)")
+    for key in ("learning", "learning_noncooperative"):
+        if key in m:
+            print(f"  {key}: tracking RMS {fmt(m[key]['tracking_rms'])} m, weight spread {m[key]['weight_spread']:.3g}")
+    for key in ("experience", "experience_noncooperative", "experience_no_nn"):
+        if key in m:
+            print(f"  {key}: tracking RMS {fmt(m[key]['tracking_rms'])} m")
+    if "ablation" in m and "no_nn_over_cooperative" in m["ablation"]:
+        a = m["ablation"]
+        print(f"  ablation: no NN / cooperative = {a['no_nn_over_cooperative']:.1f}x, "
+              f"non-cooperative / cooperative = {a['noncooperative_over_cooperative']:.1f}x")
+    print(f"  outputs in {out}")
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from cdl_fmu.core.params import ParameterError
+    from .loader import FmuLoadError
+    from .scenario import ScenarioError
+    from .weights import WeightsError
+
+    try:
+        if args.command == "build":
+            return _cmd_build(args)
+        if args.command == "validate":
+            return _cmd_validate(args)
+        if args.command == "run":
+            return _cmd_run(args)
+    except (ScenarioError, FmuLoadError, WeightsError, ParameterError) as exc:
+        print(f"cdl-cosim: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("cdl-cosim: interrupted", file=sys.stderr)
+        return 130
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

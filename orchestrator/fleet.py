@@ -1,0 +1,212 @@
+"""A phase of the fleet by co-simulation: instances, parameters, connections, exchange, loop.
+
+Instance names are ``plant_<i>``, ``observer_<i>``, ``controller_<i>``, ``reference_<i>`` (1-based).
+"""
+from __future__ import annotations
+
+import signal
+from typing import Callable, Dict, List, Optional
+
+import numpy as np
+
+from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_signals
+from cdl_fmu.core.rbf import centres
+from cdl_fmu.core.reference import SIGNALS
+from cdl_fmu.fmi.cdl_controller import N
+from cdl_fmu.monolithic import CONTROLLER_OUT, OBSERVER_OUT, PLANT_OUT, PhaseResult, series_columns
+
+from .loader import FmuCallError, FmuModel, Instance
+from .master import ALGORITHMS, Connection, Exchange, RunAborted, System, Wiring
+from .scenario import ResolvedScenario
+
+__all__ = ["run_cosim_phase", "W_NAMES", "NSUM_NAMES", "WBAR_NAMES", "fleet_connections"]
+
+W_NAMES = [f"W_hat[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
+WBAR_NAMES = [f"W_bar[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
+NSUM_NAMES = [f"neighbour_sum[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
+WL_NAMES = [f"W_learned[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
+POSE = ("x", "y", "theta")
+
+
+def fleet_connections(n: int) -> List[Connection]:
+    """The closed loop of every vehicle, declared once:
+    plant pose -> observer, controller; observer estimates -> controller;
+    reference signals -> controller; controller torques -> plant."""
+    con = []
+    for i in range(1, n + 1):
+        p, o, c, r = f"plant_{i}", f"observer_{i}", f"controller_{i}", f"reference_{i}"
+        for v in POSE:
+            con.append(Connection(f"{p}.{v}", f"{o}.{v}"))
+            con.append(Connection(f"{p}.{v}", f"{c}.{v}"))
+        for v in ("v_hat", "omega_hat"):
+            con.append(Connection(f"{o}.{v}", f"{c}.{v}"))
+        for v in SIGNALS:
+            con.append(Connection(f"{r}.{v}", f"{c}.{v}"))
+        for v in ("tau_right", "tau_left"):
+            con.append(Connection(f"{c}.{v}", f"{p}.{v}"))
+    return con
+
+
+class _Signals:
+    """SIGINT/SIGTERM turned into a flag checked once per step (the loop stops within one step)."""
+
+    def __init__(self):
+        self.received: Optional[int] = None
+        self._old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[s] = signal.signal(s, self._handler)
+            except ValueError:  # not in the main thread
+                pass
+        return self
+
+    def _handler(self, signum, frame):
+        self.received = signum
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+
+def run_cosim_phase(
+    rs: ResolvedScenario,
+    models: Dict[str, FmuModel],
+    duration: float,
+    *,
+    learning: bool,
+    references: List[Dict[str, float]],
+    W_learned: Optional[np.ndarray] = None,
+    beta: Optional[float] = None,
+    algorithm: Optional[str] = None,
+    progress: Optional[Callable[[float], None]] = None,
+    phase_name: str = "learning",
+) -> PhaseResult:
+    """Run one phase of the fleet with the FMUs ``models`` (roles plant, observer, controller, reference)."""
+    fleet = rs.fleet
+    n, h = fleet.n, fleet.step
+    K = fleet.steps(duration)
+    A = fleet.adjacency
+    degree = A.sum(axis=1)
+    sim = rs.model.simulation
+    algo_cls = ALGORITHMS[algorithm or sim.stepping]
+
+    instances: Dict[str, Instance] = {}
+    try:
+        for i in range(1, n + 1):
+            for role in ("plant", "observer", "controller", "reference"):
+                name = f"{role}_{i}"
+                instances[name] = Instance(models[role], name)
+        for inst in instances.values():
+            inst.instantiate()
+            inst.setup(0.0)
+        for i in range(n):
+            k = i + 1
+            instances[f"plant_{k}"].set_values(rs.plant[i])
+            instances[f"observer_{k}"].set_values(rs.observer[i])
+            cpar = dict(rs.controller[i])
+            if beta is not None:
+                cpar["beta"] = beta
+            cpar["degree"] = float(degree[i])
+            if learning:
+                cpar["wbar_start"], cpar["wbar_end"] = duration - fleet.window, duration
+            else:
+                cpar["wbar_start"], cpar["wbar_end"] = 0.0, max(duration, h)
+                W = np.zeros(2 * N) if W_learned is None else np.asarray(W_learned[i], dtype=float).ravel()
+                cpar.update(dict(zip(WL_NAMES, W.tolist())))
+            ctl = instances[f"controller_{k}"]
+            ctl.set_values(cpar)
+            ctl.set_strings({"mode": "learning" if learning else "experience"})
+            instances[f"reference_{k}"].set_values(references[i])
+            # the observer starts from the first measurement: the plant's initial pose
+            p = rs.plant[i]
+            instances[f"observer_{k}"].set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
+
+        observed = []
+        for i in range(1, n + 1):
+            observed += [f"plant_{i}.{v}" for v in PLANT_OUT]
+            observed += [f"observer_{i}.{v}" for v in OBSERVER_OUT]
+            observed += [f"reference_{i}.{v}" for v in SIGNALS]
+            observed += [f"controller_{i}.{v}" for v in CONTROLLER_OUT]
+            observed += [f"controller_{i}.{v}" for v in W_NAMES]
+        system = System(instances, fleet_connections(n),
+                        Exchange([f"controller_{i}" for i in range(1, n + 1)], W_NAMES, NSUM_NAMES, A),
+                        recorded=[], observed=observed)
+        wiring = Wiring(system)
+        for inst in instances.values():
+            inst.exit_init()
+        algo = algo_cls(wiring)
+
+        bus, slot = wiring.bus, wiring.slot
+        cols = series_columns(n)
+        fmu_cols = [c for c in cols if not c.startswith("vehicle_")]
+        rec_idx = np.array([slot[c] for c in fmu_cols], dtype=np.intp).reshape(n, -1)
+        per_vehicle_fmu = rec_idx.shape[1]
+
+        def idx(fmt):
+            return np.array([slot[fmt.format(i)] for i in range(1, n + 1)], dtype=np.intp)
+
+        ix = {k: idx(f) for k, f in {
+            "x_e": "controller_{}.x_e", "y_e": "controller_{}.y_e", "v": "plant_{}.v", "omega": "plant_{}.omega",
+            "v_hat": "observer_{}.v_hat", "omega_hat": "observer_{}.omega_hat",
+            "H_v": "plant_{}.H_v", "H_omega": "plant_{}.H_omega"}.items()}
+        W_idx = np.array([[slot[f"controller_{i}.{v}"] for v in W_NAMES] for i in range(1, n + 1)], dtype=np.intp)
+        mu, sigma = centres(fleet.lattice), fleet.lattice.sigma
+        every = max(1, int(round(sim.output_interval / h)))
+        buf = SeriesBuffer(cols, K // every + 2)
+        evaluator = PhaseEvaluator(n, duration)
+        row = np.empty(len(cols))
+        row_v = row.reshape(n, -1)
+
+        def observe(k: int, t: float) -> None:
+            W = bus[W_idx].reshape(n, N, 2)
+            sig = evaluation_signals(bus[ix["x_e"]], bus[ix["y_e"]], bus[ix["v"]], bus[ix["omega"]],
+                                     bus[ix["v_hat"]], bus[ix["omega_hat"]], bus[ix["H_v"]], bus[ix["H_omega"]],
+                                     W, mu, sigma)
+            evaluator.add(t, sig)
+            if k % every == 0 or k == K:
+                row_v[:, :per_vehicle_fmu] = bus[rec_idx]
+                row_v[:, per_vehicle_fmu:] = sig.T
+                buf.append(t, row)
+
+        complete, reason, k_done, t = True, "", 0, 0.0
+        with _Signals() as sigs:
+            try:
+                for k in range(K + 1):
+                    t = k * h
+                    algo.communicate()
+                    if not np.isfinite(bus).all():
+                        bad = [name for name, s in slot.items() if not np.isfinite(bus[s])]
+                        raise RunAborted(f"{bad[0]} is not finite at t={t:g} s", t)
+                    observe(k, t)
+                    if k == K:
+                        break
+                    if sigs.received is not None:
+                        name = signal.Signals(sigs.received).name
+                        raise RunAborted(f"interrupted by {name} at t={t:g} s", t,
+                                         130 if sigs.received == signal.SIGINT else 143)
+                    algo.step(t, h)
+                    k_done = k + 1
+                    if progress is not None:
+                        progress((k + 1) * h)
+            except FmuCallError as exc:
+                complete, reason = False, f"{exc} at t={t:g} s"
+                aborted = RunAborted(reason, t)
+            except RunAborted as exc:
+                complete, reason = False, str(exc)
+                aborted = exc
+        W_final = bus[W_idx].reshape(n, N, 2).copy()
+        W_bar = None
+        if learning and complete:
+            W_bar = np.array([instances[f"controller_{i}"].get_values(WBAR_NAMES) for i in range(1, n + 1)])
+            W_bar = W_bar.reshape(n, N, 2)
+        result = PhaseResult(series=buf.as_dict(), W_final=W_final, W_bar=W_bar, metrics=evaluator.result(),
+                             steps=k_done, complete=complete, reason=reason)
+        if not complete:
+            aborted.partial = result
+            raise aborted
+        return result
+    finally:
+        for inst in instances.values():
+            inst.terminate_and_free()

@@ -1,0 +1,83 @@
+"""Where the master finds its FMUs: a flag, the scenario, or a content-addressed build cache."""
+from __future__ import annotations
+
+import hashlib
+import os
+import sys
+from pathlib import Path
+from typing import Dict, Optional
+
+from cdl_fmu.build import PACKAGE_DIR, build_all
+from cdl_fmu.fmi import SLAVES
+
+from .loader import FmuModel, load_model
+
+__all__ = ["ROLES", "default_fmu_dir", "ensure_built", "load_models"]
+
+ROLES = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "controller": "CdlController",
+         "reference": "EllipseReference"}
+
+
+def _source_hash() -> str:
+    import pythonfmu
+
+    h = hashlib.sha256(pythonfmu.__version__.encode())
+    for sub in ("core", "fmi"):
+        for p in sorted((PACKAGE_DIR / sub).glob("*.py")):
+            h.update(p.name.encode())
+            h.update(p.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def default_fmu_dir() -> Path:
+    """``$CDL_FMU_CACHE`` or ``~/.cache/cdl-fmu``, one subfolder per version of the FMU sources."""
+    base = Path(os.environ.get("CDL_FMU_CACHE", Path.home() / ".cache" / "cdl-fmu"))
+    return base / f"fmus-{_source_hash()}"
+
+
+def ensure_built(directory: Optional[Path] = None, quiet: bool = False) -> Path:
+    """The cache folder with all FMUs built from the installed sources (built if missing)."""
+    d = Path(directory) if directory else default_fmu_dir()
+    if not all((d / f"{m}.fmu").exists() for m in SLAVES):
+        if not quiet:
+            print(f"cdl-cosim: building the FMUs into {d}", file=sys.stderr)
+        tmp = d.with_name(d.name + f".tmp{os.getpid()}")
+        build_all(tmp)
+        tmp.mkdir(parents=True, exist_ok=True)
+        d.parent.mkdir(parents=True, exist_ok=True)
+        if d.exists():
+            import shutil
+
+            shutil.rmtree(d)
+        os.replace(tmp, d)
+    return d
+
+
+def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict[str, FmuModel]:
+    """Load the four FMUs: per-role paths of the scenario, else fmu_dir, else the build cache."""
+    paths = {role: rs.fmu_path(role) for role in ROLES}
+    if any(p is None for p in paths.values()):
+        d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet)
+        for role, name in ROLES.items():
+            paths[role] = paths[role] or d / f"{name}.fmu"
+    models = {}
+    try:
+        for role, p in paths.items():
+            models[role] = load_model(p, ROLES[role])
+        _check_interface(models)
+    except Exception:
+        for m in models.values():
+            m.cleanup()
+        raise
+    return models
+
+
+def _check_interface(models: Dict[str, FmuModel]) -> None:
+    """Every variable the master sets or reads must exist with the right causality."""
+    from cdl_fmu.fmi import cdl_controller, ellipse_reference, high_gain_observer, unicycle_plant
+
+    for role, module in (("plant", unicycle_plant), ("observer", high_gain_observer),
+                         ("controller", cdl_controller), ("reference", ellipse_reference)):
+        m = models[role]
+        for caus in ("parameter", "input", "output"):
+            m.require([v.name for v in module.VARIABLES if v.causality == caus], caus)

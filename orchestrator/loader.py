@@ -1,0 +1,250 @@
+"""Loading FMUs with fmpy: checks, safe extraction, instances with fast bulk get/set.
+
+Knows fmpy (``read_model_description``, ``extract``, ``FMU2Slave``) and nothing about wiring.
+"""
+from __future__ import annotations
+
+import ctypes
+import shutil
+import tempfile
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence
+
+import numpy as np
+
+__all__ = ["FmuLoadError", "FmuCallError", "FmuModel", "Instance", "load_model"]
+
+_STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
+
+
+class FmuLoadError(ValueError):
+    """An FMU file is missing, malformed or not what the scenario needs (a bad input: exit 2)."""
+
+
+class FmuCallError(RuntimeError):
+    """An FMI call failed during a run (exit 1). Carries the instance name and the FMU's log."""
+
+    def __init__(self, instance: str, function: str, status: int, log: Sequence[str] = ()):
+        self.instance, self.function, self.status = instance, function, status
+        label = _STATUS[status] if 0 <= status < len(_STATUS) else "illegal status"
+        detail = ""
+        for line in reversed(list(log)):
+            if line.strip():
+                detail = ": " + " ".join(line.split())[:300]
+                break
+        super().__init__(f"{instance}: {function} returned {label}{detail}")
+
+
+def _safe_extract(path: Path, dest: Path) -> None:
+    """Extract a zip archive only below dest (no absolute paths, drive letters or '..' escapes)."""
+    root = dest.resolve()
+    with zipfile.ZipFile(path) as zf:
+        for info in zf.infolist():
+            name = info.filename
+            target = (root / name).resolve()
+            if "\\" in name or ":" in name or name.startswith("/") or not target.is_relative_to(root):
+                raise FmuLoadError(f"{path}: archive member '{name}' would be extracted outside its directory")
+        zf.extractall(root)
+
+
+@dataclass
+class FmuModel:
+    """One FMU file, read and extracted once; instantiated any number of times."""
+
+    path: Path
+    model_description: object
+    unzipdir: Path
+    vr: Dict[str, int]
+    variables: Dict[str, object]
+    _tmp: Optional[str] = field(default=None, repr=False)
+
+    @property
+    def name(self) -> str:
+        return self.model_description.modelName
+
+    def require(self, names: Sequence[str], causality: Optional[str] = None) -> None:
+        missing = [n for n in names if n not in self.variables]
+        if missing:
+            raise FmuLoadError(f"{self.path}: FMU '{self.name}' has no variable '{missing[0]}'"
+                               + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""))
+        if causality is not None:
+            wrong = [n for n in names if self.variables[n].causality != causality]
+            if wrong:
+                raise FmuLoadError(f"{self.path}: variable '{wrong[0]}' of '{self.name}' is "
+                                   f"{self.variables[wrong[0]].causality}, expected {causality}")
+
+    def vrs(self, names: Sequence[str]) -> List[int]:
+        return [self.vr[n] for n in names]
+
+    def cleanup(self) -> None:
+        if self._tmp:
+            shutil.rmtree(self._tmp, ignore_errors=True)
+            self._tmp = None
+
+
+def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
+    """Read, check and extract an FMI 2.0 co-simulation FMU."""
+    from fmpy import read_model_description
+
+    path = Path(path)
+    if not path.exists():
+        raise FmuLoadError(f"{path}: no such FMU file")
+    if not zipfile.is_zipfile(path):
+        raise FmuLoadError(f"{path}: not an FMU (not a zip archive)")
+    with zipfile.ZipFile(path) as zf:
+        if "modelDescription.xml" not in zf.namelist():
+            raise FmuLoadError(f"{path}: not an FMU (no modelDescription.xml in the archive)")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as exc:  # fmpy raises plain Exceptions for unreadable XML
+        raise FmuLoadError(f"{path}: unreadable modelDescription.xml: {' '.join(str(exc).split())}") from None
+    if md.fmiVersion != "2.0":
+        raise FmuLoadError(f"{path}: FMI version {md.fmiVersion}; only FMI 2.0 is supported")
+    if md.coSimulation is None:
+        raise FmuLoadError(f"{path}: not a co-simulation FMU (model exchange only)")
+    if expected_name is not None and md.modelName != expected_name:
+        raise FmuLoadError(f"{path}: FMU is '{md.modelName}', expected '{expected_name}'")
+    tmp = tempfile.mkdtemp(prefix=f"cdl_fmu_{md.modelName}_")
+    try:
+        _safe_extract(path, Path(tmp))
+    except Exception:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    variables = {v.name: v for v in md.modelVariables}
+    return FmuModel(path, md, Path(tmp), {n: v.valueReference for n, v in variables.items()}, variables, tmp)
+
+
+class Instance:
+    """One FMU instance: the FMI lifecycle with status checks, and bulk get/set on
+    preallocated ctypes buffers that share memory with NumPy rows (no per-step allocation)."""
+
+    def __init__(self, model: FmuModel, name: str):
+        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+        from fmpy.fmi1 import calloc, free
+
+        self.model, self.name = model, name
+        self.log: List[str] = []
+        md = model.model_description
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(model.unzipdir),
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+
+        def logger(env, instance, status, category, message):
+            text = message.decode("utf-8", "replace") if message else ""
+            self.log.append(text)
+
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(logger)
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(ctypes.byref(cb))
+        except Exception:  # pragma: no cover - the proxy only formats varargs
+            pass
+        self._callbacks = (cb, logger)  # keep the C callbacks alive
+        f = self.fmu._functions
+        self._get, self._set, self._step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
+        self.component = None
+        self.state = "loaded"
+
+    # ----------------------------------------------------------- lifecycle
+    def _check(self, function: str, status) -> None:
+        if status is not None and status > 1:
+            raise FmuCallError(self.name, function, int(status), self.log)
+
+    def _wrap(self, function: str, call, *args):
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            return call(*args)
+        except FMICallException as exc:
+            raise FmuCallError(self.name, function, exc.status, self.log) from None
+
+    def instantiate(self) -> None:
+        try:
+            self.fmu.instantiate(callbacks=self._callbacks[0], loggingOn=False)
+        except Exception:
+            raise FmuCallError(self.name, "fmi2Instantiate", 4, self.log) from None
+        self.component = self.fmu.component
+        self.state = "instantiated"
+
+    def setup(self, start_time: float = 0.0) -> None:
+        self._wrap("fmi2SetupExperiment", self.fmu.setupExperiment, None, start_time)
+        self._wrap("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+        self.state = "initializing"
+
+    def exit_init(self) -> None:
+        self._wrap("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+        self.state = "running"
+
+    def set_values(self, values: Dict[str, float]) -> None:
+        """Set Real values by name (parameters in initialization mode)."""
+        if not values:
+            return
+        names = list(values)
+        self._wrap("fmi2SetReal", self.fmu.setReal, self.model.vrs(names), [float(values[n]) for n in names])
+
+    def set_strings(self, values: Dict[str, str]) -> None:
+        if values:
+            names = list(values)
+            self._wrap("fmi2SetString", self.fmu.setString, self.model.vrs(names), [values[n] for n in names])
+
+    def get_values(self, names: Sequence[str]) -> np.ndarray:
+        return np.array(self._wrap("fmi2GetReal", self.fmu.getReal, self.model.vrs(names)))
+
+    def terminate_and_free(self) -> None:
+        """Terminate (if running) and free; safe on every exit path, never raises."""
+        if self.component is None:
+            return
+        try:
+            if self.state in ("running", "initializing"):
+                self.fmu.fmi2Terminate(self.component)
+        except Exception:
+            pass
+        try:
+            self.fmu.freeInstance()
+        except Exception:
+            pass
+        self.component = None
+        self.state = "freed"
+
+    # ----------------------------------------------------------- fast path
+    def reader(self, names: Sequence[str], out: np.ndarray):
+        """A callable that fmi2GetReal's ``names`` straight into the contiguous float64 array ``out``."""
+        return self._bulk(self._get, "fmi2GetReal", names, out)
+
+    def writer(self, names: Sequence[str], src: np.ndarray):
+        """A callable that fmi2SetReal's ``names`` from the contiguous float64 array ``src``."""
+        return self._bulk(self._set, "fmi2SetReal", names, src)
+
+    def _bulk(self, func, fname, names, buf):
+        if not (buf.dtype == np.float64 and buf.flags.c_contiguous and buf.size == len(names)):
+            raise ValueError("bulk buffers must be contiguous float64 of the right size")
+        n = len(names)
+        vr = (ctypes.c_uint * n)(*self.model.vrs(names))
+        ptr = buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+        comp = self.component
+        name, log = self.name, self.log
+
+        def call():
+            status = func(comp, vr, n, ptr)
+            if status > 1:
+                raise FmuCallError(name, fname, int(status), log)
+
+        call.keep = (vr, buf)  # keep the buffers alive with the closure
+        return call
+
+    def stepper(self):
+        """A callable doing fmi2DoStep(t, h) with the status checked."""
+        func, comp, name, log = self._step, self.component, self.name, self.log
+
+        def step(t: float, h: float):
+            status = func(comp, t, h, 1)
+            if status > 1:  # discard, error, fatal
+                raise FmuCallError(name, "fmi2DoStep", int(status), log)
+
+        return step

@@ -1,0 +1,267 @@
+"""The co-simulation master: wiring resolved to one signal bus, and the stepping algorithms.
+
+A :class:`System` lists instances, connections ``"inst.var" -> "inst.var"`` and a
+Laplacian exchange; :class:`Wiring` resolves every name to a value reference and a
+slot in one float64 bus once, before the loop. Each step is then bulk
+``fmi2GetReal`` into bus segments, one NumPy index copy per destination, the
+exchange ``sum_j a_ij W_hat_j`` as one matrix product, bulk ``fmi2SetReal`` and
+``fmi2DoStep``, with integer step counting (t = t0 + k h).
+
+Stepping algorithms (named classes, like libcosim's ``algorithm``):
+
+* :class:`FeedthroughFirst` (default): outputs that depend on no input are read,
+  then instances with direct feedthrough are fed and evaluated in topological order
+  (here the controller's torque, from the pose, estimates and reference at t_k),
+  then every remaining input is set and all instances step from t_k to t_k + h.
+  No signal is delayed: it is a zero-order hold of the exact loop at t_k.
+* :class:`Jacobi`: all outputs are read, all inputs set, all instances stepped
+  (libcosim's fixed-step algorithm). A feedthrough output is then one step stale:
+  the plant receives the torque computed from the inputs of t_{k-1}.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .loader import FmuCallError, Instance
+
+__all__ = ["Connection", "Exchange", "System", "Wiring", "FeedthroughFirst", "Jacobi", "ALGORITHMS", "RunAborted"]
+
+
+class RunAborted(RuntimeError):
+    """The run stopped before its end (FMU error, non-finite value, signal)."""
+
+    def __init__(self, message: str, time: float, exit_code: int = 1):
+        super().__init__(message)
+        self.time, self.exit_code = time, exit_code
+
+
+@dataclass(frozen=True)
+class Connection:
+    src: str  # "instance.variable" (an output)
+    dst: str  # "instance.variable" (an input)
+
+
+@dataclass
+class Exchange:
+    """Laplacian message exchange: dst_i <- sum_j a_ij src_j, for vectors of equal length."""
+
+    instances: Sequence[str]
+    src: Sequence[str]  # output names (same for every instance)
+    dst: Sequence[str]  # input names
+    adjacency: np.ndarray
+
+
+@dataclass
+class System:
+    instances: Dict[str, Instance]
+    connections: List[Connection]
+    exchange: Optional[Exchange] = None
+    recorded: List[str] = field(default_factory=list)  # "instance.variable"
+    observed: List[str] = field(default_factory=list)  # needed every step by the evaluator
+
+
+def _split(ref: str) -> Tuple[str, str]:
+    inst, _, var = ref.partition(".")
+    return inst, var
+
+
+class Wiring:
+    """Names resolved once: bus slots, bulk readers/writers, copy index arrays, evaluation order."""
+
+    def __init__(self, system: System):
+        self.system = system
+        insts = system.instances
+        for c in system.connections:
+            for ref, caus in ((c.src, "output"), (c.dst, "input")):
+                inst, var = _split(ref)
+                if inst not in insts:
+                    raise ValueError(f"connection {c.src} -> {c.dst}: no instance '{inst}'")
+                insts[inst].model.require([var], caus)
+        fed = {}
+        for c in system.connections:
+            if c.dst in fed:
+                raise ValueError(f"input {c.dst} is fed twice ({fed[c.dst]} and {c.src})")
+            fed[c.dst] = c.src
+        ex = system.exchange
+        out_needed: Dict[str, List[str]] = {n: [] for n in insts}
+        in_needed: Dict[str, List[str]] = {n: [] for n in insts}
+
+        def need(d, ref):
+            inst, var = _split(ref)
+            if var not in d[inst]:
+                d[inst].append(var)
+
+        for c in system.connections:
+            need(out_needed, c.src)
+            need(in_needed, c.dst)
+        if ex is not None:
+            for name in ex.instances:
+                insts[name].model.require(list(ex.src), "output")
+                insts[name].model.require(list(ex.dst), "input")
+                for v in ex.src:
+                    need(out_needed, f"{name}.{v}")
+                for v in ex.dst:
+                    need(in_needed, f"{name}.{v}")
+        for ref in list(system.recorded) + list(system.observed):
+            inst, var = _split(ref)
+            insts[inst].model.require([var], "output")
+            need(out_needed, ref)
+
+        # split outputs into state outputs (no input dependency) and feedthrough outputs
+        self.state_out: Dict[str, List[str]] = {}
+        self.ft_out: Dict[str, List[str]] = {}
+        deps_of: Dict[str, Dict[str, List[str]]] = {}
+        for name, inst in insts.items():
+            deps = _output_dependencies(inst)
+            deps_of[name] = deps
+            self.state_out[name] = [v for v in out_needed[name] if not deps.get(v)]
+            self.ft_out[name] = [v for v in out_needed[name] if deps.get(v)]
+
+        # bus layout: per instance [state outputs | feedthrough outputs | inputs]
+        slot: Dict[str, int] = {}
+        pos = 0
+        seg = {}
+        for name in insts:
+            for kind, names in (("so", self.state_out[name]), ("fo", self.ft_out[name]), ("in", in_needed[name])):
+                seg[(name, kind)] = (pos, pos + len(names))
+                for v in names:
+                    slot[f"{name}.{v}"] = pos
+                    pos += 1
+        self.slot = slot
+        self.bus = np.zeros(pos)
+        self.readers_state, self.readers_ft, self.writers = {}, {}, {}
+        for name, inst in insts.items():
+            for kind, names, store in (("so", self.state_out[name], self.readers_state),
+                                       ("fo", self.ft_out[name], self.readers_ft)):
+                if names:
+                    a, b = seg[(name, kind)]
+                    store[name] = inst.reader(names, self.bus[a:b])
+            if in_needed[name]:
+                a, b = seg[(name, "in")]
+                self.writers[name] = inst.writer(in_needed[name], self.bus[a:b])
+        # copy index arrays, grouped by destination instance
+        self.copies: Dict[str, Tuple[np.ndarray, np.ndarray]] = {}
+        for name in insts:
+            pairs = [(slot[c.src], slot[c.dst]) for c in system.connections if _split(c.dst)[0] == name]
+            if pairs:
+                s, d = np.array(pairs, dtype=np.intp).T
+                self.copies[name] = (s, d)
+        if ex is not None:
+            self.ex_src = np.array([[slot[f"{n}.{v}"] for v in ex.src] for n in ex.instances], dtype=np.intp)
+            self.ex_dst = np.array([[slot[f"{n}.{v}"] for v in ex.dst] for n in ex.instances], dtype=np.intp)
+            self.ex_A = np.asarray(ex.adjacency, dtype=float)
+            self.ex_targets = set(ex.instances)
+        else:
+            self.ex_targets = set()
+        # evaluation order of feedthrough instances (topological over feedthrough edges)
+        self.ft_order = self._ft_order(insts, deps_of)
+        self.steppers = {name: inst.stepper() for name, inst in insts.items()}
+        self.recorded_idx = np.array([slot[r] for r in system.recorded], dtype=np.intp)
+
+    def _ft_order(self, insts, deps_of) -> List[str]:
+        ft = [n for n in insts if self.ft_out[n]]
+        feeds: Dict[str, set] = {n: set() for n in ft}  # n depends on instances in feeds[n]
+        for c in self.system.connections:
+            si, sv = _split(c.src)
+            di, dv = _split(c.dst)
+            if di in feeds and si in feeds and sv in self.ft_out[si]:
+                if any(dv in deps for deps in deps_of[di].values()):
+                    feeds[di].add(si)
+        order, done = [], set()
+        while len(order) < len(ft):
+            ready = [n for n in ft if n not in done and feeds[n] <= done]
+            if not ready:
+                raise ValueError("algebraic loop between feedthrough outputs of "
+                                 + ", ".join(sorted(set(ft) - done)))
+            for n in ready:
+                order.append(n)
+                done.add(n)
+        return order
+
+    def exchange(self) -> None:
+        bus = self.bus
+        bus[self.ex_dst] = self.ex_A @ bus[self.ex_src]
+
+    def copy_into(self, name: str) -> None:
+        c = self.copies.get(name)
+        if c is not None:
+            self.bus[c[1]] = self.bus[c[0]]
+
+    def value(self, ref: str) -> float:
+        return float(self.bus[self.slot[ref]])
+
+
+def _output_dependencies(inst: Instance) -> Dict[str, List[str]]:
+    """Output name -> names of the inputs it depends on (ModelStructure/Outputs).
+    An output without a dependencies attribute depends on every input (FMI 2.0)."""
+    md = inst.model.model_description
+    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+    out = {}
+    for u in md.outputs:
+        if u.dependencies is None:
+            out[u.variable.name] = list(inputs)
+        else:
+            out[u.variable.name] = [d.name for d in u.dependencies if d.causality == "input"]
+    return out
+
+
+class FeedthroughFirst:
+    """Feedthrough outputs evaluated with the inputs of t_k before anything steps."""
+
+    name = "feedthrough"
+
+    def __init__(self, wiring: Wiring):
+        w = self.w = wiring
+        self.state_readers = list(w.readers_state.values())
+        self.ft_stages = [(n, w.writers.get(n), w.readers_ft[n]) for n in w.ft_order]
+        ft = set(w.ft_order)
+        self.late_writers = [(n, wr) for n, wr in w.writers.items() if n not in ft]
+        self.steppers = list(w.steppers.values())
+
+    def communicate(self) -> None:
+        """Bring every input up to date with the outputs at the current time."""
+        w = self.w
+        for r in self.state_readers:
+            r()
+        if w.ex_targets:
+            w.exchange()
+        for name, writer, reader in self.ft_stages:
+            w.copy_into(name)
+            if writer is not None:
+                writer()
+            reader()
+        for name, writer in self.late_writers:
+            w.copy_into(name)
+            writer()
+
+    def step(self, t: float, h: float) -> None:
+        for s in self.steppers:
+            s(t, h)
+
+
+class Jacobi(FeedthroughFirst):
+    """All outputs read, then all inputs set, then all instances stepped."""
+
+    name = "jacobi"
+
+    def __init__(self, wiring: Wiring):
+        super().__init__(wiring)
+        w = wiring
+        self.all_readers = list(w.readers_state.values()) + list(w.readers_ft.values())
+        self.all_writers = list(w.writers.items())
+
+    def communicate(self) -> None:
+        w = self.w
+        for r in self.all_readers:
+            r()
+        if w.ex_targets:
+            w.exchange()
+        for name, writer in self.all_writers:
+            w.copy_into(name)
+            writer()
+
+
+ALGORITHMS = {"feedthrough": FeedthroughFirst, "jacobi": Jacobi}

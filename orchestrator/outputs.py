@@ -1,0 +1,50 @@
+"""Writing a run's outputs: atomically (temporary name, then rename), CSV, JSON, TOML."""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["atomic_path", "write_csv", "write_json", "write_toml"]
+
+
+@contextmanager
+def atomic_path(path: Path):
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part" + path.suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_csv(path: Path, series: dict) -> None:
+    """``time`` first, then the ``<instance>.<variable>`` columns, full float precision (%.17g)."""
+    cols = list(series)
+    data = np.column_stack([np.asarray(series[c], dtype=float) for c in cols]) if cols else np.zeros((0, 0))
+    with atomic_path(path) as tmp:
+        np.savetxt(tmp, data, delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
+
+
+def write_json(path: Path, obj) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(obj, indent=2, allow_nan=True) + "\n", encoding="utf-8")
+
+
+def write_toml(path: Path, data: dict) -> None:
+    import tomli_w
+
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(tomli_w.dumps(data).encode("utf-8"))

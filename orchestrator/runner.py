@@ -1,0 +1,218 @@
+"""A whole run: the phases of a scenario on either engine, and everything written to the output directory."""
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, Optional
+
+import numpy as np
+
+from cdl_fmu.core.metrics import weight_norm1, weight_spread
+from cdl_fmu.monolithic import PhaseResult, simulate_phase
+
+from .master import RunAborted
+from .outputs import write_csv, write_json, write_toml
+from .scenario import ResolvedScenario
+from .weights import load_weights, save_weights
+
+__all__ = ["RunOutcome", "run_scenario", "plan_phases"]
+
+
+@dataclass
+class Phase:
+    key: str  # metrics key and CSV stem
+    learning: bool
+    duration: float
+    beta: Optional[float] = None
+    weights_from: Optional[str] = None  # key of the learning phase whose W_bar it uses; "zero" for no NN
+
+
+def plan_phases(rs: ResolvedScenario, have_weights: bool) -> list:
+    sim = rs.model.simulation
+    phases = []
+    if not have_weights and sim.t_learn > 0:
+        phases.append(Phase("learning", True, sim.t_learn))
+        if rs.model.kind == "ablation":
+            phases.append(Phase("learning_noncooperative", True, sim.t_learn, beta=0.0))
+    if sim.t_exp > 0:
+        src = "learning"
+        phases.append(Phase("experience", False, sim.t_exp, weights_from=src))
+        if rs.model.kind == "ablation":
+            phases.append(Phase("experience_noncooperative", False, sim.t_exp,
+                                weights_from="learning_noncooperative"))
+            phases.append(Phase("experience_no_nn", False, sim.t_exp, weights_from="zero"))
+    return phases
+
+
+@dataclass
+class RunOutcome:
+    metrics: dict
+    exit_code: int = 0
+    message: str = ""
+    phases: Dict[str, PhaseResult] = field(default_factory=dict)
+
+
+class _Progress:
+    """tqdm bar over simulated time with the real-time factor; silent when stderr is not a terminal."""
+
+    def __init__(self, total: float, enabled: bool):
+        self.bar = None
+        self.offset = 0.0
+        self.start = time.perf_counter()
+        self.last = 0.0
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=round(total, 3), unit="s sim", dynamic_ncols=True, file=sys.stderr,
+                            bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s sim [{elapsed}<{remaining}{postfix}]")
+
+    def phase(self, name: str, offset: float):
+        self.offset = offset
+        if self.bar is not None:
+            self.bar.set_description(name)
+
+    def __call__(self, t: float):
+        if self.bar is None:
+            return
+        now = self.offset + t
+        if now - self.last >= 0.25:
+            self.bar.update(now - self.last)
+            self.last = now
+            elapsed = time.perf_counter() - self.start
+            self.bar.set_postfix_str(f"RTF {now / elapsed:.2f}" if elapsed > 0 else "")
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.close()
+
+
+def _phase_metrics(rs, phase: Phase, res: PhaseResult) -> dict:
+    m = dict(res.metrics)
+    if phase.learning:
+        m["weight_spread"] = weight_spread(res.W_final)
+        n1 = weight_norm1(res.W_final)
+        m["weight_norm1_v"] = n1[:, 0].tolist()
+        m["weight_norm1_omega"] = n1[:, 1].tolist()
+        if phase.beta is not None:
+            m["beta"] = phase.beta
+    else:
+        m = {"assignment": [a + 1 for a in rs.fleet.assignment], "tracking_rms": m["tracking_rms"],
+             "estimation_rms": m["estimation_rms"], "observer_rms_v": m["observer_rms_v"],
+             "observer_rms_omega": m["observer_rms_omega"]}
+    m["complete"] = res.complete
+    return m
+
+
+def _ablation_summary(rs, metrics: dict) -> dict:
+    """Ratios averaged over the vehicles that follow another vehicle's reference."""
+    others = [i for i, a in enumerate(rs.fleet.assignment) if a != i]
+    out = {"vehicles_on_other_references": [i + 1 for i in others]}
+    try:
+        coop = np.array(metrics["experience"]["tracking_rms"])[others]
+        non = np.array(metrics["experience_noncooperative"]["tracking_rms"])[others]
+        nonn = np.array(metrics["experience_no_nn"]["tracking_rms"])[others]
+    except KeyError:
+        return out
+    out["no_nn_over_cooperative"] = float(np.mean(nonn / coop))
+    out["noncooperative_over_cooperative"] = float(np.mean(non / coop))
+    out["mean_tracking_rms"] = {"cooperative": float(coop.mean()), "noncooperative": float(non.mean()),
+                                "no_nn": float(nonn.mean())}
+    return out
+
+
+def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", weights: Optional[Path] = None,
+                 figures: bool = True, progress: bool = False, models=None) -> RunOutcome:
+    """Run every phase, write the outputs into out_dir, return the metrics and the exit code."""
+    out_dir = Path(out_dir)
+    fleet = rs.fleet
+    W_file = load_weights(weights, fleet.n, fleet.lattice) if weights is not None else None
+    phases = plan_phases(rs, W_file is not None)
+    # the output directory is (re)made only once every input has been checked
+    if out_dir.exists():
+        for stale in ("metrics.json", "weights.npz", "scenario.toml"):
+            (out_dir / stale).unlink(missing_ok=True)
+        for csv in out_dir.glob("*.csv"):
+            csv.unlink()
+        shutil.rmtree(out_dir / "figures", ignore_errors=True)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_toml(out_dir / "scenario.toml", rs.to_toml_dict())
+
+    metrics: dict = {"scenario": rs.model.name, "engine": engine, "step": fleet.step, "steps": 0,
+                     "wall_time_s": 0.0, "complete": False, "reason": "running"}
+    results: Dict[str, PhaseResult] = {}
+    W_bars: Dict[str, np.ndarray] = {}
+    bar = _Progress(sum(p.duration for p in phases), progress)
+    t_start = time.perf_counter()
+    exit_code, message = 0, ""
+    sim_offset = 0.0
+    try:
+        for ph in phases:
+            bar.phase(ph.key, sim_offset)
+            if ph.learning:
+                refs = rs.reference
+                W0 = None
+            else:
+                refs = [rs.experience_reference(i) for i in range(fleet.n)]
+                if ph.weights_from == "zero":
+                    W0 = np.zeros((fleet.n, fleet.lattice.N, 2))
+                elif W_file is not None:
+                    W0 = W_file
+                else:
+                    W0 = W_bars[ph.weights_from]
+            try:
+                if engine == "monolithic":
+                    from cdl_fmu.core.reference import EllipseParams
+
+                    res = simulate_phase(fleet, ph.duration, [EllipseParams(**r) for r in refs],
+                                         learning=ph.learning, W0=W0, beta=ph.beta,
+                                         record_interval=rs.model.simulation.output_interval, progress=bar)
+                    if not res.complete:
+                        exc = RunAborted(res.reason, res.steps * fleet.step)
+                        exc.partial = res
+                        raise exc
+                else:
+                    from .fleet import run_cosim_phase
+
+                    res = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs,
+                                          W_learned=W0, beta=ph.beta, progress=bar, phase_name=ph.key)
+            except RunAborted as exc:
+                res = getattr(exc, "partial", None)
+                if res is not None:
+                    results[ph.key] = res
+                    write_csv(out_dir / f"{ph.key}.csv", res.series)
+                    metrics[ph.key] = _phase_metrics(rs, ph, res)
+                    metrics["steps"] += res.steps
+                raise RunAborted(f"{ph.key} phase: {exc}", exc.time, exc.exit_code) from None
+            results[ph.key] = res
+            metrics["steps"] += res.steps
+            metrics[ph.key] = _phase_metrics(rs, ph, res)
+            write_csv(out_dir / f"{ph.key}.csv", res.series)
+            if ph.learning:
+                W_bars[ph.key] = res.W_bar
+                if ph.key == "learning":
+                    save_weights(out_dir / "weights.npz", res.W_bar, res.W_final, fleet.lattice,
+                                 fleet.adjacency, fleet.step, ph.duration, fleet.window, engine)
+                else:
+                    save_weights(out_dir / f"weights_{ph.key.split('_', 1)[1]}.npz", res.W_bar, res.W_final,
+                                 fleet.lattice, fleet.adjacency, fleet.step, ph.duration, fleet.window, engine)
+            sim_offset += ph.duration
+        metrics["complete"], metrics["reason"] = True, ""
+    except RunAborted as exc:
+        exit_code, message = exc.exit_code, str(exc)
+        metrics["complete"], metrics["reason"] = False, message
+    finally:
+        bar.close()
+        metrics["wall_time_s"] = time.perf_counter() - t_start
+        if rs.model.kind == "ablation":
+            metrics["ablation"] = _ablation_summary(rs, metrics)
+        if metrics.get("reason") == "running":
+            metrics["reason"] = "stopped by an unexpected error"
+        write_json(out_dir / "metrics.json", metrics)
+    if figures and results:
+        from .figures import make_figures
+
+        make_figures(rs, results, out_dir / "figures")
+    return RunOutcome(metrics, exit_code, message, results)

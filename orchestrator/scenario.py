@@ -1,0 +1,383 @@
+"""Scenario files: schema, built-in scenarios, validation and resolution.
+
+A scenario is TOML (schema in the README). It is validated with pydantic (unknown
+keys, wrong types and out-of-domain values are rejected with the key named), then
+resolved into per-vehicle FMU parameter tables and a :class:`~cdl_fmu.core.fleet.FleetSetup`.
+"""
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Literal, Optional, Tuple
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from cdl_fmu.core.fleet import FleetSetup, InitialState, VehicleSetup
+from cdl_fmu.core.graph import GraphError, adjacency_from_edges, check_assumption1, ring, ring_with_chords
+from cdl_fmu.core.params import (
+    ControllerParams,
+    FrictionParams,
+    LatticeParams,
+    ObserverParams,
+    ParameterError,
+    VehicleParams,
+)
+from cdl_fmu.core.reference import PAPER_REFERENCES, EllipseParams
+from cdl_fmu.fmi.cdl_controller import VARIABLES as CONTROLLER_VARS
+from cdl_fmu.fmi.ellipse_reference import VARIABLES as REFERENCE_VARS
+from cdl_fmu.fmi.high_gain_observer import VARIABLES as OBSERVER_VARS
+from cdl_fmu.fmi.unicycle_plant import VARIABLES as PLANT_VARS
+
+__all__ = ["ScenarioError", "Scenario", "ResolvedScenario", "load_scenario", "builtin", "BUILTINS"]
+
+#: Controller parameters the master sets itself (from the graph, the phases and the weights).
+MASTER_OWNED = {"degree", "wbar_start", "wbar_end", "mode"} | {
+    v.name for v in CONTROLLER_VARS if v.name.startswith("W_learned[")}
+
+
+def _param_defaults(variables, exclude=()) -> Dict[str, float]:
+    return {v.name: float(v.start) for v in variables
+            if v.causality == "parameter" and v.type == "Real" and v.name not in exclude}
+
+
+PARAMETERS = {
+    "plant": _param_defaults(PLANT_VARS),
+    "observer": _param_defaults(OBSERVER_VARS),
+    "controller": _param_defaults(CONTROLLER_VARS, MASTER_OWNED),
+}
+
+
+class ScenarioError(ValueError):
+    """A scenario is malformed; the message names the source, the key and the problem."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=False)
+
+
+class Simulation(_Strict):
+    step: float = Field(1e-3, gt=0, allow_inf_nan=False, description="communication step [s]")
+    t_learn: float = Field(200.0, ge=0, allow_inf_nan=False, description="learning phase [s]")
+    t_exp: float = Field(60.0, ge=0, allow_inf_nan=False, description="experience phase [s]")
+    wbar_window: float = Field(6 * math.pi, gt=0, allow_inf_nan=False,
+                               description="W_bar window, ending with learning [s]")
+    output_interval: float = Field(0.02, gt=0, allow_inf_nan=False, description="recording interval [s]")
+    stepping: Literal["feedthrough", "jacobi"] = "feedthrough"
+
+
+class Graph(_Strict):
+    edges: Optional[List[Tuple[int, int]]] = None
+    weights: Optional[List[float]] = None
+    adjacency: Optional[List[List[float]]] = None
+
+    @model_validator(mode="after")
+    def _one_form(self):
+        if (self.edges is None) == (self.adjacency is None):
+            raise ValueError("give exactly one of 'edges' or 'adjacency'")
+        if self.weights is not None and self.edges is None:
+            raise ValueError("'weights' goes with 'edges'")
+        return self
+
+
+class Reference(_Strict):
+    c_x: float = 0.0
+    c_y: float = 0.0
+    a_x: float = 1.0
+    a_y: float = 1.0
+    phase: float = 0.0
+    rate: float = 1.0
+
+
+class Overrides(_Strict):
+    plant: Dict[str, float] = Field(default_factory=dict)
+    observer: Dict[str, float] = Field(default_factory=dict)
+    controller: Dict[str, float] = Field(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _known(self):
+        for group in ("plant", "observer", "controller"):
+            for key, value in getattr(self, group).items():
+                if key in MASTER_OWNED and group == "controller":
+                    raise ValueError(f"{group}.{key} is set by the master (from the graph, phases or weights)")
+                if key not in PARAMETERS[group]:
+                    raise ValueError(f"unknown {group} parameter '{key}'; known: "
+                                     f"{', '.join(sorted(PARAMETERS[group]))}")
+                if not math.isfinite(value):
+                    raise ValueError(f"{group}.{key} must be finite")
+        return self
+
+
+class Vehicle(_Strict):
+    reference: Reference
+    parameters: Overrides = Field(default_factory=Overrides)
+
+
+class Experience(_Strict):
+    assignment: Optional[List[int]] = None  # 1-based reference index per vehicle
+
+
+class Fmus(_Strict):
+    directory: Optional[str] = None
+    plant: Optional[str] = None
+    observer: Optional[str] = None
+    controller: Optional[str] = None
+    reference: Optional[str] = None
+
+
+class Scenario(_Strict):
+    name: str = "custom"
+    description: str = ""
+    kind: Literal["standard", "ablation"] = "standard"
+    simulation: Simulation = Field(default_factory=Simulation)
+    graph: Graph
+    parameters: Overrides = Field(default_factory=Overrides)
+    vehicles: List[Vehicle] = Field(min_length=1)
+    experience: Experience = Field(default_factory=Experience)
+    fmus: Fmus = Field(default_factory=Fmus)
+
+    @field_validator("vehicles")
+    @classmethod
+    def _nonempty(cls, v):
+        if not v:
+            raise ValueError("at least one vehicle is needed")
+        return v
+
+
+@dataclass
+class ResolvedScenario:
+    """A validated scenario with everything the engines need."""
+
+    model: Scenario
+    source: str  # file path or "built-in NAME"
+    base_dir: Path  # paths in the scenario resolve relative to this
+    fleet: FleetSetup
+    plant: List[Dict[str, float]]
+    observer: List[Dict[str, float]]
+    controller: List[Dict[str, float]]
+    reference: List[Dict[str, float]]
+
+    @property
+    def n(self) -> int:
+        return self.fleet.n
+
+    def experience_reference(self, i: int) -> Dict[str, float]:
+        return self.reference[self.fleet.assignment[i]]
+
+    def fmu_path(self, role: str) -> Optional[Path]:
+        f = self.model.fmus
+        p = getattr(f, role)
+        if p is None and f.directory is not None:
+            name = {"plant": "UnicyclePlant", "observer": "HighGainObserver",
+                    "controller": "CdlController", "reference": "EllipseReference"}[role]
+            p = str(Path(f.directory) / f"{name}.fmu")
+        if p is None:
+            return None
+        p = Path(p)
+        return p if p.is_absolute() else (self.base_dir / p)
+
+    def to_toml_dict(self) -> dict:
+        """Fully resolved scenario: every default explicit, per-vehicle parameter tables complete."""
+        d = self.model.model_dump(mode="python", exclude_none=True)
+        d["parameters"] = {"plant": {}, "observer": {}, "controller": {}}
+        d["experience"] = {"assignment": [a + 1 for a in self.fleet.assignment]}
+        for i, v in enumerate(d["vehicles"]):
+            v["parameters"] = {"plant": self.plant[i], "observer": self.observer[i],
+                               "controller": self.controller[i]}
+        g = d["graph"]
+        if "edges" in g:
+            g["edges"] = [list(e) for e in g["edges"]]
+        d["fmus"] = {k: str(v) for k, v in d.get("fmus", {}).items()}
+        if not d["fmus"]:
+            del d["fmus"]
+        return d
+
+
+def _format_validation(source: str, err: ValidationError) -> str:
+    e = err.errors()[0]
+    loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+    msg = e["msg"]
+    if msg.startswith("Value error, "):
+        msg = msg[len("Value error, "):]
+    if e["type"] == "extra_forbidden":
+        msg = "unknown key"
+    return f"{source}: {loc}: {msg}"
+
+
+def _adjacency(model: Scenario, n: int) -> np.ndarray:
+    g = model.graph
+    if g.edges is not None:
+        for k, (i, j) in enumerate(g.edges):
+            for x in (i, j):
+                if not 1 <= x <= n:
+                    raise GraphError(f"edges.{k}: vehicle {x} does not exist (vehicles are 1..{n})")
+        A = adjacency_from_edges(n, [(i - 1, j - 1) for i, j in g.edges], g.weights)
+    else:
+        A = np.array(g.adjacency, dtype=float)
+        if A.shape != (n, n):
+            raise GraphError(f"adjacency is {A.shape[0]}x{A.shape[1] if A.ndim == 2 else '?'} for {n} vehicles")
+    return check_assumption1(A)
+
+
+def resolve(model: Scenario, source: str, base_dir: Path) -> ResolvedScenario:
+    """Validate the cross-field rules and build the engines' view of a scenario."""
+    n = len(model.vehicles)
+    try:
+        A = _adjacency(model, n)
+    except GraphError as exc:
+        raise ScenarioError(f"{source}: graph: {exc}") from None
+    plant, observer, controller, reference = [], [], [], []
+    for i, v in enumerate(model.vehicles):
+        tables = {}
+        for group in ("plant", "observer", "controller"):
+            t = dict(PARAMETERS[group])
+            t.update(getattr(model.parameters, group))
+            t.update(getattr(v.parameters, group))
+            tables[group] = t
+        plant.append(tables["plant"])
+        observer.append(tables["observer"])
+        controller.append(tables["controller"])
+        reference.append(v.reference.model_dump())
+    lat_keys = [k for k in PARAMETERS["controller"] if k.startswith("rbf_")]
+    for i in range(1, n):
+        for k in lat_keys:
+            if controller[i][k] != controller[0][k]:
+                raise ScenarioError(f"{source}: vehicles.{i}.parameters.controller.{k}: the RBF lattice must be "
+                                    f"the same for every vehicle (weights are exchanged)")
+    sim = model.simulation
+    assignment = model.experience.assignment or list(range(1, n + 1))
+    if len(assignment) != n:
+        raise ScenarioError(f"{source}: experience.assignment: {len(assignment)} entries for {n} vehicles")
+    for i, a in enumerate(assignment):
+        if not 1 <= a <= n:
+            raise ScenarioError(f"{source}: experience.assignment.{i}: reference {a} does not exist (1..{n})")
+    if sim.t_learn > 0 and sim.wbar_window > sim.t_learn:
+        raise ScenarioError(f"{source}: simulation.wbar_window: {sim.wbar_window:g} s is longer than the "
+                            f"learning phase ({sim.t_learn:g} s)")
+    for key in ("t_learn", "t_exp", "output_interval"):
+        value = getattr(sim, key)
+        k = round(value / sim.step)
+        if abs(k * sim.step - value) > 1e-9 * max(1.0, value):
+            raise ScenarioError(f"{source}: simulation.{key}: {value:g} s is not a multiple of the step {sim.step:g} s")
+    vehicles = []
+    try:
+        for i in range(n):
+            p, o, c = plant[i], observer[i], controller[i]
+            vehicles.append(VehicleSetup(
+                plant=VehicleParams(p["m"], p["I"], p["d"], p["R"], p["r"]),
+                friction=FrictionParams(p["c_v1"], p["c_v2"], p["c_w1"], p["c_w2"]),
+                known=VehicleParams(c["m"], c["I"], c["d"], c["R"], c["r"]),
+                observer=ObserverParams(o["eps"], o["l1"], o["l2"], o["v_max"], o["omega_max"]),
+                controller=ControllerParams(c["Kx"], c["Ky"], c["Kth"], c["Ku"], c["Gamma"], c["gamma"], c["beta"]),
+                initial=InitialState(p["x0"], p["y0"], p["theta0"], p["v0"], p["omega0"]),
+            ).validate())
+            EllipseParams(**reference[i]).validate()
+    except ParameterError as exc:
+        raise ScenarioError(f"{source}: vehicles.{i}: {exc}") from None
+    c0 = controller[0]
+    try:
+        lattice = LatticeParams(5, 5, c0["rbf_v_min"], c0["rbf_v_max"], c0["rbf_omega_min"],
+                                c0["rbf_omega_max"], c0["rbf_sigma"]).validate()
+    except ParameterError as exc:
+        raise ScenarioError(f"{source}: parameters.controller: {exc}") from None
+    fleet = FleetSetup(
+        vehicles=tuple(vehicles),
+        references=tuple(EllipseParams(**r) for r in reference),
+        adjacency=A, lattice=lattice, step=sim.step, t_learn=sim.t_learn, t_exp=sim.t_exp,
+        window=sim.wbar_window, assignment=tuple(a - 1 for a in assignment),
+    )
+    return ResolvedScenario(model, source, base_dir, fleet, plant, observer, controller, reference)
+
+
+def parse(data: dict, source: str, base_dir: Path) -> ResolvedScenario:
+    try:
+        model = Scenario.model_validate(data)
+    except ValidationError as err:
+        raise ScenarioError(_format_validation(source, err)) from None
+    return resolve(model, source, base_dir)
+
+
+def load_scenario(path: Path) -> ResolvedScenario:
+    """Read and validate a scenario TOML file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: no such scenario file (built-ins: {', '.join(BUILTINS)})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: cannot read: {exc}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: malformed TOML: {exc}") from None
+    return parse(data, str(path), path.resolve().parent)
+
+
+# ------------------------------------------------------------------- built-ins
+def _ref(e: EllipseParams) -> dict:
+    return {"c_x": e.c_x, "c_y": e.c_y, "a_x": e.a_x, "a_y": e.a_y, "phase": e.phase, "rate": e.rate}
+
+
+def _paper_dict(name="paper", kind="standard") -> dict:
+    return {
+        "name": name,
+        "description": "The seed paper's simulation: four vehicles, ring graph 1-2-3-4-1, "
+                       "200 s cooperative learning, then 60 s experience on swapped references.",
+        "kind": kind,
+        "simulation": {"step": 1e-3, "t_learn": 200.0, "t_exp": 60.0, "wbar_window": 6 * math.pi},
+        "graph": {"edges": [[1, 2], [2, 3], [3, 4], [4, 1]]},
+        "vehicles": [{"reference": _ref(e)} for e in PAPER_REFERENCES],
+        "experience": {"assignment": [3, 1, 2, 4]},
+    }
+
+
+#: (a_x, a_y) pairs of the fleet scenario; all keep (v, omega) inside the [0, 4]^2 lattice.
+FLEET_AXES = ((1.0, 2.0), (2.0, 1.0), (2.0, 3.0), (3.0, 2.0), (1.5, 2.5), (2.5, 1.5))
+
+
+def _fleet_dict(n: int) -> dict:
+    vehicles = []
+    for i in range(n):
+        a, b = FLEET_AXES[i % len(FLEET_AXES)]
+        vehicles.append({"reference": {"a_x": a, "a_y": b, "phase": 2 * math.pi * i / n, "rate": 1.0}})
+    edges = [[i + 1, j + 1] for i, j in ring_with_chords(n)] if n > 1 else None
+    graph = {"edges": edges} if edges else {"adjacency": [[0.0]]}
+    return {
+        "name": f"fleet-{n}",
+        "description": f"{n} vehicles on ellipses inside the RBF lattice, ring-with-chords graph; "
+                       "in experience every vehicle follows the next vehicle's reference.",
+        "simulation": {"step": 1e-3, "t_learn": 200.0, "t_exp": 60.0, "wbar_window": 6 * math.pi},
+        "graph": graph,
+        "vehicles": vehicles,
+        "experience": {"assignment": [(i + 1) % n + 1 for i in range(n)]},
+    }
+
+
+BUILTINS = ("paper", "ablation", "fleet")
+
+
+def builtin(name: str, vehicles: Optional[int] = None) -> ResolvedScenario:
+    """A built-in scenario by name."""
+    if name == "paper":
+        data = _paper_dict()
+    elif name == "ablation":
+        data = _paper_dict("ablation", "ablation")
+        data["description"] = ("Cooperative vs non-cooperative (beta = 0) learning, then experience on the "
+                               "swapped references with the cooperative W_bar, the non-cooperative W_bar "
+                               "and no NN.")
+    elif name == "fleet":
+        data = _fleet_dict(vehicles or 16)
+    else:
+        raise ScenarioError(f"unknown scenario '{name}' (built-ins: {', '.join(BUILTINS)}; or a .toml path)")
+    return parse(data, f"built-in '{name}'", Path.cwd())
+
+
+def with_overrides(rs: ResolvedScenario, **sim) -> ResolvedScenario:
+    """The same scenario with simulation settings replaced (from CLI flags)."""
+    data = rs.model.model_dump(mode="python", exclude_none=True)
+    data["simulation"].update({k: v for k, v in sim.items() if v is not None})
+    if "graph" in data and "edges" in data["graph"]:
+        data["graph"]["edges"] = [list(e) for e in data["graph"]["edges"]]
+    return parse(data, rs.source, rs.base_dir)

@@ -1,0 +1,67 @@
+"""weights.npz: learned W_bar per vehicle with the lattice and the settings needed to reuse it.
+
+Plain NumPy arrays only; read with ``allow_pickle=False``.
+"""
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+
+import numpy as np
+
+from cdl_fmu.core.params import LatticeParams
+from cdl_fmu.core.rbf import centres
+
+__all__ = ["WeightsError", "save_weights", "load_weights", "FORMAT"]
+
+FORMAT = "cdl-fmu-weights-1"
+_LATTICE = ("n_v", "n_omega", "v_min", "v_max", "omega_min", "omega_max", "sigma")
+
+
+class WeightsError(ValueError):
+    """A weights file is unreadable or does not match the fleet or lattice (exit 2)."""
+
+
+def save_weights(path: Path, W_bar, W_final, lattice: LatticeParams, adjacency, step, t_learn, window,
+                 engine: str) -> None:
+    np.savez(
+        path,
+        format=np.array(FORMAT),
+        W_bar=np.asarray(W_bar, dtype=float),
+        W_final=np.asarray(W_final, dtype=float),
+        centres=centres(lattice),
+        lattice=np.array([float(getattr(lattice, k)) for k in _LATTICE]),
+        lattice_fields=np.array(_LATTICE),
+        adjacency=np.asarray(adjacency, dtype=float),
+        step=np.array(float(step)), t_learn=np.array(float(t_learn)), window=np.array(float(window)),
+        engine=np.array(engine),
+    )
+
+
+def load_weights(path: Path, n: int, lattice: LatticeParams) -> np.ndarray:
+    """W_bar (n, N, 2) from a weights file, checked against the fleet size and the lattice."""
+    path = Path(path)
+    if not path.exists():
+        raise WeightsError(f"{path}: no such weights file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+    except (zipfile.BadZipFile, OSError, EOFError) as exc:
+        raise WeightsError(f"{path}: not a readable .npz weights file ({' '.join(str(exc).split())})") from None
+    except ValueError as exc:
+        raise WeightsError(f"{path}: refused: {' '.join(str(exc).split())} (pickled data is never loaded)") from None
+    for key in ("W_bar", "lattice", "centres"):
+        if key not in data:
+            raise WeightsError(f"{path}: missing array '{key}'")
+    W = data["W_bar"]
+    N = lattice.N
+    if W.dtype.kind != "f" or W.shape != (n, N, 2):
+        raise WeightsError(f"{path}: W_bar has shape {W.shape}, expected ({n}, {N}, 2) for this fleet and lattice")
+    if not np.isfinite(W).all():
+        raise WeightsError(f"{path}: W_bar contains NaN or infinite entries")
+    lat = data["lattice"]
+    want = np.array([float(getattr(lattice, k)) for k in _LATTICE])
+    if lat.shape != want.shape or not np.allclose(lat, want, rtol=0, atol=1e-12):
+        raise WeightsError(f"{path}: learned on a different RBF lattice {lat.tolist()} "
+                           f"(this scenario: {want.tolist()}, fields {list(_LATTICE)})")
+    return W
