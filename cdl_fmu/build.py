@@ -12,7 +12,7 @@ from typing import Iterable, Optional
 
 from .fmi import SLAVES
 
-__all__ = ["build_all", "build_fmu", "validate", "PACKAGE_DIR"]
+__all__ = ["build_all", "build_fmu", "build_script", "validate", "PACKAGE_DIR"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -28,17 +28,27 @@ def _bundle(tmp: Path) -> Path:
     return dest
 
 
-def build_fmu(model: str, out_dir: Path, bundle: Optional[Path] = None, newargs: Optional[dict] = None) -> Path:
+def build_fmu(model: str, out_dir: Path, bundle: Optional[Path] = None) -> Path:
     """Build one FMU (model name from :data:`cdl_fmu.fmi.SLAVES`) into out_dir."""
+    return build_script(PACKAGE_DIR / "fmi" / f"{SLAVES[model]}.py", Path(out_dir) / f"{model}.fmu", bundle)
+
+
+def build_script(script: Path, dest: Path, bundle: Optional[Path] = None) -> Path:
+    """Build an FMU from any slave script that imports cdl_fmu (e.g. a purpose-built variant).
+
+    The archive is written under a temporary name and renamed, so a failed build never
+    leaves a half-written FMU at ``dest``.
+    """
     from pythonfmu.builder import FmuBuilder
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    script = PACKAGE_DIR / "fmi" / f"{SLAVES[model]}.py"
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="cdl_fmu_build_") as tmp:
-        b = bundle or _bundle(Path(tmp))
-        return Path(FmuBuilder.build_FMU(script, dest=out_dir / f"{model}.fmu", project_files=[b],
-                                         newargs=newargs))
+        b = bundle or _bundle(Path(tmp) / "bundle")
+        part = Path(tmp) / dest.name
+        FmuBuilder.build_FMU(Path(script), dest=part, project_files=[b])
+        shutil.move(str(part), dest)
+    return dest
 
 
 def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES)) -> list:

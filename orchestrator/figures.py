@@ -12,6 +12,7 @@ FIGURES = ("DLC_observer_error", "DLC_tracking_error", "2D_DLC", "DLC_estimation
            "EXPC_observer_error", "EXPC_tracking_error", "2D_EXP", "Connection")
 SNAPSHOTS_DLC = (0, 1, 4, 9, 16, 25)
 SNAPSHOTS_EXP = (0, 4, 16)
+TRAIL = 2.0  # seconds of vehicle path drawn behind each snapshot
 
 
 def _plt():
@@ -21,12 +22,12 @@ def _plt():
     import matplotlib.pyplot as plt
 
     plt.rcParams.update({"figure.dpi": 150, "font.size": 9, "axes.grid": True, "grid.alpha": 0.3,
-                         "legend.fontsize": 8, "savefig.bbox": "tight"})
+                         "legend.fontsize": 8})
     return plt
 
 
 def _pair(plt, path, s, n, names, ylabels, title):
-    fig, axes = plt.subplots(2, 1, figsize=(6.4, 4.8), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(6.4, 4.8), sharex=True, layout="constrained")
     t = s["time"]
     for ax, name, yl in zip(axes, names, ylabels):
         for i in range(1, n + 1):
@@ -42,16 +43,18 @@ def _pair(plt, path, s, n, names, ylabels, title):
 def _snapshots(plt, path, s, n, times, title):
     cols = 3
     rows = math.ceil(len(times) / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(9, 3.1 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, cols, figsize=(9, 3.2 * rows), squeeze=False, layout="constrained")
     t = s["time"]
     allx = np.concatenate([s[f"reference_{i}.x_r"] for i in range(1, n + 1)] + [s[f"plant_{i}.x"] for i in range(1, n + 1)])
     ally = np.concatenate([s[f"reference_{i}.y_r"] for i in range(1, n + 1)] + [s[f"plant_{i}.y"] for i in range(1, n + 1)])
     lim = max(np.nanmax(np.abs(allx)), np.nanmax(np.abs(ally))) * 1.1
     for ax, ts in zip(axes.flat, times):
         k = int(np.argmin(np.abs(t - ts)))
+        k0 = int(np.searchsorted(t, t[k] - TRAIL))
         for i in range(1, n + 1):
-            ax.plot(s[f"reference_{i}.x_r"], s[f"reference_{i}.y_r"], color="0.8", lw=0.6)
-            ax.plot(s[f"plant_{i}.x"][: k + 1], s[f"plant_{i}.y"][: k + 1], color="tab:blue", lw=0.6, alpha=0.6)
+            ax.plot(s[f"reference_{i}.x_r"], s[f"reference_{i}.y_r"], color="0.75", lw=0.6)
+            ax.plot(s[f"plant_{i}.x"][k0: k + 1], s[f"plant_{i}.y"][k0: k + 1], color="tab:blue", lw=0.8,
+                    alpha=0.7)
             ax.plot(s[f"reference_{i}.x_r"][k], s[f"reference_{i}.y_r"][k], "o", color="tab:red", ms=5)
             th = s[f"plant_{i}.theta"][k]
             ax.plot(s[f"plant_{i}.x"][k], s[f"plant_{i}.y"][k], marker=(3, 0, math.degrees(th) - 90),
@@ -72,7 +75,7 @@ def _snapshots(plt, path, s, n, times, title):
 
 
 def _weight_norms(plt, path, s, n):
-    fig, axes = plt.subplots(2, 1, figsize=(6.4, 4.8), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(6.4, 4.8), sharex=True, layout="constrained")
     for ax, col, lab in zip(axes, ("W_hat_norm1_v", "W_hat_norm1_omega"), ("$\\|W_v\\|_1$", "$\\|W_\\omega\\|_1$")):
         for i in range(1, n + 1):
             ax.plot(s["time"], s[f"controller_{i}.{col}"], lw=0.8, label=f"vehicle {i}")

@@ -10,7 +10,7 @@ from typing import Dict, Optional
 from cdl_fmu.build import PACKAGE_DIR, build_all
 from cdl_fmu.fmi import SLAVES
 
-from .loader import FmuModel, load_model
+from .loader import FmuLoadError, FmuModel, load_model
 
 __all__ = ["ROLES", "default_fmu_dir", "ensure_built", "load_models"]
 
@@ -61,9 +61,14 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
         for role, name in ROLES.items():
             paths[role] = paths[role] or d / f"{name}.fmu"
     models = {}
+    guids = rs.model.fmus.guids or {}
     try:
         for role, p in paths.items():
-            models[role] = load_model(p, ROLES[role])
+            models[role] = load_model(p)
+            want = guids.get(role)
+            if want is not None and models[role].model_description.guid != want:
+                raise FmuLoadError(f"{p}: GUID {models[role].model_description.guid} differs from the scenario's "
+                                   f"fmus.guids.{role} = {want} (a different build of the FMU)")
         _check_interface(models)
     except Exception:
         for m in models.values():
@@ -73,7 +78,8 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
 
 
 def _check_interface(models: Dict[str, FmuModel]) -> None:
-    """Every variable the master sets or reads must exist with the right causality."""
+    """Every variable the master sets or reads must exist with the right causality (any FMU with the
+    interface may stand in for a role, e.g. a user's own plant model)."""
     from cdl_fmu.fmi import cdl_controller, ellipse_reference, high_gain_observer, unicycle_plant
 
     for role, module in (("plant", unicycle_plant), ("observer", high_gain_observer),

@@ -29,11 +29,11 @@ class FmuCallError(RuntimeError):
     def __init__(self, instance: str, function: str, status: int, log: Sequence[str] = ()):
         self.instance, self.function, self.status = instance, function, status
         label = _STATUS[status] if 0 <= status < len(_STATUS) else "illegal status"
-        detail = ""
-        for line in reversed(list(log)):
-            if line.strip():
-                detail = ": " + " ".join(line.split())[:300]
-                break
+        # the slave's own message first: PythonFMU's wrapper often reports only "unknown error"
+        lines = [" ".join(x.split()) for x in log if x.strip()]
+        own = [x for x in lines if not x.startswith("Fatal py exception")]
+        pick = (own or lines or [""])[-1]
+        detail = f": {pick[:300]}" if pick else ""
         super().__init__(f"{instance}: {function} returned {label}{detail}")
 
 
@@ -96,6 +96,14 @@ def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
     with zipfile.ZipFile(path) as zf:
         if "modelDescription.xml" not in zf.namelist():
             raise FmuLoadError(f"{path}: not an FMU (no modelDescription.xml in the archive)")
+        from xml.etree.ElementTree import ParseError, fromstring
+
+        try:
+            version = fromstring(zf.read("modelDescription.xml")).get("fmiVersion")
+        except ParseError as exc:
+            raise FmuLoadError(f"{path}: modelDescription.xml is not well-formed XML ({exc})") from None
+    if version != "2.0":
+        raise FmuLoadError(f"{path}: FMI version {version}; only FMI 2.0 is supported")
     try:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain Exceptions for unreadable XML
@@ -116,24 +124,24 @@ def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
     return FmuModel(path, md, Path(tmp), {n: v.valueReference for n, v in variables.items()}, variables, tmp)
 
 
-class Instance:
-    """One FMU instance: the FMI lifecycle with status checks, and bulk get/set on
-    preallocated ctypes buffers that share memory with NumPy rows (no per-step allocation)."""
+#: instance name -> its log lines. fmpy's native logger proxy keeps a single Python logger per
+#: process, so one logger serves every instance and files each message by the instance name
+#: that the FMU passes with it.
+_LOGS: Dict[str, List[str]] = {}
+_CALLBACKS = None
 
-    def __init__(self, model: FmuModel, name: str):
-        from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                               fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+
+def _callbacks():
+    global _CALLBACKS
+    if _CALLBACKS is None:
         from fmpy.fmi1 import calloc, free
-
-        self.model, self.name = model, name
-        self.log: List[str] = []
-        md = model.model_description
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(model.unzipdir),
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
+                               fmi2CallbackLoggerTYPE)
 
         def logger(env, instance, status, category, message):
+            name = instance.decode("utf-8", "replace") if instance else ""
             text = message.decode("utf-8", "replace") if message else ""
-            self.log.append(text)
+            _LOGS.setdefault(name, []).append(text)
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(logger)
@@ -145,7 +153,23 @@ class Instance:
             addLoggerProxy(ctypes.byref(cb))
         except Exception:  # pragma: no cover - the proxy only formats varargs
             pass
-        self._callbacks = (cb, logger)  # keep the C callbacks alive
+        _CALLBACKS = (cb, logger)  # keep the C callbacks alive for the process
+    return _CALLBACKS[0]
+
+
+class Instance:
+    """One FMU instance: the FMI lifecycle with status checks, and bulk get/set on
+    preallocated ctypes buffers that share memory with NumPy rows (no per-step allocation)."""
+
+    def __init__(self, model: FmuModel, name: str):
+        from fmpy.fmi2 import FMU2Slave
+
+        self.model, self.name = model, name
+        self.log: List[str] = []
+        _LOGS[name] = self.log
+        md = model.model_description
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(model.unzipdir),
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         f = self.fmu._functions
         self._get, self._set, self._step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
         self.component = None
@@ -166,7 +190,7 @@ class Instance:
 
     def instantiate(self) -> None:
         try:
-            self.fmu.instantiate(callbacks=self._callbacks[0], loggingOn=False)
+            self.fmu.instantiate(callbacks=_callbacks(), loggingOn=True)
         except Exception:
             raise FmuCallError(self.name, "fmi2Instantiate", 4, self.log) from None
         self.component = self.fmu.component

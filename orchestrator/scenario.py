@@ -125,6 +125,7 @@ class Fmus(_Strict):
     observer: Optional[str] = None
     controller: Optional[str] = None
     reference: Optional[str] = None
+    guids: Optional[Dict[Literal["plant", "observer", "controller", "reference"], str]] = None
 
 
 class Scenario(_Strict):
@@ -189,9 +190,19 @@ class ResolvedScenario:
         g = d["graph"]
         if "edges" in g:
             g["edges"] = [list(e) for e in g["edges"]]
-        d["fmus"] = {k: str(v) for k, v in d.get("fmus", {}).items()}
-        if not d["fmus"]:
-            del d["fmus"]
+        # FMU paths made absolute: the resolved file lives elsewhere (in the output folder)
+        fm = {}
+        for k, v in d.get("fmus", {}).items():
+            if k == "guids":
+                fm[k] = v
+            elif k == "directory":
+                fm[k] = str(v if Path(v).is_absolute() else (self.base_dir / v).resolve())
+            else:
+                fm[k] = str(self.fmu_path(k).resolve())
+        if fm:
+            d["fmus"] = fm
+        else:
+            d.pop("fmus", None)
         return d
 
 

@@ -14,10 +14,17 @@ def validate_fmu_file(path: Path) -> List[str]:
 
     from .loader import FmuCallError, FmuLoadError, Instance, load_model
 
+    import zipfile
+
     path = Path(path)
     if not path.exists():
-        return [f"no such file"]
-    problems = list(validate_fmu(str(path)))
+        return ["no such file"]
+    if not zipfile.is_zipfile(path):
+        return ["not an FMU (not a zip archive)"]
+    try:
+        problems = list(validate_fmu(str(path)))
+    except Exception as exc:  # fmpy raises plain exceptions on broken archives
+        return [f"cannot be validated: {' '.join(str(exc).split())}"]
     if problems:
         return problems
     md = read_model_description(str(path))

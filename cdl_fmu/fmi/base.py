@@ -172,7 +172,7 @@ class TableSlave(_PythonFmuSlave):
     def exit_initialization_mode(self):
         try:
             self._initialize()
-        except ValueError as exc:
+        except Exception as exc:
             self.log(f"{self.instance_name}: {exc}", Fmi2Status.error)
             raise
         self._initialized = True
@@ -186,7 +186,11 @@ class TableSlave(_PythonFmuSlave):
             msg = f"{self.instance_name}: non-finite input {', '.join(bad[:5])} at t={current_time:g}"
             self.log(msg, Fmi2Status.error)
             raise FmuInputError(msg)
-        self._step(float(current_time), float(step_size))
+        try:
+            self._step(float(current_time), float(step_size))
+        except Exception as exc:  # PythonFMU reports only "unknown error": say what failed
+            self.log(f"{self.instance_name}: {type(exc).__name__}: {exc} (t={current_time:g})", Fmi2Status.error)
+            raise
         self._dirty = True
         return True
 

@@ -1,0 +1,51 @@
+"""Generate the variable tables of ``fmus/README.md`` from the slaves' declarations.
+
+``python -m cdl_fmu.fmi.docs`` prints them; a test keeps the README in step.
+"""
+from __future__ import annotations
+
+import re
+
+from . import SLAVES
+
+__all__ = ["tables"]
+
+
+def _compress(variables):
+    """Collapse the element-wise matrix variables W_hat[i,j] into one row."""
+    rows, seen = [], set()
+    for v in variables:
+        m = re.match(r"^(\w+)\[(\d+),(\d+)\]$", v.name)
+        if m:
+            base = m.group(1)
+            if base in seen:
+                continue
+            seen.add(base)
+            desc = v.description.split(", neuron")[0]
+            rows.append((f"{base}[i,j]", v.causality, "N (j=1), N.m (j=2)",
+                         f"{desc}; 25 x 2, i = neuron 1..25 (omega index fastest), j = 1 for v, 2 for omega",
+                         "0"))
+        else:
+            start = "" if v.causality == "output" else (f"{v.start:g}" if v.type == "Real" else f'"{v.start}"')
+            rows.append((v.name, v.causality, v.unit or "-", v.description, start))
+    return rows
+
+
+def tables() -> str:
+    import importlib
+
+    out = []
+    for model, stem in SLAVES.items():
+        mod = importlib.import_module(f"cdl_fmu.fmi.{stem}")
+        cls = getattr(mod, model)
+        out.append(f"### {model}\n\n{cls.description}.\n")
+        out.append("| name | causality | unit | meaning | default |")
+        out.append("|---|---|---|---|---|")
+        for r in _compress(mod.VARIABLES):
+            out.append("| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |")
+        out.append("")
+    return "\n".join(out)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    print(tables())

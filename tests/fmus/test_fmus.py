@@ -1,0 +1,192 @@
+"""Each FMU driven alone through fmpy, against the core; several instances in one process."""
+import math
+
+import numpy as np
+import pytest
+
+from cdl_fmu.core.control import input_actual
+from cdl_fmu.core.integrators import rk4_step
+from cdl_fmu.core.observer import observer_init, observer_rhs
+from cdl_fmu.core.params import ControllerParams, FrictionParams, LatticeParams, ObserverParams, VehicleParams
+from cdl_fmu.core.rbf import centres
+from cdl_fmu.core.reference import PAPER_REFERENCES, ellipse_signals
+from cdl_fmu.core.unicycle import H_true, body_to_wheel, unicycle_rhs, wheel_to_body
+from orchestrator.loader import FmuCallError, Instance
+
+pytestmark = pytest.mark.integration
+H = 1e-3
+
+
+def _start(model, name, params=None, strings=None, inputs=None):
+    inst = Instance(model, name)
+    inst.instantiate()
+    inst.setup(0.0)
+    inst.set_values(params or {})
+    inst.set_strings(strings or {})
+    inst.set_values(inputs or {})
+    inst.exit_init()
+    return inst
+
+
+def test_all_four_validate_clean(fmu_cache):
+    from orchestrator.validate import validate_fmu_file
+
+    for f in sorted(fmu_cache.glob("*.fmu")):
+        assert validate_fmu_file(f) == [], f
+
+
+def test_model_description_units_descriptions_dependencies(models):
+    md = models["controller"].model_description
+    units = {u.name for u in md.unitDefinitions}
+    assert {"m", "rad", "N.m", "m/s", "rad/s"} <= units
+    assert all(v.description for v in md.modelVariables)
+    deps = {u.variable.name: [d.name for d in u.dependencies] for u in md.outputs}
+    assert set(deps["tau_right"]) >= {"x", "y", "theta", "v_hat", "omega_hat", "v_r"}
+    assert deps["W_hat[1,1]"] == [] and deps["W_bar[25,2]"] == []
+    assert not any(d.startswith("neighbour_sum") for d in deps["tau_right"])
+    plant = models["plant"].model_description
+    assert all(u.dependencies == [] for u in plant.outputs)  # no direct feedthrough: no false loops
+    assert plant.modelVariables[0].unit == "N.m"
+
+
+def test_plant_against_core(models):
+    p = _start(models["plant"], "plant_1", {"x0": 0.5, "theta0": 0.3, "v0": 1.0, "m": 2.5})
+    vp, fp = VehicleParams(m=2.5), FrictionParams()
+    x = np.array([0.5, 0.0, 0.3, 1.0, 0.0])
+    tau = np.array([0.02, 0.01])
+    for k in range(200):
+        p.set_values({"tau_right": tau[0], "tau_left": tau[1]})
+        p.fmu.doStep(k * H, H)
+        tb = np.array(wheel_to_body(*tau, vp))
+        x = rk4_step(lambda t, s: unicycle_rhs(s, tb, vp, fp), k * H, x, H)
+    out = p.get_values(["x", "y", "theta", "v", "omega", "H_v", "H_omega"])
+    np.testing.assert_allclose(out[:5], x, rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(out[5:], H_true(x[3], x[4], vp, fp), rtol=1e-13)
+    p.terminate_and_free()
+
+
+def test_observer_against_core_and_initialised_from_first_measurement(models):
+    o = _start(models["observer"], "observer_1", {"eps": 0.02}, inputs={"x": 1.0, "y": 2.0, "theta": 0.4})
+    op = ObserverParams(eps=0.02)
+    pose = np.array([1.0, 2.0, 0.4])
+    xh = observer_init(pose)
+    np.testing.assert_allclose(o.get_values(["theta_hat", "p_x_hat", "v_hat"]), [0.4, xh[2], 0.0])
+    for k in range(100):
+        pose = np.array([1.0 + 0.001 * k, 2.0, 0.4 + 0.0005 * k])
+        o.set_values(dict(zip(("x", "y", "theta"), pose)))
+        o.fmu.doStep(k * H, H)
+        xh = rk4_step(lambda t, s: observer_rhs(s, pose, op), k * H, xh, H)
+    np.testing.assert_allclose(o.get_values(["theta_hat", "omega_hat", "p_x_hat", "v_hat"]), xh, rtol=1e-12)
+    o.terminate_and_free()
+
+
+def test_reference_against_core(models):
+    ref = PAPER_REFERENCES[2]
+    r = _start(models["reference"], "reference_1", {"a_x": ref.a_x, "a_y": ref.a_y, "phase": ref.phase})
+    names = ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"]
+    np.testing.assert_allclose(r.get_values(names), ellipse_signals(0.0, ref), rtol=1e-14)
+    for k in range(50):
+        r.fmu.doStep(k * H, H)
+    np.testing.assert_allclose(r.get_values(names), ellipse_signals(50 * H, ref), rtol=1e-12)
+    r.terminate_and_free()
+
+
+def test_controller_feedthrough_and_learning_against_core(models):
+    c = _start(models["controller"], "controller_1", {"degree": 0.0})
+    cp, vp, lat = ControllerParams(), VehicleParams(), LatticeParams()
+    mu = centres(lat)
+    inp = {"x": 0.1, "y": -0.2, "theta": 0.3, "v_hat": 1.4, "omega_hat": 0.9, "x_r": 0.5, "y_r": 0.4,
+           "theta_r": 0.6, "v_r": 1.5, "omega_r": 0.8, "v_r_dot": 0.1, "omega_r_dot": -0.2}
+    c.set_values(inp)
+    out = input_actual(np.array([0.1, -0.2, 0.3]), 1.4, 0.9, (0.5, 0.4, 0.6, 1.5, 0.8, 0.1, -0.2),
+                       np.zeros((25, 2)), vp, cp, mu, lat.sigma)
+    np.testing.assert_allclose(c.get_values(["tau_right", "tau_left"]), body_to_wheel(*out.tau_bar, vp), rtol=1e-13)
+    # one learning step: W = H * Gamma S u_tilde^T (exact for W0 = 0 to first order)
+    c.fmu.doStep(0.0, H)
+    W = c.get_values([f"W_hat[{i},{j}]" for i in range(1, 26) for j in (1, 2)]).reshape(25, 2)
+    expect = H * cp.Gamma * out.S[:, None] * out.u_tilde[None, :]
+    np.testing.assert_allclose(W, expect, rtol=2e-3)
+    assert c.get_values(["W_hat_norm1_v"])[0] == pytest.approx(np.abs(W[:, 0]).sum())
+    c.terminate_and_free()
+
+
+def test_experience_mode_uses_constant_learned_weights(models):
+    Wl = np.arange(50, dtype=float).reshape(25, 2) / 100
+    params = {f"W_learned[{i},{j}]": Wl[i - 1, j - 1] for i in range(1, 26) for j in (1, 2)}
+    c = _start(models["controller"], "controller_x", params, {"mode": "experience"},
+               {"v_hat": 1.0, "omega_hat": 1.0, "v_r": 1.0})
+    names = [f"W_hat[{i},{j}]" for i in range(1, 26) for j in (1, 2)]
+    for k in range(10):
+        c.fmu.doStep(k * H, H)
+    np.testing.assert_array_equal(c.get_values(names).reshape(25, 2), Wl)
+    S = np.exp(-((centres(LatticeParams()) - [1.0, 1.0]) ** 2).sum(1) / 0.49)
+    np.testing.assert_allclose(c.get_values(["nn_v", "nn_omega"]), Wl.T @ S, rtol=1e-13)
+    c.terminate_and_free()
+
+
+def test_two_instances_of_each_in_one_process(models):
+    insts = []
+    for role, model in models.items():
+        for k in (1, 2):
+            insts.append((role, _start(model, f"{role}_{k}", {"x0": float(k)} if role == "plant" else {})))
+    for _, inst in insts:
+        inst.fmu.doStep(0.0, H)
+    xs = [inst.get_values(["x"])[0] for role, inst in insts if role == "plant"]
+    assert xs == [1.0, 2.0]  # instances do not share state
+    for _, inst in insts:
+        inst.terminate_and_free()
+
+
+def test_bundled_core_is_the_installed_core(fmu_cache, models):
+    """The FMU ships cdl_fmu/core; whichever copy a process imports first must be identical."""
+    import cdl_fmu
+
+    src = __import__("pathlib").Path(cdl_fmu.__file__).parent
+    bundled = models["controller"].unzipdir / "resources" / "cdl_fmu"
+    for sub in ("core", "fmi"):
+        for f in (src / sub).glob("*.py"):
+            assert (bundled / sub / f.name).read_bytes() == f.read_bytes(), f
+
+
+@pytest.mark.parametrize("role,params,match", [
+    ("observer", {"eps": 0.0}, "eps"),
+    ("observer", {"l1": -1.0}, "Hurwitz"),
+    ("plant", {"m": 0.0}, "m must be"),
+    ("controller", {"rbf_sigma": 0.0}, "sigma"),
+    ("controller", {"wbar_start": 10.0, "wbar_end": 5.0}, "wbar_end"),
+    ("reference", {"a_x": -1.0}, "a_x"),
+])
+def test_bad_parameter_is_an_fmi_error_with_a_message(models, role, params, match):
+    inst = Instance(models[role], f"bad_{role}")
+    inst.instantiate()
+    inst.setup(0.0)
+    inst.set_values(params)
+    with pytest.raises(FmuCallError, match=match) as exc:
+        inst.exit_init()
+    assert exc.value.status >= 3
+    inst.terminate_and_free()
+
+
+def test_bad_mode_string(models):
+    inst = Instance(models["controller"], "bad_mode")
+    inst.instantiate()
+    inst.setup(0.0)
+    inst.set_strings({"mode": "sleepy"})
+    with pytest.raises(FmuCallError, match="mode"):
+        inst.exit_init()
+    inst.terminate_and_free()
+
+
+def test_nan_input_is_an_error_not_a_nan_output(models):
+    p = _start(models["plant"], "plant_nan")
+    p.set_values({"tau_right": math.nan})
+    with pytest.raises(FmuCallError, match="non-finite input tau_right"):
+        p.stepper()(0.0, H)
+    p.terminate_and_free()
+
+
+def test_setting_an_output_is_refused(models):
+    p = _start(models["plant"], "plant_out")
+    with pytest.raises(FmuCallError, match="cannot be set"):
+        p.set_values({"x": 1.0})
+    p.terminate_and_free()

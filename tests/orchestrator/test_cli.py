@@ -1,0 +1,205 @@
+"""Every CLI path through a real subprocess, and bad input: exit 2, one line, nothing looking complete."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytestmark = pytest.mark.integration
+
+SHORT = ["--t-learn", "1", "--window", "0.5", "--t-exp", "0.5", "--step", "0.002", "--quiet"]
+
+
+def cli(*args, cwd=None, timeout=300):
+    env = dict(os.environ)
+    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
+                          cwd=cwd, env=env, timeout=timeout)
+
+
+def test_build_and_validate(tmp_path, fmu_cache):
+    out = tmp_path / "fmus"
+    r = cli("build", "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert sorted(p.name for p in out.glob("*.fmu")) == ["CdlController.fmu", "EllipseReference.fmu",
+                                                         "HighGainObserver.fmu", "UnicyclePlant.fmu"]
+    r = cli("validate", *sorted(out.glob("*.fmu")))
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert r.stdout.count(": ok") == 4
+    r = cli("validate", cwd=tmp_path)  # default: fmus/*.fmu
+    assert r.returncode == 0 and r.stdout.count(": ok") == 4
+
+
+def test_validate_reports_problems(tmp_path):
+    bad = tmp_path / "bad.fmu"
+    bad.write_bytes(b"not a zip")
+    r = cli("validate", bad)
+    assert r.returncode == 1 and "problem" in r.stdout
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory, fmu_cache):
+    out = tmp_path_factory.mktemp("run") / "paper"
+    r = cli("run", "paper", "--out", out, *SHORT)
+    return out, r
+
+
+def test_run_paper_writes_every_output(paper_run):
+    out, r = paper_run
+    assert r.returncode == 0, r.stderr
+    for f in ("scenario.toml", "learning.csv", "experience.csv", "weights.npz", "metrics.json"):
+        assert (out / f).exists(), f
+    figs = {p.stem for p in (out / "figures").glob("*.png")}
+    assert {"DLC_observer_error", "DLC_tracking_error", "2D_DLC", "DLC_estimation_error", "DLC_weight_norm",
+            "EXPC_observer_error", "EXPC_tracking_error", "2D_EXP", "Connection"} <= figs
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is True and m["engine"] == "cosim" and m["step"] == 0.002
+    assert m["steps"] == 500 + 250
+    for k in ("tracking_rms", "observer_rms_v", "observer_rms_omega", "weight_norm1_v", "weight_norm1_omega",
+              "estimation_rms"):
+        assert len(m["learning"][k]) == 4
+    assert isinstance(m["learning"]["weight_spread"], float)
+    assert m["experience"]["assignment"] == [3, 1, 2, 4]
+    header = (out / "learning.csv").read_text().splitlines()[0].split(",")
+    assert header[0] == "time" and "plant_1.x" in header and "controller_4.W_hat_norm1_omega" in header
+    with np.load(out / "weights.npz", allow_pickle=False) as z:
+        assert z["W_bar"].shape == (4, 25, 2) and z["centres"].shape == (25, 2)
+
+
+def test_resolved_scenario_reruns_identically(paper_run, tmp_path):
+    out, _ = paper_run
+    r = cli("run", out / "scenario.toml", "--out", tmp_path / "again", "--quiet", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    a = np.loadtxt(out / "learning.csv", delimiter=",", skiprows=1)
+    b = np.loadtxt(tmp_path / "again" / "learning.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(a, b)  # deterministic, and the resolved file is complete
+
+
+def test_experience_from_weights_file(paper_run, tmp_path):
+    out, _ = paper_run
+    r = cli("run", "paper", "--weights", out / "weights.npz", "--out", tmp_path / "exp", *SHORT, "--no-figures")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "exp" / "metrics.json").read_text())
+    assert "learning" not in m and len(m["experience"]["tracking_rms"]) == 4
+    a = np.loadtxt(out / "experience.csv", delimiter=",", skiprows=1)
+    b = np.loadtxt(tmp_path / "exp" / "experience.csv", delimiter=",", skiprows=1)
+    np.testing.assert_array_equal(a, b)
+
+
+def test_monolithic_engine_same_outputs(tmp_path):
+    r = cli("run", "paper", "--engine", "monolithic", "--out", tmp_path / "m", *SHORT, "--no-figures")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "m" / "metrics.json").read_text())
+    assert m["engine"] == "monolithic" and len(m["learning"]["tracking_rms"]) == 4
+
+
+def test_ablation_and_fleet(tmp_path):
+    r = cli("run", "ablation", "--out", tmp_path / "a", *SHORT, "--no-figures")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "a" / "metrics.json").read_text())
+    for k in ("learning", "learning_noncooperative", "experience", "experience_noncooperative", "experience_no_nn"):
+        assert k in m
+    assert m["learning_noncooperative"]["beta"] == 0.0
+    assert "no_nn_over_cooperative" in m["ablation"]
+    r = cli("run", "fleet", "--vehicles", "6", "--out", tmp_path / "f", "--t-learn", "0.2", "--window", "0.1",
+            "--t-exp", "0.1", "--step", "0.002", "--quiet", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    m = json.loads((tmp_path / "f" / "metrics.json").read_text())
+    assert len(m["learning"]["tracking_rms"]) == 6
+
+
+GOOD = """
+name = "t"
+[simulation]
+step = 0.002
+t_learn = 1.0
+t_exp = 0.5
+wbar_window = 0.5
+[graph]
+edges = [[1, 2]]
+[[vehicles]]
+reference = { a_x = 1.0, a_y = 2.0 }
+[[vehicles]]
+reference = { a_x = 2.0, a_y = 1.0 }
+"""
+
+BAD_TOML = {
+    "malformed": ("[simulation\nstep = 1", "malformed TOML"),
+    "unknown_key": (GOOD + "\ncolour = 'red'\n", "colour: unknown key"),
+    "unknown_param": (GOOD.replace("reference = { a_x = 1.0, a_y = 2.0 }",
+                                   "reference = { a_x = 1.0, a_y = 2.0 }\nparameters = { plant = { mass = 3.0 } }"),
+                      "unknown plant parameter 'mass'"),
+    "wrong_type": (GOOD.replace("step = 0.002", "step = 'fast'"), "simulation.step"),
+    "negative_step": (GOOD.replace("step = 0.002", "step = -0.002"), "simulation.step"),
+    "disconnected": (GOOD.replace("edges = [[1, 2]]", "adjacency = [[0, 0], [0, 0]]"), "not connected"),
+    "directed": (GOOD.replace("edges = [[1, 2]]", "adjacency = [[0, 1], [0, 0]]"), "directed"),
+    "self_loop": (GOOD.replace("edges = [[1, 2]]", "edges = [[1, 2], [2, 2]]"), "self-loop"),
+    "missing_vehicle": (GOOD.replace("edges = [[1, 2]]", "edges = [[1, 3]]"), "vehicle 3 does not exist"),
+    "window_too_long": (GOOD.replace("wbar_window = 0.5", "wbar_window = 5.0"), "longer than the learning"),
+    "assignment": (GOOD + "\n[experience]\nassignment = [1, 7]\n", "reference 7 does not exist"),
+    "bad_eps": (GOOD + "\n[parameters]\nobserver = { eps = 0.0 }\n", "eps must be"),
+    "non_hurwitz": (GOOD + "\n[parameters]\nobserver = { l1 = -1.0 }\n", "Hurwitz"),
+    "master_owned": (GOOD + "\n[parameters]\ncontroller = { degree = 3.0 }\n", "set by the master"),
+    "no_vehicles": ("[graph]\nedges = []\n", "vehicles"),
+}
+
+
+def _assert_bad(r, *needles):
+    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
+    lines = [x for x in r.stderr.splitlines() if x.strip()]
+    assert len(lines) == 1, r.stderr
+    assert "Traceback" not in r.stderr
+    for n in needles:
+        assert n in lines[0], lines[0]
+
+
+@pytest.mark.parametrize("case", list(BAD_TOML))
+def test_bad_scenario_file(tmp_path, case):
+    text, needle = BAD_TOML[case]
+    f = tmp_path / f"{case}.toml"
+    f.write_text(textwrap.dedent(text))
+    out = tmp_path / "out"
+    r = cli("run", f, "--out", out, "--quiet")
+    _assert_bad(r, str(f), needle)
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("args,needle", [
+    (["run", "nosuch"], "unknown scenario 'nosuch'"),
+    (["run", "paper", "--step", "0"], "--step"),
+    (["run", "paper", "--step", "-1"], "--step"),
+    (["run", "paper", "--t-learn", "5"], "longer than the learning"),
+    (["run", "paper", "--vehicles", "8"], "--vehicles"),
+    (["run", "paper", "--engine", "warp"], "--engine"),
+    (["run", "missing.toml"], "no such scenario file"),
+])
+def test_bad_cli_input(tmp_path, args, needle):
+    r = cli(*args, "--out", tmp_path / "out")
+    _assert_bad(r, needle)
+    assert not (tmp_path / "out").exists()
+
+
+def test_bad_weights_files(tmp_path, paper_run):
+    out, _ = paper_run
+    trunc = tmp_path / "trunc.npz"
+    trunc.write_bytes((out / "weights.npz").read_bytes()[:200])
+    wrong = tmp_path / "wrong.npz"
+    np.savez(wrong, W_bar=np.zeros((3, 25, 2)), lattice=np.zeros(7), centres=np.zeros((25, 2)))
+    with np.load(out / "weights.npz") as z:
+        d = {k: z[k] for k in z.files}
+    d["lattice"] = d["lattice"] + 0.5
+    lat = tmp_path / "lattice.npz"
+    np.savez(lat, **d)
+    d2 = dict(d, lattice=d["lattice"] - 0.5, W_bar=np.full((4, 25, 2), np.nan))
+    nan = tmp_path / "nan.npz"
+    np.savez(nan, **d2)
+    pick = tmp_path / "pickle.npz"
+    np.savez(pick, W_bar=np.array([object()], dtype=object), lattice=np.zeros(7), centres=np.zeros((25, 2)))
+    for f, needle in ((trunc, "not a readable"), (wrong, "shape (3, 25, 2)"), (lat, "different RBF lattice"),
+                      (nan, "NaN"), (pick, "pickle"), (tmp_path / "none.npz", "no such weights file")):
+        r = cli("run", "paper", "--weights", f, "--out", tmp_path / "o", *SHORT)
+        _assert_bad(r, str(f), needle)
+        assert not (tmp_path / "o").exists()

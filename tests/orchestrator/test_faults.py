@@ -1,0 +1,180 @@
+"""Faults mid-run and FMU files that are wrong: real faulty FMUs, real subprocesses, real signals."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cdl_fmu.build import build_script
+
+from .test_cli import _assert_bad, cli
+
+pytestmark = pytest.mark.integration
+
+FAULTY = '''
+import math
+from cdl_fmu.fmi.unicycle_plant import UnicyclePlant as Fmi2Slave
+
+FAULT = "{fault}"
+T_FAULT = 0.05
+
+
+class UnicyclePlant(Fmi2Slave):
+    """A plant that fails on purpose at T_FAULT: {fault}."""
+
+    def _step(self, t, h):
+        if t >= T_FAULT:
+            if FAULT == "raise":
+                raise RuntimeError("deliberate failure inside do_step")
+            if FAULT == "nan":
+                self.state[0] = math.nan
+        super()._step(t, h)
+        if t >= T_FAULT and FAULT == "nan":
+            self._values[self._out] = math.nan
+
+    def do_step(self, current_time, step_size):
+        ok = super().do_step(current_time, step_size)
+        return not (FAULT == "discard" and current_time >= T_FAULT) and ok
+'''
+
+
+@pytest.fixture(scope="module")
+def faulty(tmp_path_factory, fmu_cache):
+    d = tmp_path_factory.mktemp("faulty")
+    out = {}
+    for fault in ("raise", "nan", "discard"):
+        script = d / f"faulty_plant_{fault}.py"
+        script.write_text(FAULTY.format(fault=fault))
+        out[fault] = build_script(script, d / f"faulty_{fault}.fmu")
+    return out
+
+
+def _scenario(tmp_path, extra="", t_learn=1.0):
+    f = tmp_path / "s.toml"
+    f.write_text(f"""
+name = "faulty"
+[simulation]
+step = 0.002
+t_learn = {t_learn}
+t_exp = 0.5
+wbar_window = 0.5
+output_interval = 0.01
+[graph]
+edges = [[1, 2]]
+[[vehicles]]
+reference = {{ a_x = 1.0, a_y = 2.0 }}
+[[vehicles]]
+reference = {{ a_x = 2.0, a_y = 1.0 }}
+{extra}
+""")
+    return f
+
+
+def _assert_incomplete(out, r, *needles, code=1):
+    assert r.returncode == code, (r.returncode, r.stdout, r.stderr)
+    assert "Traceback" not in r.stderr
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is False
+    for n in needles:
+        assert n in m["reason"], m["reason"]
+        assert n in r.stderr
+    rows = np.loadtxt(out / "learning.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert rows.shape[0] > 1  # what was recorded up to the fault is on disk
+    assert not (out / "weights.npz").exists()  # nothing that looks like a finished learning run
+    return m, rows
+
+
+@pytest.mark.parametrize("fault,needle", [("raise", "deliberate failure"), ("nan", "not finite"),
+                                          ("discard", "discard")])
+def test_faulty_plant_stops_the_run_within_a_step(tmp_path, faulty, fault, needle):
+    f = _scenario(tmp_path, f'[fmus]\nplant = "{faulty[fault]}"\n')
+    out = tmp_path / "out"
+    r = cli("run", f, "--out", out, "--quiet")
+    m, rows = _assert_incomplete(out, r, "plant_1", needle)
+    assert rows[-1, 0] <= 0.05 + 0.002 + 1e-9  # stopped within one step of the fault
+    assert "t=0.05" in m["reason"] or "t=0.052" in m["reason"]
+
+
+def test_diverging_closed_loop_is_caught(tmp_path):
+    # an observer 10x faster than the step: its RK4 is unstable and the loop diverges
+    f = _scenario(tmp_path, "[parameters]\nobserver = { eps = 0.0002 }\n")
+    out = tmp_path / "out"
+    r = cli("run", f, "--out", out, "--quiet")
+    _assert_incomplete(out, r, "not finite")
+
+
+@pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signals_stop_the_run_and_keep_what_was_recorded(tmp_path, fmu_cache, sig, code):
+    f = _scenario(tmp_path, t_learn=200.0)
+    out = tmp_path / "out"
+    p = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", str(f), "--out", str(out), "--quiet"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (out / "scenario.toml").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(1.5)
+    p.send_signal(sig)
+    stdout, stderr = p.communicate(timeout=60)
+    r = subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
+    m, rows = _assert_incomplete(out, r, "interrupted by " + signal.Signals(sig).name, code=code)
+    assert 0 < rows[-1, 0] < 200.0
+
+
+def _zip(path, members):
+    with zipfile.ZipFile(path, "w") as zf:
+        for name, data in members.items():
+            zf.writestr(name, data)
+    return path
+
+
+def test_bad_fmu_files(tmp_path, fmu_cache):
+    plant = fmu_cache / "UnicyclePlant.fmu"
+    with zipfile.ZipFile(plant) as zf:
+        md = zf.read("modelDescription.xml").decode()
+        members = {n: zf.read(n) for n in zf.namelist()}
+    cases = {
+        "missing": (tmp_path / "nope.fmu", "no such FMU file"),
+        "not_zip": (tmp_path / "junk.fmu", "not a zip archive"),
+        "no_md": (_zip(tmp_path / "nomd.fmu", {"resources/x.txt": "x"}), "no modelDescription.xml"),
+        "fmi1": (_zip(tmp_path / "fmi1.fmu", dict(members, **{"modelDescription.xml":
+                                                              md.replace('fmiVersion="2.0"', 'fmiVersion="1.0"')})),
+                 "FMI version 1.0"),
+        "me_only": (_zip(tmp_path / "me.fmu", dict(members, **{"modelDescription.xml":
+                         md.replace("<CoSimulation", "<ModelExchange").replace("</CoSimulation", "</ModelExchange")})),
+                    "not a co-simulation FMU"),
+        "wrong_fmu": (fmu_cache / "EllipseReference.fmu", "FMU 'EllipseReference' has no variable"),
+        "escape": (_zip(tmp_path / "escape.fmu", dict(members, **{"../../evil.txt": "x"})), "outside its directory"),
+    }
+    (tmp_path / "junk.fmu").write_bytes(b"definitely not a zip")
+    for case, (path, needle) in cases.items():
+        f = _scenario(tmp_path, f'[fmus]\nplant = "{path}"\n')
+        out = tmp_path / f"out_{case}"
+        r = cli("run", f, "--out", out, "--quiet")
+        _assert_bad(r, needle)
+        assert not out.exists(), case
+    assert not (tmp_path.parent / "evil.txt").exists()
+
+
+def test_guid_pinning(tmp_path, fmu_cache):
+    f = _scenario(tmp_path, '[fmus]\nguids = { plant = "not-the-guid" }\n')
+    r = cli("run", f, "--out", tmp_path / "out", "--quiet")
+    _assert_bad(r, "GUID", "fmus.guids.plant")
+
+
+def test_scenario_paths_resolve_relative_to_the_scenario_file(tmp_path, fmu_cache):
+    import shutil
+
+    (tmp_path / "sub" / "my_fmus").mkdir(parents=True)
+    shutil.copy(fmu_cache / "UnicyclePlant.fmu", tmp_path / "sub" / "my_fmus" / "P.fmu")
+    f = _scenario(tmp_path / "sub", '[fmus]\nplant = "my_fmus/P.fmu"\n')
+    r = cli("run", f, "--out", tmp_path / "out", "--quiet", "--no-figures", "--t-learn", "0.1", "--window",
+            "0.05", "--t-exp", "0.02", cwd=tmp_path)  # run from elsewhere
+    assert r.returncode == 0, r.stderr
+    text = (tmp_path / "out" / "scenario.toml").read_text()
+    assert str(tmp_path / "sub" / "my_fmus" / "P.fmu") in text  # resolved to an absolute path

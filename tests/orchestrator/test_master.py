@@ -1,0 +1,109 @@
+"""Master: the Laplacian exchange against L (x) I, and co-simulation against the monolithic engine."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cdl_fmu.core.graph import adjacency_from_edges, laplacian
+from cdl_fmu.monolithic import simulate_phase
+from orchestrator.fleet import NSUM_NAMES, W_NAMES, run_cosim_phase
+from orchestrator.loader import Instance
+from orchestrator.master import Exchange, System, Wiring
+from orchestrator.scenario import parse
+
+pytestmark = pytest.mark.integration
+
+GRAPHS = {
+    "ring": (4, [(0, 1), (1, 2), (2, 3), (3, 0)]),
+    "line": (4, [(0, 1), (1, 2), (2, 3)]),
+    "star": (5, [(0, 1), (0, 2), (0, 3), (0, 4)]),
+}
+
+
+@pytest.mark.parametrize("graph", list(GRAPHS))
+def test_exchange_equals_L_kron_I(models, graph):
+    """Controllers learn on different inputs so their W_hat differ; the master's exchange must write
+    sum_j a_ij W_hat_j into every controller, i.e. the law's coupling is -beta (L (x) I) W."""
+    n, edges = GRAPHS[graph]
+    A = adjacency_from_edges(n, edges, weights=[1.0 + 0.5 * k for k in range(len(edges))])
+    insts = {}
+    for i in range(n):
+        c = Instance(models["controller"], f"controller_{i + 1}")
+        c.instantiate()
+        c.setup(0.0)
+        c.set_values({"degree": float(A[i].sum()), "v_hat": 0.5 + 0.7 * i, "omega_hat": 1.0 + 0.3 * i,
+                      "v_r": 1.0 + 0.2 * i, "x_r": 0.1 * i})
+        insts[c.name] = c
+    names = list(insts)
+    system = System(insts, [], Exchange(names, W_NAMES, NSUM_NAMES, A))
+    w = Wiring(system)
+    for c in insts.values():
+        c.exit_init()
+    step = {k: c.stepper() for k, c in insts.items()}
+    readers = list(w.readers_state.values())
+    writers = list(w.writers.values())
+    try:
+        for k in range(20):
+            for r in readers:
+                r()
+            w.exchange()
+            for wr in writers:
+                wr()
+            for s in step.values():
+                s(k * 1e-3, 1e-3)
+        for r in readers:
+            r()
+        w.exchange()
+        for wr in writers:
+            wr()
+        W = np.array([insts[nm].get_values(W_NAMES) for nm in names])  # (n, 50)
+        assert np.ptp(W, axis=0).max() > 1e-4  # the weights really differ
+        nsum = np.array([insts[nm].get_values(NSUM_NAMES) for nm in names])
+        np.testing.assert_allclose(nsum, A @ W, rtol=1e-15, atol=1e-18)
+        # the coupling term of the law: degree_i W_i - nsum_i = (L W)_i
+        np.testing.assert_allclose(A.sum(1)[:, None] * W - nsum, laplacian(A) @ W, atol=1e-15)
+    finally:
+        for c in insts.values():
+            c.terminate_and_free()
+
+
+def _two_vehicles(step, stepping="feedthrough"):
+    return parse({
+        "name": "two",
+        "simulation": {"step": step, "t_learn": 2.0, "t_exp": 0.0, "wbar_window": 1.0, "stepping": stepping,
+                       "output_interval": 0.02},
+        "graph": {"edges": [[1, 2]]},
+        "vehicles": [{"reference": {"a_x": 1.0, "a_y": 2.0, "phase": 1.5707963267948966}},
+                     {"reference": {"a_x": 2.0, "a_y": 1.0}}],
+    }, "test", Path.cwd())
+
+
+def _max_position_error(models, step, stepping="feedthrough"):
+    rs = _two_vehicles(step, stepping)
+    co = run_cosim_phase(rs, models, 2.0, learning=True, references=rs.reference)
+    mono = simulate_phase(rs.fleet, 2.0, rs.fleet.references, learning=True, record_interval=0.02)
+    err = max(np.max(np.abs(co.series[f"plant_{i}.{v}"] - mono.series[f"plant_{i}.{v}"]))
+              for i in (1, 2) for v in ("x", "y"))
+    werr = np.abs(co.W_final - mono.W_final).max() / np.abs(mono.W_final).max()
+    return err, werr
+
+
+def test_cosim_matches_monolithic_to_first_order_in_the_step(models):
+    """The co-simulation holds inputs over a step (zero-order hold) where the monolithic engine
+    integrates the continuous loop, so the gap is e(h) = C1 h + C2 h^2 + ...: the h^2 part matters
+    while the observer's rate 1/eps = 100 1/s times h is not small. Halving h from 1 ms must at
+    least nearly halve the gap (ratio >= 1.7), and at h = 1 ms the gap over 2 s, start-up transient
+    included, stays below C h with C = 3 m/s (measured: 1.7 mm)."""
+    e1, w1 = _max_position_error(models, 1e-3)
+    e05, _ = _max_position_error(models, 5e-4)
+    assert e1 < 3.0 * 1e-3, e1
+    assert e1 / e05 > 1.7, (e1, e05)
+    assert w1 < 0.05
+
+
+def test_jacobi_stepping_is_less_accurate(models):
+    """Jacobi delays the controller's feedthrough (torque) by one step; feedthrough-first does not.
+    At h = 1 ms the gap to the monolithic engine is measured 25 % larger with Jacobi."""
+    e_ft, _ = _max_position_error(models, 1e-3, "feedthrough")
+    e_j, _ = _max_position_error(models, 1e-3, "jacobi")
+    assert e_j > 1.1 * e_ft, (e_j, e_ft)
