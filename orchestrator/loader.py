@@ -4,6 +4,7 @@ Knows fmpy (``read_model_description``, ``extract``, ``FMU2Slave``) and nothing 
 """
 from __future__ import annotations
 
+import atexit
 import ctypes
 import shutil
 import tempfile
@@ -124,10 +125,30 @@ def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
     return FmuModel(path, md, Path(tmp), {n: v.valueReference for n, v in variables.items()}, variables, tmp)
 
 
+#: handles of every FMU library opened, released at interpreter exit (see Instance.terminate_and_free)
+_OPEN_LIBRARIES: List[int] = []
+
+
+def _release_libraries() -> None:
+    """Unload the FMU libraries while Python is still alive: PythonFMU's static state must be
+    torn down before the interpreter finalises, or its destructors crash the process at exit."""
+    from fmpy.fmi1 import freeLibrary
+
+    while _OPEN_LIBRARIES:
+        try:
+            freeLibrary(_OPEN_LIBRARIES.pop())
+        except Exception:  # pragma: no cover
+            pass
+
+
+atexit.register(_release_libraries)
+
 #: instance name -> its log lines. fmpy's native logger proxy keeps a single Python logger per
 #: process, so one logger serves every instance and files each message by the instance name
 #: that the FMU passes with it.
 _LOGS: Dict[str, List[str]] = {}
+#: instance name -> the worst status it logged (error 3, fatal 4)
+_ERRORS: Dict[str, int] = {}
 _CALLBACKS = None
 
 
@@ -142,6 +163,8 @@ def _callbacks():
             name = instance.decode("utf-8", "replace") if instance else ""
             text = message.decode("utf-8", "replace") if message else ""
             _LOGS.setdefault(name, []).append(text)
+            if status >= 3:  # error or fatal, even where the call itself returned OK
+                _ERRORS[name] = max(_ERRORS.get(name, 0), int(status))
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(logger)
@@ -167,26 +190,37 @@ class Instance:
         self.model, self.name = model, name
         self.log: List[str] = []
         _LOGS[name] = self.log
+        _ERRORS.pop(name, None)
         md = model.model_description
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(model.unzipdir),
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        _OPEN_LIBRARIES.append(self.fmu.dll._handle)
         f = self.fmu._functions
         self._get, self._set, self._step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
         self.component = None
         self.state = "loaded"
+        self.failed = [False]  # set when a call returned error/fatal: then only fmi2FreeInstance is allowed
 
     # ----------------------------------------------------------- lifecycle
-    def _check(self, function: str, status) -> None:
-        if status is not None and status > 1:
-            raise FmuCallError(self.name, function, int(status), self.log)
-
     def _wrap(self, function: str, call, *args):
+        """Call an FMI function; fail on an error status, and on an error the FMU only logged
+        (PythonFMU slaves cannot return an error status from every function)."""
         from fmpy.fmi1 import FMICallException
 
         try:
-            return call(*args)
+            result = call(*args)
+            logged = _ERRORS.get(self.name, 0)
+            if logged >= 3:
+                self.failed[0] = True
+                raise FmuCallError(self.name, function, logged, self.log)
+            return result
         except FMICallException as exc:
+            if exc.status >= 3:
+                self.failed[0] = True
             raise FmuCallError(self.name, function, exc.status, self.log) from None
+        except SystemError:  # PythonFMU left a Python error set: treat as fatal
+            self.failed[0] = True
+            raise FmuCallError(self.name, function, 4, self.log) from None
 
     def instantiate(self) -> None:
         try:
@@ -225,12 +259,15 @@ class Instance:
         if self.component is None:
             return
         try:
-            if self.state in ("running", "initializing"):
+            if self.state in ("running", "initializing") and not self.failed[0]:
                 self.fmu.fmi2Terminate(self.component)
         except Exception:
             pass
         try:
-            self.fmu.freeInstance()
+            # fmi2FreeInstance only: fmpy's freeInstance() also dlclose()s the library, and unloading
+            # PythonFMU's library (which keeps static interpreter state) makes a later instantiation
+            # in the same process fail. The library stays loaded until the interpreter exits.
+            self.fmu.fmi2FreeInstance(self.component)
         except Exception:
             pass
         self.component = None
@@ -252,11 +289,15 @@ class Instance:
         vr = (ctypes.c_uint * n)(*self.model.vrs(names))
         ptr = buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
         comp = self.component
-        name, log = self.name, self.log
+        name, log, failed = self.name, self.log, self.failed
 
         def call():
-            status = func(comp, vr, n, ptr)
+            try:
+                status = func(comp, vr, n, ptr)
+            except SystemError:  # PythonFMU left a Python error set
+                status = 4
             if status > 1:
+                failed[0] = status >= 3
                 raise FmuCallError(name, fname, int(status), log)
 
         call.keep = (vr, buf)  # keep the buffers alive with the closure
@@ -264,11 +305,15 @@ class Instance:
 
     def stepper(self):
         """A callable doing fmi2DoStep(t, h) with the status checked."""
-        func, comp, name, log = self._step, self.component, self.name, self.log
+        func, comp, name, log, failed = self._step, self.component, self.name, self.log, self.failed
 
         def step(t: float, h: float):
-            status = func(comp, t, h, 1)
+            try:
+                status = func(comp, t, h, 1)
+            except SystemError:  # PythonFMU left a Python error set
+                status = 4
             if status > 1:  # discard, error, fatal
+                failed[0] = status >= 3
                 raise FmuCallError(name, "fmi2DoStep", int(status), log)
 
         return step

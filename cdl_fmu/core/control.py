@@ -11,6 +11,7 @@ import numpy as np
 from .observer import wrap
 from .params import ControllerParams, VehicleParams
 from .rbf import rbf_regressor
+from .xp import xp_of
 
 __all__ = ["tracking_error", "uc", "uc_dot", "ControlOutput", "input_actual", "nn_output"]
 
@@ -22,14 +23,16 @@ def tracking_error(pose: np.ndarray, x_r, y_r, theta_r):
     with th_e wrapped as atan2(sin e, cos e).
     """
     x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
+    xp = xp_of(th)
     dx, dy = x_r - x, y_r - y
-    c, s = np.cos(th), np.sin(th)
+    c, s = xp.cos(th), xp.sin(th)
     return c * dx + s * dy, -s * dx + c * dy, wrap(theta_r - th)
 
 
 def uc(x_e, y_e, th_e, v_r, omega_r, cp: ControllerParams):
     """Virtual control (`uc`): v_c = v_r cos th_e + Kx x_e; omega_c = omega_r + v_r Ky y_e + Kth sin th_e."""
-    return v_r * np.cos(th_e) + cp.Kx * x_e, omega_r + v_r * cp.Ky * y_e + cp.Kth * np.sin(th_e)
+    xp = xp_of(th_e)
+    return v_r * xp.cos(th_e) + cp.Kx * x_e, omega_r + v_r * cp.Ky * y_e + cp.Kth * xp.sin(th_e)
 
 
 def uc_dot(x_e, y_e, th_e, v_r, omega_r, v_r_dot, omega_r_dot, v, omega, cp: ControllerParams):
@@ -40,7 +43,8 @@ def uc_dot(x_e, y_e, th_e, v_r, omega_r, v_r_dot, omega_r_dot, v, omega, cp: Con
     omega_c' = omega_r' + Ky (v_r' y_e + v_r y_e') + Kth cos th_e th_e'.
     The controller evaluates it with (v, omega) = (v_hat, omega_hat).
     """
-    c, s = np.cos(th_e), np.sin(th_e)
+    xp = xp_of(th_e)
+    c, s = xp.cos(th_e), xp.sin(th_e)
     xe_dot = v_r * c + omega * y_e - v
     ye_dot = v_r * s - omega * x_e
     th_dot = omega_r - omega
@@ -55,7 +59,7 @@ def nn_output(W: np.ndarray, S: np.ndarray) -> np.ndarray:
 
 
 class ControlOutput(NamedTuple):
-    tau_bar: np.ndarray  # (..., 2) transformed torque [tau_v, tau_omega]
+    tau_bar: np.ndarray  # (..., 2) transformed torque [tau_v, tau_omega] (a pair of floats for one vehicle)
     u_tilde: np.ndarray  # (..., 2) u_c - u_hat
     S: np.ndarray  # (..., N) regressor at X = u_hat
     nn: np.ndarray  # (..., 2) W^T S(X)
@@ -81,11 +85,19 @@ def input_actual(pose, v_hat, omega_hat, ref, W, vp: VehicleParams, cp: Controll
     """
     x_r, y_r, theta_r, v_r, omega_r, v_r_dot, omega_r_dot = ref
     x_e, y_e, th_e = tracking_error(pose, x_r, y_r, theta_r)
+    xp = xp_of(th_e)
     v_c, w_c = uc(x_e, y_e, th_e, v_r, omega_r, cp)
     vc_dot, wc_dot = uc_dot(x_e, y_e, th_e, v_r, omega_r, v_r_dot, omega_r_dot, v_hat, omega_hat, cp)
-    u_tilde = np.stack(np.broadcast_arrays(v_c - v_hat, w_c - omega_hat), axis=-1)
-    S = rbf_regressor(np.stack(np.broadcast_arrays(v_hat, omega_hat), axis=-1), mu, sigma)
+    if xp is np:
+        u_tilde = np.stack(np.broadcast_arrays(v_c - v_hat, w_c - omega_hat), axis=-1)
+        X = np.stack(np.broadcast_arrays(v_hat, omega_hat), axis=-1)
+    else:
+        u_tilde = np.array([v_c - v_hat, w_c - omega_hat])
+        X = np.array([v_hat, omega_hat])
+    S = rbf_regressor(X, mu, sigma)
     nn = nn_output(W, S)
-    tau_v = vp.m * vc_dot + nn[..., 0] + cp.Ku * u_tilde[..., 0] + x_e
-    tau_w = (vp.m * vp.d**2 + vp.I) * wc_dot + nn[..., 1] + cp.Ku * u_tilde[..., 1] + np.sin(th_e) / cp.Ky
-    return ControlOutput(np.stack([tau_v, tau_w], axis=-1), u_tilde, S, nn, x_e, y_e, th_e)
+    nn_v, nn_w = (nn[..., 0], nn[..., 1]) if xp is np else nn.tolist()
+    tau_v = vp.m * vc_dot + nn_v + cp.Ku * (v_c - v_hat) + x_e
+    tau_w = (vp.m * vp.d**2 + vp.I) * wc_dot + nn_w + cp.Ku * (w_c - omega_hat) + xp.sin(th_e) / cp.Ky
+    tau = np.stack([tau_v, tau_w], axis=-1) if xp is np else (float(tau_v), float(tau_w))
+    return ControlOutput(tau, u_tilde, S, nn, x_e, y_e, th_e)

@@ -9,29 +9,43 @@ from __future__ import annotations
 import numpy as np
 
 from .params import ObserverParams
+from .xp import xp_of
 
-__all__ = ["wrap", "rotating_frame", "observer_rhs", "observer_init", "saturate_estimates"]
+__all__ = ["wrap", "rotating_frame", "observer_field", "observer_rhs", "observer_init", "saturate_estimates"]
 
 
 def wrap(angle):
     """Wrap an angle to (-pi, pi] as atan2(sin e, cos e)."""
-    return np.arctan2(np.sin(angle), np.cos(angle))
+    xp = xp_of(angle)
+    return xp.arctan2(xp.sin(angle), xp.cos(angle))
 
 
 def rotating_frame(x, y, theta):
     """(p_x, p_y) = (x cos th + y sin th, y cos th - x sin th) (`p_rotatry_frame`)."""
-    c, s = np.cos(theta), np.sin(theta)
+    xp = xp_of(theta)
+    c, s = xp.cos(theta), xp.sin(theta)
     return x * c + y * s, y * c - x * s
 
 
-def observer_rhs(x_hat: np.ndarray, pose: np.ndarray, p: ObserverParams) -> np.ndarray:
-    """Observer dynamics.
+def observer_field(theta_hat, omega_hat, p_x_hat, v_hat, x, y, theta, p: ObserverParams) -> tuple:
+    """Observer dynamics in component form, for floats or arrays.
 
-    theta_hat_dot = omega_hat + (l1/eps) e_th,      omega_hat_dot = (l2/eps^2) e_th,
-    p_x_hat_dot   = v_hat + p_y omega_hat + (l1/eps) e_p,  v_hat_dot = (l2/eps^2) e_p,
+    theta_hat' = omega_hat + (l1/eps) e_th,      omega_hat' = (l2/eps^2) e_th,
+    p_x_hat'   = v_hat + p_y omega_hat + (l1/eps) e_p,  v_hat' = (l2/eps^2) e_p,
 
     with e_th = wrap(theta - theta_hat) (a wrapped innovation, so a wrapped
     measurement never kicks omega_hat) and e_p = p_x - p_x_hat.
+    """
+    px, py = rotating_frame(x, y, theta)
+    e_th = wrap(theta - theta_hat)
+    e_p = px - p_x_hat
+    k1 = p.l1 / p.eps
+    k2 = p.l2 / (p.eps * p.eps)
+    return (omega_hat + k1 * e_th, k2 * e_th, v_hat + py * omega_hat + k1 * e_p, k2 * e_p)
+
+
+def observer_rhs(x_hat: np.ndarray, pose: np.ndarray, p: ObserverParams) -> np.ndarray:
+    """:func:`observer_field` on arrays.
 
     Parameters
     ----------
@@ -40,17 +54,9 @@ def observer_rhs(x_hat: np.ndarray, pose: np.ndarray, p: ObserverParams) -> np.n
     pose : array (..., 3)
         Measured [x, y, theta].
     """
-    px, py = rotating_frame(pose[..., 0], pose[..., 1], pose[..., 2])
-    e_th = wrap(pose[..., 2] - x_hat[..., 0])
-    e_p = px - x_hat[..., 2]
-    k1 = p.l1 / p.eps
-    k2 = p.l2 / (p.eps * p.eps)
-    dx = np.empty_like(x_hat)
-    dx[..., 0] = x_hat[..., 1] + k1 * e_th
-    dx[..., 1] = k2 * e_th
-    dx[..., 2] = x_hat[..., 3] + py * x_hat[..., 1] + k1 * e_p
-    dx[..., 3] = k2 * e_p
-    return dx
+    d = observer_field(x_hat[..., 0], x_hat[..., 1], x_hat[..., 2], x_hat[..., 3],
+                       pose[..., 0], pose[..., 1], pose[..., 2], p)
+    return np.stack(np.broadcast_arrays(*d), axis=-1)
 
 
 def observer_init(pose: np.ndarray) -> np.ndarray:
@@ -63,9 +69,9 @@ def observer_init(pose: np.ndarray) -> np.ndarray:
     return x_hat
 
 
-def saturate_estimates(x_hat: np.ndarray, p: ObserverParams):
-    """Estimates handed to the controller: (clip(v_hat, +-v_max), clip(omega_hat, +-omega_max))."""
-    return (
-        np.clip(x_hat[..., 3], -p.v_max, p.v_max),
-        np.clip(x_hat[..., 1], -p.omega_max, p.omega_max),
-    )
+def saturate_estimates(x_hat, p: ObserverParams):
+    """Estimates handed to the controller: (clip(v_hat, +-v_max), clip(omega_hat, +-omega_max)).
+    ``x_hat`` is an array (..., 4) or a tuple of floats."""
+    xp = xp_of(x_hat[3]) if isinstance(x_hat, tuple) else np
+    return (xp.clip(x_hat[..., 3] if xp is np else x_hat[3], -p.v_max, p.v_max),
+            xp.clip(x_hat[..., 1] if xp is np else x_hat[1], -p.omega_max, p.omega_max))

@@ -8,6 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .params import FrictionParams, VehicleParams
+from .xp import xp_of
 
 __all__ = [
     "JTB",
@@ -17,6 +18,7 @@ __all__ = [
     "Cbar_u",
     "Fbar",
     "H_true",
+    "unicycle_field",
     "unicycle_rhs",
 ]
 
@@ -61,11 +63,20 @@ def H_true(v, omega, p: VehicleParams, f: FrictionParams):
     return cv + fv, cw + fw
 
 
-def unicycle_rhs(x: np.ndarray, tau_bar: np.ndarray, p: VehicleParams, f: FrictionParams) -> np.ndarray:
-    """Right-hand side of `kinematics` and `dynamics_v`.
+def unicycle_field(theta, v, omega, tau_v, tau_omega, p: VehicleParams, f: FrictionParams) -> tuple:
+    """Component form of `kinematics` and `dynamics_v`, for floats or arrays:
 
-    q_dot = J(q) u = [v cos(theta), v sin(theta), omega];
-    Mbar u_dot = taubar - Cbar(u) u - Fbar(u), Mbar = diag(m, m d^2 + I).
+    (x', y', theta') = (v cos(theta), v sin(theta), omega);
+    Mbar u' = taubar - Cbar(u) u - Fbar(u), Mbar = diag(m, m d^2 + I).
+    """
+    xp = xp_of(theta)
+    Hv, Hw = H_true(v, omega, p, f)
+    return (v * xp.cos(theta), v * xp.sin(theta), omega,
+            (tau_v - Hv) / p.m, (tau_omega - Hw) / (p.m * p.d * p.d + p.I))
+
+
+def unicycle_rhs(x: np.ndarray, tau_bar: np.ndarray, p: VehicleParams, f: FrictionParams) -> np.ndarray:
+    """Right-hand side of `kinematics` and `dynamics_v` on arrays (see :func:`unicycle_field`).
 
     Parameters
     ----------
@@ -74,12 +85,5 @@ def unicycle_rhs(x: np.ndarray, tau_bar: np.ndarray, p: VehicleParams, f: Fricti
     tau_bar : array (..., 2)
         Transformed torque taubar = J^T B tau.
     """
-    theta, v, omega = x[..., 2], x[..., 3], x[..., 4]
-    Hv, Hw = H_true(v, omega, p, f)
-    dx = np.empty_like(x)
-    dx[..., 0] = v * np.cos(theta)
-    dx[..., 1] = v * np.sin(theta)
-    dx[..., 2] = omega
-    dx[..., 3] = (tau_bar[..., 0] - Hv) / p.m
-    dx[..., 4] = (tau_bar[..., 1] - Hw) / (p.m * p.d**2 + p.I)
-    return dx
+    d = unicycle_field(x[..., 2], x[..., 3], x[..., 4], tau_bar[..., 0], tau_bar[..., 1], p, f)
+    return np.stack(np.broadcast_arrays(*d), axis=-1)

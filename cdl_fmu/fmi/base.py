@@ -18,6 +18,7 @@ that literal pattern.
 from __future__ import annotations
 
 import datetime
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -77,6 +78,34 @@ def array_vars(prefix: str, rows: int, cols: int, causality: str, description: s
     return out
 
 
+def guarded(fallback):
+    """Make an FMI entry point exception-free.
+
+    No Python exception may cross PythonFMU 0.7's C++ wrapper: it answers fmi2Fatal with
+    "unknown error" and corrupts the interpreter's reference counts (the slave and its
+    class are released once more than they were taken), which crashes the process later,
+    typically in a garbage collection. So a failure is logged at error level with its
+    message, the slave is marked failed, and the entry point returns ``fallback(self)``.
+    A failed slave answers every later ``fmi2DoStep`` with fmi2Discard.
+    """
+
+    def decorate(method):
+        @functools.wraps(method)
+        def wrapper(self, *args):
+            try:
+                return method(self, *args)
+            except Exception as exc:
+                msg = str(exc)
+                if not msg.startswith(f"{self.instance_name}:"):
+                    msg = f"{self.instance_name}: {type(exc).__name__}: {msg}"
+                self.fail(msg)
+                return fallback(self, *args)
+
+        return wrapper
+
+    return decorate
+
+
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
               "output": Fmi2Causality.output}
 _VARIABILITY = {"fixed": Fmi2Variability.fixed, "tunable": Fmi2Variability.tunable,
@@ -113,6 +142,7 @@ class TableSlave(_PythonFmuSlave):
         self._has_ft = bool(self._ft_mask.any())
         self._dirty = True
         self._initialized = False
+        self.failure: Optional[str] = None
         for k, v in enumerate(self._vars):
             if v.type == "Real":
                 var = Real(v.name, causality=_CAUSALITY[v.causality], description=v.description,
@@ -125,6 +155,12 @@ class TableSlave(_PythonFmuSlave):
                              getter=(lambda n=v.name: self._strings[n]),
                              setter=(lambda x, n=v.name: self._set_string(n, x)))
             self.register_variable(var, nested=False)
+
+    def fail(self, message: str) -> None:
+        """Record a failure: logged at error level (the master sees the message and the status)."""
+        if self.failure is None:
+            self.failure = message
+        self.log(message, Fmi2Status.error)
 
     # ------------------------------------------------------------------ values
     def _set_one(self, k: int, x: float) -> None:
@@ -143,6 +179,7 @@ class TableSlave(_PythonFmuSlave):
         k = self.vr[first]
         return slice(k, k + count)
 
+    @guarded(lambda self, vrs: [0.0] * len(vrs))
     def get_real(self, vrs):
         try:
             if self._dirty and self._has_ft and self._initialized and self._ft_mask[vrs].any():
@@ -153,6 +190,7 @@ class TableSlave(_PythonFmuSlave):
             bad = [vr for vr in vrs if not 0 <= vr < self._n_real]
             raise TypeError(f"value reference(s) {bad} are not Real variables of {self.modelName}") from None
 
+    @guarded(lambda self, vrs, values: None)
     def set_real(self, vrs, values):
         try:
             ok = self._settable[vrs]
@@ -169,28 +207,29 @@ class TableSlave(_PythonFmuSlave):
     def setup_experiment(self, start_time: float, stop_time=None, tolerance=None):
         self.start_time = float(start_time)
 
+    @guarded(lambda self: None)
     def exit_initialization_mode(self):
         try:
             self._initialize()
-        except Exception as exc:
-            self.log(f"{self.instance_name}: {exc}", Fmi2Status.error)
-            raise
+        except ValueError as exc:  # a parameter out of its domain: name it, and the instance
+            raise FmuInputError(f"{self.instance_name}: {exc}") from None
         self._initialized = True
         self._refresh()
         self._dirty = False
 
+    @guarded(lambda self, t, h: False)
     def do_step(self, current_time: float, step_size: float) -> bool:
+        if self.failure is not None:
+            self.log(f"{self.failure} (the instance has failed; free it)", Fmi2Status.error)
+            return False
         u = self._values[self._inputs]
         if not np.isfinite(u).all():
             bad = [self._vars[self._inputs[i]].name for i in np.flatnonzero(~np.isfinite(u))]
-            msg = f"{self.instance_name}: non-finite input {', '.join(bad[:5])} at t={current_time:g}"
-            self.log(msg, Fmi2Status.error)
-            raise FmuInputError(msg)
+            raise FmuInputError(f"{self.instance_name}: non-finite input {', '.join(bad[:5])} at t={current_time:g}")
         try:
             self._step(float(current_time), float(step_size))
-        except Exception as exc:  # PythonFMU reports only "unknown error": say what failed
-            self.log(f"{self.instance_name}: {type(exc).__name__}: {exc} (t={current_time:g})", Fmi2Status.error)
-            raise
+        except Exception as exc:
+            raise type(exc)(f"{self.instance_name}: {type(exc).__name__}: {exc} (t={current_time:g})") from None
         self._dirty = True
         return True
 
@@ -228,6 +267,7 @@ class TableSlave(_PythonFmuSlave):
         return cls(**kw)
 
     # ------------------------------------------------------------------- state
+    @guarded(lambda self: {})
     def _get_fmu_state(self):
         return {
             "values": self._values.copy(),
@@ -236,6 +276,7 @@ class TableSlave(_PythonFmuSlave):
             "internal": _deep_copy(self._internal_state()) if self._initialized else {},
         }
 
+    @guarded(lambda self, state: None)
     def _set_fmu_state(self, state):
         self._values = np.array(state["values"], dtype=float)
         self._strings = dict(state["strings"])

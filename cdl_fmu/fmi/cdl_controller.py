@@ -132,8 +132,8 @@ class CdlController(Fmi2Slave):
 
     def _refresh(self):
         v = self._values
-        est = v[self._est]
-        self.ctl = ctl = input_actual(v[self._pose], est[0], est[1], tuple(v[self._ref]), self.W,
+        v_hat, omega_hat = v[self._est].tolist()
+        self.ctl = ctl = input_actual(v[self._pose], v_hat, omega_hat, tuple(v[self._ref].tolist()), self.W,
                                       self.vp, self.cp, self.mu, self.lat.sigma)
         tau_R, tau_L = body_to_wheel(ctl.tau_bar[0], ctl.tau_bar[1], self.vp)
         v[self._ft] = (tau_R, tau_L, ctl.x_e, ctl.y_e, ctl.th_e, ctl.nn[0], ctl.nn[1])

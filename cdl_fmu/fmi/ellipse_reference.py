@@ -33,7 +33,7 @@ class EllipseReference(Fmi2Slave):
         self.t = self.start_time
 
     def _refresh(self):
-        self._values[self._out] = [float(s) for s in ellipse_signals(self.t, self.p)]
+        self._values[self._out] = ellipse_signals(self.t, self.p)
 
     def _step(self, t, h):
         self.t = t + h

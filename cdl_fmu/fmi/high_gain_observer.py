@@ -1,8 +1,6 @@
 """HighGainObserver FMU: velocity estimates from the measured pose (`observer_omega`, `observer_v`)."""
-import numpy as np
-
 from cdl_fmu.core.integrators import rk4_step
-from cdl_fmu.core.observer import observer_init, observer_rhs, saturate_estimates
+from cdl_fmu.core.observer import observer_field, observer_init, saturate_estimates
 from cdl_fmu.core.params import ObserverParams
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
 from cdl_fmu.fmi.base import Var
@@ -34,22 +32,23 @@ class HighGainObserver(Fmi2Slave):
         self._pose = self.block("x", 3)
         self._out = self.block("v_hat", 4)
         # theta_hat(0) = theta(0), p_x_hat(0) = p_x(0), v_hat = omega_hat = 0 (avoids peaking)
-        self.x_hat = observer_init(self._values[self._pose].copy())
+        self.x_hat = tuple(observer_init(self._values[self._pose].copy()).tolist())
 
     def _refresh(self):
         v, w = saturate_estimates(self.x_hat, self.p)
         self._values[self._out] = (v, w, self.x_hat[0], self.x_hat[2])
 
     def _step(self, t, h):
-        pose = self._values[self._pose].copy()
-        self.x_hat = rk4_step(lambda _t, xh: observer_rhs(xh, pose, self.p), t, self.x_hat, h)
+        x, y, th = self._values[self._pose].tolist()
+        p = self.p
+        self.x_hat = rk4_step(lambda _t, s: observer_field(*s, x, y, th, p), t, self.x_hat, h)
         self._refresh()
 
     def _internal_state(self):
-        return {"x_hat": self.x_hat}
+        return {"x_hat": list(self.x_hat)}
 
     def _restore_internal_state(self, s):
         self.p = self.params(ObserverParams)
         self._pose = self.block("x", 3)
         self._out = self.block("v_hat", 4)
-        self.x_hat = np.array(s["x_hat"], dtype=float)
+        self.x_hat = tuple(float(v) for v in s["x_hat"])

@@ -3,12 +3,10 @@
 Inputs: the wheel torques; outputs: the measured pose (theta unwrapped) and, for
 evaluation only, the true velocities and the true unknown dynamics H = Cbar u + Fbar.
 """
-import numpy as np
-
 from cdl_fmu.core.fleet import InitialState
 from cdl_fmu.core.integrators import rk4_step
 from cdl_fmu.core.params import FrictionParams, VehicleParams
-from cdl_fmu.core.unicycle import H_true, unicycle_rhs, wheel_to_body
+from cdl_fmu.core.unicycle import H_true, unicycle_field, wheel_to_body
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
 from cdl_fmu.fmi.base import Var
 
@@ -49,24 +47,25 @@ class UnicyclePlant(Fmi2Slave):
         self.p = self.params(VehicleParams).validate()
         self.f = self.params(FrictionParams).validate()
         init = InitialState(*(self.param(k) for k in ("x0", "y0", "theta0", "v0", "omega0"))).validate()
-        self.state = init.as_array()
+        self.state = tuple(init.as_array().tolist())  # floats: the scalar path of the core
         self._tau = self.block("tau_right", 2)
         self._out = self.block("x", 7)
 
     def _refresh(self):
-        s = self.state
-        Hv, Hw = H_true(s[3], s[4], self.p, self.f)
-        self._values[self._out] = (s[0], s[1], s[2], s[3], s[4], Hv, Hw)
+        x, y, th, v, w = self.state
+        Hv, Hw = H_true(v, w, self.p, self.f)
+        self._values[self._out] = (x, y, th, v, w, Hv, Hw)
 
     def _step(self, t, h):
-        tau_R, tau_L = self._values[self._tau]
-        tau_bar = np.array(wheel_to_body(tau_R, tau_L, self.p))
-        self.state = rk4_step(lambda _t, x: unicycle_rhs(x, tau_bar, self.p, self.f), t, self.state, h)
+        tau_R, tau_L = self._values[self._tau].tolist()
+        tau_v, tau_w = wheel_to_body(tau_R, tau_L, self.p)
+        p, f = self.p, self.f
+        self.state = rk4_step(lambda _t, s: unicycle_field(s[2], s[3], s[4], tau_v, tau_w, p, f), t, self.state, h)
         self._refresh()
 
     def _internal_state(self):
-        return {"state": self.state}
+        return {"state": list(self.state)}
 
     def _restore_internal_state(self, s):
         self._initialize()
-        self.state = np.array(s["state"], dtype=float)
+        self.state = tuple(float(v) for v in s["state"])

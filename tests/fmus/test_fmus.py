@@ -190,3 +190,37 @@ def test_setting_an_output_is_refused(models):
     with pytest.raises(FmuCallError, match="cannot be set"):
         p.set_values({"x": 1.0})
     p.terminate_and_free()
+
+
+def test_many_failures_leave_the_process_healthy(fmu_cache, tmp_path):
+    """PythonFMU 0.7 over-releases the slave and its class on every Python exception; the base slave
+    balances the references. Dozens of failing instances, then normal work, in a fresh process."""
+    import subprocess
+    import sys
+
+    script = f"""
+import math
+from orchestrator.loader import load_model, Instance, FmuCallError
+m = load_model(r"{fmu_cache / 'UnicyclePlant.fmu'}")
+for k in range(40):
+    i = Instance(m, f"bad{{k}}"); i.instantiate(); i.setup(0.0)
+    if k % 2:
+        i.set_values({{"m": -1.0}})
+        try: i.exit_init()
+        except FmuCallError: pass
+    else:
+        i.exit_init(); i.set_values({{"tau_right": math.nan}})
+        try: i.stepper()(0.0, 1e-3)
+        except FmuCallError: pass
+    i.terminate_and_free()
+ok = []
+for k in range(5):
+    i = Instance(m, f"good{{k}}"); i.instantiate(); i.setup(0.0); i.set_values({{"v0": 1.0}}); i.exit_init()
+    s = i.stepper()
+    for n in range(100): s(n * 1e-3, 1e-3)
+    ok.append(i.get_values(["x"])[0]); i.terminate_and_free()
+print("OK", ok)
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith("OK")

@@ -33,7 +33,7 @@ class UnicyclePlant(Fmi2Slave):
             if FAULT == "raise":
                 raise RuntimeError("deliberate failure inside do_step")
             if FAULT == "nan":
-                self.state[0] = math.nan
+                self.state = (math.nan,) + tuple(self.state[1:])
         super()._step(t, h)
         if t >= T_FAULT and FAULT == "nan":
             self._values[self._out] = math.nan
