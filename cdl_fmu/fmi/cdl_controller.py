@@ -129,6 +129,7 @@ class CdlController(Fmi2Slave):
         self.W = W_learned if not self.learning else np.zeros((N, 2))
         self.wbar = WBarAccumulator((N, 2), t_a, t_b)
         self.ctl = None
+        self._state_outputs()
 
     def _refresh(self):
         v = self._values
@@ -137,7 +138,6 @@ class CdlController(Fmi2Slave):
                                       self.vp, self.cp, self.mu, self.lat.sigma)
         tau_R, tau_L = body_to_wheel(ctl.tau_bar[0], ctl.tau_bar[1], self.vp)
         v[self._ft] = (tau_R, tau_L, ctl.x_e, ctl.y_e, ctl.th_e, ctl.nn[0], ctl.nn[1])
-        self._state_outputs()
 
     def _state_outputs(self):
         v = self._values
