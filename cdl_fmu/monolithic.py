@@ -56,6 +56,7 @@ class PhaseResult:
     steps: int
     complete: bool = True
     reason: str = ""
+    aborted: Optional[BaseException] = None  # what stopped an incomplete phase
 
 
 def _row(n, plant, H, obs, est, ref, taus, out, nn_norm, sig) -> np.ndarray:
@@ -83,6 +84,7 @@ def simulate_phase(
     beta: Optional[float] = None,
     record_interval: float = 0.02,
     progress: Optional[Callable[[float], None]] = None,
+    stop: Optional[Callable[[float], None]] = None,
 ) -> PhaseResult:
     """Integrate one phase of the whole fleet.
 
@@ -101,6 +103,9 @@ def simulate_phase(
         Initial (learning) or constant (experience) weights; default zeros.
     beta : float, optional
         Override of the consensus gain of every vehicle (0 gives non-cooperative learning).
+    stop : callable, optional
+        Called with the time once per step; an exception it raises ends the phase there
+        (the result is then marked incomplete and carries the exception).
     """
     n, h = fleet.n, fleet.step
     K = fleet.steps(duration)
@@ -163,9 +168,15 @@ def simulate_phase(
 
     W_prev = weights(X).copy()
     observe(0, 0.0, X)
-    complete, reason, k_done = True, "", 0
+    complete, reason, k_done, aborted = True, "", 0, None
     for k in range(K):
         t = k * h
+        if stop is not None:
+            try:
+                stop(t)
+            except Exception as exc:
+                complete, reason, aborted = False, str(exc), exc
+                break
         X = rk4_step(rhs, t, X, h)
         t1 = (k + 1) * h
         if not np.all(np.isfinite(X)):
@@ -187,5 +198,6 @@ def simulate_phase(
         steps=k_done,
         complete=complete,
         reason=reason,
+        aborted=aborted,
     )
 

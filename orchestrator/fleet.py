@@ -4,7 +4,6 @@ Instance names are ``plant_<i>``, ``observer_<i>``, ``controller_<i>``, ``refere
 """
 from __future__ import annotations
 
-import signal
 from typing import Callable, Dict, List, Optional
 
 import numpy as np
@@ -47,29 +46,6 @@ def fleet_connections(n: int) -> List[Connection]:
     return con
 
 
-class _Signals:
-    """SIGINT/SIGTERM turned into a flag checked once per step (the loop stops within one step)."""
-
-    def __init__(self):
-        self.received: Optional[int] = None
-        self._old = {}
-
-    def __enter__(self):
-        for s in (signal.SIGINT, signal.SIGTERM):
-            try:
-                self._old[s] = signal.signal(s, self._handler)
-            except ValueError:  # not in the main thread
-                pass
-        return self
-
-    def _handler(self, signum, frame):
-        self.received = signum
-
-    def __exit__(self, *exc):
-        for s, h in self._old.items():
-            signal.signal(s, h)
-
-
 def run_cosim_phase(
     rs: ResolvedScenario,
     models: Dict[str, FmuModel],
@@ -81,7 +57,7 @@ def run_cosim_phase(
     beta: Optional[float] = None,
     algorithm: Optional[str] = None,
     progress: Optional[Callable[[float], None]] = None,
-    phase_name: str = "learning",
+    stop: Optional[Callable[[float], None]] = None,
 ) -> PhaseResult:
     """Run one phase of the fleet with the FMUs ``models`` (roles plant, observer, controller, reference)."""
     fleet = rs.fleet
@@ -171,31 +147,28 @@ def run_cosim_phase(
                 buf.append(t, row)
 
         complete, reason, k_done, t = True, "", 0, 0.0
-        with _Signals() as sigs:
-            try:
-                for k in range(K + 1):
-                    t = k * h
-                    algo.communicate()
-                    if not np.isfinite(bus).all():
-                        bad = [name for name, s in slot.items() if not np.isfinite(bus[s])]
-                        raise RunAborted(f"{bad[0]} is not finite at t={t:g} s", t)
-                    observe(k, t)
-                    if k == K:
-                        break
-                    if sigs.received is not None:
-                        name = signal.Signals(sigs.received).name
-                        raise RunAborted(f"interrupted by {name} at t={t:g} s", t,
-                                         130 if sigs.received == signal.SIGINT else 143)
-                    algo.step(t, h)
-                    k_done = k + 1
-                    if progress is not None:
-                        progress((k + 1) * h)
-            except FmuCallError as exc:
-                complete, reason = False, f"{exc} at t={t:g} s"
-                aborted = RunAborted(reason, t)
-            except RunAborted as exc:
-                complete, reason = False, str(exc)
-                aborted = exc
+        try:
+            for k in range(K + 1):
+                t = k * h
+                algo.communicate()
+                if not np.isfinite(bus).all():
+                    bad = [name for name, s in slot.items() if not np.isfinite(bus[s])]
+                    raise RunAborted(f"{bad[0]} is not finite at t={t:g} s", t)
+                observe(k, t)
+                if k == K:
+                    break
+                if stop is not None:
+                    stop(t)  # raises RunAborted after SIGINT/SIGTERM
+                algo.step(t, h)
+                k_done = k + 1
+                if progress is not None:
+                    progress((k + 1) * h)
+        except FmuCallError as exc:
+            complete, reason = False, f"{exc} at t={t:g} s"
+            aborted = RunAborted(reason, t)
+        except RunAborted as exc:
+            complete, reason = False, str(exc)
+            aborted = exc
         W_final = bus[W_idx].reshape(n, N, 2).copy()
         W_bar = None
         if learning and complete:

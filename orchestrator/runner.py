@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import shutil
+import signal
 import sys
 import time
 from dataclasses import dataclass, field
@@ -89,6 +90,37 @@ class _Progress:
             self.bar.close()
 
 
+class StopFlag:
+    """SIGINT/SIGTERM turned into a flag that the engines check once per step, so a run stops
+    within one step, between FMI calls (an exception raised inside a PythonFMU slave by a
+    signal handler would cross its C++ wrapper)."""
+
+    def __init__(self):
+        self.received: Optional[int] = None
+        self._old = {}
+
+    def __enter__(self):
+        for s in (signal.SIGINT, signal.SIGTERM):
+            try:
+                self._old[s] = signal.signal(s, self._handler)
+            except ValueError:  # not in the main thread
+                pass
+        return self
+
+    def _handler(self, signum, frame):
+        self.received = signum
+
+    def __exit__(self, *exc):
+        for s, h in self._old.items():
+            signal.signal(s, h)
+
+    def __call__(self, t: float) -> None:
+        if self.received is not None:
+            name = signal.Signals(self.received).name
+            raise RunAborted(f"interrupted by {name} at t={t:g} s", t,
+                             130 if self.received == signal.SIGINT else 143)
+
+
 def _phase_metrics(rs, phase: Phase, res: PhaseResult) -> dict:
     m = dict(res.metrics)
     if phase.learning:
@@ -148,7 +180,9 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
     t_start = time.perf_counter()
     exit_code, message = 0, ""
     sim_offset = 0.0
+    stop = StopFlag()
     try:
+        stop.__enter__()
         for ph in phases:
             bar.phase(ph.key, sim_offset)
             if ph.learning:
@@ -168,16 +202,17 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
 
                     res = simulate_phase(fleet, ph.duration, [EllipseParams(**r) for r in refs],
                                          learning=ph.learning, W0=W0, beta=ph.beta,
-                                         record_interval=rs.model.simulation.output_interval, progress=bar)
+                                         record_interval=rs.model.simulation.output_interval, progress=bar,
+                                         stop=stop)
                     if not res.complete:
-                        exc = RunAborted(res.reason, res.steps * fleet.step)
+                        exc = res.aborted or RunAborted(res.reason, res.steps * fleet.step)
                         exc.partial = res
                         raise exc
                 else:
                     from .fleet import run_cosim_phase
 
                     res = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs,
-                                          W_learned=W0, beta=ph.beta, progress=bar, phase_name=ph.key)
+                                          W_learned=W0, beta=ph.beta, progress=bar, stop=stop)
             except RunAborted as exc:
                 res = getattr(exc, "partial", None)
                 if res is not None:
@@ -204,6 +239,7 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
         exit_code, message = exc.exit_code, str(exc)
         metrics["complete"], metrics["reason"] = False, message
     finally:
+        stop.__exit__()
         bar.close()
         metrics["wall_time_s"] = time.perf_counter() - t_start
         if rs.model.kind == "ablation":
