@@ -61,6 +61,11 @@ def build_parser() -> argparse.ArgumentParser:
     v = sub.add_parser("validate", help="check FMUs with fmpy (zero problems expected)")
     v.add_argument("fmus", nargs="*", type=Path, help="FMU files (default: fmus/*.fmu)")
 
+    e = sub.add_parser("export-controller", help="build a trained controller FMU from a weights file")
+    e.add_argument("--weights", type=Path, required=True, metavar="FILE", help="weights.npz of a learning run")
+    e.add_argument("--vehicle", type=_positive_int, required=True, metavar="I", help="vehicle (1-based)")
+    e.add_argument("--out", type=Path, required=True, metavar="FILE.fmu")
+
     r = sub.add_parser("run", help="run a scenario: learning, then experience")
     r.add_argument("scenario", nargs="?", default="paper",
                    help="built-in name (paper, ablation, fleet) or a TOML file (default: paper)")
@@ -107,6 +112,22 @@ def _cmd_validate(args) -> int:
         for prob in problems:
             print(f"  - {prob}")
     return 1 if total else 0
+
+
+def _cmd_export_controller(args) -> int:
+    from cdl_fmu.build import validate
+
+    from .export import export_controller
+
+    if args.out.suffix != ".fmu":
+        from .scenario import ScenarioError
+
+        raise ScenarioError(f"{args.out}: the output must be a .fmu file")
+    path = export_controller(args.weights, args.vehicle, args.out)
+    problems = validate(path)
+    print(f"{path}: trained controller of vehicle {args.vehicle}; "
+          f"{'validates with zero problems' if not problems else f'{len(problems)} problem(s)'}")
+    return 1 if problems else 0
 
 
 def _resolve_scenario(args):
@@ -186,6 +207,8 @@ def main(argv: Optional[List[str]] = None) -> int:
             return _cmd_validate(args)
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "export-controller":
+            return _cmd_export_controller(args)
     except (ScenarioError, FmuLoadError, WeightsError, ParameterError) as exc:
         print(f"cdl-cosim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

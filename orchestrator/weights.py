@@ -12,7 +12,7 @@ import numpy as np
 from cdl_fmu.core.params import LatticeParams
 from cdl_fmu.core.rbf import centres
 
-__all__ = ["WeightsError", "save_weights", "load_weights", "FORMAT"]
+__all__ = ["WeightsError", "save_weights", "load_weights", "read_npz", "FORMAT"]
 
 FORMAT = "cdl-fmu-weights-1"
 _LATTICE = ("n_v", "n_omega", "v_min", "v_max", "omega_min", "omega_max", "sigma")
@@ -38,18 +38,26 @@ def save_weights(path: Path, W_bar, W_final, lattice: LatticeParams, adjacency, 
     )
 
 
-def load_weights(path: Path, n: int, lattice: LatticeParams) -> np.ndarray:
-    """W_bar (n, N, 2) from a weights file, checked against the fleet size and the lattice."""
+def read_npz(path: Path) -> dict:
+    """All arrays of an .npz file, never unpickling anything; WeightsError naming the file otherwise."""
     path = Path(path)
     if not path.exists():
         raise WeightsError(f"{path}: no such weights file")
+    if not zipfile.is_zipfile(path):
+        raise WeightsError(f"{path}: not a readable .npz weights file (not a zip archive)")
     try:
         with np.load(path, allow_pickle=False) as z:
-            data = {k: z[k] for k in z.files}
+            return {k: z[k] for k in z.files}
     except (zipfile.BadZipFile, OSError, EOFError) as exc:
         raise WeightsError(f"{path}: not a readable .npz weights file ({' '.join(str(exc).split())})") from None
     except ValueError as exc:
         raise WeightsError(f"{path}: refused: {' '.join(str(exc).split())} (pickled data is never loaded)") from None
+
+
+def load_weights(path: Path, n: int, lattice: LatticeParams) -> np.ndarray:
+    """W_bar (n, N, 2) from a weights file, checked against the fleet size and the lattice."""
+    path = Path(path)
+    data = read_npz(path)
     for key in ("W_bar", "lattice", "centres"):
         if key not in data:
             raise WeightsError(f"{path}: missing array '{key}'")

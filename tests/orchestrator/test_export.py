@@ -1,0 +1,103 @@
+"""The trained-controller FMU: validates clean, carries W_bar as start values, and closes the loop
+in a plain fmpy loop (no project code on the loop) exactly as the master's experience phase does."""
+import json
+
+import numpy as np
+import pytest
+
+from .test_cli import _assert_bad, cli
+
+pytestmark = pytest.mark.integration
+SHORT = ["--step", "0.002", "--quiet", "--no-figures"]
+
+
+@pytest.fixture(scope="module")
+def learned(tmp_path_factory, fmu_cache):
+    d = tmp_path_factory.mktemp("learned")
+    r = cli("run", "paper", "--engine", "monolithic", "--t-learn", "6", "--window", "3", "--t-exp", "0",
+            "--out", d / "learn", *SHORT)
+    assert r.returncode == 0, r.stderr
+    w = d / "learn" / "weights.npz"
+    r = cli("run", "paper", "--weights", w, "--t-exp", "4", "--output-interval", "0.002", "--out", d / "exp", *SHORT)
+    assert r.returncode == 0, r.stderr
+    return w, d / "exp"
+
+
+def _fmpy_closed_loop(fmus, controller_fmu, ref, T=4.0, h=0.002):
+    """Plant + observer + reference + trained controller wired by hand with fmpy's API."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    def inst(path, name, params=None):
+        md = read_model_description(str(path))
+        f = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(path)),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        f.instantiate()
+        f.setupExperiment(startTime=0.0)
+        f.enterInitializationMode()
+        if params:
+            f.setReal([vr[k] for k in params], list(params.values()))
+        return f, vr
+
+    plant, pv = inst(fmus / "UnicyclePlant.fmu", "p")
+    obs, ov = inst(fmus / "HighGainObserver.fmu", "o")
+    refi, rv = inst(fmus / "EllipseReference.fmu", "r", ref)
+    ctl, cv = inst(controller_fmu, "c")
+    for f in (plant, obs, refi, ctl):
+        f.exitInitializationMode()
+    pose, est = ["x", "y", "theta"], ["v_hat", "omega_hat"]
+    refs = ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"]
+    xs = []
+    for k in range(int(round(T / h)) + 1):
+        q = plant.getReal([pv[n] for n in pose])
+        e = obs.getReal([ov[n] for n in est])
+        r = refi.getReal([rv[n] for n in refs])
+        xs.append((k * h, q[0], q[1]))
+        ctl.setReal([cv[n] for n in pose + est + refs], q + e + r)
+        tau = ctl.getReal([cv["tau_right"], cv["tau_left"]])
+        obs.setReal([ov[n] for n in pose], q)
+        plant.setReal([pv["tau_right"], pv["tau_left"]], tau)
+        if k * h >= T - 1e-12:
+            break
+        for f in (plant, obs, refi, ctl):
+            f.doStep(k * h, h)
+    for f in (plant, obs, refi, ctl):
+        f.terminate()
+        f.fmi2FreeInstance(f.component)
+    return np.array(xs)
+
+
+def test_trained_controller_closes_the_loop_like_the_master(tmp_path, learned, fmu_cache):
+    from fmpy import read_model_description
+
+    weights, exp_dir = learned
+    out = tmp_path / "Trained.fmu"
+    r = cli("export-controller", "--weights", weights, "--vehicle", "1", "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert "zero problems" in r.stdout
+    md = read_model_description(str(out))
+    start = {v.name: v.start for v in md.modelVariables}
+    with np.load(weights) as z:
+        W = z["W_bar"][0]
+    assert float(start["W_learned[7,2]"]) == W[6, 1]
+    assert start["mode"] == "experience"
+    # vehicle 1 follows reference 3 in experience (paper assignment)
+    ref3 = {"a_x": 2.0, "a_y": 3.0, "phase": 1.5707963267948966}
+    loop = _fmpy_closed_loop(fmu_cache, out, ref3)
+    master = np.genfromtxt(exp_dir / "experience.csv", delimiter=",", names=True, deletechars="")
+    np.testing.assert_allclose(loop[:, 0], master["time"], atol=1e-12)
+    np.testing.assert_allclose(loop[:, 1], master["plant_1.x"], atol=1e-9)
+    np.testing.assert_allclose(loop[:, 2], master["plant_1.y"], atol=1e-9)
+
+
+def test_export_controller_bad_input(tmp_path, learned):
+    weights, _ = learned
+    r = cli("export-controller", "--weights", weights, "--vehicle", "9", "--out", tmp_path / "x.fmu")
+    _assert_bad(r, "vehicle 9 is out of range")
+    assert not (tmp_path / "x.fmu").exists()
+    bad = tmp_path / "bad.npz"
+    bad.write_bytes(b"nope")
+    r = cli("export-controller", "--weights", bad, "--vehicle", "1", "--out", tmp_path / "y.fmu")
+    _assert_bad(r, "not a readable")
+    assert not (tmp_path / "y.fmu").exists()
