@@ -10,6 +10,8 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
+from .master import RunAborted
+
 __all__ = ["main"]
 
 EXIT_BAD_INPUT = 2
@@ -65,6 +67,22 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--weights", type=Path, required=True, metavar="FILE", help="weights.npz of a learning run")
     e.add_argument("--vehicle", type=_positive_int, required=True, metavar="I", help="vehicle (1-based)")
     e.add_argument("--out", type=Path, required=True, metavar="FILE.fmu")
+
+    x = sub.add_parser("export-ssp", help="export a phase of a scenario as an SSP 1.0 archive")
+    x.add_argument("scenario", nargs="?", default="paper", help="built-in name or TOML file (default: paper)")
+    x.add_argument("--out", type=Path, required=True, metavar="FILE.ssp")
+    x.add_argument("--phase", choices=("learning", "experience"), default="learning")
+    x.add_argument("--weights", type=Path, metavar="FILE", help="W_bar for the experience phase")
+    x.add_argument("--t-learn", type=_nonneg_float, metavar="S")
+    x.add_argument("--t-exp", type=_nonneg_float, metavar="S")
+    x.add_argument("--step", type=_positive_float, metavar="S")
+    x.add_argument("--window", type=_positive_float, metavar="S")
+    x.add_argument("--vehicles", type=_positive_int, metavar="N")
+    x.add_argument("--fmus", type=Path, metavar="DIR")
+
+    c = sub.add_parser("compare", help="how two runs of one scenario differ (tracking RMS, W_bar)")
+    c.add_argument("a", type=Path, help="run folder (e.g. the co-simulation)")
+    c.add_argument("b", type=Path, help="reference run folder (e.g. --engine monolithic)")
 
     r = sub.add_parser("run", help="run a scenario: learning, then experience")
     r.add_argument("scenario", nargs="?", default="paper",
@@ -130,6 +148,37 @@ def _cmd_export_controller(args) -> int:
     return 1 if problems else 0
 
 
+def _cmd_export_ssp(args) -> int:
+    from .fmu_cache import ensure_built
+    from .scenario import ScenarioError
+    from .ssp import export_ssp
+    from .weights import load_weights
+
+    if args.out.suffix != ".ssp":
+        raise ScenarioError(f"{args.out}: the output must be a .ssp file")
+    args.output_interval = args.stepping = None
+    rs = _resolve_scenario(args)
+    W = load_weights(args.weights, rs.n, rs.fleet.lattice) if args.weights is not None else None
+    fmu_dir = args.fmus or ensure_built(quiet=True)
+    path = export_ssp(rs, args.out, fmu_dir, args.phase, W)
+    from .ssp import read_ssp_system
+
+    read_ssp_system(path)  # validates against the SSP 1.0 schema
+    print(f"{path}: {args.phase} phase of '{rs.model.name}', {rs.n} vehicles; valid SSP 1.0")
+    return 0
+
+
+def _cmd_compare(args) -> int:
+    from .compare import compare_runs
+
+    d = compare_runs(args.a, args.b)
+    print(f"{args.a} ({d['engines'][0]}) against {args.b} ({d['engines'][1]}):")
+    for k, v in d.items():
+        if isinstance(v, list) and k != "engines":
+            print(f"  {k}: " + ", ".join(f"{x * 100:.2f} %" for x in v) + f"  (max {max(v) * 100:.2f} %)")
+    return 0
+
+
 def _resolve_scenario(args):
     from .scenario import builtin, load_scenario, with_overrides, ScenarioError
 
@@ -146,9 +195,29 @@ def _resolve_scenario(args):
                           output_interval=args.output_interval, stepping=args.stepping)
 
 
+def _cmd_run_ssp(args) -> int:
+    from .runner import StopFlag
+    from .ssp import run_ssp
+
+    out = args.out or Path("results") / args.scenario_path.stem
+    with StopFlag() as stop:
+        try:
+            m = run_ssp(args.scenario_path, out, stepping=args.stepping or "feedthrough", step=args.step,
+                        t_stop=args.t_learn, output_interval=args.output_interval or 0.02, stop=stop)
+        except RunAborted as exc:
+            print(f"cdl-cosim: run incomplete: {exc} (recorded series and metrics.json kept in {out})",
+                  file=sys.stderr)
+            return exc.exit_code
+    print(f"{args.scenario_path}: {m['steps']} steps of {m['step']:g} s in {m['wall_time_s']:.1f} s; outputs in {out}")
+    return 0
+
+
 def _cmd_run(args) -> int:
     from .runner import run_scenario
 
+    if args.scenario.endswith(".ssp"):
+        args.scenario_path = Path(args.scenario)
+        return _cmd_run_ssp(args)
     rs = _resolve_scenario(args)
     if args.weights is not None and rs.model.kind == "ablation":
         from .scenario import ScenarioError
@@ -198,6 +267,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from cdl_fmu.core.params import ParameterError
     from .loader import FmuLoadError
     from .scenario import ScenarioError
+    from .ssp import SspError
     from .weights import WeightsError
 
     try:
@@ -207,9 +277,13 @@ def main(argv: Optional[List[str]] = None) -> int:
             return _cmd_validate(args)
         if args.command == "run":
             return _cmd_run(args)
+        if args.command == "export-ssp":
+            return _cmd_export_ssp(args)
+        if args.command == "compare":
+            return _cmd_compare(args)
         if args.command == "export-controller":
             return _cmd_export_controller(args)
-    except (ScenarioError, FmuLoadError, WeightsError, ParameterError) as exc:
+    except (ScenarioError, FmuLoadError, WeightsError, ParameterError, SspError) as exc:
         print(f"cdl-cosim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:

@@ -14,8 +14,8 @@ from cdl_fmu.core.reference import SIGNALS
 from cdl_fmu.fmi.cdl_controller import N
 from cdl_fmu.monolithic import CONTROLLER_OUT, OBSERVER_OUT, PLANT_OUT, PhaseResult, series_columns
 
-from .loader import FmuCallError, FmuModel, Instance
-from .master import ALGORITHMS, Connection, Exchange, RunAborted, System, Wiring
+from .loader import FmuModel, Instance
+from .master import ALGORITHMS, Connection, Exchange, RunAborted, System, Wiring, run_loop
 from .scenario import ResolvedScenario
 
 __all__ = ["run_cosim_phase", "W_NAMES", "NSUM_NAMES", "WBAR_NAMES", "fleet_connections"]
@@ -146,29 +146,12 @@ def run_cosim_phase(
                 row_v[:, per_vehicle_fmu:] = sig.T
                 buf.append(t, row)
 
-        complete, reason, k_done, t = True, "", 0, 0.0
+        complete, reason, aborted = True, "", None
         try:
-            for k in range(K + 1):
-                t = k * h
-                algo.communicate()
-                if not np.isfinite(bus).all():
-                    bad = [name for name, s in slot.items() if not np.isfinite(bus[s])]
-                    raise RunAborted(f"{bad[0]} is not finite at t={t:g} s", t)
-                observe(k, t)
-                if k == K:
-                    break
-                if stop is not None:
-                    stop(t)  # raises RunAborted after SIGINT/SIGTERM
-                algo.step(t, h)
-                k_done = k + 1
-                if progress is not None:
-                    progress((k + 1) * h)
-        except FmuCallError as exc:
-            complete, reason = False, f"{exc} at t={t:g} s"
-            aborted = RunAborted(reason, t)
+            k_done = run_loop(algo, K, h, observe, stop, progress)
         except RunAborted as exc:
-            complete, reason = False, str(exc)
-            aborted = exc
+            complete, reason, aborted = False, str(exc), exc
+            k_done = int(round(exc.time / h))
         W_final = bus[W_idx].reshape(n, N, 2).copy()
         W_bar = None
         if learning and complete:

@@ -283,6 +283,8 @@ class Instance:
         return self._bulk(self._set, "fmi2SetReal", names, src)
 
     def _bulk(self, func, fname, names, buf):
+        if self.component is None:
+            raise RuntimeError(f"{self.name}: bulk accessors need an instantiated FMU")
         if not (buf.dtype == np.float64 and buf.flags.c_contiguous and buf.size == len(names)):
             raise ValueError("bulk buffers must be contiguous float64 of the right size")
         n = len(names)
@@ -305,6 +307,8 @@ class Instance:
 
     def stepper(self):
         """A callable doing fmi2DoStep(t, h) with the status checked."""
+        if self.component is None:
+            raise RuntimeError(f"{self.name}: a stepper needs an instantiated FMU")
         func, comp, name, log, failed = self._step, self.component, self.name, self.log, self.failed
 
         def step(t: float, h: float):

@@ -25,9 +25,12 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from cdl_fmu.core.graph import neighbour_sums
+
 from .loader import FmuCallError, Instance
 
-__all__ = ["Connection", "Exchange", "System", "Wiring", "FeedthroughFirst", "Jacobi", "ALGORITHMS", "RunAborted"]
+__all__ = ["Connection", "Exchange", "System", "Wiring", "FeedthroughFirst", "Jacobi", "ALGORITHMS", "RunAborted",
+           "run_loop"]
 
 
 class RunAborted(RuntimeError):
@@ -162,28 +165,33 @@ class Wiring:
         self.recorded_idx = np.array([slot[r] for r in system.recorded], dtype=np.intp)
 
     def _ft_order(self, insts, deps_of) -> List[str]:
+        """Feedthrough instances in topological order. Preferably every input of an instance is
+        fresh when it is fed (edges from all connected feedthrough outputs); if that has a cycle,
+        only the edges into inputs its outputs depend on (a cycle there is an algebraic loop)."""
         ft = [n for n in insts if self.ft_out[n]]
-        feeds: Dict[str, set] = {n: set() for n in ft}  # n depends on instances in feeds[n]
-        for c in self.system.connections:
-            si, sv = _split(c.src)
-            di, dv = _split(c.dst)
-            if di in feeds and si in feeds and sv in self.ft_out[si]:
-                if any(dv in deps for deps in deps_of[di].values()):
-                    feeds[di].add(si)
-        order, done = [], set()
-        while len(order) < len(ft):
-            ready = [n for n in ft if n not in done and feeds[n] <= done]
-            if not ready:
-                raise ValueError("algebraic loop between feedthrough outputs of "
-                                 + ", ".join(sorted(set(ft) - done)))
-            for n in ready:
-                order.append(n)
-                done.add(n)
-        return order
+        for strict in (True, False):
+            feeds: Dict[str, set] = {n: set() for n in ft}
+            for c in self.system.connections:
+                si, sv = _split(c.src)
+                di, dv = _split(c.dst)
+                if di in feeds and si in feeds and sv in self.ft_out[si] and si != di:
+                    if strict or any(dv in deps for deps in deps_of[di].values()):
+                        feeds[di].add(si)
+            order, done = [], set()
+            while len(order) < len(ft):
+                ready = [n for n in ft if n not in done and feeds[n] <= done]
+                if not ready:
+                    break
+                for n in ready:
+                    order.append(n)
+                    done.add(n)
+            if len(order) == len(ft):
+                return order
+        raise ValueError("algebraic loop between feedthrough outputs of " + ", ".join(sorted(set(ft) - done)))
 
     def exchange(self) -> None:
         bus = self.bus
-        bus[self.ex_dst] = self.ex_A @ bus[self.ex_src]
+        bus[self.ex_dst] = neighbour_sums(self.ex_A, bus[self.ex_src])
 
     def copy_into(self, name: str) -> None:
         c = self.copies.get(name)
@@ -265,3 +273,34 @@ class Jacobi(FeedthroughFirst):
 
 
 ALGORITHMS = {"feedthrough": FeedthroughFirst, "jacobi": Jacobi}
+
+
+def run_loop(algo: FeedthroughFirst, steps: int, h: float, observe: Callable[[int, float], None],
+             stop: Optional[Callable[[float], None]] = None,
+             progress: Optional[Callable[[float], None]] = None) -> int:
+    """The fixed-step loop: t = k h; communicate, check every bus value is finite, observe, step.
+
+    Returns the number of steps done. Raises :class:`RunAborted` (naming the instance or variable
+    and the time) on an FMI failure, a non-finite value or a stop request; the caller keeps what
+    ``observe`` recorded.
+    """
+    bus, slot = algo.w.bus, algo.w.slot
+    t = 0.0
+    try:
+        for k in range(steps + 1):
+            t = k * h
+            algo.communicate()
+            if not np.isfinite(bus).all():
+                bad = next(name for name, s in slot.items() if not np.isfinite(bus[s]))
+                raise RunAborted(f"{bad} is not finite at t={t:g} s", t)
+            observe(k, t)
+            if k == steps:
+                return steps
+            if stop is not None:
+                stop(t)  # raises RunAborted after SIGINT/SIGTERM
+            algo.step(t, h)
+            if progress is not None:
+                progress((k + 1) * h)
+    except FmuCallError as exc:
+        raise RunAborted(f"{exc} at t={t:g} s", t) from None
+    return steps

@@ -31,11 +31,17 @@ def atomic_path(path: Path):
 
 
 def write_csv(path: Path, series: dict) -> None:
-    """``time`` first, then the ``<instance>.<variable>`` columns, full float precision (%.17g)."""
+    """``time`` first, then the ``<instance>.<variable>`` columns, full float precision (%.17g).
+    Names with a comma (``W_hat[1,1]``) are quoted as RFC 4180 says."""
+    import csv
+    import io
+
     cols = list(series)
     data = np.column_stack([np.asarray(series[c], dtype=float) for c in cols]) if cols else np.zeros((0, 0))
+    head = io.StringIO()
+    csv.writer(head, lineterminator="").writerow(cols)
     with atomic_path(path) as tmp:
-        np.savetxt(tmp, data, delimiter=",", header=",".join(cols), comments="", fmt="%.17g")
+        np.savetxt(tmp, data, delimiter=",", header=head.getvalue(), comments="", fmt="%.17g")
 
 
 def write_json(path: Path, obj) -> None:

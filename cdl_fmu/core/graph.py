@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["GraphError", "adjacency_from_edges", "laplacian", "check_assumption1", "ring", "ring_with_chords"]
+__all__ = ["GraphError", "adjacency_from_edges", "laplacian", "check_assumption1", "neighbour_sums", "ring",
+           "ring_with_chords"]
 
 
 class GraphError(ValueError):
@@ -35,6 +36,11 @@ def laplacian(A: np.ndarray) -> np.ndarray:
     """L = D - A with l_ii = sum_{j != i} a_ij, l_ij = -a_ij."""
     A = np.asarray(A, dtype=float)
     return np.diag(A.sum(axis=1)) - A
+
+
+def neighbour_sums(A: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """The message each vehicle receives: sum_j a_ij W_j for W of shape (n, ...)."""
+    return np.tensordot(np.asarray(A, dtype=float), W, axes=(1, 0))
 
 
 def check_assumption1(A: np.ndarray) -> np.ndarray:

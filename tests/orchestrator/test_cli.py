@@ -203,3 +203,14 @@ def test_bad_weights_files(tmp_path, paper_run):
         r = cli("run", "paper", "--weights", f, "--out", tmp_path / "o", *SHORT)
         _assert_bad(r, str(f), needle)
         assert not (tmp_path / "o").exists()
+
+
+def test_compare_two_runs(paper_run, tmp_path):
+    out, _ = paper_run
+    r = cli("run", "paper", "--engine", "monolithic", "--out", tmp_path / "m", *SHORT, "--no-figures")
+    assert r.returncode == 0, r.stderr
+    r = cli("compare", out, tmp_path / "m")
+    assert r.returncode == 0, r.stderr
+    assert "W_bar_rel_l2_diff" in r.stdout and "learning.tracking_rms_rel_diff" in r.stdout
+    r = cli("compare", out, tmp_path / "nowhere")
+    _assert_bad(r, "metrics.json: no such file")

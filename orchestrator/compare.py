@@ -1,0 +1,42 @@
+"""``cdl-cosim compare A B``: how two runs of the same scenario differ (e.g. cosim vs monolithic)."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from .scenario import ScenarioError
+from .weights import read_npz
+
+__all__ = ["compare_runs"]
+
+
+def _metrics(d: Path) -> dict:
+    p = Path(d) / "metrics.json"
+    try:
+        return json.loads(p.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"{p}: no such file (not a run folder)") from None
+    except json.JSONDecodeError as exc:
+        raise ScenarioError(f"{p}: not valid JSON ({exc})") from None
+
+
+def compare_runs(a: Path, b: Path) -> dict:
+    """Per-vehicle relative differences of the tracking RMS of every common phase, and the
+    relative L2 difference of each vehicle's W_bar, ||W_a - W_b|| / ||W_b||."""
+    ma, mb = _metrics(a), _metrics(b)
+    out = {"a": str(a), "b": str(b), "engines": [ma.get("engine"), mb.get("engine")]}
+    for phase in ("learning", "experience", "learning_noncooperative", "experience_noncooperative",
+                  "experience_no_nn"):
+        if phase in ma and phase in mb:
+            ra, rb = np.array(ma[phase]["tracking_rms"]), np.array(mb[phase]["tracking_rms"])
+            out[f"{phase}.tracking_rms_rel_diff"] = (np.abs(ra - rb) / rb).tolist()
+    wa, wb = Path(a) / "weights.npz", Path(b) / "weights.npz"
+    if wa.exists() and wb.exists():
+        Wa, Wb = read_npz(wa)["W_bar"], read_npz(wb)["W_bar"]
+        if Wa.shape != Wb.shape:
+            raise ScenarioError(f"{wa}: W_bar shape {Wa.shape} differs from {wb}'s {Wb.shape}")
+        n = Wa.shape[0]
+        out["W_bar_rel_l2_diff"] = [float(np.linalg.norm(Wa[i] - Wb[i]) / np.linalg.norm(Wb[i])) for i in range(n)]
+    return out

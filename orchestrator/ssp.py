@@ -1,0 +1,328 @@
+"""SSP 1.0: export a fleet phase as a standard system, and run an SSP file with our master.
+
+The archive holds ``SystemStructure.ssd``, the FMUs under ``resources/`` and every parameter value
+as an inline SSV parameter set per component, with the instance names the master uses. The graph
+travels as a ``LaplacianExchange`` FMU built for the fleet size and parameterised by the adjacency,
+wired to the controllers by plain connections. The fixed step is given in the OSP annotation
+that libcosim reads.
+"""
+from __future__ import annotations
+
+import shutil
+import tempfile
+import textwrap
+import zipfile
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from cdl_fmu.build import build_script
+from cdl_fmu.fmi.cdl_controller import N
+
+from .fleet import NSUM_NAMES, W_NAMES, WL_NAMES, fleet_connections
+from .fmu_cache import ROLES
+from .scenario import ResolvedScenario, ScenarioError
+
+__all__ = ["export_ssp", "SspError", "read_ssp_system"]
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+}
+OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+EXCHANGE = "exchange"
+
+
+class SspError(ValueError):
+    """An SSP file is invalid or cannot be run (a bad input: exit 2)."""
+
+
+def exchange_names(i: int):
+    """Connector names of vehicle i (1-based) on the exchange FMU, in W_NAMES order."""
+    ins = [f"W_{i}[{k},{j}]" for k in range(1, N + 1) for j in (1, 2)]
+    outs = [f"neighbour_sum_{i}[{k},{j}]" for k in range(1, N + 1) for j in (1, 2)]
+    return ins, outs
+
+
+def build_exchange_fmu(n: int, dest: Path) -> Path:
+    script = textwrap.dedent(f'''
+        """Laplacian exchange for {n} vehicles."""
+        from cdl_fmu.fmi.laplacian_exchange import LaplacianExchange as Fmi2Slave
+        from cdl_fmu.fmi.laplacian_exchange import exchange_variables
+
+
+        class LaplacianExchange{n}(Fmi2Slave):
+            n = {n}
+            VARIABLES = exchange_variables({n})
+    ''')
+    with tempfile.TemporaryDirectory(prefix="cdl_exchange_") as tmp:
+        p = Path(tmp) / f"laplacian_exchange_{n}.py"
+        p.write_text(script)
+        return build_script(p, dest)
+
+
+def _parameters(rs: ResolvedScenario, phase: str, W_bar) -> Dict[str, Dict[str, object]]:
+    fleet = rs.fleet
+    n, A = fleet.n, fleet.adjacency
+    sim = rs.model.simulation
+    duration = sim.t_learn if phase == "learning" else sim.t_exp
+    out: Dict[str, Dict[str, object]] = {}
+    for i in range(n):
+        k = i + 1
+        out[f"plant_{k}"] = dict(rs.plant[i])
+        out[f"observer_{k}"] = dict(rs.observer[i])
+        p = rs.plant[i]
+        if any(p[q] != 0.0 for q in ("x0", "y0", "theta0")):
+            out[f"observer_{k}"].update({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
+        c = dict(rs.controller[i])
+        c["degree"] = float(A[i].sum())
+        if phase == "learning":
+            c.update(wbar_start=duration - fleet.window, wbar_end=duration, mode="learning")
+        else:
+            c.update(wbar_start=0.0, wbar_end=max(duration, fleet.step), mode="experience")
+            c.update(dict(zip(WL_NAMES, np.asarray(W_bar[i], dtype=float).ravel().tolist())))
+        out[f"controller_{k}"] = c
+        out[f"reference_{k}"] = dict(rs.reference[i] if phase == "learning" else rs.experience_reference(i))
+    if phase == "learning":
+        out[EXCHANGE] = {f"a[{i + 1},{j + 1}]": float(A[i, j]) for i in range(n) for j in range(n)}
+    return out
+
+
+def _connections(n: int, phase: str):
+    con = [(c.src, c.dst) for c in fleet_connections(n)]
+    if phase == "learning":
+        for i in range(1, n + 1):
+            ins, outs = exchange_names(i)
+            con += [(f"controller_{i}.{w}", f"{EXCHANGE}.{x}") for w, x in zip(W_NAMES, ins)]
+            con += [(f"{EXCHANGE}.{x}", f"controller_{i}.{s}") for x, s in zip(outs, NSUM_NAMES)]
+    return con
+
+
+def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "learning",
+               W_bar: Optional[np.ndarray] = None) -> Path:
+    """Write the SSP archive of one phase of the scenario (experience needs W_bar)."""
+    from lxml import etree
+
+    from fmpy import read_model_description
+
+    if phase not in ("learning", "experience"):
+        raise SspError(f"phase must be 'learning' or 'experience' (got {phase!r})")
+    if phase == "experience" and W_bar is None:
+        raise SspError("the experience phase needs learned weights (--weights FILE)")
+    n = rs.n
+    sim = rs.model.simulation
+    duration = sim.t_learn if phase == "learning" else sim.t_exp
+    if duration <= 0:
+        raise SspError(f"the {phase} phase of '{rs.model.name}' has zero duration")
+    out = Path(out)
+    with tempfile.TemporaryDirectory(prefix="cdl_ssp_") as tmp:
+        tmp = Path(tmp)
+        res = tmp / "resources"
+        res.mkdir()
+        sources = {}
+        for role, name in ROLES.items():
+            shutil.copy(Path(fmu_dir) / f"{name}.fmu", res / f"{name}.fmu")
+            sources[role] = f"resources/{name}.fmu"
+        components = {f"{role}_{i}": role for i in range(1, n + 1) for role in ROLES}
+        if phase == "learning":
+            build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu")
+            sources["exchange"] = f"resources/LaplacianExchange{n}.fmu"
+            components[EXCHANGE] = "exchange"
+        mds = {role: read_model_description(str(tmp / src)) for role, src in sources.items()}
+        params = _parameters(rs, phase, W_bar)
+        cons = _connections(n, phase)
+
+        E = lambda ns, tag, **a: etree.Element(f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
+        S = lambda parent, ns, tag, **a: etree.SubElement(parent, f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
+        # every namespace declared on the root: libcosim's parser (a boost property tree) takes an
+        # xmlns attribute on osp:Algorithm for an algorithm named "<xmlattr>"
+        root = etree.Element(f"{{{NS['ssd']}}}SystemStructureDescription", nsmap={**NS, "osp": OSP_NS},
+                             version="1.0", name=f"{rs.model.name}-{phase}")
+        system = S(root, "ssd", "System", name=rs.model.name,
+                   description=f"cdl-fmu fleet of {n} vehicles, {phase} phase ({duration:g} s)")
+        used: Dict[str, set] = {c: set() for c in components}
+        for a, b in cons:
+            used[a.split(".", 1)[0]].add(a.split(".", 1)[1])
+            used[b.split(".", 1)[0]].add(b.split(".", 1)[1])
+        elements = S(system, "ssd", "Elements")
+        for cname, role in components.items():
+            comp = S(elements, "ssd", "Component", name=cname, source=sources[role],
+                     type="application/x-fmu-sharedlibrary")
+            conns = S(comp, "ssd", "Connectors")
+            for v in mds[role].modelVariables:
+                if v.name in used[cname] or v.causality == "output" and role != "exchange":
+                    c = S(conns, "ssd", "Connector", name=v.name, kind=v.causality)
+                    S(c, "ssc", "Real", **({"unit": v.unit} if v.unit else {}))
+            pb = S(S(comp, "ssd", "ParameterBindings"), "ssd", "ParameterBinding")
+            ps = S(S(pb, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0", name=cname)
+            plist = S(ps, "ssv", "Parameters")
+            for pname, value in params[cname].items():
+                p = S(plist, "ssv", "Parameter", name=pname)
+                if isinstance(value, str):
+                    S(p, "ssv", "String", value=value)
+                else:
+                    S(p, "ssv", "Real", value=repr(float(value)))
+        cs = S(system, "ssd", "Connections")
+        for a, b in cons:
+            (ea, ca), (eb, cb) = a.split(".", 1), b.split(".", 1)
+            S(cs, "ssd", "Connection", startElement=ea, startConnector=ca, endElement=eb, endConnector=cb)
+        de = S(root, "ssd", "DefaultExperiment", startTime="0", stopTime=repr(float(duration)))
+        ann = S(S(de, "ssd", "Annotations"), "ssc", "Annotation", type="com.opensimulationplatform")
+        etree.SubElement(etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm"), f"{{{OSP_NS}}}FixedStepAlgorithm",
+                         baseStepSize=repr(float(sim.step)))
+        (tmp / "SystemStructure.ssd").write_bytes(etree.tostring(root, pretty_print=True, xml_declaration=True,
+                                                                 encoding="UTF-8"))
+        part = tmp / "archive.ssp"
+        with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.write(tmp / "SystemStructure.ssd", "SystemStructure.ssd")
+            for f in sorted(res.iterdir()):
+                zf.write(f, f"resources/{f.name}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(part), out)
+    return out
+
+
+def read_ssp_system(path: Path):
+    """Validate an SSP against the SSP 1.0 schema and return (ssd, extracted folder)."""
+    from fmpy.ssp.ssd import read_ssd
+
+    path = Path(path)
+    if not path.exists():
+        raise SspError(f"{path}: no such SSP file")
+    if not zipfile.is_zipfile(path):
+        raise SspError(f"{path}: not an SSP archive (not a zip file)")
+    with zipfile.ZipFile(path) as zf:
+        if "SystemStructure.ssd" not in zf.namelist():
+            raise SspError(f"{path}: no SystemStructure.ssd in the archive")
+    try:
+        ssd = read_ssd(str(path), validate=True)
+    except Exception as exc:
+        first = [x for x in str(exc).splitlines() if x.strip()]
+        raise SspError(f"{path}: {' '.join(first[:2])}") from None
+    return ssd
+
+
+def _ssp_step_and_stop(path: Path):
+    """(baseStepSize of the OSP fixed-step annotation or None, stopTime or None) from the SSD."""
+    from lxml import etree
+
+    with zipfile.ZipFile(path) as zf:
+        root = etree.fromstring(zf.read("SystemStructure.ssd"))
+    de = root.find("ssd:DefaultExperiment", namespaces=NS)
+    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
+    alg = root.find(f".//{{{OSP_NS}}}FixedStepAlgorithm")
+    step = float(alg.get("baseStepSize")) if alg is not None and alg.get("baseStepSize") else None
+    return step, stop
+
+
+def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: Optional[float] = None,
+            t_stop: Optional[float] = None, output_interval: float = 0.02, progress=None, stop=None):
+    """Run an SSP archive with our master; write ``ssp.csv`` and ``metrics.json`` into out_dir.
+
+    Returns the metrics. Raises :class:`SspError` for a bad file (before anything runs) and
+    :class:`~orchestrator.master.RunAborted` (after writing what was recorded) for a failed run.
+    """
+    import time
+
+    from .loader import FmuLoadError, Instance, _safe_extract, load_model
+    from .master import ALGORITHMS, Connection, RunAborted, System, Wiring, run_loop
+    from .outputs import write_csv, write_json
+
+    path = Path(path)
+    ssd = read_ssp_system(path)
+    h_ann, stop_ann = _ssp_step_and_stop(path)
+    h = step or h_ann
+    T = t_stop if t_stop is not None else stop_ann
+    if h is None or not h > 0:
+        raise SspError(f"{path}: no fixed step (give --step, or the OSP FixedStepAlgorithm annotation)")
+    if T is None or not T > 0:
+        raise SspError(f"{path}: no stop time (DefaultExperiment stopTime)")
+    K = int(round(T / h))
+    if abs(K * h - T) > 1e-9 * max(1.0, T):
+        raise SspError(f"{path}: stop time {T:g} s is not a multiple of the step {h:g} s")
+    comps = [e for e in ssd.system.elements if hasattr(e, "source")]
+    tmp = Path(tempfile.mkdtemp(prefix="cdl_ssp_run_"))
+    models, instances = {}, {}
+    try:
+        _safe_extract(path, tmp)
+        for c in comps:
+            if c.source not in models:
+                f = tmp / c.source
+                if not f.exists():
+                    raise SspError(f"{path}: component '{c.name}' refers to a missing FMU '{c.source}'")
+                try:
+                    models[c.source] = load_model(f)
+                except FmuLoadError as exc:
+                    raise SspError(f"{path}: component '{c.name}': {exc}") from None
+        connections = [Connection(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
+                       for c in ssd.system.connections]
+        fed = {c.dst for c in connections}
+        values: Dict[str, Dict[str, object]] = {}
+        for c in comps:
+            vals = {}
+            for b in c.parameterBindings:
+                for ps in b.parameterValues:
+                    for p in ps.parameters:
+                        vals[p.name] = p.value if p.type == "String" else float(p.value)
+            values[c.name] = vals
+            m = models[c.source]
+            for name in vals:
+                if name not in m.variables:
+                    raise SspError(f"{path}: component '{c.name}' has no variable '{name}' (parameter binding)")
+            for v in m.model_description.modelVariables:
+                if v.causality == "input" and f"{c.name}.{v.name}" not in fed and v.name not in vals:
+                    raise SspError(f"{path}: input '{c.name}.{v.name}' is neither connected nor given a value")
+        for c in comps:
+            instances[c.name] = Instance(models[c.source], c.name)
+        recorded = [f"{c.name}.{v.name}" for c in comps
+                    for v in models[c.source].model_description.modelVariables
+                    if v.causality == "output" and not models[c.source].name.startswith("LaplacianExchange")]
+        for name, inst in instances.items():
+            inst.instantiate()
+            inst.setup(0.0)
+            vals = values[name]
+            inst.set_values({k: v for k, v in vals.items() if not isinstance(v, str)})
+            inst.set_strings({k: v for k, v in vals.items() if isinstance(v, str)})
+        try:
+            wiring = Wiring(System(instances, connections, recorded=recorded))
+        except (ValueError, FmuLoadError) as exc:
+            raise SspError(f"{path}: {exc}") from None
+        for inst in instances.values():
+            inst.exit_init()
+        algo = ALGORITHMS[stepping](wiring)
+        from cdl_fmu.core.evaluation import SeriesBuffer
+
+        every = max(1, int(round(output_interval / h)))
+        buf = SeriesBuffer(recorded, K // every + 2)
+        idx = wiring.recorded_idx
+        bus = wiring.bus
+
+        def observe(k, t):
+            if k % every == 0 or k == K:
+                buf.append(t, bus[idx])
+
+        metrics = {"source": str(path), "engine": "cosim", "stepping": stepping, "step": h, "steps": 0,
+                   "wall_time_s": 0.0, "complete": False, "reason": ""}
+        t0 = time.perf_counter()
+        out_dir = Path(out_dir)
+        try:
+            metrics["steps"] = run_loop(algo, K, h, observe, stop, progress)
+            metrics["complete"] = True
+        except RunAborted as exc:
+            metrics["reason"] = str(exc)
+            metrics["steps"] = int(round(exc.time / h))
+            raise
+        finally:
+            metrics["wall_time_s"] = time.perf_counter() - t0
+            out_dir.mkdir(parents=True, exist_ok=True)
+            write_csv(out_dir / "ssp.csv", buf.as_dict())
+            write_json(out_dir / "metrics.json", metrics)
+        return metrics
+    finally:
+        for inst in instances.values():
+            inst.terminate_and_free()
+        for m in models.values():
+            m.cleanup()
+        shutil.rmtree(tmp, ignore_errors=True)

@@ -1,0 +1,125 @@
+"""SSP export, import, and a run of the exported system in a third-party master (libcosim)."""
+import csv
+import zipfile
+
+import numpy as np
+import pytest
+
+from .test_cli import _assert_bad, cli
+
+pytestmark = pytest.mark.integration
+T = 10.0  # seconds of learning compared with libcosim
+
+
+def _last(path):
+    with open(path) as f:
+        header = next(csv.reader(f))
+    data = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    return header, data
+
+
+@pytest.fixture(scope="module")
+def ssp(tmp_path_factory, fmu_cache):
+    d = tmp_path_factory.mktemp("ssp")
+    f = d / "paper.ssp"
+    r = cli("export-ssp", "paper", "--out", f, "--t-learn", str(T), "--window", "5")
+    assert r.returncode == 0, r.stderr
+    assert "valid SSP 1.0" in r.stdout
+    return f
+
+
+def test_export_is_schema_valid_with_our_instance_names(ssp):
+    from fmpy.ssp.ssd import read_ssd
+
+    ssd = read_ssd(str(ssp), validate=True)  # SSP 1.0 schema
+    names = {e.name for e in ssd.system.elements}
+    assert {"plant_1", "observer_2", "controller_3", "reference_4", "exchange"} <= names
+    with zipfile.ZipFile(ssp) as zf:
+        assert {"resources/UnicyclePlant.fmu", "resources/LaplacianExchange4.fmu"} <= set(zf.namelist())
+        ssd_text = zf.read("SystemStructure.ssd").decode()
+    assert 'FixedStepAlgorithm baseStepSize="0.001"' in ssd_text
+    assert 'name="a[1,2]"' in ssd_text  # the graph travels as the exchange FMU's parameters
+
+
+def test_ssp_round_trip_equals_the_master(ssp, tmp_path, models):
+    """Our master on the exported SSP (graph as an exchange FMU) = our master on the scenario."""
+    from orchestrator.fleet import run_cosim_phase
+    from orchestrator.scenario import builtin, with_overrides
+
+    r = cli("run", ssp, "--out", tmp_path / "s", "--quiet", "--t-learn", "2")
+    assert r.returncode == 0, r.stderr
+    header, data = _last(tmp_path / "s" / "ssp.csv")
+    rs = with_overrides(builtin("paper"), t_learn=T, wbar_window=5.0)
+    ref = run_cosim_phase(rs, models, 2.0, learning=True, references=rs.reference)
+    col = {h: k for k, h in enumerate(header)}
+    for i in (1, 4):
+        np.testing.assert_allclose(data[:, col[f"plant_{i}.x"]], ref.series[f"plant_{i}.x"], rtol=0, atol=1e-12)
+    W = np.array([data[-1, col[f"controller_2.W_hat[{k},{j}]"]] for k in range(1, 26) for j in (1, 2)])
+    np.testing.assert_allclose(W, ref.W_final[1].ravel(), rtol=1e-12, atol=1e-15)
+
+
+def test_libcosim_runs_the_exported_ssp(ssp, tmp_path):
+    """libcosim (OSP) loads and runs the SSP for 10 s of learning.
+
+    libcosim's fixed-step algorithm is Jacobi: our master with --stepping jacobi must agree with it
+    to rounding. Our default (feedthrough-first) feeds the torque and the neighbour sum of t_k
+    without libcosim's one-step lag, a difference of first order in h. The stepping-order benchmark
+    measures such gaps at about 0.6 mm per ms of step in position; here at h = 1 ms we measure
+    0.6 mm and 1.6 % (relative L2 of W_hat), and allow C h with C = 2.5 m/s and 5 %.
+    """
+    libcosim = pytest.importorskip("libcosimpy.CosimExecution",
+                                   reason="libcosimpy is not installable here (binary wheels: Linux x86_64)")
+    from libcosimpy.CosimObserver import CosimObserver
+
+    ex = libcosim.CosimExecution.from_ssp_file(str(ssp), step_size=int(1e6))
+    infos = {s.name.decode(): s.index for s in ex.slave_infos()}
+    obs = CosimObserver.create_last_value()
+    ex.add_observer(obs)
+    assert ex.simulate_until(int(T * 1e9))
+    lc = {}
+    wn = [f"W_hat[{k},{j}]" for k in range(1, 26) for j in (1, 2)]
+    for i in range(1, 5):
+        for comp, names in ((f"plant_{i}", ["x", "y"]), (f"controller_{i}", wn)):
+            idx = infos[comp]
+            vr = {v.name.decode(): v.reference for v in ex.slave_variables(idx)}
+            lc[comp] = np.array(obs.last_real_values(idx, [vr[n] for n in names]))
+    W_lc = np.array([lc[f"controller_{i}"] for i in range(1, 5)])
+    for stepping, pos_tol, w_tol in (("jacobi", 1e-9, 1e-9), ("feedthrough", 2.5e-3, 0.05)):
+        r = cli("run", ssp, "--out", tmp_path / stepping, "--quiet", "--stepping", stepping)
+        assert r.returncode == 0, r.stderr
+        header, data = _last(tmp_path / stepping / "ssp.csv")
+        last = dict(zip(header, data[-1]))
+        assert last["time"] == pytest.approx(T)
+        dp = max(abs(last[f"plant_{i}.{v}"] - lc[f"plant_{i}"][k]) for i in range(1, 5) for k, v in enumerate("xy"))
+        W = np.array([[last[f"controller_{i}.{n}"] for n in wn] for i in range(1, 5)])
+        dw = np.linalg.norm(W - W_lc) / np.linalg.norm(W_lc)
+        assert dp < pos_tol and dw < w_tol, (stepping, dp, dw)
+
+
+def test_bad_ssp_files(tmp_path, ssp):
+    with zipfile.ZipFile(ssp) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    ssd = members["SystemStructure.ssd"].decode()
+
+    def variant(name, **changes):
+        p = tmp_path / name
+        with zipfile.ZipFile(p, "w") as zf:
+            for n, data in {**members, **changes}.items():
+                if data is not None:
+                    zf.writestr(n, data)
+        return p
+
+    cases = {
+        "schema": (variant("schema.ssp", **{"SystemStructure.ssd": ssd.replace("<ssd:Elements>", "<ssd:Bogus/><ssd:Elements>", 1)}),
+                   "SystemStructure.ssd"),
+        "missing_fmu": (variant("missing.ssp", **{"resources/HighGainObserver.fmu": None}), "missing FMU"),
+        "unconnected": (variant("unconn.ssp", **{"SystemStructure.ssd": ssd.replace(
+            'endElement="plant_1" endConnector="tau_right"', 'endElement="plant_1" endConnector="tau_left"', 1)}),
+                        "plant_1.tau_right"),
+        "not_zip": (tmp_path / "junk.ssp", "not an SSP archive"),
+    }
+    (tmp_path / "junk.ssp").write_text("junk")
+    for case, (path, needle) in cases.items():
+        r = cli("run", path, "--out", tmp_path / f"o_{case}", "--quiet")
+        _assert_bad(r, needle)
+        assert not (tmp_path / f"o_{case}").exists(), case
