@@ -80,16 +80,40 @@ class FmuModel:
         return [self.vr[n] for n in names]
 
     def cleanup(self) -> None:
+        """Nothing to do before exit: the extraction (and its loaded library) serves the whole
+        process and is removed at interpreter exit, after the libraries are unloaded."""
+
+    def _remove(self) -> None:
         if self._tmp:
             shutil.rmtree(self._tmp, ignore_errors=True)
             self._tmp = None
 
 
+#: content hash -> the model extracted from it. A process extracts (and so loads) each distinct FMU
+#: once: a second copy of a PythonFMU library in one process crashes in fmi2Instantiate.
+_MODELS: Dict[str, "FmuModel"] = {}
+
+
 def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
-    """Read, check and extract an FMI 2.0 co-simulation FMU."""
-    from fmpy import read_model_description
+    """Read, check and extract an FMI 2.0 co-simulation FMU (once per content per process)."""
+    import hashlib
 
     path = Path(path)
+    if path.is_file():
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()
+        cached = _MODELS.get(digest)
+        if cached is not None:
+            if expected_name is not None and cached.name != expected_name:
+                raise FmuLoadError(f"{path}: FMU is '{cached.name}', expected '{expected_name}'")
+            return cached
+    model = _load_model(path, expected_name)
+    _MODELS[digest] = model
+    return model
+
+
+def _load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
+    from fmpy import read_model_description
+
     if not path.exists():
         raise FmuLoadError(f"{path}: no such FMU file")
     if not zipfile.is_zipfile(path):
@@ -139,6 +163,9 @@ def _release_libraries() -> None:
             freeLibrary(_OPEN_LIBRARIES.pop())
         except Exception:  # pragma: no cover
             pass
+    for model in list(_MODELS.values()):
+        model._remove()
+    _MODELS.clear()
 
 
 atexit.register(_release_libraries)

@@ -47,19 +47,25 @@ def exchange_names(i: int):
 
 
 def build_exchange_fmu(n: int, dest: Path) -> Path:
-    script = textwrap.dedent(f'''
-        """Laplacian exchange for {n} vehicles."""
-        from cdl_fmu.fmi.laplacian_exchange import LaplacianExchange as Fmi2Slave
-        from cdl_fmu.fmi.laplacian_exchange import exchange_variables
+    """Build the LaplacianExchange FMU for n vehicles from the module's own source (the slave class
+    must be defined in the script module: see :func:`orchestrator.export.trained_script`)."""
+    from cdl_fmu.fmi import laplacian_exchange
 
+    text = Path(laplacian_exchange.__file__).read_text()
+    head = "class LaplacianExchange(Fmi2Slave):"
+    if head not in text:  # pragma: no cover
+        raise RuntimeError("laplacian_exchange.py no longer declares 'class LaplacianExchange(Fmi2Slave):'")
+    text = text.replace(head, f"class LaplacianExchange{n}(Fmi2Slave):")
+    text += textwrap.dedent(f"""
 
-        class LaplacianExchange{n}(Fmi2Slave):
-            n = {n}
-            VARIABLES = exchange_variables({n})
-    ''')
+        # --- built for {n} vehicles by cdl-cosim export-ssp
+        VARIABLES = exchange_variables({n})
+        LaplacianExchange{n}.VARIABLES = VARIABLES
+        LaplacianExchange{n}.n = {n}
+    """)
     with tempfile.TemporaryDirectory(prefix="cdl_exchange_") as tmp:
         p = Path(tmp) / f"laplacian_exchange_{n}.py"
-        p.write_text(script)
+        p.write_text(text)
         return build_script(p, dest)
 
 

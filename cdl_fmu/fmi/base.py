@@ -113,8 +113,19 @@ _VARIABILITY = {"fixed": Fmi2Variability.fixed, "tunable": Fmi2Variability.tunab
                 "constant": Fmi2Variability.constant}
 
 
+#: every slave class, referenced for the life of the process: PythonFMU 0.7's wrapper can release
+#: a slave class once more than it took it when an instance is freed (seen with classes defined in
+#: generated scripts: the next instantiation then reads freed memory). One extra reference per
+#: class makes that harmless.
+_CLASSES: list = []
+
+
 class TableSlave(_PythonFmuSlave):
     """Base of the cdl-fmu slaves; see the module docstring."""
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        _CLASSES.append(cls)
 
     #: The variables of the FMU, Real ones first (their index is their value reference).
     VARIABLES: ClassVar[tuple] = ()

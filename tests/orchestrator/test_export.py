@@ -101,3 +101,22 @@ def test_export_controller_bad_input(tmp_path, learned):
     r = cli("export-controller", "--weights", bad, "--vehicle", "1", "--out", tmp_path / "y.fmu")
     _assert_bad(r, "not a readable")
     assert not (tmp_path / "y.fmu").exists()
+
+
+def test_trained_controller_instantiates_repeatedly(tmp_path, learned):
+    import subprocess
+    import sys
+
+    weights, _ = learned
+    out = tmp_path / "T.fmu"
+    assert cli("export-controller", "--weights", weights, "--vehicle", "2", "--out", out).returncode == 0
+    script = f"""
+from orchestrator.loader import Instance, load_model
+m = load_model(r"{out}")
+for k in range(4):
+    i = Instance(m, "t"); i.instantiate(); i.setup(0.0); i.exit_init(); i.stepper()(0.0, 1e-3); i.terminate_and_free()
+print("OK", m.name)
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip() == "OK TrainedCdlController"

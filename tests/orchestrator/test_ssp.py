@@ -123,3 +123,22 @@ def test_bad_ssp_files(tmp_path, ssp):
         r = cli("run", path, "--out", tmp_path / f"o_{case}", "--quiet")
         _assert_bad(r, needle)
         assert not (tmp_path / f"o_{case}").exists(), case
+
+
+def test_generated_fmus_survive_repeated_instantiation(ssp, tmp_path):
+    """PythonFMU 0.7 crashes on the second instantiation of a slave whose class subclasses another
+    module's slave; generated FMUs (the exchange, the trained controller) define their class in the
+    script. Run the SSP twice in one fresh process: every FMU instantiated again."""
+    import subprocess
+    import sys
+
+    script = f"""
+from pathlib import Path
+from orchestrator.ssp import run_ssp
+for k in range(2):
+    m = run_ssp(Path(r"{ssp}"), Path(r"{tmp_path}") / f"r{{k}}", t_stop=0.05)
+print("OK", m["steps"])
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.strip().endswith("OK 50")
