@@ -73,9 +73,13 @@ def test_resolved_scenario_reruns_identically(paper_run, tmp_path):
     out, _ = paper_run
     r = cli("run", out / "scenario.toml", "--out", tmp_path / "again", "--quiet", "--no-figures")
     assert r.returncode == 0, r.stderr
-    a = np.loadtxt(out / "learning.csv", delimiter=",", skiprows=1)
-    b = np.loadtxt(tmp_path / "again" / "learning.csv", delimiter=",", skiprows=1)
-    np.testing.assert_array_equal(a, b)  # deterministic, and the resolved file is complete
+    for csv in ("learning.csv", "experience.csv"):
+        a = np.loadtxt(out / csv, delimiter=",", skiprows=1)
+        b = np.loadtxt(tmp_path / "again" / csv, delimiter=",", skiprows=1)
+        np.testing.assert_array_equal(a, b)  # deterministic, and the resolved file is complete
+    with np.load(out / "weights.npz") as za, np.load(tmp_path / "again" / "weights.npz") as zb:
+        np.testing.assert_array_equal(za["W_bar"], zb["W_bar"])
+        np.testing.assert_array_equal(za["W_final"], zb["W_final"])
 
 
 def test_experience_from_weights_file(paper_run, tmp_path):
