@@ -3,25 +3,16 @@
 
     python benchmarks/stepping_order.py
 """
-from pathlib import Path
-
 import numpy as np
 
 from cdl_fmu.monolithic import simulate_phase
 from orchestrator.fleet import run_cosim_phase
 from orchestrator.fmu_cache import load_models
-from orchestrator.scenario import parse
+from orchestrator.scenario import builtin, with_overrides
 
 
 def two(step, stepping):
-    return parse({
-        "name": "two",
-        "simulation": {"step": step, "t_learn": 2.0, "t_exp": 0.0, "wbar_window": 1.0, "stepping": stepping,
-                       "output_interval": 0.02},
-        "graph": {"edges": [[1, 2]]},
-        "vehicles": [{"reference": {"a_x": 1.0, "a_y": 2.0, "phase": 1.5707963267948966}},
-                     {"reference": {"a_x": 2.0, "a_y": 1.0}}],
-    }, "benchmark", Path.cwd())
+    return with_overrides(builtin("pair"), step=step, t_learn=2.0, t_exp=0.0, wbar_window=1.0, stepping=stepping)
 
 
 def main():

@@ -86,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="run a scenario: learning, then experience")
     r.add_argument("scenario", nargs="?", default="paper",
-                   help="built-in name (paper, ablation, fleet) or a TOML file (default: paper)")
+                   help="built-in name (paper, ablation, fleet, pair), a TOML file or an SSP archive (default: paper)")
     r.add_argument("--out", type=Path, help="output folder (default: results/<scenario name>)")
     r.add_argument("--engine", choices=("cosim", "monolithic"), default="cosim")
     r.add_argument("--t-learn", type=_nonneg_float, metavar="S", help="learning phase [s]")

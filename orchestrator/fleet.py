@@ -12,7 +12,7 @@ from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_sig
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import SIGNALS
 from cdl_fmu.fmi.cdl_controller import N
-from cdl_fmu.monolithic import CONTROLLER_OUT, OBSERVER_OUT, PLANT_OUT, PhaseResult, series_columns
+from cdl_fmu.monolithic import PhaseResult, series_columns
 
 from .loader import FmuModel, Instance
 from .master import ALGORITHMS, Connection, Exchange, RunAborted, System, Wiring, run_loop
@@ -99,13 +99,9 @@ def run_cosim_phase(
             p = rs.plant[i]
             instances[f"observer_{k}"].set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
 
-        observed = []
-        for i in range(1, n + 1):
-            observed += [f"plant_{i}.{v}" for v in PLANT_OUT]
-            observed += [f"observer_{i}.{v}" for v in OBSERVER_OUT]
-            observed += [f"reference_{i}.{v}" for v in SIGNALS]
-            observed += [f"controller_{i}.{v}" for v in CONTROLLER_OUT]
-            observed += [f"controller_{i}.{v}" for v in W_NAMES]
+        cols = series_columns(n)
+        fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
+        observed = fmu_cols + [f"controller_{i}.{v}" for i in range(1, n + 1) for v in W_NAMES]
         system = System(instances, fleet_connections(n),
                         Exchange([f"controller_{i}" for i in range(1, n + 1)], W_NAMES, NSUM_NAMES, A),
                         recorded=[], observed=observed)
@@ -115,8 +111,6 @@ def run_cosim_phase(
         algo = algo_cls(wiring)
 
         bus, slot = wiring.bus, wiring.slot
-        cols = series_columns(n)
-        fmu_cols = [c for c in cols if not c.startswith("vehicle_")]
         rec_idx = np.array([slot[c] for c in fmu_cols], dtype=np.intp).reshape(n, -1)
         per_vehicle_fmu = rec_idx.shape[1]
 

@@ -366,7 +366,19 @@ def _fleet_dict(n: int) -> dict:
     }
 
 
-BUILTINS = ("paper", "ablation", "fleet")
+def _pair_dict() -> dict:
+    return {
+        "name": "pair",
+        "description": "Two vehicles on the paper's first two references, one edge: a quick demonstration "
+                       "and the system of the accuracy checks.",
+        "simulation": {"step": 1e-3, "t_learn": 20.0, "t_exp": 20.0, "wbar_window": 6 * math.pi},
+        "graph": {"edges": [[1, 2]]},
+        "vehicles": [{"reference": _ref(e)} for e in PAPER_REFERENCES[:2]],
+        "experience": {"assignment": [2, 1]},
+    }
+
+
+BUILTINS = ("paper", "ablation", "fleet", "pair")
 
 
 def builtin(name: str, vehicles: Optional[int] = None) -> ResolvedScenario:
@@ -380,6 +392,8 @@ def builtin(name: str, vehicles: Optional[int] = None) -> ResolvedScenario:
                                "and no NN.")
     elif name == "fleet":
         data = _fleet_dict(vehicles or 16)
+    elif name == "pair":
+        data = _pair_dict()
     else:
         raise ScenarioError(f"unknown scenario '{name}' (built-ins: {', '.join(BUILTINS)}; or a .toml path)")
     return parse(data, f"built-in '{name}'", Path.cwd())

@@ -9,7 +9,7 @@ from cdl_fmu.monolithic import simulate_phase
 from orchestrator.fleet import NSUM_NAMES, W_NAMES, run_cosim_phase
 from orchestrator.loader import Instance
 from orchestrator.master import Exchange, System, Wiring
-from orchestrator.scenario import parse
+from orchestrator.scenario import builtin, with_overrides
 
 pytestmark = pytest.mark.integration
 
@@ -68,14 +68,7 @@ def test_exchange_equals_L_kron_I(models, graph):
 
 
 def _two_vehicles(step, stepping="feedthrough"):
-    return parse({
-        "name": "two",
-        "simulation": {"step": step, "t_learn": 2.0, "t_exp": 0.0, "wbar_window": 1.0, "stepping": stepping,
-                       "output_interval": 0.02},
-        "graph": {"edges": [[1, 2]]},
-        "vehicles": [{"reference": {"a_x": 1.0, "a_y": 2.0, "phase": 1.5707963267948966}},
-                     {"reference": {"a_x": 2.0, "a_y": 1.0}}],
-    }, "test", Path.cwd())
+    return with_overrides(builtin("pair"), step=step, t_learn=2.0, t_exp=0.0, wbar_window=1.0, stepping=stepping)
 
 
 def _max_position_error(models, step, stepping="feedthrough"):
