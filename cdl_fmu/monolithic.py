@@ -33,10 +33,11 @@ CONTROLLER_OUT = ("tau_right", "tau_left", "x_e", "y_e", "theta_e", "nn_v", "nn_
                   "W_hat_norm1_v", "W_hat_norm1_omega")
 
 
-def series_columns(n: int) -> list:
-    """The recorded columns of a phase (after ``time``), the same for both engines."""
+def series_columns(n: int, vehicles=None) -> list:
+    """The recorded columns of a phase (after ``time``), the same for both engines;
+    ``vehicles`` (0-based) restricts them to part of the fleet."""
     cols = []
-    for i in range(1, n + 1):
+    for i in ((v + 1 for v in vehicles) if vehicles is not None else range(1, n + 1)):
         cols += [f"plant_{i}.{v}" for v in PLANT_OUT]
         cols += [f"observer_{i}.{v}" for v in OBSERVER_OUT]
         cols += [f"reference_{i}.{v}" for v in SIGNALS]

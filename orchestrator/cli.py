@@ -98,6 +98,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
     r.add_argument("--weights", type=Path, metavar="FILE", help="skip learning: experience from a weights.npz")
     r.add_argument("--fmus", type=Path, metavar="DIR", help="folder with the four FMUs (default: build cache)")
+    r.add_argument("--distributed", action="store_true",
+                   help="split the vehicles over MPI ranks (run under mpiexec -n P; needs the mpi extra)")
     r.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -214,6 +216,7 @@ def _cmd_run_ssp(args) -> int:
 
 def _cmd_run(args) -> int:
     from .runner import run_scenario
+    from .scenario import ScenarioError
 
     if args.scenario.endswith(".ssp"):
         args.scenario_path = Path(args.scenario)
@@ -224,17 +227,33 @@ def _cmd_run(args) -> int:
 
         raise ScenarioError("the ablation scenario learns both ways itself; it takes no --weights")
     out = args.out or Path("results") / rs.model.name
+    dist = None
+    if args.distributed:
+        from .distributed import Distribution
+
+        if args.engine != "cosim":
+            raise ScenarioError("--distributed runs the co-simulation engine only")
+        from cdl_fmu.fmi.cdl_controller import N
+
+        dist = Distribution(rs.fleet.adjacency, 2 * N)
+        args.quiet = args.quiet or not dist.root
     models = None
     if args.engine == "cosim":
         from .fmu_cache import load_models
 
+        if dist is not None and not dist.root:
+            dist.comm.barrier()  # rank 0 builds the FMU cache first
         models = load_models(rs, args.fmus, quiet=args.quiet)
+        if dist is not None and dist.root:
+            dist.comm.barrier()
     try:
         outcome = run_scenario(rs, out, engine=args.engine, weights=args.weights, figures=not args.no_figures,
-                               progress=not args.quiet and sys.stderr.isatty(), models=models)
+                               progress=not args.quiet and sys.stderr.isatty(), models=models, dist=dist)
     finally:
         for m in (models or {}).values():
             m.cleanup()
+    if dist is not None and not dist.root:
+        return outcome.exit_code
     if outcome.exit_code:
         print(f"cdl-cosim: run incomplete: {outcome.message} (recorded series and metrics.json kept in {out})",
               file=sys.stderr)
@@ -261,12 +280,19 @@ def _summary(m: dict, out: Path) -> None:
     print(f"  outputs in {out}")
 
 
+def _is_root() -> bool:
+    """False only on MPI ranks other than 0 (mpi4py already imported by --distributed)."""
+    mpi = sys.modules.get("mpi4py.MPI")
+    return mpi is None or mpi.COMM_WORLD.Get_rank() == 0
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from cdl_fmu.core.params import ParameterError
     from .loader import FmuLoadError
     from .scenario import ScenarioError
+    from .distributed import DistributedError
     from .ssp import SspError
     from .weights import WeightsError
 
@@ -283,8 +309,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             return _cmd_compare(args)
         if args.command == "export-controller":
             return _cmd_export_controller(args)
-    except (ScenarioError, FmuLoadError, WeightsError, ParameterError, SspError) as exc:
-        print(f"cdl-cosim: error: {exc}", file=sys.stderr)
+    except (ScenarioError, FmuLoadError, WeightsError, ParameterError, SspError, DistributedError) as exc:
+        if _is_root():  # under mpiexec every rank finds the same problem: one line, from rank 0
+            print(f"cdl-cosim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("cdl-cosim: interrupted", file=sys.stderr)

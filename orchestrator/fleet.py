@@ -27,12 +27,12 @@ WL_NAMES = [f"W_learned[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
 POSE = ("x", "y", "theta")
 
 
-def fleet_connections(n: int) -> List[Connection]:
-    """The closed loop of every vehicle, declared once:
+def fleet_connections(n: int, vehicles: Optional[List[int]] = None) -> List[Connection]:
+    """The closed loop of every vehicle (0-based ``vehicles``, default all), declared once:
     plant pose -> observer, controller; observer estimates -> controller;
     reference signals -> controller; controller torques -> plant."""
     con = []
-    for i in range(1, n + 1):
+    for i in ((v + 1 for v in vehicles) if vehicles is not None else range(1, n + 1)):
         p, o, c, r = f"plant_{i}", f"observer_{i}", f"controller_{i}", f"reference_{i}"
         for v in POSE:
             con.append(Connection(f"{p}.{v}", f"{o}.{v}"))
@@ -58,10 +58,18 @@ def run_cosim_phase(
     algorithm: Optional[str] = None,
     progress: Optional[Callable[[float], None]] = None,
     stop: Optional[Callable[[float], None]] = None,
+    local: Optional[List[int]] = None,
+    gather: Optional[Callable[[np.ndarray], np.ndarray]] = None,
 ) -> PhaseResult:
-    """Run one phase of the fleet with the FMUs ``models`` (roles plant, observer, controller, reference)."""
+    """Run one phase of the fleet with the FMUs ``models`` (roles plant, observer, controller, reference).
+
+    ``local`` (0-based vehicle indices, default all) and ``gather`` run only part of the fleet in this
+    process, the rest elsewhere (:mod:`orchestrator.distributed`); the result then covers ``local``.
+    """
     fleet = rs.fleet
-    n, h = fleet.n, fleet.step
+    h = fleet.step
+    local = list(range(fleet.n)) if local is None else list(local)
+    n = len(local)
     K = fleet.steps(duration)
     A = fleet.adjacency
     degree = A.sum(axis=1)
@@ -70,14 +78,14 @@ def run_cosim_phase(
 
     instances: Dict[str, Instance] = {}
     try:
-        for i in range(1, n + 1):
+        for i in local:
             for role in ("plant", "observer", "controller", "reference"):
-                name = f"{role}_{i}"
+                name = f"{role}_{i + 1}"
                 instances[name] = Instance(models[role], name)
         for inst in instances.values():
             inst.instantiate()
             inst.setup(0.0)
-        for i in range(n):
+        for pos, i in enumerate(local):
             k = i + 1
             instances[f"plant_{k}"].set_values(rs.plant[i])
             instances[f"observer_{k}"].set_values(rs.observer[i])
@@ -99,11 +107,11 @@ def run_cosim_phase(
             p = rs.plant[i]
             instances[f"observer_{k}"].set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
 
-        cols = series_columns(n)
+        cols = series_columns(fleet.n, local)
         fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
-        observed = fmu_cols + [f"controller_{i}.{v}" for i in range(1, n + 1) for v in W_NAMES]
-        system = System(instances, fleet_connections(n),
-                        Exchange([f"controller_{i}" for i in range(1, n + 1)], W_NAMES, NSUM_NAMES, A),
+        observed = fmu_cols + [f"controller_{i + 1}.{v}" for i in local for v in W_NAMES]
+        system = System(instances, fleet_connections(fleet.n, local),
+                        Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, gather),
                         recorded=[], observed=observed)
         wiring = Wiring(system)
         for inst in instances.values():
@@ -115,13 +123,13 @@ def run_cosim_phase(
         per_vehicle_fmu = rec_idx.shape[1]
 
         def idx(fmt):
-            return np.array([slot[fmt.format(i)] for i in range(1, n + 1)], dtype=np.intp)
+            return np.array([slot[fmt.format(i + 1)] for i in local], dtype=np.intp)
 
         ix = {k: idx(f) for k, f in {
             "x_e": "controller_{}.x_e", "y_e": "controller_{}.y_e", "v": "plant_{}.v", "omega": "plant_{}.omega",
             "v_hat": "observer_{}.v_hat", "omega_hat": "observer_{}.omega_hat",
             "H_v": "plant_{}.H_v", "H_omega": "plant_{}.H_omega"}.items()}
-        W_idx = np.array([[slot[f"controller_{i}.{v}"] for v in W_NAMES] for i in range(1, n + 1)], dtype=np.intp)
+        W_idx = np.array([[slot[f"controller_{i + 1}.{v}"] for v in W_NAMES] for i in local], dtype=np.intp)
         mu, sigma = centres(fleet.lattice), fleet.lattice.sigma
         every = max(1, int(round(sim.output_interval / h)))
         buf = SeriesBuffer(cols, K // every + 2)
@@ -149,7 +157,7 @@ def run_cosim_phase(
         W_final = bus[W_idx].reshape(n, N, 2).copy()
         W_bar = None
         if learning and complete:
-            W_bar = np.array([instances[f"controller_{i}"].get_values(WBAR_NAMES) for i in range(1, n + 1)])
+            W_bar = np.array([instances[f"controller_{i + 1}"].get_values(WBAR_NAMES) for i in local])
             W_bar = W_bar.reshape(n, N, 2)
         result = PhaseResult(series=buf.as_dict(), W_final=W_final, W_bar=W_bar, metrics=evaluator.result(),
                              steps=k_done, complete=complete, reason=reason)

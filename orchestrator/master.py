@@ -49,12 +49,19 @@ class Connection:
 
 @dataclass
 class Exchange:
-    """Laplacian message exchange: dst_i <- sum_j a_ij src_j, for vectors of equal length."""
+    """Laplacian message exchange: dst_i <- sum_j a_ij src_j, for vectors of equal length.
+
+    ``rows`` are the graph vertices of ``instances`` (default 0..n-1). When some vertices live in
+    other processes, ``gather`` maps the local (len(instances), width) values to the full
+    (n, width) matrix (see :mod:`orchestrator.distributed`).
+    """
 
     instances: Sequence[str]
     src: Sequence[str]  # output names (same for every instance)
     dst: Sequence[str]  # input names
     adjacency: np.ndarray
+    rows: Optional[Sequence[int]] = None
+    gather: Optional[Callable[[np.ndarray], np.ndarray]] = None
 
 
 @dataclass
@@ -156,6 +163,8 @@ class Wiring:
             self.ex_src = np.array([[slot[f"{n}.{v}"] for v in ex.src] for n in ex.instances], dtype=np.intp)
             self.ex_dst = np.array([[slot[f"{n}.{v}"] for v in ex.dst] for n in ex.instances], dtype=np.intp)
             self.ex_A = np.asarray(ex.adjacency, dtype=float)
+            self.ex_rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
+            self.ex_gather = ex.gather
             self.ex_targets = set(ex.instances)
         else:
             self.ex_targets = set()
@@ -191,7 +200,10 @@ class Wiring:
 
     def exchange(self) -> None:
         bus = self.bus
-        bus[self.ex_dst] = neighbour_sums(self.ex_A, bus[self.ex_src])
+        W = bus[self.ex_src]
+        if self.ex_gather is not None:
+            W = self.ex_gather(W)
+        bus[self.ex_dst] = neighbour_sums(self.ex_A, W, self.ex_rows)
 
     def copy_into(self, name: str) -> None:
         c = self.copies.get(name)

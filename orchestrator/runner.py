@@ -156,12 +156,19 @@ def _ablation_summary(rs, metrics: dict) -> dict:
 
 
 def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", weights: Optional[Path] = None,
-                 figures: bool = True, progress: bool = False, models=None) -> RunOutcome:
-    """Run every phase, write the outputs into out_dir, return the metrics and the exit code."""
+                 figures: bool = True, progress: bool = False, models=None, dist=None) -> RunOutcome:
+    """Run every phase, write the outputs into out_dir, return the metrics and the exit code.
+
+    With ``dist`` (an :class:`orchestrator.distributed.Distribution`) every rank runs its vehicles
+    and rank 0 gathers and writes; the other ranks write nothing.
+    """
     out_dir = Path(out_dir)
     fleet = rs.fleet
+    root = dist is None or dist.root
     W_file = load_weights(weights, fleet.n, fleet.lattice) if weights is not None else None
     phases = plan_phases(rs, W_file is not None)
+    if not root:
+        return _run_worker(rs, phases, W_file, models, dist)
     # the output directory is (re)made only once every input has been checked
     if out_dir.exists():
         for stale in ("metrics.json", "weights.npz", "scenario.toml"):
@@ -181,6 +188,7 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
     exit_code, message = 0, ""
     sim_offset = 0.0
     stop = StopFlag()
+    check = stop if dist is None else _agreed_stop(stop, dist)
     try:
         stop.__enter__()
         for ph in phases:
@@ -203,16 +211,18 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
                     res = simulate_phase(fleet, ph.duration, [EllipseParams(**r) for r in refs],
                                          learning=ph.learning, W0=W0, beta=ph.beta,
                                          record_interval=rs.model.simulation.output_interval, progress=bar,
-                                         stop=stop)
+                                         stop=check)
                     if not res.complete:
                         exc = res.aborted or RunAborted(res.reason, res.steps * fleet.step)
                         exc.partial = res
                         raise exc
-                else:
+                elif dist is None:
                     from .fleet import run_cosim_phase
 
                     res = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs,
-                                          W_learned=W0, beta=ph.beta, progress=bar, stop=stop)
+                                          W_learned=W0, beta=ph.beta, progress=bar, stop=check)
+                else:
+                    res = _distributed_phase(rs, models, ph, refs, W0, dist, check, bar)
             except RunAborted as exc:
                 res = getattr(exc, "partial", None)
                 if res is not None:
@@ -226,7 +236,7 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
             metrics[ph.key] = _phase_metrics(rs, ph, res)
             write_csv(out_dir / f"{ph.key}.csv", res.series)
             if ph.learning:
-                W_bars[ph.key] = res.W_bar
+                W_bars[ph.key] = res.W_bar if dist is None else dist.comm.bcast(res.W_bar, root=0)
                 if ph.key == "learning":
                     save_weights(out_dir / "weights.npz", res.W_bar, res.W_final, fleet.lattice,
                                  fleet.adjacency, fleet.step, ph.duration, fleet.window, engine)
@@ -252,3 +262,56 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
 
         make_figures(rs, results, out_dir / "figures")
     return RunOutcome(metrics, exit_code, message, results)
+
+
+def _agreed_stop(stop: "StopFlag", dist):
+    """A stop check all ranks agree on each step (they then stop at the same step)."""
+
+    def check(t: float) -> None:
+        sig = dist.comm.allreduce(stop.received or 0, op=dist.MPI.MAX)
+        if sig:
+            stop.received = sig
+            stop(t)
+
+    return check
+
+
+def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar):
+    """This rank's vehicles of one phase; the whole fleet's result on rank 0 (None elsewhere).
+    A failure (not a stop request) on any rank aborts the job with that rank's message."""
+    from .fleet import run_cosim_phase
+
+    try:
+        local = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
+                                beta=ph.beta, progress=bar, stop=check, local=dist.local, gather=dist.gather_W)
+    except RunAborted as exc:
+        if exc.exit_code not in (130, 143):
+            dist.abort(f"{ph.key} phase: {exc}")
+        local = exc.partial
+        full = dist.gather_result(local)
+        if full is not None:
+            exc.partial = full
+        raise
+    return dist.gather_result(local)
+
+
+def _run_worker(rs, phases, W_file, models, dist) -> RunOutcome:
+    """A rank other than 0: the same phases on its vehicles, nothing written."""
+    stop = StopFlag()
+    check = _agreed_stop(stop, dist)
+    W_bars: Dict[str, np.ndarray] = {}
+    with stop:
+        for ph in phases:
+            if ph.learning:
+                refs, W0 = rs.reference, None
+            else:
+                refs = [rs.experience_reference(i) for i in range(rs.n)]
+                W0 = (np.zeros((rs.n, rs.fleet.lattice.N, 2)) if ph.weights_from == "zero"
+                      else W_file if W_file is not None else W_bars[ph.weights_from])
+            try:
+                _distributed_phase(rs, models, ph, refs, W0, dist, check, None)
+            except RunAborted as exc:
+                return RunOutcome({}, exc.exit_code, str(exc))
+            if ph.learning:
+                W_bars[ph.key] = dist.comm.bcast(None, root=0)
+    return RunOutcome({}, 0, "")

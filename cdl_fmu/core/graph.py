@@ -38,9 +38,20 @@ def laplacian(A: np.ndarray) -> np.ndarray:
     return np.diag(A.sum(axis=1)) - A
 
 
-def neighbour_sums(A: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """The message each vehicle receives: sum_j a_ij W_j for W of shape (n, ...)."""
-    return np.tensordot(np.asarray(A, dtype=float), W, axes=(1, 0))
+def neighbour_sums(A: np.ndarray, W: np.ndarray, rows=None) -> np.ndarray:
+    """The message each vehicle receives: sum_j a_ij W_j for W of shape (n, ...).
+
+    Summed over the neighbours j in increasing order, one term at a time, so the result does not
+    depend on how the vehicles are spread over processes (a BLAS product may sum in another
+    order for another matrix shape). ``rows`` restricts the result to those vehicles.
+    """
+    A = np.asarray(A, dtype=float)
+    rows = range(A.shape[0]) if rows is None else rows
+    out = np.zeros((len(rows),) + W.shape[1:])
+    for r, i in enumerate(rows):
+        for j in np.flatnonzero(A[i]):
+            out[r] += A[i, j] * W[j]
+    return out
 
 
 def check_assumption1(A: np.ndarray) -> np.ndarray:

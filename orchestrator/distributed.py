@@ -1,0 +1,138 @@
+"""MPI-distributed execution: the vehicles partitioned over ranks, each vehicle's four FMUs on one rank.
+
+``mpiexec -n P cdl-cosim run SCENARIO --distributed``:
+
+* vehicles are split in contiguous blocks, one per rank;
+* a distributed-graph communicator is built from the fleet graph (rank r and s are neighbours when
+  one of r's vehicles is adjacent to one of s's), and each step only the weights of boundary
+  vehicles travel, by ``Neighbor_alltoallv`` on buffers allocated once;
+* every rank runs the same stepping code as a single process on its vehicles, and the neighbour
+  sums are formed in the same order (:func:`cdl_fmu.core.graph.neighbour_sums`), so the results
+  are bit-identical to a single-process run;
+* a stop request (SIGINT/SIGTERM) is agreed by an all-reduce each step, so all ranks stop at the
+  same step; a failure on one rank aborts the whole job at once with that rank's message;
+* rank 0 gathers the series, weights and metrics and writes the same outputs as a single process.
+"""
+from __future__ import annotations
+
+import sys
+from typing import List, Optional
+
+import numpy as np
+
+__all__ = ["DistributedError", "Distribution"]
+
+
+class DistributedError(ValueError):
+    """--distributed cannot run here (no MPI, no mpiexec, more ranks than vehicles): exit 2."""
+
+
+class Distribution:
+    """The partition of a fleet over the ranks of MPI.COMM_WORLD, and its exchange buffers."""
+
+    def __init__(self, adjacency: np.ndarray, width: int):
+        try:
+            from mpi4py import MPI
+        except ImportError:
+            raise DistributedError("--distributed needs mpi4py and an MPI runtime: pip install 'cdl-fmu[mpi]'") from None
+        self.MPI = MPI
+        comm = MPI.COMM_WORLD
+        self.rank, self.size = comm.Get_rank(), comm.Get_size()
+        A = np.asarray(adjacency, dtype=float)
+        n = A.shape[0]
+        if self.size < 2:
+            raise DistributedError("--distributed must run under mpiexec with 2 or more ranks "
+                                   "(e.g. mpiexec -n 2 cdl-cosim run paper --distributed)")
+        if self.size > n:
+            raise DistributedError(f"{self.size} ranks for {n} vehicles: a rank would have no vehicle")
+        self.n, self.A, self.width = n, A, width
+        blocks = np.array_split(np.arange(n), self.size)
+        self.owner = np.empty(n, dtype=int)
+        for r, b in enumerate(blocks):
+            self.owner[b] = r
+        self.blocks = [b.tolist() for b in blocks]
+        self.local: List[int] = self.blocks[self.rank]
+        # what each neighbouring rank needs from me, and what I need from it (boundary vehicles only)
+        mine = set(self.local)
+        send, recv = {}, {}
+        for i in self.local:
+            for j in np.flatnonzero(A[i]):
+                r = int(self.owner[j])
+                if r != self.rank:
+                    send.setdefault(r, set()).add(i)  # j (on r) needs my i
+                    recv.setdefault(r, set()).add(int(j))  # I need r's j
+        self.neighbours = sorted(set(send) | set(recv))
+        self.send_rows = [sorted(send.get(r, ())) for r in self.neighbours]
+        self.recv_rows = [sorted(recv.get(r, ())) for r in self.neighbours]
+        self.graph = comm.Create_dist_graph_adjacent(self.neighbours, self.neighbours, reorder=False)
+        self.comm = comm
+        self.local_pos = {g: k for k, g in enumerate(self.local)}
+        self.send_idx = np.array([self.local_pos[g] for rows in self.send_rows for g in rows], dtype=np.intp)
+        self.recv_idx = np.array([g for rows in self.recv_rows for g in rows], dtype=np.intp)
+        self.sendbuf = np.zeros((len(self.send_idx), width))
+        self.recvbuf = np.zeros((len(self.recv_idx), width))
+        scount = [len(r) * width for r in self.send_rows]
+        rcount = [len(r) * width for r in self.recv_rows]
+        self._send = [self.sendbuf, (scount, _displ(scount)), MPI.DOUBLE]
+        self._recv = [self.recvbuf, (rcount, _displ(rcount)), MPI.DOUBLE]
+        self.W_full = np.zeros((n, width))
+        self.local_idx = np.array(self.local, dtype=np.intp)
+        self.mine = mine
+
+    @property
+    def root(self) -> bool:
+        return self.rank == 0
+
+    # ------------------------------------------------------------------- per step
+    def gather_W(self, W_local: np.ndarray) -> np.ndarray:
+        """Full (n, width) weights with this rank's vehicles and its neighbours' boundary vehicles
+        filled in (others stay zero: they are not adjacent to any local vehicle)."""
+        self.sendbuf[...] = W_local[self.send_idx]
+        self.graph.Neighbor_alltoallv(self._send, self._recv)
+        self.W_full[self.local_idx] = W_local
+        self.W_full[self.recv_idx] = self.recvbuf
+        return self.W_full
+
+    def agree(self, flag: bool) -> bool:
+        """True on every rank if any rank raised the flag."""
+        return bool(self.comm.allreduce(1 if flag else 0, op=self.MPI.MAX))
+
+    def abort(self, message: str) -> None:
+        print(f"cdl-cosim: rank {self.rank}: {message}", file=sys.stderr, flush=True)
+        self.comm.Abort(1)
+
+    # ---------------------------------------------------------------- gathering
+    def gather_result(self, res):
+        """The PhaseResult of the whole fleet on rank 0 (None elsewhere)."""
+        from cdl_fmu.monolithic import PhaseResult, series_columns
+
+        parts = self.comm.gather((self.local, res), root=0)
+        if not self.root:
+            return None
+        n = self.n
+        series = {"time": parts[0][1].series["time"]}
+        for c in series_columns(n):
+            g = int(c.split(".", 1)[0].rsplit("_", 1)[1]) - 1
+            r = int(self.owner[g])
+            series[c] = parts[r][1].series[c]
+        W_final = np.zeros((n,) + parts[0][1].W_final.shape[1:])
+        W_bar = None if parts[0][1].W_bar is None else np.zeros_like(W_final)
+        metrics = {k: [None] * n for k in parts[0][1].metrics}
+        for local, p in parts:
+            W_final[local] = p.W_final
+            if W_bar is not None:
+                W_bar[local] = p.W_bar
+            for k, v in p.metrics.items():
+                for pos, g in enumerate(local):
+                    metrics[k][g] = v[pos]
+        return PhaseResult(series=series, W_final=W_final, W_bar=W_bar, metrics=metrics,
+                           steps=min(p.steps for _, p in parts), complete=all(p.complete for _, p in parts),
+                           reason="; ".join(p.reason for _, p in parts if p.reason))
+
+
+def _displ(counts):
+    out, acc = [], 0
+    for c in counts:
+        out.append(acc)
+        acc += c
+    return out

@@ -1,0 +1,82 @@
+"""MPI-distributed runs under mpiexec -n 2: bit-identical to one process; bad input; a failing rank."""
+import filecmp
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from .test_cli import _assert_bad, cli
+
+pytestmark = pytest.mark.integration
+
+MPIEXEC = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
+needs_mpi = pytest.mark.skipif(MPIEXEC is None, reason="no mpiexec (install the 'mpi' extra: mpi4py and mpich)")
+
+
+def mpirun(n, *args, timeout=300):
+    return subprocess.run([MPIEXEC, "-n", str(n), sys.executable, "-m", "orchestrator", *map(str, args)],
+                          capture_output=True, text=True, timeout=timeout, env=dict(os.environ))
+
+
+SHORT = ["--t-learn", "1", "--window", "0.5", "--t-exp", "0.5", "--step", "0.002", "--quiet", "--no-figures"]
+
+
+@needs_mpi
+@pytest.mark.parametrize("scenario", [["pair"], ["fleet", "--vehicles", "5"]])
+def test_distributed_equals_single_process(tmp_path, fmu_cache, scenario):
+    r = cli("run", *scenario, "--out", tmp_path / "serial", *SHORT)
+    assert r.returncode == 0, r.stderr
+    r = mpirun(2, "run", *scenario, "--out", tmp_path / "dist", *SHORT, "--distributed")
+    assert r.returncode == 0, r.stderr
+    for f in ("learning.csv", "experience.csv"):
+        assert filecmp.cmp(tmp_path / "serial" / f, tmp_path / "dist" / f, shallow=False), f
+    with np.load(tmp_path / "serial" / "weights.npz") as a, np.load(tmp_path / "dist" / "weights.npz") as b:
+        np.testing.assert_array_equal(a["W_bar"], b["W_bar"])
+
+
+def test_distributed_outside_mpiexec(tmp_path, fmu_cache):
+    r = cli("run", "pair", "--out", tmp_path / "o", *SHORT, "--distributed")
+    _assert_bad(r, "mpiexec")
+    assert not (tmp_path / "o").exists()
+
+
+@needs_mpi
+def test_more_ranks_than_vehicles(tmp_path, fmu_cache):
+    r = mpirun(3, "run", "pair", "--out", tmp_path / "o", *SHORT, "--distributed")
+    _assert_bad(r, "3 ranks for 2 vehicles")
+    assert not (tmp_path / "o").exists()
+
+
+@needs_mpi
+def test_a_failing_rank_ends_the_job_with_its_message(tmp_path, fmu_cache):
+    from cdl_fmu.build import build_script
+
+    from .test_faults import FAULTY
+
+    script = tmp_path / "faulty_plant_mpi.py"
+    script.write_text(FAULTY.format(fault="raise"))
+    fmu = build_script(script, tmp_path / "faulty.fmu")
+    f = tmp_path / "s.toml"
+    f.write_text(f"""
+name = "faulty"
+[simulation]
+step = 0.002
+t_learn = 20.0
+t_exp = 0.0
+wbar_window = 1.0
+[graph]
+edges = [[1, 2]]
+[[vehicles]]
+reference = {{ a_x = 1.0, a_y = 2.0 }}
+[[vehicles]]
+reference = {{ a_x = 2.0, a_y = 1.0 }}
+[fmus]
+plant = "{fmu}"
+""")
+    r = mpirun(2, "run", f, "--out", tmp_path / "o", "--quiet", "--distributed", timeout=120)
+    assert r.returncode != 0
+    assert "deliberate failure" in r.stderr and "rank" in r.stderr
