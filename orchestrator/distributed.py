@@ -16,7 +16,7 @@
 from __future__ import annotations
 
 import sys
-from typing import List, Optional
+from typing import List
 
 import numpy as np
 

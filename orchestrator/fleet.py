@@ -85,7 +85,7 @@ def run_cosim_phase(
         for inst in instances.values():
             inst.instantiate()
             inst.setup(0.0)
-        for pos, i in enumerate(local):
+        for i in local:
             k = i + 1
             instances[f"plant_{k}"].set_values(rs.plant[i])
             instances[f"observer_{k}"].set_values(rs.observer[i])

@@ -16,7 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from cdl_fmu.core.fleet import FleetSetup, InitialState, VehicleSetup
-from cdl_fmu.core.graph import GraphError, adjacency_from_edges, check_assumption1, ring, ring_with_chords
+from cdl_fmu.core.graph import GraphError, adjacency_from_edges, check_assumption1, ring_with_chords
 from cdl_fmu.core.params import (
     ControllerParams,
     FrictionParams,
@@ -27,7 +27,6 @@ from cdl_fmu.core.params import (
 )
 from cdl_fmu.core.reference import PAPER_REFERENCES, EllipseParams
 from cdl_fmu.fmi.cdl_controller import VARIABLES as CONTROLLER_VARS
-from cdl_fmu.fmi.ellipse_reference import VARIABLES as REFERENCE_VARS
 from cdl_fmu.fmi.high_gain_observer import VARIABLES as OBSERVER_VARS
 from cdl_fmu.fmi.unicycle_plant import VARIABLES as PLANT_VARS
 

@@ -13,7 +13,7 @@ import tempfile
 import textwrap
 import zipfile
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, Optional
 
 import numpy as np
 
@@ -22,7 +22,7 @@ from cdl_fmu.fmi.cdl_controller import N
 
 from .fleet import NSUM_NAMES, W_NAMES, WL_NAMES, fleet_connections
 from .fmu_cache import ROLES
-from .scenario import ResolvedScenario, ScenarioError
+from .scenario import ResolvedScenario
 
 __all__ = ["export_ssp", "SspError", "read_ssp_system"]
 
@@ -140,8 +140,9 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
         params = _parameters(rs, phase, W_bar)
         cons = _connections(n, phase)
 
-        E = lambda ns, tag, **a: etree.Element(f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
-        S = lambda parent, ns, tag, **a: etree.SubElement(parent, f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
+        def S(parent, ns, tag, **a):
+            return etree.SubElement(parent, f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
+
         # every namespace declared on the root: libcosim's parser (a boost property tree) takes an
         # xmlns attribute on osp:Algorithm for an algorithm named "<xmlattr>"
         root = etree.Element(f"{{{NS['ssd']}}}SystemStructureDescription", nsmap={**NS, "osp": OSP_NS},

@@ -15,7 +15,6 @@ from .params import (
     ParameterError,
     VehicleParams,
 )
-from .reference import EllipseParams
 
 __all__ = ["InitialState", "VehicleSetup", "FleetSetup", "stack_params"]
 

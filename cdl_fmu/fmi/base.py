@@ -20,7 +20,6 @@ from __future__ import annotations
 import datetime
 import functools
 import json
-import math
 from dataclasses import dataclass
 from typing import ClassVar, Optional, Sequence
 from xml.etree.ElementTree import Element, SubElement

@@ -1,6 +1,5 @@
 """The trained-controller FMU: validates clean, carries W_bar as start values, and closes the loop
 in a plain fmpy loop (no project code on the loop) exactly as the master's experience phase does."""
-import json
 
 import numpy as np
 import pytest

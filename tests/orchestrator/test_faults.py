@@ -1,12 +1,10 @@
 """Faults mid-run and FMU files that are wrong: real faulty FMUs, real subprocesses, real signals."""
 import json
-import os
 import signal
 import subprocess
 import sys
 import time
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest

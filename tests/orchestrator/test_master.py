@@ -1,5 +1,4 @@
 """Master: the Laplacian exchange against L (x) I, and co-simulation against the monolithic engine."""
-from pathlib import Path
 
 import numpy as np
 import pytest
