@@ -29,14 +29,16 @@ def main():
             samples.append((t, rss_mib()))
 
     run_cosim_phase(rs, models, a.seconds, learning=True, references=rs.reference, progress=progress)
-    samples.append((a.seconds, rss_mib()))
     wall = time.perf_counter() - t_wall
     print(f"{'sim time [s]':>12} {'RSS [MiB]':>10}")
     for t, r in samples:
         print(f"{t:>12.0f} {r:>10.1f}")
+    print(f"after the run (series returned, instances freed): {rss_mib():.1f} MiB")
     ref = next(r for t, r in samples if t >= 60.0)
-    growth = (samples[-1][1] - ref) / ref
-    print(f"wall {wall:.0f} s; RSS growth after the first minute: {growth * 100:+.2f} % (limit +5 %)")
+    peak = max(r for t, r in samples if t >= 60.0)
+    growth = (peak - ref) / ref
+    print(f"wall {wall:.0f} s; RSS growth after the first minute (peak during the run): {growth * 100:+.2f} % "
+          f"(limit +5 %)")
     sys.exit(0 if growth <= 0.05 else 1)
 
 
