@@ -159,12 +159,17 @@ def simulate_phase(
     evaluator = PhaseEvaluator(n, duration)
     wbar = WBarAccumulator((n, N, 2), duration - fleet.window, duration) if learning else None
 
+    t_metrics = evaluator.tracking.t_start - 1e-9
+
     def observe(k, t, Xs):
+        record = k % every == 0 or k == K
+        if not record and t < t_metrics:
+            return  # the signals are needed only at samples and in the metric window
         ref, est, W, out, taus = evaluate(t, Xs)
         H = H_true(Xs[:, 3], Xs[:, 4], veh, fric)
         sig = evaluation_signals(out.x_e, out.y_e, Xs[:, 3], Xs[:, 4], est[0], est[1], H[0], H[1], W, mu, sigma)
         evaluator.add(t, sig)
-        if k % every == 0 or k == K:
+        if record:
             buf.append(t, _row(n, Xs[:, :5], H, Xs[:, 5:9], est, ref, taus, out, weight_norm1(W), sig))
 
     W_prev = weights(X).copy()

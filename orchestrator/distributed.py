@@ -9,8 +9,8 @@
 * every rank runs the same stepping code as a single process on its vehicles, and the neighbour
   sums are formed in the same order (:func:`cdl_fmu.core.graph.neighbour_sums`), so the results
   are bit-identical to a single-process run;
-* a stop request (SIGINT/SIGTERM) is agreed by an all-reduce each step, so all ranks stop at the
-  same step; a failure on one rank aborts the whole job at once with that rank's message;
+* a stop request (SIGINT/SIGTERM) is agreed by an all-reduce every few steps, so all ranks stop at
+  the same step; a failure on one rank aborts the whole job at once with that rank's message;
 * rank 0 gathers the series, weights and metrics and writes the same outputs as a single process.
 """
 from __future__ import annotations

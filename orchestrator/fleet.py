@@ -137,13 +137,18 @@ def run_cosim_phase(
         row = np.empty(len(cols))
         row_v = row.reshape(n, -1)
 
+        t_metrics = evaluator.tracking.t_start - 1e-9
+
         def observe(k: int, t: float) -> None:
+            record = k % every == 0 or k == K
+            if not record and t < t_metrics:
+                return  # the signals are needed only at samples and in the metric window
             W = bus[W_idx].reshape(n, N, 2)
             sig = evaluation_signals(bus[ix["x_e"]], bus[ix["y_e"]], bus[ix["v"]], bus[ix["omega"]],
                                      bus[ix["v_hat"]], bus[ix["omega_hat"]], bus[ix["H_v"]], bus[ix["H_omega"]],
                                      W, mu, sigma)
             evaluator.add(t, sig)
-            if k % every == 0 or k == K:
+            if record:
                 row_v[:, :per_vehicle_fmu] = bus[rec_idx]
                 row_v[:, per_vehicle_fmu:] = sig.T
                 buf.append(t, row)

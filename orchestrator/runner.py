@@ -264,10 +264,19 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
     return RunOutcome(metrics, exit_code, message, results)
 
 
+#: distributed ranks agree on a stop request every this many steps (10 ms at the default step): an
+#: all-reduce every step would add a second synchronisation point per step and cost about 10 %
+AGREE_EVERY = 10
+
+
 def _agreed_stop(stop: "StopFlag", dist):
-    """A stop check all ranks agree on each step (they then stop at the same step)."""
+    """A stop check all ranks agree on every AGREE_EVERY steps, so they stop at the same step."""
+    calls = [0]
 
     def check(t: float) -> None:
+        calls[0] += 1
+        if calls[0] % AGREE_EVERY:
+            return
         sig = dist.comm.allreduce(stop.received or 0, op=dist.MPI.MAX)
         if sig:
             stop.received = sig

@@ -150,6 +150,7 @@ class TableSlave(_PythonFmuSlave):
         # outputs with direct feedthrough: recomputed on read after an input changed
         self._ft_mask = np.array([v.causality == "output" and bool(v.depends) for v in reals], dtype=bool)
         self._has_ft = bool(self._ft_mask.any())
+        self._ft_cache: dict = {}
         self._dirty = True
         self._initialized = False
         self.failure: Optional[str] = None
@@ -165,6 +166,15 @@ class TableSlave(_PythonFmuSlave):
                              getter=(lambda n=v.name: self._strings[n]),
                              setter=(lambda x, n=v.name: self._set_string(n, x)))
             self.register_variable(var, nested=False)
+
+    def _touches_ft(self, vrs) -> bool:
+        """Whether a read includes an output with direct feedthrough (masters repeat the same reads,
+        so the answer is cached per set of value references)."""
+        key = tuple(vrs)
+        hit = self._ft_cache.get(key)
+        if hit is None:
+            hit = self._ft_cache[key] = bool(self._ft_mask[list(key)].any())
+        return hit
 
     def fail(self, message: str) -> None:
         """Record a failure: logged at error level (the master sees the message and the status)."""
@@ -192,7 +202,7 @@ class TableSlave(_PythonFmuSlave):
     @guarded(lambda self, vrs: [0.0] * len(vrs))
     def get_real(self, vrs):
         try:
-            if self._dirty and self._has_ft and self._initialized and self._ft_mask[vrs].any():
+            if self._dirty and self._has_ft and self._initialized and self._touches_ft(vrs):
                 self._refresh()
                 self._dirty = False
             return self._values[vrs].tolist()

@@ -129,6 +129,7 @@ class CdlController(Fmi2Slave):
         self.W = W_learned if not self.learning else np.zeros((N, 2))
         self.wbar = WBarAccumulator((N, 2), t_a, t_b)
         self.ctl = None
+        self._wbar_published = None
         self._state_outputs()
 
     def _refresh(self):
@@ -142,9 +143,12 @@ class CdlController(Fmi2Slave):
     def _state_outputs(self):
         v = self._values
         n1 = weight_norm1(self.W)
-        v[self._so] = (n1[0], n1[1], self.wbar.covered)
+        covered = self.wbar.covered
+        v[self._so] = (n1[0], n1[1], covered)
         v[self._W_hat] = self.W.ravel()
-        v[self._W_bar] = self.wbar.mean.ravel()
+        if covered != self._wbar_published:  # the mean only moves while the window is open
+            v[self._W_bar] = self.wbar.mean.ravel()
+            self._wbar_published = covered
 
     def _step(self, t, h):
         if self.learning:
@@ -165,3 +169,4 @@ class CdlController(Fmi2Slave):
         self._initialize()
         self.W = np.array(s["W"], dtype=float).reshape(N, 2)
         self.wbar.set_state(s["wbar"])
+        self._wbar_published = None

@@ -80,3 +80,26 @@ plant = "{fmu}"
     r = mpirun(2, "run", f, "--out", tmp_path / "o", "--quiet", "--distributed", timeout=120)
     assert r.returncode != 0
     assert "deliberate failure" in r.stderr and "rank" in r.stderr
+
+
+@needs_mpi
+def test_sigint_stops_every_rank_and_keeps_the_record(tmp_path, fmu_cache):
+    import json
+    import signal
+    import time
+
+    out = tmp_path / "o"
+    p = subprocess.Popen([MPIEXEC, "-n", "2", sys.executable, "-m", "orchestrator", "run", "pair", "--t-learn", "200",
+                          "--out", str(out), "--quiet", "--distributed"], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (out / "scenario.toml").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    time.sleep(2.0)
+    p.send_signal(signal.SIGINT)
+    p.communicate(timeout=60)
+    assert p.returncode != 0
+    m = json.loads((out / "metrics.json").read_text())
+    assert m["complete"] is False and "interrupted by SIGINT" in m["reason"]
+    rows = np.loadtxt(out / "learning.csv", delimiter=",", skiprows=1, ndmin=2)
+    assert 0 < rows[-1, 0] < 200.0 and len(m["learning"]["tracking_rms"]) == 2  # gathered from both ranks
