@@ -264,15 +264,20 @@ def _cmd_run(args) -> int:
 
 def _summary(m: dict, out: Path) -> None:
     def fmt(xs):
-        return "[" + ", ".join(f"{x:.4g}" for x in xs) + "]"
+        if len(xs) > 8:  # a large fleet: the spread, not every vehicle (all are in metrics.json)
+            import statistics
+
+            return (f"median {statistics.median(xs):.4g} m (min {min(xs):.4g}, max {max(xs):.4g}) "
+                    f"over {len(xs)} vehicles")
+        return "[" + ", ".join(f"{x:.4g}" for x in xs) + "] m"
 
     print(f"{m['scenario']} ({m['engine']}, step {m['step']:g} s, {m['steps']} steps, {m['wall_time_s']:.1f} s wall)")
     for key in ("learning", "learning_noncooperative"):
         if key in m:
-            print(f"  {key}: tracking RMS {fmt(m[key]['tracking_rms'])} m, weight spread {m[key]['weight_spread']:.3g}")
+            print(f"  {key}: tracking RMS {fmt(m[key]['tracking_rms'])}, weight spread {m[key]['weight_spread']:.3g}")
     for key in ("experience", "experience_noncooperative", "experience_no_nn"):
         if key in m:
-            print(f"  {key}: tracking RMS {fmt(m[key]['tracking_rms'])} m")
+            print(f"  {key}: tracking RMS {fmt(m[key]['tracking_rms'])}")
     if "ablation" in m and "no_nn_over_cooperative" in m["ablation"]:
         a = m["ablation"]
         print(f"  ablation: no NN / cooperative = {a['no_nn_over_cooperative']:.1f}x, "

@@ -33,9 +33,10 @@ def _pair(plt, path, s, n, names, ylabels, title):
         for i in range(1, n + 1):
             ax.plot(t, s[name.format(i)], lw=0.8, label=f"vehicle {i}")
         ax.set_ylabel(yl)
-    axes[0].set_title(title)
+    axes[0].set_title(title if n <= 8 else f"{title} ({n} vehicles)")
     axes[-1].set_xlabel("time [s]")
-    axes[0].legend(ncol=min(n, 4), loc="upper right")
+    if n <= 8:
+        axes[0].legend(ncol=min(n, 4), loc="upper right")
     fig.savefig(path)
     plt.close(fig)
 
@@ -59,8 +60,9 @@ def _snapshots(plt, path, s, n, times, title):
             th = s[f"plant_{i}.theta"][k]
             ax.plot(s[f"plant_{i}.x"][k], s[f"plant_{i}.y"][k], marker=(3, 0, math.degrees(th) - 90),
                     color="tab:blue", ms=8, ls="none")
-            ax.annotate(str(i), (s[f"plant_{i}.x"][k], s[f"plant_{i}.y"][k]), fontsize=7,
-                        xytext=(4, 4), textcoords="offset points")
+            if n <= 16:
+                ax.annotate(str(i), (s[f"plant_{i}.x"][k], s[f"plant_{i}.y"][k]), fontsize=7,
+                            xytext=(4, 4), textcoords="offset points")
         ax.set_title(f"time at {t[k]:g} s")
         ax.set_xlim(-lim, lim)
         ax.set_ylim(-lim, lim)
@@ -80,9 +82,10 @@ def _weight_norms(plt, path, s, n):
         for i in range(1, n + 1):
             ax.plot(s["time"], s[f"controller_{i}.{col}"], lw=0.8, label=f"vehicle {i}")
         ax.set_ylabel(lab)
-    axes[0].set_title("Weight vector 1-norms (consensus)")
+    axes[0].set_title("Weight vector 1-norms (consensus)" + (f", {n} vehicles" if n > 8 else ""))
     axes[-1].set_xlabel("time [s]")
-    axes[0].legend(ncol=min(n, 4), loc="lower right")
+    if n <= 8:
+        axes[0].legend(ncol=min(n, 4), loc="lower right")
     fig.savefig(path)
     plt.close(fig)
 

@@ -224,3 +224,37 @@ print("OK", ok)
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.startswith("OK")
+
+
+def test_fmus_run_without_an_installed_cdl_fmu(fmu_cache, tmp_path):
+    """Only Python, NumPy (and fmpy as the host) and the FMU: the installed package is hidden, so
+    the FMU must import the core it bundles under resources/."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    repo = Path(__file__).resolve().parents[2]
+    script = f"""
+import os, sys
+sys.meta_path = [f for f in sys.meta_path if "editable" not in type(f).__name__.lower()
+                 and "editable" not in getattr(f, "__module__", "")]
+repo = os.path.realpath(r"{repo}")
+sys.path = [p for p in sys.path if p not in ("", ".") and not os.path.realpath(p).startswith(repo)]
+import importlib.util
+assert importlib.util.find_spec("cdl_fmu") is None, "cdl_fmu is still importable"
+from fmpy import read_model_description, extract
+from fmpy.fmi2 import FMU2Slave
+for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference"):
+    path = r"{fmu_cache}/" + name + ".fmu"
+    md = read_model_description(path)
+    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName=name)
+    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()
+    for k in range(10):
+        f.doStep(k * 1e-3, 1e-3)
+    f.terminate()
+import cdl_fmu
+print("OK", cdl_fmu.__file__)
+"""
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.startswith("OK") and "/resources/cdl_fmu/" in r.stdout
