@@ -239,7 +239,7 @@ import os, sys
 sys.meta_path = [f for f in sys.meta_path if "editable" not in type(f).__name__.lower()
                  and "editable" not in getattr(f, "__module__", "")]
 repo = os.path.realpath(r"{repo}")
-sys.path = [p for p in sys.path if p not in ("", ".") and not os.path.realpath(p).startswith(repo)]
+sys.path = [p for p in sys.path if p not in ("", ".") and os.path.realpath(p) != repo]
 import importlib.util
 assert importlib.util.find_spec("cdl_fmu") is None, "cdl_fmu is still importable"
 from fmpy import read_model_description, extract
