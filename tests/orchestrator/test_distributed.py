@@ -55,28 +55,12 @@ def test_more_ranks_than_vehicles(tmp_path, fmu_cache):
 def test_a_failing_rank_ends_the_job_with_its_message(tmp_path, fmu_cache):
     from cdl_fmu.build import build_script
 
-    from .test_faults import FAULTY
+    from .test_faults import FAULTY, _scenario
 
     script = tmp_path / "faulty_plant_mpi.py"
     script.write_text(FAULTY.format(fault="raise"))
     fmu = build_script(script, tmp_path / "faulty.fmu")
-    f = tmp_path / "s.toml"
-    f.write_text(f"""
-name = "faulty"
-[simulation]
-step = 0.002
-t_learn = 20.0
-t_exp = 0.0
-wbar_window = 1.0
-[graph]
-edges = [[1, 2]]
-[[vehicles]]
-reference = {{ a_x = 1.0, a_y = 2.0 }}
-[[vehicles]]
-reference = {{ a_x = 2.0, a_y = 1.0 }}
-[fmus]
-plant = "{fmu}"
-""")
+    f = _scenario(tmp_path, f'[fmus]\nplant = "{fmu}"\n', t_learn=20.0)
     r = mpirun(2, "run", f, "--out", tmp_path / "o", "--quiet", "--distributed", timeout=120)
     assert r.returncode != 0
     assert "deliberate failure" in r.stderr and "rank" in r.stderr
