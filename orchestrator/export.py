@@ -9,12 +9,11 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-import numpy as np
 
 from cdl_fmu.build import build_script
 from cdl_fmu.fmi.cdl_controller import N_OMEGA, N_V
 
-from .weights import WeightsError, read_npz
+from .weights import WeightsError, checked_W_bar, read_npz
 
 __all__ = ["export_controller"]
 
@@ -51,14 +50,9 @@ def export_controller(weights: Path, vehicle: int, out: Path) -> Path:
     """Build the trained controller of ``vehicle`` (1-based) from a weights.npz into ``out``."""
     weights = Path(weights)
     data = read_npz(weights)
-    for key in ("W_bar", "lattice", "lattice_fields"):
-        if key not in data:
-            raise WeightsError(f"{weights}: missing array '{key}'")
-    W = data["W_bar"]
-    if W.ndim != 3 or W.shape[1:] != (N_V * N_OMEGA, 2):
-        raise WeightsError(f"{weights}: W_bar has shape {W.shape}, expected (n, {N_V * N_OMEGA}, 2)")
-    if not np.isfinite(W).all():
-        raise WeightsError(f"{weights}: W_bar contains NaN or infinite entries")
+    W = checked_W_bar(weights, data, N_V * N_OMEGA)
+    if "lattice_fields" not in data:
+        raise WeightsError(f"{weights}: missing array 'lattice_fields'")
     if not 1 <= vehicle <= W.shape[0]:
         raise WeightsError(f"{weights}: vehicle {vehicle} is out of range (1..{W.shape[0]})")
     lattice = dict(zip([str(f) for f in data["lattice_fields"]], data["lattice"].tolist()))

@@ -12,7 +12,7 @@ import numpy as np
 from cdl_fmu.core.params import LatticeParams
 from cdl_fmu.core.rbf import centres
 
-__all__ = ["WeightsError", "save_weights", "load_weights", "read_npz", "FORMAT"]
+__all__ = ["WeightsError", "save_weights", "load_weights", "read_npz", "checked_W_bar", "FORMAT"]
 
 FORMAT = "cdl-fmu-weights-1"
 _LATTICE = ("n_v", "n_omega", "v_min", "v_max", "omega_min", "omega_max", "sigma")
@@ -54,19 +54,25 @@ def read_npz(path: Path) -> dict:
         raise WeightsError(f"{path}: refused: {' '.join(str(exc).split())} (pickled data is never loaded)") from None
 
 
+def checked_W_bar(path: Path, data: dict, N: int, n=None) -> np.ndarray:
+    """The W_bar array of a weights file's ``data``: floats of shape (n, N, 2), all finite."""
+    for key in ("W_bar", "lattice"):
+        if key not in data:
+            raise WeightsError(f"{path}: missing array '{key}'")
+    W = data["W_bar"]
+    want = f"({n if n is not None else 'n'}, {N}, 2)"
+    if W.dtype.kind != "f" or W.ndim != 3 or W.shape[1:] != (N, 2) or (n is not None and W.shape[0] != n):
+        raise WeightsError(f"{path}: W_bar has shape {W.shape}, expected {want} for this fleet and lattice")
+    if not np.isfinite(W).all():
+        raise WeightsError(f"{path}: W_bar contains NaN or infinite entries")
+    return W
+
+
 def load_weights(path: Path, n: int, lattice: LatticeParams) -> np.ndarray:
     """W_bar (n, N, 2) from a weights file, checked against the fleet size and the lattice."""
     path = Path(path)
     data = read_npz(path)
-    for key in ("W_bar", "lattice", "centres"):
-        if key not in data:
-            raise WeightsError(f"{path}: missing array '{key}'")
-    W = data["W_bar"]
-    N = lattice.N
-    if W.dtype.kind != "f" or W.shape != (n, N, 2):
-        raise WeightsError(f"{path}: W_bar has shape {W.shape}, expected ({n}, {N}, 2) for this fleet and lattice")
-    if not np.isfinite(W).all():
-        raise WeightsError(f"{path}: W_bar contains NaN or infinite entries")
+    W = checked_W_bar(path, data, lattice.N, n)
     lat = data["lattice"]
     want = np.array([float(getattr(lattice, k)) for k in _LATTICE])
     if lat.shape != want.shape or not np.allclose(lat, want, rtol=0, atol=1e-12):
