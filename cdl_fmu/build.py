@@ -12,7 +12,7 @@ from typing import Iterable, Optional
 
 from .fmi import SLAVES
 
-__all__ = ["build_all", "build_fmu", "build_script", "validate", "PACKAGE_DIR"]
+__all__ = ["build_all", "build_fmu", "build_script", "build_templated", "validate", "PACKAGE_DIR"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -49,6 +49,26 @@ def build_script(script: Path, dest: Path, bundle: Optional[Path] = None) -> Pat
         FmuBuilder.build_FMU(Path(script), dest=part, project_files=[b])
         shutil.move(str(part), dest)
     return dest
+
+
+def build_templated(module, class_name: str, new_name: str, appendix: str, dest: Path) -> Path:
+    """Build an FMU from a slave module's own source, its class renamed and ``appendix`` added.
+
+    This is how variants of a slave are made (a trained controller, an exchange for n vehicles):
+    the slave class must be defined in the script module itself, as in the four base FMUs,
+    because PythonFMU 0.7 crashes on the second instantiation of a slave whose class subclasses
+    a slave class of another module.
+    """
+    text = Path(module.__file__).read_text()
+    head = f"class {class_name}(Fmi2Slave):"
+    if head not in text:  # pragma: no cover - guards the template against edits of the module
+        raise RuntimeError(f"{module.__name__} no longer declares '{head}'")
+    text = text.replace(head, f"class {new_name}(Fmi2Slave):") + appendix
+    stem = "".join("_" + c.lower() if c.isupper() else c for c in new_name).lstrip("_")
+    with tempfile.TemporaryDirectory(prefix="cdl_fmu_variant_") as tmp:
+        script = Path(tmp) / f"{stem}.py"
+        script.write_text(text)
+        return build_script(script, dest)
 
 
 def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES)) -> list:

@@ -58,17 +58,21 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     b = sub.add_parser("build", help="build the four FMUs")
+    b.set_defaults(execute=_cmd_build)
     b.add_argument("--out", type=Path, default=Path("fmus"), help="output folder (default: fmus/)")
 
     v = sub.add_parser("validate", help="check FMUs with fmpy (zero problems expected)")
+    v.set_defaults(execute=_cmd_validate)
     v.add_argument("fmus", nargs="*", type=Path, help="FMU files (default: fmus/*.fmu)")
 
     e = sub.add_parser("export-controller", help="build a trained controller FMU from a weights file")
+    e.set_defaults(execute=_cmd_export_controller)
     e.add_argument("--weights", type=Path, required=True, metavar="FILE", help="weights.npz of a learning run")
     e.add_argument("--vehicle", type=_positive_int, required=True, metavar="I", help="vehicle (1-based)")
     e.add_argument("--out", type=Path, required=True, metavar="FILE.fmu")
 
     x = sub.add_parser("export-ssp", help="export a phase of a scenario as an SSP 1.0 archive")
+    x.set_defaults(execute=_cmd_export_ssp)
     x.add_argument("scenario", nargs="?", default="paper", help="built-in name or TOML file (default: paper)")
     x.add_argument("--out", type=Path, required=True, metavar="FILE.ssp")
     x.add_argument("--phase", choices=("learning", "experience"), default="learning")
@@ -81,10 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--fmus", type=Path, metavar="DIR")
 
     c = sub.add_parser("compare", help="how two runs of one scenario differ (tracking RMS, W_bar)")
+    c.set_defaults(execute=_cmd_compare)
     c.add_argument("a", type=Path, help="run folder (e.g. the co-simulation)")
     c.add_argument("b", type=Path, help="reference run folder (e.g. --engine monolithic)")
 
     r = sub.add_parser("run", help="run a scenario: learning, then experience")
+    r.set_defaults(execute=_cmd_run)
     r.add_argument("scenario", nargs="?", default="paper",
                    help="built-in name (paper, ablation, fleet, pair), a TOML file or an SSP archive (default: paper)")
     r.add_argument("--out", type=Path, help="output folder (default: results/<scenario name>)")
@@ -302,18 +308,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     from .weights import WeightsError
 
     try:
-        if args.command == "build":
-            return _cmd_build(args)
-        if args.command == "validate":
-            return _cmd_validate(args)
-        if args.command == "run":
-            return _cmd_run(args)
-        if args.command == "export-ssp":
-            return _cmd_export_ssp(args)
-        if args.command == "compare":
-            return _cmd_compare(args)
-        if args.command == "export-controller":
-            return _cmd_export_controller(args)
+        return args.execute(args)
     except (ScenarioError, FmuLoadError, WeightsError, ParameterError, SspError, DistributedError) as exc:
         if _is_root():  # under mpiexec every rank finds the same problem: one line, from rank 0
             print(f"cdl-cosim: error: {exc}", file=sys.stderr)
@@ -321,7 +316,6 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print("cdl-cosim: interrupted", file=sys.stderr)
         return 130
-    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -6,11 +6,10 @@ trained controller without any parameter to set.
 """
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 
-from cdl_fmu.build import build_script
+from cdl_fmu.build import build_templated
 from cdl_fmu.fmi.cdl_controller import N_OMEGA, N_V
 
 from .weights import WeightsError, checked_W_bar, read_npz
@@ -27,23 +26,6 @@ VARIABLES = tuple(_dc.replace(v, start=STARTS[v.name]) if v.name in STARTS else 
 TrainedCdlController.VARIABLES = VARIABLES
 TrainedCdlController.description = {description!r}
 '''
-
-
-def trained_script(starts: dict, vehicle: int, source: str, description: str) -> str:
-    """The controller's own script with the class renamed and the start values replaced.
-
-    The slave class must be defined in the script module itself, as in the four base FMUs:
-    PythonFMU 0.7 crashes on the second instantiation of a slave whose class subclasses a
-    slave class of another module.
-    """
-    from cdl_fmu.fmi import cdl_controller
-
-    text = Path(cdl_controller.__file__).read_text()
-    head = "class CdlController(Fmi2Slave):"
-    if head not in text:  # pragma: no cover - guards the template against edits of the controller
-        raise RuntimeError("cdl_controller.py no longer declares 'class CdlController(Fmi2Slave):'")
-    text = text.replace(head, "class TrainedCdlController(Fmi2Slave):")
-    return text + OVERRIDES.format(vehicle=vehicle, source=source, starts=starts, description=description)
 
 
 def export_controller(weights: Path, vehicle: int, out: Path) -> Path:
@@ -64,8 +46,7 @@ def export_controller(weights: Path, vehicle: int, out: Path) -> Path:
     description = (f"Trained CDL controller (experience mode): W_bar of vehicle {vehicle} from {weights.name}, "
                    f"lattice {N_V}x{N_OMEGA} on [{lattice['v_min']:g}, {lattice['v_max']:g}] x "
                    f"[{lattice['omega_min']:g}, {lattice['omega_max']:g}], sigma {lattice['sigma']:g}")
-    out = Path(out)
-    with tempfile.TemporaryDirectory(prefix="cdl_export_") as tmp:
-        script = Path(tmp) / "trained_cdl_controller.py"
-        script.write_text(trained_script(starts, vehicle, weights.name, description))
-        return build_script(script, out)
+    from cdl_fmu.fmi import cdl_controller
+
+    appendix = OVERRIDES.format(vehicle=vehicle, source=weights.name, starts=starts, description=description)
+    return build_templated(cdl_controller, "CdlController", "TrainedCdlController", appendix, Path(out))

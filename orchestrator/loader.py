@@ -38,6 +38,18 @@ class FmuCallError(RuntimeError):
         super().__init__(f"{instance}: {function} returned {label}{detail}")
 
 
+def archive_problem(path: Path, kind: str, member: str) -> Optional[str]:
+    """Why ``path`` is not a usable ``kind`` archive (missing, not a zip, no ``member``), or None."""
+    if not path.exists():
+        return f"no such {kind} file"
+    if not zipfile.is_zipfile(path):
+        return f"not an {kind} archive (not a zip archive)"
+    with zipfile.ZipFile(path) as zf:
+        if member not in zf.namelist():
+            return f"not an {kind} archive (no {member} in it)"
+    return None
+
+
 def _safe_extract(path: Path, dest: Path) -> None:
     """Extract a zip archive only below dest (no absolute paths, drive letters or '..' escapes)."""
     root = dest.resolve()
@@ -114,13 +126,10 @@ def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
 def _load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
     from fmpy import read_model_description
 
-    if not path.exists():
-        raise FmuLoadError(f"{path}: no such FMU file")
-    if not zipfile.is_zipfile(path):
-        raise FmuLoadError(f"{path}: not an FMU (not a zip archive)")
+    problem = archive_problem(path, "FMU", "modelDescription.xml")
+    if problem:
+        raise FmuLoadError(f"{path}: {problem}")
     with zipfile.ZipFile(path) as zf:
-        if "modelDescription.xml" not in zf.namelist():
-            raise FmuLoadError(f"{path}: not an FMU (no modelDescription.xml in the archive)")
         from xml.etree.ElementTree import ParseError, fromstring
 
         try:

@@ -25,7 +25,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from cdl_fmu.core.graph import neighbour_sums
+from cdl_fmu.core.graph import neighbour_sums, neighbour_terms
 
 from .loader import FmuCallError, Instance
 
@@ -163,7 +163,8 @@ class Wiring:
             self.ex_src = np.array([[slot[f"{n}.{v}"] for v in ex.src] for n in ex.instances], dtype=np.intp)
             self.ex_dst = np.array([[slot[f"{n}.{v}"] for v in ex.dst] for n in ex.instances], dtype=np.intp)
             self.ex_A = np.asarray(ex.adjacency, dtype=float)
-            self.ex_rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
+            rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
+            self.ex_terms = neighbour_terms(self.ex_A, rows)  # the graph resolved once
             self.ex_gather = ex.gather
             self.ex_targets = set(ex.instances)
         else:
@@ -203,7 +204,7 @@ class Wiring:
         W = bus[self.ex_src]
         if self.ex_gather is not None:
             W = self.ex_gather(W)
-        bus[self.ex_dst] = neighbour_sums(self.ex_A, W, self.ex_rows)
+        bus[self.ex_dst] = neighbour_sums(self.ex_A, W, terms=self.ex_terms)
 
     def copy_into(self, name: str) -> None:
         c = self.copies.get(name)

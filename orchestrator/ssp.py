@@ -17,7 +17,7 @@ from typing import Dict, Optional
 
 import numpy as np
 
-from cdl_fmu.build import build_script
+from cdl_fmu.build import build_templated
 from cdl_fmu.fmi.cdl_controller import N
 
 from .fleet import NSUM_NAMES, W_NAMES, WL_NAMES, fleet_connections
@@ -47,26 +47,17 @@ def exchange_names(i: int):
 
 
 def build_exchange_fmu(n: int, dest: Path) -> Path:
-    """Build the LaplacianExchange FMU for n vehicles from the module's own source (the slave class
-    must be defined in the script module: see :func:`orchestrator.export.trained_script`)."""
+    """Build the LaplacianExchange FMU for n vehicles (see :func:`cdl_fmu.build.build_templated`)."""
     from cdl_fmu.fmi import laplacian_exchange
 
-    text = Path(laplacian_exchange.__file__).read_text()
-    head = "class LaplacianExchange(Fmi2Slave):"
-    if head not in text:  # pragma: no cover
-        raise RuntimeError("laplacian_exchange.py no longer declares 'class LaplacianExchange(Fmi2Slave):'")
-    text = text.replace(head, f"class LaplacianExchange{n}(Fmi2Slave):")
-    text += textwrap.dedent(f"""
+    appendix = textwrap.dedent(f"""
 
         # --- built for {n} vehicles by cdl-cosim export-ssp
         VARIABLES = exchange_variables({n})
         LaplacianExchange{n}.VARIABLES = VARIABLES
         LaplacianExchange{n}.n = {n}
     """)
-    with tempfile.TemporaryDirectory(prefix="cdl_exchange_") as tmp:
-        p = Path(tmp) / f"laplacian_exchange_{n}.py"
-        p.write_text(text)
-        return build_script(p, dest)
+    return build_templated(laplacian_exchange, "LaplacianExchange", f"LaplacianExchange{n}", appendix, dest)
 
 
 def _parameters(rs: ResolvedScenario, phase: str, W_bar) -> Dict[str, Dict[str, object]]:
@@ -195,14 +186,12 @@ def read_ssp_system(path: Path):
     """Validate an SSP against the SSP 1.0 schema and return (ssd, extracted folder)."""
     from fmpy.ssp.ssd import read_ssd
 
+    from .loader import archive_problem
+
     path = Path(path)
-    if not path.exists():
-        raise SspError(f"{path}: no such SSP file")
-    if not zipfile.is_zipfile(path):
-        raise SspError(f"{path}: not an SSP archive (not a zip file)")
-    with zipfile.ZipFile(path) as zf:
-        if "SystemStructure.ssd" not in zf.namelist():
-            raise SspError(f"{path}: no SystemStructure.ssd in the archive")
+    problem = archive_problem(path, "SSP", "SystemStructure.ssd")
+    if problem:
+        raise SspError(f"{path}: {problem}")
     try:
         ssd = read_ssd(str(path), validate=True)
     except Exception as exc:

@@ -12,15 +12,12 @@ def validate_fmu_file(path: Path) -> List[str]:
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
 
-    from .loader import FmuCallError, FmuLoadError, Instance, load_model
-
-    import zipfile
+    from .loader import FmuCallError, FmuLoadError, Instance, archive_problem, load_model
 
     path = Path(path)
-    if not path.exists():
-        return ["no such file"]
-    if not zipfile.is_zipfile(path):
-        return ["not an FMU (not a zip archive)"]
+    problem = archive_problem(path, "FMU", "modelDescription.xml")
+    if problem:
+        return [problem]
     try:
         problems = list(validate_fmu(str(path)))
     except Exception as exc:  # fmpy raises plain exceptions on broken archives

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["GraphError", "adjacency_from_edges", "laplacian", "check_assumption1", "neighbour_sums", "ring",
+__all__ = ["GraphError", "adjacency_from_edges", "laplacian", "check_assumption1", "neighbour_sums", "neighbour_terms",
+           "ring",
            "ring_with_chords"]
 
 
@@ -38,19 +39,27 @@ def laplacian(A: np.ndarray) -> np.ndarray:
     return np.diag(A.sum(axis=1)) - A
 
 
-def neighbour_sums(A: np.ndarray, W: np.ndarray, rows=None) -> np.ndarray:
+def neighbour_terms(A: np.ndarray, rows=None) -> list:
+    """For each vehicle of ``rows`` (default all), its neighbours j in increasing order with a_ij:
+    the graph resolved once, before a loop that forms :func:`neighbour_sums` every step."""
+    A = np.asarray(A, dtype=float)
+    rows = range(A.shape[0]) if rows is None else rows
+    return [[(int(j), float(A[i, j])) for j in np.flatnonzero(A[i])] for i in rows]
+
+
+def neighbour_sums(A: np.ndarray, W: np.ndarray, rows=None, terms=None) -> np.ndarray:
     """The message each vehicle receives: sum_j a_ij W_j for W of shape (n, ...).
 
     Summed over the neighbours j in increasing order, one term at a time, so the result does not
     depend on how the vehicles are spread over processes (a BLAS product may sum in another
-    order for another matrix shape). ``rows`` restricts the result to those vehicles.
+    order for another matrix shape). ``rows`` restricts the result to those vehicles; ``terms``
+    (from :func:`neighbour_terms`) saves resolving the graph again.
     """
-    A = np.asarray(A, dtype=float)
-    rows = range(A.shape[0]) if rows is None else rows
-    out = np.zeros((len(rows),) + W.shape[1:])
-    for r, i in enumerate(rows):
-        for j in np.flatnonzero(A[i]):
-            out[r] += A[i, j] * W[j]
+    terms = neighbour_terms(A, rows) if terms is None else terms
+    out = np.zeros((len(terms),) + W.shape[1:])
+    for r, row in enumerate(terms):
+        for j, a in row:
+            out[r] += a * W[j]
     return out
 
 

@@ -7,7 +7,7 @@ parameters the adjacency ``a[i,j]``. Plain connections then wire it to the contr
 """
 import numpy as np
 
-from cdl_fmu.core.graph import neighbour_sums
+from cdl_fmu.core.graph import neighbour_sums, neighbour_terms
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
 from cdl_fmu.fmi.base import Var
 from cdl_fmu.fmi.cdl_controller import N
@@ -48,12 +48,13 @@ class LaplacianExchange(Fmi2Slave):
         if not (np.isfinite(A).all() and (A >= 0).all() and np.array_equal(A, A.T) and not np.diag(A).any()):
             raise ValueError("a[i,j] must be a finite, non-negative, symmetric adjacency without self-loops")
         self.A = A
+        self.terms = neighbour_terms(A)
         self._in = self.block("W_1[1,1]", n * 2 * N)
         self._out = self.block("neighbour_sum_1[1,1]", n * 2 * N)
 
     def _refresh(self):
         W = self._values[self._in].reshape(self.n, 2 * N)
-        self._values[self._out] = neighbour_sums(self.A, W).ravel()
+        self._values[self._out] = neighbour_sums(self.A, W, terms=self.terms).ravel()
 
     def _step(self, t, h):
         pass  # no state: every output is a direct function of the inputs

@@ -11,7 +11,7 @@ import pytest
 
 from cdl_fmu.build import build_script
 
-from .test_cli import _assert_bad, cli
+from .test_cli import GOOD, _assert_bad, cli
 
 pytestmark = pytest.mark.integration
 
@@ -54,23 +54,10 @@ def faulty(tmp_path_factory, fmu_cache):
 
 
 def _scenario(tmp_path, extra="", t_learn=1.0):
+    """test_cli's two-vehicle scenario, with its learning length and a 10 ms recording interval."""
     f = tmp_path / "s.toml"
-    f.write_text(f"""
-name = "faulty"
-[simulation]
-step = 0.002
-t_learn = {t_learn}
-t_exp = 0.5
-wbar_window = 0.5
-output_interval = 0.01
-[graph]
-edges = [[1, 2]]
-[[vehicles]]
-reference = {{ a_x = 1.0, a_y = 2.0 }}
-[[vehicles]]
-reference = {{ a_x = 2.0, a_y = 1.0 }}
-{extra}
-""")
+    f.write_text(GOOD.replace('name = "t"', 'name = "faulty"').replace("t_learn = 1.0", f"t_learn = {t_learn}")
+                 .replace("wbar_window = 0.5", "wbar_window = 0.5\noutput_interval = 0.01") + extra)
     return f
 
 

@@ -63,9 +63,9 @@ def test_libcosim_runs_the_exported_ssp(ssp, tmp_path):
 
     libcosim's fixed-step algorithm is Jacobi: our master with --stepping jacobi must agree with it
     to rounding. Our default (feedthrough-first) feeds the torque and the neighbour sum of t_k
-    without libcosim's one-step lag, a difference of first order in h. The stepping-order benchmark
-    measures such gaps at about 0.6 mm per ms of step in position; here at h = 1 ms we measure
-    0.6 mm and 1.6 % (relative L2 of W_hat), and allow C h with C = 2.5 m/s and 5 %.
+    without libcosim's one-step lag, a difference of first order in h. At h = 1 ms
+    ``python benchmarks/peer.py`` measures 0.6 mm and 2.0 % (relative L2 of W_hat) after 10 s; the
+    test allows C h with C = 2.5 m/s, and 5 %.
     """
     libcosim = pytest.importorskip("libcosimpy.CosimExecution",
                                    reason="libcosimpy is not installable here (binary wheels: Linux x86_64)")
