@@ -14,6 +14,8 @@ from pathlib import Path
 
 from _common import scenario, time_cosim
 
+from orchestrator.fmu_cache import load_models
+
 TRIVIAL = textwrap.dedent('''
     from pythonfmu import Fmi2Causality, Fmi2Slave, Real
 
@@ -32,18 +34,22 @@ TRIVIAL = textwrap.dedent('''
 ''')
 
 
-def floor_per_step(n_fmus: int, steps: int) -> float:
-    from fmpy import extract, read_model_description
-    from fmpy.fmi2 import FMU2Slave
-    from pythonfmu.builder import FmuBuilder
+class Floor:
+    """n trivial PythonFMU instances, built, extracted and instantiated once (PythonFMU cannot load a
+    second copy of one FMU in a process), stepped by a plain fmpy loop: one setReal, one getReal and
+    one doStep per FMU per step."""
 
-    with tempfile.TemporaryDirectory() as tmp:
-        script = Path(tmp) / "trivial_floor.py"
+    def __init__(self, n_fmus: int, tmp: Path):
+        from fmpy import extract, read_model_description
+        from fmpy.fmi2 import FMU2Slave
+        from pythonfmu.builder import FmuBuilder
+
+        script = tmp / "trivial_floor.py"
         script.write_text(TRIVIAL)
-        fmu = FmuBuilder.build_FMU(script, dest=Path(tmp) / "Trivial.fmu")
+        fmu = FmuBuilder.build_FMU(script, dest=tmp / "Trivial.fmu")
         md = read_model_description(str(fmu))
-        d = extract(str(fmu))
-        insts = []
+        d = extract(str(fmu), unzipdir=str(tmp / "trivial"))
+        self.insts = []
         for i in range(n_fmus):
             f = FMU2Slave(guid=md.guid, unzipDirectory=d, modelIdentifier=md.coSimulation.modelIdentifier,
                           instanceName=f"t{i}")
@@ -51,8 +57,11 @@ def floor_per_step(n_fmus: int, steps: int) -> float:
             f.setupExperiment(startTime=0.0)
             f.enterInitializationMode()
             f.exitInitializationMode()
-            insts.append(f)
+            self.insts.append(f)
+
+    def per_step(self, steps: int) -> float:
         h = 1e-3
+        insts = self.insts
         t0 = time.perf_counter()
         for k in range(steps):
             t = k * h
@@ -60,24 +69,38 @@ def floor_per_step(n_fmus: int, steps: int) -> float:
                 f.setReal([0], [t])
                 f.getReal([1])
                 f.doStep(t, h)
-        wall = time.perf_counter() - t0
-        for f in insts:
+        return (time.perf_counter() - t0) / steps
+
+    def close(self):
+        for f in self.insts:
             f.terminate()
             f.fmi2FreeInstance(f.component)
-        return wall / steps
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds of the paper scenario")
+    ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds of the paper scenario per round")
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the fastest of each side is kept")
     a = ap.parse_args()
     rs = scenario("paper", t_learn=20.0, wbar_window=10.0)
-    per_step, _, _ = time_cosim(rs, a.seconds)
-    fl = floor_per_step(16, int(a.seconds / 1e-3))
-    print(f"paper scenario (16 FMU instances): {per_step * 1e6:8.1f} us per step")
-    print(f"floor (16 trivial PythonFMU FMUs): {fl * 1e6:8.1f} us per step "
-          f"({fl / 16 * 1e6:.1f} us per FMU-step)")
-    print(f"ratio paper / floor: {per_step / fl:.2f}x")
+    models = load_models(rs, quiet=True)
+    time_cosim(rs, 0.2, models)  # warm-up: loads (or compiles, on a first run) the kernels
+    steps = int(round(a.seconds / 1e-3))
+    paper, floor = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        fl = Floor(16, Path(tmp))
+        fl.per_step(200)
+        for _ in range(a.rounds):  # interleaved, so a slow spell of the machine hits both sides
+            paper.append(time_cosim(rs, a.seconds, models)[0])
+            floor.append(fl.per_step(steps))
+        fl.close()
+    p, f = min(paper), min(floor)
+    print(f"paper scenario (16 FMU instances): {p * 1e6:8.1f} us per step "
+          f"(rounds: {', '.join(f'{x * 1e6:.0f}' for x in paper)})")
+    print(f"floor (16 trivial PythonFMU FMUs): {f * 1e6:8.1f} us per step ({f / 16 * 1e6:.1f} us per FMU-step; "
+          f"rounds: {', '.join(f'{x * 1e6:.0f}' for x in floor)})")
+    print(f"ratio paper / floor: {p / f:.2f}x (fastest of {a.rounds} rounds each; "
+          f"per round: {', '.join(f'{x / y:.2f}' for x, y in zip(paper, floor))})")
 
 
 if __name__ == "__main__":

@@ -159,7 +159,7 @@ def simulate_phase(
     evaluator = PhaseEvaluator(n, duration)
     wbar = WBarAccumulator((n, N, 2), duration - fleet.window, duration) if learning else None
 
-    t_metrics = evaluator.tracking.t_start - 1e-9
+    t_metrics = evaluator.t_start - 1e-9
 
     def observe(k, t, Xs):
         record = k % every == 0 or k == K

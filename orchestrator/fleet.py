@@ -137,7 +137,7 @@ def run_cosim_phase(
         row = np.empty(len(cols))
         row_v = row.reshape(n, -1)
 
-        t_metrics = evaluator.tracking.t_start - 1e-9
+        t_metrics = evaluator.t_start - 1e-9
 
         def observe(k: int, t: float) -> None:
             record = k % every == 0 or k == K

@@ -26,6 +26,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from cdl_fmu.core.graph import neighbour_sums, neighbour_terms
+from cdl_fmu.core.kernels import all_finite
 
 from .loader import FmuCallError, Instance
 
@@ -303,7 +304,7 @@ def run_loop(algo: FeedthroughFirst, steps: int, h: float, observe: Callable[[in
         for k in range(steps + 1):
             t = k * h
             algo.communicate()
-            if not np.isfinite(bus).all():
+            if not all_finite(bus):
                 bad = next(name for name, s in slot.items() if not np.isfinite(bus[s]))
                 raise RunAborted(f"{bad} is not finite at t={t:g} s", t)
             observe(k, t)

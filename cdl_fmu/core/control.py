@@ -8,33 +8,39 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .jit import compilable
 from .observer import wrap
 from .params import ControllerParams, VehicleParams
 from .rbf import rbf_regressor
-from .xp import xp_of
 
-__all__ = ["tracking_error", "uc", "uc_dot", "ControlOutput", "input_actual", "nn_output"]
+__all__ = ["tracking_error", "body_frame_error", "uc", "uc_dot", "torque_law", "ControlOutput", "input_actual",
+           "nn_output"]
 
 
 def tracking_error(pose: np.ndarray, x_r, y_r, theta_r):
+    """:func:`body_frame_error` of a pose array (..., 3)."""
+    return body_frame_error(pose[..., 0], pose[..., 1], pose[..., 2], x_r, y_r, theta_r)
+
+
+@compilable
+def body_frame_error(x, y, th, x_r, y_r, theta_r):
     """Body-frame tracking error (paper, section 3.2).
 
     [x_e, y_e, th_e] = [[cos th, sin th, 0], [-sin th, cos th, 0], [0, 0, 1]] (q_r - q),
     with th_e wrapped as atan2(sin e, cos e).
     """
-    x, y, th = pose[..., 0], pose[..., 1], pose[..., 2]
-    xp = xp_of(th)
     dx, dy = x_r - x, y_r - y
-    c, s = xp.cos(th), xp.sin(th)
+    c, s = np.cos(th), np.sin(th)
     return c * dx + s * dy, -s * dx + c * dy, wrap(theta_r - th)
 
 
+@compilable
 def uc(x_e, y_e, th_e, v_r, omega_r, cp: ControllerParams):
     """Virtual control (`uc`): v_c = v_r cos th_e + Kx x_e; omega_c = omega_r + v_r Ky y_e + Kth sin th_e."""
-    xp = xp_of(th_e)
-    return v_r * xp.cos(th_e) + cp.Kx * x_e, omega_r + v_r * cp.Ky * y_e + cp.Kth * xp.sin(th_e)
+    return v_r * np.cos(th_e) + cp.Kx * x_e, omega_r + v_r * cp.Ky * y_e + cp.Kth * np.sin(th_e)
 
 
+@compilable
 def uc_dot(x_e, y_e, th_e, v_r, omega_r, v_r_dot, omega_r_dot, v, omega, cp: ControllerParams):
     """Analytic time derivative of `uc` along the error dynamics (`error_dynamics_q`).
 
@@ -43,8 +49,7 @@ def uc_dot(x_e, y_e, th_e, v_r, omega_r, v_r_dot, omega_r_dot, v, omega, cp: Con
     omega_c' = omega_r' + Ky (v_r' y_e + v_r y_e') + Kth cos th_e th_e'.
     The controller evaluates it with (v, omega) = (v_hat, omega_hat).
     """
-    xp = xp_of(th_e)
-    c, s = xp.cos(th_e), xp.sin(th_e)
+    c, s = np.cos(th_e), np.sin(th_e)
     xe_dot = v_r * c + omega * y_e - v
     ye_dot = v_r * s - omega * x_e
     th_dot = omega_r - omega
@@ -53,9 +58,19 @@ def uc_dot(x_e, y_e, th_e, v_r, omega_r, v_r_dot, omega_r_dot, v, omega, cp: Con
     return vc_dot, wc_dot
 
 
+@compilable
+def torque_law(vc_dot, wc_dot, nn_v, nn_w, v_c, w_c, v_hat, omega_hat, x_e, th_e, vp, cp):
+    """taubar = Mbar u_c' + W^T S(X) + Ku (u_c - u_hat) + [x_e, sin(th_e) / Ky] (`input_actual`),
+    Mbar = diag(m, m d^2 + I), in components (tau_v, tau_omega)."""
+    tau_v = vp.m * vc_dot + nn_v + cp.Ku * (v_c - v_hat) + x_e
+    tau_w = (vp.m * vp.d * vp.d + vp.I) * wc_dot + nn_w + cp.Ku * (w_c - omega_hat) + np.sin(th_e) / cp.Ky
+    return tau_v, tau_w
+
+
+@compilable
 def nn_output(W: np.ndarray, S: np.ndarray) -> np.ndarray:
     """W^T S(X): W (..., N, 2), S (..., N) -> (..., 2)."""
-    return np.einsum("...ij,...i->...j", W, S)
+    return (W * S[..., :, None]).sum(axis=-2)
 
 
 class ControlOutput(NamedTuple):
@@ -85,19 +100,12 @@ def input_actual(pose, v_hat, omega_hat, ref, W, vp: VehicleParams, cp: Controll
     """
     x_r, y_r, theta_r, v_r, omega_r, v_r_dot, omega_r_dot = ref
     x_e, y_e, th_e = tracking_error(pose, x_r, y_r, theta_r)
-    xp = xp_of(th_e)
     v_c, w_c = uc(x_e, y_e, th_e, v_r, omega_r, cp)
     vc_dot, wc_dot = uc_dot(x_e, y_e, th_e, v_r, omega_r, v_r_dot, omega_r_dot, v_hat, omega_hat, cp)
-    if xp is np:
-        u_tilde = np.stack(np.broadcast_arrays(v_c - v_hat, w_c - omega_hat), axis=-1)
-        X = np.stack(np.broadcast_arrays(v_hat, omega_hat), axis=-1)
-    else:
-        u_tilde = np.array([v_c - v_hat, w_c - omega_hat])
-        X = np.array([v_hat, omega_hat])
+    u_tilde = np.stack(np.broadcast_arrays(v_c - v_hat, w_c - omega_hat), axis=-1)
+    X = np.stack(np.broadcast_arrays(v_hat, omega_hat), axis=-1)
     S = rbf_regressor(X, mu, sigma)
     nn = nn_output(W, S)
-    nn_v, nn_w = (nn[..., 0], nn[..., 1]) if xp is np else nn.tolist()
-    tau_v = vp.m * vc_dot + nn_v + cp.Ku * (v_c - v_hat) + x_e
-    tau_w = (vp.m * vp.d**2 + vp.I) * wc_dot + nn_w + cp.Ku * (w_c - omega_hat) + xp.sin(th_e) / cp.Ky
-    tau = np.stack([tau_v, tau_w], axis=-1) if xp is np else (float(tau_v), float(tau_w))
+    tau_v, tau_w = torque_law(vc_dot, wc_dot, nn[..., 0], nn[..., 1], v_c, w_c, v_hat, omega_hat, x_e, th_e, vp, cp)
+    tau = np.stack(np.broadcast_arrays(tau_v, tau_w), axis=-1)
     return ControlOutput(tau, u_tilde, S, nn, x_e, y_e, th_e)

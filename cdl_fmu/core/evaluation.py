@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .metrics import METRIC_WINDOW, WindowRms, estimation_error, tracking_error_norm
+from .jit import jit
+from .metrics import METRIC_WINDOW, estimation_error, tracking_error_norm
 
 __all__ = ["EVAL_SIGNALS", "evaluation_signals", "PhaseEvaluator", "SeriesBuffer"]
 
@@ -17,40 +18,54 @@ EVAL_SIGNALS = (
 )
 
 
-def evaluation_signals(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, sigma) -> np.ndarray:
-    """The :data:`EVAL_SIGNALS` of every vehicle, shape (5, n)."""
-    est = estimation_error(H_v, H_omega, v, omega, W, mu, sigma)
-    return np.stack(
-        [tracking_error_norm(x_e, y_e), v - v_hat, omega - omega_hat, est[..., 0], est[..., 1]]
-    )
+@jit
+def evaluation_signals(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, sigma):
+    """The :data:`EVAL_SIGNALS` of every vehicle, shape (5, n), from arrays (n,), W (n, N, 2),
+    the centres mu (N, 2) and the width sigma (compiled: one call per step for the whole fleet)."""
+    est_v, est_w = estimation_error(H_v, H_omega, v, omega, W, mu, sigma)
+    out = np.empty((5, x_e.shape[0]))
+    out[0] = tracking_error_norm(x_e, y_e)
+    out[1] = v - v_hat
+    out[2] = omega - omega_hat
+    out[3] = est_v
+    out[4] = est_w
+    return out
+
+
+@jit
+def _add_squares(sumsq, sig):
+    """sumsq += the squared metric signals of one sample: tracking, observer v, observer omega and
+    estimation error (its two components summed)."""
+    for i in range(sig.shape[1]):
+        sumsq[0, i] += sig[0, i] * sig[0, i]
+        sumsq[1, i] += sig[1, i] * sig[1, i]
+        sumsq[2, i] += sig[2, i] * sig[2, i]
+        sumsq[3, i] += sig[3, i] * sig[3, i] + sig[4, i] * sig[4, i]
 
 
 class PhaseEvaluator:
-    """Accumulates the metrics of ``conventions.md`` over the last 20 s of a phase,
-    sampled at every communication step."""
+    """Accumulates the metrics of ``conventions.md`` (RMS over the last 20 s of a phase,
+    sampled at every communication step)."""
 
     def __init__(self, n: int, t_end: float):
-        t0 = t_end - METRIC_WINDOW
-        self.tracking = WindowRms(n, t0)
-        self.obs_v = WindowRms(n, t0)
-        self.obs_w = WindowRms(n, t0)
-        self.estimation = WindowRms(n, t0)
+        self.t_start = t_end - METRIC_WINDOW
+        self.sumsq = np.zeros((4, n))
+        self.count = 0
 
     def add(self, t: float, sig: np.ndarray) -> None:
         """Add the (5, n) output of :func:`evaluation_signals` at time t."""
-        if t < self.tracking.t_start - 1e-9:
+        if t < self.t_start - 1e-9:
             return
-        self.tracking.add(t, sig[0] ** 2)
-        self.obs_v.add(t, sig[1] ** 2)
-        self.obs_w.add(t, sig[2] ** 2)
-        self.estimation.add(t, sig[3] ** 2 + sig[4] ** 2)
+        _add_squares(self.sumsq, sig)
+        self.count += 1
 
     def result(self) -> dict:
+        rms = np.sqrt(self.sumsq / self.count) if self.count else np.full_like(self.sumsq, np.nan)
         return {
-            "tracking_rms": self.tracking.rms.tolist(),
-            "observer_rms_v": self.obs_v.rms.tolist(),
-            "observer_rms_omega": self.obs_w.rms.tolist(),
-            "estimation_rms": self.estimation.rms.tolist(),
+            "tracking_rms": rms[0].tolist(),
+            "observer_rms_v": rms[1].tolist(),
+            "observer_rms_omega": rms[2].tolist(),
+            "estimation_rms": rms[3].tolist(),
         }
 
 

@@ -1,11 +1,14 @@
 """Communication graph: adjacency, Laplacian and the check of Assumption 1."""
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numpy as np
 
-__all__ = ["GraphError", "adjacency_from_edges", "laplacian", "check_assumption1", "neighbour_sums", "neighbour_terms",
-           "ring",
-           "ring_with_chords"]
+from .jit import jit
+
+__all__ = ["GraphError", "adjacency_from_edges", "laplacian", "check_assumption1", "NeighbourTerms", "neighbour_sums",
+           "neighbour_terms", "ring", "ring_with_chords"]
 
 
 class GraphError(ValueError):
@@ -39,12 +42,26 @@ def laplacian(A: np.ndarray) -> np.ndarray:
     return np.diag(A.sum(axis=1)) - A
 
 
-def neighbour_terms(A: np.ndarray, rows=None) -> list:
+class NeighbourTerms(NamedTuple):
+    """The neighbours of each vehicle of a set of rows, in compressed-row form: row r's neighbours are
+    ``indices[indptr[r]:indptr[r + 1]]`` (increasing) with weights a_ij in ``weights``."""
+
+    indptr: np.ndarray
+    indices: np.ndarray
+    weights: np.ndarray
+
+
+def neighbour_terms(A: np.ndarray, rows=None) -> NeighbourTerms:
     """For each vehicle of ``rows`` (default all), its neighbours j in increasing order with a_ij:
     the graph resolved once, before a loop that forms :func:`neighbour_sums` every step."""
     A = np.asarray(A, dtype=float)
     rows = range(A.shape[0]) if rows is None else rows
-    return [[(int(j), float(A[i, j])) for j in np.flatnonzero(A[i])] for i in rows]
+    nbrs = [np.flatnonzero(A[i]) for i in rows]
+    indptr = np.zeros(len(nbrs) + 1, dtype=np.intp)
+    indptr[1:] = np.cumsum([len(j) for j in nbrs])
+    indices = np.concatenate(nbrs).astype(np.intp) if nbrs else np.zeros(0, dtype=np.intp)
+    weights = np.array([A[i, j] for i, js in zip(rows, nbrs) for j in js], dtype=float)
+    return NeighbourTerms(indptr, indices, weights)
 
 
 def neighbour_sums(A: np.ndarray, W: np.ndarray, rows=None, terms=None) -> np.ndarray:
@@ -56,11 +73,22 @@ def neighbour_sums(A: np.ndarray, W: np.ndarray, rows=None, terms=None) -> np.nd
     (from :func:`neighbour_terms`) saves resolving the graph again.
     """
     terms = neighbour_terms(A, rows) if terms is None else terms
-    out = np.zeros((len(terms),) + W.shape[1:])
-    for r, row in enumerate(terms):
-        for j, a in row:
-            out[r] += a * W[j]
-    return out
+    W = np.asarray(W, dtype=float)
+    flat = np.ascontiguousarray(W.reshape(W.shape[0], -1))
+    out = np.empty((len(terms.indptr) - 1, flat.shape[1]))
+    _sum_terms(flat, terms.indptr, terms.indices, terms.weights, out)
+    return out.reshape((out.shape[0],) + W.shape[1:])
+
+
+@jit
+def _sum_terms(W, indptr, indices, weights, out):
+    """out[r] = sum over the neighbours j of row r, in order, of a_rj W[j] (compiled)."""
+    for r in range(out.shape[0]):
+        for k in range(out.shape[1]):
+            acc = 0.0
+            for q in range(indptr[r], indptr[r + 1]):
+                acc += weights[q] * W[indices[q], k]
+            out[r, k] = acc
 
 
 def check_assumption1(A: np.ndarray) -> np.ndarray:

@@ -1,31 +1,37 @@
 """The one fixed-step integrator used by every component and by the monolithic simulator."""
 from __future__ import annotations
 
-__all__ = ["rk4_step", "rk4_step_linear"]
+from .jit import compilable
+
+__all__ = ["rk4_step", "rk4_combine", "rk4_step_linear"]
 
 
-def rk4_step(rhs, t: float, x, h: float, *args):
+def rk4_step(rhs, t, x, h, *args):
     """Classical 4th-order Runge-Kutta step of x' = rhs(t, x, *args) from t to t + h.
 
-    ``x`` is an array, or a tuple of floats (a slave's state, where NumPy's per-call
-    overhead would dominate); ``rhs`` returns the same kind. The FMU slaves hold their
+    ``x`` is an array; ``rhs`` returns an array of its shape. The FMU slaves hold their
     inputs over the step (rhs ignores t); the monolithic simulator evaluates the
     references at the stage times.
+
+    Compiled kernels (which cannot take a function argument and still be cached) write the
+    four stages out: k1 = f(x), k2 = f(x + h/2 k1), k3 = f(x + h/2 k2), k4 = f(x + h k3), then
+    :func:`rk4_combine`; a test holds them equal to this function.
     """
-    if isinstance(x, tuple):
-        k1 = rhs(t, x, *args)
-        k2 = rhs(t + 0.5 * h, tuple(a + 0.5 * h * b for a, b in zip(x, k1)), *args)
-        k3 = rhs(t + 0.5 * h, tuple(a + 0.5 * h * b for a, b in zip(x, k2)), *args)
-        k4 = rhs(t + h, tuple(a + h * b for a, b in zip(x, k3)), *args)
-        return tuple(a + (h / 6.0) * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4))
     k1 = rhs(t, x, *args)
     k2 = rhs(t + 0.5 * h, x + 0.5 * h * k1, *args)
     k3 = rhs(t + 0.5 * h, x + 0.5 * h * k2, *args)
     k4 = rhs(t + h, x + h * k3, *args)
+    return rk4_combine(x, h, k1, k2, k3, k4)
+
+
+@compilable
+def rk4_combine(x, h, k1, k2, k3, k4):
+    """The RK4 update x + h/6 (k1 + 2 k2 + 2 k3 + k4) from the four stage slopes."""
     return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def rk4_step_linear(x, c, a, h: float):
+@compilable
+def rk4_step_linear(x, c, a, h):
     """:func:`rk4_step` applied to the linear system x' = c - a x with c, a held over the step,
     in closed form: x + h (c - a x) (1 - z/2 + z^2/6 - z^3/24), z = a h.
 

@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .jit import compilable
 from .params import ControllerParams
 
-__all__ = ["weight_updating_law", "weight_law_linear_form", "WBarAccumulator"]
+__all__ = ["weight_updating_law", "weight_law_linear_form", "window_segment", "WBarAccumulator"]
 
 
 def weight_updating_law(W, S, u_tilde, neighbour_sum, degree, cp: ControllerParams) -> np.ndarray:
@@ -32,12 +33,27 @@ def weight_updating_law(W, S, u_tilde, neighbour_sum, degree, cp: ControllerPara
     )
 
 
+@compilable
 def weight_law_linear_form(S, u_tilde, neighbour_sum, degree, cp: ControllerParams):
     """`weight_updating_law` written as W_dot = c - a W_hat for held S, u_tilde and neighbour sum:
     c = Gamma S u_tilde^T + beta sum_j a_ij W_hat_j, a = gamma + beta degree (scalars per vehicle)."""
     c = cp.Gamma * S[..., :, None] * u_tilde[..., None, :] + cp.beta * neighbour_sum
     a = cp.gamma + cp.beta * degree
     return c, a
+
+
+@compilable
+def window_segment(integral, t_a, t_b, t0, W0, t1, W1):
+    """Add the part of the segment (t0, W0)-(t1, W1) inside [t_a, t_b] to ``integral`` (in place), by the
+    trapezoidal rule with linear interpolation at a window end; returns the time covered (0 outside)."""
+    lo, hi = max(t0, t_a), min(t1, t_b)
+    if hi <= lo or t1 <= t0:
+        return 0.0
+    a, b = (lo - t0) / (t1 - t0), (hi - t0) / (t1 - t0)
+    Wlo = W0 + a * (W1 - W0)
+    Whi = W0 + b * (W1 - W0)
+    integral += 0.5 * (hi - lo) * (Wlo + Whi)
+    return hi - lo
 
 
 class WBarAccumulator:
@@ -56,14 +72,7 @@ class WBarAccumulator:
 
     def update(self, t0: float, W0: np.ndarray, t1: float, W1: np.ndarray) -> None:
         """Add the segment from (t0, W0) to (t1, W1)."""
-        lo, hi = max(t0, self.t_a), min(t1, self.t_b)
-        if hi <= lo or t1 <= t0:
-            return
-        a, b = (lo - t0) / (t1 - t0), (hi - t0) / (t1 - t0)
-        Wlo = W0 + a * (W1 - W0)
-        Whi = W0 + b * (W1 - W0)
-        self.integral += 0.5 * (hi - lo) * (Wlo + Whi)
-        self.covered += hi - lo
+        self.covered += window_segment(self.integral, self.t_a, self.t_b, t0, W0, t1, W1)
 
     @property
     def mean(self) -> np.ndarray:

@@ -4,14 +4,14 @@ from __future__ import annotations
 import numpy as np
 
 from .control import nn_output
-from .rbf import rbf_regressor
+from .jit import compilable
+from .rbf import gaussian
 
 __all__ = [
     "tracking_error_norm",
     "estimation_error",
     "weight_spread",
     "weight_norm1",
-    "WindowRms",
     "METRIC_WINDOW",
 ]
 
@@ -19,15 +19,19 @@ __all__ = [
 METRIC_WINDOW = 20.0
 
 
+@compilable
 def tracking_error_norm(x_e, y_e):
     """e_i = sqrt(x_e^2 + y_e^2) [m]."""
     return np.hypot(x_e, y_e)
 
 
-def estimation_error(H_v, H_omega, v, omega, W, mu, sigma) -> np.ndarray:
-    """H(X) - W^T S(X) along the true velocities X = (v, omega); (..., 2)."""
-    S = rbf_regressor(np.stack([v, omega], axis=-1), mu, sigma)
-    return np.stack([H_v, H_omega], axis=-1) - nn_output(W, S)
+@compilable
+def estimation_error(H_v, H_omega, v, omega, W, mu, sigma):
+    """H(X) - W^T S(X) along the true velocities X = (v, omega), per vehicle: v, omega, H_v, H_omega (n,),
+    W (n, N, 2), mu (N, 2), sigma a float; returns the (v, omega) components, each (n,)."""
+    S = gaussian(v[:, None], omega[:, None], mu[:, 0], mu[:, 1], sigma)
+    nn = nn_output(W, S)
+    return H_v - nn[:, 0], H_omega - nn[:, 1]
 
 
 def weight_spread(W: np.ndarray) -> float:
@@ -36,27 +40,7 @@ def weight_spread(W: np.ndarray) -> float:
     return float(np.max(np.abs(W - W.mean(axis=0))))
 
 
+@compilable
 def weight_norm1(W: np.ndarray) -> np.ndarray:
     """Sum of |entries| per column (v, omega): (..., N, 2) -> (..., 2)."""
     return np.abs(W).sum(axis=-2)
-
-
-class WindowRms:
-    """RMS of per-vehicle signals over samples with t >= t_start (the last 20 s of a phase)."""
-
-    def __init__(self, n: int, t_start: float):
-        self.t_start = float(t_start)
-        self.sumsq = np.zeros(n)
-        self.count = 0
-
-    def add(self, t: float, value_sq: np.ndarray) -> None:
-        """Add one sample of the squared signal (already summed over components)."""
-        if t >= self.t_start - 1e-9:
-            self.sumsq += value_sq
-            self.count += 1
-
-    @property
-    def rms(self) -> np.ndarray:
-        if self.count == 0:
-            return np.full_like(self.sumsq, np.nan)
-        return np.sqrt(self.sumsq / self.count)

@@ -9,24 +9,26 @@ from __future__ import annotations
 import numpy as np
 
 from .params import ObserverParams
-from .xp import xp_of
+from .jit import compilable
 
-__all__ = ["wrap", "rotating_frame", "observer_field", "observer_rhs", "observer_init", "saturate_estimates"]
+__all__ = ["wrap", "rotating_frame", "observer_field", "observer_rhs", "observer_init", "saturate",
+           "saturate_estimates"]
 
 
+@compilable
 def wrap(angle):
     """Wrap an angle to (-pi, pi] as atan2(sin e, cos e)."""
-    xp = xp_of(angle)
-    return xp.arctan2(xp.sin(angle), xp.cos(angle))
+    return np.arctan2(np.sin(angle), np.cos(angle))
 
 
+@compilable
 def rotating_frame(x, y, theta):
     """(p_x, p_y) = (x cos th + y sin th, y cos th - x sin th) (`p_rotatry_frame`)."""
-    xp = xp_of(theta)
-    c, s = xp.cos(theta), xp.sin(theta)
+    c, s = np.cos(theta), np.sin(theta)
     return x * c + y * s, y * c - x * s
 
 
+@compilable
 def observer_field(theta_hat, omega_hat, p_x_hat, v_hat, x, y, theta, p: ObserverParams) -> tuple:
     """Observer dynamics in component form, for floats or arrays.
 
@@ -69,9 +71,13 @@ def observer_init(pose: np.ndarray) -> np.ndarray:
     return x_hat
 
 
+@compilable
+def saturate(value, bound):
+    """clip(value, -bound, bound), for floats or arrays."""
+    return np.minimum(np.maximum(value, -bound), bound)
+
+
 def saturate_estimates(x_hat, p: ObserverParams):
-    """Estimates handed to the controller: (clip(v_hat, +-v_max), clip(omega_hat, +-omega_max)).
-    ``x_hat`` is an array (..., 4) or a tuple of floats."""
-    xp = xp_of(x_hat[3]) if isinstance(x_hat, tuple) else np
-    return (xp.clip(x_hat[..., 3] if xp is np else x_hat[3], -p.v_max, p.v_max),
-            xp.clip(x_hat[..., 1] if xp is np else x_hat[1], -p.omega_max, p.omega_max))
+    """Estimates handed to the controller: (clip(v_hat, +-v_max), clip(omega_hat, +-omega_max)),
+    from an observer state array (..., 4)."""
+    return saturate(x_hat[..., 3], p.v_max), saturate(x_hat[..., 1], p.omega_max)

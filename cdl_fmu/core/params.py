@@ -7,6 +7,7 @@ constraint it violates, so that FMU slaves and the master report the same text.
 from __future__ import annotations
 
 import math
+from collections import namedtuple
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -18,6 +19,11 @@ __all__ = [
     "ControllerParams",
     "LatticeParams",
     "ParameterError",
+    "as_array",
+    "VehicleRecord",
+    "FrictionRecord",
+    "ObserverRecord",
+    "ControllerRecord",
 ]
 
 
@@ -169,3 +175,17 @@ class ControllerParams:
 def as_dict(params) -> dict:
     """Field name -> value of a parameter dataclass."""
     return {f.name: getattr(params, f.name) for f in fields(params)}
+
+
+def as_array(params) -> np.ndarray:
+    """A parameter group's values in field order, as float64: the form compiled kernels take
+    (they rebuild the group as a named tuple, e.g. :data:`VehicleRecord`, and read ``p.m`` from it
+    as the array code reads it from the dataclass)."""
+    return np.array([float(getattr(params, f.name)) for f in fields(params)])
+
+
+#: Named-tuple twins of the parameter groups (same fields, same order), for compiled kernels.
+VehicleRecord = namedtuple("VehicleRecord", [f.name for f in fields(VehicleParams)])
+FrictionRecord = namedtuple("FrictionRecord", [f.name for f in fields(FrictionParams)])
+ObserverRecord = namedtuple("ObserverRecord", [f.name for f in fields(ObserverParams)])
+ControllerRecord = namedtuple("ControllerRecord", [f.name for f in fields(ControllerParams)])

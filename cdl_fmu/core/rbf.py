@@ -3,9 +3,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .jit import compilable
 from .params import LatticeParams
 
-__all__ = ["centres", "rbf_regressor"]
+__all__ = ["centres", "gaussian", "rbf_regressor"]
 
 
 def centres(lat: LatticeParams) -> np.ndarray:
@@ -17,6 +18,15 @@ def centres(lat: LatticeParams) -> np.ndarray:
     cw = np.linspace(lat.omega_min, lat.omega_max, int(lat.n_omega))
     V, W = np.meshgrid(cv, cw, indexing="ij")
     return np.column_stack([V.ravel(), W.ravel()])
+
+
+@compilable
+def gaussian(v, omega, mu_v, mu_omega, sigma):
+    """s_i = exp(-((v - mu_i,v)^2 + (omega - mu_i,omega)^2) / sigma^2), broadcasting (one vehicle: floats
+    v, omega against the centre arrays)."""
+    dv = v - mu_v
+    dw = omega - mu_omega
+    return np.exp(-(dv * dv + dw * dw) / (sigma * sigma))
 
 
 def rbf_regressor(X: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
@@ -35,6 +45,5 @@ def rbf_regressor(X: np.ndarray, mu: np.ndarray, sigma: float) -> np.ndarray:
     array (..., N)
     """
     X = np.asarray(X, dtype=float)
-    diff = X[..., None, :] - mu
     sigma = np.asarray(sigma, dtype=float)[..., None]  # scalar or per-vehicle (...,)
-    return np.exp(-np.einsum("...ij,...ij->...i", diff, diff) / (sigma * sigma))
+    return gaussian(X[..., 0, None], X[..., 1, None], mu[..., 0], mu[..., 1], sigma)

@@ -9,14 +9,15 @@ exact time derivatives v_r_dot, omega_r_dot.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from collections import namedtuple
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from .params import ParameterError
-from .xp import xp_of
+from .jit import compilable
 
-__all__ = ["EllipseParams", "ellipse_signals", "ellipse_signals_arrays", "PAPER_REFERENCES", "SIGNALS"]
+__all__ = ["EllipseParams", "EllipseRecord", "ellipse_signals", "ellipse_signals_arrays", "PAPER_REFERENCES", "SIGNALS"]
 
 #: Names of the seven reference signals, in output order.
 SIGNALS = ("x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot")
@@ -50,6 +51,10 @@ class EllipseParams:
         return self
 
 
+#: Named-tuple twin of :class:`EllipseParams`, for compiled kernels.
+EllipseRecord = namedtuple("EllipseRecord", [f.name for f in fields(EllipseParams)])
+
+
 #: The four learning references of the paper: (-sin t, 2 cos t), (2 cos t, sin t),
 #: (-2 sin t, 3 cos t), (3 cos t, 2 sin t).
 PAPER_REFERENCES = (
@@ -60,7 +65,8 @@ PAPER_REFERENCES = (
 )
 
 
-def _heading(xp, s, a, b, w):
+@compilable
+def _heading(s, a, b, w):
     """Continuous heading of the tangent (-a w sin s, b w cos s).
 
     Rotating the tangent by -(s + sign(w) pi/2) leaves a vector whose first
@@ -68,9 +74,9 @@ def _heading(xp, s, a, b, w):
     delta = atan2((a - b) sin s cos s, a sin^2 s + b cos^2 s) lies in (-pi/2, pi/2)
     and theta = s + sign(w) pi/2 + delta is continuous in s.
     """
-    sn, cs = xp.sin(s), xp.cos(s)
-    delta = xp.arctan2((a - b) * sn * cs, a * sn * sn + b * cs * cs)
-    return s + xp.copysign(xp.pi / 2, w) + delta
+    sn, cs = np.sin(s), np.cos(s)
+    delta = np.arctan2((a - b) * sn * cs, a * sn * sn + b * cs * cs)
+    return s + np.copysign(np.pi / 2, w) + delta
 
 
 def ellipse_signals(t, p: EllipseParams) -> tuple:
@@ -78,8 +84,9 @@ def ellipse_signals(t, p: EllipseParams) -> tuple:
     return ellipse_signals_arrays(t, p.c_x, p.c_y, p.a_x, p.a_y, p.phase, p.rate)
 
 
+@compilable
 def ellipse_signals_arrays(t, c_x, c_y, a_x, a_y, phase, rate) -> tuple:
-    """:func:`ellipse_signals` with the parameters as floats or (broadcastable) arrays, e.g. one per vehicle.
+    """:func:`ellipse_signals` with the parameters as floats or (broadcastable) float arrays, e.g. one per vehicle.
 
     With s = w t + phase, D(s) = a^2 sin^2 s + b^2 cos^2 s:
     v_r = |w| sqrt(D), omega_r = a b w / D,
@@ -87,22 +94,20 @@ def ellipse_signals_arrays(t, c_x, c_y, a_x, a_y, phase, rate) -> tuple:
     omega_r_dot = -2 a b w^2 (a^2 - b^2) sin s cos s / D^2.
     theta_r is continuous in t, on the branch where theta_r(0) lies in (-pi, pi].
     """
-    xp = xp_of(t, c_x, c_y, a_x, a_y, phase, rate)
-    if xp is np:
-        t, c_x, c_y, a_x, a_y, phase, rate = (np.asarray(v, dtype=float) for v in (t, c_x, c_y, a_x, a_y, phase, rate))
     a, b, w = a_x, a_y, rate
     s = w * t + phase
-    sn, cs = xp.sin(s), xp.cos(s)
+    sn, cs = np.sin(s), np.cos(s)
     D = a * a * sn * sn + b * b * cs * cs
     k = (a * a - b * b) * sn * cs
     x_r = c_x + a * cs
     y_r = c_y + b * sn
-    th0 = _heading(xp, phase, a, b, w)
-    offset = 2.0 * xp.pi * xp.round((th0 - xp.arctan2(xp.sin(th0), xp.cos(th0))) / (2.0 * xp.pi))
-    theta_r = _heading(xp, s, a, b, w) - offset
-    sqrtD = xp.sqrt(D)
-    v_r = xp.abs(w) * sqrtD
+    th0 = _heading(phase, a, b, w)
+    # a whole number of turns (the quotient is an integer up to rounding, so floor(q + 1/2) is exact)
+    offset = 2.0 * np.pi * np.floor((th0 - np.arctan2(np.sin(th0), np.cos(th0))) / (2.0 * np.pi) + 0.5)
+    theta_r = _heading(s, a, b, w) - offset
+    sqrtD = np.sqrt(D)
+    v_r = np.abs(w) * sqrtD
     omega_r = a * b * w / D
-    v_r_dot = xp.abs(w) * w * k / sqrtD
+    v_r_dot = np.abs(w) * w * k / sqrtD
     omega_r_dot = -2.0 * a * b * w * w * k / (D * D)
     return x_r, y_r, theta_r, v_r, omega_r, v_r_dot, omega_r_dot

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from .params import FrictionParams, VehicleParams
-from .xp import xp_of
+from .jit import compilable
 
 __all__ = [
     "JTB",
@@ -33,21 +33,25 @@ def JTB_inv(p: VehicleParams) -> np.ndarray:
     return 0.5 * p.r * np.array([[1.0, 1.0 / p.R], [1.0, -1.0 / p.R]])
 
 
+@compilable
 def wheel_to_body(tau_R, tau_L, p: VehicleParams):
     """taubar = J^T B tau: (tau_v, tau_omega) = ((tau_R + tau_L)/r, R (tau_R - tau_L)/r)."""
     return (tau_R + tau_L) / p.r, p.R * (tau_R - tau_L) / p.r
 
 
+@compilable
 def body_to_wheel(tau_v, tau_omega, p: VehicleParams):
     """tau = (J^T B)^-1 taubar: (tau_R, tau_L) = r/2 (tau_v +- tau_omega / R)."""
     return 0.5 * p.r * (tau_v + tau_omega / p.R), 0.5 * p.r * (tau_v - tau_omega / p.R)
 
 
+@compilable
 def Cbar_u(v, omega, p: VehicleParams):
     """Cbar(u) u with Cbar = [[0, -m d omega], [m d omega, 0]]: (-m d omega^2, m d v omega)."""
     return -p.m * p.d * omega * omega, p.m * p.d * v * omega
 
 
+@compilable
 def Fbar(v, omega, p: VehicleParams, f: FrictionParams):
     """Unknown friction Fbar = [c_v1 m v + c_v2 m v^2, c_w1 I omega + c_w2 I omega^2]."""
     return (
@@ -56,6 +60,7 @@ def Fbar(v, omega, p: VehicleParams, f: FrictionParams):
     )
 
 
+@compilable
 def H_true(v, omega, p: VehicleParams, f: FrictionParams):
     """Unknown dynamics H(u) = Cbar(u) u + Fbar(u) (`unknown_dynamics`), as (H_v, H_omega)."""
     cv, cw = Cbar_u(v, omega, p)
@@ -63,15 +68,15 @@ def H_true(v, omega, p: VehicleParams, f: FrictionParams):
     return cv + fv, cw + fw
 
 
+@compilable
 def unicycle_field(theta, v, omega, tau_v, tau_omega, p: VehicleParams, f: FrictionParams) -> tuple:
     """Component form of `kinematics` and `dynamics_v`, for floats or arrays:
 
     (x', y', theta') = (v cos(theta), v sin(theta), omega);
     Mbar u' = taubar - Cbar(u) u - Fbar(u), Mbar = diag(m, m d^2 + I).
     """
-    xp = xp_of(theta)
     Hv, Hw = H_true(v, omega, p, f)
-    return (v * xp.cos(theta), v * xp.sin(theta), omega,
+    return (v * np.cos(theta), v * np.sin(theta), omega,
             (tau_v - Hv) / p.m, (tau_omega - Hw) / (p.m * p.d * p.d + p.I))
 
 

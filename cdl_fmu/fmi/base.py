@@ -26,6 +26,8 @@ from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
 from pythonfmu import Fmi2Slave as _PythonFmuSlave
+
+from cdl_fmu.core.kernels import all_finite
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Real, String
 
@@ -147,10 +149,12 @@ class TableSlave(_PythonFmuSlave):
         settable = [v.causality in ("input", "parameter") for v in reals]
         self._settable = np.array(settable, dtype=bool)
         self._inputs = np.array([k for k, v in enumerate(reals) if v.causality == "input"], dtype=np.intp)
+        self._input_index = _index(self._inputs)  # a slice when the inputs are consecutive
         # outputs with direct feedthrough: recomputed on read after an input changed
         self._ft_mask = np.array([v.causality == "output" and bool(v.depends) for v in reals], dtype=bool)
         self._has_ft = bool(self._ft_mask.any())
-        self._ft_cache: dict = {}
+        self._get_plans: dict = {}
+        self._set_plans: dict = {}
         self._dirty = True
         self._initialized = False
         self.failure: Optional[str] = None
@@ -167,14 +171,33 @@ class TableSlave(_PythonFmuSlave):
                              setter=(lambda x, n=v.name: self._set_string(n, x)))
             self.register_variable(var, nested=False)
 
-    def _touches_ft(self, vrs) -> bool:
-        """Whether a read includes an output with direct feedthrough (masters repeat the same reads,
-        so the answer is cached per set of value references)."""
+    def _get_plan(self, vrs):
+        """(index into the value table, whether the read includes an output with direct feedthrough)
+        for a list of value references. Masters repeat the same reads, so plans are cached; a run of
+        consecutive references becomes a slice."""
         key = tuple(vrs)
-        hit = self._ft_cache.get(key)
-        if hit is None:
-            hit = self._ft_cache[key] = bool(self._ft_mask[list(key)].any())
-        return hit
+        plan = self._get_plans.get(key)
+        if plan is None:
+            self._check_real(key)
+            plan = self._get_plans[key] = (_index(key), bool(self._ft_mask[list(key)].any()))
+        return plan
+
+    def _set_plan(self, vrs):
+        key = tuple(vrs)
+        index = self._set_plans.get(key)
+        if index is None:
+            self._check_real(key)
+            ok = self._settable[list(key)]
+            if not ok.all():
+                names = [self._vars[vr].name for vr, o in zip(key, ok) if not o]
+                raise FmuInputError(f"{', '.join(names)} cannot be set (outputs)")
+            index = self._set_plans[key] = _index(key)
+        return index
+
+    def _check_real(self, vrs) -> None:
+        bad = [vr for vr in vrs if not 0 <= vr < self._n_real]
+        if bad:
+            raise TypeError(f"value reference(s) {bad} are not Real variables of {self.modelName}")
 
     def fail(self, message: str) -> None:
         """Record a failure: logged at error level (the master sees the message and the status)."""
@@ -199,28 +222,22 @@ class TableSlave(_PythonFmuSlave):
         k = self.vr[first]
         return slice(k, k + count)
 
+    def view(self, first: str, count: int) -> np.ndarray:
+        """The value-table entries of ``count`` consecutive Real variables from ``first``, as a view
+        (the kernels read inputs from it and write outputs into it; the table is never reallocated)."""
+        return self._values[self.block(first, count)]
+
     @guarded(lambda self, vrs: [0.0] * len(vrs))
     def get_real(self, vrs):
-        try:
-            if self._dirty and self._has_ft and self._initialized and self._touches_ft(vrs):
-                self._refresh()
-                self._dirty = False
-            return self._values[vrs].tolist()
-        except IndexError:
-            bad = [vr for vr in vrs if not 0 <= vr < self._n_real]
-            raise TypeError(f"value reference(s) {bad} are not Real variables of {self.modelName}") from None
+        index, touches_ft = self._get_plan(vrs)
+        if touches_ft and self._dirty and self._initialized:
+            self._refresh()
+            self._dirty = False
+        return self._values[index].tolist()
 
     @guarded(lambda self, vrs, values: None)
     def set_real(self, vrs, values):
-        try:
-            ok = self._settable[vrs]
-        except IndexError:
-            bad = [vr for vr in vrs if not 0 <= vr < self._n_real]
-            raise TypeError(f"value reference(s) {bad} are not Real variables of {self.modelName}") from None
-        if not ok.all():
-            names = [self._vars[vr].name for vr, o in zip(vrs, ok) if not o]
-            raise FmuInputError(f"{', '.join(names)} cannot be set (outputs)")
-        self._values[vrs] = values
+        self._values[self._set_plan(vrs)] = values
         self._dirty = True
 
     # --------------------------------------------------------------- lifecycle
@@ -242,8 +259,8 @@ class TableSlave(_PythonFmuSlave):
         if self.failure is not None:
             self.log(f"{self.failure} (the instance has failed; free it)", Fmi2Status.error)
             return False
-        u = self._values[self._inputs]
-        if not np.isfinite(u).all():
+        u = self._values[self._input_index]
+        if not all_finite(u):
             bad = [self._vars[self._inputs[i]].name for i in np.flatnonzero(~np.isfinite(u))]
             raise FmuInputError(f"{self.instance_name}: non-finite input {', '.join(bad[:5])} at t={current_time:g}")
         try:
@@ -298,7 +315,10 @@ class TableSlave(_PythonFmuSlave):
 
     @guarded(lambda self, state: None)
     def _set_fmu_state(self, state):
-        self._values = np.array(state["values"], dtype=float)
+        values = np.asarray(state["values"], dtype=float)
+        if values.shape != self._values.shape:
+            raise FmuInputError(f"{self.instance_name}: the FMU state holds {values.size} values, not {self._values.size}")
+        self._values[:] = values  # in place: the slaves' views into the table stay valid
         self._strings = dict(state["strings"])
         self._initialized = bool(state["initialized"])
         if self._initialized:
@@ -370,6 +390,14 @@ class TableSlave(_PythonFmuSlave):
             for v in outputs:
                 SubElement(iu, "Unknown", {"index": str(index[v.name])})
         return root
+
+
+def _index(vrs):
+    """A slice for a run of consecutive value references (a view, the fast case), else an index array."""
+    vrs = [int(v) for v in vrs]
+    if vrs and vrs == list(range(vrs[0], vrs[0] + len(vrs))):
+        return slice(vrs[0], vrs[0] + len(vrs))
+    return np.array(vrs, dtype=np.intp)
 
 
 def _deep_copy(obj):

@@ -10,13 +10,11 @@ import math
 
 import numpy as np
 
-from cdl_fmu.core.control import input_actual
-from cdl_fmu.core.integrators import rk4_step_linear
-from cdl_fmu.core.learning import WBarAccumulator, weight_law_linear_form
+from cdl_fmu.core.kernels import controller_learn, controller_outputs
+from cdl_fmu.core.learning import WBarAccumulator
 from cdl_fmu.core.metrics import weight_norm1
-from cdl_fmu.core.params import ControllerParams, LatticeParams, ParameterError, VehicleParams
+from cdl_fmu.core.params import ControllerParams, LatticeParams, ParameterError, VehicleParams, as_array
 from cdl_fmu.core.rbf import centres
-from cdl_fmu.core.unicycle import body_to_wheel
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
 from cdl_fmu.fmi.base import Var, array_vars
 
@@ -111,62 +109,56 @@ class CdlController(Fmi2Slave):
         if not (math.isfinite(degree) and degree >= 0):
             raise ParameterError(f"degree must be a finite number >= 0 (got {degree!r})")
         self.degree = degree
-        self.mu = centres(self.lat)
-        self._pose = self.block("x", 3)
-        self._est = self.block("v_hat", 2)
-        self._ref = self.block("x_r", 7)
-        self._nsum = self.block("neighbour_sum[1,1]", 2 * N)
-        self._ft = self.block("tau_right", 7)
-        self._so = self.block("W_hat_norm1_v", 3)
-        self._W_hat = self.block("W_hat[1,1]", 2 * N)
-        self._W_bar = self.block("W_bar[1,1]", 2 * N)
-        W_learned = self._values[self.block("W_learned[1,1]", 2 * N)].reshape(N, 2).copy()
+        mu = centres(self.lat)
+        self._mu_v, self._mu_w = np.ascontiguousarray(mu[:, 0]), np.ascontiguousarray(mu[:, 1])
+        self._vp, self._cp = as_array(self.vp), as_array(self.cp)
+        self._pose = self.view("x", 3)
+        self._est = self.view("v_hat", 2)
+        self._ref = self.view("x_r", 7)
+        self._nsum = self.view("neighbour_sum[1,1]", 2 * N).reshape(N, 2)
+        self._ft = self.view("tau_right", 7)
+        self._norms = self.view("W_hat_norm1_v", 2)
+        self._W_bar = self.view("W_bar[1,1]", 2 * N).reshape(N, 2)
+        W_learned = self.view("W_learned[1,1]", 2 * N).reshape(N, 2)
         if not np.isfinite(W_learned).all():
             raise ParameterError("W_learned must be finite")
         t_a, t_b = self.param("wbar_start"), self.param("wbar_end")
         if not (math.isfinite(t_a) and math.isfinite(t_b) and t_b > t_a):
             raise ParameterError(f"wbar_end must be > wbar_start (got {t_a!r}, {t_b!r})")
-        self.W = W_learned if not self.learning else np.zeros((N, 2))
+        # the weights live in the W_hat outputs of the value table: no copy per step
+        self.W = self.view("W_hat[1,1]", 2 * N).reshape(N, 2)
+        self.W[:] = 0.0 if self.learning else W_learned
         self.wbar = WBarAccumulator((N, 2), t_a, t_b)
-        self.ctl = None
-        self._wbar_published = None
-        self._state_outputs()
+        self.S = np.zeros(N)  # S(X) and u_tilde of the last output refresh, held over the step
+        self.u_tilde = np.zeros(2)
+        self._norms[:] = weight_norm1(self.W)
+        self._publish_wbar()
 
     def _refresh(self):
-        v = self._values
-        v_hat, omega_hat = v[self._est].tolist()
-        self.ctl = ctl = input_actual(v[self._pose], v_hat, omega_hat, tuple(v[self._ref].tolist()), self.W,
-                                      self.vp, self.cp, self.mu, self.lat.sigma)
-        tau_R, tau_L = body_to_wheel(ctl.tau_bar[0], ctl.tau_bar[1], self.vp)
-        v[self._ft] = (tau_R, tau_L, ctl.x_e, ctl.y_e, ctl.th_e, ctl.nn[0], ctl.nn[1])
+        controller_outputs(self._pose, self._est, self._ref, self.W, self._mu_v, self._mu_w, self.lat.sigma,
+                           self._vp, self._cp, self.S, self.u_tilde, self._ft)
 
-    def _state_outputs(self):
-        v = self._values
-        n1 = weight_norm1(self.W)
-        covered = self.wbar.covered
-        v[self._so] = (n1[0], n1[1], covered)
-        v[self._W_hat] = self.W.ravel()
-        if covered != self._wbar_published:  # the mean only moves while the window is open
-            v[self._W_bar] = self.wbar.mean.ravel()
-            self._wbar_published = covered
+    def _publish_wbar(self):
+        self._values[self.vr["wbar_covered"]] = self.wbar.covered
+        self._W_bar[:] = self.wbar.mean
 
     def _step(self, t, h):
         if self.learning:
-            if self._dirty or self.ctl is None:
+            if self._dirty:
                 self._refresh()  # S(X) and u_tilde at the current inputs, held over the step
-            S, u_tilde = self.ctl.S, self.ctl.u_tilde
-            nsum = self._values[self._nsum].reshape(N, 2)
-            W0 = self.W
-            c, a = weight_law_linear_form(S, u_tilde, nsum, self.degree, self.cp)
-            self.W = rk4_step_linear(W0, c, a, h)  # RK4 of the weight law, in closed form
-            self.wbar.update(t, W0, t + h, self.W)
-            self._state_outputs()
+            wb = self.wbar
+            covered = controller_learn(self.W, self.S, self.u_tilde, self._nsum, self.degree, self._cp, t, h,
+                                       wb.integral, wb.t_a, wb.t_b, self._norms)
+            if covered > 0.0:  # the mean only moves while the window is open
+                wb.covered += covered
+                self._publish_wbar()
 
     def _internal_state(self):
-        return {"W": self.W, "wbar": self.wbar.get_state()}
+        return {"W": self.W.copy(), "wbar": self.wbar.get_state()}
 
     def _restore_internal_state(self, s):
         self._initialize()
-        self.W = np.array(s["W"], dtype=float).reshape(N, 2)
+        self.W[:] = np.asarray(s["W"], dtype=float).reshape(N, 2)
         self.wbar.set_state(s["wbar"])
-        self._wbar_published = None
+        self._norms[:] = weight_norm1(self.W)
+        self._publish_wbar()

@@ -1,5 +1,7 @@
 """EllipseReference FMU: an elliptic reference trajectory and its exact derivatives."""
-from cdl_fmu.core.reference import EllipseParams, ellipse_signals
+from cdl_fmu.core.kernels import reference_outputs
+from cdl_fmu.core.params import as_array
+from cdl_fmu.core.reference import EllipseParams
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
 from cdl_fmu.fmi.base import Var
 
@@ -29,11 +31,12 @@ class EllipseReference(Fmi2Slave):
 
     def _initialize(self):
         self.p = self.params(EllipseParams).validate()
-        self._out = self.block("x_r", 7)
+        self._ep = as_array(self.p)
+        self._out = self.view("x_r", 7)
         self.t = self.start_time
 
     def _refresh(self):
-        self._values[self._out] = ellipse_signals(self.t, self.p)
+        reference_outputs(self.t, self._ep, self._out)
 
     def _step(self, t, h):
         self.t = t + h

@@ -1,7 +1,7 @@
 """HighGainObserver FMU: velocity estimates from the measured pose (`observer_omega`, `observer_v`)."""
-from cdl_fmu.core.integrators import rk4_step
-from cdl_fmu.core.observer import observer_field, observer_init, saturate_estimates
-from cdl_fmu.core.params import ObserverParams
+from cdl_fmu.core.kernels import observer_outputs, observer_step
+from cdl_fmu.core.observer import observer_init
+from cdl_fmu.core.params import ObserverParams, as_array
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
 from cdl_fmu.fmi.base import Var
 
@@ -29,26 +29,21 @@ class HighGainObserver(Fmi2Slave):
 
     def _initialize(self):
         self.p = self.params(ObserverParams).validate()
-        self._pose = self.block("x", 3)
-        self._out = self.block("v_hat", 4)
+        self._op = as_array(self.p)
+        self._pose = self.view("x", 3)
+        self._out = self.view("v_hat", 4)
         # theta_hat(0) = theta(0), p_x_hat(0) = p_x(0), v_hat = omega_hat = 0 (avoids peaking)
-        self.x_hat = tuple(observer_init(self._values[self._pose].copy()).tolist())
+        self.x_hat = observer_init(self._pose.copy())
 
     def _refresh(self):
-        v, w = saturate_estimates(self.x_hat, self.p)
-        self._values[self._out] = (v, w, self.x_hat[0], self.x_hat[2])
+        observer_outputs(self.x_hat, self._op, self._out)
 
     def _step(self, t, h):
-        x, y, th = self._values[self._pose].tolist()
-        p = self.p
-        self.x_hat = rk4_step(lambda _t, s: observer_field(*s, x, y, th, p), t, self.x_hat, h)
-        self._refresh()
+        observer_step(self.x_hat, self._pose, self._out, self._op, h)
 
     def _internal_state(self):
-        return {"x_hat": list(self.x_hat)}
+        return {"x_hat": self.x_hat.copy()}
 
     def _restore_internal_state(self, s):
-        self.p = self.params(ObserverParams)
-        self._pose = self.block("x", 3)
-        self._out = self.block("v_hat", 4)
-        self.x_hat = tuple(float(v) for v in s["x_hat"])
+        self._initialize()
+        self.x_hat[:] = s["x_hat"]

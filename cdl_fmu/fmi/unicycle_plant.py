@@ -4,9 +4,8 @@ Inputs: the wheel torques; outputs: the measured pose (theta unwrapped) and, for
 evaluation only, the true velocities and the true unknown dynamics H = Cbar u + Fbar.
 """
 from cdl_fmu.core.fleet import InitialState
-from cdl_fmu.core.integrators import rk4_step
-from cdl_fmu.core.params import FrictionParams, VehicleParams
-from cdl_fmu.core.unicycle import H_true, unicycle_field, wheel_to_body
+from cdl_fmu.core.kernels import plant_outputs, plant_step
+from cdl_fmu.core.params import FrictionParams, VehicleParams, as_array
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
 from cdl_fmu.fmi.base import Var
 
@@ -47,25 +46,20 @@ class UnicyclePlant(Fmi2Slave):
         self.p = self.params(VehicleParams).validate()
         self.f = self.params(FrictionParams).validate()
         init = InitialState(*(self.param(k) for k in ("x0", "y0", "theta0", "v0", "omega0"))).validate()
-        self.state = tuple(init.as_array().tolist())  # floats: the scalar path of the core
-        self._tau = self.block("tau_right", 2)
-        self._out = self.block("x", 7)
+        self.state = init.as_array().astype(float)  # [x, y, theta, v, omega]
+        self._vp, self._fp = as_array(self.p), as_array(self.f)
+        self._tau = self.view("tau_right", 2)
+        self._out = self.view("x", 7)
 
     def _refresh(self):
-        x, y, th, v, w = self.state
-        Hv, Hw = H_true(v, w, self.p, self.f)
-        self._values[self._out] = (x, y, th, v, w, Hv, Hw)
+        plant_outputs(self.state, self._vp, self._fp, self._out)
 
     def _step(self, t, h):
-        tau_R, tau_L = self._values[self._tau].tolist()
-        tau_v, tau_w = wheel_to_body(tau_R, tau_L, self.p)
-        p, f = self.p, self.f
-        self.state = rk4_step(lambda _t, s: unicycle_field(s[2], s[3], s[4], tau_v, tau_w, p, f), t, self.state, h)
-        self._refresh()
+        plant_step(self.state, self._tau, self._out, self._vp, self._fp, h)
 
     def _internal_state(self):
-        return {"state": list(self.state)}
+        return {"state": self.state.copy()}
 
     def _restore_internal_state(self, s):
         self._initialize()
-        self.state = tuple(float(v) for v in s["state"])
+        self.state[:] = s["state"]

@@ -31,10 +31,10 @@ class UnicyclePlant(Fmi2Slave):
             if FAULT == "raise":
                 raise RuntimeError("deliberate failure inside do_step")
             if FAULT == "nan":
-                self.state = (math.nan,) + tuple(self.state[1:])
+                self.state[0] = math.nan
         super()._step(t, h)
         if t >= T_FAULT and FAULT == "nan":
-            self._values[self._out] = math.nan
+            self._out[:] = math.nan
 
     def do_step(self, current_time, step_size):
         ok = super().do_step(current_time, step_size)
