@@ -1,8 +1,9 @@
 """Distributed: the fleet scenario in one process against mpiexec -n 2 (--distributed), same outputs.
 
-Prints the wall time of each, the speedup, and whether the CSVs and weights are bit-identical.
+Prints the wall time of each (the whole run, set-up included, as metrics.json records it), the
+speedup, and whether the CSVs and weights are bit-identical.
 
-    python benchmarks/distributed.py [--vehicles 16] [--seconds 4]
+    python benchmarks/distributed.py [--vehicles 16] [--seconds 8]
 """
 import argparse
 import filecmp
@@ -17,7 +18,7 @@ from pathlib import Path
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--vehicles", type=int, default=16)
-    ap.add_argument("--seconds", type=float, default=4.0, help="learning seconds (experience: half)")
+    ap.add_argument("--seconds", type=float, default=8.0, help="learning seconds (experience: half)")
     ap.add_argument("--ranks", type=int, default=2)
     a = ap.parse_args()
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")

@@ -16,6 +16,7 @@ def main():
     a = ap.parse_args()
     rs = scenario("paper", t_learn=20.0, wbar_window=10.0)
     per_step, _, _ = time_cosim(rs, a.seconds)
+    simulate_phase(rs.fleet, 0.1, rs.fleet.references, learning=True)  # warm-up (compiled evaluation)
     t0 = time.perf_counter()
     res = simulate_phase(rs.fleet, a.seconds, rs.fleet.references, learning=True)
     mono = (time.perf_counter() - t0) / res.steps

@@ -84,7 +84,6 @@ def main():
     a = ap.parse_args()
     rs = scenario("paper", t_learn=20.0, wbar_window=10.0)
     models = load_models(rs, quiet=True)
-    time_cosim(rs, 0.2, models)  # warm-up: loads (or compiles, on a first run) the kernels
     steps = int(round(a.seconds / 1e-3))
     paper, floor = [], []
     with tempfile.TemporaryDirectory() as tmp:

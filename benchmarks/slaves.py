@@ -19,6 +19,8 @@ def per_step_us(cls, steps, sets=(), gets=()):
     s.setup_experiment(0.0)
     s.enter_initialization_mode()
     s.exit_initialization_mode()
+    for k in range(20):  # warm-up: the first calls load the compiled kernels
+        s.do_step(k * 1e-3, 1e-3)
     t0 = time.perf_counter()
     for k in range(steps):
         for vrs, vals in sets:
