@@ -1,9 +1,10 @@
 """Distributed: the fleet scenario in one process against mpiexec -n 2 (--distributed), same outputs.
 
-Prints the wall time of each (the whole run, set-up included, as metrics.json records it), the
-speedup, and whether the CSVs and weights are bit-identical.
+Prints the wall time of each (the whole run, set-up included, as metrics.json records it) in
+interleaved rounds, the speedup of the fastest of each, and whether the CSVs and weights are
+bit-identical.
 
-    python benchmarks/distributed.py [--vehicles 16] [--seconds 8]
+    python benchmarks/distributed.py [--vehicles 16] [--seconds 8] [--rounds 3]
 """
 import argparse
 import filecmp
@@ -15,33 +16,43 @@ import tempfile
 from pathlib import Path
 
 
+def _same(a: Path, b: Path) -> bool:
+    import numpy as np
+
+    same = all(filecmp.cmp(a / f, b / f, shallow=False) for f in ("learning.csv", "experience.csv"))
+    with np.load(a / "weights.npz") as x, np.load(b / "weights.npz") as y:
+        return same and np.array_equal(x["W_bar"], y["W_bar"]) and np.array_equal(x["W_final"], y["W_final"])
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--vehicles", type=int, default=16)
     ap.add_argument("--seconds", type=float, default=8.0, help="learning seconds (experience: half)")
     ap.add_argument("--ranks", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the fastest of each side is kept")
     a = ap.parse_args()
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
     args = ["run", "fleet", "--vehicles", str(a.vehicles), "--t-learn", str(a.seconds), "--window",
             str(a.seconds / 2), "--t-exp", str(a.seconds / 2), "--quiet", "--no-figures"]
+    one, dist, same = [], [], True
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         base = [sys.executable, "-m", "orchestrator"]
-        subprocess.run(base + args + ["--out", str(tmp / "one")], check=True, capture_output=True)
-        subprocess.run([mpiexec, "-n", str(a.ranks)] + base + args + ["--out", str(tmp / "dist"), "--distributed"],
-                       check=True, capture_output=True)
-        w1 = json.loads((tmp / "one" / "metrics.json").read_text())["wall_time_s"]
-        w2 = json.loads((tmp / "dist" / "metrics.json").read_text())["wall_time_s"]
-        import numpy as np
-
-        same = all(filecmp.cmp(tmp / "one" / f, tmp / "dist" / f, shallow=False)
-                   for f in ("learning.csv", "experience.csv"))
-        with np.load(tmp / "one" / "weights.npz") as x, np.load(tmp / "dist" / "weights.npz") as y:
-            same = same and np.array_equal(x["W_bar"], y["W_bar"]) and np.array_equal(x["W_final"], y["W_final"])
-    print(f"fleet of {a.vehicles}, {a.seconds * 1.5:g} s simulated at 1 ms:")
-    print(f"  1 process:            {w1:8.2f} s")
-    print(f"  {a.ranks} ranks (--distributed): {w2:8.2f} s   speedup {w1 / w2:.2f}x")
-    print(f"  outputs bit-identical: {same}")
+        for k in range(a.rounds):  # interleaved, so a slow spell of the machine hits both sides
+            o, d = tmp / f"one{k}", tmp / f"dist{k}"
+            subprocess.run(base + args + ["--out", str(o)], check=True, capture_output=True)
+            subprocess.run([mpiexec, "-n", str(a.ranks)] + base + args + ["--out", str(d), "--distributed"],
+                           check=True, capture_output=True)
+            one.append(json.loads((o / "metrics.json").read_text())["wall_time_s"])
+            dist.append(json.loads((d / "metrics.json").read_text())["wall_time_s"])
+            same = same and _same(o, d)
+    w1, w2 = min(one), min(dist)
+    print(f"fleet of {a.vehicles}, {a.seconds * 1.5:g} s simulated at 1 ms (whole runs, set-up included; "
+          f"fastest of {a.rounds} rounds):")
+    print(f"  1 process:            {w1:8.2f} s   (rounds: {', '.join(f'{x:.2f}' for x in one)})")
+    print(f"  {a.ranks} ranks (--distributed): {w2:8.2f} s   (rounds: {', '.join(f'{x:.2f}' for x in dist)})")
+    print(f"  speedup {w1 / w2:.2f}x (per round: {', '.join(f'{x / y:.2f}' for x, y in zip(one, dist))})")
+    print(f"  outputs bit-identical in every round: {same}")
 
 
 if __name__ == "__main__":

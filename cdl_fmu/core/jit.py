@@ -19,8 +19,8 @@ file that holds the compiled function). It lives in ``CDL_FMU_JIT_CACHE`` or
 """
 from __future__ import annotations
 
+import functools
 import hashlib
-import inspect
 import os
 from pathlib import Path
 
@@ -37,13 +37,14 @@ try:
     if not _wanted():
         raise ImportError("disabled by CDL_FMU_JIT")
     import numba
-    from numba.extending import overload as _overload
+    from numba.extending import register_jitable as _register_jitable
     ENABLED = True
 except ImportError:  # pragma: no cover - exercised by the CDL_FMU_JIT=0 tests in a subprocess
     numba = None
     ENABLED = False
 
 
+@functools.lru_cache(maxsize=None)
 def _core_hash() -> str:
     h = hashlib.sha256()
     for f in sorted(_CORE.glob("*.py")):
@@ -59,15 +60,10 @@ def cache_dir() -> Path:
 
 
 def compilable(func):
-    """Let compiled kernels call ``func`` (a core function on floats and arrays); returns ``func``."""
+    """Let compiled kernels call ``func`` (a core function on floats and arrays); returns ``func``
+    itself (Numba's ``register_jitable``)."""
     if ENABLED:
-        ns = {"impl": func}
-        sig = inspect.signature(func)
-        stars = {inspect.Parameter.VAR_POSITIONAL: "*", inspect.Parameter.VAR_KEYWORD: "**"}
-        params = ", ".join(stars.get(q.kind, "") + q.name for q in sig.parameters.values())
-        exec(f"def typing({params}):\n    return impl", ns)
-        ns["typing"].__signature__ = sig  # Numba's overload wants the same signature, annotations included
-        _overload(func)(ns["typing"])
+        return _register_jitable(func)
     return func
 
 

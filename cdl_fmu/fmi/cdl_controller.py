@@ -119,6 +119,7 @@ class CdlController(Fmi2Slave):
         self._ft = self.view("tau_right", 7)
         self._norms = self.view("W_hat_norm1_v", 2)
         self._W_bar = self.view("W_bar[1,1]", 2 * N).reshape(N, 2)
+        self._covered = self.view("wbar_covered", 1)
         W_learned = self.view("W_learned[1,1]", 2 * N).reshape(N, 2)
         if not np.isfinite(W_learned).all():
             raise ParameterError("W_learned must be finite")
@@ -139,8 +140,12 @@ class CdlController(Fmi2Slave):
                            self._vp, self._cp, self.S, self.u_tilde, self._ft)
 
     def _publish_wbar(self):
-        self._values[self.vr["wbar_covered"]] = self.wbar.covered
-        self._W_bar[:] = self.wbar.mean
+        wb = self.wbar
+        self._covered[0] = wb.covered
+        if wb.covered > 0.0:
+            np.divide(wb.integral, wb.covered, out=self._W_bar)  # the window mean, into the outputs
+        else:
+            self._W_bar[:] = 0.0
 
     def _step(self, t, h):
         if self.learning:
