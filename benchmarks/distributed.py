@@ -4,7 +4,7 @@ Prints the wall time of each (the whole run, set-up included, as metrics.json re
 interleaved rounds, the speedup of the fastest of each, and whether the CSVs and weights are
 bit-identical.
 
-    python benchmarks/distributed.py [--vehicles 16] [--seconds 8] [--rounds 3]
+    python benchmarks/distributed.py [--vehicles 16] [--seconds 16] [--rounds 3]
 """
 import argparse
 import filecmp
@@ -27,7 +27,7 @@ def _same(a: Path, b: Path) -> bool:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--vehicles", type=int, default=16)
-    ap.add_argument("--seconds", type=float, default=8.0, help="learning seconds (experience: half)")
+    ap.add_argument("--seconds", type=float, default=16.0, help="learning seconds (experience: half)")
     ap.add_argument("--ranks", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the fastest of each side is kept")
     a = ap.parse_args()

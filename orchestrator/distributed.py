@@ -5,7 +5,8 @@
 * vehicles are split in contiguous blocks, one per rank;
 * a distributed-graph communicator is built from the fleet graph (rank r and s are neighbours when
   one of r's vehicles is adjacent to one of s's), and each step only the weights of boundary
-  vehicles travel, by ``Neighbor_alltoallv`` on buffers allocated once;
+  vehicles travel, by a persistent ``Neighbor_alltoallv`` (MPI 4; the plain call otherwise) on
+  buffers allocated once;
 * every rank runs the same stepping code as a single process on its vehicles, and the neighbour
   sums are formed in the same order (:func:`cdl_fmu.core.graph.neighbour_sums`), so the results
   are bit-identical to a single-process run;
@@ -75,6 +76,12 @@ class Distribution:
         rcount = [len(r) * width for r in self.recv_rows]
         self._send = [self.sendbuf, (scount, _displ(scount)), MPI.DOUBLE]
         self._recv = [self.recvbuf, (rcount, _displ(rcount)), MPI.DOUBLE]
+        # a persistent neighbour collective (MPI 4) on those buffers: set up once, started every step
+        try:
+            self._exchange = self.graph.Neighbor_alltoallv_init(self._send, self._recv)
+        except (AttributeError, NotImplementedError, MPI.Exception):
+            self._exchange = None
+        self._flag = np.zeros(1, dtype=np.int64)
         self.W_full = np.zeros((n, width))
         self.local_idx = np.array(self.local, dtype=np.intp)
         self.mine = mine
@@ -88,14 +95,20 @@ class Distribution:
         """Full (n, width) weights with this rank's vehicles and its neighbours' boundary vehicles
         filled in (others stay zero: they are not adjacent to any local vehicle)."""
         self.sendbuf[...] = W_local[self.send_idx]
-        self.graph.Neighbor_alltoallv(self._send, self._recv)
+        if self._exchange is not None:
+            self._exchange.Start()
+            self._exchange.Wait()
+        else:
+            self.graph.Neighbor_alltoallv(self._send, self._recv)
         self.W_full[self.local_idx] = W_local
         self.W_full[self.recv_idx] = self.recvbuf
         return self.W_full
 
-    def agree(self, flag: bool) -> bool:
-        """True on every rank if any rank raised the flag."""
-        return bool(self.comm.allreduce(1 if flag else 0, op=self.MPI.MAX))
+    def agree(self, value: int) -> int:
+        """The largest of the ranks' values (0: no rank raised a flag), by an all-reduce on a buffer."""
+        self._flag[0] = value
+        self.comm.Allreduce(self.MPI.IN_PLACE, self._flag, op=self.MPI.MAX)
+        return int(self._flag[0])
 
     def abort(self, message: str) -> None:
         print(f"cdl-cosim: rank {self.rank}: {message}", file=sys.stderr, flush=True)

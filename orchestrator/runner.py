@@ -277,7 +277,7 @@ def _agreed_stop(stop: "StopFlag", dist):
         calls[0] += 1
         if calls[0] % AGREE_EVERY:
             return
-        sig = dist.comm.allreduce(stop.received or 0, op=dist.MPI.MAX)
+        sig = dist.agree(stop.received or 0)
         if sig:
             stop.received = sig
             stop(t)

@@ -70,7 +70,10 @@ def compilable(func):
 def jit(func):
     """Compile a kernel with Numba (cached on disk); without Numba, return it unchanged."""
     if ENABLED:
-        return numba.njit(cache=True)(func)
+        try:
+            return numba.njit(cache=True)(func)
+        except RuntimeError:  # no writable place for a cache: compile in every process instead
+            return numba.njit(func)
     return func
 
 
