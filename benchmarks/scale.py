@@ -1,27 +1,40 @@
 """Scale: wall time per vehicle-step of the fleet scenario at 4, 16 and 64 vehicles.
 
-    python benchmarks/scale.py [--seconds S]
+The sizes are timed in interleaved rounds (the same four FMUs, loaded once), and the fastest
+round of each size is kept; RSS is read after each size's first round.
+
+    python benchmarks/scale.py [--seconds S] [--sizes 4 16 64] [--rounds 3]
 """
 import argparse
 
 from _common import rss_mib, scenario, time_cosim
+
+from orchestrator.fmu_cache import load_models
 
 
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=1.0)
     ap.add_argument("--sizes", type=int, nargs="+", default=[4, 16, 64])
+    ap.add_argument("--rounds", type=int, default=3)
     a = ap.parse_args()
-    base = None
-    print(f"{'vehicles':>8} {'us/step':>10} {'us/vehicle-step':>16} {'ratio to 4':>10} {'RSS MiB':>8}")
+    scenarios = {n: scenario("fleet", n, t_learn=20.0, wbar_window=10.0) for n in a.sizes}
+    models = load_models(scenarios[a.sizes[0]], quiet=True)
+    best, rss, rounds = {}, {}, {n: [] for n in a.sizes}
+    for k in range(a.rounds):  # interleaved, so a slow spell of the machine hits every size
+        for n in a.sizes:
+            per_step = time_cosim(scenarios[n], a.seconds, models, warm_up=(k == 0))[0]
+            rounds[n].append(per_step / n)
+            best[n] = min(best.get(n, per_step), per_step)
+            rss.setdefault(n, rss_mib())
+    base = best[a.sizes[0]] / a.sizes[0]
+    print(f"{'vehicles':>8} {'us/step':>10} {'us/vehicle-step':>16} {'ratio to 4':>10} {'RSS MiB':>8}  rounds "
+          f"(us/vehicle-step)")
     for n in a.sizes:
-        rs = scenario("fleet", n, t_learn=20.0, wbar_window=10.0)
-        per_step, _, models = time_cosim(rs, a.seconds)
-        for m in models.values():
-            m.cleanup()
-        pv = per_step / n
-        base = base or pv
-        print(f"{n:>8} {per_step * 1e6:>10.1f} {pv * 1e6:>16.1f} {pv / base:>10.2f} {rss_mib():>8.0f}")
+        pv = best[n] / n
+        print(f"{n:>8} {best[n] * 1e6:>10.1f} {pv * 1e6:>16.1f} {pv / base:>10.2f} {rss[n]:>8.0f}  "
+              f"{', '.join(f'{x * 1e6:.1f}' for x in rounds[n])}")
+    print(f"(fastest of {a.rounds} rounds per size, {a.seconds:g} s simulated each)")
 
 
 if __name__ == "__main__":
