@@ -5,8 +5,9 @@
 * vehicles are split in contiguous blocks, one per rank;
 * a distributed-graph communicator is built from the fleet graph (rank r and s are neighbours when
   one of r's vehicles is adjacent to one of s's), and each step only the weights of boundary
-  vehicles travel, by a persistent ``Neighbor_alltoallv`` (MPI 4; the plain call otherwise) on
-  buffers allocated once;
+  vehicles travel, by a persistent ``Neighbor_alltoallv`` (MPI 4; the non-blocking call otherwise)
+  on buffers allocated once, started as soon as the controllers have stepped and completed when the
+  next step needs the sums, so the messages travel while the other instances step;
 * every rank runs the same stepping code as a single process on its vehicles, and the neighbour
   sums are formed in the same order (:func:`cdl_fmu.core.graph.neighbour_sums`), so the results
   are bit-identical to a single-process run;
@@ -82,6 +83,8 @@ class Distribution:
         except (AttributeError, NotImplementedError, MPI.Exception):
             self._exchange = None
         self._flag = np.zeros(1, dtype=np.int64)
+        self._request = None
+        self._pending = False
         self.W_full = np.zeros((n, width))
         self.local_idx = np.array(self.local, dtype=np.intp)
         self.mine = mine
@@ -91,18 +94,32 @@ class Distribution:
         return self.rank == 0
 
     # ------------------------------------------------------------------- per step
-    def gather_W(self, W_local: np.ndarray) -> np.ndarray:
-        """Full (n, width) weights with this rank's vehicles and its neighbours' boundary vehicles
-        filled in (others stay zero: they are not adjacent to any local vehicle)."""
+    def start(self, W_local: np.ndarray) -> None:
+        """Send this rank's boundary weights to the neighbouring ranks and post the receives (returns at
+        once: the master steps its other instances meanwhile). Pairs with :meth:`finish`."""
+        if self._pending:
+            self.finish()
         self.sendbuf[...] = W_local[self.send_idx]
+        self.W_full[self.local_idx] = W_local
         if self._exchange is not None:
             self._exchange.Start()
-            self._exchange.Wait()
         else:
-            self.graph.Neighbor_alltoallv(self._send, self._recv)
-        self.W_full[self.local_idx] = W_local
-        self.W_full[self.recv_idx] = self.recvbuf
+            self._request = self.graph.Ineighbor_alltoallv(self._send, self._recv)
+        self._pending = True
+
+    def finish(self) -> np.ndarray:
+        """Full (n, width) weights with this rank's vehicles and its neighbours' boundary vehicles
+        filled in (others stay zero: they are not adjacent to any local vehicle)."""
+        if self._pending:
+            (self._exchange or self._request).Wait()
+            self._pending = False
+            self.W_full[self.recv_idx] = self.recvbuf
         return self.W_full
+
+    def gather_W(self, W_local: np.ndarray) -> np.ndarray:
+        """:meth:`start` then :meth:`finish`."""
+        self.start(W_local)
+        return self.finish()
 
     def agree(self, value: int) -> int:
         """The largest of the ranks' values (0: no rank raised a flag), by an all-reduce on a buffer."""

@@ -59,12 +59,13 @@ def run_cosim_phase(
     progress: Optional[Callable[[float], None]] = None,
     stop: Optional[Callable[[float], None]] = None,
     local: Optional[List[int]] = None,
-    gather: Optional[Callable[[np.ndarray], np.ndarray]] = None,
+    remote=None,
 ) -> PhaseResult:
     """Run one phase of the fleet with the FMUs ``models`` (roles plant, observer, controller, reference).
 
-    ``local`` (0-based vehicle indices, default all) and ``gather`` run only part of the fleet in this
-    process, the rest elsewhere (:mod:`orchestrator.distributed`); the result then covers ``local``.
+    ``local`` (0-based vehicle indices, default all) and ``remote`` (the weights exchange with the other
+    processes, :class:`orchestrator.distributed.Distribution`) run only part of the fleet in this process,
+    the rest elsewhere; the result then covers ``local``.
     """
     fleet = rs.fleet
     h = fleet.step
@@ -111,7 +112,7 @@ def run_cosim_phase(
         fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
         observed = fmu_cols + [f"controller_{i + 1}.{v}" for i in local for v in W_NAMES]
         system = System(instances, fleet_connections(fleet.n, local),
-                        Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, gather),
+                        Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, remote),
                         recorded=[], observed=observed)
         wiring = Wiring(system)
         for inst in instances.values():

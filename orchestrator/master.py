@@ -53,8 +53,9 @@ class Exchange:
     """Laplacian message exchange: dst_i <- sum_j a_ij src_j, for vectors of equal length.
 
     ``rows`` are the graph vertices of ``instances`` (default 0..n-1). When some vertices live in
-    other processes, ``gather`` maps the local (len(instances), width) values to the full
-    (n, width) matrix (see :mod:`orchestrator.distributed`).
+    other processes, ``remote`` completes the local (len(instances), width) values to the full
+    (n, width) matrix in two halves: ``remote.start(W_local)`` returns at once and
+    ``remote.finish()`` returns the matrix (see :mod:`orchestrator.distributed`).
     """
 
     instances: Sequence[str]
@@ -62,7 +63,7 @@ class Exchange:
     dst: Sequence[str]  # input names
     adjacency: np.ndarray
     rows: Optional[Sequence[int]] = None
-    gather: Optional[Callable[[np.ndarray], np.ndarray]] = None
+    remote: Optional[object] = None
 
 
 @dataclass
@@ -166,7 +167,8 @@ class Wiring:
             self.ex_A = np.asarray(ex.adjacency, dtype=float)
             rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
             self.ex_terms = neighbour_terms(self.ex_A, rows)  # the graph resolved once
-            self.ex_gather = ex.gather
+            self.ex_remote = ex.remote
+            self._ex_W = None
             self.ex_targets = set(ex.instances)
         else:
             self.ex_targets = set()
@@ -200,12 +202,22 @@ class Wiring:
                 return order
         raise ValueError("algebraic loop between feedthrough outputs of " + ", ".join(sorted(set(ft) - done)))
 
+    def exchange_start(self) -> None:
+        """Take the exchanged outputs from the bus (and send them to other processes)."""
+        W = self.bus[self.ex_src]
+        if self.ex_remote is not None:
+            self.ex_remote.start(W)
+        else:
+            self._ex_W = W
+
+    def exchange_finish(self) -> None:
+        """Write sum_j a_ij W_j into the exchange inputs' bus slots."""
+        W = self.ex_remote.finish() if self.ex_remote is not None else self._ex_W
+        self.bus[self.ex_dst] = neighbour_sums(self.ex_A, W, terms=self.ex_terms)
+
     def exchange(self) -> None:
-        bus = self.bus
-        W = bus[self.ex_src]
-        if self.ex_gather is not None:
-            W = self.ex_gather(W)
-        bus[self.ex_dst] = neighbour_sums(self.ex_A, W, terms=self.ex_terms)
+        self.exchange_start()
+        self.exchange_finish()
 
     def copy_into(self, name: str) -> None:
         c = self.copies.get(name)
@@ -237,19 +249,35 @@ class FeedthroughFirst:
 
     def __init__(self, wiring: Wiring):
         w = self.w = wiring
+        ex = w.ex_targets
         self.state_readers = list(w.readers_state.values())
+        # the exchanged outputs are state outputs: read right after their instance steps, and the
+        # exchange started then, so remote messages travel while the other instances step
+        self.ex_readers = [r for n, r in w.readers_state.items() if n in ex]
+        self.other_readers = [r for n, r in w.readers_state.items() if n not in ex]
         self.ft_stages = [(n, w.writers.get(n), w.readers_ft[n]) for n in w.ft_order]
         ft = set(w.ft_order)
         self.late_writers = [(n, wr) for n, wr in w.writers.items() if n not in ft]
         self.steppers = list(w.steppers.values())
+        self.ex_steppers = [s for n, s in w.steppers.items() if n in ex]
+        self.other_steppers = [s for n, s in w.steppers.items() if n not in ex]
+        self._started = False
 
     def communicate(self) -> None:
         """Bring every input up to date with the outputs at the current time."""
         w = self.w
-        for r in self.state_readers:
-            r()
         if w.ex_targets:
-            w.exchange()
+            if not self._started:  # the first step: nothing was read at a previous step
+                for r in self.ex_readers:
+                    r()
+                w.exchange_start()
+            for r in self.other_readers:
+                r()
+            w.exchange_finish()
+            self._started = False
+        else:
+            for r in self.state_readers:
+                r()
         for name, writer, reader in self.ft_stages:
             w.copy_into(name)
             if writer is not None:
@@ -260,7 +288,17 @@ class FeedthroughFirst:
             writer()
 
     def step(self, t: float, h: float) -> None:
-        for s in self.steppers:
+        if not self.w.ex_targets:
+            for s in self.steppers:
+                s(t, h)
+            return
+        for s in self.ex_steppers:
+            s(t, h)
+        for r in self.ex_readers:  # their state outputs at t + h, unchanged until they step again
+            r()
+        self.w.exchange_start()
+        self._started = True
+        for s in self.other_steppers:
             s(t, h)
 
 
@@ -284,6 +322,10 @@ class Jacobi(FeedthroughFirst):
         for name, writer in self.all_writers:
             w.copy_into(name)
             writer()
+
+    def step(self, t: float, h: float) -> None:
+        for s in self.steppers:
+            s(t, h)
 
 
 ALGORITHMS = {"feedthrough": FeedthroughFirst, "jacobi": Jacobi}

@@ -292,7 +292,7 @@ def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar):
 
     try:
         local = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
-                                beta=ph.beta, progress=bar, stop=check, local=dist.local, gather=dist.gather_W)
+                                beta=ph.beta, progress=bar, stop=check, local=dist.local, remote=dist)
     except RunAborted as exc:
         if exc.exit_code not in (130, 143):
             dist.abort(f"{ph.key} phase: {exc}")
