@@ -179,6 +179,8 @@ class TableSlave(_PythonFmuSlave):
         plan = self._get_plans.get(key)
         if plan is None:
             self._check_real(key)
+            if len(self._get_plans) >= _MAX_PLANS:  # a master that never repeats a read: don't grow
+                self._get_plans.clear()
             plan = self._get_plans[key] = (_index(key), bool(self._ft_mask[list(key)].any()))
         return plan
 
@@ -191,6 +193,8 @@ class TableSlave(_PythonFmuSlave):
             if not ok.all():
                 names = [self._vars[vr].name for vr, o in zip(key, ok) if not o]
                 raise FmuInputError(f"{', '.join(names)} cannot be set (outputs)")
+            if len(self._set_plans) >= _MAX_PLANS:
+                self._set_plans.clear()
             index = self._set_plans[key] = _index(key)
         return index
 
@@ -390,6 +394,10 @@ class TableSlave(_PythonFmuSlave):
             for v in outputs:
                 SubElement(iu, "Unknown", {"index": str(index[v.name])})
         return root
+
+
+#: cached get/set plans per slave, at most (masters repeat a handful of value-reference lists)
+_MAX_PLANS = 256
 
 
 def _index(vrs):
