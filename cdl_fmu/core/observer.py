@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .params import ObserverParams
 from .jit import compilable
+from .params import ObserverParams
 
 __all__ = ["wrap", "rotating_frame", "observer_field", "observer_rhs", "observer_init", "saturate",
            "saturate_estimates"]

@@ -14,8 +14,8 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from .params import ParameterError
 from .jit import compilable
+from .params import ParameterError
 
 __all__ = ["EllipseParams", "EllipseRecord", "ellipse_signals", "ellipse_signals_arrays", "PAPER_REFERENCES", "SIGNALS"]
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .params import FrictionParams, VehicleParams
 from .jit import compilable
+from .params import FrictionParams, VehicleParams
 
 __all__ = [
     "JTB",
