@@ -99,3 +99,38 @@ def test_jacobi_stepping_is_less_accurate(models):
     e_ft, _ = _max_position_error(models, 1e-3, "feedthrough")
     e_j, _ = _max_position_error(models, 1e-3, "jacobi")
     assert e_j > 1.1 * e_ft, (e_j, e_ft)
+
+
+class _LoopbackRemote:
+    """A stand-in for the MPI exchange when this process holds every vehicle: start keeps the weights,
+    finish hands them back, and the calls are counted and checked to alternate."""
+
+    def __init__(self):
+        self.starts = self.finishes = 0
+        self.W = None
+
+    def start(self, W_local):
+        assert self.W is None, "started twice without a finish"
+        self.W = W_local.copy()
+        self.starts += 1
+
+    def finish(self):
+        assert self.W is not None, "finished without a start"
+        W, self.W = self.W, None
+        self.finishes += 1
+        return W
+
+
+@pytest.mark.parametrize("stepping", ["feedthrough", "jacobi"])
+def test_split_exchange_gives_the_same_run(models, stepping):
+    """The exchange through a remote part in two halves (started after the controllers step, finished at
+    the next step, as in distributed runs) gives the local exchange's results bit for bit, with one start
+    and one finish per step, alternating."""
+    rs = with_overrides(builtin("pair"), t_learn=0.2, t_exp=0.0, wbar_window=0.1, stepping=stepping)
+    plain = run_cosim_phase(rs, models, 0.2, learning=True, references=rs.reference)
+    remote = _LoopbackRemote()
+    split = run_cosim_phase(rs, models, 0.2, learning=True, references=rs.reference, remote=remote)
+    assert remote.starts == remote.finishes == plain.steps + 1
+    assert np.array_equal(split.W_final, plain.W_final) and np.array_equal(split.W_bar, plain.W_bar)
+    for c in plain.series:
+        assert np.array_equal(split.series[c], plain.series[c]), c
