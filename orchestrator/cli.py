@@ -252,6 +252,11 @@ def _cmd_run(args) -> int:
         models = load_models(rs, args.fmus, quiet=args.quiet)
         if dist is not None and dist.root:
             dist.comm.barrier()
+        from cdl_fmu.core.jit import first_compile
+
+        if not args.quiet and first_compile():
+            print("cdl-cosim: compiling the slaves' kernels with Numba (once per version, about 15 s)",
+                  file=sys.stderr)
     try:
         outcome = run_scenario(rs, out, engine=args.engine, weights=args.weights, figures=not args.no_figures,
                                progress=not args.quiet and sys.stderr.isatty(), models=models, dist=dist)

@@ -24,7 +24,7 @@ import hashlib
 import os
 from pathlib import Path
 
-__all__ = ["ENABLED", "compilable", "jit", "cache_dir"]
+__all__ = ["ENABLED", "compilable", "jit", "cache_dir", "first_compile"]
 
 _CORE = Path(__file__).resolve().parent
 
@@ -57,6 +57,12 @@ def cache_dir() -> Path:
     """Directory of the compiled kernels of this version of the core."""
     root = os.environ.get("CDL_FMU_JIT_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "cdl-fmu", "jit")
     return Path(root) / f"core-{_core_hash()}"
+
+
+def first_compile() -> bool:
+    """Whether the slaves' kernels of this version of the core are not compiled yet (the next run
+    compiles them, once)."""
+    return ENABLED and not any(cache_dir().glob("kernels.*.nbi"))
 
 
 def compilable(func):
