@@ -89,8 +89,8 @@ def main():
     with tempfile.TemporaryDirectory() as tmp:
         fl = Floor(16, Path(tmp))
         fl.per_step(200)
-        for _ in range(a.rounds):  # interleaved, so a slow spell of the machine hits both sides
-            paper.append(time_cosim(rs, a.seconds, models)[0])
+        for k in range(a.rounds):  # interleaved, so a slow spell of the machine hits both sides
+            paper.append(time_cosim(rs, a.seconds, models, warm_up=(k == 0))[0])
             floor.append(fl.per_step(steps))
         fl.close()
     p, f = min(paper), min(floor)

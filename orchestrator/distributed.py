@@ -116,11 +116,6 @@ class Distribution:
             self.W_full[self.recv_idx] = self.recvbuf
         return self.W_full
 
-    def gather_W(self, W_local: np.ndarray) -> np.ndarray:
-        """:meth:`start` then :meth:`finish`."""
-        self.start(W_local)
-        return self.finish()
-
     def agree(self, value: int) -> int:
         """The largest of the ranks' values (0: no rank raised a flag), by an all-reduce on a buffer."""
         self._flag[0] = value
