@@ -77,6 +77,37 @@ class Floor:
             f.fmi2FreeInstance(f.component)
 
 
+def fmi_calls_per_vehicle_step(rs, models, duration=0.05) -> float:
+    """Count the master's bulk get/set and doStep calls in a short run (a separate, untimed run: the
+    counting wrappers cost time)."""
+    from orchestrator.fleet import run_cosim_phase
+    from orchestrator.loader import Instance
+
+    calls = [0]
+    originals = {m: getattr(Instance, m) for m in ("reader", "writer", "stepper")}
+
+    def counted(make):
+        def wrapper(self, *args):
+            f = make(self, *args)
+
+            def call(*a):
+                calls[0] += 1
+                return f(*a)
+
+            return call
+
+        return wrapper
+
+    try:
+        for m, make in originals.items():
+            setattr(Instance, m, counted(make))
+        res = run_cosim_phase(rs, models, duration, learning=True, references=rs.reference)
+    finally:
+        for m, make in originals.items():
+            setattr(Instance, m, make)
+    return calls[0] / ((res.steps + 1) * rs.n)
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--seconds", type=float, default=5.0, help="simulated seconds of the paper scenario per round")
@@ -98,6 +129,8 @@ def main():
           f"(rounds: {', '.join(f'{x * 1e6:.0f}' for x in paper)})")
     print(f"floor (16 trivial PythonFMU FMUs): {f * 1e6:8.1f} us per step ({f / 16 * 1e6:.1f} us per FMU-step; "
           f"rounds: {', '.join(f'{x * 1e6:.0f}' for x in floor)})")
+    print(f"FMI calls per vehicle-step: paper {fmi_calls_per_vehicle_step(rs, models):.1f}, floor 12 "
+          f"(4 FMUs x one get, one set, one doStep)")
     print(f"ratio paper / floor: {p / f:.2f}x (fastest of {a.rounds} rounds each; "
           f"per round: {', '.join(f'{x / y:.2f}' for x, y in zip(paper, floor))})")
 

@@ -203,7 +203,10 @@ class Wiring:
         raise ValueError("algebraic loop between feedthrough outputs of " + ", ".join(sorted(set(ft) - done)))
 
     def exchange_start(self) -> None:
-        """Take the exchanged outputs from the bus (and send them to other processes)."""
+        """Take the exchanged outputs from the bus (and send them to other processes); nothing without
+        an exchange."""
+        if not self.ex_targets:
+            return
         W = self.bus[self.ex_src]
         if self.ex_remote is not None:
             self.ex_remote.start(W)
@@ -211,7 +214,9 @@ class Wiring:
             self._ex_W = W
 
     def exchange_finish(self) -> None:
-        """Write sum_j a_ij W_j into the exchange inputs' bus slots."""
+        """Write sum_j a_ij W_j into the exchange inputs' bus slots; nothing without an exchange."""
+        if not self.ex_targets:
+            return
         W = self.ex_remote.finish() if self.ex_remote is not None else self._ex_W
         self.bus[self.ex_dst] = neighbour_sums(self.ex_A, W, terms=self.ex_terms)
 
@@ -250,7 +255,6 @@ class FeedthroughFirst:
     def __init__(self, wiring: Wiring):
         w = self.w = wiring
         ex = w.ex_targets
-        self.state_readers = list(w.readers_state.values())
         # the exchanged outputs are state outputs: read right after their instance steps, and the
         # exchange started then, so remote messages travel while the other instances step
         self.ex_readers = [r for n, r in w.readers_state.items() if n in ex]
@@ -258,7 +262,6 @@ class FeedthroughFirst:
         self.ft_stages = [(n, w.writers.get(n), w.readers_ft[n]) for n in w.ft_order]
         ft = set(w.ft_order)
         self.late_writers = [(n, wr) for n, wr in w.writers.items() if n not in ft]
-        self.steppers = list(w.steppers.values())
         self.ex_steppers = [s for n, s in w.steppers.items() if n in ex]
         self.other_steppers = [s for n, s in w.steppers.items() if n not in ex]
         self._started = False
@@ -266,18 +269,14 @@ class FeedthroughFirst:
     def communicate(self) -> None:
         """Bring every input up to date with the outputs at the current time."""
         w = self.w
-        if w.ex_targets:
-            if not self._started:  # the first step: nothing was read at a previous step
-                for r in self.ex_readers:
-                    r()
-                w.exchange_start()
-            for r in self.other_readers:
+        if not self._started:  # the first step: nothing was read at a previous step
+            for r in self.ex_readers:
                 r()
-            w.exchange_finish()
-            self._started = False
-        else:
-            for r in self.state_readers:
-                r()
+            w.exchange_start()
+        for r in self.other_readers:
+            r()
+        w.exchange_finish()
+        self._started = False
         for name, writer, reader in self.ft_stages:
             w.copy_into(name)
             if writer is not None:
@@ -288,10 +287,6 @@ class FeedthroughFirst:
             writer()
 
     def step(self, t: float, h: float) -> None:
-        if not self.w.ex_targets:
-            for s in self.steppers:
-                s(t, h)
-            return
         for s in self.ex_steppers:
             s(t, h)
         for r in self.ex_readers:  # their state outputs at t + h, unchanged until they step again
@@ -312,13 +307,13 @@ class Jacobi(FeedthroughFirst):
         w = wiring
         self.all_readers = list(w.readers_state.values()) + list(w.readers_ft.values())
         self.all_writers = list(w.writers.items())
+        self.steppers = list(w.steppers.values())
 
     def communicate(self) -> None:
         w = self.w
         for r in self.all_readers:
             r()
-        if w.ex_targets:
-            w.exchange()
+        w.exchange()
         for name, writer in self.all_writers:
             w.copy_into(name)
             writer()

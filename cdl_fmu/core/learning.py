@@ -76,9 +76,15 @@ class WBarAccumulator:
 
     @property
     def mean(self) -> np.ndarray:
+        return self.mean_into(np.empty_like(self.integral))
+
+    def mean_into(self, out: np.ndarray) -> np.ndarray:
+        """Write the mean into ``out`` (e.g. a slave's W_bar outputs) and return it."""
         if self.covered <= 0.0:
-            return np.zeros_like(self.integral)
-        return self.integral / self.covered
+            out[...] = 0.0
+        else:
+            np.divide(self.integral, self.covered, out=out)
+        return out
 
     def get_state(self) -> dict:
         return {"integral": self.integral.copy(), "covered": self.covered}

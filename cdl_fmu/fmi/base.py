@@ -152,7 +152,6 @@ class TableSlave(_PythonFmuSlave):
         self._input_index = _index(self._inputs)  # a slice when the inputs are consecutive
         # outputs with direct feedthrough: recomputed on read after an input changed
         self._ft_mask = np.array([v.causality == "output" and bool(v.depends) for v in reals], dtype=bool)
-        self._has_ft = bool(self._ft_mask.any())
         self._get_plans: dict = {}
         self._set_plans: dict = {}
         self._dirty = True
@@ -173,30 +172,20 @@ class TableSlave(_PythonFmuSlave):
 
     def _get_plan(self, vrs):
         """(index into the value table, whether the read includes an output with direct feedthrough)
-        for a list of value references. Masters repeat the same reads, so plans are cached; a run of
-        consecutive references becomes a slice."""
-        key = tuple(vrs)
-        plan = self._get_plans.get(key)
-        if plan is None:
-            self._check_real(key)
-            if len(self._get_plans) >= _MAX_PLANS:  # a master that never repeats a read: don't grow
-                self._get_plans.clear()
-            plan = self._get_plans[key] = (_index(key), bool(self._ft_mask[list(key)].any()))
-        return plan
+        for a list of value references."""
+        return _cached(self._get_plans, vrs,
+                       lambda key: (_index(key), bool(self._ft_mask[list(key)].any())), self._check_real)
 
     def _set_plan(self, vrs):
-        key = tuple(vrs)
-        index = self._set_plans.get(key)
-        if index is None:
-            self._check_real(key)
-            ok = self._settable[list(key)]
-            if not ok.all():
-                names = [self._vars[vr].name for vr, o in zip(key, ok) if not o]
-                raise FmuInputError(f"{', '.join(names)} cannot be set (outputs)")
-            if len(self._set_plans) >= _MAX_PLANS:
-                self._set_plans.clear()
-            index = self._set_plans[key] = _index(key)
-        return index
+        """The index into the value table for a list of settable value references."""
+        return _cached(self._set_plans, vrs, _index, self._check_settable)
+
+    def _check_settable(self, vrs) -> None:
+        self._check_real(vrs)
+        ok = self._settable[list(vrs)]
+        if not ok.all():
+            names = [self._vars[vr].name for vr, o in zip(vrs, ok) if not o]
+            raise FmuInputError(f"{', '.join(names)} cannot be set (outputs)")
 
     def _check_real(self, vrs) -> None:
         bad = [vr for vr in vrs if not 0 <= vr < self._n_real]
@@ -217,9 +206,6 @@ class TableSlave(_PythonFmuSlave):
     def _set_string(self, name: str, x: str) -> None:
         self._strings[name] = x
         self._dirty = True
-
-    def idx(self, name: str) -> int:
-        return self.vr[name]
 
     def block(self, first: str, count: int) -> slice:
         """Slice of ``count`` consecutive Real variables starting at ``first``."""
@@ -398,6 +384,19 @@ class TableSlave(_PythonFmuSlave):
 
 #: cached get/set plans per slave, at most (masters repeat a handful of value-reference lists)
 _MAX_PLANS = 256
+
+
+def _cached(plans: dict, vrs, build, check):
+    """``plans[tuple(vrs)]``, made by ``build`` after ``check`` on first use. Masters repeat the same
+    value-reference lists, so a plan is made once per list."""
+    key = tuple(vrs)
+    plan = plans.get(key)
+    if plan is None:
+        check(key)
+        if len(plans) >= _MAX_PLANS:  # a master that never repeats a list: don't grow
+            plans.clear()
+        plan = plans[key] = build(key)
+    return plan
 
 
 def _index(vrs):

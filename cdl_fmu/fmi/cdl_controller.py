@@ -140,12 +140,8 @@ class CdlController(Fmi2Slave):
                            self._vp, self._cp, self.S, self.u_tilde, self._ft)
 
     def _publish_wbar(self):
-        wb = self.wbar
-        self._covered[0] = wb.covered
-        if wb.covered > 0.0:
-            np.divide(wb.integral, wb.covered, out=self._W_bar)  # the window mean, into the outputs
-        else:
-            self._W_bar[:] = 0.0
+        self._covered[0] = self.wbar.covered
+        self.wbar.mean_into(self._W_bar)
 
     def _step(self, t, h):
         if self.learning:
