@@ -1,30 +1,62 @@
-"""Build the component FMUs with PythonFMU and check them with fmpy.
+"""Build the component FMUs with PythonFMU, give them our FMI binary, and check them with fmpy.
 
-Each FMU carries the pure core and the slave layer (``cdl_fmu/core``, ``cdl_fmu/fmi``)
-under ``resources/``, so it runs where only Python, NumPy and the FMU exist.
+Each FMU carries the pure core and the slave layer (``cdl_fmu/core``, ``cdl_fmu/fmi``) under
+``resources/`` as a package named after a hash of its sources, ``cdl_fmu_<hash>``, with the
+imports rewritten to that name: two builds loaded in one process never share modules, and an
+FMU never picks up an installed ``cdl_fmu``. PythonFMU builds the archive; then
+:mod:`cdl_fmu.boundary` replaces its C++ wrapper by our own FMI 2.0 binary (Linux; elsewhere,
+or without a C compiler, PythonFMU's stays).
 """
 from __future__ import annotations
 
+import hashlib
+import re
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Iterable, Optional
 
 from .fmi import SLAVES
 
-__all__ = ["build_all", "build_fmu", "build_script", "build_templated", "validate", "PACKAGE_DIR"]
+__all__ = ["build_all", "build_fmu", "build_script", "build_templated", "validate", "PACKAGE_DIR", "bundle_name"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
+_IMPORT = re.compile(r"^(\s*)(from|import)(\s+)cdl_fmu(?=[.\s])", re.MULTILINE)
+
+
+def _bundle_files():
+    yield PACKAGE_DIR / "__init__.py"
+    for sub in ("core", "fmi"):
+        yield from sorted((PACKAGE_DIR / sub).glob("*.py"))
+
+
+def bundle_name() -> str:
+    """``cdl_fmu_<hash>``: the bundled package's name, from its sources and PythonFMU's version."""
+    import pythonfmu
+
+    h = hashlib.sha256(pythonfmu.__version__.encode())
+    for f in _bundle_files():
+        h.update(f.relative_to(PACKAGE_DIR).as_posix().encode())
+        h.update(f.read_bytes())
+    return f"cdl_fmu_{h.hexdigest()[:12]}"
+
+
+def rename_imports(text: str, package: str) -> str:
+    """``from cdl_fmu.x import y`` -> ``from <package>.x import y`` (import statements only)."""
+    return _IMPORT.sub(lambda m: f"{m.group(1)}{m.group(2)}{m.group(3)}{package}", text)
 
 
 def _bundle(tmp: Path) -> Path:
-    """Copy the parts of cdl_fmu an FMU needs (no caches, no master code) into tmp/cdl_fmu."""
-    dest = tmp / "cdl_fmu"
-    ignore = shutil.ignore_patterns("__pycache__", "*.pyc")
-    dest.mkdir(parents=True)
-    shutil.copy2(PACKAGE_DIR / "__init__.py", dest / "__init__.py")
-    for sub in ("core", "fmi"):
-        shutil.copytree(PACKAGE_DIR / sub, dest / sub, ignore=ignore)
+    """Copy the parts of cdl_fmu an FMU needs (no caches, no master code) into tmp/cdl_fmu_<hash>,
+    with its imports renamed."""
+    name = bundle_name()
+    dest = Path(tmp) / name
+    for f in _bundle_files():
+        target = dest / f.relative_to(PACKAGE_DIR)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_text(rename_imports(f.read_text(), name))
+        shutil.copystat(f, target)
     return dest
 
 
@@ -33,22 +65,52 @@ def build_fmu(model: str, out_dir: Path, bundle: Optional[Path] = None) -> Path:
     return build_script(PACKAGE_DIR / "fmi" / f"{SLAVES[model]}.py", Path(out_dir) / f"{model}.fmu", bundle)
 
 
-def build_script(script: Path, dest: Path, bundle: Optional[Path] = None) -> Path:
+def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary: Optional[Path] = None,
+                 quiet: bool = False) -> Path:
     """Build an FMU from any slave script that imports cdl_fmu (e.g. a purpose-built variant).
 
-    The archive is written under a temporary name and renamed, so a failed build never
-    leaves a half-written FMU at ``dest``.
+    The script's ``cdl_fmu`` imports are renamed to the bundle's name. The archive is written
+    under a temporary name and renamed, so a failed build never leaves a half-written FMU at
+    ``dest``. ``binary``: a compiled boundary (compiled here when not given).
     """
     from pythonfmu.builder import FmuBuilder
 
-    dest = Path(dest)
+    from . import boundary
+
+    script, dest = Path(script), Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="cdl_fmu_build_") as tmp:
         b = bundle or _bundle(Path(tmp) / "bundle")
+        source = Path(tmp) / "script" / script.name
+        source.parent.mkdir()
+        text = rename_imports(script.read_text(), b.name)
+        source.write_text(text)
         part = Path(tmp) / dest.name
-        FmuBuilder.build_FMU(Path(script), dest=part, project_files=[b])
+        sys.path.insert(0, str(b.parent))  # PythonFMU imports the script to write the modelDescription
+        try:
+            FmuBuilder.build_FMU(source, dest=part, project_files=[b])
+        finally:
+            sys.path.remove(str(b.parent))
+            _forget(b.name, script.stem)  # PythonFMU imported them from folders that are about to go
+        if binary is None:
+            binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
+        if binary is not None:
+            from xml.etree import ElementTree
+            import zipfile
+
+            with zipfile.ZipFile(part) as zf:
+                model = ElementTree.fromstring(zf.read("modelDescription.xml")).get("modelName")
+            digest = hashlib.sha256((b.name + text).encode()).hexdigest()[:12]
+            boundary.install(part, binary, package=b.name, module=f"_cdlfmu_{script.stem}_{digest}",
+                             script=script.name, class_name=model)
         shutil.move(str(part), dest)
     return dest
+
+
+def _forget(package: str, stem: str) -> None:
+    """Drop the modules that PythonFMU's build imported: the bundle's and the script's (by its stem)."""
+    for key in [k for k in sys.modules if k in (package, stem) or k.startswith(package + ".")]:
+        del sys.modules[key]
 
 
 def build_templated(module, class_name: str, new_name: str, appendix: str, dest: Path) -> Path:
@@ -71,11 +133,15 @@ def build_templated(module, class_name: str, new_name: str, appendix: str, dest:
         return build_script(script, dest)
 
 
-def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES)) -> list:
-    """Build every FMU into out_dir; returns their paths."""
+def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES), quiet: bool = False) -> list:
+    """Build every FMU into out_dir (one bundle and one compiled binary for all); returns their paths."""
+    from . import boundary
+
     with tempfile.TemporaryDirectory(prefix="cdl_fmu_bundle_") as tmp:
         bundle = _bundle(Path(tmp))
-        return [build_fmu(m, out_dir, bundle) for m in models]
+        binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
+        return [build_script(PACKAGE_DIR / "fmi" / f"{SLAVES[m]}.py", Path(out_dir) / f"{m}.fmu", bundle,
+                             binary=binary, quiet=quiet) for m in models]
 
 
 def validate(path: Path) -> list:

@@ -252,9 +252,11 @@ def _cmd_run(args) -> int:
         models = load_models(rs, args.fmus, quiet=args.quiet)
         if dist is not None and dist.root:
             dist.comm.barrier()
+        from cdl_fmu.boundary import bundle_package
         from cdl_fmu.core.jit import first_compile
 
-        if not args.quiet and first_compile():
+        packages = {bundle_package(m.unzipdir) for m in models.values()} - {None}
+        if not args.quiet and any(first_compile(p) for p in packages):
             print("cdl-cosim: compiling the slaves' kernels with Numba (once per version, about 15 s)",
                   file=sys.stderr)
     try:

@@ -53,16 +53,19 @@ def _core_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def cache_dir() -> Path:
-    """Directory of the compiled kernels of this version of the core."""
+def cache_dir(package: str = "") -> Path:
+    """Directory of the compiled kernels of this version of the core, imported as ``package`` (default:
+    this copy's own name). An FMU's bundled copy (``cdl_fmu_<hash>``) has the core's sources but not
+    its module names, and Numba's cached code refers to its globals by module name."""
     root = os.environ.get("CDL_FMU_JIT_CACHE") or os.path.join(os.path.expanduser("~"), ".cache", "cdl-fmu", "jit")
-    return Path(root) / f"core-{_core_hash()}"
+    package = package or __name__.split(".")[0]
+    return Path(root) / (f"core-{_core_hash()}" if package == "cdl_fmu" else f"{package}-core-{_core_hash()}")
 
 
-def first_compile() -> bool:
-    """Whether the slaves' kernels of this version of the core are not compiled yet (the next run
-    compiles them, once)."""
-    return ENABLED and not any(cache_dir().glob("kernels.*.nbi"))
+def first_compile(package: str = "") -> bool:
+    """Whether the slaves' kernels of this version of the core, imported as ``package``, are not
+    compiled yet (the next run compiles them, once)."""
+    return ENABLED and not any(cache_dir(package).glob("*kernels.*.nbi"))
 
 
 def compilable(func):

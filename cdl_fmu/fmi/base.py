@@ -192,6 +192,15 @@ class TableSlave(_PythonFmuSlave):
         if bad:
             raise TypeError(f"value reference(s) {bad} are not Real variables of {self.modelName}")
 
+    def _free_instance(self) -> None:
+        """Called by our FMI binary at fmi2FreeInstance: drop the registered variables, whose getters
+        and setters refer back to the slave, so the instance is freed at once rather than at the
+        cyclic garbage collector's next full pass (resident memory stays flat over instantiate/free
+        cycles)."""
+        self.vars.clear()
+        self._get_plans.clear()
+        self._set_plans.clear()
+
     def fail(self, message: str) -> None:
         """Record a failure: logged at error level (the master sees the message and the status)."""
         if self.failure is None:
@@ -258,6 +267,10 @@ class TableSlave(_PythonFmuSlave):
         except Exception as exc:
             raise type(exc)(f"{self.instance_name}: {type(exc).__name__}: {exc} (t={current_time:g})") from None
         self._dirty = True
+        if not all_finite(self._values):  # a step too large for the dynamics, or inputs out of range
+            bad = [self._vars[i].name for i in np.flatnonzero(~np.isfinite(self._values))]
+            raise FmuInputError(f"{self.instance_name}: {', '.join(bad[:5])} not finite after the step from "
+                                f"t={current_time:g} with h={step_size:g} (step too large, or inputs out of range)")
         return True
 
     # ---------------------------------------------------------- for subclasses
@@ -300,6 +313,7 @@ class TableSlave(_PythonFmuSlave):
             "values": self._values.copy(),
             "strings": dict(self._strings),
             "initialized": self._initialized,
+            "failure": self.failure,  # a rolled-back instance forgets a failure that came later
             "internal": _deep_copy(self._internal_state()) if self._initialized else {},
         }
 
@@ -311,6 +325,8 @@ class TableSlave(_PythonFmuSlave):
         self._values[:] = values  # in place: the slaves' views into the table stay valid
         self._strings = dict(state["strings"])
         self._initialized = bool(state["initialized"])
+        failure = state.get("failure")
+        self.failure = failure if isinstance(failure, str) else None
         if self._initialized:
             self._restore_internal_state(_deep_copy(state["internal"]))
         self._dirty = True

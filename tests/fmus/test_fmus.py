@@ -137,15 +137,23 @@ def test_two_instances_of_each_in_one_process(models):
         inst.terminate_and_free()
 
 
-def test_bundled_core_is_the_installed_core(fmu_cache, models):
-    """The FMU ships cdl_fmu/core; whichever copy a process imports first must be identical."""
+def test_bundle_is_the_sources_under_the_build_name(fmu_cache, models):
+    """Each FMU ships cdl_fmu/core and cdl_fmu/fmi as ``cdl_fmu_<hash>``: the sources, with only their
+    ``cdl_fmu`` imports renamed, so no installed copy and no other build can stand in for them."""
     import cdl_fmu
+    from cdl_fmu.build import bundle_name, rename_imports
 
+    name = bundle_name()
     src = __import__("pathlib").Path(cdl_fmu.__file__).parent
-    bundled = models["controller"].unzipdir / "resources" / "cdl_fmu"
+    bundled = models["controller"].unzipdir / "resources" / name
+    assert not (models["controller"].unzipdir / "resources" / "cdl_fmu").exists()
     for sub in ("core", "fmi"):
         for f in (src / sub).glob("*.py"):
-            assert (bundled / sub / f.name).read_bytes() == f.read_bytes(), f
+            text = f.read_text()
+            assert (bundled / sub / f.name).read_text() == rename_imports(text, name), f
+    assert "from cdl_fmu." not in (bundled / "fmi" / "base.py").read_text()
+    assert rename_imports("from cdl_fmu.core import x\nimport cdl_fmu.fmi\ncdl_fmu_x = 1", "P") == \
+        "from P.core import x\nimport P.fmi\ncdl_fmu_x = 1"
 
 
 @pytest.mark.parametrize("role,params,match", [
@@ -252,9 +260,9 @@ for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseRefer
     for k in range(10):
         f.doStep(k * 1e-3, 1e-3)
     f.terminate()
-import cdl_fmu
-print("OK", cdl_fmu.__file__)
+assert importlib.util.find_spec("cdl_fmu") is None  # the FMUs did not put one on the path
+print("OK", [m.__file__ for k, m in sys.modules.items() if k.startswith("cdl_fmu_")][0])
 """
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-2000:]
-    assert r.stdout.startswith("OK") and "/resources/cdl_fmu/" in r.stdout
+    assert r.stdout.startswith("OK") and "/resources/cdl_fmu_" in r.stdout

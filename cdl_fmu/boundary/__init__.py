@@ -1,0 +1,184 @@
+"""The FMI boundary of our FMUs: our own FMI 2.0 binary in place of PythonFMU 0.7's C++ wrapper.
+
+PythonFMU builds the archive and provides the Python slave API. This package then, at build
+time:
+
+* compiles ``fmi2_python.c`` with the system C compiler (``$CC``, else ``cc``/``gcc``) into the
+  FMU's ``binaries/<platform>/<model>.so`` (Linux only; elsewhere PythonFMU's binary stays);
+* writes ``resources/cdlfmu_boundary.txt``: the GUID, every variable (type, value reference,
+  causality, variability, whether it has a start value) for the binary's argument checks, the
+  Python the FMU was built with (executable, shared libpython, home, version, site-packages),
+  and the module names under which the bootstrap imports this build's code;
+* adds ``resources/cdlfmu_boot.py`` (:mod:`cdl_fmu.boundary.boot`), which the binary runs.
+
+Where no compiler is found the FMU keeps PythonFMU's binary and :func:`compile_binary` says so in
+one line; the FMU still works in Python hosts, with PythonFMU's limits.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import site
+import subprocess
+import sys
+import sysconfig
+import tempfile
+import zipfile
+from pathlib import Path
+from typing import Optional
+from xml.etree import ElementTree
+
+__all__ = ["SOURCE", "BOOT", "platform_folder", "compile_binary", "python_record", "boundary_text", "install",
+           "bundle_package", "BoundaryBuildError"]
+
+HERE = Path(__file__).resolve().parent
+SOURCE = HERE / "fmi2_python.c"
+BOOT = HERE / "boot.py"
+CONFIG_NAME = "cdlfmu_boundary.txt"
+BOOT_NAME = "cdlfmu_boot.py"
+
+
+class BoundaryBuildError(RuntimeError):
+    """The boundary binary could not be compiled (the compiler's message is attached)."""
+
+
+def platform_folder() -> Optional[str]:
+    """The FMI 2.0 ``binaries/`` folder this machine can build for, or None."""
+    if sys.platform.startswith("linux"):
+        return "linux64" if sys.maxsize > 2**32 else "linux32"
+    return None
+
+
+def _compiler() -> Optional[str]:
+    for cand in (os.environ.get("CC"), "cc", "gcc", "clang"):
+        if cand and shutil.which(cand):
+            return shutil.which(cand)
+    return None
+
+
+def _fmi_headers() -> Path:
+    import fmpy
+
+    return Path(fmpy.__file__).resolve().parent / "c-code"
+
+
+def source_hash() -> str:
+    h = hashlib.sha256(SOURCE.read_bytes())
+    h.update(BOOT.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def compile_binary(dest_dir: Path, quiet: bool = False) -> Optional[Path]:
+    """Compile the boundary into ``dest_dir/cdlfmu_fmi2.so``; None (after one line on stderr) when
+    this platform or machine cannot (no C compiler): the FMUs then keep PythonFMU's binary."""
+    folder = platform_folder()
+    cc = _compiler()
+    if folder is None or cc is None:
+        if not quiet:
+            why = "no C compiler found (set CC)" if folder else f"platform {sys.platform} is not supported"
+            print(f"cdl-fmu: {why}; the FMUs keep PythonFMU's binary (needs LD_PRELOAD of libpython "
+                  "outside Python hosts, see fmus/README.md)", file=sys.stderr)
+        return None
+    dest_dir = Path(dest_dir)
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    out = dest_dir / "cdlfmu_fmi2.so"
+    cmd = [cc, "-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
+           "-Wno-format-truncation", f"-I{_fmi_headers()}", "-o", str(out), str(SOURCE), "-ldl", "-lpthread"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise BoundaryBuildError(f"compiling {SOURCE.name} failed:\n{r.stderr.strip()}")
+    return out
+
+
+def _libpython() -> str:
+    libdir = sysconfig.get_config_var("LIBDIR") or ""
+    for name in (sysconfig.get_config_var("INSTSONAME"), sysconfig.get_config_var("LDLIBRARY")):
+        if name and (".so" in name or name.endswith(".dylib")):
+            p = Path(libdir) / name
+            if p.is_file():
+                return str(p)
+    return ""  # a statically linked Python: only Python hosts can run the FMU
+
+
+def python_record() -> dict:
+    """The Python this FMU is built with, for hosts that have none running."""
+    import numpy
+
+    sites = []
+    for d in [*site.getsitepackages(), str(Path(numpy.__file__).resolve().parents[1])]:
+        if d not in sites and Path(d).is_dir():
+            sites.append(d)
+    return {"python_executable": sys.executable, "python_library": _libpython(), "python_home": sys.base_prefix,
+            "python_version": "%d.%d" % sys.version_info[:2], "site": sites}
+
+
+_TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
+
+
+def boundary_text(model_description: bytes, package: str, module: str, script: str, class_name: str,
+                  python: Optional[dict] = None) -> str:
+    """The boundary file: the model, its variables and the Python, as ``key<TAB>value`` lines."""
+    root = ElementTree.fromstring(model_description)
+    lines = [("format", "1"), ("guid", root.get("guid")), ("model", root.get("modelName")),
+             ("package", package), ("module", module), ("script", script), ("class", class_name)]
+    python = python if python is not None else python_record()
+    for key in ("python_executable", "python_library", "python_home", "python_version"):
+        lines.append((key, python[key]))
+    lines += [("site", d) for d in python["site"]]
+    cats = root.find("LogCategories")
+    if cats is not None:
+        lines += [("category", c.get("name")) for c in cats.findall("Category")]
+    out = ["\t".join(x) for x in lines]
+    for sv in root.find("ModelVariables").findall("ScalarVariable"):
+        typ = next(el for el in sv if el.tag in _TYPES)
+        kind = "Integer" if typ.tag == "Enumeration" else typ.tag
+        name = sv.get("name")
+        if "\t" in name or "\n" in name:
+            raise ValueError(f"variable name {name!r} contains a tab or newline")
+        out.append("\t".join(("var", kind, sv.get("valueReference"), sv.get("causality", "local"),
+                              sv.get("variability", "continuous"), "1" if typ.get("start") is not None else "0",
+                              name)))
+    for value in (v for _, v in lines):
+        if value is None or "\t" in value or "\n" in value:
+            raise ValueError(f"boundary field {value!r} is missing or contains a tab or newline")
+    return "\n".join(out) + "\n"
+
+
+def bundle_package(unzipdir: Path) -> Optional[str]:
+    """The bundled package name of an extracted FMU of ours (None for other FMUs)."""
+    from .boot import read_config
+
+    path = Path(unzipdir) / "resources" / CONFIG_NAME
+    return read_config(str(path)).get("package") if path.is_file() else None
+
+
+def install(fmu: Path, binary: Path, package: str, module: str, script: str, class_name: str) -> None:
+    """Put our binary, the boundary file and the bootstrap into a PythonFMU-built archive (rewritten
+    under a temporary name, then renamed)."""
+    fmu = Path(fmu)
+    folder = platform_folder()
+    with zipfile.ZipFile(fmu) as zf:
+        md = zf.read("modelDescription.xml")
+        identifier = ElementTree.fromstring(md).find("CoSimulation").get("modelIdentifier")
+        members = [(i, zf.read(i)) for i in zf.infolist()]
+    target = f"binaries/{folder}/{identifier}.so"
+    text = boundary_text(md, package, module, script, class_name)
+    fd, tmp = tempfile.mkstemp(prefix=fmu.name + ".", suffix=".part", dir=fmu.parent)
+    os.close(fd)
+    try:
+        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as out:
+            for info, data in members:
+                if info.filename in (target, f"resources/{CONFIG_NAME}", f"resources/{BOOT_NAME}"):
+                    continue
+                out.writestr(info, data)
+            so = zipfile.ZipInfo(target, date_time=(2026, 1, 1, 0, 0, 0))
+            so.external_attr = 0o755 << 16
+            so.compress_type = zipfile.ZIP_DEFLATED
+            out.writestr(so, binary.read_bytes())
+            out.writestr(f"resources/{CONFIG_NAME}", text)
+            out.writestr(f"resources/{BOOT_NAME}", BOOT.read_bytes())
+        os.replace(tmp, fmu)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

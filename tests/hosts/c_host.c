@@ -1,0 +1,270 @@
+/*
+ * A plain C FMI 2.0 host for the tests: dlopen + the fmi2 prototypes, -ldl only, no Python.
+ *
+ *   c_host PLAN loop STEPS [--open-close-first] [--free] [--dlclose] [--threads]
+ *   c_host PLAN alone ROLE STEPS [--free] [--dlclose]
+ *   c_host PLAN cycles ROLE N
+ *
+ * PLAN is a text file written by the test:
+ *   fmu ROLE DIR MODEL GUID        (DIR: the extracted FMU)
+ *   vr ROLE NAME VR                (the value references the loop uses)
+ *   param ROLE VR VALUE            (Real parameters set in initialization mode)
+ *
+ * "loop" runs one vehicle's closed loop, feedthrough first (plant and reference outputs, then the
+ * observer, then the controller's torques, then every doStep), and prints the plant's pose and the
+ * torques every 50 steps with %.17g; the same loop on fmpy prints the same text. "alone" steps
+ * one FMU with zero inputs. "cycles" instantiates and frees one FMU N times and prints the
+ * resident memory before and after (kB). Exit codes: 0 done, 2 bad use, 3 an FMI call failed.
+ */
+#include <dlfcn.h>
+#include <pthread.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+
+enum { PLANT, OBSERVER, CONTROLLER, REFERENCE, NROLES };
+static const char* ROLES[] = {"plant", "observer", "controller", "reference"};
+
+typedef struct {
+    char dir[4096], model[256], guid[128];
+    void* lib;
+    fmi2Component c;
+    fmi2InstantiateTYPE* instantiate;
+    fmi2FreeInstanceTYPE* free_instance;
+    fmi2SetupExperimentTYPE* setup;
+    fmi2EnterInitializationModeTYPE* enter_init;
+    fmi2ExitInitializationModeTYPE* exit_init;
+    fmi2TerminateTYPE* terminate;
+    fmi2GetRealTYPE* get;
+    fmi2SetRealTYPE* set;
+    fmi2DoStepTYPE* step;
+    int nparams;
+    fmi2ValueReference pvr[64];
+    double pval[64];
+} Fmu;
+
+static Fmu F[NROLES];
+static struct { int role; char name[64]; fmi2ValueReference vr; } VRS[64];
+static int NVRS;
+
+static void logger_impl(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
+                        fmi2String message, ...) {
+    (void)env; (void)category;
+    va_list ap;
+    va_start(ap, message);
+    fprintf(stderr, "[%s] status %d: ", name ? name : "?", (int)status);
+    vfprintf(stderr, message ? message : "", ap); /* a printf format, as FMI 2.0 defines it */
+    fputc('\n', stderr);
+    va_end(ap);
+}
+
+static const fmi2CallbackFunctions CALLBACKS = {logger_impl, calloc, free, NULL, NULL};
+
+static fmi2ValueReference vr_of(int role, const char* name) {
+    for (int i = 0; i < NVRS; i++)
+        if (VRS[i].role == role && strcmp(VRS[i].name, name) == 0) return VRS[i].vr;
+    fprintf(stderr, "c_host: the plan has no vr for %s.%s\n", ROLES[role], name);
+    exit(2);
+}
+
+static int role_of(const char* s) {
+    for (int r = 0; r < NROLES; r++)
+        if (strcmp(s, ROLES[r]) == 0) return r;
+    fprintf(stderr, "c_host: unknown role %s\n", s);
+    exit(2);
+}
+
+static void read_plan(const char* path) {
+    FILE* f = fopen(path, "r");
+    if (!f) { perror(path); exit(2); }
+    char kind[16], role[32], a[4096], b[256], c[128];
+    while (fscanf(f, "%15s", kind) == 1) {
+        if (strcmp(kind, "fmu") == 0 && fscanf(f, "%31s %4095s %255s %127s", role, a, b, c) == 4) {
+            Fmu* m = &F[role_of(role)];
+            snprintf(m->dir, sizeof m->dir, "%s", a);
+            snprintf(m->model, sizeof m->model, "%s", b);
+            snprintf(m->guid, sizeof m->guid, "%s", c);
+        } else if (strcmp(kind, "vr") == 0 && fscanf(f, "%31s %255s %127s", role, b, c) == 3) {
+            VRS[NVRS].role = role_of(role);
+            snprintf(VRS[NVRS].name, sizeof VRS[NVRS].name, "%s", b);
+            VRS[NVRS].vr = (fmi2ValueReference)strtoul(c, NULL, 10);
+            NVRS++;
+        } else if (strcmp(kind, "param") == 0 && fscanf(f, "%31s %255s %127s", role, b, c) == 3) {
+            Fmu* m = &F[role_of(role)];
+            m->pvr[m->nparams] = (fmi2ValueReference)strtoul(b, NULL, 10);
+            m->pval[m->nparams] = strtod(c, NULL);
+            m->nparams++;
+        } else {
+            fprintf(stderr, "c_host: malformed plan line (%s)\n", kind);
+            exit(2);
+        }
+    }
+    fclose(f);
+}
+
+#define SYM(m, field, name)                                             \
+    do {                                                                \
+        *(void**)(&(m)->field) = dlsym((m)->lib, name);                 \
+        if (!(m)->field) { fprintf(stderr, "c_host: no %s\n", name); exit(3); } \
+    } while (0)
+
+static void load(Fmu* m) {
+    char so[8192];
+    snprintf(so, sizeof so, "%s/binaries/linux64/%s.so", m->dir, m->model);
+    m->lib = dlopen(so, RTLD_NOW | RTLD_LOCAL);
+    if (!m->lib) { fprintf(stderr, "c_host: dlopen: %s\n", dlerror()); exit(3); }
+    SYM(m, instantiate, "fmi2Instantiate"); SYM(m, free_instance, "fmi2FreeInstance");
+    SYM(m, setup, "fmi2SetupExperiment"); SYM(m, enter_init, "fmi2EnterInitializationMode");
+    SYM(m, exit_init, "fmi2ExitInitializationMode"); SYM(m, terminate, "fmi2Terminate");
+    SYM(m, get, "fmi2GetReal"); SYM(m, set, "fmi2SetReal"); SYM(m, step, "fmi2DoStep");
+}
+
+static void check(fmi2Status s, const Fmu* m, const char* what) {
+    if (s > fmi2Warning) { fprintf(stderr, "c_host: %s of %s returned %d\n", what, m->model, (int)s); exit(3); }
+}
+
+static void start(Fmu* m, const char* name) {
+    char uri[8300];
+    snprintf(uri, sizeof uri, "file://%s/resources", m->dir);
+    m->c = m->instantiate(name, fmi2CoSimulation, m->guid, uri, &CALLBACKS, fmi2False, fmi2False);
+    if (!m->c) { fprintf(stderr, "c_host: fmi2Instantiate of %s returned NULL\n", m->model); exit(3); }
+    check(m->setup(m->c, fmi2False, 0.0, 0.0, fmi2False, 0.0), m, "fmi2SetupExperiment");
+    check(m->enter_init(m->c), m, "fmi2EnterInitializationMode");
+    if (m->nparams) check(m->set(m->c, m->pvr, (size_t)m->nparams, m->pval), m, "fmi2SetReal");
+    check(m->exit_init(m->c), m, "fmi2ExitInitializationMode");
+}
+
+static void finish(Fmu* m, int do_free, int do_close) {
+    if (do_free && m->c) {
+        check(m->terminate(m->c), m, "fmi2Terminate");
+        m->free_instance(m->c);
+        m->c = NULL;
+    }
+    if (do_close && m->lib) { dlclose(m->lib); m->lib = NULL; }
+}
+
+static int has(int argc, char** argv, const char* flag) {
+    for (int i = 1; i < argc; i++)
+        if (strcmp(argv[i], flag) == 0) return 1;
+    return 0;
+}
+
+static long rss_kb(void) {
+    FILE* f = fopen("/proc/self/status", "r");
+    char line[256];
+    long kb = -1;
+    while (f && fgets(line, sizeof line, f))
+        if (strncmp(line, "VmRSS:", 6) == 0) kb = strtol(line + 6, NULL, 10);
+    if (f) fclose(f);
+    return kb;
+}
+
+/* --threads: each FMU is stepped from its own thread, as thread-pool masters do */
+typedef struct { Fmu* m; double t, h; fmi2Status s; } StepJob;
+static void* step_job(void* p) {
+    StepJob* j = p;
+    j->s = j->m->step(j->m->c, j->t, j->h, fmi2True);
+    return NULL;
+}
+
+static void run_loop(int steps, int threads) {
+    const double h = 1e-3;
+    static const char* REF[] = {"x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"};
+    fmi2ValueReference pose[3] = {vr_of(PLANT, "x"), vr_of(PLANT, "y"), vr_of(PLANT, "theta")};
+    fmi2ValueReference obs_in[3] = {vr_of(OBSERVER, "x"), vr_of(OBSERVER, "y"), vr_of(OBSERVER, "theta")};
+    fmi2ValueReference obs_out[2] = {vr_of(OBSERVER, "v_hat"), vr_of(OBSERVER, "omega_hat")};
+    fmi2ValueReference ref_out[7], ctl_in[12], ctl_out[2], plant_in[2];
+    const char* CIN[] = {"x", "y", "theta", "v_hat", "omega_hat", "x_r", "y_r", "theta_r", "v_r", "omega_r",
+                         "v_r_dot", "omega_r_dot"};
+    for (int i = 0; i < 7; i++) ref_out[i] = vr_of(REFERENCE, REF[i]);
+    for (int i = 0; i < 12; i++) ctl_in[i] = vr_of(CONTROLLER, CIN[i]);
+    ctl_out[0] = vr_of(CONTROLLER, "tau_right");
+    ctl_out[1] = vr_of(CONTROLLER, "tau_left");
+    plant_in[0] = vr_of(PLANT, "tau_right");
+    plant_in[1] = vr_of(PLANT, "tau_left");
+    double y[3], ref[7], o[2], u[12], tau[2];
+    for (int k = 0; k < steps; k++) {
+        double t = k * h;
+        check(F[PLANT].get(F[PLANT].c, pose, 3, y), &F[PLANT], "fmi2GetReal");
+        check(F[REFERENCE].get(F[REFERENCE].c, ref_out, 7, ref), &F[REFERENCE], "fmi2GetReal");
+        check(F[OBSERVER].set(F[OBSERVER].c, obs_in, 3, y), &F[OBSERVER], "fmi2SetReal");
+        check(F[OBSERVER].get(F[OBSERVER].c, obs_out, 2, o), &F[OBSERVER], "fmi2GetReal");
+        memcpy(u, y, sizeof y);
+        memcpy(u + 3, o, sizeof o);
+        memcpy(u + 5, ref, sizeof ref);
+        check(F[CONTROLLER].set(F[CONTROLLER].c, ctl_in, 12, u), &F[CONTROLLER], "fmi2SetReal");
+        check(F[CONTROLLER].get(F[CONTROLLER].c, ctl_out, 2, tau), &F[CONTROLLER], "fmi2GetReal");
+        check(F[PLANT].set(F[PLANT].c, plant_in, 2, tau), &F[PLANT], "fmi2SetReal");
+        if (k % 50 == 0) printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", t, y[0], y[1], y[2], tau[0], tau[1]);
+        if (threads) {
+            pthread_t th[NROLES];
+            StepJob jobs[NROLES];
+            for (int r = 0; r < NROLES; r++) {
+                jobs[r] = (StepJob){&F[r], t, h, fmi2OK};
+                pthread_create(&th[r], NULL, step_job, &jobs[r]);
+            }
+            for (int r = 0; r < NROLES; r++) {
+                pthread_join(th[r], NULL);
+                check(jobs[r].s, &F[r], "fmi2DoStep");
+            }
+        } else {
+            for (int r = 0; r < NROLES; r++) check(F[r].step(F[r].c, t, h, fmi2True), &F[r], "fmi2DoStep");
+        }
+    }
+    fflush(stdout);
+}
+
+int main(int argc, char** argv) {
+    if (argc < 4) { fprintf(stderr, "usage: c_host PLAN loop|alone|cycles ...\n"); return 2; }
+    setvbuf(stdout, NULL, _IOFBF, 1 << 16);
+    read_plan(argv[1]);
+    int do_free = has(argc, argv, "--free"), do_close = has(argc, argv, "--dlclose");
+    if (strcmp(argv[2], "loop") == 0) {
+        if (has(argc, argv, "--open-close-first"))  /* as tools that inspect FMUs before a run do */
+            for (int r = 0; r < NROLES; r++) {
+                load(&F[r]);
+                fmi2Component c = F[r].instantiate("probe", fmi2CoSimulation, F[r].guid, "", &CALLBACKS,
+                                                   fmi2False, fmi2False);
+                char uri[8300];
+                snprintf(uri, sizeof uri, "file://%s/resources", F[r].dir);
+                if (!c) c = F[r].instantiate("probe", fmi2CoSimulation, F[r].guid, uri, &CALLBACKS, fmi2False, fmi2False);
+                if (!c) { fprintf(stderr, "c_host: probe instantiation failed\n"); return 3; }
+                F[r].free_instance(c);
+                dlclose(F[r].lib);
+                F[r].lib = NULL;
+            }
+        for (int r = 0; r < NROLES; r++) {
+            load(&F[r]);
+            start(&F[r], ROLES[r]);
+        }
+        run_loop(atoi(argv[3]), has(argc, argv, "--threads"));
+        for (int r = 0; r < NROLES; r++) finish(&F[r], do_free, do_close);
+    } else if (strcmp(argv[2], "alone") == 0 && argc >= 5) {
+        Fmu* m = &F[role_of(argv[3])];
+        load(m);
+        start(m, argv[3]);
+        int steps = atoi(argv[4]);
+        for (int k = 0; k < steps; k++) check(m->step(m->c, k * 1e-3, 1e-3, fmi2True), m, "fmi2DoStep");
+        printf("%s stepped %d\n", m->model, steps);
+        finish(m, do_free, do_close);
+    } else if (strcmp(argv[2], "cycles") == 0 && argc >= 5) {
+        Fmu* m = &F[role_of(argv[3])];
+        load(m);
+        int n = atoi(argv[4]);
+        long before = 0;
+        for (int k = 0; k < n + 20; k++) {
+            if (k == 20) before = rss_kb(); /* after the first instantiations have loaded everything */
+            start(m, "cycle");
+            check(m->step(m->c, 0.0, 1e-3, fmi2True), m, "fmi2DoStep");
+            finish(m, 1, 0);
+        }
+        printf("rss_kb %ld %ld\n", before, rss_kb());
+    } else {
+        fprintf(stderr, "c_host: unknown command %s\n", argv[2]);
+        return 2;
+    }
+    return 0;
+}

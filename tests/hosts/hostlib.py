@@ -1,0 +1,130 @@
+"""Helpers for the host tests: the C test host, its plan file, and the same loop on plain fmpy.
+
+Everything here runs the FMUs the way a user's tool would: extracted archives, no project code
+in the host process (the fmpy twin runs in a fresh interpreter with only fmpy imported).
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+from typing import Dict
+
+ROLES = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "controller": "CdlController",
+         "reference": "EllipseReference"}
+LOOP_VARS = {
+    "plant": ["x", "y", "theta", "tau_right", "tau_left"],
+    "observer": ["x", "y", "theta", "v_hat", "omega_hat"],
+    "controller": ["x", "y", "theta", "v_hat", "omega_hat", "x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot",
+                   "omega_r_dot", "tau_right", "tau_left"],
+    "reference": ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"],
+}
+#: a single, non-cooperative vehicle on a circle of radius 1 (v_r = omega_r = 1)
+PARAMS = {"controller": {"degree": 0.0}}
+HERE = Path(__file__).resolve().parent
+#: no Python hints of any kind reach the hosts
+CLEAN_ENV = {k: v for k, v in os.environ.items()
+             if k not in ("LD_PRELOAD", "PYTHONHOME", "PYTHONPATH", "LD_LIBRARY_PATH", "CDL_FMU_PYTHON")}
+
+
+def fmi_headers() -> Path:
+    import fmpy
+
+    return Path(fmpy.__file__).resolve().parent / "c-code"
+
+
+def compile_host(out: Path) -> Path:
+    """Compile tests/hosts/c_host.c with the system compiler (-ldl -lpthread only)."""
+    cmd = ["cc", "-std=c11", "-O2", "-Wall", "-Wno-format-truncation", f"-I{fmi_headers()}", "-o", str(out),
+           str(HERE / "c_host.c"), "-ldl", "-lpthread"]
+    subprocess.run(cmd, check=True, capture_output=True, text=True)
+    return out
+
+
+def extract(fmu: Path, dest: Path) -> Path:
+    dest.mkdir(parents=True, exist_ok=True)
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(dest)
+    so = next((dest / "binaries" / "linux64").glob("*.so"))
+    so.chmod(0o755)
+    return dest
+
+
+def model_info(fmu_dir: Path) -> Dict[str, dict]:
+    from fmpy import read_model_description
+
+    out = {}
+    for role, name in ROLES.items():
+        md = read_model_description(str(fmu_dir / f"{name}.fmu"))
+        out[role] = {"guid": md.guid, "vr": {v.name: v.valueReference for v in md.modelVariables}}
+    return out
+
+
+def write_plan(fmu_dir: Path, work: Path) -> Path:
+    """Extract the four FMUs under ``work`` and write the C host's plan file."""
+    info = model_info(fmu_dir)
+    lines = []
+    for role, name in ROLES.items():
+        d = extract(fmu_dir / f"{name}.fmu", work / role)
+        lines.append(f"fmu {role} {d} {name} {info[role]['guid']}")
+        lines += [f"vr {role} {v} {info[role]['vr'][v]}" for v in LOOP_VARS[role]]
+        lines += [f"param {role} {info[role]['vr'][k]} {v!r}" for k, v in PARAMS.get(role, {}).items()]
+    plan = work / "plan.txt"
+    plan.write_text("\n".join(lines) + "\n")
+    return plan
+
+
+FMPY_LOOP = r'''
+import sys
+from fmpy import read_model_description, extract
+from fmpy.fmi2 import FMU2Slave
+ROLES = {roles!r}
+PARAMS = {params!r}
+steps = {steps}
+fmus, vr = {{}}, {{}}
+for role, name in ROLES.items():
+    path = r"{fmu_dir}/" + name + ".fmu"
+    md = read_model_description(path)
+    vr[role] = {{v.name: v.valueReference for v in md.modelVariables}}
+    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName=role)
+    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode()
+    p = PARAMS.get(role, {{}})
+    if p:
+        f.setReal([vr[role][k] for k in p], list(p.values()))
+    f.exitInitializationMode()
+    fmus[role] = f
+P, O, C, R = (fmus[k] for k in ("plant", "observer", "controller", "reference"))
+REF = ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"]
+CIN = ["x", "y", "theta", "v_hat", "omega_hat"] + REF
+pose = [vr["plant"][k] for k in ("x", "y", "theta")]
+ref_out = [vr["reference"][k] for k in REF]
+obs_in = [vr["observer"][k] for k in ("x", "y", "theta")]
+obs_out = [vr["observer"][k] for k in ("v_hat", "omega_hat")]
+ctl_in = [vr["controller"][k] for k in CIN]
+ctl_out = [vr["controller"][k] for k in ("tau_right", "tau_left")]
+plant_in = [vr["plant"][k] for k in ("tau_right", "tau_left")]
+h = 1e-3
+out = []
+for k in range(steps):
+    t = k * h
+    y = P.getReal(pose); ref = R.getReal(ref_out)
+    O.setReal(obs_in, y); o = O.getReal(obs_out)
+    C.setReal(ctl_in, y + o + ref); tau = C.getReal(ctl_out)
+    P.setReal(plant_in, tau)
+    if k % 50 == 0:
+        out.append(" ".join("%.17g" % v for v in [t] + y + tau))
+    for f in (P, O, C, R):
+        f.doStep(t, h)
+print("\n".join(out))
+'''
+
+
+def fmpy_loop(fmu_dir: Path, steps: int, cwd: Path) -> str:
+    """The C host's loop on plain fmpy, in a fresh interpreter; its printed text."""
+    script = FMPY_LOOP.format(roles=ROLES, params=PARAMS, steps=steps, fmu_dir=fmu_dir)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=cwd,
+                       env=CLEAN_ENV)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r.stdout
