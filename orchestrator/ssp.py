@@ -154,7 +154,7 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
                     c = S(conns, "ssd", "Connector", name=v.name, kind=v.causality)
                     S(c, "ssc", "Real", **({"unit": v.unit} if v.unit else {}))
             pb = S(S(comp, "ssd", "ParameterBindings"), "ssd", "ParameterBinding")
-            ps = S(S(pb, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0", name=cname)
+            ps = S(S(pb, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0", name=phase)  # one name for all: ecos applies sets by name
             plist = S(ps, "ssv", "Parameters")
             for pname, value in params[cname].items():
                 p = S(plist, "ssv", "Parameter", name=pname)

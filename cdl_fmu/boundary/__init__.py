@@ -84,7 +84,10 @@ def compile_binary(dest_dir: Path, quiet: bool = False) -> Optional[Path]:
     dest_dir.mkdir(parents=True, exist_ok=True)
     out = dest_dir / "cdlfmu_fmi2.so"
     cmd = [cc, "-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
-           "-Wno-format-truncation", f"-I{_fmi_headers()}", "-o", str(out), str(SOURCE), "-ldl", "-lpthread"]
+           "-Wno-format-truncation", f"-I{_fmi_headers()}", "-o", str(out), str(SOURCE), "-ldl", "-lpthread",
+           # never unloaded: hosts (ecos) unload and reload an FMU's library while its instances live on,
+           # and the instance and state registries must survive that
+           "-Wl,-z,nodelete"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise BoundaryBuildError(f"compiling {SOURCE.name} failed:\n{r.stderr.strip()}")

@@ -745,10 +745,19 @@ static State* state_checked(fmi2FMUstate s) {
     return (found && found->magic == STATE_MAGIC) ? found : NULL;
 }
 
-#define ENTER(comp, fn)                                                   \
-    Instance* c = checked(comp);                                          \
-    if (!c) return fmi2Error; /* NULL, freed or foreign: nothing to log to */ \
-    static const char* const FN = fn;                                     \
+/* CDL_FMU_TRACE=1: every call on stderr (for debugging a host's call sequence) */
+static int trace_on(void) {
+    static int on = -1;
+    if (on < 0) { const char* e = getenv("CDL_FMU_TRACE"); on = e && *e && strcmp(e, "0") != 0; }
+    return on;
+}
+
+#define ENTER(comp, fn)                                                                         \
+    Instance* c = checked(comp);                                                                \
+    if (trace_on()) fprintf(stderr, "cdl-fmu: %s(%p)%s%s\n", fn, (void*)(comp), c ? " " : " unknown instance", \
+                            c ? STATE_NAMES[c->state] : "");                                     \
+    if (!c) return fmi2Error; /* NULL, freed or foreign: nothing to log to */                   \
+    static const char* const FN = fn;                                                           \
     (void)FN
 
 static int in_state(Instance* c, const char* fn, unsigned mask) {
@@ -765,7 +774,9 @@ static int in_state(Instance* c, const char* fn, unsigned mask) {
 }
 
 #define M(s) (1u << (s))
-#define GETTABLE (M(S_INIT) | M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_TERMINATED) | M(S_ERROR))
+/* FMI 2.0 lists getters from initialization mode on; hosts such as ecos read (start) values right
+ * after instantiation, so that is answered too */
+#define GETTABLE (M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_TERMINATED) | M(S_ERROR))
 #define STATEFUL (M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_TERMINATED) | M(S_ERROR))
 
 /* ------------------------------------------------------------------ value references */
@@ -1003,6 +1014,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     c->next = g_instances;
     g_instances = c;
     pthread_mutex_unlock(&g_registry_lock);
+    if (trace_on()) fprintf(stderr, "cdl-fmu: fmi2Instantiate(%s) -> %p (registry %p, resources %s)\n", name, (void*)c,
+                            (void*)&g_instances, resources);
     return c;
 fail_early:
     model_free(&c->model);
@@ -1034,6 +1047,7 @@ static void release_slave(Instance* c) {
 
 void fmi2FreeInstance(fmi2Component comp) {
     Instance* c = checked(comp);
+    if (trace_on()) fprintf(stderr, "cdl-fmu: fmi2FreeInstance(%p)%s\n", (void*)comp, c ? "" : " unknown instance");
     if (!c) return;
     pthread_mutex_lock(&g_registry_lock);
     for (Instance** p = &g_instances; *p; p = &(*p)->next)
@@ -1149,8 +1163,20 @@ fmi2Status fmi2Reset(fmi2Component comp) {
 }
 
 /* ------------------------------------------------------------------ FMI: get and set */
+/* Safe values in every output slot, so that a host that ignores an error status never reads garbage. */
+static void blank(int type, void* out, size_t nvr) {
+    if (!out) return;
+    for (size_t i = 0; i < nvr; i++) switch (type) {
+        case T_REAL: ((fmi2Real*)out)[i] = 0.0; break;
+        case T_INTEGER: ((fmi2Integer*)out)[i] = 0; break;
+        case T_BOOLEAN: ((fmi2Boolean*)out)[i] = fmi2False; break;
+        default: ((fmi2String*)out)[i] = ""; break;
+    }
+}
+
 static fmi2Status get_values(Instance* c, const char* fn, int type, PyObject* method, const fmi2ValueReference vr[],
                              size_t nvr, void* out) {
+    blank(type, out, nvr);
     if (!in_state(c, fn, GETTABLE)) return fmi2Error;
     if (!check_vrs(c, fn, type, vr, nvr, out, 0)) return fmi2Error;
     if (nvr == 0) return fmi2OK;
@@ -1198,7 +1224,7 @@ static fmi2Status get_values(Instance* c, const char* fn, int type, PyObject* me
         for (size_t i = 0; i < nvr; i++) free(strings[i]);
         free(strings);
     }
-    if (st >= fmi2Error) { c->state = S_ERROR; return fmi2Error; }
+    if (st >= fmi2Error) { blank(type, out, nvr); c->state = S_ERROR; return fmi2Error; }
     if (bad != (size_t)-1) {
         ilog(c, fmi2Discard, "%s: '%s' is %g (not finite): an input or parameter is out of range", fn,
              c->model.vars[T_REAL][vr[bad]].name, ((fmi2Real*)out)[bad]);
