@@ -12,7 +12,7 @@ from .jit import compilable
 from .params import ObserverParams
 
 __all__ = ["wrap", "rotating_frame", "observer_field", "observer_rhs", "observer_init", "saturate",
-           "saturate_estimates"]
+           "saturate_estimates", "observer_eigenvalues", "rk4_stable_step"]
 
 
 @compilable
@@ -81,3 +81,31 @@ def saturate_estimates(x_hat, p: ObserverParams):
     """Estimates handed to the controller: (clip(v_hat, +-v_max), clip(omega_hat, +-omega_max)),
     from an observer state array (..., 4)."""
     return saturate(x_hat[..., 3], p.v_max), saturate(x_hat[..., 1], p.omega_max)
+
+
+def observer_eigenvalues(p: ObserverParams) -> np.ndarray:
+    """Eigenvalues of the linear error dynamics of each channel (`observer_omega`, `observer_v`):
+    d/dt [e_1, e_2] = [[-l1/eps, 1], [-l2/eps^2, 0]] [e_1, e_2], i.e. lambda = (-l1 +- sqrt(l1^2 - 4 l2)) / (2 eps)."""
+    disc = np.sqrt(complex(p.l1 * p.l1 - 4.0 * p.l2))
+    return np.array([(-p.l1 + disc) / (2.0 * p.eps), (-p.l1 - disc) / (2.0 * p.eps)])
+
+
+def rk4_stable_step(p: ObserverParams) -> float:
+    """The largest step h for which classical RK4 is stable on the observer's error dynamics:
+    |R(h lambda)| <= 1 for both eigenvalues, R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24 (by bisection).
+
+    With the default l1 = l2 = 1 it is about 2.6 eps; beyond it the estimation error grows by a
+    factor |R| each step, whatever the measurements, so a step that long is refused."""
+    lam = observer_eigenvalues(p)
+
+    def stable(h):
+        z = h * lam
+        return bool(np.all(np.abs(1 + z + z**2 / 2 + z**3 / 6 + z**4 / 24) <= 1.0))
+
+    lo, hi = 0.0, 10.0 * p.eps
+    while stable(hi):  # (not reached for Hurwitz gains, whose limit is a few eps)
+        lo, hi = hi, 2 * hi
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
+    return lo

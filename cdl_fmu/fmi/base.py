@@ -264,6 +264,8 @@ class TableSlave(_PythonFmuSlave):
             raise FmuInputError(f"{self.instance_name}: non-finite input {', '.join(bad[:5])} at t={current_time:g}")
         try:
             self._step(float(current_time), float(step_size))
+        except FmuInputError:
+            raise  # its message already names the instance and the cause
         except Exception as exc:
             raise type(exc)(f"{self.instance_name}: {type(exc).__name__}: {exc} (t={current_time:g})") from None
         self._dirty = True

@@ -1,9 +1,9 @@
 """HighGainObserver FMU: velocity estimates from the measured pose (`observer_omega`, `observer_v`)."""
 from cdl_fmu.core.kernels import observer_outputs, observer_step
-from cdl_fmu.core.observer import observer_init
+from cdl_fmu.core.observer import observer_init, rk4_stable_step
 from cdl_fmu.core.params import ObserverParams, as_array
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
-from cdl_fmu.fmi.base import Var
+from cdl_fmu.fmi.base import FmuInputError, Var
 
 VARIABLES = (
     Var("x", "input", "Measured position x", "m"),
@@ -34,11 +34,16 @@ class HighGainObserver(Fmi2Slave):
         self._out = self.view("v_hat", 4)
         # theta_hat(0) = theta(0), p_x_hat(0) = p_x(0), v_hat = omega_hat = 0 (avoids peaking)
         self.x_hat = observer_init(self._pose.copy())
+        self.h_max = rk4_stable_step(self.p)
 
     def _refresh(self):
         observer_outputs(self.x_hat, self._op, self._out)
 
     def _step(self, t, h):
+        if h > self.h_max:
+            raise FmuInputError(f"{self.instance_name}: the step h = {h:g} s is beyond the observer's RK4 stability "
+                                f"limit {self.h_max:.3g} s (about 2.6 eps, eps = {self.p.eps:g} s): its estimates would "
+                                "diverge; use a shorter communication step or a larger eps")
         observer_step(self.x_hat, self._pose, self._out, self._op, h)
 
     def _internal_state(self):

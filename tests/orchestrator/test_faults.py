@@ -86,11 +86,22 @@ def test_faulty_plant_stops_the_run_within_a_step(tmp_path, faulty, fault, needl
     assert "t=0.05" in m["reason"] or "t=0.052" in m["reason"]
 
 
-def test_diverging_closed_loop_is_caught(tmp_path):
-    # an observer 10x faster than the step: its RK4 is unstable and the loop diverges
+def test_a_step_beyond_the_observers_stability_limit_is_refused_at_once(tmp_path):
+    # an observer 10x faster than the step: its RK4 is unstable. The FMU refuses the first step and
+    # says why, rather than let the loop diverge
     f = _scenario(tmp_path, "[parameters]\nobserver = { eps = 0.0002 }\n")
     out = tmp_path / "out"
     r = cli("run", f, "--out", out, "--quiet")
+    m = json.loads((out / "metrics.json").read_text())
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    assert m["complete"] is False and "stability limit" in m["reason"] and "t=0 s" in m["reason"], m["reason"]
+
+
+def test_diverging_closed_loop_is_caught(tmp_path):
+    # the same loop on the monolithic engine diverges, and the master's own check stops it
+    f = _scenario(tmp_path, "[parameters]\nobserver = { eps = 0.0002 }\n")
+    out = tmp_path / "out"
+    r = cli("run", f, "--out", out, "--quiet", "--engine", "monolithic")
     _assert_incomplete(out, r, "not finite")
 
 

@@ -1,0 +1,413 @@
+"""Host misuse cases, one per process: ``python misuse.py CASE FMU_DIR WORK_DIR``.
+
+Drives our FMUs through the raw FMI 2.0 C functions that fmpy loads (``_functions``: the
+ctypes prototypes, no status checks), as a careless or hostile host would. Only fmpy and the
+standard library are imported: nothing of the project. Each case asserts the status that
+FMI 2.0 asks for, then checks that a fresh instance still works, and prints ``PASS``. A crash
+shows as the process dying (negative return code in the test).
+"""
+import ctypes
+import math
+import shutil
+import sys
+import zipfile
+from pathlib import Path
+
+from fmpy import extract, read_model_description
+from fmpy.fmi1 import calloc, free
+from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation, fmi2FMUstate, fmi2Integer,
+                       fmi2Real, fmi2String, fmi2ValueReference)
+from fmpy.logging import addLoggerProxy
+
+OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4
+LOG = []
+
+
+@fmi2CallbackLoggerTYPE
+def _logger(env, name, status, category, message):
+    LOG.append((name.decode() if name else "", status, message.decode("utf-8", "replace") if message else ""))
+
+
+CALLBACKS = fmi2CallbackFunctions()
+CALLBACKS.logger = _logger
+CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+addLoggerProxy(ctypes.byref(CALLBACKS))  # fmpy's C proxy formats the message with its varargs
+
+
+class Fmu:
+    """One extracted FMU with its raw FMI functions."""
+
+    def __init__(self, fmu_dir, name, unzipdir=None):
+        self.path = str(Path(fmu_dir) / f"{name}.fmu")
+        self.md = read_model_description(self.path)
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.unzipdir = unzipdir or extract(self.path)
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir, modelIdentifier=name,
+                               instanceName=name)
+        self.f = self.slave._functions
+
+    def uri(self):
+        return Path(self.unzipdir, "resources").as_uri()
+
+    def instantiate(self, name="i", uri=None, guid=None, logging=True):
+        c = self.f["fmi2Instantiate"](name.encode(), fmi2CoSimulation, (guid or self.md.guid).encode(),
+                                      (self.uri() if uri is None else uri).encode(), ctypes.byref(CALLBACKS),
+                                      fmi2Boolean(0), fmi2Boolean(1 if logging else 0))
+        return c
+
+    def call(self, fname, *args):
+        return int(self.f[fname](*args))
+
+    def start(self, name="i", params=None, strings=None):
+        c = self.instantiate(name)
+        assert c, LOG
+        assert self.call("fmi2SetupExperiment", c, 0, 0.0, 0.0, 0, 0.0) == OK
+        assert self.call("fmi2EnterInitializationMode", c) == OK
+        if params:
+            self.set_real(c, params, expect=OK)
+        for k, v in (strings or {}).items():
+            self.set_string(c, k, v)
+        st = self.call("fmi2ExitInitializationMode", c)
+        return c, st
+
+    def set_real(self, c, values, expect=None):
+        vrs = (fmi2ValueReference * len(values))(*[self.vr[k] for k in values])
+        vals = (fmi2Real * len(values))(*values.values())
+        st = self.call("fmi2SetReal", c, vrs, len(values), vals)
+        if expect is not None:
+            assert st == expect, (st, LOG[-3:])
+        return st
+
+    def get_real(self, c, names):
+        vrs = (fmi2ValueReference * len(names))(*[self.vr[k] for k in names])
+        out = (fmi2Real * len(names))()
+        st = self.call("fmi2GetReal", c, vrs, len(names), out)
+        return st, list(out)
+
+    def set_string(self, c, name, value):
+        vrs = (fmi2ValueReference * 1)(self.vr[name])
+        vals = (fmi2String * 1)(value.encode())
+        return self.call("fmi2SetString", c, vrs, 1, vals)
+
+    def step(self, c, t, h):
+        return self.call("fmi2DoStep", c, fmi2Real(t), fmi2Real(h), fmi2Boolean(1))
+
+    def free(self, c):
+        self.f["fmi2FreeInstance"](c)
+
+    def works(self):
+        """A fresh instance instantiates, initialises and steps."""
+        c, st = self.start("fresh")
+        assert st == OK, LOG[-3:]
+        for k in range(5):
+            assert self.step(c, k * 1e-3, 1e-3) == OK, LOG[-3:]
+        assert self.call("fmi2Terminate", c) == OK
+        self.free(c)
+
+
+def errors_logged(after):
+    return [m for _, s, m in LOG[after:] if s >= ERROR]
+
+
+# ------------------------------------------------------------------ section 4: crashes
+def case_resource_file_colon(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    uri = "file:" + str(Path(p.unzipdir, "resources"))  # file:/path, as RFC 8089 allows
+    c = p.instantiate(uri=uri)
+    assert c, LOG
+    p.free(c)
+    for uri in ("file://localhost" + str(Path(p.unzipdir, "resources")), str(Path(p.unzipdir, "resources"))):
+        c = p.instantiate(uri=uri)
+        assert c, (uri, LOG)
+        p.free(c)
+    p.works()
+
+
+def case_resource_percent_encoded_non_ascii(d, w):
+    target = Path(w) / "Müller Straße" / "plant"
+    target.mkdir(parents=True)
+    with zipfile.ZipFile(Path(d) / "UnicyclePlant.fmu") as zf:
+        zf.extractall(target)
+    for so in (target / "binaries").rglob("*.so"):
+        so.chmod(0o755)
+    p = Fmu(d, "UnicyclePlant", unzipdir=str(target))
+    uri = p.uri()
+    assert "%C3%BC" in uri and "%20" in uri, uri
+    c = p.instantiate(uri=uri)
+    assert c, LOG
+    p.free(c)
+    p.works()
+
+
+def case_resource_missing(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    c = p.instantiate(uri=Path(w, "no", "such", "folder").as_uri())  # wrong: the binary finds its own
+    assert c, LOG
+    p.free(c)
+    c = p.instantiate(uri="http://example.invalid/resources")  # not a file URI: same
+    assert c, LOG
+    p.free(c)
+    shutil.rmtree(Path(p.unzipdir, "resources"))  # really missing: NULL and one line, no crash
+    n = len(LOG)
+    c = p.instantiate(uri=p.uri())
+    assert not c
+    assert errors_logged(n) and "resources" in errors_logged(n)[-1], LOG[n:]
+    Fmu(d, "UnicyclePlant").works()
+
+
+def case_percent_in_logged_strings(d, w):
+    ctl = Fmu(d, "CdlController")
+    n = len(LOG)
+    c, st = ctl.start("%s%s%s%n%n", strings={"mode": "%s%s%s%n"})
+    assert st == ERROR, (st, LOG[n:])
+    assert any("%s%s%s%n" in m for m in errors_logged(n)), LOG[n:]  # the text, not a format
+    assert all(name == "%s%s%s%n%n" for name, _, _ in LOG[n:])
+    ctl.free(c)
+    ctl.works()
+
+
+def case_wrong_type_calls(d, w):
+    ctl = Fmu(d, "CdlController")
+    for k in range(60):
+        c, st = ctl.start(f"w{k}")
+        assert st == OK
+        if k % 3 == 0:  # fmi2SetString on a Real
+            vrs = (fmi2ValueReference * 1)(ctl.vr["Kx"])
+            st = ctl.call("fmi2SetString", c, vrs, 1, (fmi2String * 1)(b"1.0"))
+        elif k % 3 == 1:  # fmi2GetInteger on a String
+            vrs = (fmi2ValueReference * 1)(ctl.vr["mode"])
+            out = (fmi2Integer * 1)()
+            st = ctl.call("fmi2GetInteger", c, vrs, 1, out)
+        else:  # fmi2GetReal on a String
+            st, _ = ctl.get_real(c, ["mode"])
+        assert st == ERROR, st
+        ctl.free(c)
+    ctl.works()
+
+
+def case_truncated_state(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    c, _ = p.start()
+    s = fmi2FMUstate()
+    assert p.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
+    size = ctypes.c_size_t()
+    assert p.call("fmi2SerializedFMUstateSize", c, s, ctypes.byref(size)) == OK
+    buf = (ctypes.c_char * size.value)()
+    assert p.call("fmi2SerializeFMUstate", c, s, buf, size) == OK
+    for cut in (0, 7, 40, size.value // 2, size.value - 1):
+        c2, _ = p.start(f"t{cut}")
+        s2 = fmi2FMUstate()
+        assert p.call("fmi2DeSerializeFMUstate", c2, buf, cut, ctypes.byref(s2)) == ERROR
+        assert not s2
+        assert p.set_real(c2, {"tau_right": 0.1}) == ERROR  # the instance is in its error state: no crash
+        p.free(c2)
+    garbage = (ctypes.c_char * size.value)(*([b"\x07"] * size.value))
+    c3, _ = p.start("g")
+    s3 = fmi2FMUstate()
+    assert p.call("fmi2DeSerializeFMUstate", c3, garbage, size, ctypes.byref(s3)) == ERROR
+    p.free(c3)
+    flipped = bytearray(bytes(buf))
+    flipped[-20] ^= 0xFF  # a flipped payload byte: the checksum refuses it
+    c4, _ = p.start("f")
+    s4 = fmi2FMUstate()
+    fb = (ctypes.c_char * size.value).from_buffer(flipped)
+    assert p.call("fmi2DeSerializeFMUstate", c4, fb, size, ctypes.byref(s4)) == ERROR
+    p.free(c4)
+    assert p.call("fmi2FreeFMUstate", c, ctypes.byref(s)) == OK
+    p.free(c)
+    p.works()
+
+
+def case_state_free_twice_and_oversized_buffer(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    c, _ = p.start()
+    s = fmi2FMUstate()
+    assert p.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
+    stale = fmi2FMUstate(s.value)
+    size = ctypes.c_size_t()
+    assert p.call("fmi2SerializedFMUstateSize", c, s, ctypes.byref(size)) == OK
+    big = (ctypes.c_char * (size.value + 4096))()
+    assert p.call("fmi2SerializeFMUstate", c, s, big, size.value + 4096) == OK  # no over-read
+    small = (ctypes.c_char * (size.value - 1))()
+    assert p.call("fmi2SerializeFMUstate", c, s, small, size.value - 1) == ERROR
+    c, _ = p.start("again")
+    assert p.call("fmi2FreeFMUstate", c, ctypes.byref(s)) == OK
+    assert not s  # FMI 2.0: the pointer is set to NULL
+    assert p.call("fmi2FreeFMUstate", c, ctypes.byref(s)) == OK  # NULL: nothing to do
+    assert p.call("fmi2FreeFMUstate", c, ctypes.byref(stale)) == ERROR  # a freed state: refused, no double free
+    p.free(c)
+    p.works()
+
+
+# ------------------------------------------------------------------ section 5: contract
+def case_illegal_call_sequences(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    c = p.instantiate()
+    assert p.call("fmi2ExitInitializationMode", c) == ERROR  # without enter
+    p.free(c)
+    c, _ = p.start()
+    assert p.call("fmi2Terminate", c) == OK
+    assert p.call("fmi2Terminate", c) == ERROR  # twice
+    p.free(c)
+    c, _ = p.start()
+    assert p.call("fmi2Terminate", c) == OK
+    assert p.step(c, 0.0, 1e-3) == ERROR  # after terminate
+    assert p.call("fmi2Reset", c) == OK  # and back to instantiated
+    assert p.call("fmi2SetupExperiment", c, 0, 0.0, 0.0, 0, 0.0) == OK
+    p.free(c)
+    c = p.instantiate()
+    assert p.step(c, 0.0, 1e-3) == ERROR  # before initialization
+    p.free(c)
+    c = p.instantiate()
+    assert p.call("fmi2EnterInitializationMode", c) == OK
+    assert p.call("fmi2SetupExperiment", c, 0, 0.0, 0.0, 0, 0.0) == ERROR  # too late
+    p.free(c)
+    assert p.call("fmi2DoStep", None, 0.0, 1e-3, 1) == ERROR  # NULL instance
+    p.works()
+
+
+def case_bad_step_sizes_and_time(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    for h in (0.0, -1e-3, math.nan, math.inf):
+        c, _ = p.start()
+        assert p.step(c, 0.0, h) == ERROR, h
+        p.free(c)
+    c, _ = p.start()
+    assert p.step(c, 0.0, 1e-3) == OK
+    assert p.step(c, 1e-3, 1e-3) == OK
+    assert p.step(c, 0.0, 1e-3) == ERROR  # time going backwards
+    p.free(c)
+    c, _ = p.start()
+    assert p.step(c, 0.0, 1e-3) == OK
+    assert p.step(c, 5e-3, 1e-3) == ERROR  # a gap
+    p.free(c)
+    c, _ = p.start()
+    for k in range(1000):  # a host accumulating time (t += h): its rounding is accepted
+        t = sum([1e-3] * k)
+        assert p.step(c, t, 1e-3) == OK, k
+    p.free(c)
+    p.works()
+
+
+def case_bad_value_references(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    c, _ = p.start()
+    vrs = (fmi2ValueReference * 1)(99999)
+    st = p.call("fmi2SetReal", c, vrs, 1, (fmi2Real * 1)(1.0))
+    assert st == ERROR, st
+    p.free(c)
+    c, _ = p.start()
+    assert p.set_real(c, {"x": 1.0}) == ERROR  # an output
+    p.free(c)
+    c, _ = p.start()
+    assert p.set_real(c, {"m": 3.0}) == ERROR  # a fixed parameter after initialization
+    p.free(c)
+    c, _ = p.start()
+    st = p.call("fmi2GetReal", c, None, 2, None)  # NULL arrays
+    assert st == ERROR
+    p.free(c)
+    p.works()
+
+
+def case_nan_and_huge_inputs(d, w):
+    ctl = Fmu(d, "CdlController")
+    c, _ = ctl.start()
+    ctl.set_real(c, {"v_hat": math.nan}, expect=OK)
+    st, tau = ctl.get_real(c, ["tau_right", "tau_left"])
+    assert st == DISCARD and not all(math.isfinite(x) for x in tau), (st, tau)  # never NaN with OK
+    assert ctl.step(c, 0.0, 1e-3) == DISCARD
+    ctl.free(c)
+    p = Fmu(d, "UnicyclePlant")
+    c, _ = p.start()
+    p.set_real(c, {"tau_right": 1e308, "tau_left": -1e308}, expect=OK)
+    sts = [p.step(c, k * 1e-3, 1e-3) for k in range(3)]
+    assert sts[0] == DISCARD, sts
+    p.free(c)
+    obs = Fmu(d, "HighGainObserver")
+    c, _ = obs.start()
+    obs.set_real(c, {"x": 1.0, "theta": 2.0}, expect=OK)
+    n = len(LOG)
+    assert obs.step(c, 0.0, 10.0) == DISCARD  # 10 s: far beyond RK4's stability limit for eps = 0.01 s
+    assert any("stability limit" in m for m in errors_logged(n)), LOG[n:]
+    obs.free(c)
+    ctl.works(), p.works(), obs.works()
+
+
+def case_rollback_after_discard(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    c, _ = p.start()
+    p.set_real(c, {"tau_right": 0.02, "tau_left": 0.01}, expect=OK)
+    assert p.step(c, 0.0, 1e-3) == OK
+    s = fmi2FMUstate()
+    assert p.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
+    p.set_real(c, {"tau_right": math.nan}, expect=OK)
+    assert p.step(c, 1e-3, 1e-3) == DISCARD
+    assert p.step(c, 1e-3, 1e-3) == ERROR  # state "step failed": no doStep until rolled back
+    assert p.call("fmi2SetFMUstate", c, s) == OK
+    p.set_real(c, {"tau_right": 0.02}, expect=OK)
+    assert p.step(c, 1e-3, 1e-3) == OK, LOG[-3:]  # the failure was not part of the saved state
+    # the same through a serialised state, into a fresh instance
+    size = ctypes.c_size_t()
+    assert p.call("fmi2SerializedFMUstateSize", c, s, ctypes.byref(size)) == OK
+    buf = (ctypes.c_char * size.value)()
+    assert p.call("fmi2SerializeFMUstate", c, s, buf, size) == OK
+    c2, _ = p.start("fresh")
+    s2 = fmi2FMUstate()
+    assert p.call("fmi2DeSerializeFMUstate", c2, buf, size, ctypes.byref(s2)) == OK
+    assert p.call("fmi2SetFMUstate", c2, s2) == OK
+    st1, x1 = p.get_real(c2, ["x", "y", "theta", "v"])
+    p.set_real(c2, {"tau_right": 0.02, "tau_left": 0.01}, expect=OK)
+    assert p.step(c2, 1e-3, 1e-3) == OK
+    st2, x2 = p.get_real(c, ["x", "y", "theta", "v"])
+    st3, x3 = p.get_real(c2, ["x", "y", "theta", "v"])
+    assert x2 == x3, (x2, x3)  # bit-identical continuation
+    for st_ in (p.call("fmi2FreeFMUstate", c, ctypes.byref(s)), p.call("fmi2FreeFMUstate", c2, ctypes.byref(s2))):
+        assert st_ == OK
+    p.free(c), p.free(c2)
+    p.works()
+
+
+def case_foreign_and_reused_states(d, w):
+    p, o = Fmu(d, "UnicyclePlant"), Fmu(d, "HighGainObserver")
+    cp, _ = p.start()
+    co, _ = o.start()
+    s = fmi2FMUstate()
+    assert p.call("fmi2GetFMUstate", cp, ctypes.byref(s)) == OK
+    first = s.value
+    assert p.call("fmi2GetFMUstate", cp, ctypes.byref(s)) == OK
+    assert s.value == first  # an existing state is reused, not leaked
+    assert o.call("fmi2SetFMUstate", co, s) == ERROR  # the plant's state into the observer
+    size = ctypes.c_size_t()
+    assert p.call("fmi2SerializedFMUstateSize", cp, s, ctypes.byref(size)) == OK
+    buf = (ctypes.c_char * size.value)()
+    assert p.call("fmi2SerializeFMUstate", cp, s, buf, size) == OK
+    co2, _ = o.start("o2")
+    s2 = fmi2FMUstate()
+    assert o.call("fmi2DeSerializeFMUstate", co2, buf, size, ctypes.byref(s2)) == ERROR  # another FMU's bytes
+    bogus = fmi2FMUstate(ctypes.addressof(buf))  # a pointer that is no state at all
+    co3, _ = o.start("o3")
+    assert o.call("fmi2SetFMUstate", co3, bogus) == ERROR
+    assert p.call("fmi2FreeFMUstate", cp, ctypes.byref(s)) == OK
+    for c, f in ((cp, p), (co, o), (co2, o), (co3, o)):
+        f.free(c)
+    p.works(), o.works()
+
+
+def case_guid_and_type(d, w):
+    p = Fmu(d, "UnicyclePlant")
+    assert not p.instantiate(guid="{00000000-0000-0000-0000-000000000000}")
+    c = p.f["fmi2Instantiate"](b"me", 0, p.md.guid.encode(), p.uri().encode(), ctypes.byref(CALLBACKS), 0, 1)
+    assert not c  # model exchange: co-simulation only
+    c = p.f["fmi2Instantiate"](b"", fmi2CoSimulation, p.md.guid.encode(), p.uri().encode(), ctypes.byref(CALLBACKS), 0, 1)
+    assert not c  # an empty instance name
+    p.works()
+
+
+CASES = {k[5:]: v for k, v in globals().items() if k.startswith("case_")}
+
+if __name__ == "__main__":
+    case, fmu_dir, work = sys.argv[1], sys.argv[2], sys.argv[3]
+    CASES[case](fmu_dir, work)
+    print("PASS", case)
