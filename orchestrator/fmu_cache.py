@@ -19,13 +19,18 @@ ROLES = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "controller":
 
 
 def _source_hash() -> str:
+    """Everything that goes into an FMU: the core, the slaves, the FMI boundary (C source and bootstrap),
+    the build script, PythonFMU's version and the Python the FMUs record."""
     import pythonfmu
 
     h = hashlib.sha256(pythonfmu.__version__.encode())
-    for sub in ("core", "fmi"):
-        for p in sorted((PACKAGE_DIR / sub).glob("*.py")):
-            h.update(p.name.encode())
-            h.update(p.read_bytes())
+    h.update(sys.executable.encode())
+    for sub in ("core", "fmi", "boundary"):
+        for p in sorted((PACKAGE_DIR / sub).glob("*.[pc]*")):
+            if p.suffix in (".py", ".c"):
+                h.update(f"{sub}/{p.name}".encode())
+                h.update(p.read_bytes())
+    h.update((PACKAGE_DIR / "build.py").read_bytes())
     return h.hexdigest()[:16]
 
 

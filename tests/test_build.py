@@ -1,0 +1,55 @@
+"""The build: the cache key, the no-compiler fallback, the boundary file."""
+import shutil
+import zipfile
+
+import pytest
+
+import cdl_fmu.boundary as boundary
+from orchestrator import fmu_cache
+
+
+def test_fmu_cache_key_covers_the_boundary_and_the_build(tmp_path, monkeypatch):
+    """A change to the C boundary, the bootstrap or the build script gives new FMUs, never stale ones."""
+    src = tmp_path / "cdl_fmu"
+    shutil.copytree(fmu_cache.PACKAGE_DIR, src, ignore=shutil.ignore_patterns("__pycache__"))
+    monkeypatch.setattr(fmu_cache, "PACKAGE_DIR", src)
+    keys = [fmu_cache._source_hash()]
+    for f in ("boundary/fmi2_python.c", "boundary/boot.py", "build.py", "core/observer.py", "fmi/base.py"):
+        (src / f).write_text((src / f).read_text() + "\n/* edited */\n" if f.endswith(".c") else
+                             (src / f).read_text() + "\n# edited\n")
+        keys.append(fmu_cache._source_hash())
+    assert len(set(keys)) == len(keys)
+
+
+def test_without_a_compiler_the_fmus_keep_pythonfmus_binary_and_say_so(tmp_path, monkeypatch, capsys):
+    monkeypatch.setattr(boundary, "_compiler", lambda: None)
+    assert boundary.compile_binary(tmp_path) is None
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no C compiler" in err[0] and "PythonFMU's binary" in err[0]
+
+
+def test_a_failing_compiler_is_an_error_with_its_message(tmp_path, monkeypatch):
+    fake = tmp_path / "cc"
+    fake.write_text("#!/bin/sh\necho 'fatal: no headers' >&2\nexit 1\n")
+    fake.chmod(0o755)
+    monkeypatch.setattr(boundary, "_compiler", lambda: str(fake))
+    with pytest.raises(boundary.BoundaryBuildError, match="no headers"):
+        boundary.compile_binary(tmp_path)
+
+
+def test_boundary_file_lists_every_variable_and_the_python(fmu_cache):
+    from fmpy import read_model_description
+
+    f = fmu_cache / "CdlController.fmu"
+    md = read_model_description(str(f))
+    with zipfile.ZipFile(f) as zf:
+        text = zf.read("resources/cdlfmu_boundary.txt").decode()
+    lines = [line.split("\t") for line in text.splitlines()]
+    keys = {x[0]: x[1] for x in lines if x[0] != "var"}
+    assert keys["guid"] == md.guid and keys["class"] == "CdlController"
+    assert keys["package"].startswith("cdl_fmu_") and keys["python_library"].endswith((".so", ".so.1.0"))
+    var = {x[6]: x for x in lines if x[0] == "var"}
+    assert len(var) == len(md.modelVariables)
+    assert var["mode"][1:6] == ["String", str(md.modelVariables[[v.name for v in md.modelVariables].index("mode")]
+                                                .valueReference), "parameter", "fixed", "1"]
+    assert var["tau_right"][3:6] == ["output", "continuous", "0"]
