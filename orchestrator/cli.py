@@ -188,10 +188,15 @@ def _cmd_compare(args) -> int:
 
 
 def _resolve_scenario(args):
-    from .scenario import builtin, load_scenario, with_overrides, ScenarioError
+    from .scenario import BUILTINS, ScenarioError, builtin, load_scenario, with_overrides
 
     name = args.scenario
-    if name.endswith(".toml") or Path(name).exists():
+    # a bare built-in name is always the built-in (even beside a folder or file of that name, such as an
+    # earlier run's --out pair); anything else is a scenario file: write ./pair for a file named pair
+    if name not in BUILTINS and Path(name).is_dir():
+        raise ScenarioError(f"{name}: is a folder, not a scenario file (built-ins: {', '.join(BUILTINS)}; "
+                            f"or a .toml path, e.g. {Path(name) / 'scenario.toml'})")
+    if name not in BUILTINS and (name.endswith(".toml") or Path(name).exists()):
         if args.vehicles is not None:
             raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
         rs = load_scenario(Path(name))
@@ -244,6 +249,12 @@ def _cmd_run(args) -> int:
         dist = Distribution(rs.fleet.adjacency, 2 * N)
         args.quiet = args.quiet or not dist.root
     models = None
+    if args.engine == "monolithic":
+        given = [r for r in ("plant", "observer", "controller", "reference") if rs.fmu_path(r) is not None]
+        if given or args.fmus:
+            what = f"--fmus {args.fmus}" if args.fmus else "the scenario's [fmus] (" + ", ".join(given) + ")"
+            raise ScenarioError(f"--engine monolithic simulates the built-in models only and cannot use {what}; "
+                                "run it with --engine cosim, or without the FMUs to get the reference")
     if args.engine == "cosim":
         from .fmu_cache import load_models
 
@@ -308,15 +319,12 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     from cdl_fmu.core.params import ParameterError
-    from .loader import FmuLoadError
-    from .scenario import ScenarioError
-    from .distributed import DistributedError
-    from .ssp import SspError
-    from .weights import WeightsError
+
+    from .errors import BadInput
 
     try:
         return args.execute(args)
-    except (ScenarioError, FmuLoadError, WeightsError, ParameterError, SspError, DistributedError) as exc:
+    except (BadInput, ParameterError) as exc:  # every bad input, and nothing else: one line, exit 2
         if _is_root():  # under mpiexec every rank finds the same problem: one line, from rank 0
             print(f"cdl-cosim: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

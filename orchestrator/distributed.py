@@ -22,10 +22,12 @@ from typing import List
 
 import numpy as np
 
+from .errors import BadInput
+
 __all__ = ["DistributedError", "Distribution"]
 
 
-class DistributedError(ValueError):
+class DistributedError(BadInput):
     """--distributed cannot run here (no MPI, no mpiexec, more ranks than vehicles): exit 2."""
 
 

@@ -6,10 +6,12 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["make_figures", "FIGURES"]
+__all__ = ["make_figures", "FIGURES", "FIGURE_FILES"]
 
 FIGURES = ("DLC_observer_error", "DLC_tracking_error", "2D_DLC", "DLC_estimation_error", "DLC_weight_norm",
            "EXPC_observer_error", "EXPC_tracking_error", "2D_EXP", "Connection")
+#: every file make_figures can write
+FIGURE_FILES = tuple(f"{name}.png" for name in FIGURES + ("ablation_experience",))
 SNAPSHOTS_DLC = (0, 1, 4, 9, 16, 25)
 SNAPSHOTS_EXP = (0, 4, 16)
 TRAIL = 2.0  # seconds of vehicle path drawn behind each snapshot

@@ -14,7 +14,8 @@ from cdl_fmu.core.reference import SIGNALS
 from cdl_fmu.fmi.cdl_controller import N
 from cdl_fmu.monolithic import PhaseResult, series_columns
 
-from .loader import FmuModel, Instance
+from .errors import BadInput, InitializationError, InterfaceError
+from .loader import FmuCallError, FmuModel, Instance
 from .master import ALGORITHMS, Connection, Exchange, RunAborted, System, Wiring, run_loop
 from .scenario import ResolvedScenario
 
@@ -83,41 +84,48 @@ def run_cosim_phase(
             for role in ("plant", "observer", "controller", "reference"):
                 name = f"{role}_{i + 1}"
                 instances[name] = Instance(models[role], name)
-        for inst in instances.values():
-            inst.instantiate()
-            inst.setup(0.0)
-        for i in local:
-            k = i + 1
-            instances[f"plant_{k}"].set_values(rs.plant[i])
-            instances[f"observer_{k}"].set_values(rs.observer[i])
-            cpar = dict(rs.controller[i])
-            if beta is not None:
-                cpar["beta"] = beta
-            cpar["degree"] = float(degree[i])
-            if learning:
-                cpar["wbar_start"], cpar["wbar_end"] = duration - fleet.window, duration
-            else:
-                cpar["wbar_start"], cpar["wbar_end"] = 0.0, max(duration, h)
-                W = np.zeros(2 * N) if W_learned is None else np.asarray(W_learned[i], dtype=float).ravel()
-                cpar.update(dict(zip(WL_NAMES, W.tolist())))
-            ctl = instances[f"controller_{k}"]
-            ctl.set_values(cpar)
-            ctl.set_strings({"mode": "learning" if learning else "experience"})
-            instances[f"reference_{k}"].set_values(references[i])
-            # the observer starts from the first measurement: the plant's initial pose
-            p = rs.plant[i]
-            instances[f"observer_{k}"].set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
+        try:  # set-up: a failure here is bad input (exit 2), before anything is stepped
+            for inst in instances.values():
+                inst.instantiate()
+                inst.setup(0.0)
+            for i in local:
+                k = i + 1
+                instances[f"plant_{k}"].set_values(rs.plant[i])
+                instances[f"observer_{k}"].set_values(rs.observer[i])
+                cpar = dict(rs.controller[i])
+                if beta is not None:
+                    cpar["beta"] = beta
+                cpar["degree"] = float(degree[i])
+                if learning:
+                    cpar["wbar_start"], cpar["wbar_end"] = duration - fleet.window, duration
+                else:
+                    cpar["wbar_start"], cpar["wbar_end"] = 0.0, max(duration, h)
+                    W = np.zeros(2 * N) if W_learned is None else np.asarray(W_learned[i], dtype=float).ravel()
+                    cpar.update(dict(zip(WL_NAMES, W.tolist())))
+                ctl = instances[f"controller_{k}"]
+                ctl.set_values(cpar)
+                ctl.set_strings({"mode": "learning" if learning else "experience"})
+                instances[f"reference_{k}"].set_values(references[i])
+                # the observer starts from the first measurement: the plant's initial pose
+                p = rs.plant[i]
+                instances[f"observer_{k}"].set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
 
-        cols = series_columns(fleet.n, local)
-        fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
-        observed = fmu_cols + [f"controller_{i + 1}.{v}" for i in local for v in W_NAMES]
-        system = System(instances, fleet_connections(fleet.n, local),
-                        Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, remote),
-                        recorded=[], observed=observed)
-        wiring = Wiring(system)
-        for inst in instances.values():
-            inst.exit_init()
-        algo = algo_cls(wiring)
+            cols = series_columns(fleet.n, local)
+            fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
+            observed = fmu_cols + [f"controller_{i + 1}.{v}" for i in local for v in W_NAMES]
+            system = System(instances, fleet_connections(fleet.n, local),
+                            Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, remote),
+                            recorded=[], observed=observed)
+            wiring = Wiring(system)
+            for inst in instances.values():
+                inst.exit_init()
+            algo = algo_cls(wiring)
+        except FmuCallError as exc:
+            raise InitializationError(str(exc)) from None
+        except BadInput:
+            raise
+        except ValueError as exc:  # the wiring: an interface that does not fit
+            raise InterfaceError(str(exc)) from None
 
         bus, slot = wiring.bus, wiring.slot
         rec_idx = np.array([slot[c] for c in fmu_cols], dtype=np.intp).reshape(n, -1)

@@ -15,12 +15,14 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from .errors import BadInput
+
 __all__ = ["FmuLoadError", "FmuCallError", "FmuModel", "Instance", "load_model"]
 
 _STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 
 
-class FmuLoadError(ValueError):
+class FmuLoadError(BadInput):
     """An FMU file is missing, malformed or not what the scenario needs (a bad input: exit 2)."""
 
 

@@ -172,10 +172,19 @@ class Wiring:
             self.ex_targets = set(ex.instances)
         else:
             self.ex_targets = set()
-        # evaluation order of feedthrough instances (topological over feedthrough edges)
-        self.ft_order = self._ft_order(insts, deps_of)
+        # the evaluation order of feedthrough instances is computed when an algorithm asks for it
+        self._deps_of = deps_of
+        self._ft_order_cache: Optional[List[str]] = None
         self.steppers = {name: inst.stepper() for name, inst in insts.items()}
         self.recorded_idx = np.array([slot[r] for r in system.recorded], dtype=np.intp)
+
+    @property
+    def ft_order(self) -> List[str]:
+        """Feedthrough instances in evaluation order (only algorithms that evaluate outputs before
+        stepping, like feedthrough-first, ask for it; Jacobi needs none)."""
+        if self._ft_order_cache is None:
+            self._ft_order_cache = self._ft_order(self.system.instances, self._deps_of)
+        return self._ft_order_cache
 
     def _ft_order(self, insts, deps_of) -> List[str]:
         """Feedthrough instances in topological order. Preferably every input of an instance is
@@ -200,7 +209,7 @@ class Wiring:
                     done.add(n)
             if len(order) == len(ft):
                 return order
-        raise ValueError("algebraic loop between feedthrough outputs of " + ", ".join(sorted(set(ft) - done)))
+        raise ValueError(_loop_message(insts, sorted(set(ft) - done), self.ft_out))
 
     def exchange_start(self) -> None:
         """Take the exchanged outputs from the bus (and send them to other processes); nothing without
@@ -231,6 +240,26 @@ class Wiring:
 
     def value(self, ref: str) -> float:
         return float(self.bus[self.slot[ref]])
+
+
+def _loop_message(insts, names: List[str], ft_out: Dict[str, List[str]]) -> str:
+    """One line: the FMUs in the loop whose outputs declare no dependencies (FMI 2.0 then means every
+    input), which outputs, and what to declare; else the instances in the loop."""
+    by_file: Dict[str, tuple] = {}
+    for n in names:
+        model = insts[n].model
+        missing = [u.variable.name for u in model.model_description.outputs
+                   if u.dependencies is None and u.variable.name in ft_out[n]]
+        if missing:
+            entry = by_file.setdefault(str(model.path), ([], missing))
+            entry[0].append(n)
+    if by_file:
+        parts = [f"{path} ({', '.join(inst)}): outputs {', '.join(out[:4])}{', ...' if len(out) > 4 else ''}"
+                 for path, (inst, out) in by_file.items()]
+        return ("algebraic loop: " + "; ".join(parts) + " declare no dependencies in ModelStructure/Outputs, which "
+                "FMI 2.0 reads as depending on every input; declare dependencies=\"\" for outputs that are "
+                "functions of the state (fmus/README.md, 'Writing a compatible FMU'), or run with --stepping jacobi")
+    return "algebraic loop between feedthrough outputs of " + ", ".join(names)
 
 
 def _output_dependencies(inst: Instance) -> Dict[str, List[str]]:
@@ -297,14 +326,14 @@ class FeedthroughFirst:
             s(t, h)
 
 
-class Jacobi(FeedthroughFirst):
-    """All outputs read, then all inputs set, then all instances stepped."""
+class Jacobi:
+    """All outputs read, then all inputs set, then all instances stepped (libcosim's fixed-step
+    algorithm); it needs no evaluation order, so FMUs whose outputs declare no dependencies are fine."""
 
     name = "jacobi"
 
     def __init__(self, wiring: Wiring):
-        super().__init__(wiring)
-        w = wiring
+        w = self.w = wiring
         self.all_readers = list(w.readers_state.values()) + list(w.readers_ft.values())
         self.all_writers = list(w.writers.items())
         self.steppers = list(w.steppers.values())

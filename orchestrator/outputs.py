@@ -9,7 +9,30 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "write_csv", "write_json", "write_toml"]
+__all__ = ["atomic_path", "write_csv", "write_json", "write_toml", "OWN_FILES", "clear_own_outputs"]
+
+#: every file a run writes into its output folder (a re-run replaces these, and only these)
+OWN_FILES = ("metrics.json", "weights.npz", "weights_noncooperative.npz", "scenario.toml", "ssp.csv", "learning.csv",
+             "experience.csv",
+             "learning_noncooperative.csv", "experience_noncooperative.csv", "experience_no_nn.csv")
+
+
+def clear_own_outputs(out_dir: Path) -> None:
+    """Remove a previous run's outputs from ``out_dir``: the files of :data:`OWN_FILES` and the figures
+    a run makes, nothing else (a user's own files in the folder are kept)."""
+    from .figures import FIGURE_FILES
+
+    out_dir = Path(out_dir)
+    for name in OWN_FILES:
+        (out_dir / name).unlink(missing_ok=True)
+    figures = out_dir / "figures"
+    if figures.is_dir():
+        for name in FIGURE_FILES:
+            (figures / name).unlink(missing_ok=True)
+        try:
+            figures.rmdir()  # only if nothing of the user's is left in it
+        except OSError:
+            pass
 
 
 @contextmanager

@@ -1,7 +1,6 @@
 """A whole run: the phases of a scenario on either engine, and everything written to the output directory."""
 from __future__ import annotations
 
-import shutil
 import signal
 import sys
 import time
@@ -15,7 +14,8 @@ from cdl_fmu.core.metrics import weight_norm1, weight_spread
 from cdl_fmu.monolithic import PhaseResult, simulate_phase
 
 from .master import RunAborted
-from .outputs import write_csv, write_json, write_toml
+from .errors import BadInput
+from .outputs import clear_own_outputs, write_csv, write_json, write_toml
 from .scenario import ResolvedScenario
 from .weights import load_weights, save_weights
 
@@ -170,12 +170,9 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
     if not root:
         return _run_worker(rs, phases, W_file, models, dist)
     # the output directory is (re)made only once every input has been checked
-    if out_dir.exists():
-        for stale in ("metrics.json", "weights.npz", "scenario.toml"):
-            (out_dir / stale).unlink(missing_ok=True)
-        for csv in out_dir.glob("*.csv"):
-            csv.unlink()
-        shutil.rmtree(out_dir / "figures", ignore_errors=True)
+    created = not out_dir.exists()
+    if not created:
+        clear_own_outputs(out_dir)  # a previous run's files; never the user's
     out_dir.mkdir(parents=True, exist_ok=True)
     write_toml(out_dir / "scenario.toml", rs.to_toml_dict())
 
@@ -186,6 +183,7 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
     bar = _Progress(sum(p.duration for p in phases), progress)
     t_start = time.perf_counter()
     exit_code, message = 0, ""
+    bad_input: Optional[BadInput] = None
     sim_offset = 0.0
     stop = StopFlag()
     check = stop if dist is None else _agreed_stop(stop, dist)
@@ -248,15 +246,30 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
     except RunAborted as exc:
         exit_code, message = exc.exit_code, str(exc)
         metrics["complete"], metrics["reason"] = False, message
+    except BadInput as exc:  # found while instances were set up
+        if not results:  # nothing was run: leave nothing behind (exit 2, one line)
+            bad_input = exc
+        else:  # a later phase: what was done stays on disk
+            exit_code, message = 1, f"{ph.key} phase: {exc}"
+            metrics["complete"], metrics["reason"] = False, message
     finally:
         stop.__exit__()
         bar.close()
-        metrics["wall_time_s"] = time.perf_counter() - t_start
-        if rs.model.kind == "ablation":
-            metrics["ablation"] = _ablation_summary(rs, metrics)
-        if metrics.get("reason") == "running":
-            metrics["reason"] = "stopped by an unexpected error"
-        write_json(out_dir / "metrics.json", metrics)
+        if bad_input is None:  # the run's record, whatever its outcome (an unexpected error included)
+            metrics["wall_time_s"] = time.perf_counter() - t_start
+            if rs.model.kind == "ablation":
+                metrics["ablation"] = _ablation_summary(rs, metrics)
+            if metrics.get("reason") == "running":
+                metrics["reason"] = "stopped by an unexpected error"
+            write_json(out_dir / "metrics.json", metrics)
+    if bad_input is not None:  # nothing was run: leave nothing behind
+        clear_own_outputs(out_dir)
+        if created:
+            try:
+                out_dir.rmdir()
+            except OSError:
+                pass
+        raise bad_input
     if figures and results:
         from .figures import make_figures
 

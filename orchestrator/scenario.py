@@ -29,6 +29,7 @@ from cdl_fmu.core.reference import PAPER_REFERENCES, EllipseParams
 from cdl_fmu.fmi.cdl_controller import VARIABLES as CONTROLLER_VARS
 from cdl_fmu.fmi.high_gain_observer import VARIABLES as OBSERVER_VARS
 from cdl_fmu.fmi.unicycle_plant import VARIABLES as PLANT_VARS
+from .errors import BadInput
 
 __all__ = ["ScenarioError", "Scenario", "ResolvedScenario", "load_scenario", "builtin", "BUILTINS"]
 
@@ -49,7 +50,7 @@ PARAMETERS = {
 }
 
 
-class ScenarioError(ValueError):
+class ScenarioError(BadInput):
     """A scenario is malformed; the message names the source, the key and the problem."""
 
 

@@ -23,6 +23,7 @@ from cdl_fmu.fmi.cdl_controller import N
 from .fleet import NSUM_NAMES, W_NAMES, WL_NAMES, fleet_connections
 from .fmu_cache import ROLES
 from .scenario import ResolvedScenario
+from .errors import BadInput, InitializationError
 
 __all__ = ["export_ssp", "SspError", "read_ssp_system"]
 
@@ -35,7 +36,7 @@ OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 EXCHANGE = "exchange"
 
 
-class SspError(ValueError):
+class SspError(BadInput):
     """An SSP file is invalid or cannot be run (a bad input: exit 2)."""
 
 
@@ -222,7 +223,7 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: O
     """
     import time
 
-    from .loader import FmuLoadError, Instance, _safe_extract, load_model
+    from .loader import FmuCallError, FmuLoadError, Instance, _safe_extract, load_model
     from .master import ALGORITHMS, Connection, RunAborted, System, Wiring, run_loop
     from .outputs import write_csv, write_json
 
@@ -275,18 +276,21 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: O
         recorded = [f"{c.name}.{v.name}" for c in comps
                     for v in models[c.source].model_description.modelVariables
                     if v.causality == "output" and not models[c.source].name.startswith("LaplacianExchange")]
-        for name, inst in instances.items():
-            inst.instantiate()
-            inst.setup(0.0)
-            vals = values[name]
-            inst.set_values({k: v for k, v in vals.items() if not isinstance(v, str)})
-            inst.set_strings({k: v for k, v in vals.items() if isinstance(v, str)})
-        try:
-            wiring = Wiring(System(instances, connections, recorded=recorded))
-        except (ValueError, FmuLoadError) as exc:
-            raise SspError(f"{path}: {exc}") from None
-        for inst in instances.values():
-            inst.exit_init()
+        try:  # set-up: a failure here is bad input (exit 2), before anything is written
+            for name, inst in instances.items():
+                inst.instantiate()
+                inst.setup(0.0)
+                vals = values[name]
+                inst.set_values({k: v for k, v in vals.items() if not isinstance(v, str)})
+                inst.set_strings({k: v for k, v in vals.items() if isinstance(v, str)})
+            try:
+                wiring = Wiring(System(instances, connections, recorded=recorded))
+            except (ValueError, FmuLoadError) as exc:
+                raise SspError(f"{path}: {exc}") from None
+            for inst in instances.values():
+                inst.exit_init()
+        except FmuCallError as exc:
+            raise InitializationError(f"{path}: {exc}") from None
         algo = ALGORITHMS[stepping](wiring)
         from cdl_fmu.core.evaluation import SeriesBuffer
 

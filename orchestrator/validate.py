@@ -22,16 +22,25 @@ def validate_fmu_file(path: Path) -> List[str]:
         problems = list(validate_fmu(str(path)))
     except Exception as exc:  # fmpy raises plain exceptions on broken archives
         return [f"cannot be validated: {' '.join(str(exc).split())}"]
-    if problems:
+    try:  # fmpy's complaints do not stop our own checks as long as the XML can be read
+        md = read_model_description(str(path), validate=False)
+    except Exception:
         return problems
-    md = read_model_description(str(path))
-    for v in md.modelVariables:
-        if not v.description:
-            problems.append(f'variable "{v.name}" has no description')
-    for u in md.outputs:
-        if u.dependencies is None:
-            problems.append(f'output "{u.variable.name}" declares no dependencies (masters see it depend on '
-                            f'every input)')
+    own = []
+    undeclared = [u.variable.name for u in md.outputs if u.dependencies is None]
+    if undeclared:  # the cause of fmpy's InitialUnknowns complaint too, when an FMU lists no InitialUnknowns
+        names = ", ".join(f'"{n}"' for n in undeclared[:6]) + (", ..." if len(undeclared) > 6 else "")
+        own.append(f"output{'s' if len(undeclared) > 1 else ''} {names} declare{'s' if len(undeclared) == 1 else ''} "
+                   "no dependencies: FMI 2.0 reads that as depending on every input, so a feedthrough-first master "
+                   "sees an algebraic loop; declare dependencies=\"\" for outputs that are functions of the state, "
+                   "and list the outputs under InitialUnknowns (fmus/README.md, 'Writing a compatible FMU')")
+    bare = [v.name for v in md.modelVariables if not v.description]
+    if bare:
+        own.append(f"{len(bare)} variable{'s have' if len(bare) > 1 else ' has'} no description: "
+                   + ", ".join(bare[:6]) + (", ..." if len(bare) > 6 else ""))
+    problems = own + problems
+    if md.coSimulation is None:
+        return problems
     try:
         model = load_model(path)
     except FmuLoadError as exc:

@@ -11,6 +11,7 @@ import numpy as np
 
 from cdl_fmu.core.params import LatticeParams
 from cdl_fmu.core.rbf import centres
+from .errors import BadInput
 
 __all__ = ["WeightsError", "save_weights", "load_weights", "read_npz", "checked_W_bar", "FORMAT"]
 
@@ -18,7 +19,7 @@ FORMAT = "cdl-fmu-weights-1"
 _LATTICE = ("n_v", "n_omega", "v_min", "v_max", "omega_min", "omega_max", "sigma")
 
 
-class WeightsError(ValueError):
+class WeightsError(BadInput):
     """A weights file is unreadable or does not match the fleet or lattice (exit 2)."""
 
 
