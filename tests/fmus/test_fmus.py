@@ -124,17 +124,48 @@ def test_experience_mode_uses_constant_learned_weights(models):
     c.terminate_and_free()
 
 
-def test_two_instances_of_each_in_one_process(models):
-    insts = []
-    for role, model in models.items():
-        for k in (1, 2):
-            insts.append((role, _start(model, f"{role}_{k}", {"x0": float(k)} if role == "plant" else {})))
-    for _, inst in insts:
-        inst.fmu.doStep(0.0, H)
-    xs = [inst.get_values(["x"])[0] for role, inst in insts if role == "plant"]
-    assert xs == [1.0, 2.0]  # instances do not share state
-    for _, inst in insts:
+#: per role: two parameter sets and an input signal of (k, instance index); the outputs compared
+TWINS = {
+    "plant": ([{"x0": 1.0}, {"m": 2.5, "theta0": 0.4}],
+              lambda k, j: {"tau_right": 0.02 + 0.01 * j, "tau_left": 0.01 * math.cos(0.01 * k)}, ["x", "y", "v"]),
+    "observer": ([{}, {"eps": 0.02}],
+                 lambda k, j: {"x": 0.001 * k, "y": 0.0005 * k * j, "theta": 0.002 * k}, ["v_hat", "omega_hat"]),
+    "controller": ([{}, {"Gamma": 5.0}],
+                   lambda k, j: {"x": 0.001 * k, "theta": 0.1 * j, "v_hat": 0.5, "omega_hat": 0.2 + 0.1 * j,
+                                 "x_r": 1.0, "y_r": 0.5, "v_r": 1.0, "omega_r": 0.5},
+                   ["tau_right", "W_hat_norm1_v", "W_hat[13,1]"]),
+    "reference": ([{}, {"a_x": 2.0, "rate": 0.5}], lambda k, j: {}, ["x_r", "y_r", "theta_r", "v_r"]),
+}
+
+
+def _trajectory(model, role, j, steps, name, twin=None):
+    params, signal, outs = TWINS[role]
+    insts = [_start(model, name, params[j])] + ([_start(model, f"{name}_twin", params[1 - j])] if twin else [])
+    rows = []
+    for k in range(steps):
+        for i, inst in enumerate(insts):
+            u = signal(k, j if i == 0 else 1 - j)
+            if u:
+                inst.set_values(u)
+            inst.stepper()(k * H, H)
+        rows.append(insts[0].get_values(outs))
+    for inst in insts:
         inst.terminate_and_free()
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("role", list(TWINS))
+def test_two_instances_of_each_in_one_process(models, role):
+    """Two instances of one FMU, with different parameters and inputs, stepped in turn for 200 steps:
+    each follows exactly the trajectory it follows alone (shared state would show)."""
+    for j in (0, 1):
+        alone = _trajectory(models[role], role, j, 200, f"{role}_alone{j}")
+        together = _trajectory(models[role], role, j, 200, f"{role}_pair{j}", twin=True)
+        assert np.array_equal(alone, together), role
+        assert np.ptp(alone, axis=0).max() > 0  # it did move
+    a = _trajectory(models[role], role, 0, 50, f"{role}_a")
+    b = _trajectory(models[role], role, 1, 50, f"{role}_b")
+    assert not np.array_equal(a, b)  # and the two set-ups are different
 
 
 def test_bundle_is_the_sources_under_the_build_name(fmu_cache, models):

@@ -92,11 +92,28 @@ def test_experience_from_weights_file(paper_run, tmp_path):
     np.testing.assert_array_equal(a, b)
 
 
-def test_monolithic_engine_same_outputs(tmp_path):
+def test_monolithic_engine_same_outputs(tmp_path, paper_run):
+    """The same short paper run on both engines: the same outputs, and values that agree (the two engines
+    differ at first order in the step, here 2 ms)."""
+    out, r = paper_run
+    assert r.returncode == 0, r.stderr
     r = cli("run", "paper", "--engine", "monolithic", "--out", tmp_path / "m", *SHORT, "--no-figures")
     assert r.returncode == 0, r.stderr
     m = json.loads((tmp_path / "m" / "metrics.json").read_text())
-    assert m["engine"] == "monolithic" and len(m["learning"]["tracking_rms"]) == 4
+    c = json.loads((out / "metrics.json").read_text())
+    assert m["engine"] == "monolithic" and c["engine"] == "cosim"
+    for phase in ("learning", "experience"):
+        a, b = np.array(c[phase]["tracking_rms"]), np.array(m[phase]["tracking_rms"])
+        assert a.shape == b.shape == (4,) and np.all(b > 0.05)
+        assert np.max(np.abs(a - b) / b) < 0.02, (phase, a, b)
+    ca = np.loadtxt(out / "learning.csv", delimiter=",", skiprows=1, max_rows=60, usecols=(1, 2))
+    with open(out / "learning.csv") as f:
+        head_c = f.readline().strip().split(",")
+    with open(tmp_path / "m" / "learning.csv") as f:
+        head_m = f.readline().strip().split(",")
+    assert head_c == head_m  # the same columns, in the same order
+    mm = np.loadtxt(tmp_path / "m" / "learning.csv", delimiter=",", skiprows=1, max_rows=60, usecols=(1, 2))
+    assert np.max(np.abs(ca - mm)) < 0.01  # plant_1's x, y over the first 1.2 s
 
 
 def test_ablation_and_fleet(tmp_path):
@@ -106,7 +123,15 @@ def test_ablation_and_fleet(tmp_path):
     for k in ("learning", "learning_noncooperative", "experience", "experience_noncooperative", "experience_no_nn"):
         assert k in m
     assert m["learning_noncooperative"]["beta"] == 0.0
-    assert "no_nn_over_cooperative" in m["ablation"]
+    others = [i - 1 for i in m["ablation"]["vehicles_on_other_references"]]
+    assert others == [0, 1, 2]  # the paper's assignment: 1 -> 3, 2 -> 1, 3 -> 2, 4 on its own
+    coop = np.array(m["experience"]["tracking_rms"])[others]
+    for key, phase in (("no_nn_over_cooperative", "experience_no_nn"),
+                       ("noncooperative_over_cooperative", "experience_noncooperative")):
+        ratio = np.mean(np.array(m[phase]["tracking_rms"])[others] / coop)
+        assert m["ablation"][key] == pytest.approx(ratio, rel=1e-12) and ratio > 0
+    # without consensus the weights spread apart; with it they agree
+    assert m["learning_noncooperative"]["weight_spread"] > 3 * m["learning"]["weight_spread"]
     r = cli("run", "fleet", "--vehicles", "6", "--out", tmp_path / "f", "--t-learn", "0.2", "--window", "0.1",
             "--t-exp", "0.1", "--step", "0.002", "--quiet", "--no-figures")
     assert r.returncode == 0, r.stderr
@@ -215,5 +240,17 @@ def test_compare_two_runs(paper_run, tmp_path):
     r = cli("compare", out, tmp_path / "m")
     assert r.returncode == 0, r.stderr
     assert "W_bar_rel_l2_diff" in r.stdout and "learning.tracking_rms_rel_diff" in r.stdout
+    # the printed numbers are the runs' own: |a - b| / b per vehicle, and ||W_a - W_b|| / ||W_b||
+    ma, mb = (json.loads((d / "metrics.json").read_text()) for d in (out, tmp_path / "m"))
+    line = next(x for x in r.stdout.splitlines() if "learning.tracking_rms_rel_diff" in x)
+    printed = [float(v.strip(" %")) for v in line.split(":", 1)[1].split("(")[0].split(",")]
+    a, b = np.array(ma["learning"]["tracking_rms"]), np.array(mb["learning"]["tracking_rms"])
+    assert np.allclose(printed, np.abs(a - b) / b * 100, atol=0.006)
+    Wa = np.load(out / "weights.npz", allow_pickle=False)["W_bar"]
+    Wb = np.load(tmp_path / "m" / "weights.npz", allow_pickle=False)["W_bar"]
+    line = next(x for x in r.stdout.splitlines() if "W_bar_rel_l2_diff" in x)
+    printed = [float(v.strip(" %")) for v in line.split(":", 1)[1].split("(")[0].split(",")]
+    want = [np.linalg.norm(Wa[i] - Wb[i]) / np.linalg.norm(Wb[i]) * 100 for i in range(4)]
+    assert np.allclose(printed, want, atol=0.006) and max(want) > 0  # two engines never agree to the bit
     r = cli("compare", out, tmp_path / "nowhere")
     _assert_bad(r, "metrics.json: no such file")

@@ -1,0 +1,79 @@
+"""Claims: the README's headline numbers, asserted from fresh runs of the CLI.
+
+    python benchmarks/claims.py [--out DIR]
+
+Runs ``cdl-cosim run`` (the paper, by co-simulation), ``cdl-cosim run --engine monolithic`` and
+``cdl-cosim run ablation``, each in its own process with the built-in defaults, then checks:
+
+* learning: tracking RMS < 0.015 m for every vehicle and weight spread < 0.01 (the paper's claims);
+* experience: tracking RMS < 0.015 m for every vehicle;
+* co-simulation within 10 % of the monolithic engine (tracking RMS of both phases, W_bar);
+* ablation: experience without the NN >= 10x, with non-cooperative weights >= 5x the cooperative RMS.
+
+Prints one line per claim with its value and exits 1 if any fails (``.ci/run`` runs it after the
+tests). About 6 minutes on 2 cores.
+"""
+import argparse
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+
+def run(*args) -> dict:
+    t0 = time.perf_counter()
+    r = subprocess.run([sys.executable, "-m", "orchestrator", "run", *map(str, args), "--quiet", "--no-figures"],
+                       capture_output=True, text=True, cwd=REPO)
+    if r.returncode != 0:
+        raise SystemExit(f"claims: cdl-cosim run {' '.join(map(str, args))} failed ({r.returncode}): {r.stderr[-2000:]}")
+    out = Path(args[args.index("--out") + 1])
+    print(f"  ran {' '.join(map(str, args))} in {time.perf_counter() - t0:.0f} s", flush=True)
+    return json.loads((out / "metrics.json").read_text())
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=None, help="keep the runs here (default: a temporary folder)")
+    args = ap.parse_args()
+    from orchestrator.compare import compare_runs
+
+    with tempfile.TemporaryDirectory(prefix="cdl_claims_") as tmp:
+        base = args.out or Path(tmp)
+        cosim, mono, abl = base / "paper", base / "paper-mono", base / "ablation"
+        print("claims: fresh runs", flush=True)
+        mc = run("paper", "--out", cosim)
+        mm = run("paper", "--engine", "monolithic", "--out", mono)
+        ma = run("ablation", "--out", abl)
+        d = compare_runs(cosim, mono)
+        lt, et = max(mc["learning"]["tracking_rms"]), max(mc["experience"]["tracking_rms"])
+        spread = max(mc["learning"]["weight_spread"]) if isinstance(mc["learning"]["weight_spread"], list) \
+            else mc["learning"]["weight_spread"]
+        gap_track = max(max(d["learning.tracking_rms_rel_diff"]), max(d["experience.tracking_rms_rel_diff"]))
+        gap_w = max(d["W_bar_rel_l2_diff"])
+        a = ma["ablation"]
+        claims = [
+            ("learning tracking RMS, worst vehicle [m]", lt, "<", 0.015),
+            ("weight spread at the end of learning", spread, "<", 0.01),
+            ("experience tracking RMS, worst vehicle [m]", et, "<", 0.015),
+            ("co-simulation vs monolithic, tracking RMS, worst relative gap", gap_track, "<", 0.10),
+            ("co-simulation vs monolithic, W_bar relative L2, worst vehicle", gap_w, "<", 0.10),
+            ("ablation: no NN / cooperative", a["no_nn_over_cooperative"], ">=", 10.0),
+            ("ablation: non-cooperative / cooperative", a["noncooperative_over_cooperative"], ">=", 5.0),
+            ("monolithic run complete", float(mm["complete"]), ">=", 1.0),
+        ]
+        failed = 0
+        for name, value, op, limit in claims:
+            ok = value < limit if op == "<" else value >= limit
+            failed += not ok
+            print(f"{'PASS' if ok else 'FAIL'}  {name}: {value:.4g} (claim {op} {limit:g})")
+        print(f"claims: {'all %d hold' % len(claims) if not failed else '%d of %d do not hold' % (failed, len(claims))}")
+        return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
