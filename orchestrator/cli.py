@@ -234,8 +234,6 @@ def _cmd_run(args) -> int:
         return _cmd_run_ssp(args)
     rs = _resolve_scenario(args)
     if args.weights is not None and rs.model.kind == "ablation":
-        from .scenario import ScenarioError
-
         raise ScenarioError("the ablation scenario learns both ways itself; it takes no --weights")
     out = args.out or Path("results") / rs.model.name
     dist = None
@@ -244,7 +242,7 @@ def _cmd_run(args) -> int:
 
         if args.engine != "cosim":
             raise ScenarioError("--distributed runs the co-simulation engine only")
-        from cdl_fmu.fmi.cdl_controller import N
+        from cdl_fmu.fmi.interface import N
 
         dist = Distribution(rs.fleet.adjacency, 2 * N)
         args.quiet = args.quiet or not dist.root

@@ -10,7 +10,7 @@ from pathlib import Path
 
 
 from cdl_fmu.build import build_templated
-from cdl_fmu.fmi.cdl_controller import N_OMEGA, N_V
+from cdl_fmu.fmi.interface import N_OMEGA, N_V
 
 from .weights import WeightsError, checked_W_bar, read_npz
 

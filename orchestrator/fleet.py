@@ -11,7 +11,7 @@ import numpy as np
 from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_signals
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import SIGNALS
-from cdl_fmu.fmi.cdl_controller import N
+from cdl_fmu.fmi.interface import N
 from cdl_fmu.monolithic import PhaseResult, series_columns
 
 from .errors import BadInput, InitializationError, InterfaceError

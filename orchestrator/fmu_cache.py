@@ -85,10 +85,9 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
 def _check_interface(models: Dict[str, FmuModel]) -> None:
     """Every variable the master sets or reads must exist with the right causality (any FMU with the
     interface may stand in for a role, e.g. a user's own plant model)."""
-    from cdl_fmu.fmi import cdl_controller, ellipse_reference, high_gain_observer, unicycle_plant
+    from cdl_fmu.fmi.interface import BY_ROLE
 
-    for role, module in (("plant", unicycle_plant), ("observer", high_gain_observer),
-                         ("controller", cdl_controller), ("reference", ellipse_reference)):
+    for role, variables in BY_ROLE.items():
         m = models[role]
         for caus in ("parameter", "input", "output"):
-            m.require([v.name for v in module.VARIABLES if v.causality == caus], caus)
+            m.require([v.name for v in variables if v.causality == caus], caus)

@@ -26,9 +26,9 @@ from cdl_fmu.core.params import (
     VehicleParams,
 )
 from cdl_fmu.core.reference import PAPER_REFERENCES, EllipseParams
-from cdl_fmu.fmi.cdl_controller import VARIABLES as CONTROLLER_VARS
-from cdl_fmu.fmi.high_gain_observer import VARIABLES as OBSERVER_VARS
-from cdl_fmu.fmi.unicycle_plant import VARIABLES as PLANT_VARS
+from cdl_fmu.fmi.interface import CONTROLLER as CONTROLLER_VARS
+from cdl_fmu.fmi.interface import OBSERVER as OBSERVER_VARS
+from cdl_fmu.fmi.interface import PLANT as PLANT_VARS
 from .errors import BadInput
 
 __all__ = ["ScenarioError", "Scenario", "ResolvedScenario", "load_scenario", "builtin", "BUILTINS"]

@@ -18,7 +18,7 @@ from typing import Dict, Optional
 import numpy as np
 
 from cdl_fmu.build import build_templated
-from cdl_fmu.fmi.cdl_controller import N
+from cdl_fmu.fmi.interface import N
 
 from .fleet import NSUM_NAMES, W_NAMES, WL_NAMES, fleet_connections
 from .fmu_cache import ROLES

@@ -20,14 +20,14 @@ from __future__ import annotations
 import datetime
 import functools
 import json
-from dataclasses import dataclass
-from typing import ClassVar, Optional, Sequence
+from typing import ClassVar, Optional
 from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
 from pythonfmu import Fmi2Slave as _PythonFmuSlave
 
 from cdl_fmu.core.kernels import all_finite
+from cdl_fmu.fmi.interface import Var  # noqa: F401 (re-exported: slave scripts declare with it)
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Real, String
 
@@ -38,45 +38,6 @@ GENERATION_TOOL = "cdl-fmu"
 
 class FmuInputError(ValueError):
     """An input or parameter of the FMU is invalid (NaN, infinite, out of domain)."""
-
-
-@dataclass(frozen=True)
-class Var:
-    """One FMU variable.
-
-    causality : "parameter", "input" or "output".
-    depends : for outputs, the names of the inputs it depends on directly
-        (empty: no direct feedthrough, a function of the state only).
-    """
-
-    name: str
-    causality: str
-    description: str
-    unit: str = ""
-    start: object = 0.0
-    type: str = "Real"
-    depends: tuple = ()
-    variability: Optional[str] = None  # default: fixed for parameters, continuous otherwise
-
-    @property
-    def fmi_variability(self) -> str:
-        if self.variability is not None:
-            return self.variability
-        if self.causality == "parameter":
-            return "fixed"
-        return "continuous" if self.type == "Real" else "discrete"
-
-
-def array_vars(prefix: str, rows: int, cols: int, causality: str, description: str,
-               units: Sequence[str], col_names: Sequence[str], depends=()) -> list:
-    """Variables ``prefix[i,j]`` (1-based, i = neuron, j = column) for a rows x cols matrix."""
-    out = []
-    for i in range(1, rows + 1):
-        for j in range(1, cols + 1):
-            out.append(Var(f"{prefix}[{i},{j}]", causality,
-                           f"{description}, neuron {i}, {col_names[j - 1]} column",
-                           units[j - 1], 0.0, depends=tuple(depends)))
-    return out
 
 
 def guarded(fallback):

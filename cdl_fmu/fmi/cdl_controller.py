@@ -16,77 +16,8 @@ from cdl_fmu.core.metrics import weight_norm1
 from cdl_fmu.core.params import ControllerParams, LatticeParams, ParameterError, VehicleParams, as_array
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
-from cdl_fmu.fmi.base import Var, array_vars
-
-N_V = N_OMEGA = 5
-N = N_V * N_OMEGA
-COLS = ("v", "omega")
-W_UNITS = ("N", "N.m")
-POSE = ("x", "y", "theta")
-EST = ("v_hat", "omega_hat")
-REF = ("x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot")
-MODES = ("learning", "experience")
-
-VARIABLES = tuple(
-    [
-        Var("x", "input", "Measured position x", "m"),
-        Var("y", "input", "Measured position y", "m"),
-        Var("theta", "input", "Measured heading", "rad"),
-        Var("v_hat", "input", "Estimated linear velocity (observer)", "m/s"),
-        Var("omega_hat", "input", "Estimated angular velocity (observer)", "rad/s"),
-        Var("x_r", "input", "Reference position x", "m"),
-        Var("y_r", "input", "Reference position y", "m"),
-        Var("theta_r", "input", "Reference heading", "rad"),
-        Var("v_r", "input", "Reference linear velocity", "m/s"),
-        Var("omega_r", "input", "Reference angular velocity", "rad/s"),
-        Var("v_r_dot", "input", "Time derivative of v_r", "m/s2"),
-        Var("omega_r_dot", "input", "Time derivative of omega_r", "rad/s2"),
-    ]
-    + array_vars("neighbour_sum", N, 2, "input",
-                 "Neighbour term sum_j a_ij W_hat_j of the weight law", W_UNITS, COLS)
-    + [
-        Var("tau_right", "output", "Torque command of the right wheel", "N.m", depends=POSE + EST + REF),
-        Var("tau_left", "output", "Torque command of the left wheel", "N.m", depends=POSE + EST + REF),
-        Var("x_e", "output", "Tracking error along the body x axis", "m", depends=POSE + ("x_r", "y_r")),
-        Var("y_e", "output", "Tracking error along the body y axis", "m", depends=POSE + ("x_r", "y_r")),
-        Var("theta_e", "output", "Heading error, wrapped to (-pi, pi]", "rad", depends=("theta", "theta_r")),
-        Var("nn_v", "output", "NN output W^T S(X), v component", "N", depends=EST),
-        Var("nn_omega", "output", "NN output W^T S(X), omega component", "N.m", depends=EST),
-        Var("W_hat_norm1_v", "output", "1-norm of the v column of W_hat", "N"),
-        Var("W_hat_norm1_omega", "output", "1-norm of the omega column of W_hat", "N.m"),
-        Var("wbar_covered", "output", "Time of the W_bar window covered so far", "s"),
-    ]
-    + array_vars("W_hat", N, 2, "output", "NN weight W_hat", W_UNITS, COLS)
-    + array_vars("W_bar", N, 2, "output", "Mean of W_hat over the window [wbar_start, wbar_end]", W_UNITS, COLS)
-    + [
-        Var("Kx", "parameter", "Virtual-control gain K_x", "1/s", 1.0),
-        Var("Ky", "parameter", "Virtual-control gain K_y", "1/m2", 1.0),
-        Var("Kth", "parameter", "Virtual-control gain K_theta", "1/s", 1.0),
-        Var("Ku", "parameter", "Velocity-error gain K_u", "kg/s", 2.0),
-        Var("Gamma", "parameter", "Learning rate Gamma of the weight law", "1", 10.0),
-        Var("gamma", "parameter", "Leakage gamma of the weight law", "1/s", 0.001),
-        Var("beta", "parameter", "Consensus gain beta of the weight law", "1/s", 10.0),
-        Var("degree", "parameter", "Node degree sum_j a_ij in the communication graph", "1", 2.0),
-        Var("m", "parameter", "Vehicle mass known to the controller", "kg", 2.0),
-        Var("I", "parameter", "Moment of inertia known to the controller", "kg.m2", 0.2),
-        Var("d", "parameter", "Axle centre to centre of mass, known to the controller", "m", 0.05),
-        Var("R", "parameter", "Half wheel track known to the controller", "m", 0.15),
-        Var("r", "parameter", "Wheel radius known to the controller", "m", 0.05),
-        Var("rbf_v_min", "parameter", "Lowest lattice centre in v", "m/s", 0.0),
-        Var("rbf_v_max", "parameter", "Highest lattice centre in v", "m/s", 4.0),
-        Var("rbf_omega_min", "parameter", "Lowest lattice centre in omega", "rad/s", 0.0),
-        Var("rbf_omega_max", "parameter", "Highest lattice centre in omega", "rad/s", 4.0),
-        Var("rbf_sigma", "parameter", "RBF width sigma in exp(-||X - mu||^2 / sigma^2)", "1", 0.7),
-        Var("wbar_start", "parameter", "Start of the W_bar averaging window", "s", 200.0 - 6.0 * math.pi),
-        Var("wbar_end", "parameter", "End of the W_bar averaging window", "s", 200.0),
-    ]
-    + array_vars("W_learned", N, 2, "parameter",
-                 "Constant weight used in experience mode (W_bar of a learning run)", W_UNITS, COLS)
-    + [
-        Var("mode", "parameter", "learning: weights adapt; experience: constant weights W_learned",
-            start="learning", type="String"),
-    ]
-)
+from cdl_fmu.fmi.interface import MODES, N, N_OMEGA, N_V  # noqa: F401 (N_V, N_OMEGA: the lattice of this FMU)
+from cdl_fmu.fmi.interface import CONTROLLER as VARIABLES
 
 
 class CdlController(Fmi2Slave):

@@ -3,22 +3,8 @@ from cdl_fmu.core.kernels import observer_outputs, observer_step
 from cdl_fmu.core.observer import observer_init, rk4_stable_step
 from cdl_fmu.core.params import ObserverParams, as_array
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
-from cdl_fmu.fmi.base import FmuInputError, Var
-
-VARIABLES = (
-    Var("x", "input", "Measured position x", "m"),
-    Var("y", "input", "Measured position y", "m"),
-    Var("theta", "input", "Measured heading (wrapped or unwrapped)", "rad"),
-    Var("v_hat", "output", "Estimated linear velocity, saturated to +-v_max", "m/s"),
-    Var("omega_hat", "output", "Estimated angular velocity, saturated to +-omega_max", "rad/s"),
-    Var("theta_hat", "output", "Estimated heading", "rad"),
-    Var("p_x_hat", "output", "Estimated rotating-frame coordinate p_x = x cos(theta) + y sin(theta)", "m"),
-    Var("eps", "parameter", "High-gain parameter (delta in the design, epsilon in the simulation)", "s", 0.01),
-    Var("l1", "parameter", "Observer gain l1 ([[-l1, 1], [-l2, 0]] must be Hurwitz)", "1", 1.0),
-    Var("l2", "parameter", "Observer gain l2 ([[-l1, 1], [-l2, 0]] must be Hurwitz)", "1", 1.0),
-    Var("v_max", "parameter", "Saturation bound of the v estimate handed to the controller", "m/s", 6.0),
-    Var("omega_max", "parameter", "Saturation bound of the omega estimate handed to the controller", "rad/s", 4.0),
-)
+from cdl_fmu.fmi.base import FmuInputError
+from cdl_fmu.fmi.interface import OBSERVER as VARIABLES
 
 
 class HighGainObserver(Fmi2Slave):

@@ -7,33 +7,7 @@ from cdl_fmu.core.fleet import InitialState
 from cdl_fmu.core.kernels import plant_outputs, plant_step
 from cdl_fmu.core.params import FrictionParams, VehicleParams, as_array
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
-from cdl_fmu.fmi.base import Var
-
-VARIABLES = (
-    Var("tau_right", "input", "Torque on the right wheel", "N.m"),
-    Var("tau_left", "input", "Torque on the left wheel", "N.m"),
-    Var("x", "output", "Measured position x of the axle centre", "m"),
-    Var("y", "output", "Measured position y of the axle centre", "m"),
-    Var("theta", "output", "Measured heading (unwrapped, continuous)", "rad"),
-    Var("v", "output", "True linear velocity (evaluation only; not measured)", "m/s"),
-    Var("omega", "output", "True angular velocity (evaluation only; not measured)", "rad/s"),
-    Var("H_v", "output", "True unknown dynamics H = Cbar u + Fbar, v component (evaluation only)", "N"),
-    Var("H_omega", "output", "True unknown dynamics H = Cbar u + Fbar, omega component (evaluation only)", "N.m"),
-    Var("m", "parameter", "Vehicle mass", "kg", 2.0),
-    Var("I", "parameter", "Moment of inertia about the centre of mass", "kg.m2", 0.2),
-    Var("d", "parameter", "Distance from the axle centre to the centre of mass", "m", 0.05),
-    Var("R", "parameter", "Half the distance between the driving wheels", "m", 0.15),
-    Var("r", "parameter", "Wheel radius", "m", 0.05),
-    Var("c_v1", "parameter", "Friction: linear coefficient of c_v1 m v", "1/s", 0.1),
-    Var("c_v2", "parameter", "Friction: quadratic coefficient of c_v2 m v^2", "1/m", 0.05),
-    Var("c_w1", "parameter", "Friction: linear coefficient of c_w1 I omega", "1/s", 0.2),
-    Var("c_w2", "parameter", "Friction: quadratic coefficient of c_w2 I omega^2", "1", 0.1),
-    Var("x0", "parameter", "Initial position x", "m", 0.0),
-    Var("y0", "parameter", "Initial position y", "m", 0.0),
-    Var("theta0", "parameter", "Initial heading", "rad", 0.0),
-    Var("v0", "parameter", "Initial linear velocity", "m/s", 0.0),
-    Var("omega0", "parameter", "Initial angular velocity", "rad/s", 0.0),
-)
+from cdl_fmu.fmi.interface import PLANT as VARIABLES
 
 
 class UnicyclePlant(Fmi2Slave):

@@ -181,3 +181,23 @@ def test_builtin_names_resolve_beside_folders_of_that_name(tmp_path, fmu_cache):
     shutil.copy(tmp_path / "pair" / "scenario.toml", tmp_path / "mine" / "scenario.toml")
     r = cli("run", "mine/scenario.toml", *QUICK, "--out", "again", cwd=tmp_path)
     assert r.returncode == 0, r.stderr
+
+
+def test_the_monolithic_engine_needs_neither_pythonfmu_nor_fmpy(tmp_path):
+    """Interface declarations (cdl_fmu/fmi/interface.py) are plain data: the reference simulator runs
+    in a process where pythonfmu and fmpy cannot be imported."""
+    import subprocess
+    import sys
+
+    code = f"""
+import sys
+sys.modules["pythonfmu"] = None
+sys.modules["fmpy"] = None
+from orchestrator.cli import main
+rc = main(["run", "pair", "--engine", "monolithic", "--t-learn", "0.2", "--window", "0.1", "--t-exp", "0.1",
+           "--quiet", "--no-figures", "--out", r"{tmp_path / 'm'}"])
+sys.exit(rc)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((tmp_path / "m" / "metrics.json").read_text())["complete"] is True

@@ -1,0 +1,189 @@
+"""The interface of each FMU: its variables, with causality, unit, description, default and the
+inputs each output depends on. Pure data: no pythonfmu, no NumPy, so a master, a scenario checker or
+the documentation can import it without the slave layer.
+
+The slave scripts declare ``VARIABLES`` from here; the modelDescription, ``fmus/README.md``'s tables
+and the master's interface checks are all derived from these tuples.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Optional, Sequence
+
+__all__ = ["Var", "array_vars", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "BY_ROLE", "N_V", "N_OMEGA", "N",
+           "MODES"]
+
+
+@dataclass(frozen=True)
+class Var:
+    """One FMU variable.
+
+    causality : "parameter", "input" or "output".
+    depends : for outputs, the names of the inputs it depends on directly
+        (empty: no direct feedthrough, a function of the state only).
+    """
+
+    name: str
+    causality: str
+    description: str
+    unit: str = ""
+    start: object = 0.0
+    type: str = "Real"
+    depends: tuple = ()
+    variability: Optional[str] = None  # default: fixed for parameters, continuous otherwise
+
+    @property
+    def fmi_variability(self) -> str:
+        if self.variability is not None:
+            return self.variability
+        if self.causality == "parameter":
+            return "fixed"
+        return "continuous" if self.type == "Real" else "discrete"
+
+
+def array_vars(prefix: str, rows: int, cols: int, causality: str, description: str,
+               units: Sequence[str], col_names: Sequence[str], depends=()) -> list:
+    """Variables ``prefix[i,j]`` (1-based, i = neuron, j = column) for a rows x cols matrix."""
+    out = []
+    for i in range(1, rows + 1):
+        for j in range(1, cols + 1):
+            out.append(Var(f"{prefix}[{i},{j}]", causality,
+                           f"{description}, neuron {i}, {col_names[j - 1]} column",
+                           units[j - 1], 0.0, depends=tuple(depends)))
+    return out
+
+
+PLANT = (
+    Var("tau_right", "input", "Torque on the right wheel", "N.m"),
+    Var("tau_left", "input", "Torque on the left wheel", "N.m"),
+    Var("x", "output", "Measured position x of the axle centre", "m"),
+    Var("y", "output", "Measured position y of the axle centre", "m"),
+    Var("theta", "output", "Measured heading (unwrapped, continuous)", "rad"),
+    Var("v", "output", "True linear velocity (evaluation only; not measured)", "m/s"),
+    Var("omega", "output", "True angular velocity (evaluation only; not measured)", "rad/s"),
+    Var("H_v", "output", "True unknown dynamics H = Cbar u + Fbar, v component (evaluation only)", "N"),
+    Var("H_omega", "output", "True unknown dynamics H = Cbar u + Fbar, omega component (evaluation only)", "N.m"),
+    Var("m", "parameter", "Vehicle mass", "kg", 2.0),
+    Var("I", "parameter", "Moment of inertia about the centre of mass", "kg.m2", 0.2),
+    Var("d", "parameter", "Distance from the axle centre to the centre of mass", "m", 0.05),
+    Var("R", "parameter", "Half the distance between the driving wheels", "m", 0.15),
+    Var("r", "parameter", "Wheel radius", "m", 0.05),
+    Var("c_v1", "parameter", "Friction: linear coefficient of c_v1 m v", "1/s", 0.1),
+    Var("c_v2", "parameter", "Friction: quadratic coefficient of c_v2 m v^2", "1/m", 0.05),
+    Var("c_w1", "parameter", "Friction: linear coefficient of c_w1 I omega", "1/s", 0.2),
+    Var("c_w2", "parameter", "Friction: quadratic coefficient of c_w2 I omega^2", "1", 0.1),
+    Var("x0", "parameter", "Initial position x", "m", 0.0),
+    Var("y0", "parameter", "Initial position y", "m", 0.0),
+    Var("theta0", "parameter", "Initial heading", "rad", 0.0),
+    Var("v0", "parameter", "Initial linear velocity", "m/s", 0.0),
+    Var("omega0", "parameter", "Initial angular velocity", "rad/s", 0.0),
+)
+
+
+OBSERVER = (
+    Var("x", "input", "Measured position x", "m"),
+    Var("y", "input", "Measured position y", "m"),
+    Var("theta", "input", "Measured heading (wrapped or unwrapped)", "rad"),
+    Var("v_hat", "output", "Estimated linear velocity, saturated to +-v_max", "m/s"),
+    Var("omega_hat", "output", "Estimated angular velocity, saturated to +-omega_max", "rad/s"),
+    Var("theta_hat", "output", "Estimated heading", "rad"),
+    Var("p_x_hat", "output", "Estimated rotating-frame coordinate p_x = x cos(theta) + y sin(theta)", "m"),
+    Var("eps", "parameter", "High-gain parameter (delta in the design, epsilon in the simulation)", "s", 0.01),
+    Var("l1", "parameter", "Observer gain l1 ([[-l1, 1], [-l2, 0]] must be Hurwitz)", "1", 1.0),
+    Var("l2", "parameter", "Observer gain l2 ([[-l1, 1], [-l2, 0]] must be Hurwitz)", "1", 1.0),
+    Var("v_max", "parameter", "Saturation bound of the v estimate handed to the controller", "m/s", 6.0),
+    Var("omega_max", "parameter", "Saturation bound of the omega estimate handed to the controller", "rad/s", 4.0),
+)
+
+
+N_V = N_OMEGA = 5
+N = N_V * N_OMEGA
+COLS = ("v", "omega")
+W_UNITS = ("N", "N.m")
+POSE = ("x", "y", "theta")
+EST = ("v_hat", "omega_hat")
+REF = ("x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot")
+MODES = ("learning", "experience")
+
+CONTROLLER = tuple(
+    [
+        Var("x", "input", "Measured position x", "m"),
+        Var("y", "input", "Measured position y", "m"),
+        Var("theta", "input", "Measured heading", "rad"),
+        Var("v_hat", "input", "Estimated linear velocity (observer)", "m/s"),
+        Var("omega_hat", "input", "Estimated angular velocity (observer)", "rad/s"),
+        Var("x_r", "input", "Reference position x", "m"),
+        Var("y_r", "input", "Reference position y", "m"),
+        Var("theta_r", "input", "Reference heading", "rad"),
+        Var("v_r", "input", "Reference linear velocity", "m/s"),
+        Var("omega_r", "input", "Reference angular velocity", "rad/s"),
+        Var("v_r_dot", "input", "Time derivative of v_r", "m/s2"),
+        Var("omega_r_dot", "input", "Time derivative of omega_r", "rad/s2"),
+    ]
+    + array_vars("neighbour_sum", N, 2, "input",
+                 "Neighbour term sum_j a_ij W_hat_j of the weight law", W_UNITS, COLS)
+    + [
+        Var("tau_right", "output", "Torque command of the right wheel", "N.m", depends=POSE + EST + REF),
+        Var("tau_left", "output", "Torque command of the left wheel", "N.m", depends=POSE + EST + REF),
+        Var("x_e", "output", "Tracking error along the body x axis", "m", depends=POSE + ("x_r", "y_r")),
+        Var("y_e", "output", "Tracking error along the body y axis", "m", depends=POSE + ("x_r", "y_r")),
+        Var("theta_e", "output", "Heading error, wrapped to (-pi, pi]", "rad", depends=("theta", "theta_r")),
+        Var("nn_v", "output", "NN output W^T S(X), v component", "N", depends=EST),
+        Var("nn_omega", "output", "NN output W^T S(X), omega component", "N.m", depends=EST),
+        Var("W_hat_norm1_v", "output", "1-norm of the v column of W_hat", "N"),
+        Var("W_hat_norm1_omega", "output", "1-norm of the omega column of W_hat", "N.m"),
+        Var("wbar_covered", "output", "Time of the W_bar window covered so far", "s"),
+    ]
+    + array_vars("W_hat", N, 2, "output", "NN weight W_hat", W_UNITS, COLS)
+    + array_vars("W_bar", N, 2, "output", "Mean of W_hat over the window [wbar_start, wbar_end]", W_UNITS, COLS)
+    + [
+        Var("Kx", "parameter", "Virtual-control gain K_x", "1/s", 1.0),
+        Var("Ky", "parameter", "Virtual-control gain K_y", "1/m2", 1.0),
+        Var("Kth", "parameter", "Virtual-control gain K_theta", "1/s", 1.0),
+        Var("Ku", "parameter", "Velocity-error gain K_u", "kg/s", 2.0),
+        Var("Gamma", "parameter", "Learning rate Gamma of the weight law", "1", 10.0),
+        Var("gamma", "parameter", "Leakage gamma of the weight law", "1/s", 0.001),
+        Var("beta", "parameter", "Consensus gain beta of the weight law", "1/s", 10.0),
+        Var("degree", "parameter", "Node degree sum_j a_ij in the communication graph", "1", 2.0),
+        Var("m", "parameter", "Vehicle mass known to the controller", "kg", 2.0),
+        Var("I", "parameter", "Moment of inertia known to the controller", "kg.m2", 0.2),
+        Var("d", "parameter", "Axle centre to centre of mass, known to the controller", "m", 0.05),
+        Var("R", "parameter", "Half wheel track known to the controller", "m", 0.15),
+        Var("r", "parameter", "Wheel radius known to the controller", "m", 0.05),
+        Var("rbf_v_min", "parameter", "Lowest lattice centre in v", "m/s", 0.0),
+        Var("rbf_v_max", "parameter", "Highest lattice centre in v", "m/s", 4.0),
+        Var("rbf_omega_min", "parameter", "Lowest lattice centre in omega", "rad/s", 0.0),
+        Var("rbf_omega_max", "parameter", "Highest lattice centre in omega", "rad/s", 4.0),
+        Var("rbf_sigma", "parameter", "RBF width sigma in exp(-||X - mu||^2 / sigma^2)", "1", 0.7),
+        Var("wbar_start", "parameter", "Start of the W_bar averaging window", "s", 200.0 - 6.0 * math.pi),
+        Var("wbar_end", "parameter", "End of the W_bar averaging window", "s", 200.0),
+    ]
+    + array_vars("W_learned", N, 2, "parameter",
+                 "Constant weight used in experience mode (W_bar of a learning run)", W_UNITS, COLS)
+    + [
+        Var("mode", "parameter", "learning: weights adapt; experience: constant weights W_learned",
+            start="learning", type="String"),
+    ]
+)
+
+
+REFERENCE = (
+    Var("x_r", "output", "Reference position x = c_x + a_x cos(rate t + phase)", "m"),
+    Var("y_r", "output", "Reference position y = c_y + a_y sin(rate t + phase)", "m"),
+    Var("theta_r", "output", "Reference heading atan2(dy_r/dt, dx_r/dt), continuous", "rad"),
+    Var("v_r", "output", "Reference linear velocity", "m/s"),
+    Var("omega_r", "output", "Reference angular velocity", "rad/s"),
+    Var("v_r_dot", "output", "Time derivative of v_r", "m/s2"),
+    Var("omega_r_dot", "output", "Time derivative of omega_r", "rad/s2"),
+    Var("c_x", "parameter", "Centre x of the ellipse", "m", 0.0),
+    Var("c_y", "parameter", "Centre y of the ellipse", "m", 0.0),
+    Var("a_x", "parameter", "Semi-axis along x", "m", 1.0),
+    Var("a_y", "parameter", "Semi-axis along y", "m", 1.0),
+    Var("phase", "parameter", "Ellipse parameter at t = 0", "rad", 0.0),
+    Var("rate", "parameter", "Rate of the ellipse parameter (> 0 counter-clockwise)", "rad/s", 1.0),
+)
+
+
+#: role in the fleet -> the variables of its FMU
+BY_ROLE = {"plant": PLANT, "observer": OBSERVER, "controller": CONTROLLER, "reference": REFERENCE}
