@@ -6,4 +6,5 @@ SLAVES = {
     "HighGainObserver": "high_gain_observer",
     "CdlController": "cdl_controller",
     "EllipseReference": "ellipse_reference",
+    "PoseSensor": "pose_sensor",
 }

@@ -29,7 +29,7 @@ from pythonfmu import Fmi2Slave as _PythonFmuSlave
 from cdl_fmu.core.kernels import all_finite
 from cdl_fmu.fmi.interface import Var  # noqa: F401 (re-exported: slave scripts declare with it)
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
-from pythonfmu.variables import Real, String
+from pythonfmu.variables import Integer, Real, String
 
 __all__ = ["Var", "TableSlave", "FmuInputError"]
 
@@ -105,7 +105,8 @@ class TableSlave(_PythonFmuSlave):
         self._vars = reals + others
         self._n_real = len(reals)
         self._values = np.array([float(v.start) for v in reals])
-        self._strings = {v.name: str(v.start) for v in others}
+        # String and Integer values, by name
+        self._strings = {v.name: (int(v.start) if v.type == "Integer" else str(v.start)) for v in others}
         self.vr = {v.name: k for k, v in enumerate(self._vars)}
         settable = [v.causality in ("input", "parameter") for v in reals]
         self._settable = np.array(settable, dtype=bool)
@@ -125,10 +126,11 @@ class TableSlave(_PythonFmuSlave):
                            getter=(lambda k=k: float(self._values[k])),
                            setter=(lambda x, k=k: self._set_one(k, x)))
             else:
-                var = String(v.name, causality=_CAUSALITY[v.causality], description=v.description,
-                             variability=_VARIABILITY[v.fmi_variability],
-                             getter=(lambda n=v.name: self._strings[n]),
-                             setter=(lambda x, n=v.name: self._set_string(n, x)))
+                kind = Integer if v.type == "Integer" else String
+                var = kind(v.name, causality=_CAUSALITY[v.causality], description=v.description,
+                           variability=_VARIABILITY[v.fmi_variability],
+                           getter=(lambda n=v.name: self._strings[n]),
+                           setter=(lambda x, n=v.name, t=v.type: self._set_string(n, int(x) if t == "Integer" else x)))
             self.register_variable(var, nested=False)
 
     def _get_plan(self, vrs):
@@ -258,6 +260,10 @@ class TableSlave(_PythonFmuSlave):
     def param(self, name: str) -> float:
         return float(self._values[self.vr[name]])
 
+    def integer(self, name: str) -> int:
+        """An Integer parameter's value."""
+        return int(self._strings[name])
+
     def params(self, cls, prefix: str = "", **renames):
         """Build a parameter dataclass from the parameters named like its fields."""
         import dataclasses
@@ -343,7 +349,8 @@ class TableSlave(_PythonFmuSlave):
             if v.type == "Real" and v.unit:
                 tattrs["unit"] = v.unit
             if v.causality in ("parameter", "input"):
-                tattrs["start"] = repr(float(v.start)) if v.type == "Real" else str(v.start)
+                tattrs["start"] = (repr(float(v.start)) if v.type == "Real" else
+                                   str(int(v.start)) if v.type == "Integer" else str(v.start))
             SubElement(sv, v.type, tattrs)
         ms = SubElement(root, "ModelStructure")
         outputs = [v for v in self._vars if v.causality == "output"]

@@ -11,8 +11,8 @@ import math
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
-__all__ = ["Var", "array_vars", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "BY_ROLE", "N_V", "N_OMEGA", "N",
-           "MODES"]
+__all__ = ["Var", "array_vars", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
+           "N_OMEGA", "N", "MODES"]
 
 
 @dataclass(frozen=True)
@@ -184,6 +184,28 @@ REFERENCE = (
     Var("rate", "parameter", "Rate of the ellipse parameter (> 0 counter-clockwise)", "rad/s", 1.0),
 )
 
+
+SENSOR_POSE = ("x", "y", "theta")
+SENSOR = (
+    Var("x", "input", "True position x (from the plant)", "m"),
+    Var("y", "input", "True position y (from the plant)", "m"),
+    Var("theta", "input", "True heading (from the plant)", "rad"),
+    Var("x_meas", "output", "Measured position x: sampled, noisy, quantized, delayed", "m", depends=SENSOR_POSE),
+    Var("y_meas", "output", "Measured position y: sampled, noisy, quantized, delayed", "m", depends=SENSOR_POSE),
+    Var("theta_meas", "output", "Measured heading: sampled, noisy, quantized, delayed", "rad", depends=SENSOR_POSE),
+    Var("noise_std_x", "parameter", "Standard deviation of the Gaussian noise on x", "m", 0.0),
+    Var("noise_std_y", "parameter", "Standard deviation of the Gaussian noise on y", "m", 0.0),
+    Var("noise_std_theta", "parameter", "Standard deviation of the Gaussian noise on theta", "rad", 0.0),
+    Var("period", "parameter", "Sampling period (0: every communication point); held between samples", "s", 0.0),
+    Var("quant_x", "parameter", "Quantization step of x (0: none)", "m", 0.0),
+    Var("quant_y", "parameter", "Quantization step of y (0: none)", "m", 0.0),
+    Var("quant_theta", "parameter", "Quantization step of theta (0: none)", "rad", 0.0),
+    Var("latency", "parameter", "Latency in samples: the output is the sample taken that many samples earlier", "1",
+        0, type="Integer"),
+    Var("seed", "parameter", "Seed of the noise generator (the same seed gives the same noise)", "1", 0,
+        type="Integer"),
+    Var("stream", "parameter", "Independent stream of the seed (one per vehicle)", "1", 0, type="Integer"),
+)
 
 #: role in the fleet -> the variables of its FMU
 BY_ROLE = {"plant": PLANT, "observer": OBSERVER, "controller": CONTROLLER, "reference": REFERENCE}

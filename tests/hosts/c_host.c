@@ -25,8 +25,9 @@
 
 #include "fmi2Functions.h"
 
-enum { PLANT, OBSERVER, CONTROLLER, REFERENCE, NROLES };
-static const char* ROLES[] = {"plant", "observer", "controller", "reference"};
+enum { PLANT, OBSERVER, CONTROLLER, REFERENCE, SENSOR, NROLES };
+static const char* ROLES[] = {"plant", "observer", "controller", "reference", "sensor"};
+#define LOOP_ROLES 4 /* the closed loop: plant, observer, controller, reference */
 
 typedef struct {
     char dir[4096], model[256], guid[128];
@@ -200,18 +201,18 @@ static void run_loop(int steps, int threads) {
         check(F[PLANT].set(F[PLANT].c, plant_in, 2, tau), &F[PLANT], "fmi2SetReal");
         if (k % 50 == 0) printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", t, y[0], y[1], y[2], tau[0], tau[1]);
         if (threads) {
-            pthread_t th[NROLES];
-            StepJob jobs[NROLES];
-            for (int r = 0; r < NROLES; r++) {
+            pthread_t th[LOOP_ROLES];
+            StepJob jobs[LOOP_ROLES];
+            for (int r = 0; r < LOOP_ROLES; r++) {
                 jobs[r] = (StepJob){&F[r], t, h, fmi2OK};
                 pthread_create(&th[r], NULL, step_job, &jobs[r]);
             }
-            for (int r = 0; r < NROLES; r++) {
+            for (int r = 0; r < LOOP_ROLES; r++) {
                 pthread_join(th[r], NULL);
                 check(jobs[r].s, &F[r], "fmi2DoStep");
             }
         } else {
-            for (int r = 0; r < NROLES; r++) check(F[r].step(F[r].c, t, h, fmi2True), &F[r], "fmi2DoStep");
+            for (int r = 0; r < LOOP_ROLES; r++) check(F[r].step(F[r].c, t, h, fmi2True), &F[r], "fmi2DoStep");
         }
     }
     fflush(stdout);
@@ -224,7 +225,7 @@ int main(int argc, char** argv) {
     int do_free = has(argc, argv, "--free"), do_close = has(argc, argv, "--dlclose");
     if (strcmp(argv[2], "loop") == 0) {
         if (has(argc, argv, "--open-close-first"))  /* as tools that inspect FMUs before a run do */
-            for (int r = 0; r < NROLES; r++) {
+            for (int r = 0; r < LOOP_ROLES; r++) {
                 load(&F[r]);
                 fmi2Component c = F[r].instantiate("probe", fmi2CoSimulation, F[r].guid, "", &CALLBACKS,
                                                    fmi2False, fmi2False);
@@ -236,12 +237,12 @@ int main(int argc, char** argv) {
                 dlclose(F[r].lib);
                 F[r].lib = NULL;
             }
-        for (int r = 0; r < NROLES; r++) {
+        for (int r = 0; r < LOOP_ROLES; r++) {
             load(&F[r]);
             start(&F[r], ROLES[r]);
         }
         run_loop(atoi(argv[3]), has(argc, argv, "--threads"));
-        for (int r = 0; r < NROLES; r++) finish(&F[r], do_free, do_close);
+        for (int r = 0; r < LOOP_ROLES; r++) finish(&F[r], do_free, do_close);
     } else if (strcmp(argv[2], "alone") == 0 && argc >= 5) {
         Fmu* m = &F[role_of(argv[3])];
         load(m);

@@ -14,6 +14,8 @@ from typing import Dict
 
 ROLES = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "controller": "CdlController",
          "reference": "EllipseReference"}
+#: every FMU we ship: the loop's four and the sensor
+ALL = dict(ROLES, sensor="PoseSensor")
 LOOP_VARS = {
     "plant": ["x", "y", "theta", "tau_right", "tau_left"],
     "observer": ["x", "y", "theta", "v_hat", "omega_hat"],
@@ -56,7 +58,7 @@ def model_info(fmu_dir: Path) -> Dict[str, dict]:
     from fmpy import read_model_description
 
     out = {}
-    for role, name in ROLES.items():
+    for role, name in ALL.items():
         md = read_model_description(str(fmu_dir / f"{name}.fmu"))
         out[role] = {"guid": md.guid, "vr": {v.name: v.valueReference for v in md.modelVariables}}
     return out
@@ -66,10 +68,10 @@ def write_plan(fmu_dir: Path, work: Path) -> Path:
     """Extract the four FMUs under ``work`` and write the C host's plan file."""
     info = model_info(fmu_dir)
     lines = []
-    for role, name in ROLES.items():
+    for role, name in ALL.items():
         d = extract(fmu_dir / f"{name}.fmu", work / role)
         lines.append(f"fmu {role} {d} {name} {info[role]['guid']}")
-        lines += [f"vr {role} {v} {info[role]['vr'][v]}" for v in LOOP_VARS[role]]
+        lines += [f"vr {role} {v} {info[role]['vr'][v]}" for v in LOOP_VARS.get(role, [])]
         lines += [f"param {role} {info[role]['vr'][k]} {v!r}" for k, v in PARAMS.get(role, {}).items()]
     plan = work / "plan.txt"
     plan.write_text("\n".join(lines) + "\n")

@@ -92,16 +92,16 @@ def test_c_host_any_free_and_unload_order(c_host, plan, fmpy_text, flags):
 
 
 def test_each_fmu_alone_in_sequence_in_a_c_host(c_host, plan):
-    for role in hostlib.ROLES:
+    for role in hostlib.ALL:
         for flags in ([], ["--free", "--dlclose"]):
             r = _run([c_host, plan, "alone", role, 200, *flags])
             assert r.returncode == 0, (role, r.stderr[-2000:])
-            assert r.stdout.strip() == f"{hostlib.ROLES[role]} stepped 200"
+            assert r.stdout.strip() == f"{hostlib.ALL[role]} stepped 200"
 
 
 def test_instantiate_free_cycles_keep_memory_flat(c_host, plan):
     """200 instantiate/step/free cycles of each FMU: resident memory grows by less than 2 MiB."""
-    for role in hostlib.ROLES:
+    for role in hostlib.ALL:
         r = _run([c_host, plan, "cycles", role, 200])
         assert r.returncode == 0, r.stderr[-2000:]
         before, after = map(int, r.stdout.split()[1:3])
@@ -143,7 +143,7 @@ def test_misuse_is_answered_not_crashed(fmu_cache, tmp_path, case):
 NO_FREE = """
 from fmpy import read_model_description, extract
 from fmpy.fmi2 import FMU2Slave
-for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference"):
+for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference", "PoseSensor"):
     path = r"{d}/" + name + ".fmu"
     md = read_model_description(path)
     f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName=name)
@@ -182,7 +182,8 @@ def test_simulate_fmu_in_sequence_without_cdl_fmu(fmu_cache, tmp_path):
     """fmpy.simulate_fmu extracts, runs and deletes each FMU in turn; every one must run its own code."""
     script = HIDE_CDL_FMU.format(repo=REPO) + f"""
 from fmpy import simulate_fmu
-for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference", "UnicyclePlant"):
+for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference", "PoseSensor",
+             "UnicyclePlant"):
     r = simulate_fmu(r"{fmu_cache}/" + name + ".fmu", stop_time=0.2, step_size=1e-3, output_interval=0.01)
     assert len(r) > 10, name
 print("OK")

@@ -24,12 +24,13 @@ def test_build_and_validate(tmp_path, fmu_cache):
     r = cli("build", "--out", out)
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in out.glob("*.fmu")) == ["CdlController.fmu", "EllipseReference.fmu",
-                                                         "HighGainObserver.fmu", "UnicyclePlant.fmu"]
+                                                         "HighGainObserver.fmu", "PoseSensor.fmu",
+                                                         "UnicyclePlant.fmu"]
     r = cli("validate", *sorted(out.glob("*.fmu")))
     assert r.returncode == 0, r.stdout + r.stderr
-    assert r.stdout.count(": ok") == 4
+    assert r.stdout.count(": ok") == 5
     r = cli("validate", cwd=tmp_path)  # default: fmus/*.fmu
-    assert r.returncode == 0 and r.stdout.count(": ok") == 4
+    assert r.returncode == 0 and r.stdout.count(": ok") == 5
 
 
 def test_validate_reports_problems(tmp_path):
