@@ -16,6 +16,7 @@ from typing import Dict, List, Optional, Sequence
 import numpy as np
 
 from .errors import BadInput
+from .pythonfmu_compat import EXTRACTED, FATAL, free_instance, keep_library
 
 __all__ = ["FmuLoadError", "FmuCallError", "FmuModel", "Instance", "load_model"]
 
@@ -103,9 +104,9 @@ class FmuModel:
             self._tmp = None
 
 
-#: content hash -> the model extracted from it. A process extracts (and so loads) each distinct FMU
-#: once: a second copy of a PythonFMU library in one process crashes in fmi2Instantiate.
-_MODELS: Dict[str, "FmuModel"] = {}
+#: content hash -> the model extracted from it: each distinct FMU is extracted (and so loaded) once per
+#: process (orchestrator.pythonfmu_compat, workaround 1)
+_MODELS: Dict[str, "FmuModel"] = EXTRACTED
 
 
 def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
@@ -160,26 +161,15 @@ def _load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
     return FmuModel(path, md, Path(tmp), {n: v.valueReference for n, v in variables.items()}, variables, tmp)
 
 
-#: handles of every FMU library opened, released at interpreter exit (see Instance.terminate_and_free)
-_OPEN_LIBRARIES: List[int] = []
-
-
-def _release_libraries() -> None:
-    """Unload the FMU libraries while Python is still alive: PythonFMU's static state must be
-    torn down before the interpreter finalises, or its destructors crash the process at exit."""
-    from fmpy.fmi1 import freeLibrary
-
-    while _OPEN_LIBRARIES:
-        try:
-            freeLibrary(_OPEN_LIBRARIES.pop())
-        except Exception:  # pragma: no cover
-            pass
+def _remove_extractions() -> None:
+    """Delete the extracted folders at interpreter exit (the libraries in them stay mapped: nothing is
+    read from the folders any more)."""
     for model in list(_MODELS.values()):
         model._remove()
     _MODELS.clear()
 
 
-atexit.register(_release_libraries)
+atexit.register(_remove_extractions)
 
 #: instance name -> its log lines. fmpy's native logger proxy keeps a single Python logger per
 #: process, so one logger serves every instance and files each message by the instance name
@@ -232,7 +222,7 @@ class Instance:
         md = model.model_description
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(model.unzipdir),
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
-        _OPEN_LIBRARIES.append(self.fmu.dll._handle)
+        keep_library(self.fmu.dll)
         f = self.fmu._functions
         self._get, self._set, self._step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
         self.component = None
@@ -256,9 +246,9 @@ class Instance:
             if exc.status >= 3:
                 self.failed[0] = True
             raise FmuCallError(self.name, function, exc.status, self.log) from None
-        except SystemError:  # PythonFMU left a Python error set: treat as fatal
+        except SystemError:  # a Python error left set (orchestrator.pythonfmu_compat, workaround 4)
             self.failed[0] = True
-            raise FmuCallError(self.name, function, 4, self.log) from None
+            raise FmuCallError(self.name, function, FATAL, self.log) from None
 
     def instantiate(self) -> None:
         try:
@@ -302,10 +292,7 @@ class Instance:
         except Exception:
             pass
         try:
-            # fmi2FreeInstance only: fmpy's freeInstance() also dlclose()s the library, and unloading
-            # PythonFMU's library (which keeps static interpreter state) makes a later instantiation
-            # in the same process fail. The library stays loaded until the interpreter exits.
-            self.fmu.fmi2FreeInstance(self.component)
+            free_instance(self.fmu, self.component)  # never dlclose (pythonfmu_compat, workaround 2)
         except Exception:
             pass
         self.component = None
@@ -332,10 +319,10 @@ class Instance:
         name, log, failed = self.name, self.log, self.failed
 
         def call():
-            try:
+            try:  # status_of, inlined for the loop (pythonfmu_compat, workaround 4)
                 status = func(comp, vr, n, ptr)
-            except SystemError:  # PythonFMU left a Python error set
-                status = 4
+            except SystemError:
+                status = FATAL
             if status > 1:
                 failed[0] = status >= 3
                 raise FmuCallError(name, fname, int(status), log)
@@ -350,10 +337,10 @@ class Instance:
         func, comp, name, log, failed = self._step, self.component, self.name, self.log, self.failed
 
         def step(t: float, h: float):
-            try:
+            try:  # status_of, inlined for the loop (pythonfmu_compat, workaround 4)
                 status = func(comp, t, h, 1)
-            except SystemError:  # PythonFMU left a Python error set
-                status = 4
+            except SystemError:
+                status = FATAL
             if status > 1:  # discard, error, fatal
                 failed[0] = status >= 3
                 raise FmuCallError(name, "fmi2DoStep", int(status), log)

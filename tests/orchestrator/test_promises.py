@@ -201,3 +201,24 @@ sys.exit(rc)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads((tmp_path / "m" / "metrics.json").read_text())["complete"] is True
+
+
+def test_a_pythonfmu_binary_fmu_in_our_master_exits_cleanly(third_party, tmp_path):
+    """The host-side PythonFMU workarounds (orchestrator/pythonfmu_compat.py) keep a process that ran an FMU
+    carrying PythonFMU's own binary alive to a clean exit: 10 fresh processes, instances left unfreed."""
+    import subprocess
+    import sys
+
+    code = f"""
+from orchestrator.loader import Instance, load_model
+m = load_model(r"{third_party['declared']}")
+for k in range(3):
+    i = Instance(m, f"p{{k}}"); i.instantiate(); i.setup(0.0); i.exit_init()
+    s = i.stepper()
+    for n in range(50):
+        s(n * 1e-3, 1e-3)
+print("OK")
+"""
+    for _ in range(10):
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+        assert r.returncode == 0 and r.stdout.strip() == "OK", (r.returncode, r.stderr[-1500:])

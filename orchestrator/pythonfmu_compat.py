@@ -1,0 +1,87 @@
+"""Host-side workarounds for FMUs whose binary is PythonFMU 0.7's C++ wrapper, in one place.
+
+Our own FMUs ship our FMI binary (:mod:`cdl_fmu.boundary`) and need none of these. They stay
+for FMUs that carry PythonFMU's: a user's stand-in built with plain PythonFMU (such as
+``examples/third_party_plant``), Windows builds, and builds on a machine without a C compiler.
+Each workaround says what it does, the cause in PythonFMU 0.7.0's source (``src/pythonfmu/
+PySlaveInstance.cpp``, ``PyState.hpp``; measured in ``shared/design/fmi-boundary.md``) and the
+upstream report. All are harmless for our binary, so the loader applies them to every FMU.
+
+1. **One extraction per FMU file per process** (:data:`EXTRACTED`). The wrapper imports the slave
+   script by its bare stem (``resources/slavemodule.txt``) with ``PyImport_ImportModule``, so a
+   second extracted copy gets the first copy's module from ``sys.modules``; ``findClass`` then
+   re-executes the script into it and releases a borrowed globals dict, and the instantiation
+   crashes (NTNU-IHB/PythonFMU#228).
+2. **Free with fmi2FreeInstance, never unload the library** (:func:`free_instance`). fmpy's
+   ``freeInstance()`` also ``dlclose()``s; when the library that started the interpreter is
+   unloaded, it finalizes Python, and NumPy cannot be imported into a re-initialized interpreter
+   (``ImportError: cannot load module more than once per process``).
+3. **finalizePythonInterpreter() before exit** (:func:`keep_library`). The wrapper's
+   ``__attribute__((destructor))`` assigns to its static ``std::shared_ptr<PyState>`` after the C++
+   static destructors freed it, which aborts the process at exit (``corrupted double-linked list``)
+   depending on the heap layout. Calling the exported ``finalizePythonInterpreter`` first, while
+   Python is alive, avoided the abort in every measured run (PythonFMU#184). In a Python host the
+   wrapper did not start the interpreter, so this finalizes nothing of the host's.
+4. **A Python error left set is a failure** (:func:`status_of`; inlined in the loader's per-step
+   callables). The wrapper can return to ctypes
+   with a Python exception still set, which ctypes raises as ``SystemError``; it is read as
+   fmi2Fatal.
+5. **Errors that were only logged are failures** (``loader._ERRORS``). A PythonFMU slave cannot
+   return fmi2Error from ``fmi2ExitInitializationMode`` (an exception there becomes fmi2Fatal and
+   corrupts reference counts), so our slaves log the error and return OK; the loader's logger
+   records the worst logged status and a call that logged an error fails.
+
+Slave-side counterparts live in :mod:`cdl_fmu.fmi.base` (``guarded``: no exception leaves a slave;
+``_CLASSES``: one extra reference per slave class) and :func:`cdl_fmu.build.build_templated`
+(variants defined in their own script, since the wrapper crashes re-instantiating a subclass of
+another module's slave class).
+"""
+from __future__ import annotations
+
+import atexit
+from typing import Callable, Dict, List
+
+__all__ = ["EXTRACTED", "free_instance", "keep_library", "status_of", "FATAL"]
+
+FATAL = 4
+
+#: content hash of an FMU file -> its extracted model (workaround 1)
+EXTRACTED: Dict[str, object] = {}
+
+#: libraries kept loaded for the process, PythonFMU's finalized at exit (workaround 3)
+_LIBRARIES: List[object] = []
+
+
+def free_instance(fmu, component) -> None:
+    """fmi2FreeInstance only: the library stays loaded (workaround 2)."""
+    fmu.fmi2FreeInstance(component)
+
+
+def keep_library(dll) -> None:
+    """Keep an FMU's library for the process (workaround 3)."""
+    if not any(d is dll for d in _LIBRARIES):
+        _LIBRARIES.append(dll)
+
+
+def status_of(func: Callable, *args) -> int:
+    """The FMI status of a raw call; a Python error left set by the binary is fmi2Fatal (workaround 4)."""
+    try:
+        return int(func(*args))
+    except SystemError:
+        return FATAL
+
+
+def _finalize_pythonfmu_libraries() -> None:
+    for dll in _LIBRARIES:
+        try:
+            fin = dll.finalizePythonInterpreter  # PythonFMU's wrapper exports it; our binary does not
+        except AttributeError:
+            continue
+        try:
+            fin()
+        except Exception:  # pragma: no cover
+            pass
+    _LIBRARIES.clear()
+
+
+atexit.register(_finalize_pythonfmu_libraries)
