@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
                                               "as FMI 2.0 co-simulation FMUs.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
-    b = sub.add_parser("build", help="build the four FMUs")
+    b = sub.add_parser("build", help="build the FMUs")
     b.set_defaults(execute=_cmd_build)
     b.add_argument("--out", type=Path, default=Path("fmus"), help="output folder (default: fmus/)")
 
@@ -108,7 +108,48 @@ def build_parser() -> argparse.ArgumentParser:
                    help="split the vehicles over MPI ranks (run under mpiexec -n P; needs the mpi extra)")
     r.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    s = sub.add_parser("sweep", help="run a grid of scenario variants, each point a separate process")
+    s.set_defaults(execute=_cmd_sweep)
+    s.add_argument("scenario", help="built-in name (paper, ablation, fleet, pair) or a TOML file")
+    s.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUES",
+                   help="e.g. observer.eps=0.005,0.01 or simulation.step=logspace(-3.3,-2.7,3); repeat for a grid")
+    s.add_argument("--jobs", type=_positive_int, metavar="N", help="points at a time (default: the cores)")
+    s.add_argument("--out", type=Path, help="output folder (default: results/sweep-<scenario name>)")
+    s.add_argument("--metric", default="learning_tracking_rms_max", help="the metric of the figures")
+    s.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
+    s.add_argument("--distributed", action="store_true",
+                   help="spread the points over MPI ranks (run under mpiexec -n P; needs the mpi extra)")
+    s.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
+
+
+def _cmd_sweep(args) -> int:
+    from .scenario import BUILTINS, ScenarioError, builtin, load_scenario
+    from .sweep import run_sweep
+
+    name = args.scenario
+    if name in BUILTINS:
+        rs = builtin(name, args.vehicles)
+    elif args.vehicles is not None:
+        raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
+    else:
+        rs = load_scenario(Path(name))
+    dist = None
+    if args.distributed:
+        from .distributed import DistributedError
+
+        try:
+            from mpi4py import MPI
+        except ImportError:
+            raise DistributedError("--distributed needs mpi4py (pip install -e \".[mpi]\")") from None
+        dist = MPI.COMM_WORLD
+    out = args.out or Path("results") / f"sweep-{rs.model.name}"
+    code = run_sweep(rs, args.sets, out, jobs=args.jobs, metric=args.metric,
+                     progress=not args.quiet and sys.stderr.isatty(), dist=dist)
+    if dist is None or dist.Get_rank() == 0:
+        print(f"sweep of '{rs.model.name}': {out / 'sweep.csv'}")
+    return code
 
 
 def _cmd_build(args) -> int:

@@ -1,0 +1,322 @@
+"""``cdl-cosim sweep``: a grid of scenario variants, each point a separate ``cdl-cosim run`` process.
+
+    cdl-cosim sweep SCENARIO --set observer.eps=0.005,0.01 --set simulation.step=linspace(0.001,0.002,3)
+                    [--jobs N] [--out DIR] [--metric NAME] [--distributed]
+
+* ``--set KEY=VALUES``: ``KEY`` is ``plant.<p>``, ``observer.<p>``, ``controller.<p>`` (a parameter of
+  that FMU, set for every vehicle) or ``simulation.<s>`` (step, t_learn, t_exp, wbar_window,
+  output_interval). ``VALUES`` is a comma list, ``linspace(a,b,n)`` or ``logspace(a,b,n)`` (10^a to
+  10^b). Every combination is a point. Every point's scenario is built and checked before anything
+  runs: a bad name, value or range is exit 2 with one line.
+* Points run ``--jobs`` at a time (default: the cores), each in ``DIR/p<k>/`` with its input
+  ``sweep_point.toml`` and the run's outputs. A point whose folder already holds a complete run of
+  the same input is not run again, so repeating an interrupted command runs only what is missing.
+* ``DIR/sweep.csv``: a row per point (``point``, the values set, then the headline metrics of both
+  phases); ``DIR/sweep_<metric>.png``: the metric against the first swept value, one line per value
+  of the second, and a heat map over the first two.
+* SIGINT (or SIGTERM): running points are stopped (they keep what they recorded, as any run does),
+  finished points are kept and written to ``sweep.csv``; exit 130 (143).
+* ``--distributed`` (under ``mpiexec -n P``): rank r runs the points k with k mod P = r; rank 0
+  writes ``sweep.csv`` and the figures, the same rows as a local sweep.
+"""
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .errors import BadInput
+from .scenario import PARAMETERS, MASTER_OWNED, ResolvedScenario, parse
+
+__all__ = ["SweepError", "parse_set", "plan_sweep", "run_sweep", "METRICS"]
+
+SIMULATION_KEYS = ("step", "t_learn", "t_exp", "wbar_window", "output_interval")
+#: the headline metrics of a point, as sweep.csv columns: (column, phase, metric, reduction over vehicles)
+METRICS = (("learning_tracking_rms_max", "learning", "tracking_rms", max),
+           ("learning_tracking_rms_mean", "learning", "tracking_rms", np.mean),
+           ("learning_weight_spread", "learning", "weight_spread", None),
+           ("learning_observer_rms_v_max", "learning", "observer_rms_v", max),
+           ("learning_observer_rms_omega_max", "learning", "observer_rms_omega", max),
+           ("experience_tracking_rms_max", "experience", "tracking_rms", max),
+           ("experience_tracking_rms_mean", "experience", "tracking_rms", np.mean))
+POINT_FILE = "sweep_point.toml"
+
+
+class SweepError(BadInput):
+    """A bad --set name, value or range, or a sweep that cannot run (exit 2)."""
+
+
+_RANGE = re.compile(r"^(linspace|logspace)\(\s*([^,]+),\s*([^,]+),\s*([^,)]+)\)$")
+
+
+def _number(text: str, spec: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise SweepError(f"--set {spec}: '{text.strip()}' is not a number") from None
+    if not np.isfinite(v):
+        raise SweepError(f"--set {spec}: '{text.strip()}' is not finite")
+    return v
+
+
+def parse_set(spec: str) -> Tuple[str, List[float]]:
+    """``KEY=VALUES`` -> (KEY, values); checks the key's name and the values' syntax."""
+    key, eq, values = spec.partition("=")
+    key, values = key.strip(), values.strip()
+    if not eq or not key or not values:
+        raise SweepError(f"--set {spec}: expected KEY=VALUES, e.g. observer.eps=0.005,0.01")
+    group, _, name = key.partition(".")
+    if group == "simulation":
+        if name not in SIMULATION_KEYS:
+            raise SweepError(f"--set {spec}: simulation has no '{name}' to sweep (one of: {', '.join(SIMULATION_KEYS)})")
+    elif group in PARAMETERS:
+        if name in MASTER_OWNED:
+            raise SweepError(f"--set {spec}: {group}.{name} is set by the master (from the graph and the phases)")
+        if name not in PARAMETERS[group]:
+            raise SweepError(f"--set {spec}: {group} has no parameter '{name}' "
+                             f"(e.g. {', '.join(list(PARAMETERS[group])[:6])}, ...)")
+    else:
+        raise SweepError(f"--set {spec}: '{group}' is not one of simulation, {', '.join(PARAMETERS)}")
+    m = _RANGE.match(values)
+    if m:
+        kind, a, b, n = m.groups()
+        a, b, nf = _number(a, spec), _number(b, spec), _number(n, spec)
+        if nf != int(nf) or nf < 1:
+            raise SweepError(f"--set {spec}: the number of values must be a whole number >= 1 (got {n.strip()})")
+        vals = (np.linspace if kind == "linspace" else np.logspace)(a, b, int(nf)).tolist()
+    elif "(" in values:
+        raise SweepError(f"--set {spec}: unknown range '{values}' (use a,b,c or linspace(a,b,n) or logspace(a,b,n))")
+    else:
+        vals = [_number(v, spec) for v in values.split(",")]
+    if len(set(vals)) != len(vals):
+        raise SweepError(f"--set {spec}: a value is repeated")
+    return key, vals
+
+
+@dataclass
+class Point:
+    index: int
+    values: Dict[str, float]  # KEY -> value
+    data: dict  # the point's resolved scenario, as TOML data
+
+    @property
+    def folder(self) -> str:
+        return f"p{self.index:03d}"
+
+
+def _point_data(base: dict, values: Dict[str, float]) -> dict:
+    d = json.loads(json.dumps(base))  # a deep copy of plain data
+    for key, v in values.items():
+        group, _, name = key.partition(".")
+        if group == "simulation":
+            d["simulation"][name] = v
+        else:
+            d["parameters"][group][name] = v
+            for veh in d["vehicles"]:
+                veh["parameters"][group][name] = v
+    return d
+
+
+def plan_sweep(rs: ResolvedScenario, sets: Sequence[str]) -> Tuple[List[str], List[Point]]:
+    """The keys and every point of the grid, each point's scenario built and checked (SweepError or a
+    ScenarioError naming the point, before anything runs)."""
+    if not sets:
+        raise SweepError("give at least one --set KEY=VALUES")
+    parsed = [parse_set(s) for s in sets]
+    keys = [k for k, _ in parsed]
+    if len(set(keys)) != len(keys):
+        raise SweepError(f"--set: '{next(k for k in keys if keys.count(k) > 1)}' is given twice")
+    base = rs.to_toml_dict()
+    points = []
+    for index, combo in enumerate(itertools.product(*(v for _, v in parsed))):
+        values = dict(zip(keys, combo))
+        data = _point_data(base, values)
+        label = ", ".join(f"{k}={v:g}" for k, v in values.items())
+        parse(json.loads(json.dumps(data)), f"{rs.model.name} sweep point {index} ({label})", rs.base_dir)
+        points.append(Point(index, values, data))
+    return keys, points
+
+
+def _toml_text(data: dict) -> str:
+    import tomli_w
+
+    return tomli_w.dumps(data)
+
+
+def _complete(folder: Path, text: str) -> bool:
+    """The folder holds a complete run of exactly this input."""
+    try:
+        if (folder / POINT_FILE).read_text() != text:
+            return False
+        return json.loads((folder / "metrics.json").read_text()).get("complete") is True
+    except (OSError, ValueError):
+        return False
+
+
+def _row(point: Point, keys: List[str], folder: Path) -> dict:
+    row = {"point": point.index, **{k: point.values[k] for k in keys}}
+    try:
+        m = json.loads((folder / "metrics.json").read_text())
+    except (OSError, ValueError):
+        m = {}
+    for col, phase, metric, reduce in METRICS:
+        value = m.get(phase, {}).get(metric)
+        row[col] = float(value if reduce is None or value is None else reduce(value)) if value is not None else ""
+    row["complete"] = bool(m.get("complete"))
+    return row
+
+
+class _Runner:
+    """Runs points as ``cdl-cosim run`` processes, ``jobs`` at a time; stoppable from the main thread."""
+
+    def __init__(self, out: Path, jobs: int, progress: bool, total: int):
+        self.out, self.jobs = out, max(1, jobs)
+        self.procs: Dict[int, subprocess.Popen] = {}
+        self.lock = threading.Lock()
+        self.stopping = False
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, unit="point", desc="sweep", disable=not progress, file=sys.stderr)
+
+    def one(self, point: Point) -> int:
+        folder = self.out / point.folder
+        with self.lock:
+            if self.stopping:
+                return -1
+            folder.mkdir(parents=True, exist_ok=True)
+            (folder / POINT_FILE).write_text(_toml_text(point.data))
+            p = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", str(folder / POINT_FILE), "--out",
+                                  str(folder), "--quiet", "--no-figures"], stdout=subprocess.DEVNULL,
+                                 stderr=open(folder / "run.log", "w"))
+            self.procs[point.index] = p
+        code = p.wait()
+        with self.lock:
+            self.procs.pop(point.index, None)
+        self.bar.update(1)
+        return code
+
+    def stop(self, sig: int) -> None:
+        with self.lock:
+            self.stopping = True
+            for p in self.procs.values():
+                p.send_signal(sig)  # the run stops within a step and keeps what it recorded
+        for p in list(self.procs.values()):
+            p.wait()
+
+
+def run_sweep(rs: ResolvedScenario, sets: Sequence[str], out: Path, *, jobs: Optional[int] = None,
+              metric: str = "learning_tracking_rms_max", progress: bool = False, dist=None) -> int:
+    """Plan, run the missing points, write sweep.csv and the figures; returns the exit code."""
+    keys, points = plan_sweep(rs, sets)
+    cols = [c for c, *_ in METRICS]
+    if metric not in cols:
+        raise SweepError(f"--metric {metric}: not one of {', '.join(cols)}")
+    out = Path(out)
+    rank, size = (dist.Get_rank(), dist.Get_size()) if dist is not None else (0, 1)
+    mine = [p for p in points if p.index % size == rank]
+    todo = [p for p in mine if not _complete(out / p.folder, _toml_text(p.data))]
+    out.mkdir(parents=True, exist_ok=True)
+    runner = _Runner(out, jobs or os.cpu_count() or 1, progress and rank == 0, len(todo))
+    code = 0
+    stop_sig = {}
+
+    def on_signal(sig, frame):
+        stop_sig["sig"] = sig
+        raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        with ThreadPoolExecutor(runner.jobs) as pool:
+            futures = [pool.submit(runner.one, p) for p in todo]
+            try:
+                for f in futures:
+                    f.result()
+            except KeyboardInterrupt:
+                runner.stop(stop_sig.get("sig", signal.SIGINT))
+                code = 130 if stop_sig.get("sig", signal.SIGINT) == signal.SIGINT else 143
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        runner.bar.close()
+    rows = [_row(p, keys, out / p.folder) for p in mine]
+    if dist is not None:
+        gathered = dist.gather(rows, root=0)
+        code = max(dist.allgather(code))
+        if rank != 0:
+            return code
+        rows = sorted((r for part in gathered for r in part), key=lambda r: r["point"])
+    _write_csv(out / "sweep.csv", keys, rows)
+    _figures(out, keys, rows, metric)
+    failed = [r["point"] for r in rows if not r["complete"]]
+    if failed and code == 0:
+        print(f"cdl-cosim: sweep: {len(failed)} point(s) did not complete: "
+              + ", ".join(f"p{i:03d}" for i in failed[:8]) + f" (see their run.log and metrics.json in {out})",
+              file=sys.stderr)
+        code = 1
+    return code
+
+
+def _write_csv(path: Path, keys: List[str], rows: List[dict]) -> None:
+    from .outputs import atomic_path
+
+    cols = ["point", *keys, *(c for c, *_ in METRICS), "complete"]
+    with atomic_path(path) as tmp:
+        with open(tmp, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(cols)
+            for r in rows:
+                w.writerow([repr(r[c]) if isinstance(r[c], float) else r[c] for c in cols])
+
+
+def _figures(out: Path, keys: List[str], rows: List[dict], metric: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    done = [r for r in rows if r["complete"] and r[metric] != ""]
+    if not done:
+        return
+    x = keys[0]
+    xs = sorted({r[x] for r in done})
+    groups = sorted({r[keys[1]] for r in done}) if len(keys) > 1 else [None]
+    ncols = 2 if len(keys) > 1 else 1
+    fig, axes = plt.subplots(1, ncols, figsize=(5.5 * ncols, 4.2), squeeze=False)
+    ax = axes[0, 0]
+    for g in groups:
+        pts = sorted((r[x], r[metric]) for r in done if g is None or r[keys[1]] == g)
+        ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=None if g is None else f"{keys[1]} = {g:g}")
+    if min(xs) > 0 and max(xs) / min(xs) >= 10:
+        ax.set_xscale("log")
+    ax.set_xlabel(x)
+    ax.set_ylabel(metric)
+    ax.grid(True, alpha=0.3)
+    if groups != [None]:
+        ax.legend(fontsize=8)
+    if len(keys) > 1:
+        ys = groups
+        grid = np.full((len(ys), len(xs)), np.nan)
+        for r in done:
+            grid[ys.index(r[keys[1]]), xs.index(r[x])] = r[metric]
+        ax2 = axes[0, 1]
+        im = ax2.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+        ax2.set_xticks(range(len(xs)), [f"{v:g}" for v in xs], rotation=45, fontsize=8)
+        ax2.set_yticks(range(len(ys)), [f"{v:g}" for v in ys], fontsize=8)
+        ax2.set_xlabel(x)
+        ax2.set_ylabel(keys[1])
+        fig.colorbar(im, ax=ax2, label=metric)
+    fig.tight_layout()
+    fig.savefig(out / f"sweep_{metric}.png", dpi=120)
+    plt.close(fig)
