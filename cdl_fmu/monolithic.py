@@ -33,12 +33,17 @@ CONTROLLER_OUT = ("tau_right", "tau_left", "x_e", "y_e", "theta_e", "nn_v", "nn_
                   "W_hat_norm1_v", "W_hat_norm1_omega")
 
 
-def series_columns(n: int, vehicles=None) -> list:
+SENSOR_OUT = ("x_meas", "y_meas", "theta_meas")
+
+
+def series_columns(n: int, vehicles=None, sensor: bool = False) -> list:
     """The recorded columns of a phase (after ``time``), the same for both engines;
-    ``vehicles`` (0-based) restricts them to part of the fleet."""
+    ``vehicles`` (0-based) restricts them to part of the fleet; ``sensor`` adds the measured pose."""
     cols = []
     for i in ((v + 1 for v in vehicles) if vehicles is not None else range(1, n + 1)):
         cols += [f"plant_{i}.{v}" for v in PLANT_OUT]
+        if sensor:
+            cols += [f"sensor_{i}.{v}" for v in SENSOR_OUT]
         cols += [f"observer_{i}.{v}" for v in OBSERVER_OUT]
         cols += [f"reference_{i}.{v}" for v in SIGNALS]
         cols += [f"controller_{i}.{v}" for v in CONTROLLER_OUT]

@@ -111,7 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("sweep", help="run a grid of scenario variants, each point a separate process")
     s.set_defaults(execute=_cmd_sweep)
-    s.add_argument("scenario", help="built-in name (paper, ablation, fleet, pair) or a TOML file")
+    s.add_argument("scenario", help="built-in name (paper, ablation, fleet, pair), a TOML file, or noise-study "
+                                    "(the built-in study of epsilon against noise and sampling)")
     s.add_argument("--set", dest="sets", action="append", default=[], metavar="KEY=VALUES",
                    help="e.g. observer.eps=0.005,0.01 or simulation.step=logspace(-3.3,-2.7,3); repeat for a grid")
     s.add_argument("--jobs", type=_positive_int, metavar="N", help="points at a time (default: the cores)")
@@ -129,7 +130,12 @@ def _cmd_sweep(args) -> int:
     from .sweep import run_sweep
 
     name = args.scenario
-    if name in BUILTINS:
+    study = name == "noise-study"
+    if study:
+        if args.sets:
+            raise ScenarioError("noise-study is a fixed sweep; it takes no --set (sweep 'pair' with your own --set)")
+        rs = builtin("pair")
+    elif name in BUILTINS:
         rs = builtin(name, args.vehicles)
     elif args.vehicles is not None:
         raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
@@ -144,9 +150,17 @@ def _cmd_sweep(args) -> int:
         except ImportError:
             raise DistributedError("--distributed needs mpi4py (pip install -e \".[mpi]\")") from None
         dist = MPI.COMM_WORLD
+    progress = not args.quiet and sys.stderr.isatty()
+    if study:
+        from .sweep import run_noise_study
+
+        out = args.out or Path("results") / "noise-study"
+        code = run_noise_study(rs, out, jobs=args.jobs, progress=progress, dist=dist)
+        if dist is None or dist.Get_rank() == 0:
+            print((out / "noise-study.md").read_text())
+        return code
     out = args.out or Path("results") / f"sweep-{rs.model.name}"
-    code = run_sweep(rs, args.sets, out, jobs=args.jobs, metric=args.metric,
-                     progress=not args.quiet and sys.stderr.isatty(), dist=dist)
+    code = run_sweep(rs, args.sets, out, jobs=args.jobs, metric=args.metric, progress=progress, dist=dist)
     if dist is None or dist.Get_rank() == 0:
         print(f"sweep of '{rs.model.name}': {out / 'sweep.csv'}")
     return code
@@ -288,6 +302,9 @@ def _cmd_run(args) -> int:
         dist = Distribution(rs.fleet.adjacency, 2 * N)
         args.quiet = args.quiet or not dist.root
     models = None
+    if args.engine == "monolithic" and rs.sensor is not None:
+        raise ScenarioError(f"{rs.source}: [sensor]: --engine monolithic has no sensor model (it integrates the "
+                            "exact, continuous measurement); run it with --engine cosim")
     if args.engine == "monolithic":
         given = [r for r in ("plant", "observer", "controller", "reference") if rs.fmu_path(r) is not None]
         if given or args.fmus:

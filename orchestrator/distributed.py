@@ -138,7 +138,8 @@ class Distribution:
             return None
         n = self.n
         series = {"time": parts[0][1].series["time"]}
-        for c in series_columns(n):
+        sensor = any(c.startswith("sensor_") for c in parts[0][1].series)
+        for c in series_columns(n, sensor=sensor):
             g = int(c.split(".", 1)[0].rsplit("_", 1)[1]) - 1
             r = int(self.owner[g])
             series[c] = parts[r][1].series[c]

@@ -9,6 +9,7 @@ from typing import Callable, Dict, List, Optional
 import numpy as np
 
 from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_signals
+from cdl_fmu.core.kernels import body_errors
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import SIGNALS
 from cdl_fmu.fmi.interface import N
@@ -26,18 +27,25 @@ WBAR_NAMES = [f"W_bar[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
 NSUM_NAMES = [f"neighbour_sum[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
 WL_NAMES = [f"W_learned[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
 POSE = ("x", "y", "theta")
+SENSOR_INTS = ("latency", "seed", "stream")
 
 
-def fleet_connections(n: int, vehicles: Optional[List[int]] = None) -> List[Connection]:
+def fleet_connections(n: int, vehicles: Optional[List[int]] = None, sensor: bool = False) -> List[Connection]:
     """The closed loop of every vehicle (0-based ``vehicles``, default all), declared once:
-    plant pose -> observer, controller; observer estimates -> controller;
+    plant pose -> observer, controller (through the sensor when there is one: plant pose -> sensor,
+    measured pose -> observer, controller); observer estimates -> controller;
     reference signals -> controller; controller torques -> plant."""
     con = []
     for i in ((v + 1 for v in vehicles) if vehicles is not None else range(1, n + 1)):
         p, o, c, r = f"plant_{i}", f"observer_{i}", f"controller_{i}", f"reference_{i}"
         for v in POSE:
-            con.append(Connection(f"{p}.{v}", f"{o}.{v}"))
-            con.append(Connection(f"{p}.{v}", f"{c}.{v}"))
+            if sensor:
+                con.append(Connection(f"{p}.{v}", f"sensor_{i}.{v}"))
+                con.append(Connection(f"sensor_{i}.{v}_meas", f"{o}.{v}"))
+                con.append(Connection(f"sensor_{i}.{v}_meas", f"{c}.{v}"))
+            else:
+                con.append(Connection(f"{p}.{v}", f"{o}.{v}"))
+                con.append(Connection(f"{p}.{v}", f"{c}.{v}"))
         for v in ("v_hat", "omega_hat"):
             con.append(Connection(f"{o}.{v}", f"{c}.{v}"))
         for v in SIGNALS:
@@ -78,10 +86,12 @@ def run_cosim_phase(
     sim = rs.model.simulation
     algo_cls = ALGORITHMS[algorithm or sim.stepping]
 
+    sensor = rs.sensor is not None
+    roles = ("plant", "observer", "controller", "reference") + (("sensor",) if sensor else ())
     instances: Dict[str, Instance] = {}
     try:
         for i in local:
-            for role in ("plant", "observer", "controller", "reference"):
+            for role in roles:
                 name = f"{role}_{i + 1}"
                 instances[name] = Instance(models[role], name)
         try:  # set-up: a failure here is bad input (exit 2), before anything is stepped
@@ -109,11 +119,17 @@ def run_cosim_phase(
                 # the observer starts from the first measurement: the plant's initial pose
                 p = rs.plant[i]
                 instances[f"observer_{k}"].set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
+                if sensor:  # its first sample, at the end of initialization, is of the plant's initial pose
+                    st = rs.sensor[i]
+                    s_inst = instances[f"sensor_{k}"]
+                    s_inst.set_values({q: float(v) for q, v in st.items() if q not in SENSOR_INTS})
+                    s_inst.set_integers({q: int(st[q]) for q in SENSOR_INTS})
+                    s_inst.set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
 
-            cols = series_columns(fleet.n, local)
+            cols = series_columns(fleet.n, local, sensor=sensor)
             fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
             observed = fmu_cols + [f"controller_{i + 1}.{v}" for i in local for v in W_NAMES]
-            system = System(instances, fleet_connections(fleet.n, local),
+            system = System(instances, fleet_connections(fleet.n, local, sensor=sensor),
                             Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, remote),
                             recorded=[], observed=observed)
             wiring = Wiring(system)
@@ -137,7 +153,9 @@ def run_cosim_phase(
         ix = {k: idx(f) for k, f in {
             "x_e": "controller_{}.x_e", "y_e": "controller_{}.y_e", "v": "plant_{}.v", "omega": "plant_{}.omega",
             "v_hat": "observer_{}.v_hat", "omega_hat": "observer_{}.omega_hat",
-            "H_v": "plant_{}.H_v", "H_omega": "plant_{}.H_omega"}.items()}
+            "H_v": "plant_{}.H_v", "H_omega": "plant_{}.H_omega", "x": "plant_{}.x", "y": "plant_{}.y",
+            "theta": "plant_{}.theta", "x_r": "reference_{}.x_r", "y_r": "reference_{}.y_r",
+            "theta_r": "reference_{}.theta_r"}.items()}
         W_idx = np.array([[slot[f"controller_{i + 1}.{v}"] for v in W_NAMES] for i in local], dtype=np.intp)
         mu, sigma = centres(fleet.lattice), fleet.lattice.sigma
         every = max(1, int(round(sim.output_interval / h)))
@@ -148,12 +166,23 @@ def run_cosim_phase(
 
         t_metrics = evaluator.t_start - 1e-9
 
+        x_e, y_e = np.empty(n), np.empty(n)
+
+        def tracking_errors():
+            """(x_e, y_e) from the true pose: the controller's own, unless a sensor is between them."""
+            if not sensor:
+                return bus[ix["x_e"]], bus[ix["y_e"]]
+            body_errors(bus[ix["x"]], bus[ix["y"]], bus[ix["theta"]], bus[ix["x_r"]], bus[ix["y_r"]],
+                        bus[ix["theta_r"]], x_e, y_e)
+            return x_e, y_e
+
         def observe(k: int, t: float) -> None:
             record = k % every == 0 or k == K
             if not record and t < t_metrics:
                 return  # the signals are needed only at samples and in the metric window
             W = bus[W_idx].reshape(n, N, 2)
-            sig = evaluation_signals(bus[ix["x_e"]], bus[ix["y_e"]], bus[ix["v"]], bus[ix["omega"]],
+            ex, ey = tracking_errors()
+            sig = evaluation_signals(ex, ey, bus[ix["v"]], bus[ix["omega"]],
                                      bus[ix["v_hat"]], bus[ix["omega_hat"]], bus[ix["H_v"]], bus[ix["H_omega"]],
                                      W, mu, sigma)
             evaluator.add(t, sig)

@@ -74,6 +74,9 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
             if want is not None and models[role].model_description.guid != want:
                 raise FmuLoadError(f"{p}: GUID {models[role].model_description.guid} differs from the scenario's "
                                    f"fmus.guids.{role} = {want} (a different build of the FMU)")
+        if rs.sensor is not None:  # the pose sensor of the scenario's [sensor] table: always ours
+            d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet)
+            models["sensor"] = load_model(d / "PoseSensor.fmu")
         _check_interface(models)
     except Exception:
         for m in models.values():
@@ -88,6 +91,8 @@ def _check_interface(models: Dict[str, FmuModel]) -> None:
     from cdl_fmu.fmi.interface import BY_ROLE
 
     for role, variables in BY_ROLE.items():
+        if role not in models:
+            continue
         m = models[role]
         for caus in ("parameter", "input", "output"):
             m.require([v.name for v in variables if v.causality == caus], caus)

@@ -274,6 +274,11 @@ class Instance:
         names = list(values)
         self._wrap("fmi2SetReal", self.fmu.setReal, self.model.vrs(names), [float(values[n]) for n in names])
 
+    def set_integers(self, values: Dict[str, int]) -> None:
+        if values:
+            names = list(values)
+            self._wrap("fmi2SetInteger", self.fmu.setInteger, self.model.vrs(names), [int(values[n]) for n in names])
+
     def set_strings(self, values: Dict[str, str]) -> None:
         if values:
             names = list(values)

@@ -110,9 +110,39 @@ class Overrides(_Strict):
         return self
 
 
+#: the sensor parameters a scenario may set ("stream" is the vehicle's own, set by the master)
+SENSOR_KEYS = ("noise_std", "noise_std_x", "noise_std_y", "noise_std_theta", "period", "quant_x", "quant_y",
+               "quant_theta", "latency", "seed")
+
+
+class Sensor(_Strict):
+    """The pose sensor between each plant and its observer and controller (cdl_fmu.core.sensor).
+    ``noise_std`` sets the three channels at once (m, m, rad); a channel's own key wins."""
+
+    noise_std: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
+    noise_std_x: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
+    noise_std_y: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
+    noise_std_theta: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
+    period: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
+    quant_x: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
+    quant_y: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
+    quant_theta: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
+    latency: Optional[int] = Field(None, ge=0)
+    seed: Optional[int] = Field(None, ge=0)
+
+    def apply(self, table: dict) -> dict:
+        d = self.model_dump(exclude_none=True)
+        if "noise_std" in d:
+            for c in ("x", "y", "theta"):
+                table[f"noise_std_{c}"] = d["noise_std"]
+        table.update({k: v for k, v in d.items() if k != "noise_std"})
+        return table
+
+
 class Vehicle(_Strict):
     reference: Reference
     parameters: Overrides = Field(default_factory=Overrides)
+    sensor: Optional[Sensor] = None
 
 
 class Experience(_Strict):
@@ -138,6 +168,7 @@ class Scenario(_Strict):
     vehicles: List[Vehicle] = Field(min_length=1)
     experience: Experience = Field(default_factory=Experience)
     fmus: Fmus = Field(default_factory=Fmus)
+    sensor: Optional[Sensor] = None
 
     @field_validator("vehicles")
     @classmethod
@@ -159,6 +190,8 @@ class ResolvedScenario:
     observer: List[Dict[str, float]]
     controller: List[Dict[str, float]]
     reference: List[Dict[str, float]]
+    #: each vehicle's complete sensor table (SensorParams' fields), or None: no sensor, the loop of the paper
+    sensor: Optional[List[Dict[str, object]]] = None
 
     @property
     def n(self) -> int:
@@ -187,6 +220,10 @@ class ResolvedScenario:
         for i, v in enumerate(d["vehicles"]):
             v["parameters"] = {"plant": self.plant[i], "observer": self.observer[i],
                                "controller": self.controller[i]}
+            if self.sensor is not None:
+                v["sensor"] = {k: val for k, val in self.sensor[i].items() if k != "stream"}
+        if self.sensor is not None:
+            d["sensor"] = {}
         g = d["graph"]
         if "edges" in g:
             g["edges"] = [list(e) for e in g["edges"]]
@@ -299,7 +336,38 @@ def resolve(model: Scenario, source: str, base_dir: Path) -> ResolvedScenario:
         adjacency=A, lattice=lattice, step=sim.step, t_learn=sim.t_learn, t_exp=sim.t_exp,
         window=sim.wbar_window, assignment=tuple(a - 1 for a in assignment),
     )
-    return ResolvedScenario(model, source, base_dir, fleet, plant, observer, controller, reference)
+    return ResolvedScenario(model, source, base_dir, fleet, plant, observer, controller, reference,
+                            _sensors(model, source))
+
+
+def _sensors(model: "Scenario", source: str) -> Optional[List[Dict[str, object]]]:
+    """Every vehicle's sensor table: the defaults, then [sensor], then the vehicle's own; None without
+    [sensor]. The stream is the vehicle's index, so each vehicle draws its own noise."""
+    from cdl_fmu.core.sensor import SensorParams
+
+    if model.sensor is None:
+        if any(v.sensor is not None for v in model.vehicles):
+            raise ScenarioError(f"{source}: vehicles.sensor: a vehicle's sensor table needs a [sensor] table "
+                                "(the fleet-wide settings, possibly empty)")
+        return None
+    step = model.simulation.step
+    out = []
+    for i, v in enumerate(model.vehicles):
+        table = {f: getattr(SensorParams(), f) for f in SensorParams.__dataclass_fields__}
+        model.sensor.apply(table)
+        if v.sensor is not None:
+            v.sensor.apply(table)
+        table["stream"] = i
+        try:
+            SensorParams(**table).validate()
+        except ParameterError as exc:
+            raise ScenarioError(f"{source}: vehicles.{i}.sensor: {exc}") from None
+        k = round(table["period"] / step)
+        if table["period"] > 0 and (k < 1 or abs(k * step - table["period"]) > 1e-9 * max(1.0, table["period"])):
+            raise ScenarioError(f"{source}: vehicles.{i}.sensor.period: {table['period']:g} s is not a multiple "
+                                f"of the step {step:g} s")
+        out.append(table)
+    return out
 
 
 def parse(data: dict, source: str, base_dir: Path) -> ResolvedScenario:

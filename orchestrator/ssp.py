@@ -107,6 +107,9 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
 
     if phase not in ("learning", "experience"):
         raise SspError(f"phase must be 'learning' or 'experience' (got {phase!r})")
+    if rs.sensor is not None:
+        raise SspError(f"{rs.source}: [sensor]: the SSP export does not carry the pose sensor yet; export the "
+                       "scenario without its [sensor] table")
     if phase == "experience" and W_bar is None:
         raise SspError("the experience phase needs learned weights (--weights FILE)")
     n = rs.n

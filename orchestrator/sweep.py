@@ -38,7 +38,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from .errors import BadInput
-from .scenario import PARAMETERS, MASTER_OWNED, ResolvedScenario, parse
+from .scenario import MASTER_OWNED, PARAMETERS, SENSOR_KEYS, ResolvedScenario, parse
 
 __all__ = ["SweepError", "parse_set", "plan_sweep", "run_sweep", "METRICS"]
 
@@ -78,7 +78,10 @@ def parse_set(spec: str) -> Tuple[str, List[float]]:
     if not eq or not key or not values:
         raise SweepError(f"--set {spec}: expected KEY=VALUES, e.g. observer.eps=0.005,0.01")
     group, _, name = key.partition(".")
-    if group == "simulation":
+    if group == "sensor":
+        if name not in SENSOR_KEYS:
+            raise SweepError(f"--set {spec}: the sensor has no '{name}' (one of: {', '.join(SENSOR_KEYS)})")
+    elif group == "simulation":
         if name not in SIMULATION_KEYS:
             raise SweepError(f"--set {spec}: simulation has no '{name}' to sweep (one of: {', '.join(SIMULATION_KEYS)})")
     elif group in PARAMETERS:
@@ -88,7 +91,7 @@ def parse_set(spec: str) -> Tuple[str, List[float]]:
             raise SweepError(f"--set {spec}: {group} has no parameter '{name}' "
                              f"(e.g. {', '.join(list(PARAMETERS[group])[:6])}, ...)")
     else:
-        raise SweepError(f"--set {spec}: '{group}' is not one of simulation, {', '.join(PARAMETERS)}")
+        raise SweepError(f"--set {spec}: '{group}' is not one of simulation, sensor, {', '.join(PARAMETERS)}")
     m = _RANGE.match(values)
     if m:
         kind, a, b, n = m.groups()
@@ -122,6 +125,12 @@ def _point_data(base: dict, values: Dict[str, float]) -> dict:
         group, _, name = key.partition(".")
         if group == "simulation":
             d["simulation"][name] = v
+        elif group == "sensor":  # sets (and so enables) the sensor of every vehicle
+            names = [f"noise_std_{c}" for c in ("x", "y", "theta")] if name == "noise_std" else [name]
+            value = int(v) if name in ("latency", "seed") else v
+            for table in [d.setdefault("sensor", {})] + [veh["sensor"] for veh in d["vehicles"] if "sensor" in veh]:
+                for q in names:
+                    table[q] = value
         else:
             d["parameters"][group][name] = v
             for veh in d["vehicles"]:
@@ -320,3 +329,63 @@ def _figures(out: Path, keys: List[str], rows: List[dict], metric: str) -> None:
     fig.tight_layout()
     fig.savefig(out / f"sweep_{metric}.png", dpi=120)
     plt.close(fig)
+
+
+# ------------------------------------------------------------------ the built-in noise study
+#: ``cdl-cosim sweep noise-study``: the paper's remark that decreasing epsilon "will be limited by practical
+#: factors such as measurement noise and sampling rates", measured on the pair scenario (40 s of learning)
+NOISE_STUDY = {
+    "base": ["--set", "simulation.t_learn=40", "--set", "simulation.wbar_window=10", "--set", "simulation.t_exp=0"],
+    "noise": ["--set", "observer.eps=0.002,0.005,0.01,0.02,0.05", "--set", "sensor.noise_std=0,0.0001,0.001"],
+    "sampling": ["--set", "observer.eps=0.002,0.005,0.01,0.02,0.05", "--set", "sensor.period=0.001,0.002,0.005,0.01"],
+}
+STUDY_METRIC = "learning_tracking_rms_max"
+
+
+def _table(rows: List[dict], row_key: str, col_key: str, metric: str) -> str:
+    xs = sorted({r[row_key] for r in rows})
+    cs = sorted({r[col_key] for r in rows})
+    best = {c: min((r for r in rows if r[col_key] == c and r[metric] != ""), key=lambda r: r[metric])[row_key]
+            for c in cs if any(r[col_key] == c and r[metric] != "" for r in rows)}
+    out = [f"| {row_key} | " + " | ".join(f"{col_key} = {c:g}" for c in cs) + " |",
+           "|---|" + "---|" * len(cs)]
+    for x in xs:
+        cells = []
+        for c in cs:
+            r = next(r for r in rows if r[row_key] == x and r[col_key] == c)
+            v = r[metric]
+            cells.append("-" if v == "" else (f"**{v:.4f}**" if best.get(c) == x else f"{v:.4f}"))
+        out.append(f"| {x:g} | " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def run_noise_study(rs: ResolvedScenario, out: Path, *, jobs: Optional[int] = None, progress: bool = False,
+                    dist=None) -> int:
+    """Both grids of :data:`NOISE_STUDY` into out/noise and out/sampling, and out/noise-study.md: the worst
+    vehicle's learning tracking RMS [m] per eps and noise level (or sampling period), the best eps in bold."""
+    out = Path(out)
+    code = 0
+    tables = []
+    for part, title in (("noise", "against the noise standard deviation (x, y [m] and theta [rad])"),
+                        ("sampling", "against the sampling period [s] (no noise)")):
+        sets = NOISE_STUDY["base"] + NOISE_STUDY[part]
+        c = run_sweep(rs, [s for s in sets if s != "--set"], out / part, jobs=jobs, metric=STUDY_METRIC,
+                      progress=progress, dist=dist)
+        code = max(code, c)
+        if dist is not None and dist.Get_rank() != 0:
+            continue
+        with open(out / part / "sweep.csv") as f:
+            rows = [{k: (float(v) if k not in ("complete",) and v not in ("", "True", "False") else v)
+                     for k, v in r.items()} for r in csv.DictReader(f)]
+        col = "sensor.noise_std" if part == "noise" else "sensor.period"
+        tables.append(f"### Tracking RMS [m] {title}\n\n" + _table(rows, "observer.eps", col, STUDY_METRIC))
+    if dist is None or dist.Get_rank() == 0:
+        from .outputs import atomic_path
+
+        text = ("# Noise study: the observer's epsilon against measurement noise and sampling\n\n"
+                f"Scenario '{rs.model.name}', {NOISE_STUDY['base'][1]}, {NOISE_STUDY['base'][3]}; the worst "
+                "vehicle's learning tracking RMS over the last 20 s (bold: the best epsilon of each column). "
+                "Figures: noise/sweep_*.png, sampling/sweep_*.png.\n\n" + "\n\n".join(tables) + "\n")
+        with atomic_path(out / "noise-study.md") as tmp:
+            tmp.write_text(text)
+    return code

@@ -180,3 +180,14 @@ def controller_learn(W, S, u_tilde, nsum, degree, cp, t, h, integral, t_a, t_b, 
     norms[0] = n1[0]
     norms[1] = n1[1]
     return covered
+
+
+@jit
+def body_errors(x, y, th, x_r, y_r, th_r, x_e, y_e):
+    """Body-frame tracking errors (x_e, y_e) of every vehicle from its true pose, by the same compiled
+    :func:`~cdl_fmu.core.control.body_frame_error` as the controller's (so they are the controller's
+    own when it measures the true pose); written into x_e, y_e."""
+    for i in range(x.shape[0]):
+        e = body_frame_error(x[i], y[i], th[i], x_r[i], y_r[i], th_r[i])
+        x_e[i] = e[0]
+        y_e[i] = e[1]

@@ -208,4 +208,4 @@ SENSOR = (
 )
 
 #: role in the fleet -> the variables of its FMU
-BY_ROLE = {"plant": PLANT, "observer": OBSERVER, "controller": CONTROLLER, "reference": REFERENCE}
+BY_ROLE = {"plant": PLANT, "observer": OBSERVER, "controller": CONTROLLER, "reference": REFERENCE, "sensor": SENSOR}

@@ -4,7 +4,6 @@ Inputs: the plant's true pose; outputs: what the observer and the controller mea
 depend directly on the inputs (a sample at t is taken from the pose at t); the generator's state,
 the held samples and the sample clock are part of the FMU state.
 """
-import numpy as np
 
 from cdl_fmu.core.sensor import PoseSensorModel, SensorParams
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
