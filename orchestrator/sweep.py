@@ -296,7 +296,8 @@ def _figures(out: Path, keys: List[str], rows: List[dict], metric: str) -> None:
     import matplotlib.pyplot as plt
 
     done = [r for r in rows if r["complete"] and r[metric] != ""]
-    if not done:
+    keys = [k for k in keys if len({r[k] for r in rows}) > 1]  # the swept ones, not the settings held fixed
+    if not done or not keys:
         return
     x = keys[0]
     xs = sorted({r[x] for r in done})
@@ -308,7 +309,14 @@ def _figures(out: Path, keys: List[str], rows: List[dict], metric: str) -> None:
         pts = sorted((r[x], r[metric]) for r in done if g is None or r[keys[1]] == g)
         ax.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=None if g is None else f"{keys[1]} = {g:g}")
     if min(xs) > 0 and max(xs) / min(xs) >= 10:
+        from matplotlib.ticker import NullFormatter
+
         ax.set_xscale("log")
+        ax.xaxis.set_minor_formatter(NullFormatter())
+    ax.set_xticks(xs, [f"{v:g}" for v in xs])
+    ys_all = [r[metric] for r in done]
+    if min(ys_all) > 0 and max(ys_all) / min(ys_all) > 20:
+        ax.set_yscale("log")  # the minimum is what matters
     ax.set_xlabel(x)
     ax.set_ylabel(metric)
     ax.grid(True, alpha=0.3)
@@ -320,7 +328,10 @@ def _figures(out: Path, keys: List[str], rows: List[dict], metric: str) -> None:
         for r in done:
             grid[ys.index(r[keys[1]]), xs.index(r[x])] = r[metric]
         ax2 = axes[0, 1]
-        im = ax2.imshow(grid, origin="lower", aspect="auto", cmap="viridis")
+        from matplotlib.colors import LogNorm
+
+        log = min(ys_all) > 0 and max(ys_all) / min(ys_all) > 20
+        im = ax2.imshow(grid, origin="lower", aspect="auto", cmap="viridis", norm=LogNorm() if log else None)
         ax2.set_xticks(range(len(xs)), [f"{v:g}" for v in xs], rotation=45, fontsize=8)
         ax2.set_yticks(range(len(ys)), [f"{v:g}" for v in ys], fontsize=8)
         ax2.set_xlabel(x)
