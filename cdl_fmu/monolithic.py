@@ -9,61 +9,23 @@ is checked; it uses exactly the core functions that the FMU slaves use.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Callable, Optional
 
 import numpy as np
 
 from .core.control import input_actual
-from .core.evaluation import EVAL_SIGNALS, PhaseEvaluator, SeriesBuffer, evaluation_signals
+from .core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_signals
 from .core.fleet import FleetSetup, stack_params
 from .core.integrators import rk4_step
 from .core.learning import WBarAccumulator, weight_updating_law
 from .core.metrics import weight_norm1
 from .core.observer import observer_init, observer_rhs, saturate_estimates
 from .core.rbf import centres
-from .core.reference import SIGNALS, ellipse_signals_arrays
+from .core.reference import ellipse_signals_arrays
 from .core.unicycle import H_true, body_to_wheel, unicycle_rhs, wheel_to_body
+from .results import PhaseResult, series_columns
 
-__all__ = ["PhaseResult", "series_columns", "simulate_phase"]
-
-PLANT_OUT = ("x", "y", "theta", "v", "omega", "H_v", "H_omega")
-OBSERVER_OUT = ("v_hat", "omega_hat", "theta_hat", "p_x_hat")
-CONTROLLER_OUT = ("tau_right", "tau_left", "x_e", "y_e", "theta_e", "nn_v", "nn_omega",
-                  "W_hat_norm1_v", "W_hat_norm1_omega")
-
-
-SENSOR_OUT = ("x_meas", "y_meas", "theta_meas")
-
-
-def series_columns(n: int, vehicles=None, sensor: bool = False) -> list:
-    """The recorded columns of a phase (after ``time``), the same for both engines;
-    ``vehicles`` (0-based) restricts them to part of the fleet; ``sensor`` adds the measured pose."""
-    cols = []
-    for i in ((v + 1 for v in vehicles) if vehicles is not None else range(1, n + 1)):
-        cols += [f"plant_{i}.{v}" for v in PLANT_OUT]
-        if sensor:
-            cols += [f"sensor_{i}.{v}" for v in SENSOR_OUT]
-        cols += [f"observer_{i}.{v}" for v in OBSERVER_OUT]
-        cols += [f"reference_{i}.{v}" for v in SIGNALS]
-        cols += [f"controller_{i}.{v}" for v in CONTROLLER_OUT]
-        cols += [f"vehicle_{i}.{v}" for v in EVAL_SIGNALS]
-    return cols
-
-
-@dataclass
-class PhaseResult:
-    """What one phase produced, whatever the engine."""
-
-    series: dict  # "time" and the columns of series_columns(n)
-    W_final: np.ndarray  # (n, N, 2) weights at the end of the phase
-    W_bar: Optional[np.ndarray]  # (n, N, 2) window average (learning only)
-    metrics: dict  # per-vehicle lists of conventions.md
-    steps: int
-    complete: bool = True
-    reason: str = ""
-    aborted: Optional[BaseException] = None  # what stopped an incomplete phase
-
+__all__ = ["PhaseResult", "series_columns", "simulate_phase"]  # the first two from cdl_fmu.results
 
 def _row(n, plant, H, obs, est, ref, taus, out, nn_norm, sig) -> np.ndarray:
     """Assemble one recorded row in series_columns order."""

@@ -131,7 +131,7 @@ class Distribution:
     # ---------------------------------------------------------------- gathering
     def gather_result(self, res):
         """The PhaseResult of the whole fleet on rank 0 (None elsewhere)."""
-        from cdl_fmu.monolithic import PhaseResult, series_columns
+        from cdl_fmu.results import PhaseResult, series_columns
 
         parts = self.comm.gather((self.local, res), root=0)
         if not self.root:

@@ -13,11 +13,12 @@ from cdl_fmu.core.kernels import body_errors
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import SIGNALS
 from cdl_fmu.fmi.interface import N
-from cdl_fmu.monolithic import PhaseResult, series_columns
+from cdl_fmu.results import PhaseResult, series_columns
 
-from .errors import BadInput, InitializationError, InterfaceError
-from .loader import FmuCallError, FmuModel, Instance
-from .master import ALGORITHMS, Connection, Exchange, RunAborted, System, Wiring, run_loop
+from .execution import Execution
+from .loader import FmuModel
+from .master import Connection, Exchange, RunAborted
+from .structure import Component, SystemStructure
 from .scenario import ResolvedScenario
 
 __all__ = ["run_cosim_phase", "W_NAMES", "NSUM_NAMES", "WBAR_NAMES", "fleet_connections"]
@@ -55,6 +56,52 @@ def fleet_connections(n: int, vehicles: Optional[List[int]] = None, sensor: bool
     return con
 
 
+def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, references: List[Dict[str, float]],
+                    W_learned: Optional[np.ndarray] = None, beta: Optional[float] = None,
+                    local: Optional[List[int]] = None, remote=None) -> SystemStructure:
+    """The system of one phase of the fleet (its ``local`` vehicles, 0-based, default all): every component
+    with the values the master sets (the scenario's parameters, the controller's degree, W_bar window, mode and,
+    in experience, its learned weights; the observer's and sensor's initial pose), the closed loops and the
+    Laplacian exchange. Models are named by role: ``plant``, ``observer``, ``controller``, ``reference``,
+    ``sensor``."""
+    fleet = rs.fleet
+    local = list(range(fleet.n)) if local is None else list(local)
+    A = fleet.adjacency
+    sensor = rs.sensor is not None
+    comps: List[Component] = []
+    for i in local:
+        k = i + 1
+        p = rs.plant[i]
+        # the observer (and the sensor) start from the first measurement: the plant's initial pose
+        pose = {"x": p["x0"], "y": p["y0"], "theta": p["theta0"]} if any(p[q] != 0.0 for q in
+                                                                          ("x0", "y0", "theta0")) else {}
+        c = dict(rs.controller[i])
+        if beta is not None:
+            c["beta"] = beta
+        c["degree"] = float(A[i].sum())
+        if learning:
+            c["wbar_start"], c["wbar_end"] = duration - fleet.window, duration
+        else:
+            c["wbar_start"], c["wbar_end"] = 0.0, max(duration, fleet.step)
+            W = np.zeros(2 * N) if W_learned is None else np.asarray(W_learned[i], dtype=float).ravel()
+            c.update(dict(zip(WL_NAMES, W.tolist())))
+        comps += [Component(f"plant_{k}", "plant", dict(p)),
+                  Component(f"observer_{k}", "observer", {**rs.observer[i], **pose}),
+                  Component(f"controller_{k}", "controller", c,
+                            strings={"mode": "learning" if learning else "experience"}),
+                  Component(f"reference_{k}", "reference", dict(references[i]))]
+        if sensor:
+            st = rs.sensor[i]
+            comps.append(Component(f"sensor_{k}", "sensor", {**{q: float(v) for q, v in st.items()
+                                                                 if q not in SENSOR_INTS}, **pose},
+                                   integers={q: int(st[q]) for q in SENSOR_INTS}))
+    cols = series_columns(fleet.n, local, sensor=sensor)
+    fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
+    return SystemStructure(comps, fleet_connections(fleet.n, local, sensor=sensor),
+                           Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, remote),
+                           recorded=[], observed=fmu_cols + [f"controller_{i + 1}.{v}" for i in local for v in W_NAMES])
+
+
 def run_cosim_phase(
     rs: ResolvedScenario,
     models: Dict[str, FmuModel],
@@ -70,7 +117,7 @@ def run_cosim_phase(
     local: Optional[List[int]] = None,
     remote=None,
 ) -> PhaseResult:
-    """Run one phase of the fleet with the FMUs ``models`` (roles plant, observer, controller, reference).
+    """Run one phase of the fleet with the FMUs ``models`` (by role), through one :class:`Execution`.
 
     ``local`` (0-based vehicle indices, default all) and ``remote`` (the weights exchange with the other
     processes, :class:`orchestrator.distributed.Distribution`) run only part of the fleet in this process,
@@ -81,68 +128,15 @@ def run_cosim_phase(
     local = list(range(fleet.n)) if local is None else list(local)
     n = len(local)
     K = fleet.steps(duration)
-    A = fleet.adjacency
-    degree = A.sum(axis=1)
     sim = rs.model.simulation
-    algo_cls = ALGORITHMS[algorithm or sim.stepping]
-
     sensor = rs.sensor is not None
-    roles = ("plant", "observer", "controller", "reference") + (("sensor",) if sensor else ())
-    instances: Dict[str, Instance] = {}
-    try:
-        for i in local:
-            for role in roles:
-                name = f"{role}_{i + 1}"
-                instances[name] = Instance(models[role], name)
-        try:  # set-up: a failure here is bad input (exit 2), before anything is stepped
-            for inst in instances.values():
-                inst.instantiate()
-                inst.setup(0.0)
-            for i in local:
-                k = i + 1
-                instances[f"plant_{k}"].set_values(rs.plant[i])
-                instances[f"observer_{k}"].set_values(rs.observer[i])
-                cpar = dict(rs.controller[i])
-                if beta is not None:
-                    cpar["beta"] = beta
-                cpar["degree"] = float(degree[i])
-                if learning:
-                    cpar["wbar_start"], cpar["wbar_end"] = duration - fleet.window, duration
-                else:
-                    cpar["wbar_start"], cpar["wbar_end"] = 0.0, max(duration, h)
-                    W = np.zeros(2 * N) if W_learned is None else np.asarray(W_learned[i], dtype=float).ravel()
-                    cpar.update(dict(zip(WL_NAMES, W.tolist())))
-                ctl = instances[f"controller_{k}"]
-                ctl.set_values(cpar)
-                ctl.set_strings({"mode": "learning" if learning else "experience"})
-                instances[f"reference_{k}"].set_values(references[i])
-                # the observer starts from the first measurement: the plant's initial pose
-                p = rs.plant[i]
-                instances[f"observer_{k}"].set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
-                if sensor:  # its first sample, at the end of initialization, is of the plant's initial pose
-                    st = rs.sensor[i]
-                    s_inst = instances[f"sensor_{k}"]
-                    s_inst.set_values({q: float(v) for q, v in st.items() if q not in SENSOR_INTS})
-                    s_inst.set_integers({q: int(st[q]) for q in SENSOR_INTS})
-                    s_inst.set_values({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
-
-            cols = series_columns(fleet.n, local, sensor=sensor)
-            fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
-            observed = fmu_cols + [f"controller_{i + 1}.{v}" for i in local for v in W_NAMES]
-            system = System(instances, fleet_connections(fleet.n, local, sensor=sensor),
-                            Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, remote),
-                            recorded=[], observed=observed)
-            wiring = Wiring(system)
-            for inst in instances.values():
-                inst.exit_init()
-            algo = algo_cls(wiring)
-        except FmuCallError as exc:
-            raise InitializationError(str(exc)) from None
-        except BadInput:
-            raise
-        except ValueError as exc:  # the wiring: an interface that does not fit
-            raise InterfaceError(str(exc)) from None
-
+    structure = phase_structure(rs, duration, learning=learning, references=references, W_learned=W_learned,
+                                beta=beta, local=local, remote=remote)
+    cols = series_columns(fleet.n, local, sensor=sensor)
+    fmu_cols = [c for c in cols if not c.startswith("vehicle_")]
+    with Execution(structure, models) as ex:
+        algo = ex.algorithm(algorithm or sim.stepping)
+        wiring = ex.wiring
         bus, slot = wiring.bus, wiring.slot
         rec_idx = np.array([slot[c] for c in fmu_cols], dtype=np.intp).reshape(n, -1)
         per_vehicle_fmu = rec_idx.shape[1]
@@ -193,14 +187,14 @@ def run_cosim_phase(
 
         complete, reason, aborted = True, "", None
         try:
-            k_done = run_loop(algo, K, h, observe, stop, progress)
+            k_done = ex.run(algo, K, h, observe, stop, progress)
         except RunAborted as exc:
             complete, reason, aborted = False, str(exc), exc
             k_done = int(round(exc.time / h))
         W_final = bus[W_idx].reshape(n, N, 2).copy()
         W_bar = None
         if learning and complete:
-            W_bar = np.array([instances[f"controller_{i + 1}"].get_values(WBAR_NAMES) for i in local])
+            W_bar = np.array([ex.values(f"controller_{i + 1}", WBAR_NAMES) for i in local])
             W_bar = W_bar.reshape(n, N, 2)
         result = PhaseResult(series=buf.as_dict(), W_final=W_final, W_bar=W_bar, metrics=evaluator.result(),
                              steps=k_done, complete=complete, reason=reason)
@@ -208,6 +202,3 @@ def run_cosim_phase(
             aborted.partial = result
             raise aborted
         return result
-    finally:
-        for inst in instances.values():
-            inst.terminate_and_free()

@@ -11,7 +11,8 @@ from typing import Dict, Optional
 import numpy as np
 
 from cdl_fmu.core.metrics import weight_norm1, weight_spread
-from cdl_fmu.monolithic import PhaseResult, simulate_phase
+from cdl_fmu.monolithic import simulate_phase
+from cdl_fmu.results import PhaseResult
 
 from .master import RunAborted
 from .errors import BadInput

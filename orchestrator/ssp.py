@@ -20,10 +20,12 @@ import numpy as np
 from cdl_fmu.build import build_templated
 from cdl_fmu.fmi.interface import N
 
-from .fleet import NSUM_NAMES, W_NAMES, WL_NAMES, fleet_connections
+from .fleet import NSUM_NAMES, W_NAMES, phase_structure
 from .fmu_cache import ROLES
+from .master import Connection
 from .scenario import ResolvedScenario
-from .errors import BadInput, InitializationError
+from .structure import Component, SystemStructure
+from .errors import BadInput, InitializationError, InterfaceError
 
 __all__ = ["export_ssp", "SspError", "read_ssp_system"]
 
@@ -61,41 +63,60 @@ def build_exchange_fmu(n: int, dest: Path) -> Path:
     return build_templated(laplacian_exchange, "LaplacianExchange", f"LaplacianExchange{n}", appendix, dest)
 
 
-def _parameters(rs: ResolvedScenario, phase: str, W_bar) -> Dict[str, Dict[str, object]]:
+def ssp_form(rs: ResolvedScenario, phase: str, W_bar) -> "tuple[Dict[str, Dict[str, object]], list]":
+    """The phase's :class:`SystemStructure` as an SSP carries it: each component's values (one parameter
+    set) and the connections, the Laplacian exchange realised as the ``exchange`` component
+    (``LaplacianExchange<n>``, parameters ``a[i,j]``) with plain connections."""
     fleet = rs.fleet
     n, A = fleet.n, fleet.adjacency
     sim = rs.model.simulation
-    duration = sim.t_learn if phase == "learning" else sim.t_exp
-    out: Dict[str, Dict[str, object]] = {}
-    for i in range(n):
-        k = i + 1
-        out[f"plant_{k}"] = dict(rs.plant[i])
-        out[f"observer_{k}"] = dict(rs.observer[i])
-        p = rs.plant[i]
-        if any(p[q] != 0.0 for q in ("x0", "y0", "theta0")):
-            out[f"observer_{k}"].update({"x": p["x0"], "y": p["y0"], "theta": p["theta0"]})
-        c = dict(rs.controller[i])
-        c["degree"] = float(A[i].sum())
-        if phase == "learning":
-            c.update(wbar_start=duration - fleet.window, wbar_end=duration, mode="learning")
-        else:
-            c.update(wbar_start=0.0, wbar_end=max(duration, fleet.step), mode="experience")
-            c.update(dict(zip(WL_NAMES, np.asarray(W_bar[i], dtype=float).ravel().tolist())))
-        out[f"controller_{k}"] = c
-        out[f"reference_{k}"] = dict(rs.reference[i] if phase == "learning" else rs.experience_reference(i))
-    if phase == "learning":
-        out[EXCHANGE] = {f"a[{i + 1},{j + 1}]": float(A[i, j]) for i in range(n) for j in range(n)}
-    return out
-
-
-def _connections(n: int, phase: str):
-    con = [(c.src, c.dst) for c in fleet_connections(n)]
-    if phase == "learning":
+    learning = phase == "learning"
+    duration = sim.t_learn if learning else sim.t_exp
+    refs = rs.reference if learning else [rs.experience_reference(i) for i in range(n)]
+    st = phase_structure(rs, duration, learning=learning, references=refs, W_learned=W_bar)
+    params = {c.name: {**c.reals, **c.integers, **c.strings} for c in st.components}
+    con = [(c.src, c.dst) for c in st.connections]
+    if learning:
+        params[EXCHANGE] = {f"a[{i + 1},{j + 1}]": float(A[i, j]) for i in range(n) for j in range(n)}
         for i in range(1, n + 1):
             ins, outs = exchange_names(i)
             con += [(f"controller_{i}.{w}", f"{EXCHANGE}.{x}") for w, x in zip(W_NAMES, ins)]
             con += [(f"{EXCHANGE}.{x}", f"controller_{i}.{s}") for x, s in zip(outs, NSUM_NAMES)]
-    return con
+    return params, con
+
+
+def ssp_structure(rs: ResolvedScenario, phase: str, W_bar=None) -> SystemStructure:
+    """The phase's system as the SSP export writes it (components named by their archive source, the exchange
+    realised as a component): what :func:`read_ssp_structure` gives back from the exported archive."""
+    params, con = ssp_form(rs, phase, W_bar)
+    sources = {role: f"resources/{name}.fmu" for role, name in ROLES.items()}
+    sources["exchange"] = f"resources/LaplacianExchange{rs.n}.fmu"
+    comps = []
+    for name, values in params.items():
+        role = "exchange" if name == EXCHANGE else name.rsplit("_", 1)[0]
+        comps.append(Component(name, sources[role], {k: float(v) for k, v in values.items() if not isinstance(v, str)},
+                               strings={k: v for k, v in values.items() if isinstance(v, str)}))
+    return SystemStructure(comps, [Connection(a, b) for a, b in con])
+
+
+def read_ssp_structure(path: Path) -> SystemStructure:
+    """An SSP's system (components with their parameter values, connections), checked against the SSP 1.0
+    schema; the FMUs are not loaded."""
+    ssd = read_ssp_system(path)
+    comps = []
+    for e in ssd.system.elements:
+        if not hasattr(e, "source"):
+            continue
+        vals: Dict[str, object] = {}
+        for b in e.parameterBindings:
+            for ps in b.parameterValues:
+                for prm in ps.parameters:
+                    vals[prm.name] = prm.value if prm.type == "String" else float(prm.value)
+        comps.append(Component(e.name, e.source, {k: v for k, v in vals.items() if not isinstance(v, str)},
+                               strings={k: v for k, v in vals.items() if isinstance(v, str)}))
+    cons = [Connection(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
+            for c in ssd.system.connections]
+    return SystemStructure(comps, cons)
 
 
 def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "learning",
@@ -132,8 +153,7 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
             sources["exchange"] = f"resources/LaplacianExchange{n}.fmu"
             components[EXCHANGE] = "exchange"
         mds = {role: read_model_description(str(tmp / src)) for role, src in sources.items()}
-        params = _parameters(rs, phase, W_bar)
-        cons = _connections(n, phase)
+        params, cons = ssp_form(rs, phase, W_bar)
 
         def S(parent, ns, tag, **a):
             return etree.SubElement(parent, f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
@@ -226,12 +246,13 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: O
     """
     import time
 
-    from .loader import FmuCallError, FmuLoadError, Instance, _safe_extract, load_model
-    from .master import ALGORITHMS, Connection, RunAborted, System, Wiring, run_loop
+    from .execution import Execution
+    from .loader import FmuLoadError, _safe_extract, load_model
+    from .master import RunAborted
     from .outputs import write_csv, write_json
 
     path = Path(path)
-    ssd = read_ssp_system(path)
+    st = read_ssp_structure(path)  # the archive and the schema checked first
     h_ann, stop_ann = _ssp_step_and_stop(path)
     h = step or h_ann
     T = t_stop if t_stop is not None else stop_ann
@@ -242,90 +263,69 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: O
     K = int(round(T / h))
     if abs(K * h - T) > 1e-9 * max(1.0, T):
         raise SspError(f"{path}: stop time {T:g} s is not a multiple of the step {h:g} s")
-    comps = [e for e in ssd.system.elements if hasattr(e, "source")]
     tmp = Path(tempfile.mkdtemp(prefix="cdl_ssp_run_"))
-    models, instances = {}, {}
+    models = {}
     try:
         _safe_extract(path, tmp)
-        for c in comps:
-            if c.source not in models:
-                f = tmp / c.source
+        for c in st.components:
+            if c.model not in models:
+                f = tmp / c.model
                 if not f.exists():
-                    raise SspError(f"{path}: component '{c.name}' refers to a missing FMU '{c.source}'")
+                    raise SspError(f"{path}: component '{c.name}' refers to a missing FMU '{c.model}'")
                 try:
-                    models[c.source] = load_model(f)
+                    models[c.model] = load_model(f)
                 except FmuLoadError as exc:
                     raise SspError(f"{path}: component '{c.name}': {exc}") from None
-        connections = [Connection(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
-                       for c in ssd.system.connections]
-        fed = {c.dst for c in connections}
-        values: Dict[str, Dict[str, object]] = {}
-        for c in comps:
-            vals = {}
-            for b in c.parameterBindings:
-                for ps in b.parameterValues:
-                    for p in ps.parameters:
-                        vals[p.name] = p.value if p.type == "String" else float(p.value)
-            values[c.name] = vals
-            m = models[c.source]
-            for name in vals:
+        fed = {c.dst for c in st.connections}
+        for c in st.components:
+            m = models[c.model]
+            for name in (*c.reals, *c.strings):
                 if name not in m.variables:
                     raise SspError(f"{path}: component '{c.name}' has no variable '{name}' (parameter binding)")
             for v in m.model_description.modelVariables:
-                if v.causality == "input" and f"{c.name}.{v.name}" not in fed and v.name not in vals:
+                if v.causality == "input" and f"{c.name}.{v.name}" not in fed and v.name not in c.reals:
                     raise SspError(f"{path}: input '{c.name}.{v.name}' is neither connected nor given a value")
-        for c in comps:
-            instances[c.name] = Instance(models[c.source], c.name)
-        recorded = [f"{c.name}.{v.name}" for c in comps
-                    for v in models[c.source].model_description.modelVariables
-                    if v.causality == "output" and not models[c.source].name.startswith("LaplacianExchange")]
-        try:  # set-up: a failure here is bad input (exit 2), before anything is written
-            for name, inst in instances.items():
-                inst.instantiate()
-                inst.setup(0.0)
-                vals = values[name]
-                inst.set_values({k: v for k, v in vals.items() if not isinstance(v, str)})
-                inst.set_strings({k: v for k, v in vals.items() if isinstance(v, str)})
-            try:
-                wiring = Wiring(System(instances, connections, recorded=recorded))
-            except (ValueError, FmuLoadError) as exc:
-                raise SspError(f"{path}: {exc}") from None
-            for inst in instances.values():
-                inst.exit_init()
-        except FmuCallError as exc:
-            raise InitializationError(f"{path}: {exc}") from None
-        algo = ALGORITHMS[stepping](wiring)
+        recorded = [f"{c.name}.{v.name}" for c in st.components
+                    for v in models[c.model].model_description.modelVariables
+                    if v.causality == "output" and not models[c.model].name.startswith("LaplacianExchange")]
+        structure = SystemStructure(st.components, st.connections, recorded=recorded)
         from cdl_fmu.core.evaluation import SeriesBuffer
 
-        every = max(1, int(round(output_interval / h)))
-        buf = SeriesBuffer(recorded, K // every + 2)
-        idx = wiring.recorded_idx
-        bus = wiring.bus
-
-        def observe(k, t):
-            if k % every == 0 or k == K:
-                buf.append(t, bus[idx])
-
-        metrics = {"source": str(path), "engine": "cosim", "stepping": stepping, "step": h, "steps": 0,
-                   "wall_time_s": 0.0, "complete": False, "reason": ""}
-        t0 = time.perf_counter()
-        out_dir = Path(out_dir)
         try:
-            metrics["steps"] = run_loop(algo, K, h, observe, stop, progress)
-            metrics["complete"] = True
-        except RunAborted as exc:
-            metrics["reason"] = str(exc)
-            metrics["steps"] = int(round(exc.time / h))
-            raise
+            ex = Execution(structure, models).__enter__()
+        except (InitializationError, InterfaceError) as exc:  # bad input: exit 2, before anything is written
+            raise type(exc)(f"{path}: {exc}") from None
+        try:
+            algo = ex.algorithm(stepping)
+            every = max(1, int(round(output_interval / h)))
+            buf = SeriesBuffer(recorded, K // every + 2)
+            idx = ex.wiring.recorded_idx
+            bus = ex.bus
+
+            def observe(k, t):
+                if k % every == 0 or k == K:
+                    buf.append(t, bus[idx])
+
+            metrics = {"source": str(path), "engine": "cosim", "stepping": stepping, "step": h, "steps": 0,
+                       "wall_time_s": 0.0, "complete": False, "reason": ""}
+            t0 = time.perf_counter()
+            out_dir = Path(out_dir)
+            try:
+                metrics["steps"] = ex.run(algo, K, h, observe, stop, progress)
+                metrics["complete"] = True
+            except RunAborted as exc:
+                metrics["reason"] = str(exc)
+                metrics["steps"] = int(round(exc.time / h))
+                raise
+            finally:
+                metrics["wall_time_s"] = time.perf_counter() - t0
+                out_dir.mkdir(parents=True, exist_ok=True)
+                write_csv(out_dir / "ssp.csv", buf.as_dict())
+                write_json(out_dir / "metrics.json", metrics)
+            return metrics
         finally:
-            metrics["wall_time_s"] = time.perf_counter() - t0
-            out_dir.mkdir(parents=True, exist_ok=True)
-            write_csv(out_dir / "ssp.csv", buf.as_dict())
-            write_json(out_dir / "metrics.json", metrics)
-        return metrics
+            ex.close()
     finally:
-        for inst in instances.values():
-            inst.terminate_and_free()
         for m in models.values():
             m.cleanup()
         shutil.rmtree(tmp, ignore_errors=True)

@@ -32,6 +32,7 @@ class Var:
     type: str = "Real"
     depends: tuple = ()
     variability: Optional[str] = None  # default: fixed for parameters, continuous otherwise
+    record: bool = True  # an output the runs record in their series (not the weight matrices)
 
     @property
     def fmi_variability(self) -> str:
@@ -50,7 +51,7 @@ def array_vars(prefix: str, rows: int, cols: int, causality: str, description: s
         for j in range(1, cols + 1):
             out.append(Var(f"{prefix}[{i},{j}]", causality,
                            f"{description}, neuron {i}, {col_names[j - 1]} column",
-                           units[j - 1], 0.0, depends=tuple(depends)))
+                           units[j - 1], 0.0, depends=tuple(depends), record=False))
     return out
 
 
@@ -133,7 +134,7 @@ CONTROLLER = tuple(
         Var("nn_omega", "output", "NN output W^T S(X), omega component", "N.m", depends=EST),
         Var("W_hat_norm1_v", "output", "1-norm of the v column of W_hat", "N"),
         Var("W_hat_norm1_omega", "output", "1-norm of the omega column of W_hat", "N.m"),
-        Var("wbar_covered", "output", "Time of the W_bar window covered so far", "s"),
+        Var("wbar_covered", "output", "Time of the W_bar window covered so far", "s", record=False),
     ]
     + array_vars("W_hat", N, 2, "output", "NN weight W_hat", W_UNITS, COLS)
     + array_vars("W_bar", N, 2, "output", "Mean of W_hat over the window [wbar_start, wbar_end]", W_UNITS, COLS)
@@ -206,6 +207,11 @@ SENSOR = (
         type="Integer"),
     Var("stream", "parameter", "Independent stream of the seed (one per vehicle)", "1", 0, type="Integer"),
 )
+
+def recorded_outputs(variables) -> tuple:
+    """The outputs of an FMU that a run records, in declaration order."""
+    return tuple(v.name for v in variables if v.causality == "output" and v.record)
+
 
 #: role in the fleet -> the variables of its FMU
 BY_ROLE = {"plant": PLANT, "observer": OBSERVER, "controller": CONTROLLER, "reference": REFERENCE, "sensor": SENSOR}

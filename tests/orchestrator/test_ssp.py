@@ -142,3 +142,22 @@ print("OK", m["steps"])
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert r.stdout.strip().endswith("OK 50")
+
+
+@pytest.mark.parametrize("phase", ["learning", "experience"])
+def test_ssp_round_trip_gives_the_same_system_structure(tmp_path, fmu_cache, phase):
+    """export-ssp serialises the phase's system structure; reading the archive gives it back, equal."""
+    import numpy as np
+
+    from orchestrator.scenario import builtin
+    from orchestrator.ssp import export_ssp, read_ssp_structure, ssp_structure
+
+    rs = builtin("pair")
+    W = np.random.default_rng(1).normal(size=(2, 25, 2)) if phase == "experience" else None
+    out = export_ssp(rs, tmp_path / "p.ssp", fmu_cache, phase=phase, W_bar=W)
+    back = read_ssp_structure(out)
+    want = ssp_structure(rs, phase, W)
+    assert back == want
+    assert len(back.components) == (9 if phase == "learning" else 8) and len(back.connections) > 20
+    if phase == "experience":  # the learned weights travel bit for bit
+        assert back.component("controller_2").reals["W_learned[25,2]"] == W[1, 24, 1]

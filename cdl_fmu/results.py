@@ -1,0 +1,54 @@
+"""What a phase of either engine produces: the result type and the column schema of its series.
+
+Both engines (the co-simulation and the monolithic reference) record the same columns, derived from
+the FMUs' interface declarations (:mod:`cdl_fmu.fmi.interface`: every output marked ``record``, in
+declaration order), then the derived evaluation signals (:data:`cdl_fmu.core.evaluation.EVAL_SIGNALS`).
+Plain data: no FMI, no files.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .core.evaluation import EVAL_SIGNALS
+from .fmi.interface import CONTROLLER, OBSERVER, PLANT, REFERENCE, SENSOR, recorded_outputs
+
+__all__ = ["PhaseResult", "series_columns", "PLANT_OUT", "OBSERVER_OUT", "REFERENCE_OUT", "CONTROLLER_OUT",
+           "SENSOR_OUT"]
+
+PLANT_OUT = recorded_outputs(PLANT)
+OBSERVER_OUT = recorded_outputs(OBSERVER)
+REFERENCE_OUT = recorded_outputs(REFERENCE)
+CONTROLLER_OUT = recorded_outputs(CONTROLLER)
+SENSOR_OUT = recorded_outputs(SENSOR)
+
+
+def series_columns(n: int, vehicles=None, sensor: bool = False) -> list:
+    """The recorded columns of a phase (after ``time``), the same for both engines; ``vehicles`` (0-based)
+    restricts them to part of the fleet; ``sensor`` adds the measured pose."""
+    cols = []
+    for i in ((v + 1 for v in vehicles) if vehicles is not None else range(1, n + 1)):
+        cols += [f"plant_{i}.{v}" for v in PLANT_OUT]
+        if sensor:
+            cols += [f"sensor_{i}.{v}" for v in SENSOR_OUT]
+        cols += [f"observer_{i}.{v}" for v in OBSERVER_OUT]
+        cols += [f"reference_{i}.{v}" for v in REFERENCE_OUT]
+        cols += [f"controller_{i}.{v}" for v in CONTROLLER_OUT]
+        cols += [f"vehicle_{i}.{v}" for v in EVAL_SIGNALS]
+    return cols
+
+
+@dataclass
+class PhaseResult:
+    """What one phase produced, whatever the engine."""
+
+    series: dict  # "time" and the columns of series_columns(n)
+    W_final: np.ndarray  # (n, N, 2) weights at the end of the phase
+    W_bar: Optional[np.ndarray]  # (n, N, 2) window average (learning only)
+    metrics: dict  # per-vehicle lists of conventions.md
+    steps: int
+    complete: bool = True
+    reason: str = ""
+    aborted: Optional[BaseException] = None  # what stopped an incomplete phase

@@ -1,0 +1,104 @@
+"""How a system *runs*: one execution owns the lifecycle of every instance, for every outcome.
+
+    with Execution(structure, models) as ex:      # instantiate, set up, set values, wire, initialize
+        steps = ex.run("feedthrough", K, h, observe, stop, progress)
+        W_bar = ex.values("controller_1", WBAR_NAMES)
+                                                   # terminate and free, whatever happened
+
+Scenario phases, SSP runs and each MPI rank's part of a fleet all run through it. A failure while
+the instances are set up is bad input (:class:`~orchestrator.errors.InitializationError`: an FMU
+refused its values; :class:`~orchestrator.errors.InterfaceError`: the interfaces do not fit), raised
+before anything is stepped; a failure while stepping is :class:`~orchestrator.master.RunAborted`.
+"""
+from __future__ import annotations
+
+from typing import Callable, Dict, Optional, Sequence
+
+import numpy as np
+
+from .errors import BadInput, InitializationError, InterfaceError
+from .loader import FmuCallError, FmuModel, Instance
+from .master import ALGORITHMS, System, Wiring, run_loop
+from .structure import SystemStructure
+
+__all__ = ["Execution"]
+
+
+class Execution:
+    """The instances of one :class:`SystemStructure`, wired to one signal bus."""
+
+    def __init__(self, structure: SystemStructure, models: Dict[str, FmuModel]):
+        self.structure = structure
+        self.models = models
+        self.instances: Dict[str, Instance] = {}
+        self.wiring: Optional[Wiring] = None
+
+    # ---------------------------------------------------------------- lifecycle
+    def __enter__(self) -> "Execution":
+        try:
+            self._set_up()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _set_up(self) -> None:
+        s = self.structure
+        try:
+            for c in s.components:
+                self.instances[c.name] = Instance(self.models[c.model], c.name)
+            for inst in self.instances.values():
+                inst.instantiate()
+                inst.setup(0.0)
+            for c in s.components:
+                inst = self.instances[c.name]
+                inst.set_values(c.reals)
+                inst.set_integers(c.integers)
+                inst.set_strings(c.strings)
+            self.wiring = Wiring(System(self.instances, list(s.connections), s.exchange,
+                                        recorded=list(s.recorded), observed=list(s.observed)))
+            for inst in self.instances.values():
+                inst.exit_init()
+        except FmuCallError as exc:
+            raise InitializationError(str(exc)) from None
+        except BadInput:
+            raise
+        except ValueError as exc:  # the wiring: interfaces that do not fit
+            raise InterfaceError(str(exc)) from None
+
+    def close(self) -> None:
+        """Terminate and free every instance (safe to call more than once, never raises)."""
+        for inst in self.instances.values():
+            inst.terminate_and_free()
+
+    # ---------------------------------------------------------------- running
+    def algorithm(self, name: str):
+        """The stepping algorithm ``name`` over this execution's wiring (an evaluation order is asked for only
+        by the algorithms that need one)."""
+        try:
+            return ALGORITHMS[name](self.wiring)
+        except BadInput:
+            raise
+        except ValueError as exc:
+            raise InterfaceError(str(exc)) from None
+
+    def run(self, algorithm, steps: int, h: float, observe: Callable[[int, float], None],
+            stop: Optional[Callable[[float], None]] = None,
+            progress: Optional[Callable[[float], None]] = None) -> int:
+        """Step ``steps`` times by h (t = k h) with an algorithm of :meth:`algorithm`; ``observe(k, t)`` sees
+        every communication point. Raises RunAborted (the caller keeps what it observed)."""
+        return run_loop(algorithm, steps, h, observe, stop, progress)
+
+    @property
+    def bus(self) -> np.ndarray:
+        return self.wiring.bus
+
+    def slot(self, ref: str) -> int:
+        return self.wiring.slot[ref]
+
+    def values(self, instance: str, names: Sequence[str]) -> np.ndarray:
+        """Real values read from one instance now (outside the bus)."""
+        return self.instances[instance].get_values(names)
