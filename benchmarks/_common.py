@@ -1,6 +1,7 @@
 """Shared helpers of the benchmarks: load the FMUs once, time a co-simulation phase."""
 from __future__ import annotations
 
+import textwrap
 import time
 from pathlib import Path
 
@@ -8,6 +9,25 @@ from orchestrator.fleet import run_cosim_phase
 from orchestrator.fmu_cache import load_models
 from orchestrator.scenario import builtin, with_overrides
 
+
+#: a trivial PythonFMU slave (one input, one output, a do_step that copies one to the other): the
+#: FMI-call floor of floor.py, and the per-call cost of hosts.py
+TRIVIAL = textwrap.dedent('''
+    from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+
+
+    class Trivial(Fmi2Slave):
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.u = 0.0
+            self.y = 0.0
+            self.register_variable(Real("u", causality=Fmi2Causality.input))
+            self.register_variable(Real("y", causality=Fmi2Causality.output))
+
+        def do_step(self, current_time, step_size):
+            self.y = self.u
+            return True
+''')
 
 def scenario(name="paper", vehicles=None, **sim):
     return with_overrides(builtin(name, vehicles), **sim)

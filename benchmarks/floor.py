@@ -8,30 +8,12 @@ setReal, one getReal and one doStep per FMU per step. Both are measured in this 
 """
 import argparse
 import tempfile
-import textwrap
 import time
 from pathlib import Path
 
-from _common import scenario, time_cosim
+from _common import TRIVIAL, scenario, time_cosim
 
 from orchestrator.fmu_cache import load_models
-
-TRIVIAL = textwrap.dedent('''
-    from pythonfmu import Fmi2Causality, Fmi2Slave, Real
-
-
-    class Trivial(Fmi2Slave):
-        def __init__(self, **kwargs):
-            super().__init__(**kwargs)
-            self.u = 0.0
-            self.y = 0.0
-            self.register_variable(Real("u", causality=Fmi2Causality.input))
-            self.register_variable(Real("y", causality=Fmi2Causality.output))
-
-        def do_step(self, current_time, step_size):
-            self.y = self.u
-            return True
-''')
 
 
 class Floor:

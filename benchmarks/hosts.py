@@ -27,22 +27,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 
-TRIVIAL = textwrap.dedent('''
-    from pythonfmu import Fmi2Causality, Fmi2Slave, Real
+from _common import TRIVIAL  # noqa: E402 (the floor's slave, built twice here)
 
-
-    class Trivial(Fmi2Slave):
-        def __init__(self, **kwargs):
-            super().__init__(**kwargs)
-            self.u = 0.0
-            self.y = 0.0
-            self.register_variable(Real("u", causality=Fmi2Causality.input))
-            self.register_variable(Real("y", causality=Fmi2Causality.output))
-
-        def do_step(self, current_time, step_size):
-            self.y = self.u
-            return True
-''')
 
 FMPY = textwrap.dedent('''
     import ctypes, sys, time
@@ -80,7 +66,7 @@ def build(tmp: Path):
     ours = build_script(script, tmp / "ours" / "Trivial.fmu")
     plant = build_fmu("UnicyclePlant", tmp / "ours")
     out = []
-    for label, fmu, model, vin, vout in ((f"trivial, PythonFMU's binary", theirs, "Trivial", "u", "y"),
+    for label, fmu, model, vin, vout in (("trivial, PythonFMU's binary", theirs, "Trivial", "u", "y"),
                                          ("trivial, our binary", ours, "Trivial", "u", "y"),
                                          ("UnicyclePlant, our binary", plant, "UnicyclePlant", "tau_right", "x")):
         vr = {v.name: v.valueReference for v in read_model_description(str(fmu)).modelVariables}

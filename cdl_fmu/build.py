@@ -60,9 +60,11 @@ def _bundle(tmp: Path) -> Path:
     return dest
 
 
-def build_fmu(model: str, out_dir: Path, bundle: Optional[Path] = None) -> Path:
+def build_fmu(model: str, out_dir: Path, bundle: Optional[Path] = None, binary: Optional[Path] = None,
+              quiet: bool = False) -> Path:
     """Build one FMU (model name from :data:`cdl_fmu.fmi.SLAVES`) into out_dir."""
-    return build_script(PACKAGE_DIR / "fmi" / f"{SLAVES[model]}.py", Path(out_dir) / f"{model}.fmu", bundle)
+    return build_script(PACKAGE_DIR / "fmi" / f"{SLAVES[model]}.py", Path(out_dir) / f"{model}.fmu", bundle,
+                        binary=binary, quiet=quiet)
 
 
 def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary: Optional[Path] = None,
@@ -140,8 +142,7 @@ def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES), quiet: bool 
     with tempfile.TemporaryDirectory(prefix="cdl_fmu_bundle_") as tmp:
         bundle = _bundle(Path(tmp))
         binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
-        return [build_script(PACKAGE_DIR / "fmi" / f"{SLAVES[m]}.py", Path(out_dir) / f"{m}.fmu", bundle,
-                             binary=binary, quiet=quiet) for m in models]
+        return [build_fmu(m, out_dir, bundle, binary=binary, quiet=quiet) for m in models]
 
 
 def validate(path: Path) -> list:

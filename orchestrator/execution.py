@@ -96,9 +96,6 @@ class Execution:
     def bus(self) -> np.ndarray:
         return self.wiring.bus
 
-    def slot(self, ref: str) -> int:
-        return self.wiring.slot[ref]
-
     def values(self, instance: str, names: Sequence[str]) -> np.ndarray:
         """Real values read from one instance now (outside the bus)."""
         return self.instances[instance].get_values(names)

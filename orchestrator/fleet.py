@@ -12,7 +12,7 @@ from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_sig
 from cdl_fmu.core.kernels import body_errors
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import SIGNALS
-from cdl_fmu.fmi.interface import N
+from cdl_fmu.fmi.interface import N, SENSOR_INTEGERS
 from cdl_fmu.results import PhaseResult, series_columns
 
 from .execution import Execution
@@ -28,7 +28,6 @@ WBAR_NAMES = [f"W_bar[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
 NSUM_NAMES = [f"neighbour_sum[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
 WL_NAMES = [f"W_learned[{i},{j}]" for i in range(1, N + 1) for j in (1, 2)]
 POSE = ("x", "y", "theta")
-SENSOR_INTS = ("latency", "seed", "stream")
 
 
 def fleet_connections(n: int, vehicles: Optional[List[int]] = None, sensor: bool = False) -> List[Connection]:
@@ -93,8 +92,8 @@ def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, re
         if sensor:
             st = rs.sensor[i]
             comps.append(Component(f"sensor_{k}", "sensor", {**{q: float(v) for q, v in st.items()
-                                                                 if q not in SENSOR_INTS}, **pose},
-                                   integers={q: int(st[q]) for q in SENSOR_INTS}))
+                                                                 if q not in SENSOR_INTEGERS}, **pose},
+                                   integers={q: int(st[q]) for q in SENSOR_INTEGERS}))
     cols = series_columns(fleet.n, local, sensor=sensor)
     fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
     return SystemStructure(comps, fleet_connections(fleet.n, local, sensor=sensor),

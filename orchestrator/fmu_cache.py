@@ -25,12 +25,10 @@ def _source_hash() -> str:
 
     h = hashlib.sha256(pythonfmu.__version__.encode())
     h.update(sys.executable.encode())
-    for sub in ("core", "fmi", "boundary"):
-        for p in sorted((PACKAGE_DIR / sub).glob("*.[pc]*")):
-            if p.suffix in (".py", ".c"):
-                h.update(f"{sub}/{p.name}".encode())
-                h.update(p.read_bytes())
-    h.update((PACKAGE_DIR / "build.py").read_bytes())
+    files = [p for sub in ("core", "fmi", "boundary") for p in sorted((PACKAGE_DIR / sub).glob("*.py"))]
+    for p in files + [PACKAGE_DIR / "boundary" / "fmi2_python.c", PACKAGE_DIR / "build.py"]:
+        h.update(p.relative_to(PACKAGE_DIR).as_posix().encode())
+        h.update(p.read_bytes())
     return h.hexdigest()[:16]
 
 

@@ -324,7 +324,7 @@ class Instance:
         name, log, failed = self.name, self.log, self.failed
 
         def call():
-            try:  # status_of, inlined for the loop (pythonfmu_compat, workaround 4)
+            try:  # a Python error left set is fatal (pythonfmu_compat, workaround 4)
                 status = func(comp, vr, n, ptr)
             except SystemError:
                 status = FATAL
@@ -342,7 +342,7 @@ class Instance:
         func, comp, name, log, failed = self._step, self.component, self.name, self.log, self.failed
 
         def step(t: float, h: float):
-            try:  # status_of, inlined for the loop (pythonfmu_compat, workaround 4)
+            try:  # a Python error left set is fatal (pythonfmu_compat, workaround 4)
                 status = func(comp, t, h, 1)
             except SystemError:
                 status = FATAL

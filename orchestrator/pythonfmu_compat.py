@@ -22,8 +22,7 @@ upstream report. All are harmless for our binary, so the loader applies them to 
    depending on the heap layout. Calling the exported ``finalizePythonInterpreter`` first, while
    Python is alive, avoided the abort in every measured run (PythonFMU#184). In a Python host the
    wrapper did not start the interpreter, so this finalizes nothing of the host's.
-4. **A Python error left set is a failure** (:func:`status_of`; inlined in the loader's per-step
-   callables). The wrapper can return to ctypes
+4. **A Python error left set is a failure** (in the loader's calls: ``except SystemError`` -> :data:`FATAL`). The wrapper can return to ctypes
    with a Python exception still set, which ctypes raises as ``SystemError``; it is read as
    fmi2Fatal.
 5. **Errors that were only logged are failures** (``loader._ERRORS``). A PythonFMU slave cannot
@@ -39,9 +38,9 @@ another module's slave class).
 from __future__ import annotations
 
 import atexit
-from typing import Callable, Dict, List
+from typing import Dict, List
 
-__all__ = ["EXTRACTED", "free_instance", "keep_library", "status_of", "FATAL"]
+__all__ = ["EXTRACTED", "free_instance", "keep_library", "FATAL"]
 
 FATAL = 4
 
@@ -61,14 +60,6 @@ def keep_library(dll) -> None:
     """Keep an FMU's library for the process (workaround 3)."""
     if not any(d is dll for d in _LIBRARIES):
         _LIBRARIES.append(dll)
-
-
-def status_of(func: Callable, *args) -> int:
-    """The FMI status of a raw call; a Python error left set by the binary is fmi2Fatal (workaround 4)."""
-    try:
-        return int(func(*args))
-    except SystemError:
-        return FATAL
 
 
 def _finalize_pythonfmu_libraries() -> None:

@@ -110,11 +110,6 @@ class Overrides(_Strict):
         return self
 
 
-#: the sensor parameters a scenario may set ("stream" is the vehicle's own, set by the master)
-SENSOR_KEYS = ("noise_std", "noise_std_x", "noise_std_y", "noise_std_theta", "period", "quant_x", "quant_y",
-               "quant_theta", "latency", "seed")
-
-
 class Sensor(_Strict):
     """The pose sensor between each plant and its observer and controller (cdl_fmu.core.sensor).
     ``noise_std`` sets the three channels at once (m, m, rad); a channel's own key wins."""
@@ -137,6 +132,10 @@ class Sensor(_Strict):
                 table[f"noise_std_{c}"] = d["noise_std"]
         table.update({k: v for k, v in d.items() if k != "noise_std"})
         return table
+
+
+#: the sensor parameters a scenario may set ("stream" is the vehicle's own, set by the master)
+SENSOR_KEYS = tuple(Sensor.model_fields)
 
 
 class Vehicle(_Strict):

@@ -63,10 +63,11 @@ def build_exchange_fmu(n: int, dest: Path) -> Path:
     return build_templated(laplacian_exchange, "LaplacianExchange", f"LaplacianExchange{n}", appendix, dest)
 
 
-def ssp_form(rs: ResolvedScenario, phase: str, W_bar) -> "tuple[Dict[str, Dict[str, object]], list]":
-    """The phase's :class:`SystemStructure` as an SSP carries it: each component's values (one parameter
-    set) and the connections, the Laplacian exchange realised as the ``exchange`` component
-    (``LaplacianExchange<n>``, parameters ``a[i,j]``) with plain connections."""
+def ssp_structure(rs: ResolvedScenario, phase: str, W_bar=None) -> SystemStructure:
+    """The phase's :class:`SystemStructure` as an SSP carries it: components named by their archive source, and
+    the Laplacian exchange realised as the ``exchange`` component (``LaplacianExchange<n>``, parameters
+    ``a[i,j]``) with plain connections. It is what :func:`export_ssp` writes and :func:`read_ssp_structure`
+    gives back."""
     fleet = rs.fleet
     n, A = fleet.n, fleet.adjacency
     sim = rs.model.simulation
@@ -74,29 +75,17 @@ def ssp_form(rs: ResolvedScenario, phase: str, W_bar) -> "tuple[Dict[str, Dict[s
     duration = sim.t_learn if learning else sim.t_exp
     refs = rs.reference if learning else [rs.experience_reference(i) for i in range(n)]
     st = phase_structure(rs, duration, learning=learning, references=refs, W_learned=W_bar)
-    params = {c.name: {**c.reals, **c.integers, **c.strings} for c in st.components}
-    con = [(c.src, c.dst) for c in st.connections]
+    comps = [Component(c.name, f"resources/{ROLES[c.model]}.fmu", {k: float(v) for k, v in c.reals.items()},
+                       strings=dict(c.strings)) for c in st.components]
+    cons = list(st.connections)
     if learning:
-        params[EXCHANGE] = {f"a[{i + 1},{j + 1}]": float(A[i, j]) for i in range(n) for j in range(n)}
+        comps.append(Component(EXCHANGE, f"resources/LaplacianExchange{n}.fmu",
+                               {f"a[{i + 1},{j + 1}]": float(A[i, j]) for i in range(n) for j in range(n)}))
         for i in range(1, n + 1):
             ins, outs = exchange_names(i)
-            con += [(f"controller_{i}.{w}", f"{EXCHANGE}.{x}") for w, x in zip(W_NAMES, ins)]
-            con += [(f"{EXCHANGE}.{x}", f"controller_{i}.{s}") for x, s in zip(outs, NSUM_NAMES)]
-    return params, con
-
-
-def ssp_structure(rs: ResolvedScenario, phase: str, W_bar=None) -> SystemStructure:
-    """The phase's system as the SSP export writes it (components named by their archive source, the exchange
-    realised as a component): what :func:`read_ssp_structure` gives back from the exported archive."""
-    params, con = ssp_form(rs, phase, W_bar)
-    sources = {role: f"resources/{name}.fmu" for role, name in ROLES.items()}
-    sources["exchange"] = f"resources/LaplacianExchange{rs.n}.fmu"
-    comps = []
-    for name, values in params.items():
-        role = "exchange" if name == EXCHANGE else name.rsplit("_", 1)[0]
-        comps.append(Component(name, sources[role], {k: float(v) for k, v in values.items() if not isinstance(v, str)},
-                               strings={k: v for k, v in values.items() if isinstance(v, str)}))
-    return SystemStructure(comps, [Connection(a, b) for a, b in con])
+            cons += [Connection(f"controller_{i}.{w}", f"{EXCHANGE}.{x}") for w, x in zip(W_NAMES, ins)]
+            cons += [Connection(f"{EXCHANGE}.{x}", f"controller_{i}.{s}") for x, s in zip(outs, NSUM_NAMES)]
+    return SystemStructure(comps, cons)
 
 
 def read_ssp_structure(path: Path) -> SystemStructure:
@@ -143,17 +132,12 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
         tmp = Path(tmp)
         res = tmp / "resources"
         res.mkdir()
-        sources = {}
-        for role, name in ROLES.items():
+        st = ssp_structure(rs, phase, W_bar)
+        for name in ROLES.values():
             shutil.copy(Path(fmu_dir) / f"{name}.fmu", res / f"{name}.fmu")
-            sources[role] = f"resources/{name}.fmu"
-        components = {f"{role}_{i}": role for i in range(1, n + 1) for role in ROLES}
         if phase == "learning":
             build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu")
-            sources["exchange"] = f"resources/LaplacianExchange{n}.fmu"
-            components[EXCHANGE] = "exchange"
-        mds = {role: read_model_description(str(tmp / src)) for role, src in sources.items()}
-        params, cons = ssp_form(rs, phase, W_bar)
+        mds = {src: read_model_description(str(tmp / src)) for src in {c.model for c in st.components}}
 
         def S(parent, ns, tag, **a):
             return etree.SubElement(parent, f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
@@ -164,31 +148,30 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
                              version="1.0", name=f"{rs.model.name}-{phase}")
         system = S(root, "ssd", "System", name=rs.model.name,
                    description=f"cdl-fmu fleet of {n} vehicles, {phase} phase ({duration:g} s)")
-        used: Dict[str, set] = {c: set() for c in components}
-        for a, b in cons:
-            used[a.split(".", 1)[0]].add(a.split(".", 1)[1])
-            used[b.split(".", 1)[0]].add(b.split(".", 1)[1])
+        used: Dict[str, set] = {c.name: set() for c in st.components}
+        for con in st.connections:
+            for ref in (con.src, con.dst):
+                inst, var = ref.split(".", 1)
+                used[inst].add(var)
         elements = S(system, "ssd", "Elements")
-        for cname, role in components.items():
-            comp = S(elements, "ssd", "Component", name=cname, source=sources[role],
-                     type="application/x-fmu-sharedlibrary")
+        for c in st.components:
+            comp = S(elements, "ssd", "Component", name=c.name, source=c.model, type="application/x-fmu-sharedlibrary")
             conns = S(comp, "ssd", "Connectors")
-            for v in mds[role].modelVariables:
-                if v.name in used[cname] or v.causality == "output" and role != "exchange":
-                    c = S(conns, "ssd", "Connector", name=v.name, kind=v.causality)
-                    S(c, "ssc", "Real", **({"unit": v.unit} if v.unit else {}))
+            for v in mds[c.model].modelVariables:
+                if v.name in used[c.name] or v.causality == "output" and c.name != EXCHANGE:
+                    k = S(conns, "ssd", "Connector", name=v.name, kind=v.causality)
+                    S(k, "ssc", "Real", **({"unit": v.unit} if v.unit else {}))
             pb = S(S(comp, "ssd", "ParameterBindings"), "ssd", "ParameterBinding")
-            ps = S(S(pb, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0", name=phase)  # one name for all: ecos applies sets by name
+            # one set name for all components: ecos applies parameter sets by name
+            ps = S(S(pb, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0", name=phase)
             plist = S(ps, "ssv", "Parameters")
-            for pname, value in params[cname].items():
-                p = S(plist, "ssv", "Parameter", name=pname)
-                if isinstance(value, str):
-                    S(p, "ssv", "String", value=value)
-                else:
-                    S(p, "ssv", "Real", value=repr(float(value)))
+            for pname, value in c.reals.items():
+                S(S(plist, "ssv", "Parameter", name=pname), "ssv", "Real", value=repr(float(value)))
+            for pname, value in c.strings.items():
+                S(S(plist, "ssv", "Parameter", name=pname), "ssv", "String", value=value)
         cs = S(system, "ssd", "Connections")
-        for a, b in cons:
-            (ea, ca), (eb, cb) = a.split(".", 1), b.split(".", 1)
+        for con in st.connections:
+            (ea, ca), (eb, cb) = con.src.split(".", 1), con.dst.split(".", 1)
             S(cs, "ssd", "Connection", startElement=ea, startConnector=ca, endElement=eb, endConnector=cb)
         de = S(root, "ssd", "DefaultExperiment", startTime="0", stopTime=repr(float(duration)))
         ann = S(S(de, "ssd", "Annotations"), "ssc", "Annotation", type="com.opensimulationplatform")

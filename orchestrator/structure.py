@@ -14,8 +14,8 @@ and :class:`orchestrator.execution.Execution` runs it; the SSP export serialises
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field, replace
-from typing import Dict, List, Optional, Sequence
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional
 
 from .master import Connection, Exchange
 
@@ -47,19 +47,3 @@ class SystemStructure:
     def component(self, name: str) -> Component:
         return next(c for c in self.components if c.name == name)
 
-    def models(self) -> List[str]:
-        """The distinct FMUs the components use, in first-use order."""
-        seen: List[str] = []
-        for c in self.components:
-            if c.model not in seen:
-                seen.append(c.model)
-        return seen
-
-    def with_values(self, name: str, **values) -> "SystemStructure":
-        """The structure with more real values for one component (a new structure; this one is unchanged)."""
-        comps = [replace(c, reals={**c.reals, **values}) if c.name == name else c for c in self.components]
-        return replace(self, components=comps)
-
-
-def names(components: Sequence[Component]) -> List[str]:
-    return [c.name for c in components]

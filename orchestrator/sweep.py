@@ -37,6 +37,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from cdl_fmu.fmi.interface import SENSOR_INTEGERS
+
 from .errors import BadInput
 from .scenario import MASTER_OWNED, PARAMETERS, SENSOR_KEYS, ResolvedScenario, parse
 
@@ -127,7 +129,7 @@ def _point_data(base: dict, values: Dict[str, float]) -> dict:
             d["simulation"][name] = v
         elif group == "sensor":  # sets (and so enables) the sensor of every vehicle
             names = [f"noise_std_{c}" for c in ("x", "y", "theta")] if name == "noise_std" else [name]
-            value = int(v) if name in ("latency", "seed") else v
+            value = int(v) if name in SENSOR_INTEGERS else v
             for table in [d.setdefault("sensor", {})] + [veh["sensor"] for veh in d["vehicles"] if "sensor" in veh]:
                 for q in names:
                     table[q] = value

@@ -16,7 +16,6 @@ one line; the FMU still works in Python hosts, with PythonFMU's limits.
 """
 from __future__ import annotations
 
-import hashlib
 import os
 import shutil
 import site
@@ -61,12 +60,6 @@ def _fmi_headers() -> Path:
     import fmpy
 
     return Path(fmpy.__file__).resolve().parent / "c-code"
-
-
-def source_hash() -> str:
-    h = hashlib.sha256(SOURCE.read_bytes())
-    h.update(BOOT.read_bytes())
-    return h.hexdigest()[:16]
 
 
 def compile_binary(dest_dir: Path, quiet: bool = False) -> Optional[Path]:

@@ -64,6 +64,20 @@ def _repoint(name, directory):
             path[:] = [sub]
 
 
+def _load(name, path, package_dir=None):
+    """Import the file ``path`` as module ``name`` (a package when ``package_dir`` is given), once."""
+    spec = importlib.util.spec_from_file_location(
+        name, path, submodule_search_locations=None if package_dir is None else [package_dir])
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    try:
+        spec.loader.exec_module(mod)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    return mod
+
+
 def _package(name, directory):
     mod = sys.modules.get(name)
     if mod is not None:
@@ -72,30 +86,11 @@ def _package(name, directory):
     init = os.path.join(directory, "__init__.py")
     if not os.path.isfile(init):
         raise ImportError(f"the FMU has no package {name} in {os.path.dirname(directory)}")
-    spec = importlib.util.spec_from_file_location(name, init, submodule_search_locations=[directory])
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    try:
-        spec.loader.exec_module(mod)
-    except BaseException:
-        del sys.modules[name]
-        raise
-    return mod
+    return _load(name, init, directory)
 
 
 def _module(name, path):
-    mod = sys.modules.get(name)
-    if mod is not None:
-        return mod
-    spec = importlib.util.spec_from_file_location(name, path)
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    try:
-        spec.loader.exec_module(mod)
-    except BaseException:
-        del sys.modules[name]
-        raise
-    return mod
+    return sys.modules.get(name) or _load(name, path)
 
 
 def load_class(resources, config_path, started_here):

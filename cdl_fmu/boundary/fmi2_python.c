@@ -789,13 +789,12 @@ static int check_vrs(Instance* c, const char* fn, int type, const fmi2ValueRefer
     const Model* m = &c->model;
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] >= m->nvr[type] || !m->vars[type][vr[i]].causality) {
-            const char* other = NULL;
+            int other = -1;
             for (int t = 0; t < N_TYPES; t++)
-                if (t != type && vr[i] < m->nvr[t] && m->vars[t][vr[i]].causality) other = TYPE_NAMES[t];
-            if (other)
-                fail(c, "%s: value reference %u is a %s variable ('%s'), not %s", fn, vr[i], other,
-                     m->vars[other[0] == 'R' ? T_REAL : other[0] == 'I' ? T_INTEGER : other[0] == 'B' ? T_BOOLEAN : T_STRING][vr[i]].name,
-                     TYPE_NAMES[type]);
+                if (t != type && vr[i] < m->nvr[t] && m->vars[t][vr[i]].causality) other = t;
+            if (other >= 0)
+                fail(c, "%s: value reference %u is a %s variable ('%s'), not %s", fn, vr[i], TYPE_NAMES[other],
+                     m->vars[other][vr[i]].name, TYPE_NAMES[type]);
             else
                 fail(c, "%s: no %s variable has value reference %u", fn, TYPE_NAMES[type], vr[i]);
             return 0;

@@ -213,5 +213,8 @@ def recorded_outputs(variables) -> tuple:
     return tuple(v.name for v in variables if v.causality == "output" and v.record)
 
 
+#: the Integer parameters of the sensor (the rest are Real)
+SENSOR_INTEGERS = tuple(v.name for v in SENSOR if v.type == "Integer")
+
 #: role in the fleet -> the variables of its FMU
 BY_ROLE = {"plant": PLANT, "observer": OBSERVER, "controller": CONTROLLER, "reference": REFERENCE, "sensor": SENSOR}

@@ -8,9 +8,9 @@ the held samples and the sample clock are part of the FMU state.
 from cdl_fmu.core.sensor import PoseSensorModel, SensorParams
 from cdl_fmu.fmi.base import TableSlave as Fmi2Slave
 from cdl_fmu.fmi.interface import SENSOR as VARIABLES
+from cdl_fmu.fmi.interface import SENSOR_INTEGERS
 
-_REALS = ("noise_std_x", "noise_std_y", "noise_std_theta", "period", "quant_x", "quant_y", "quant_theta")
-_INTS = ("latency", "seed", "stream")
+_REALS = tuple(v.name for v in VARIABLES if v.causality == "parameter" and v.name not in SENSOR_INTEGERS)
 
 
 class PoseSensor(Fmi2Slave):
@@ -20,7 +20,7 @@ class PoseSensor(Fmi2Slave):
     VARIABLES = VARIABLES
 
     def _initialize(self):
-        p = SensorParams(**{k: self.param(k) for k in _REALS}, **{k: self.integer(k) for k in _INTS})
+        p = SensorParams(**{k: self.param(k) for k in _REALS}, **{k: self.integer(k) for k in SENSOR_INTEGERS})
         self.model = PoseSensorModel(p, getattr(self, "start_time", 0.0))
         self._pose = self.view("x", 3)
         self._out = self.view("x_meas", 3)

@@ -23,8 +23,7 @@ def _start(model, name, params=None, ints=None, pose=(0.0, 0.0, 0.0)):
     inst.instantiate()
     inst.setup(0.0)
     inst.set_values(dict(params or {}, x=pose[0], y=pose[1], theta=pose[2]))
-    if ints:
-        inst._wrap("fmi2SetInteger", inst.fmu.setInteger, model.vrs(list(ints)), [int(v) for v in ints.values()])
+    inst.set_integers(ints or {})
     inst.exit_init()
     return inst
 

@@ -12,8 +12,7 @@ import zipfile
 from pathlib import Path
 from typing import Dict
 
-ROLES = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "controller": "CdlController",
-         "reference": "EllipseReference"}
+from orchestrator.fmu_cache import ROLES  # role -> model of the closed loop
 #: every FMU we ship: the loop's four and the sensor
 ALL = dict(ROLES, sensor="PoseSensor")
 LOOP_VARS = {

@@ -107,6 +107,15 @@ class Fmu:
         self.free(c)
 
 
+def serialized(p, c, s):
+    """The bytes of FMU state s of instance c (size asked first, as a host does)."""
+    size = ctypes.c_size_t()
+    assert p.call("fmi2SerializedFMUstateSize", c, s, ctypes.byref(size)) == OK
+    buf = (ctypes.c_char * size.value)()
+    assert p.call("fmi2SerializeFMUstate", c, s, buf, size) == OK
+    return buf, size
+
+
 def errors_logged(after):
     return [m for _, s, m in LOG[after:] if s >= ERROR]
 
@@ -192,10 +201,7 @@ def case_truncated_state(d, w):
     c, _ = p.start()
     s = fmi2FMUstate()
     assert p.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
-    size = ctypes.c_size_t()
-    assert p.call("fmi2SerializedFMUstateSize", c, s, ctypes.byref(size)) == OK
-    buf = (ctypes.c_char * size.value)()
-    assert p.call("fmi2SerializeFMUstate", c, s, buf, size) == OK
+    buf, size = serialized(p, c, s)
     for cut in (0, 7, 40, size.value // 2, size.value - 1):
         c2, _ = p.start(f"t{cut}")
         s2 = fmi2FMUstate()
@@ -349,10 +355,7 @@ def case_rollback_after_discard(d, w):
     p.set_real(c, {"tau_right": 0.02}, expect=OK)
     assert p.step(c, 1e-3, 1e-3) == OK, LOG[-3:]  # the failure was not part of the saved state
     # the same through a serialised state, into a fresh instance
-    size = ctypes.c_size_t()
-    assert p.call("fmi2SerializedFMUstateSize", c, s, ctypes.byref(size)) == OK
-    buf = (ctypes.c_char * size.value)()
-    assert p.call("fmi2SerializeFMUstate", c, s, buf, size) == OK
+    buf, size = serialized(p, c, s)
     c2, _ = p.start("fresh")
     s2 = fmi2FMUstate()
     assert p.call("fmi2DeSerializeFMUstate", c2, buf, size, ctypes.byref(s2)) == OK
@@ -379,10 +382,7 @@ def case_foreign_and_reused_states(d, w):
     assert p.call("fmi2GetFMUstate", cp, ctypes.byref(s)) == OK
     assert s.value == first  # an existing state is reused, not leaked
     assert o.call("fmi2SetFMUstate", co, s) == ERROR  # the plant's state into the observer
-    size = ctypes.c_size_t()
-    assert p.call("fmi2SerializedFMUstateSize", cp, s, ctypes.byref(size)) == OK
-    buf = (ctypes.c_char * size.value)()
-    assert p.call("fmi2SerializeFMUstate", cp, s, buf, size) == OK
+    buf, size = serialized(p, cp, s)
     co2, _ = o.start("o2")
     s2 = fmi2FMUstate()
     assert o.call("fmi2DeSerializeFMUstate", co2, buf, size, ctypes.byref(s2)) == ERROR  # another FMU's bytes

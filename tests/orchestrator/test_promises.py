@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from .test_cli import cli
+from .test_cli import _assert_bad, cli
 
 pytestmark = pytest.mark.integration
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "third_party_plant" / "my_unicycle_plant.py"
@@ -16,12 +16,8 @@ QUICK = ["--t-learn", "0.4", "--window", "0.2", "--t-exp", "0.2", "--quiet", "--
 
 
 def _one_line_exit_2(r, *needles):
-    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
-    assert "Traceback" not in r.stderr
-    lines = r.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("cdl-cosim: error: "), r.stderr
-    for n in needles:
-        assert n in lines[0], lines[0]
+    _assert_bad(r, *needles)
+    assert r.stderr.strip().startswith("cdl-cosim: error: "), r.stderr
 
 
 @pytest.fixture(scope="module")
