@@ -8,7 +8,9 @@ Runs ``cdl-cosim run`` (the paper, by co-simulation), ``cdl-cosim run --engine m
 * learning: tracking RMS < 0.015 m for every vehicle and weight spread < 0.01 (the paper's claims);
 * experience: tracking RMS < 0.015 m for every vehicle;
 * co-simulation within 10 % of the monolithic engine (tracking RMS of both phases, W_bar);
-* ablation: experience without the NN >= 10x, with non-cooperative weights >= 5x the cooperative RMS.
+* ablation: experience without the NN >= 10x, with non-cooperative weights >= 5x the cooperative RMS;
+* the monolithic reference takes at most half the co-simulation's wall time on the paper run (both
+  runs' own ``wall_time_s``, measured in the same invocation; compiled kernels already cached).
 
 Prints one line per claim with its value and exits 1 if any fails (``.ci/run`` runs it after the
 tests). About 6 minutes on 2 cores.
@@ -65,6 +67,7 @@ def main() -> int:
             ("ablation: no NN / cooperative", a["no_nn_over_cooperative"], ">=", 10.0),
             ("ablation: non-cooperative / cooperative", a["noncooperative_over_cooperative"], ">=", 5.0),
             ("monolithic run complete", float(mm["complete"]), ">=", 1.0),
+            ("monolithic / co-simulation wall time, paper run", mm["wall_time_s"] / mc["wall_time_s"], "<", 0.5),
         ]
         failed = 0
         for name, value, op, limit in claims:

@@ -16,7 +16,7 @@ from .params import (
     VehicleParams,
 )
 
-__all__ = ["InitialState", "VehicleSetup", "FleetSetup", "stack_params"]
+__all__ = ["InitialState", "VehicleSetup", "FleetSetup"]
 
 
 @dataclass(frozen=True)
@@ -121,13 +121,3 @@ class FleetSetup:
     def with_(self, **changes) -> "FleetSetup":
         return replace(self, **changes)
 
-
-def stack_params(items):
-    """Stack a list of identical-type parameter dataclasses into one whose fields are
-    per-vehicle arrays (or scalars where all vehicles agree), for vectorised evaluation."""
-    cls = type(items[0])
-    values = {}
-    for f in fields(cls):
-        col = [getattr(it, f.name) for it in items]
-        values[f.name] = col[0] if all(c == col[0] for c in col) else np.array(col, dtype=float)
-    return cls(**values)
