@@ -1,7 +1,7 @@
 """How a system *runs*: one execution owns the lifecycle of every instance, for every outcome.
 
     with Execution(structure, models) as ex:      # instantiate, set up, set values, wire, initialize
-        steps = ex.run("feedthrough", K, h, observe, stop, progress)
+        steps = ex.run(ex.algorithm("feedthrough"), K, h, [recorder, StopCheck(flag, K)])
         W_bar = ex.values("controller_1", WBAR_NAMES)
                                                    # terminate and free, whatever happened
 
@@ -12,7 +12,7 @@ before anything is stepped; a failure while stepping is :class:`~orchestrator.ma
 """
 from __future__ import annotations
 
-from typing import Callable, Dict, Optional, Sequence
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 
@@ -85,12 +85,11 @@ class Execution:
         except ValueError as exc:
             raise InterfaceError(str(exc)) from None
 
-    def run(self, algorithm, steps: int, h: float, observe: Callable[[int, float], None],
-            stop: Optional[Callable[[float], None]] = None,
-            progress: Optional[Callable[[float], None]] = None) -> int:
-        """Step ``steps`` times by h (t = k h) with an algorithm of :meth:`algorithm`; ``observe(k, t)`` sees
-        every communication point. Raises RunAborted (the caller keeps what it observed)."""
-        return run_loop(algorithm, steps, h, observe, stop, progress)
+    def run(self, algorithm, steps: int, h: float, observers: Sequence) -> int:
+        """Step ``steps`` times by h (t = k h) with an algorithm of :meth:`algorithm`; every observer
+        (:mod:`orchestrator.observers`) sees every communication point. Raises RunAborted (the observers
+        keep what they saw)."""
+        return run_loop(algorithm, steps, h, observers)
 
     @property
     def bus(self) -> np.ndarray:

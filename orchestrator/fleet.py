@@ -8,8 +8,6 @@ from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
-from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_signals
-from cdl_fmu.core.kernels import body_errors
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import SIGNALS
 from cdl_fmu.fmi.interface import N, SENSOR_INTEGERS
@@ -18,6 +16,7 @@ from cdl_fmu.results import PhaseResult, series_columns
 from .execution import Execution
 from .loader import FmuModel
 from .master import Connection, Exchange, RunAborted
+from .observers import FleetEvaluation, ProgressReport, StopCheck, observers
 from .structure import Component, SystemStructure
 from .scenario import ResolvedScenario
 
@@ -56,19 +55,18 @@ def fleet_connections(n: int, vehicles: Optional[List[int]] = None, sensor: bool
 
 
 def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, references: List[Dict[str, float]],
-                    W_learned: Optional[np.ndarray] = None, beta: Optional[float] = None,
-                    local: Optional[List[int]] = None, remote=None) -> SystemStructure:
-    """The system of one phase of the fleet (its ``local`` vehicles, 0-based, default all): every component
+                    W_learned: Optional[np.ndarray] = None, beta: Optional[float] = None) -> SystemStructure:
+    """The system of one phase of the fleet: every component
     with the values the master sets (the scenario's parameters, the controller's degree, W_bar window, mode and,
     in experience, its learned weights; the observer's and sensor's initial pose), the closed loops and the
-    Laplacian exchange. Models are named by role: ``plant``, ``observer``, ``controller``, ``reference``,
-    ``sensor``."""
+    Laplacian exchange (vertex i: ``controller_<i+1>``). Models are named by role: ``plant``, ``observer``,
+    ``controller``, ``reference``, ``sensor``. The run records every FMU column of
+    :func:`~cdl_fmu.results.series_columns` and observes the weights W_hat."""
     fleet = rs.fleet
-    local = list(range(fleet.n)) if local is None else list(local)
     A = fleet.adjacency
     sensor = rs.sensor is not None
     comps: List[Component] = []
-    for i in local:
+    for i in range(fleet.n):
         k = i + 1
         p = rs.plant[i]
         # the observer (and the sensor) start from the first measurement: the plant's initial pose
@@ -94,11 +92,11 @@ def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, re
             comps.append(Component(f"sensor_{k}", "sensor", {**{q: float(v) for q, v in st.items()
                                                                  if q not in SENSOR_INTEGERS}, **pose},
                                    integers={q: int(st[q]) for q in SENSOR_INTEGERS}))
-    cols = series_columns(fleet.n, local, sensor=sensor)
-    fmu_cols = [c for c in cols if not c.startswith("vehicle_")]  # the rest are derived signals
-    return SystemStructure(comps, fleet_connections(fleet.n, local, sensor=sensor),
-                           Exchange([f"controller_{i + 1}" for i in local], W_NAMES, NSUM_NAMES, A, local, remote),
-                           recorded=[], observed=fmu_cols + [f"controller_{i + 1}.{v}" for i in local for v in W_NAMES])
+    fmu_cols = [c for c in series_columns(fleet.n, sensor=sensor) if not c.startswith("vehicle_")]  # the rest
+    return SystemStructure(comps, fleet_connections(fleet.n, sensor=sensor),                     # are derived
+                           Exchange([f"controller_{i + 1}" for i in range(fleet.n)], W_NAMES, NSUM_NAMES, A),
+                           recorded=fmu_cols,
+                           observed=[f"controller_{i + 1}.{v}" for i in range(fleet.n) for v in W_NAMES])
 
 
 def run_cosim_phase(
@@ -116,88 +114,45 @@ def run_cosim_phase(
     local: Optional[List[int]] = None,
     remote=None,
 ) -> PhaseResult:
-    """Run one phase of the fleet with the FMUs ``models`` (by role), through one :class:`Execution`.
+    """Run one phase of the fleet with the FMUs ``models`` (by role), through one :class:`Execution`
+    watched by a :class:`~orchestrator.observers.FleetEvaluation` (and a stop check and progress report).
 
     ``local`` (0-based vehicle indices, default all) and ``remote`` (the weights exchange with the other
     processes, :class:`orchestrator.distributed.Distribution`) run only part of the fleet in this process,
-    the rest elsewhere; the result then covers ``local``.
+    the rest elsewhere; the result then covers ``local``. An aborted phase raises RunAborted with the
+    result so far as its ``partial``.
     """
-    fleet = rs.fleet
-    h = fleet.step
+    fleet, h, sim = rs.fleet, rs.fleet.step, rs.model.simulation
     local = list(range(fleet.n)) if local is None else list(local)
-    n = len(local)
     K = fleet.steps(duration)
-    sim = rs.model.simulation
-    sensor = rs.sensor is not None
     structure = phase_structure(rs, duration, learning=learning, references=references, W_learned=W_learned,
-                                beta=beta, local=local, remote=remote)
-    cols = series_columns(fleet.n, local, sensor=sensor)
-    fmu_cols = [c for c in cols if not c.startswith("vehicle_")]
+                                beta=beta)
+    if remote is not None or len(local) < fleet.n:
+        structure = structure.partition(local, remote)
     with Execution(structure, models) as ex:
         algo = ex.algorithm(algorithm or sim.stepping)
-        wiring = ex.wiring
-        bus, slot = wiring.bus, wiring.slot
-        rec_idx = np.array([slot[c] for c in fmu_cols], dtype=np.intp).reshape(n, -1)
-        per_vehicle_fmu = rec_idx.shape[1]
+        slot = ex.wiring.slot
 
-        def idx(fmt):
+        def slots(fmt):
             return np.array([slot[fmt.format(i + 1)] for i in local], dtype=np.intp)
 
-        ix = {k: idx(f) for k, f in {
-            "x_e": "controller_{}.x_e", "y_e": "controller_{}.y_e", "v": "plant_{}.v", "omega": "plant_{}.omega",
-            "v_hat": "observer_{}.v_hat", "omega_hat": "observer_{}.omega_hat",
-            "H_v": "plant_{}.H_v", "H_omega": "plant_{}.H_omega", "x": "plant_{}.x", "y": "plant_{}.y",
-            "theta": "plant_{}.theta", "x_r": "reference_{}.x_r", "y_r": "reference_{}.y_r",
-            "theta_r": "reference_{}.theta_r"}.items()}
-        W_idx = np.array([[slot[f"controller_{i + 1}.{v}"] for v in W_NAMES] for i in local], dtype=np.intp)
-        mu, sigma = centres(fleet.lattice), fleet.lattice.sigma
-        every = max(1, int(round(sim.output_interval / h)))
-        buf = SeriesBuffer(cols, K // every + 2)
-        evaluator = PhaseEvaluator(n, duration)
-        row = np.empty(len(cols))
-        row_v = row.reshape(n, -1)
-
-        t_metrics = evaluator.t_start - 1e-9
-
-        x_e, y_e = np.empty(n), np.empty(n)
-
-        def tracking_errors():
-            """(x_e, y_e) from the true pose: the controller's own, unless a sensor is between them."""
-            if not sensor:
-                return bus[ix["x_e"]], bus[ix["y_e"]]
-            body_errors(bus[ix["x"]], bus[ix["y"]], bus[ix["theta"]], bus[ix["x_r"]], bus[ix["y_r"]],
-                        bus[ix["theta_r"]], x_e, y_e)
-            return x_e, y_e
-
-        def observe(k: int, t: float) -> None:
-            record = k % every == 0 or k == K
-            if not record and t < t_metrics:
-                return  # the signals are needed only at samples and in the metric window
-            W = bus[W_idx].reshape(n, N, 2)
-            ex, ey = tracking_errors()
-            sig = evaluation_signals(ex, ey, bus[ix["v"]], bus[ix["omega"]],
-                                     bus[ix["v_hat"]], bus[ix["omega_hat"]], bus[ix["H_v"]], bus[ix["H_omega"]],
-                                     W, mu, sigma)
-            evaluator.add(t, sig)
-            if record:
-                row_v[:, :per_vehicle_fmu] = bus[rec_idx]
-                row_v[:, per_vehicle_fmu:] = sig.T
-                buf.append(t, row)
-
+        evaluation = FleetEvaluation(
+            ex.bus, slots, np.array([[slot[f"controller_{i + 1}.{v}"] for v in W_NAMES] for i in local], dtype=np.intp),
+            ex.wiring.recorded_idx, series_columns(fleet.n, local, sensor=rs.sensor is not None), K, h,
+            sim.output_interval, duration, centres(fleet.lattice), fleet.lattice.sigma, rs.sensor is not None)
         complete, reason, aborted = True, "", None
         try:
-            k_done = ex.run(algo, K, h, observe, stop, progress)
+            k_done = ex.run(algo, K, h, observers(evaluation, stop and StopCheck(stop, K),
+                                                  progress and ProgressReport(progress)))
         except RunAborted as exc:
             complete, reason, aborted = False, str(exc), exc
             k_done = int(round(exc.time / h))
-        W_final = bus[W_idx].reshape(n, N, 2).copy()
         W_bar = None
         if learning and complete:
-            W_bar = np.array([ex.values(f"controller_{i + 1}", WBAR_NAMES) for i in local])
-            W_bar = W_bar.reshape(n, N, 2)
-        result = PhaseResult(series=buf.as_dict(), W_final=W_final, W_bar=W_bar, metrics=evaluator.result(),
-                             steps=k_done, complete=complete, reason=reason)
-        if not complete:
-            aborted.partial = result
-            raise aborted
-        return result
+            W_bar = np.array([ex.values(f"controller_{i + 1}", WBAR_NAMES) for i in local]).reshape(len(local), N, 2)
+        result = PhaseResult(series=evaluation.series(), W_final=evaluation.W().copy(), W_bar=W_bar,
+                             metrics=evaluation.metrics(), steps=k_done, complete=complete, reason=reason)
+    if not complete:
+        aborted.partial = result
+        raise aborted
+    return result

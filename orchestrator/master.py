@@ -80,69 +80,87 @@ def _split(ref: str) -> Tuple[str, str]:
     return inst, var
 
 
+def _check_connections(system: System) -> None:
+    """Every connection joins an output to an input of existing instances, and no input is fed twice."""
+    insts = system.instances
+    fed: Dict[str, str] = {}
+    for c in system.connections:
+        for ref, caus in ((c.src, "output"), (c.dst, "input")):
+            inst, var = _split(ref)
+            if inst not in insts:
+                raise ValueError(f"connection {c.src} -> {c.dst}: no instance '{inst}'")
+            insts[inst].model.require([var], caus)
+        if c.dst in fed:
+            raise ValueError(f"input {c.dst} is fed twice ({fed[c.dst]} and {c.src})")
+        fed[c.dst] = c.src
+
+
+def _needed(system: System):
+    """(outputs, inputs) of each instance that the run touches: connected, exchanged, recorded or observed."""
+    insts = system.instances
+    out_needed: Dict[str, List[str]] = {n: [] for n in insts}
+    in_needed: Dict[str, List[str]] = {n: [] for n in insts}
+
+    def need(d, ref):
+        inst, var = _split(ref)
+        if var not in d[inst]:
+            d[inst].append(var)
+
+    for c in system.connections:
+        need(out_needed, c.src)
+        need(in_needed, c.dst)
+    ex = system.exchange
+    if ex is not None:
+        for name in ex.instances:
+            insts[name].model.require(list(ex.src), "output")
+            insts[name].model.require(list(ex.dst), "input")
+            for v in ex.src:
+                need(out_needed, f"{name}.{v}")
+            for v in ex.dst:
+                need(in_needed, f"{name}.{v}")
+    for ref in list(system.recorded) + list(system.observed):
+        insts[_split(ref)[0]].model.require([_split(ref)[1]], "output")
+        need(out_needed, ref)
+    return out_needed, in_needed
+
+
 class Wiring:
     """Names resolved once: bus slots, bulk readers/writers, copy index arrays, evaluation order."""
 
     def __init__(self, system: System):
         self.system = system
         insts = system.instances
-        for c in system.connections:
-            for ref, caus in ((c.src, "output"), (c.dst, "input")):
-                inst, var = _split(ref)
-                if inst not in insts:
-                    raise ValueError(f"connection {c.src} -> {c.dst}: no instance '{inst}'")
-                insts[inst].model.require([var], caus)
-        fed = {}
-        for c in system.connections:
-            if c.dst in fed:
-                raise ValueError(f"input {c.dst} is fed twice ({fed[c.dst]} and {c.src})")
-            fed[c.dst] = c.src
-        ex = system.exchange
-        out_needed: Dict[str, List[str]] = {n: [] for n in insts}
-        in_needed: Dict[str, List[str]] = {n: [] for n in insts}
-
-        def need(d, ref):
-            inst, var = _split(ref)
-            if var not in d[inst]:
-                d[inst].append(var)
-
-        for c in system.connections:
-            need(out_needed, c.src)
-            need(in_needed, c.dst)
-        if ex is not None:
-            for name in ex.instances:
-                insts[name].model.require(list(ex.src), "output")
-                insts[name].model.require(list(ex.dst), "input")
-                for v in ex.src:
-                    need(out_needed, f"{name}.{v}")
-                for v in ex.dst:
-                    need(in_needed, f"{name}.{v}")
-        for ref in list(system.recorded) + list(system.observed):
-            inst, var = _split(ref)
-            insts[inst].model.require([var], "output")
-            need(out_needed, ref)
-
+        _check_connections(system)
+        out_needed, in_needed = _needed(system)
         # split outputs into state outputs (no input dependency) and feedthrough outputs
-        self.state_out: Dict[str, List[str]] = {}
-        self.ft_out: Dict[str, List[str]] = {}
-        deps_of: Dict[str, Dict[str, List[str]]] = {}
-        for name, inst in insts.items():
-            deps = _output_dependencies(inst)
-            deps_of[name] = deps
-            self.state_out[name] = [v for v in out_needed[name] if not deps.get(v)]
-            self.ft_out[name] = [v for v in out_needed[name] if deps.get(v)]
+        self._deps_of = {name: _output_dependencies(inst) for name, inst in insts.items()}
+        self.state_out = {n: [v for v in out_needed[n] if not self._deps_of[n].get(v)] for n in insts}
+        self.ft_out = {n: [v for v in out_needed[n] if self._deps_of[n].get(v)] for n in insts}
+        self._layout(in_needed)
+        self.copies: Dict[str, Tuple[np.ndarray, np.ndarray]] = {}  # copy index arrays, by destination instance
+        for name in insts:
+            pairs = [(self.slot[c.src], self.slot[c.dst]) for c in system.connections if _split(c.dst)[0] == name]
+            if pairs:
+                src, dst = np.array(pairs, dtype=np.intp).T
+                self.copies[name] = (src, dst)
+        self._resolve_exchange(system.exchange)
+        # the evaluation order of feedthrough instances is computed when an algorithm asks for it
+        self._ft_order_cache: Optional[List[str]] = None
+        self.steppers = {name: inst.stepper() for name, inst in insts.items()}
+        self.recorded_idx = np.array([self.slot[r] for r in system.recorded], dtype=np.intp)
 
-        # bus layout: per instance [state outputs | feedthrough outputs | inputs]
-        slot: Dict[str, int] = {}
-        pos = 0
-        seg = {}
+    def _layout(self, in_needed: Dict[str, List[str]]) -> None:
+        """The bus, per instance [state outputs | feedthrough outputs | inputs], with a slot per name and a
+        bulk reader or writer per segment."""
+        insts = self.system.instances
+        self.slot: Dict[str, int] = {}
+        seg, pos = {}, 0
         for name in insts:
             for kind, names in (("so", self.state_out[name]), ("fo", self.ft_out[name]), ("in", in_needed[name])):
                 seg[(name, kind)] = (pos, pos + len(names))
                 for v in names:
-                    slot[f"{name}.{v}"] = pos
+                    self.slot[f"{name}.{v}"] = pos
                     pos += 1
-        self.slot = slot
         self.bus = np.zeros(pos)
         self.readers_state, self.readers_ft, self.writers = {}, {}, {}
         for name, inst in insts.items():
@@ -154,29 +172,21 @@ class Wiring:
             if in_needed[name]:
                 a, b = seg[(name, "in")]
                 self.writers[name] = inst.writer(in_needed[name], self.bus[a:b])
-        # copy index arrays, grouped by destination instance
-        self.copies: Dict[str, Tuple[np.ndarray, np.ndarray]] = {}
-        for name in insts:
-            pairs = [(slot[c.src], slot[c.dst]) for c in system.connections if _split(c.dst)[0] == name]
-            if pairs:
-                s, d = np.array(pairs, dtype=np.intp).T
-                self.copies[name] = (s, d)
-        if ex is not None:
-            self.ex_src = np.array([[slot[f"{n}.{v}"] for v in ex.src] for n in ex.instances], dtype=np.intp)
-            self.ex_dst = np.array([[slot[f"{n}.{v}"] for v in ex.dst] for n in ex.instances], dtype=np.intp)
-            self.ex_A = np.asarray(ex.adjacency, dtype=float)
-            rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
-            self.ex_terms = neighbour_terms(self.ex_A, rows)  # the graph resolved once
-            self.ex_remote = ex.remote
-            self._ex_W = None
-            self.ex_targets = set(ex.instances)
-        else:
-            self.ex_targets = set()
-        # the evaluation order of feedthrough instances is computed when an algorithm asks for it
-        self._deps_of = deps_of
-        self._ft_order_cache: Optional[List[str]] = None
-        self.steppers = {name: inst.stepper() for name, inst in insts.items()}
-        self.recorded_idx = np.array([slot[r] for r in system.recorded], dtype=np.intp)
+
+    def _resolve_exchange(self, ex: Optional[Exchange]) -> None:
+        """The exchange's source and destination slots and its graph, resolved once."""
+        self.ex_targets = set()
+        if ex is None:
+            return
+        slot = self.slot
+        self.ex_src = np.array([[slot[f"{n}.{v}"] for v in ex.src] for n in ex.instances], dtype=np.intp)
+        self.ex_dst = np.array([[slot[f"{n}.{v}"] for v in ex.dst] for n in ex.instances], dtype=np.intp)
+        self.ex_A = np.asarray(ex.adjacency, dtype=float)
+        rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
+        self.ex_terms = neighbour_terms(self.ex_A, rows)
+        self.ex_remote = ex.remote
+        self._ex_W = None
+        self.ex_targets = set(ex.instances)
 
     @property
     def ft_order(self) -> List[str]:
@@ -355,14 +365,13 @@ class Jacobi:
 ALGORITHMS = {"feedthrough": FeedthroughFirst, "jacobi": Jacobi}
 
 
-def run_loop(algo: FeedthroughFirst, steps: int, h: float, observe: Callable[[int, float], None],
-             stop: Optional[Callable[[float], None]] = None,
-             progress: Optional[Callable[[float], None]] = None) -> int:
-    """The fixed-step loop: t = k h; communicate, check every bus value is finite, observe, step.
+def run_loop(algo, steps: int, h: float, observers: Sequence) -> int:
+    """The fixed-step loop: t = k h; communicate, check every bus value is finite, let every observer
+    (:mod:`orchestrator.observers`) see the point, step.
 
     Returns the number of steps done. Raises :class:`RunAborted` (naming the instance or variable
-    and the time) on an FMI failure, a non-finite value or a stop request; the caller keeps what
-    ``observe`` recorded.
+    and the time) on an FMI failure, a non-finite value or an observer's stop; the observers keep
+    what they saw.
     """
     bus, slot = algo.w.bus, algo.w.slot
     t = 0.0
@@ -373,14 +382,10 @@ def run_loop(algo: FeedthroughFirst, steps: int, h: float, observe: Callable[[in
             if not all_finite(bus):
                 bad = next(name for name, s in slot.items() if not np.isfinite(bus[s]))
                 raise RunAborted(f"{bad} is not finite at t={t:g} s", t)
-            observe(k, t)
-            if k == steps:
-                return steps
-            if stop is not None:
-                stop(t)  # raises RunAborted after SIGINT/SIGTERM
-            algo.step(t, h)
-            if progress is not None:
-                progress((k + 1) * h)
+            for o in observers:
+                o.observe(k, t)
+            if k < steps:
+                algo.step(t, h)
     except FmuCallError as exc:
         raise RunAborted(f"{exc} at t={t:g} s", t) from None
     return steps

@@ -156,6 +156,86 @@ def _ablation_summary(rs, metrics: dict) -> dict:
     return out
 
 
+def _phase_inputs(rs: ResolvedScenario, ph: Phase, W_file, W_bars: Dict[str, np.ndarray]):
+    """(references, weights) of a phase: the learning references and no weights, or the experience references
+    and the weights it reuses (zero for the no-NN ablation, the weights file, or a learning phase's W_bar)."""
+    if ph.learning:
+        return rs.reference, None
+    refs = [rs.experience_reference(i) for i in range(rs.n)]
+    if ph.weights_from == "zero":
+        return refs, np.zeros((rs.n, rs.fleet.lattice.N, 2))
+    return refs, W_file if W_file is not None else W_bars[ph.weights_from]
+
+
+def _run_phase(rs: ResolvedScenario, ph: Phase, refs, W0, engine: str, models, dist, check, bar) -> PhaseResult:
+    """One phase on the chosen engine (rank 0 of a distributed run gets the whole fleet's result). A phase that
+    stops early raises RunAborted carrying its partial result."""
+    if engine == "monolithic":
+        from cdl_fmu.core.reference import EllipseParams
+
+        res = simulate_phase(rs.fleet, ph.duration, [EllipseParams(**r) for r in refs], learning=ph.learning,
+                             W0=W0, beta=ph.beta, record_interval=rs.model.simulation.output_interval,
+                             progress=bar, stop=check)
+        if not res.complete:
+            exc = res.aborted or RunAborted(res.reason, res.steps * rs.fleet.step)
+            exc.partial = res
+            raise exc
+        return res
+    if dist is not None:
+        return _distributed_phase(rs, models, ph, refs, W0, dist, check, bar)
+    from .fleet import run_cosim_phase
+
+    return run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
+                           beta=ph.beta, progress=bar, stop=check)
+
+
+class _RunRecord:
+    """What a run writes into its output folder: the scenario, each phase's series, metrics and weights, and
+    ``metrics.json``. The folder is (re)made only once every input has been checked; a previous run's files
+    are replaced, never a user's."""
+
+    def __init__(self, rs: ResolvedScenario, out_dir: Path, engine: str):
+        self.rs, self.out_dir, self.engine = rs, out_dir, engine
+        self.created = not out_dir.exists()
+        if not self.created:
+            clear_own_outputs(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_toml(out_dir / "scenario.toml", rs.to_toml_dict())
+        self.metrics: dict = {"scenario": rs.model.name, "engine": engine, "step": rs.fleet.step, "steps": 0,
+                              "wall_time_s": 0.0, "complete": False, "reason": "running"}
+        self.results: Dict[str, PhaseResult] = {}
+
+    def phase(self, ph: Phase, res: PhaseResult) -> None:
+        """A phase's series and metrics (complete or not); a complete learning phase's weights."""
+        self.results[ph.key] = res
+        self.metrics["steps"] += res.steps
+        self.metrics[ph.key] = _phase_metrics(self.rs, ph, res)
+        write_csv(self.out_dir / f"{ph.key}.csv", res.series)
+        if ph.learning and res.complete:
+            fleet = self.rs.fleet
+            name = "weights.npz" if ph.key == "learning" else f"weights_{ph.key.split('_', 1)[1]}.npz"
+            save_weights(self.out_dir / name, res.W_bar, res.W_final, fleet.lattice, fleet.adjacency, fleet.step,
+                         ph.duration, fleet.window, self.engine)
+
+    def end(self, wall: float, reason: str = "") -> None:
+        """metrics.json, whatever the outcome."""
+        m = self.metrics
+        m["complete"], m["reason"] = not reason, reason
+        m["wall_time_s"] = wall
+        if self.rs.model.kind == "ablation":
+            m["ablation"] = _ablation_summary(self.rs, m)
+        write_json(self.out_dir / "metrics.json", m)
+
+    def discard(self) -> None:
+        """Nothing was run: leave nothing behind."""
+        clear_own_outputs(self.out_dir)
+        if self.created:
+            try:
+                self.out_dir.rmdir()
+            except OSError:
+                pass
+
+
 def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", weights: Optional[Path] = None,
                  figures: bool = True, progress: bool = False, models=None, dist=None) -> RunOutcome:
     """Run every phase, write the outputs into out_dir, return the metrics and the exit code.
@@ -163,119 +243,59 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
     With ``dist`` (an :class:`orchestrator.distributed.Distribution`) every rank runs its vehicles
     and rank 0 gathers and writes; the other ranks write nothing.
     """
-    out_dir = Path(out_dir)
-    fleet = rs.fleet
-    root = dist is None or dist.root
-    W_file = load_weights(weights, fleet.n, fleet.lattice) if weights is not None else None
+    W_file = load_weights(weights, rs.fleet.n, rs.fleet.lattice) if weights is not None else None
     phases = plan_phases(rs, W_file is not None)
-    if not root:
+    if dist is not None and not dist.root:
         return _run_worker(rs, phases, W_file, models, dist)
-    # the output directory is (re)made only once every input has been checked
-    created = not out_dir.exists()
-    if not created:
-        clear_own_outputs(out_dir)  # a previous run's files; never the user's
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_toml(out_dir / "scenario.toml", rs.to_toml_dict())
-
-    metrics: dict = {"scenario": rs.model.name, "engine": engine, "step": fleet.step, "steps": 0,
-                     "wall_time_s": 0.0, "complete": False, "reason": "running"}
-    results: Dict[str, PhaseResult] = {}
-    W_bars: Dict[str, np.ndarray] = {}
+    record = _RunRecord(rs, Path(out_dir), engine)
     bar = _Progress(sum(p.duration for p in phases), progress)
     t_start = time.perf_counter()
-    exit_code, message = 0, ""
-    bad_input: Optional[BadInput] = None
-    sim_offset = 0.0
-    stop = StopFlag()
-    check = stop if dist is None else _agreed_stop(stop, dist)
+    reason, exit_code = "stopped by an unexpected error", 1
     try:
-        stop.__enter__()
-        for ph in phases:
-            bar.phase(ph.key, sim_offset)
-            if ph.learning:
-                refs = rs.reference
-                W0 = None
-            else:
-                refs = [rs.experience_reference(i) for i in range(fleet.n)]
-                if ph.weights_from == "zero":
-                    W0 = np.zeros((fleet.n, fleet.lattice.N, 2))
-                elif W_file is not None:
-                    W0 = W_file
-                else:
-                    W0 = W_bars[ph.weights_from]
-            try:
-                if engine == "monolithic":
-                    from cdl_fmu.core.reference import EllipseParams
-
-                    res = simulate_phase(fleet, ph.duration, [EllipseParams(**r) for r in refs],
-                                         learning=ph.learning, W0=W0, beta=ph.beta,
-                                         record_interval=rs.model.simulation.output_interval, progress=bar,
-                                         stop=check)
-                    if not res.complete:
-                        exc = res.aborted or RunAborted(res.reason, res.steps * fleet.step)
-                        exc.partial = res
-                        raise exc
-                elif dist is None:
-                    from .fleet import run_cosim_phase
-
-                    res = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs,
-                                          W_learned=W0, beta=ph.beta, progress=bar, stop=check)
-                else:
-                    res = _distributed_phase(rs, models, ph, refs, W0, dist, check, bar)
-            except RunAborted as exc:
-                res = getattr(exc, "partial", None)
-                if res is not None:
-                    results[ph.key] = res
-                    write_csv(out_dir / f"{ph.key}.csv", res.series)
-                    metrics[ph.key] = _phase_metrics(rs, ph, res)
-                    metrics["steps"] += res.steps
-                raise RunAborted(f"{ph.key} phase: {exc}", exc.time, exc.exit_code) from None
-            results[ph.key] = res
-            metrics["steps"] += res.steps
-            metrics[ph.key] = _phase_metrics(rs, ph, res)
-            write_csv(out_dir / f"{ph.key}.csv", res.series)
-            if ph.learning:
-                W_bars[ph.key] = res.W_bar if dist is None else dist.comm.bcast(res.W_bar, root=0)
-                if ph.key == "learning":
-                    save_weights(out_dir / "weights.npz", res.W_bar, res.W_final, fleet.lattice,
-                                 fleet.adjacency, fleet.step, ph.duration, fleet.window, engine)
-                else:
-                    save_weights(out_dir / f"weights_{ph.key.split('_', 1)[1]}.npz", res.W_bar, res.W_final,
-                                 fleet.lattice, fleet.adjacency, fleet.step, ph.duration, fleet.window, engine)
-            sim_offset += ph.duration
-        metrics["complete"], metrics["reason"] = True, ""
-    except RunAborted as exc:
-        exit_code, message = exc.exit_code, str(exc)
-        metrics["complete"], metrics["reason"] = False, message
+        with StopFlag() as stop:
+            exit_code, reason = _run_phases(rs, phases, W_file, record, engine, models, dist, stop, bar)
     except BadInput as exc:  # found while instances were set up
-        if not results:  # nothing was run: leave nothing behind (exit 2, one line)
-            bad_input = exc
-        else:  # a later phase: what was done stays on disk
-            exit_code, message = 1, f"{ph.key} phase: {exc}"
-            metrics["complete"], metrics["reason"] = False, message
+        if not record.results:  # nothing was run: exit 2, one line
+            reason = None
+            record.discard()
+            raise
+        exit_code, reason = 1, f"{_failed_phase(phases, record)} phase: {exc}"
     finally:
-        stop.__exit__()
         bar.close()
-        if bad_input is None:  # the run's record, whatever its outcome (an unexpected error included)
-            metrics["wall_time_s"] = time.perf_counter() - t_start
-            if rs.model.kind == "ablation":
-                metrics["ablation"] = _ablation_summary(rs, metrics)
-            if metrics.get("reason") == "running":
-                metrics["reason"] = "stopped by an unexpected error"
-            write_json(out_dir / "metrics.json", metrics)
-    if bad_input is not None:  # nothing was run: leave nothing behind
-        clear_own_outputs(out_dir)
-        if created:
-            try:
-                out_dir.rmdir()
-            except OSError:
-                pass
-        raise bad_input
-    if figures and results:
+        if reason is not None:
+            record.end(time.perf_counter() - t_start, reason)
+    if figures and record.results:
         from .figures import make_figures
 
-        make_figures(rs, results, out_dir / "figures")
-    return RunOutcome(metrics, exit_code, message, results)
+        make_figures(rs, record.results, record.out_dir / "figures")
+    return RunOutcome(record.metrics, exit_code, reason, record.results)
+
+
+def _failed_phase(phases, record) -> str:
+    """The first phase without a result."""
+    return next(ph.key for ph in phases if ph.key not in record.results)
+
+
+def _run_phases(rs, phases, W_file, record: _RunRecord, engine, models, dist, stop, bar):
+    """Every phase in turn, each recorded as it ends; returns (exit code, reason): (0, "") when all complete."""
+    check = stop if dist is None else _agreed_stop(stop, dist)
+    W_bars: Dict[str, np.ndarray] = {}
+    sim_offset = 0.0
+    for ph in phases:
+        bar.phase(ph.key, sim_offset)
+        refs, W0 = _phase_inputs(rs, ph, W_file, W_bars)
+        try:
+            res = _run_phase(rs, ph, refs, W0, engine, models, dist, check, bar)
+        except RunAborted as exc:
+            partial = getattr(exc, "partial", None)
+            if partial is not None:
+                record.phase(ph, partial)
+            return exc.exit_code, f"{ph.key} phase: {exc}"
+        record.phase(ph, res)
+        if ph.learning:
+            W_bars[ph.key] = res.W_bar if dist is None else dist.comm.bcast(res.W_bar, root=0)
+        sim_offset += ph.duration
+    return 0, ""
 
 
 #: distributed ranks agree on a stop request every this many steps (10 ms at the default step): an
@@ -320,17 +340,12 @@ def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar):
 
 def _run_worker(rs, phases, W_file, models, dist) -> RunOutcome:
     """A rank other than 0: the same phases on its vehicles, nothing written."""
-    stop = StopFlag()
-    check = _agreed_stop(stop, dist)
+    check_flag = StopFlag()
+    check = _agreed_stop(check_flag, dist)
     W_bars: Dict[str, np.ndarray] = {}
-    with stop:
+    with check_flag:
         for ph in phases:
-            if ph.learning:
-                refs, W0 = rs.reference, None
-            else:
-                refs = [rs.experience_reference(i) for i in range(rs.n)]
-                W0 = (np.zeros((rs.n, rs.fleet.lattice.N, 2)) if ph.weights_from == "zero"
-                      else W_file if W_file is not None else W_bars[ph.weights_from])
+            refs, W0 = _phase_inputs(rs, ph, W_file, W_bars)
             try:
                 _distributed_phase(rs, models, ph, refs, W0, dist, check, None)
             except RunAborted as exc:

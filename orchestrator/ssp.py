@@ -11,6 +11,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 import textwrap
+import time
 import zipfile
 from pathlib import Path
 from typing import Dict, Optional
@@ -20,9 +21,12 @@ import numpy as np
 from cdl_fmu.build import build_templated
 from cdl_fmu.fmi.interface import N
 
+from .execution import Execution
 from .fleet import NSUM_NAMES, W_NAMES, phase_structure
 from .fmu_cache import ROLES
-from .master import Connection
+from .master import Connection, RunAborted
+from .observers import ProgressReport, Recorder, StopCheck, observers
+from .outputs import write_csv, write_json
 from .scenario import ResolvedScenario
 from .structure import Component, SystemStructure
 from .errors import BadInput, InitializationError, InterfaceError
@@ -85,13 +89,14 @@ def ssp_structure(rs: ResolvedScenario, phase: str, W_bar=None) -> SystemStructu
             ins, outs = exchange_names(i)
             cons += [Connection(f"controller_{i}.{w}", f"{EXCHANGE}.{x}") for w, x in zip(W_NAMES, ins)]
             cons += [Connection(f"{EXCHANGE}.{x}", f"controller_{i}.{s}") for x, s in zip(outs, NSUM_NAMES)]
-    return SystemStructure(comps, cons)
+    return SystemStructure(comps, cons, step=sim.step, stop_time=duration)
 
 
 def read_ssp_structure(path: Path) -> SystemStructure:
-    """An SSP's system (components with their parameter values, connections), checked against the SSP 1.0
-    schema; the FMUs are not loaded."""
+    """An SSP's system (components with their parameter values, connections, the default experiment),
+    checked against the SSP 1.0 schema; the FMUs are not loaded."""
     ssd = read_ssp_system(path)
+    step, stop_time = _ssp_step_and_stop(path)
     comps = []
     for e in ssd.system.elements:
         if not hasattr(e, "source"):
@@ -105,7 +110,7 @@ def read_ssp_structure(path: Path) -> SystemStructure:
                                strings={k: v for k, v in vals.items() if isinstance(v, str)}))
     cons = [Connection(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
             for c in ssd.system.connections]
-    return SystemStructure(comps, cons)
+    return SystemStructure(comps, cons, step=step, stop_time=stop_time)
 
 
 def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "learning",
@@ -208,7 +213,8 @@ def read_ssp_system(path: Path):
 
 
 def _ssp_step_and_stop(path: Path):
-    """(baseStepSize of the OSP fixed-step annotation or None, stopTime or None) from the SSD."""
+    """(baseStepSize of the OSP fixed-step annotation or None, stopTime or None) from the SSD (which fmpy's
+    reader does not parse)."""
     from lxml import etree
 
     with zipfile.ZipFile(path) as zf:
@@ -222,23 +228,18 @@ def _ssp_step_and_stop(path: Path):
 
 def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: Optional[float] = None,
             t_stop: Optional[float] = None, output_interval: float = 0.02, progress=None, stop=None):
-    """Run an SSP archive with our master; write ``ssp.csv`` and ``metrics.json`` into out_dir.
+    """Run an SSP archive with our master; write ``ssp.csv`` (every output but the exchange's) and
+    ``metrics.json`` into out_dir.
 
     Returns the metrics. Raises :class:`SspError` for a bad file (before anything runs) and
     :class:`~orchestrator.master.RunAborted` (after writing what was recorded) for a failed run.
     """
-    import time
-
-    from .execution import Execution
-    from .loader import FmuLoadError, _safe_extract, load_model
-    from .master import RunAborted
-    from .outputs import write_csv, write_json
+    from .loader import _safe_extract
 
     path = Path(path)
     st = read_ssp_structure(path)  # the archive and the schema checked first
-    h_ann, stop_ann = _ssp_step_and_stop(path)
-    h = step or h_ann
-    T = t_stop if t_stop is not None else stop_ann
+    h = step or st.step
+    T = t_stop if t_stop is not None else st.stop_time
     if h is None or not h > 0:
         raise SspError(f"{path}: no fixed step (give --step, or the OSP FixedStepAlgorithm annotation)")
     if T is None or not T > 0:
@@ -250,65 +251,82 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: O
     models = {}
     try:
         _safe_extract(path, tmp)
+        models = _load_models(path, st, tmp)
+        _check_bindings(path, st, models)
+        recorded = [f"{c.name}.{v.name}" for c in st.components
+                    for v in models[c.model].model_description.modelVariables
+                    if v.causality == "output" and not models[c.model].name.startswith("LaplacianExchange")]
+        structure = SystemStructure(st.components, st.connections, recorded=recorded)
+        return _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop)
+    finally:
+        for m in models.values():
+            m.cleanup()
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _load_models(path: Path, st: SystemStructure, folder: Path) -> dict:
+    """Every FMU the SSP's components name, loaded from the extracted archive (a bad one is an SspError)."""
+    from .loader import FmuLoadError, load_model
+
+    models = {}
+    try:
         for c in st.components:
             if c.model not in models:
-                f = tmp / c.model
+                f = folder / c.model
                 if not f.exists():
                     raise SspError(f"{path}: component '{c.name}' refers to a missing FMU '{c.model}'")
                 try:
                     models[c.model] = load_model(f)
                 except FmuLoadError as exc:
                     raise SspError(f"{path}: component '{c.name}': {exc}") from None
-        fed = {c.dst for c in st.connections}
-        for c in st.components:
-            m = models[c.model]
-            for name in (*c.reals, *c.strings):
-                if name not in m.variables:
-                    raise SspError(f"{path}: component '{c.name}' has no variable '{name}' (parameter binding)")
-            for v in m.model_description.modelVariables:
-                if v.causality == "input" and f"{c.name}.{v.name}" not in fed and v.name not in c.reals:
-                    raise SspError(f"{path}: input '{c.name}.{v.name}' is neither connected nor given a value")
-        recorded = [f"{c.name}.{v.name}" for c in st.components
-                    for v in models[c.model].model_description.modelVariables
-                    if v.causality == "output" and not models[c.model].name.startswith("LaplacianExchange")]
-        structure = SystemStructure(st.components, st.connections, recorded=recorded)
-        from cdl_fmu.core.evaluation import SeriesBuffer
-
-        try:
-            ex = Execution(structure, models).__enter__()
-        except (InitializationError, InterfaceError) as exc:  # bad input: exit 2, before anything is written
-            raise type(exc)(f"{path}: {exc}") from None
-        try:
-            algo = ex.algorithm(stepping)
-            every = max(1, int(round(output_interval / h)))
-            buf = SeriesBuffer(recorded, K // every + 2)
-            idx = ex.wiring.recorded_idx
-            bus = ex.bus
-
-            def observe(k, t):
-                if k % every == 0 or k == K:
-                    buf.append(t, bus[idx])
-
-            metrics = {"source": str(path), "engine": "cosim", "stepping": stepping, "step": h, "steps": 0,
-                       "wall_time_s": 0.0, "complete": False, "reason": ""}
-            t0 = time.perf_counter()
-            out_dir = Path(out_dir)
-            try:
-                metrics["steps"] = ex.run(algo, K, h, observe, stop, progress)
-                metrics["complete"] = True
-            except RunAborted as exc:
-                metrics["reason"] = str(exc)
-                metrics["steps"] = int(round(exc.time / h))
-                raise
-            finally:
-                metrics["wall_time_s"] = time.perf_counter() - t0
-                out_dir.mkdir(parents=True, exist_ok=True)
-                write_csv(out_dir / "ssp.csv", buf.as_dict())
-                write_json(out_dir / "metrics.json", metrics)
-            return metrics
-        finally:
-            ex.close()
-    finally:
+    except BaseException:
         for m in models.values():
             m.cleanup()
-        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return models
+
+
+def _check_bindings(path: Path, st: SystemStructure, models: dict) -> None:
+    """Every parameter binding names a variable, and every input is connected or given a value."""
+    fed = {c.dst for c in st.connections}
+    for c in st.components:
+        m = models[c.model]
+        for name in (*c.reals, *c.strings):
+            if name not in m.variables:
+                raise SspError(f"{path}: component '{c.name}' has no variable '{name}' (parameter binding)")
+        for v in m.model_description.modelVariables:
+            if v.causality == "input" and f"{c.name}.{v.name}" not in fed and v.name not in c.reals:
+                raise SspError(f"{path}: input '{c.name}.{v.name}' is neither connected nor given a value")
+
+
+def _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop) -> dict:
+    """One Execution of the SSP's structure (a set-up failure is bad input: nothing written)."""
+    try:
+        with Execution(structure, models) as ex:
+            return _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, progress, stop)
+    except (InitializationError, InterfaceError) as exc:  # bad input: exit 2, before anything is written
+        raise type(exc)(f"{path}: {exc}") from None
+
+
+def _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, progress, stop) -> dict:
+    """Step the execution with a Recorder; the series and metrics are written whatever the outcome."""
+    algo = ex.algorithm(stepping)
+    recorder = Recorder(ex.bus, ex.wiring.recorded_idx, structure.recorded, K, h, output_interval)
+    metrics = {"source": str(path), "engine": "cosim", "stepping": stepping, "step": h, "steps": 0,
+               "wall_time_s": 0.0, "complete": False, "reason": ""}
+    t0 = time.perf_counter()
+    out_dir = Path(out_dir)
+    try:
+        metrics["steps"] = ex.run(algo, K, h, observers(recorder, stop and StopCheck(stop, K),
+                                                        progress and ProgressReport(progress)))
+        metrics["complete"] = True
+    except RunAborted as exc:
+        metrics["reason"] = str(exc)
+        metrics["steps"] = int(round(exc.time / h))
+        raise
+    finally:
+        metrics["wall_time_s"] = time.perf_counter() - t0
+        out_dir.mkdir(parents=True, exist_ok=True)
+        write_csv(out_dir / "ssp.csv", recorder.series())
+        write_json(out_dir / "metrics.json", metrics)
+    return metrics

@@ -14,8 +14,8 @@ and :class:`orchestrator.execution.Execution` runs it; the SSP export serialises
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
-from typing import Dict, List, Optional
+from dataclasses import dataclass, field, replace
+from typing import Dict, List, Optional, Sequence, Set
 
 from .master import Connection, Exchange
 
@@ -35,15 +35,57 @@ class Component:
 
 @dataclass
 class SystemStructure:
-    """Components, connections, at most one exchange function, and the outputs the run reads: ``recorded``
-    (written to the series as they are) and ``observed`` (read every step by an evaluation)."""
+    """Components, connections, at most one exchange function, the outputs the run reads (``recorded``:
+    written to the series as they are; ``observed``: read every step by an evaluation) and, from an SSP,
+    its default experiment (fixed step and stop time)."""
 
     components: List[Component]
     connections: List[Connection]
     exchange: Optional[Exchange] = None
     recorded: List[str] = field(default_factory=list)
     observed: List[str] = field(default_factory=list)
+    step: Optional[float] = None  # the default experiment, when the source gives one [s]
+    stop_time: Optional[float] = None
 
     def component(self, name: str) -> Component:
         return next(c for c in self.components if c.name == name)
+
+    def partition(self, vertices: Sequence[int], remote=None) -> "SystemStructure":
+        """The part of the system that runs the exchange's graph ``vertices`` (e.g. one MPI rank's vehicles):
+        each vertex's exchange instance with everything connected to it, the connections among them, and the
+        exchange restricted to those vertices, completed by ``remote`` (the other parts' values; see
+        :class:`~orchestrator.master.Exchange`). Only the exchange may join two parts: a connection between
+        a kept and a dropped component is refused (ValueError)."""
+        ex = self.exchange
+        if ex is None:
+            raise ValueError("a system without an exchange function has no graph to partition")
+        rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
+        wanted = set(vertices)
+        keep_ex = [(inst, r) for inst, r in zip(ex.instances, rows) if r in wanted]
+        if len(keep_ex) != len(wanted):
+            raise ValueError(f"vertices {sorted(wanted - set(rows))} are not in the exchange's graph")
+        neighbours: Dict[str, Set[str]] = {c.name: set() for c in self.components}
+        for con in self.connections:
+            a, b = con.src.partition(".")[0], con.dst.partition(".")[0]
+            neighbours[a].add(b)
+            neighbours[b].add(a)
+        kept, todo = set(), [inst for inst, _ in keep_ex]
+        while todo:  # the connected parts of the kept vertices
+            name = todo.pop()
+            if name not in kept:
+                kept.add(name)
+                todo.extend(neighbours[name] - kept)
+        for inst, r in zip(ex.instances, rows):
+            if r not in wanted and inst in kept:
+                raise ValueError(f"{inst} (vertex {r}) is connected to the part of vertices {sorted(wanted)}")
+
+        def inside(ref: str) -> bool:
+            return ref.partition(".")[0] in kept
+
+        return SystemStructure(
+            [c for c in self.components if c.name in kept],
+            [c for c in self.connections if inside(c.src)],
+            replace(ex, instances=[i for i, _ in keep_ex], rows=[r for _, r in keep_ex], remote=remote),
+            recorded=[r for r in self.recorded if inside(r)], observed=[r for r in self.observed if inside(r)],
+            step=self.step, stop_time=self.stop_time)
 
