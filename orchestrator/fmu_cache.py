@@ -8,14 +8,14 @@ from pathlib import Path
 from typing import Dict, Optional
 
 from cdl_fmu.build import PACKAGE_DIR, build_all
-from cdl_fmu.fmi import SLAVES
+from cdl_fmu.fmi import FMU_OF_ROLE, SLAVES
 
 from .loader import FmuLoadError, FmuModel, load_model
 
 __all__ = ["ROLES", "default_fmu_dir", "ensure_built", "load_models"]
 
-ROLES = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "controller": "CdlController",
-         "reference": "EllipseReference"}
+#: the roles a scenario may fill with FMUs of its own ([fmus]), and our FMU for each
+ROLES = {role: model for role, model in FMU_OF_ROLE.items() if role != "sensor"}
 
 
 def _source_hash() -> str:
@@ -74,7 +74,7 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
                                    f"fmus.guids.{role} = {want} (a different build of the FMU)")
         if rs.sensor is not None:  # the pose sensor of the scenario's [sensor] table: always ours
             d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet)
-            models["sensor"] = load_model(d / "PoseSensor.fmu")
+            models["sensor"] = load_model(d / f"{FMU_OF_ROLE['sensor']}.fmu")
         _check_interface(models)
     except Exception:
         for m in models.values():

@@ -9,11 +9,12 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import dataclass
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 from typing import Dict, List, Literal, Optional, Tuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
 from cdl_fmu.core.fleet import FleetSetup, InitialState, VehicleSetup
 from cdl_fmu.core.graph import GraphError, adjacency_from_edges, check_assumption1, ring_with_chords
@@ -26,6 +27,8 @@ from cdl_fmu.core.params import (
     VehicleParams,
 )
 from cdl_fmu.core.reference import PAPER_REFERENCES, EllipseParams
+from cdl_fmu.core.sensor import SensorParams
+from cdl_fmu.fmi import FMU_OF_ROLE
 from cdl_fmu.fmi.interface import CONTROLLER as CONTROLLER_VARS
 from cdl_fmu.fmi.interface import OBSERVER as OBSERVER_VARS
 from cdl_fmu.fmi.interface import PLANT as PLANT_VARS
@@ -110,20 +113,11 @@ class Overrides(_Strict):
         return self
 
 
-class Sensor(_Strict):
+class _SensorTable(_Strict):
     """The pose sensor between each plant and its observer and controller (cdl_fmu.core.sensor).
     ``noise_std`` sets the three channels at once (m, m, rad); a channel's own key wins."""
 
     noise_std: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
-    noise_std_x: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
-    noise_std_y: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
-    noise_std_theta: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
-    period: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
-    quant_x: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
-    quant_y: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
-    quant_theta: Optional[float] = Field(None, ge=0, allow_inf_nan=False)
-    latency: Optional[int] = Field(None, ge=0)
-    seed: Optional[int] = Field(None, ge=0)
 
     def apply(self, table: dict) -> dict:
         d = self.model_dump(exclude_none=True)
@@ -132,6 +126,19 @@ class Sensor(_Strict):
                 table[f"noise_std_{c}"] = d["noise_std"]
         table.update({k: v for k, v in d.items() if k != "noise_std"})
         return table
+
+
+def _sensor_field(f):
+    """A scenario key for the SensorParams field f: optional, >= 0, finite (its domain is checked again by
+    SensorParams.validate on the completed table)."""
+    if f.type in (int, "int"):
+        return Optional[int], Field(None, ge=0)
+    return Optional[float], Field(None, ge=0, allow_inf_nan=False)
+
+
+#: every SensorParams field but "stream" (each vehicle's own, set by the master), plus ``noise_std``
+Sensor = create_model("Sensor", __base__=_SensorTable, __module__=__name__,
+                      **{f.name: _sensor_field(f) for f in dataclass_fields(SensorParams) if f.name != "stream"})
 
 
 #: the sensor parameters a scenario may set ("stream" is the vehicle's own, set by the master)
@@ -203,9 +210,7 @@ class ResolvedScenario:
         f = self.model.fmus
         p = getattr(f, role)
         if p is None and f.directory is not None:
-            name = {"plant": "UnicyclePlant", "observer": "HighGainObserver",
-                    "controller": "CdlController", "reference": "EllipseReference"}[role]
-            p = str(Path(f.directory) / f"{name}.fmu")
+            p = str(Path(f.directory) / f"{FMU_OF_ROLE[role]}.fmu")
         if p is None:
             return None
         p = Path(p)
@@ -342,8 +347,6 @@ def resolve(model: Scenario, source: str, base_dir: Path) -> ResolvedScenario:
 def _sensors(model: "Scenario", source: str) -> Optional[List[Dict[str, object]]]:
     """Every vehicle's sensor table: the defaults, then [sensor], then the vehicle's own; None without
     [sensor]. The stream is the vehicle's index, so each vehicle draws its own noise."""
-    from cdl_fmu.core.sensor import SensorParams
-
     if model.sensor is None:
         if any(v.sensor is not None for v in model.vehicles):
             raise ScenarioError(f"{source}: vehicles.sensor: a vehicle's sensor table needs a [sensor] table "

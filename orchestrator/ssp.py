@@ -19,11 +19,11 @@ from typing import Dict, Optional
 import numpy as np
 
 from cdl_fmu.build import build_templated
+from cdl_fmu.fmi import FMU_OF_ROLE
 from cdl_fmu.fmi.interface import N
 
 from .execution import Execution
 from .fleet import NSUM_NAMES, W_NAMES, phase_structure
-from .fmu_cache import ROLES
 from .master import Connection, RunAborted
 from .observers import ProgressReport, Recorder, StopCheck, observers
 from .outputs import write_csv, write_json
@@ -79,8 +79,8 @@ def ssp_structure(rs: ResolvedScenario, phase: str, W_bar=None) -> SystemStructu
     duration = sim.t_learn if learning else sim.t_exp
     refs = rs.reference if learning else [rs.experience_reference(i) for i in range(n)]
     st = phase_structure(rs, duration, learning=learning, references=refs, W_learned=W_bar)
-    comps = [Component(c.name, f"resources/{ROLES[c.model]}.fmu", {k: float(v) for k, v in c.reals.items()},
-                       strings=dict(c.strings)) for c in st.components]
+    comps = [Component(c.name, f"resources/{FMU_OF_ROLE[c.model]}.fmu", {k: float(v) for k, v in c.reals.items()},
+                       integers=dict(c.integers), strings=dict(c.strings)) for c in st.components]
     cons = list(st.connections)
     if learning:
         comps.append(Component(EXCHANGE, f"resources/LaplacianExchange{n}.fmu",
@@ -105,8 +105,10 @@ def read_ssp_structure(path: Path) -> SystemStructure:
         for b in e.parameterBindings:
             for ps in b.parameterValues:
                 for prm in ps.parameters:
-                    vals[prm.name] = prm.value if prm.type == "String" else float(prm.value)
-        comps.append(Component(e.name, e.source, {k: v for k, v in vals.items() if not isinstance(v, str)},
+                    vals[prm.name] = (prm.value if prm.type == "String" else int(prm.value) if prm.type == "Integer"
+                                      else float(prm.value))
+        comps.append(Component(e.name, e.source, {k: v for k, v in vals.items() if isinstance(v, float)},
+                               integers={k: v for k, v in vals.items() if isinstance(v, int)},
                                strings={k: v for k, v in vals.items() if isinstance(v, str)}))
     cons = [Connection(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
             for c in ssd.system.connections]
@@ -122,9 +124,6 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
 
     if phase not in ("learning", "experience"):
         raise SspError(f"phase must be 'learning' or 'experience' (got {phase!r})")
-    if rs.sensor is not None:
-        raise SspError(f"{rs.source}: [sensor]: the SSP export does not carry the pose sensor yet; export the "
-                       "scenario without its [sensor] table")
     if phase == "experience" and W_bar is None:
         raise SspError("the experience phase needs learned weights (--weights FILE)")
     n = rs.n
@@ -138,8 +137,8 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
         res = tmp / "resources"
         res.mkdir()
         st = ssp_structure(rs, phase, W_bar)
-        for name in ROLES.values():
-            shutil.copy(Path(fmu_dir) / f"{name}.fmu", res / f"{name}.fmu")
+        for source in sorted({c.model for c in st.components if c.name != EXCHANGE}):
+            shutil.copy(Path(fmu_dir) / Path(source).name, tmp / source)
         if phase == "learning":
             build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu")
         mds = {src: read_model_description(str(tmp / src)) for src in {c.model for c in st.components}}
@@ -172,6 +171,8 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
             plist = S(ps, "ssv", "Parameters")
             for pname, value in c.reals.items():
                 S(S(plist, "ssv", "Parameter", name=pname), "ssv", "Real", value=repr(float(value)))
+            for pname, value in c.integers.items():
+                S(S(plist, "ssv", "Parameter", name=pname), "ssv", "Integer", value=str(int(value)))
             for pname, value in c.strings.items():
                 S(S(plist, "ssv", "Parameter", name=pname), "ssv", "String", value=value)
         cs = S(system, "ssd", "Connections")
@@ -291,7 +292,7 @@ def _check_bindings(path: Path, st: SystemStructure, models: dict) -> None:
     fed = {c.dst for c in st.connections}
     for c in st.components:
         m = models[c.model]
-        for name in (*c.reals, *c.strings):
+        for name in (*c.reals, *c.integers, *c.strings):
             if name not in m.variables:
                 raise SspError(f"{path}: component '{c.name}' has no variable '{name}' (parameter binding)")
         for v in m.model_description.modelVariables:

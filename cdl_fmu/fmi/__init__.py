@@ -8,3 +8,7 @@ SLAVES = {
     "EllipseReference": "ellipse_reference",
     "PoseSensor": "pose_sensor",
 }
+
+#: role in a fleet's closed loop -> the FMU model that plays it (the sensor only with a scenario's [sensor])
+FMU_OF_ROLE = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "controller": "CdlController",
+               "reference": "EllipseReference", "sensor": "PoseSensor"}

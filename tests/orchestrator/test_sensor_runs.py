@@ -100,8 +100,31 @@ def test_where_the_sensor_is_not_supported_it_is_refused_in_one_line(tmp_path, f
     f = _scenario(tmp_path, "s", sensor={"noise_std": 0.001})
     r = cli("run", f, "--engine", "monolithic", "--out", tmp_path / "m")
     assert r.returncode == 2 and "no sensor model" in r.stderr and not (tmp_path / "m").exists(), r.stderr
+
+
+def test_the_ssp_export_carries_the_sensor(tmp_path, fmu_cache):
+    """A noisy, held, delayed sensor exported to SSP (its Integer parameters as ssv:Integer) and run from the
+    archive gives the scenario's learning phase: same noise draws, same closed loop."""
+    from orchestrator.ssp import read_ssp_structure
+
+    f = _scenario(tmp_path, "s", sensor={"noise_std": 0.002, "period": 0.004, "latency": 1, "seed": 5},
+                  vehicle_sensor={"seed": 9})
+    r = cli("run", f, "--out", tmp_path / "run", "--quiet", "--no-figures", "--t-exp", "0")
+    assert r.returncode == 0, r.stderr
     r = cli("export-ssp", f, "--out", tmp_path / "s.ssp")
-    assert r.returncode == 2 and "sensor" in r.stderr and not (tmp_path / "s.ssp").exists(), r.stderr
+    assert r.returncode == 0, r.stderr
+    st = read_ssp_structure(tmp_path / "s.ssp")
+    assert st.component("sensor_2").integers["seed"] == 9 and st.component("sensor_1").integers["latency"] == 1
+    assert st.component("sensor_1").model == "resources/PoseSensor.fmu"
+    r = cli("run", tmp_path / "s.ssp", "--out", tmp_path / "ssp", "--quiet")
+    assert r.returncode == 0, r.stderr
+    h_run, run = _csv(tmp_path / "run" / "learning.csv")
+    h_ssp, ssp = _csv(tmp_path / "ssp" / "ssp.csv")
+    np.testing.assert_array_equal(run[:, 0], ssp[:, 0])
+    for col in ("plant_1.x", "plant_2.theta", "sensor_2.x_meas", "controller_1.tau_right"):
+        np.testing.assert_allclose(ssp[:, h_ssp.index(col)], run[:, h_run.index(col)], rtol=0, atol=1e-12, err_msg=col)
+    noise = run[:, h_run.index("sensor_1.x_meas")] - run[:, h_run.index("plant_1.x")]
+    assert np.abs(noise).max() > 1e-3  # the sensor is in the loop, not bypassed
 
 
 def test_a_sweep_over_the_sensor(tmp_path, fmu_cache):

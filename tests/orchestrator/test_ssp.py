@@ -144,20 +144,27 @@ print("OK", m["steps"])
     assert r.stdout.strip().endswith("OK 50")
 
 
-@pytest.mark.parametrize("phase", ["learning", "experience"])
-def test_ssp_round_trip_gives_the_same_system_structure(tmp_path, fmu_cache, phase):
+@pytest.mark.parametrize("phase, sensor", [("learning", False), ("experience", False), ("learning", True)])
+def test_ssp_round_trip_gives_the_same_system_structure(tmp_path, fmu_cache, phase, sensor):
     """export-ssp serialises the phase's system structure; reading the archive gives it back, equal."""
+    from pathlib import Path
+
     import numpy as np
 
-    from orchestrator.scenario import builtin
+    from orchestrator.scenario import builtin, parse
     from orchestrator.ssp import export_ssp, read_ssp_structure, ssp_structure
 
     rs = builtin("pair")
+    if sensor:
+        rs = parse({**rs.to_toml_dict(), "sensor": {"noise_std": 0.01, "latency": 2, "seed": 3}}, "test", Path.cwd())
     W = np.random.default_rng(1).normal(size=(2, 25, 2)) if phase == "experience" else None
     out = export_ssp(rs, tmp_path / "p.ssp", fmu_cache, phase=phase, W_bar=W)
     back = read_ssp_structure(out)
     want = ssp_structure(rs, phase, W)
     assert back == want
-    assert len(back.components) == (9 if phase == "learning" else 8) and len(back.connections) > 20
+    assert back.step == rs.fleet.step and back.stop_time == (rs.fleet.t_learn if phase == "learning" else rs.fleet.t_exp)
+    assert len(back.components) == (9 if phase == "learning" else 8) + 2 * sensor and len(back.connections) > 20
+    if sensor:
+        assert back.component("sensor_1").integers == {"latency": 2, "seed": 3, "stream": 0}
     if phase == "experience":  # the learned weights travel bit for bit
         assert back.component("controller_2").reals["W_learned[25,2]"] == W[1, 24, 1]
