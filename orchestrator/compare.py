@@ -1,31 +1,21 @@
 """``cdl-cosim compare A B``: how two runs of the same scenario differ (e.g. cosim vs monolithic)."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
+from .outputs import read_metrics
 from .scenario import ScenarioError
 from .weights import read_npz
 
 __all__ = ["compare_runs"]
 
 
-def _metrics(d: Path) -> dict:
-    p = Path(d) / "metrics.json"
-    try:
-        return json.loads(p.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"{p}: no such file (not a run folder)") from None
-    except json.JSONDecodeError as exc:
-        raise ScenarioError(f"{p}: not valid JSON ({exc})") from None
-
-
 def compare_runs(a: Path, b: Path) -> dict:
     """Per-vehicle relative differences of the tracking RMS of every common phase, and the
     relative L2 difference of each vehicle's W_bar, ||W_a - W_b|| / ||W_b||."""
-    ma, mb = _metrics(a), _metrics(b)
+    ma, mb = read_metrics(a), read_metrics(b)
     out = {"a": str(a), "b": str(b), "engines": [ma.get("engine"), mb.get("engine")]}
     for phase in ("learning", "experience", "learning_noncooperative", "experience_noncooperative",
                   "experience_no_nn"):

@@ -9,7 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["atomic_path", "write_csv", "write_json", "write_toml", "OWN_FILES", "clear_own_outputs"]
+from .errors import BadInput
+
+__all__ = ["atomic_path", "write_csv", "write_json", "write_toml", "read_metrics", "OWN_FILES", "clear_own_outputs"]
 
 #: every file a run writes into its output folder (a re-run replaces these, and only these)
 OWN_FILES = ("metrics.json", "weights.npz", "weights_noncooperative.npz", "scenario.toml", "ssp.csv", "learning.csv",
@@ -77,3 +79,14 @@ def write_toml(path: Path, data: dict) -> None:
 
     with atomic_path(path) as tmp:
         tmp.write_bytes(tomli_w.dumps(data).encode("utf-8"))
+
+
+def read_metrics(run_dir: Path) -> dict:
+    """A run folder's ``metrics.json``; BadInput naming the file when it is missing or not JSON."""
+    p = Path(run_dir) / "metrics.json"
+    try:
+        return json.loads(p.read_text())
+    except FileNotFoundError:
+        raise BadInput(f"{p}: no such file (not a run folder)") from None
+    except (OSError, ValueError) as exc:
+        raise BadInput(f"{p}: cannot be read as JSON ({exc})") from None

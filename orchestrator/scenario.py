@@ -85,13 +85,9 @@ class Graph(_Strict):
         return self
 
 
-class Reference(_Strict):
-    c_x: float = 0.0
-    c_y: float = 0.0
-    a_x: float = 1.0
-    a_y: float = 1.0
-    phase: float = 0.0
-    rate: float = 1.0
+#: a vehicle's reference ellipse: the fields of EllipseParams with their defaults (validated by it on resolution)
+Reference = create_model("Reference", __base__=_Strict, __module__=__name__,
+                         **{f.name: (float, f.default) for f in dataclass_fields(EllipseParams)})
 
 
 class Overrides(_Strict):

@@ -40,6 +40,7 @@ import numpy as np
 from cdl_fmu.fmi.interface import SENSOR_INTEGERS
 
 from .errors import BadInput
+from .outputs import read_metrics
 from .scenario import MASTER_OWNED, PARAMETERS, SENSOR_KEYS, ResolvedScenario, parse
 
 __all__ = ["SweepError", "parse_set", "plan_sweep", "run_sweep", "METRICS"]
@@ -169,18 +170,16 @@ def _toml_text(data: dict) -> str:
 def _complete(folder: Path, text: str) -> bool:
     """The folder holds a complete run of exactly this input."""
     try:
-        if (folder / POINT_FILE).read_text() != text:
-            return False
-        return json.loads((folder / "metrics.json").read_text()).get("complete") is True
-    except (OSError, ValueError):
+        return (folder / POINT_FILE).read_text() == text and read_metrics(folder).get("complete") is True
+    except (OSError, BadInput):
         return False
 
 
 def _row(point: Point, keys: List[str], folder: Path) -> dict:
     row = {"point": point.index, **{k: point.values[k] for k in keys}}
     try:
-        m = json.loads((folder / "metrics.json").read_text())
-    except (OSError, ValueError):
+        m = read_metrics(folder)
+    except BadInput:  # the point failed before writing its metrics: an empty row, marked incomplete
         m = {}
     for col, phase, metric, reduce in METRICS:
         value = m.get(phase, {}).get(metric)

@@ -11,7 +11,10 @@ from cdl_fmu.core.params import ControllerParams, FrictionParams, LatticeParams,
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import PAPER_REFERENCES, ellipse_signals
 from cdl_fmu.core.unicycle import H_true, body_to_wheel, unicycle_rhs, wheel_to_body
+from orchestrator.fmu_cache import ROLES
 from orchestrator.loader import FmuCallError, Instance
+
+from ..hosts.hostlib import HIDE_CDL_FMU, step_each
 
 pytestmark = pytest.mark.integration
 H = 1e-3
@@ -273,24 +276,7 @@ def test_fmus_run_without_an_installed_cdl_fmu(fmu_cache, tmp_path):
     from pathlib import Path
 
     repo = Path(__file__).resolve().parents[2]
-    script = f"""
-import os, sys
-sys.meta_path = [f for f in sys.meta_path if "editable" not in type(f).__name__.lower()
-                 and "editable" not in getattr(f, "__module__", "")]
-repo = os.path.realpath(r"{repo}")
-sys.path = [p for p in sys.path if p not in ("", ".") and os.path.realpath(p) != repo]
-import importlib.util
-assert importlib.util.find_spec("cdl_fmu") is None, "cdl_fmu is still importable"
-from fmpy import read_model_description, extract
-from fmpy.fmi2 import FMU2Slave
-for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference"):
-    path = r"{fmu_cache}/" + name + ".fmu"
-    md = read_model_description(path)
-    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName=name)
-    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()
-    for k in range(10):
-        f.doStep(k * 1e-3, 1e-3)
-    f.terminate()
+    script = HIDE_CDL_FMU.format(repo=repo) + step_each(fmu_cache, ROLES.values(), terminate=True) + """
 assert importlib.util.find_spec("cdl_fmu") is None  # the FMUs did not put one on the path
 print("OK", [m.__file__ for k, m in sys.modules.items() if k.startswith("cdl_fmu_")][0])
 """

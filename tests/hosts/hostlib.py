@@ -129,3 +129,33 @@ def fmpy_loop(fmu_dir: Path, steps: int, cwd: Path) -> str:
                        env=CLEAN_ENV)
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout
+
+
+#: Python source that hides this checkout's cdl_fmu (the editable install's finder and the repository on
+#: sys.path), so that a script sees only what the FMUs bring; format with repo=...
+HIDE_CDL_FMU = """
+import os, sys
+sys.meta_path = [f for f in sys.meta_path if "editable" not in type(f).__name__.lower()
+                 and "editable" not in getattr(f, "__module__", "")]
+repo = os.path.realpath(r"{repo}")
+sys.path = [p for p in sys.path if p not in ("", ".") and os.path.realpath(p) != repo]
+import importlib.util
+assert importlib.util.find_spec("cdl_fmu") is None, "cdl_fmu is still importable"
+"""
+
+
+def step_each(fmu_dir: Path, names, terminate: bool) -> str:
+    """Python source of a plain fmpy script: each FMU of ``names`` in ``fmu_dir`` instantiated, initialized and
+    stepped 10 times by 1 ms, then terminated if ``terminate``; never freed (the process exit does that)."""
+    return f"""
+from fmpy import read_model_description, extract
+from fmpy.fmi2 import FMU2Slave
+for name in {tuple(names)!r}:
+    path = r"{fmu_dir}/" + name + ".fmu"
+    md = read_model_description(path)
+    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName=name)
+    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()
+    for k in range(10):
+        f.doStep(k * 1e-3, 1e-3)
+    {"f.terminate()" if terminate else "pass"}
+"""

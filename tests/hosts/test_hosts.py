@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from . import hostlib
-from .hostlib import CLEAN_ENV
+from .hostlib import ALL, CLEAN_ENV, HIDE_CDL_FMU, step_each
 
 pytestmark = pytest.mark.integration
 HERE = Path(__file__).resolve().parent
@@ -140,23 +140,11 @@ def test_misuse_is_answered_not_crashed(fmu_cache, tmp_path, case):
 
 
 # ------------------------------------------------------------------ plain fmpy scripts
-NO_FREE = """
-from fmpy import read_model_description, extract
-from fmpy.fmi2 import FMU2Slave
-for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference", "PoseSensor"):
-    path = r"{d}/" + name + ".fmu"
-    md = read_model_description(path)
-    f = FMU2Slave(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName=name)
-    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode(); f.exitInitializationMode()
-    for k in range(10):
-        f.doStep(k * 1e-3, 1e-3)
-print("OK")
-"""
 
 
 def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(fmu_cache, tmp_path):
     script = tmp_path / "no_free.py"
-    script.write_text(NO_FREE.format(d=fmu_cache))
+    script.write_text(step_each(fmu_cache, ALL.values(), terminate=False) + "print('OK')\n")
 
     def one(_):
         return _run([sys.executable, script], cwd=tmp_path)
@@ -167,15 +155,6 @@ def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(fmu_cache, tmp
     assert not bad, bad[:3]
 
 
-HIDE_CDL_FMU = """
-import os, sys
-sys.meta_path = [f for f in sys.meta_path if "editable" not in type(f).__name__.lower()
-                 and "editable" not in getattr(f, "__module__", "")]
-repo = os.path.realpath(r"{repo}")
-sys.path = [p for p in sys.path if p not in ("", ".") and os.path.realpath(p) != repo]
-import importlib.util
-assert importlib.util.find_spec("cdl_fmu") is None, "cdl_fmu is still importable"
-"""
 
 
 def test_simulate_fmu_in_sequence_without_cdl_fmu(fmu_cache, tmp_path):
