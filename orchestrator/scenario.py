@@ -276,24 +276,48 @@ def resolve(model: Scenario, source: str, base_dir: Path) -> ResolvedScenario:
         A = _adjacency(model, n)
     except GraphError as exc:
         raise ScenarioError(f"{source}: graph: {exc}") from None
-    plant, observer, controller, reference = [], [], [], []
-    for i, v in enumerate(model.vehicles):
-        tables = {}
-        for group in ("plant", "observer", "controller"):
-            t = dict(PARAMETERS[group])
-            t.update(getattr(model.parameters, group))
-            t.update(getattr(v.parameters, group))
-            tables[group] = t
-        plant.append(tables["plant"])
-        observer.append(tables["observer"])
-        controller.append(tables["controller"])
-        reference.append(v.reference.model_dump())
-    lat_keys = [k for k in PARAMETERS["controller"] if k.startswith("rbf_")]
+    plant, observer, controller = (_tables(model, group) for group in ("plant", "observer", "controller"))
+    reference = [v.reference.model_dump() for v in model.vehicles]
     for i in range(1, n):
-        for k in lat_keys:
+        for k in (k for k in PARAMETERS["controller"] if k.startswith("rbf_")):
             if controller[i][k] != controller[0][k]:
                 raise ScenarioError(f"{source}: vehicles.{i}.parameters.controller.{k}: the RBF lattice must be "
                                     f"the same for every vehicle (weights are exchanged)")
+    assignment = _check_timing_and_assignment(model, source, n)
+    vehicles = []
+    try:
+        for i in range(n):
+            vehicles.append(_vehicle_setup(plant[i], observer[i], controller[i]))
+            EllipseParams(**reference[i]).validate()
+    except ParameterError as exc:
+        raise ScenarioError(f"{source}: vehicles.{i}: {exc}") from None
+    c0 = controller[0]
+    try:
+        lattice = LatticeParams(5, 5, c0["rbf_v_min"], c0["rbf_v_max"], c0["rbf_omega_min"],
+                                c0["rbf_omega_max"], c0["rbf_sigma"]).validate()
+    except ParameterError as exc:
+        raise ScenarioError(f"{source}: parameters.controller: {exc}") from None
+    sim = model.simulation
+    fleet = FleetSetup(
+        vehicles=tuple(vehicles),
+        references=tuple(EllipseParams(**r) for r in reference),
+        adjacency=A, lattice=lattice, step=sim.step, t_learn=sim.t_learn, t_exp=sim.t_exp,
+        window=sim.wbar_window, assignment=tuple(a - 1 for a in assignment),
+    )
+    return ResolvedScenario(model, source, base_dir, fleet, plant, observer, controller, reference,
+                            _sensors(model, source))
+
+
+def _tables(model: Scenario, group: str) -> List[Dict[str, float]]:
+    """Each vehicle's complete parameter table of one FMU group: the defaults, the fleet-wide overrides, the
+    vehicle's own."""
+    return [{**PARAMETERS[group], **getattr(model.parameters, group), **getattr(v.parameters, group)}
+            for v in model.vehicles]
+
+
+def _check_timing_and_assignment(model: Scenario, source: str, n: int) -> List[int]:
+    """The experience assignment (1-based, default: every vehicle its own reference), checked; the phase
+    lengths and output interval checked to be multiples of the step, the W_bar window within learning."""
     sim = model.simulation
     assignment = model.experience.assignment or list(range(1, n + 1))
     if len(assignment) != n:
@@ -309,35 +333,20 @@ def resolve(model: Scenario, source: str, base_dir: Path) -> ResolvedScenario:
         k = round(value / sim.step)
         if abs(k * sim.step - value) > 1e-9 * max(1.0, value):
             raise ScenarioError(f"{source}: simulation.{key}: {value:g} s is not a multiple of the step {sim.step:g} s")
-    vehicles = []
-    try:
-        for i in range(n):
-            p, o, c = plant[i], observer[i], controller[i]
-            vehicles.append(VehicleSetup(
-                plant=VehicleParams(p["m"], p["I"], p["d"], p["R"], p["r"]),
-                friction=FrictionParams(p["c_v1"], p["c_v2"], p["c_w1"], p["c_w2"]),
-                known=VehicleParams(c["m"], c["I"], c["d"], c["R"], c["r"]),
-                observer=ObserverParams(o["eps"], o["l1"], o["l2"], o["v_max"], o["omega_max"]),
-                controller=ControllerParams(c["Kx"], c["Ky"], c["Kth"], c["Ku"], c["Gamma"], c["gamma"], c["beta"]),
-                initial=InitialState(p["x0"], p["y0"], p["theta0"], p["v0"], p["omega0"]),
-            ).validate())
-            EllipseParams(**reference[i]).validate()
-    except ParameterError as exc:
-        raise ScenarioError(f"{source}: vehicles.{i}: {exc}") from None
-    c0 = controller[0]
-    try:
-        lattice = LatticeParams(5, 5, c0["rbf_v_min"], c0["rbf_v_max"], c0["rbf_omega_min"],
-                                c0["rbf_omega_max"], c0["rbf_sigma"]).validate()
-    except ParameterError as exc:
-        raise ScenarioError(f"{source}: parameters.controller: {exc}") from None
-    fleet = FleetSetup(
-        vehicles=tuple(vehicles),
-        references=tuple(EllipseParams(**r) for r in reference),
-        adjacency=A, lattice=lattice, step=sim.step, t_learn=sim.t_learn, t_exp=sim.t_exp,
-        window=sim.wbar_window, assignment=tuple(a - 1 for a in assignment),
-    )
-    return ResolvedScenario(model, source, base_dir, fleet, plant, observer, controller, reference,
-                            _sensors(model, source))
+    return assignment
+
+
+def _vehicle_setup(p: dict, o: dict, c: dict) -> VehicleSetup:
+    """A vehicle of the core from its plant, observer and controller tables (the controller's m, I, d, R, r
+    are the constants it knows), validated."""
+    return VehicleSetup(
+        plant=VehicleParams(p["m"], p["I"], p["d"], p["R"], p["r"]),
+        friction=FrictionParams(p["c_v1"], p["c_v2"], p["c_w1"], p["c_w2"]),
+        known=VehicleParams(c["m"], c["I"], c["d"], c["R"], c["r"]),
+        observer=ObserverParams(o["eps"], o["l1"], o["l2"], o["v_max"], o["omega_max"]),
+        controller=ControllerParams(c["Kx"], c["Ky"], c["Kth"], c["Ku"], c["Gamma"], c["gamma"], c["beta"]),
+        initial=InitialState(p["x0"], p["y0"], p["theta0"], p["v0"], p["omega0"]),
+    ).validate()
 
 
 def _sensors(model: "Scenario", source: str) -> Optional[List[Dict[str, object]]]:

@@ -118,8 +118,6 @@ def read_ssp_structure(path: Path) -> SystemStructure:
 def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "learning",
                W_bar: Optional[np.ndarray] = None) -> Path:
     """Write the SSP archive of one phase of the scenario (experience needs W_bar)."""
-    from lxml import etree
-
     from fmpy import read_model_description
 
     if phase not in ("learning", "experience"):
@@ -127,64 +125,21 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
     if phase == "experience" and W_bar is None:
         raise SspError("the experience phase needs learned weights (--weights FILE)")
     n = rs.n
-    sim = rs.model.simulation
-    duration = sim.t_learn if phase == "learning" else sim.t_exp
-    if duration <= 0:
+    st = ssp_structure(rs, phase, W_bar)
+    if st.stop_time <= 0:
         raise SspError(f"the {phase} phase of '{rs.model.name}' has zero duration")
     out = Path(out)
     with tempfile.TemporaryDirectory(prefix="cdl_ssp_") as tmp:
         tmp = Path(tmp)
         res = tmp / "resources"
         res.mkdir()
-        st = ssp_structure(rs, phase, W_bar)
         for source in sorted({c.model for c in st.components if c.name != EXCHANGE}):
             shutil.copy(Path(fmu_dir) / Path(source).name, tmp / source)
         if phase == "learning":
             build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu")
         mds = {src: read_model_description(str(tmp / src)) for src in {c.model for c in st.components}}
-
-        def S(parent, ns, tag, **a):
-            return etree.SubElement(parent, f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
-
-        # every namespace declared on the root: libcosim's parser (a boost property tree) takes an
-        # xmlns attribute on osp:Algorithm for an algorithm named "<xmlattr>"
-        root = etree.Element(f"{{{NS['ssd']}}}SystemStructureDescription", nsmap={**NS, "osp": OSP_NS},
-                             version="1.0", name=f"{rs.model.name}-{phase}")
-        system = S(root, "ssd", "System", name=rs.model.name,
-                   description=f"cdl-fmu fleet of {n} vehicles, {phase} phase ({duration:g} s)")
-        used: Dict[str, set] = {c.name: set() for c in st.components}
-        for con in st.connections:
-            for ref in (con.src, con.dst):
-                inst, var = ref.split(".", 1)
-                used[inst].add(var)
-        elements = S(system, "ssd", "Elements")
-        for c in st.components:
-            comp = S(elements, "ssd", "Component", name=c.name, source=c.model, type="application/x-fmu-sharedlibrary")
-            conns = S(comp, "ssd", "Connectors")
-            for v in mds[c.model].modelVariables:
-                if v.name in used[c.name] or v.causality == "output" and c.name != EXCHANGE:
-                    k = S(conns, "ssd", "Connector", name=v.name, kind=v.causality)
-                    S(k, "ssc", "Real", **({"unit": v.unit} if v.unit else {}))
-            pb = S(S(comp, "ssd", "ParameterBindings"), "ssd", "ParameterBinding")
-            # one set name for all components: ecos applies parameter sets by name
-            ps = S(S(pb, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0", name=phase)
-            plist = S(ps, "ssv", "Parameters")
-            for pname, value in c.reals.items():
-                S(S(plist, "ssv", "Parameter", name=pname), "ssv", "Real", value=repr(float(value)))
-            for pname, value in c.integers.items():
-                S(S(plist, "ssv", "Parameter", name=pname), "ssv", "Integer", value=str(int(value)))
-            for pname, value in c.strings.items():
-                S(S(plist, "ssv", "Parameter", name=pname), "ssv", "String", value=value)
-        cs = S(system, "ssd", "Connections")
-        for con in st.connections:
-            (ea, ca), (eb, cb) = con.src.split(".", 1), con.dst.split(".", 1)
-            S(cs, "ssd", "Connection", startElement=ea, startConnector=ca, endElement=eb, endConnector=cb)
-        de = S(root, "ssd", "DefaultExperiment", startTime="0", stopTime=repr(float(duration)))
-        ann = S(S(de, "ssd", "Annotations"), "ssc", "Annotation", type="com.opensimulationplatform")
-        etree.SubElement(etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm"), f"{{{OSP_NS}}}FixedStepAlgorithm",
-                         baseStepSize=repr(float(sim.step)))
-        (tmp / "SystemStructure.ssd").write_bytes(etree.tostring(root, pretty_print=True, xml_declaration=True,
-                                                                 encoding="UTF-8"))
+        description = f"cdl-fmu fleet of {n} vehicles, {phase} phase ({st.stop_time:g} s)"
+        (tmp / "SystemStructure.ssd").write_bytes(ssd_document(st, mds, rs.model.name, phase, description))
         part = tmp / "archive.ssp"
         with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.write(tmp / "SystemStructure.ssd", "SystemStructure.ssd")
@@ -193,6 +148,53 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
         out.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(part), out)
     return out
+
+
+def ssd_document(st: SystemStructure, mds: dict, name: str, parameter_set: str, description: str) -> bytes:
+    """The SystemStructure.ssd of ``st`` (SSP 1.0): an element per component with a connector for each connected
+    variable and each output (the exchange's unconnected outputs left out), its values as one inline parameter
+    set named ``parameter_set`` (the same name for every component: ecos applies parameter sets by name), the
+    connections, and the default experiment with the OSP fixed-step annotation. ``mds``: the model
+    description of each component's source."""
+    from lxml import etree
+
+    def S(parent, ns, tag, **a):
+        return etree.SubElement(parent, f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
+
+    # every namespace declared on the root: libcosim's parser (a boost property tree) takes an
+    # xmlns attribute on osp:Algorithm for an algorithm named "<xmlattr>"
+    root = etree.Element(f"{{{NS['ssd']}}}SystemStructureDescription", nsmap={**NS, "osp": OSP_NS},
+                         version="1.0", name=f"{name}-{parameter_set}")
+    system = S(root, "ssd", "System", name=name, description=description)
+    used: Dict[str, set] = {c.name: set() for c in st.components}
+    for con in st.connections:
+        for ref in (con.src, con.dst):
+            inst, var = ref.split(".", 1)
+            used[inst].add(var)
+    elements = S(system, "ssd", "Elements")
+    for c in st.components:
+        comp = S(elements, "ssd", "Component", name=c.name, source=c.model, type="application/x-fmu-sharedlibrary")
+        conns = S(comp, "ssd", "Connectors")
+        for v in mds[c.model].modelVariables:
+            if v.name in used[c.name] or v.causality == "output" and c.name != EXCHANGE:
+                k = S(conns, "ssd", "Connector", name=v.name, kind=v.causality)
+                S(k, "ssc", v.type, **({"unit": v.unit} if v.unit and v.type == "Real" else {}))
+        pb = S(S(comp, "ssd", "ParameterBindings"), "ssd", "ParameterBinding")
+        ps = S(S(pb, "ssd", "ParameterValues"), "ssv", "ParameterSet", version="1.0", name=parameter_set)
+        plist = S(ps, "ssv", "Parameters")
+        for values, kind, text in ((c.reals, "Real", lambda x: repr(float(x))), (c.integers, "Integer", str),
+                                   (c.strings, "String", str)):
+            for pname, value in values.items():
+                S(S(plist, "ssv", "Parameter", name=pname), "ssv", kind, value=text(value))
+    cs = S(system, "ssd", "Connections")
+    for con in st.connections:
+        (ea, ca), (eb, cb) = con.src.split(".", 1), con.dst.split(".", 1)
+        S(cs, "ssd", "Connection", startElement=ea, startConnector=ca, endElement=eb, endConnector=cb)
+    de = S(root, "ssd", "DefaultExperiment", startTime="0", stopTime=repr(float(st.stop_time)))
+    ann = S(S(de, "ssd", "Annotations"), "ssc", "Annotation", type="com.opensimulationplatform")
+    etree.SubElement(etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm"), f"{{{OSP_NS}}}FixedStepAlgorithm",
+                     baseStepSize=repr(float(st.step)))
+    return etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="UTF-8")
 
 
 def read_ssp_system(path: Path):
