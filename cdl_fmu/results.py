@@ -51,4 +51,4 @@ class PhaseResult:
     steps: int
     complete: bool = True
     reason: str = ""
-    aborted: Optional[BaseException] = None  # what stopped an incomplete phase
+    aborted: Optional[BaseException] = None  # what stopped an incomplete phase (RunAborted carries an exit_code)

@@ -155,7 +155,8 @@ class Distribution:
                     metrics[k][g] = v[pos]
         return PhaseResult(series=series, W_final=W_final, W_bar=W_bar, metrics=metrics,
                            steps=min(p.steps for _, p in parts), complete=all(p.complete for _, p in parts),
-                           reason="; ".join(p.reason for _, p in parts if p.reason))
+                           reason="; ".join(dict.fromkeys(p.reason for _, p in parts if p.reason)),
+                           aborted=next((p.aborted for _, p in parts if p.aborted is not None), None))
 
 
 def _displ(counts):

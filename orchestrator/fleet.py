@@ -119,8 +119,8 @@ def run_cosim_phase(
 
     ``local`` (0-based vehicle indices, default all) and ``remote`` (the weights exchange with the other
     processes, :class:`orchestrator.distributed.Distribution`) run only part of the fleet in this process,
-    the rest elsewhere; the result then covers ``local``. An aborted phase raises RunAborted with the
-    result so far as its ``partial``.
+    the rest elsewhere; the result then covers ``local``. A phase that stops early (an FMU error, a non-finite
+    value, a stop request) returns what it recorded, marked incomplete, with the RunAborted as ``aborted``.
     """
     fleet, h, sim = rs.fleet, rs.fleet.step, rs.model.simulation
     local = list(range(fleet.n)) if local is None else list(local)
@@ -150,9 +150,6 @@ def run_cosim_phase(
         W_bar = None
         if learning and complete:
             W_bar = np.array([ex.values(f"controller_{i + 1}", WBAR_NAMES) for i in local]).reshape(len(local), N, 2)
-        result = PhaseResult(series=evaluation.series(), W_final=evaluation.W().copy(), W_bar=W_bar,
-                             metrics=evaluation.metrics(), steps=k_done, complete=complete, reason=reason)
-    if not complete:
-        aborted.partial = result
-        raise aborted
-    return result
+        return PhaseResult(series=evaluation.series(), W_final=evaluation.W().copy(), W_bar=W_bar,
+                           metrics=evaluation.metrics(), steps=k_done, complete=complete, reason=reason,
+                           aborted=aborted)

@@ -41,6 +41,9 @@ class RunAborted(RuntimeError):
         super().__init__(message)
         self.time, self.exit_code = time, exit_code
 
+    def __reduce__(self):  # picklable (a distributed rank's incomplete result carries it to rank 0)
+        return RunAborted, (str(self), self.time, self.exit_code)
+
 
 @dataclass(frozen=True)
 class Connection:

@@ -168,19 +168,14 @@ def _phase_inputs(rs: ResolvedScenario, ph: Phase, W_file, W_bars: Dict[str, np.
 
 
 def _run_phase(rs: ResolvedScenario, ph: Phase, refs, W0, engine: str, models, dist, check, bar) -> PhaseResult:
-    """One phase on the chosen engine (rank 0 of a distributed run gets the whole fleet's result). A phase that
-    stops early raises RunAborted carrying its partial result."""
+    """One phase on the chosen engine (rank 0 of a distributed run gets the whole fleet's result); a phase that
+    stops early comes back incomplete, with what it recorded."""
     if engine == "monolithic":
         from cdl_fmu.core.reference import EllipseParams
 
-        res = simulate_phase(rs.fleet, ph.duration, [EllipseParams(**r) for r in refs], learning=ph.learning,
-                             W0=W0, beta=ph.beta, record_interval=rs.model.simulation.output_interval,
-                             progress=bar, stop=check)
-        if not res.complete:
-            exc = res.aborted or RunAborted(res.reason, res.steps * rs.fleet.step)
-            exc.partial = res
-            raise exc
-        return res
+        return simulate_phase(rs.fleet, ph.duration, [EllipseParams(**r) for r in refs], learning=ph.learning,
+                              W0=W0, beta=ph.beta, record_interval=rs.model.simulation.output_interval,
+                              progress=bar, stop=check)
     if dist is not None:
         return _distributed_phase(rs, models, ph, refs, W0, dist, check, bar)
     from .fleet import run_cosim_phase
@@ -284,14 +279,10 @@ def _run_phases(rs, phases, W_file, record: _RunRecord, engine, models, dist, st
     for ph in phases:
         bar.phase(ph.key, sim_offset)
         refs, W0 = _phase_inputs(rs, ph, W_file, W_bars)
-        try:
-            res = _run_phase(rs, ph, refs, W0, engine, models, dist, check, bar)
-        except RunAborted as exc:
-            partial = getattr(exc, "partial", None)
-            if partial is not None:
-                record.phase(ph, partial)
-            return exc.exit_code, f"{ph.key} phase: {exc}"
+        res = _run_phase(rs, ph, refs, W0, engine, models, dist, check, bar)
         record.phase(ph, res)
+        if not res.complete:
+            return getattr(res.aborted, "exit_code", 1), f"{ph.key} phase: {res.reason}"
         if ph.learning:
             W_bars[ph.key] = res.W_bar if dist is None else dist.comm.bcast(res.W_bar, root=0)
         sim_offset += ph.duration
@@ -320,22 +311,16 @@ def _agreed_stop(stop: "StopFlag", dist):
 
 
 def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar):
-    """This rank's vehicles of one phase; the whole fleet's result on rank 0 (None elsewhere).
+    """This rank's vehicles of one phase; the whole fleet's result on rank 0, this rank's own elsewhere.
     A failure (not a stop request) on any rank aborts the job with that rank's message."""
     from .fleet import run_cosim_phase
 
-    try:
-        local = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
-                                beta=ph.beta, progress=bar, stop=check, local=dist.local, remote=dist)
-    except RunAborted as exc:
-        if exc.exit_code not in (130, 143):
-            dist.abort(f"{ph.key} phase: {exc}")
-        local = exc.partial
-        full = dist.gather_result(local)
-        if full is not None:
-            exc.partial = full
-        raise
-    return dist.gather_result(local)
+    local = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
+                            beta=ph.beta, progress=bar, stop=check, local=dist.local, remote=dist)
+    if not local.complete and getattr(local.aborted, "exit_code", 1) not in (130, 143):
+        dist.abort(f"{ph.key} phase: {local.reason}")
+    full = dist.gather_result(local)
+    return full if dist.root else local
 
 
 def _run_worker(rs, phases, W_file, models, dist) -> RunOutcome:
@@ -346,10 +331,9 @@ def _run_worker(rs, phases, W_file, models, dist) -> RunOutcome:
     with check_flag:
         for ph in phases:
             refs, W0 = _phase_inputs(rs, ph, W_file, W_bars)
-            try:
-                _distributed_phase(rs, models, ph, refs, W0, dist, check, None)
-            except RunAborted as exc:
-                return RunOutcome({}, exc.exit_code, str(exc))
+            local = _distributed_phase(rs, models, ph, refs, W0, dist, check, None)
+            if not local.complete:  # a stop request, agreed by every rank (a failure aborted the job)
+                return RunOutcome({}, getattr(local.aborted, "exit_code", 1), local.reason)
             if ph.learning:
                 W_bars[ph.key] = dist.comm.bcast(None, root=0)
     return RunOutcome({}, 0, "")
