@@ -302,30 +302,10 @@ def _cmd_run(args) -> int:
         dist = Distribution(rs.fleet.adjacency, 2 * N)
         args.quiet = args.quiet or not dist.root
     models = None
-    if args.engine == "monolithic" and rs.sensor is not None:
-        raise ScenarioError(f"{rs.source}: [sensor]: --engine monolithic has no sensor model (it integrates the "
-                            "exact, continuous measurement); run it with --engine cosim")
     if args.engine == "monolithic":
-        given = [r for r in ("plant", "observer", "controller", "reference") if rs.fmu_path(r) is not None]
-        if given or args.fmus:
-            what = f"--fmus {args.fmus}" if args.fmus else "the scenario's [fmus] (" + ", ".join(given) + ")"
-            raise ScenarioError(f"--engine monolithic simulates the built-in models only and cannot use {what}; "
-                                "run it with --engine cosim, or without the FMUs to get the reference")
-    if args.engine == "cosim":
-        from .fmu_cache import load_models
-
-        if dist is not None and not dist.root:
-            dist.comm.barrier()  # rank 0 builds the FMU cache first
-        models = load_models(rs, args.fmus, quiet=args.quiet)
-        if dist is not None and dist.root:
-            dist.comm.barrier()
-        from cdl_fmu.boundary import bundle_package
-        from cdl_fmu.core.jit import first_compile
-
-        packages = {bundle_package(m.unzipdir) for m in models.values()} - {None}
-        if not args.quiet and any(first_compile(p) for p in packages):
-            print("cdl-cosim: compiling the slaves' kernels with Numba (once per version, about 15 s)",
-                  file=sys.stderr)
+        _check_monolithic(args, rs)
+    else:
+        models = _load_cosim_models(args, rs, dist)
     try:
         outcome = run_scenario(rs, out, engine=args.engine, weights=args.weights, figures=not args.no_figures,
                                progress=not args.quiet and sys.stderr.isatty(), models=models, dist=dist)
@@ -340,6 +320,46 @@ def _cmd_run(args) -> int:
         return outcome.exit_code
     _summary(outcome.metrics, out)
     return 0
+
+
+def _check_monolithic(args, rs) -> None:
+    """The monolithic engine integrates the built-in models only: a sensor or user FMUs are refused (one line),
+    never ignored. Says so when its closed loop is about to be compiled."""
+    from cdl_fmu.core.jit import first_compile
+    from cdl_fmu.fmi import FMU_OF_ROLE
+
+    from .scenario import ScenarioError
+
+    if rs.sensor is not None:
+        raise ScenarioError(f"{rs.source}: [sensor]: --engine monolithic has no sensor model (it integrates the "
+                            "exact, continuous measurement); run it with --engine cosim")
+    given = [r for r in FMU_OF_ROLE if r != "sensor" and rs.fmu_path(r) is not None]
+    if given or args.fmus:
+        what = f"--fmus {args.fmus}" if args.fmus else "the scenario's [fmus] (" + ", ".join(given) + ")"
+        raise ScenarioError(f"--engine monolithic simulates the built-in models only and cannot use {what}; "
+                            "run it with --engine cosim, or without the FMUs to get the reference")
+    if not args.quiet and first_compile(module="closed_loop"):
+        print("cdl-cosim: compiling the monolithic engine's closed loop with Numba (once per version, about 30 s)",
+              file=sys.stderr)
+
+
+def _load_cosim_models(args, rs, dist) -> dict:
+    """The FMUs of every role (built into the cache first if needed; on MPI ranks, by rank 0 alone). Says so
+    when their kernels are about to be compiled."""
+    from cdl_fmu.boundary import bundle_package
+    from cdl_fmu.core.jit import first_compile
+
+    from .fmu_cache import load_models
+
+    if dist is not None and not dist.root:
+        dist.comm.barrier()  # rank 0 builds the FMU cache first
+    models = load_models(rs, args.fmus, quiet=args.quiet)
+    if dist is not None and dist.root:
+        dist.comm.barrier()
+    packages = {bundle_package(m.unzipdir) for m in models.values()} - {None}
+    if not args.quiet and any(first_compile(p) for p in packages):
+        print("cdl-cosim: compiling the slaves' kernels with Numba (once per version, about 15 s)", file=sys.stderr)
+    return models
 
 
 def _summary(m: dict, out: Path) -> None:

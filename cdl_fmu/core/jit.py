@@ -62,10 +62,11 @@ def cache_dir(package: str = "") -> Path:
     return Path(root) / (f"core-{_core_hash()}" if package == "cdl_fmu" else f"{package}-core-{_core_hash()}")
 
 
-def first_compile(package: str = "") -> bool:
-    """Whether the slaves' kernels of this version of the core, imported as ``package``, are not
-    compiled yet (the next run compiles them, once)."""
-    return ENABLED and not any(cache_dir(package).glob("*kernels.*.nbi"))
+def first_compile(package: str = "", module: str = "kernels") -> bool:
+    """Whether the compiled functions of ``module`` (the slaves' ``kernels``, or the monolithic engine's
+    ``closed_loop``) of this version of the core, imported as ``package``, are not compiled yet (the next
+    run compiles them, once)."""
+    return ENABLED and not any(cache_dir(package).glob(f"*{module}.*.nbi"))
 
 
 def compilable(func):
