@@ -94,7 +94,7 @@ def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, re
                                    integers={q: int(st[q]) for q in SENSOR_INTEGERS}))
     fmu_cols = [c for c in series_columns(fleet.n, sensor=sensor) if not c.startswith("vehicle_")]  # the rest
     return SystemStructure(comps, fleet_connections(fleet.n, sensor=sensor),                     # are derived
-                           Exchange([f"controller_{i + 1}" for i in range(fleet.n)], W_NAMES, NSUM_NAMES, A),
+                           [Exchange([f"controller_{i + 1}" for i in range(fleet.n)], W_NAMES, NSUM_NAMES, A)],
                            recorded=fmu_cols,
                            observed=[f"controller_{i + 1}.{v}" for i in range(fleet.n) for v in W_NAMES])
 

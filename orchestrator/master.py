@@ -1,7 +1,7 @@
 """The co-simulation master: wiring resolved to one signal bus, and the stepping algorithms.
 
-A :class:`System` lists instances, connections ``"inst.var" -> "inst.var"`` and a
-Laplacian exchange; :class:`Wiring` resolves every name to a value reference and a
+A :class:`System` lists instances, connections ``"inst.var" -> "inst.var"`` and functions
+(stateless elements that read outputs and set inputs: the Laplacian exchange); :class:`Wiring` resolves every name to a value reference and a
 slot in one float64 bus once, before the loop. Each step is then bulk
 ``fmi2GetReal`` into bus segments, one NumPy index copy per destination, the
 exchange ``sum_j a_ij W_hat_j`` as one matrix product, bulk ``fmi2SetReal`` and
@@ -55,6 +55,10 @@ class Connection:
 class Exchange:
     """Laplacian message exchange: dst_i <- sum_j a_ij src_j, for vectors of equal length.
 
+    A *function* of the system (a stateless element of the connection graph, libcosim's ``function``):
+    it reads instances' outputs (:meth:`sources`) and sets instances' inputs (:meth:`targets`); the
+    wiring knows functions only by these two lists and :meth:`bind`.
+
     ``rows`` are the graph vertices of ``instances`` (default 0..n-1). When some vertices live in
     other processes, ``remote`` completes the local (len(instances), width) values to the full
     (n, width) matrix in two halves: ``remote.start(W_local)`` returns at once and
@@ -68,12 +72,50 @@ class Exchange:
     rows: Optional[Sequence[int]] = None
     remote: Optional[object] = None
 
+    def sources(self) -> List[str]:
+        """The outputs it reads, ``"instance.variable"``."""
+        return [f"{n}.{v}" for n in self.instances for v in self.src]
+
+    def targets(self) -> List[str]:
+        """The inputs it sets, ``"instance.variable"``."""
+        return [f"{n}.{v}" for n in self.instances for v in self.dst]
+
+    def bind(self, bus: np.ndarray, slot: Dict[str, int]) -> "BoundExchange":
+        return BoundExchange(self, bus, slot)
+
+
+class BoundExchange:
+    """An exchange resolved on a bus, in two halves so that remote messages travel while instances step:
+    :meth:`start` takes the sources from the bus (and sends them to other processes), :meth:`finish` writes
+    sum_j a_ij W_j into the targets' slots."""
+
+    def __init__(self, ex: Exchange, bus: np.ndarray, slot: Dict[str, int]):
+        self.bus = bus
+        self.src = np.array([[slot[f"{n}.{v}"] for v in ex.src] for n in ex.instances], dtype=np.intp)
+        self.dst = np.array([[slot[f"{n}.{v}"] for v in ex.dst] for n in ex.instances], dtype=np.intp)
+        self.A = np.asarray(ex.adjacency, dtype=float)
+        rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
+        self.terms = neighbour_terms(self.A, rows)  # the graph resolved once
+        self.remote = ex.remote
+        self._W = None
+
+    def start(self) -> None:
+        W = self.bus[self.src]
+        if self.remote is not None:
+            self.remote.start(W)
+        else:
+            self._W = W
+
+    def finish(self) -> None:
+        W = self.remote.finish() if self.remote is not None else self._W
+        self.bus[self.dst] = neighbour_sums(self.A, W, terms=self.terms)
+
 
 @dataclass
 class System:
     instances: Dict[str, Instance]
     connections: List[Connection]
-    exchange: Optional[Exchange] = None
+    functions: List[Exchange] = field(default_factory=list)  # stateless elements: sources -> targets
     recorded: List[str] = field(default_factory=list)  # "instance.variable"
     observed: List[str] = field(default_factory=list)  # needed every step by the evaluator
 
@@ -112,15 +154,14 @@ def _needed(system: System):
     for c in system.connections:
         need(out_needed, c.src)
         need(in_needed, c.dst)
-    ex = system.exchange
-    if ex is not None:
-        for name in ex.instances:
-            insts[name].model.require(list(ex.src), "output")
-            insts[name].model.require(list(ex.dst), "input")
-            for v in ex.src:
-                need(out_needed, f"{name}.{v}")
-            for v in ex.dst:
-                need(in_needed, f"{name}.{v}")
+    for f in system.functions:
+        for refs, d, caus in ((f.sources(), out_needed, "output"), (f.targets(), in_needed, "input")):
+            for ref in refs:
+                inst, var = _split(ref)
+                if inst not in insts:
+                    raise ValueError(f"function {type(f).__name__}: no instance '{inst}'")
+                insts[inst].model.require([var], caus)
+                need(d, ref)
     for ref in list(system.recorded) + list(system.observed):
         insts[_split(ref)[0]].model.require([_split(ref)[1]], "output")
         need(out_needed, ref)
@@ -146,7 +187,9 @@ class Wiring:
             if pairs:
                 src, dst = np.array(pairs, dtype=np.intp).T
                 self.copies[name] = (src, dst)
-        self._resolve_exchange(system.exchange)
+        self.functions = [f.bind(self.bus, self.slot) for f in system.functions]
+        #: instances whose outputs a function reads (their readers run as soon as they step)
+        self.function_sources = {_split(ref)[0] for f in system.functions for ref in f.sources()}
         # the evaluation order of feedthrough instances is computed when an algorithm asks for it
         self._ft_order_cache: Optional[List[str]] = None
         self.steppers = {name: inst.stepper() for name, inst in insts.items()}
@@ -175,21 +218,6 @@ class Wiring:
             if in_needed[name]:
                 a, b = seg[(name, "in")]
                 self.writers[name] = inst.writer(in_needed[name], self.bus[a:b])
-
-    def _resolve_exchange(self, ex: Optional[Exchange]) -> None:
-        """The exchange's source and destination slots and its graph, resolved once."""
-        self.ex_targets = set()
-        if ex is None:
-            return
-        slot = self.slot
-        self.ex_src = np.array([[slot[f"{n}.{v}"] for v in ex.src] for n in ex.instances], dtype=np.intp)
-        self.ex_dst = np.array([[slot[f"{n}.{v}"] for v in ex.dst] for n in ex.instances], dtype=np.intp)
-        self.ex_A = np.asarray(ex.adjacency, dtype=float)
-        rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
-        self.ex_terms = neighbour_terms(self.ex_A, rows)
-        self.ex_remote = ex.remote
-        self._ex_W = None
-        self.ex_targets = set(ex.instances)
 
     @property
     def ft_order(self) -> List[str]:
@@ -224,27 +252,20 @@ class Wiring:
                 return order
         raise ValueError(_loop_message(insts, sorted(set(ft) - done), self.ft_out))
 
-    def exchange_start(self) -> None:
-        """Take the exchanged outputs from the bus (and send them to other processes); nothing without
-        an exchange."""
-        if not self.ex_targets:
-            return
-        W = self.bus[self.ex_src]
-        if self.ex_remote is not None:
-            self.ex_remote.start(W)
-        else:
-            self._ex_W = W
+    def functions_start(self) -> None:
+        """Every function takes its sources from the bus (a remote exchange sends them)."""
+        for f in self.functions:
+            f.start()
 
-    def exchange_finish(self) -> None:
-        """Write sum_j a_ij W_j into the exchange inputs' bus slots; nothing without an exchange."""
-        if not self.ex_targets:
-            return
-        W = self.ex_remote.finish() if self.ex_remote is not None else self._ex_W
-        self.bus[self.ex_dst] = neighbour_sums(self.ex_A, W, terms=self.ex_terms)
+    def functions_finish(self) -> None:
+        """Every function writes its targets' bus slots."""
+        for f in self.functions:
+            f.finish()
 
     def exchange(self) -> None:
-        self.exchange_start()
-        self.exchange_finish()
+        """Evaluate every function now."""
+        self.functions_start()
+        self.functions_finish()
 
     def copy_into(self, name: str) -> None:
         c = self.copies.get(name)
@@ -296,9 +317,9 @@ class FeedthroughFirst:
 
     def __init__(self, wiring: Wiring):
         w = self.w = wiring
-        ex = w.ex_targets
-        # the exchanged outputs are state outputs: read right after their instance steps, and the
-        # exchange started then, so remote messages travel while the other instances step
+        ex = w.function_sources
+        # the outputs that functions read are state outputs: read right after their instance steps, and
+        # the functions started then, so remote messages travel while the other instances step
         self.ex_readers = [r for n, r in w.readers_state.items() if n in ex]
         self.other_readers = [r for n, r in w.readers_state.items() if n not in ex]
         self.ft_stages = [(n, w.writers.get(n), w.readers_ft[n]) for n in w.ft_order]
@@ -314,10 +335,10 @@ class FeedthroughFirst:
         if not self._started:  # the first step: nothing was read at a previous step
             for r in self.ex_readers:
                 r()
-            w.exchange_start()
+            w.functions_start()
         for r in self.other_readers:
             r()
-        w.exchange_finish()
+        w.functions_finish()
         self._started = False
         for name, writer, reader in self.ft_stages:
             w.copy_into(name)
@@ -333,7 +354,7 @@ class FeedthroughFirst:
             s(t, h)
         for r in self.ex_readers:  # their state outputs at t + h, unchanged until they step again
             r()
-        self.w.exchange_start()
+        self.w.functions_start()
         self._started = True
         for s in self.other_steppers:
             s(t, h)

@@ -1,4 +1,4 @@
-"""What a co-simulated system *is*, as plain data: components, connections, the exchange function.
+"""What a co-simulated system *is*, as plain data: components, connections, functions (the exchange).
 
 libcosim's ``system_structure`` separates this from how the system runs. Here a
 :class:`SystemStructure` is built once per phase (from a resolved scenario by
@@ -35,13 +35,13 @@ class Component:
 
 @dataclass
 class SystemStructure:
-    """Components, connections, at most one exchange function, the outputs the run reads (``recorded``:
-    written to the series as they are; ``observed``: read every step by an evaluation) and, from an SSP,
-    its default experiment (fixed step and stop time)."""
+    """Components, connections, functions (stateless elements of the connection graph: a fleet's Laplacian
+    exchange), the outputs the run reads (``recorded``: written to the series as they are; ``observed``: read
+    every step by an evaluation) and, from an SSP, its default experiment (fixed step and stop time)."""
 
     components: List[Component]
     connections: List[Connection]
-    exchange: Optional[Exchange] = None
+    functions: List[Exchange] = field(default_factory=list)
     recorded: List[str] = field(default_factory=list)
     observed: List[str] = field(default_factory=list)
     step: Optional[float] = None  # the default experiment, when the source gives one [s]
@@ -49,6 +49,11 @@ class SystemStructure:
 
     def component(self, name: str) -> Component:
         return next(c for c in self.components if c.name == name)
+
+    @property
+    def exchange(self) -> Optional[Exchange]:
+        """The Laplacian exchange among the functions (the graph a partition divides), or None."""
+        return next((f for f in self.functions if isinstance(f, Exchange)), None)
 
     def partition(self, vertices: Sequence[int], remote=None) -> "SystemStructure":
         """The part of the system that runs the exchange's graph ``vertices`` (e.g. one MPI rank's vehicles):
@@ -82,10 +87,18 @@ class SystemStructure:
         def inside(ref: str) -> bool:
             return ref.partition(".")[0] in kept
 
+        functions = [replace(ex, instances=[i for i, _ in keep_ex], rows=[r for _, r in keep_ex], remote=remote)]
+        for f in self.functions:
+            if f is not ex:
+                where = {inside(ref) for ref in f.sources() + f.targets()}
+                if where == {True, False}:
+                    raise ValueError(f"function {type(f).__name__} joins this part to another; only the exchange may")
+                if where == {True}:
+                    functions.append(f)
         return SystemStructure(
             [c for c in self.components if c.name in kept],
             [c for c in self.connections if inside(c.src)],
-            replace(ex, instances=[i for i, _ in keep_ex], rows=[r for _, r in keep_ex], remote=remote),
+            functions,
             recorded=[r for r in self.recorded if inside(r)], observed=[r for r in self.observed if inside(r)],
             step=self.step, stop_time=self.stop_time)
 

@@ -34,7 +34,7 @@ def test_exchange_equals_L_kron_I(models, graph):
                       "v_r": 1.0 + 0.2 * i, "x_r": 0.1 * i})
         insts[c.name] = c
     names = list(insts)
-    system = System(insts, [], Exchange(names, W_NAMES, NSUM_NAMES, A))
+    system = System(insts, [], [Exchange(names, W_NAMES, NSUM_NAMES, A)])
     w = Wiring(system)
     for c in insts.values():
         c.exit_init()

@@ -52,7 +52,7 @@ def test_partition_refuses_what_only_the_exchange_may_do(fleet5):
     with pytest.raises(ValueError, match=r"vertices \[7\]"):
         st.partition([1, 7])
     crossing = SystemStructure(st.components, st.connections + [Connection("plant_1.x", "observer_2.x")],
-                               st.exchange)
+                               st.functions)
     with pytest.raises(ValueError, match="controller_1 .vertex 0. is connected"):
         crossing.partition([1])
     with pytest.raises(ValueError, match="no graph"):
@@ -97,3 +97,26 @@ def test_observers_see_every_point_and_a_stop_keeps_what_they_saw():
     assert run_loop(algo, 10, 0.1, [rec, StopCheck(asked.append, 10)]) == 10
     np.testing.assert_array_equal(rec.series()["a.y"], [0, 3, 6, 9, 10])
     assert len(asked) == 10 and max(asked) == pytest.approx(0.9)
+
+
+class _Probe:
+    """A function of one output into one input (the wiring knows functions by their sources and targets)."""
+
+    def __init__(self, src, dst):
+        self.src, self.dst = src, dst
+
+    def sources(self):
+        return [self.src]
+
+    def targets(self):
+        return [self.dst]
+
+
+def test_partition_keeps_the_functions_inside_a_part_and_refuses_one_across(fleet5):
+    _, st = fleet5
+    inner, outer = _Probe("plant_2.x", "controller_3.degree"), _Probe("plant_5.x", "observer_5.x")
+    part = SystemStructure(st.components, st.connections, st.functions + [inner, outer]).partition([1, 2])
+    assert part.functions[1:] == [inner] and part.exchange is part.functions[0]
+    across = SystemStructure(st.components, st.connections, st.functions + [_Probe("plant_1.x", "observer_2.x")])
+    with pytest.raises(ValueError, match="only the exchange may"):
+        across.partition([1])
