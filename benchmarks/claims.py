@@ -13,7 +13,7 @@ Runs ``cdl-cosim run`` (the paper, by co-simulation), ``cdl-cosim run --engine m
   runs' own ``wall_time_s``, measured in the same invocation; compiled kernels already cached).
 
 Prints one line per claim with its value and exits 1 if any fails (``.ci/run`` runs it after the
-tests). About 6 minutes on 2 cores.
+tests). About 2.5 minutes on 2 cores (paper 45 s, monolithic 9 s, ablation 95 s).
 """
 import argparse
 import json
