@@ -21,7 +21,7 @@ Stepping algorithms (named classes, like libcosim's ``algorithm``):
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
