@@ -15,8 +15,8 @@ from typing import Callable, Optional
 
 import numpy as np
 
-from .core.closed_loop import ROW_WIDTH, FleetArrays, fleet_advance, fleet_sample, state_views
-from .core.evaluation import PhaseEvaluator, SeriesBuffer
+from .core.closed_loop import ROW_WIDTH, SIGNALS_AT, FleetArrays, fleet_advance, fleet_sample, state_views
+from .core.evaluation import PhaseEvaluator, SeriesBuffer, sample_steps
 from .core.fleet import FleetSetup
 from .core.learning import WBarAccumulator
 from .core.observer import observer_init
@@ -27,7 +27,6 @@ from .results import PhaseResult, series_columns
 __all__ = ["PhaseResult", "series_columns", "simulate_phase", "fleet_arrays"]  # the first two from cdl_fmu.results
 
 _BETA = ControllerRecord._fields.index("beta")
-_SIGNALS = slice(ROW_WIDTH - 5, ROW_WIDTH)  # the evaluation signals' place in a row
 
 
 def fleet_arrays(fleet: FleetSetup, references, beta: Optional[float] = None) -> FleetArrays:
@@ -43,7 +42,8 @@ def fleet_arrays(fleet: FleetSetup, references, beta: Optional[float] = None) ->
     mu = centres(fleet.lattice)
     return FleetArrays(rows("plant"), rows("friction"), rows("known"), rows("observer"), ctrl,
                        np.ascontiguousarray([as_array(r) for r in references], dtype=float), A, A.sum(axis=1),
-                       np.ascontiguousarray(mu[:, 0]), np.ascontiguousarray(mu[:, 1]), float(fleet.lattice.sigma))
+                       np.ascontiguousarray(mu), np.ascontiguousarray(mu[:, 0]), np.ascontiguousarray(mu[:, 1]),
+                       float(fleet.lattice.sigma))
 
 
 def _initial_state(fleet: FleetSetup, N: int, W0) -> tuple:
@@ -98,8 +98,8 @@ def simulate_phase(
     K = fleet.steps(duration)
     P = fleet_arrays(fleet, references, beta)
     z, W_const = _initial_state(fleet, N, W0)
-    every = max(1, int(round(record_interval / h)))
-    buf = SeriesBuffer(series_columns(n), K // every + 2)
+    every, rows = sample_steps(K, h, record_interval)
+    buf = SeriesBuffer(series_columns(n), rows)
     evaluator = PhaseEvaluator(n, duration)
     wbar = WBarAccumulator((n, N, 2), duration - fleet.window, duration)
     row = np.empty((n, ROW_WIDTH))
@@ -107,7 +107,7 @@ def simulate_phase(
     def record(t):
         fleet_sample(t, z, P, W_const, learning, row)
         buf.append(t, row.ravel())
-        return row[:, _SIGNALS].T
+        return row[:, SIGNALS_AT:].T
 
     evaluator.add(0.0, record(0.0))
     complete, reason, aborted, k = True, "", None, 0
@@ -120,7 +120,7 @@ def simulate_phase(
                 break
         k1 = min(K, (k // every + 1) * every)
         done, covered, added = fleet_advance(z, k, k1, h, P, W_const, learning, wbar.integral, wbar.t_a, wbar.t_b,
-                                             evaluator.sumsq, evaluator.t_start - 1e-9)
+                                             evaluator.sumsq, evaluator.t_from)
         wbar.covered += covered
         evaluator.count += added
         finite, k = k + done == k1, k + done

@@ -52,3 +52,8 @@ class PhaseResult:
     complete: bool = True
     reason: str = ""
     aborted: Optional[BaseException] = None  # what stopped an incomplete phase (RunAborted carries an exit_code)
+
+    @property
+    def exit_code(self) -> int:
+        """0 when complete; else the exit code its aborting exception carries (130, 143 for a signal), or 1."""
+        return 0 if self.complete else getattr(self.aborted, "exit_code", 1)

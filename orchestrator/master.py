@@ -272,9 +272,6 @@ class Wiring:
         if c is not None:
             self.bus[c[1]] = self.bus[c[0]]
 
-    def value(self, ref: str) -> float:
-        return float(self.bus[self.slot[ref]])
-
 
 def _loop_message(insts, names: List[str], ft_out: Dict[str, List[str]]) -> str:
     """One line: the FMUs in the loop whose outputs declare no dependencies (FMI 2.0 then means every

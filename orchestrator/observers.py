@@ -17,17 +17,10 @@ from typing import Callable, List, Sequence
 
 import numpy as np
 
-from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_signals
+from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_signals, sample_steps
 from cdl_fmu.core.kernels import body_errors
 
 __all__ = ["Recorder", "FleetEvaluation", "StopCheck", "ProgressReport", "sample_steps"]
-
-
-def sample_steps(steps: int, h: float, interval: float):
-    """(every, rows): record every ``every``-th of ``steps`` steps of h (``interval`` apart, at least every
-    step) and the last one; ``rows`` bounds the number of rows that makes."""
-    every = max(1, int(round(interval / h)))
-    return every, steps // every + 2
 
 
 class Recorder:
@@ -72,8 +65,9 @@ class FleetEvaluation(Recorder):
         self.rec = recorded.reshape(self.n, -1)
         self.mu, self.sigma, self.sensor = mu, sigma, sensor
         self.evaluator = PhaseEvaluator(self.n, duration)
-        self.t_metrics = self.evaluator.t_start - 1e-9
+        self.t_from = self.evaluator.t_from
         self.row = np.empty(len(columns))
+        self.row_v = self.row.reshape(self.n, -1)  # the row, vehicle by vehicle (a view)
         self.x_e, self.y_e = np.empty(self.n), np.empty(self.n)
 
     def W(self) -> np.ndarray:
@@ -91,7 +85,7 @@ class FleetEvaluation(Recorder):
 
     def observe(self, k: int, t: float) -> None:
         record = k % self.every == 0 or k == self.steps
-        if not record and t < self.t_metrics:
+        if not record and t < self.t_from:
             return  # the signals are needed only at samples and in the metric window
         bus, ix = self.bus, self.ix
         x_e, y_e = self._tracking_errors()
@@ -99,10 +93,9 @@ class FleetEvaluation(Recorder):
                                  bus[ix["H_v"]], bus[ix["H_omega"]], self.W(), self.mu, self.sigma)
         self.evaluator.add(t, sig)
         if record:
-            per = self.row.reshape(self.n, -1)
             width = self.rec.shape[1]
-            per[:, :width] = bus[self.rec]
-            per[:, width:] = sig.T
+            self.row_v[:, :width] = bus[self.rec]
+            self.row_v[:, width:] = sig.T
             self.buffer.append(t, self.row)
 
     def metrics(self) -> dict:

@@ -273,7 +273,7 @@ def _failed_phase(phases, record) -> str:
 
 def _run_phases(rs, phases, W_file, record: _RunRecord, engine, models, dist, stop, bar):
     """Every phase in turn, each recorded as it ends; returns (exit code, reason): (0, "") when all complete."""
-    check = stop if dist is None else _agreed_stop(stop, dist)
+    check = stop if dist is None else AgreedStop(stop, dist)
     W_bars: Dict[str, np.ndarray] = {}
     sim_offset = 0.0
     for ph in phases:
@@ -282,7 +282,7 @@ def _run_phases(rs, phases, W_file, record: _RunRecord, engine, models, dist, st
         res = _run_phase(rs, ph, refs, W0, engine, models, dist, check, bar)
         record.phase(ph, res)
         if not res.complete:
-            return getattr(res.aborted, "exit_code", 1), f"{ph.key} phase: {res.reason}"
+            return res.exit_code, f"{ph.key} phase: {res.reason}"
         if ph.learning:
             W_bars[ph.key] = res.W_bar if dist is None else dist.comm.bcast(res.W_bar, root=0)
         sim_offset += ph.duration
@@ -294,20 +294,20 @@ def _run_phases(rs, phases, W_file, record: _RunRecord, engine, models, dist, st
 AGREE_EVERY = 10
 
 
-def _agreed_stop(stop: "StopFlag", dist):
-    """A stop check all ranks agree on every AGREE_EVERY steps, so they stop at the same step."""
-    calls = [0]
+class AgreedStop:
+    """A stop check all ranks agree on every AGREE_EVERY calls (one per step), so they stop at the same step."""
 
-    def check(t: float) -> None:
-        calls[0] += 1
-        if calls[0] % AGREE_EVERY:
+    def __init__(self, flag: StopFlag, dist):
+        self.flag, self.dist, self.calls = flag, dist, 0
+
+    def __call__(self, t: float) -> None:
+        self.calls += 1
+        if self.calls % AGREE_EVERY:
             return
-        sig = dist.agree(stop.received or 0)
+        sig = self.dist.agree(self.flag.received or 0)
         if sig:
-            stop.received = sig
-            stop(t)
-
-    return check
+            self.flag.received = sig
+            self.flag(t)
 
 
 def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar):
@@ -317,7 +317,7 @@ def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar):
 
     local = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
                             beta=ph.beta, progress=bar, stop=check, local=dist.local, remote=dist)
-    if not local.complete and getattr(local.aborted, "exit_code", 1) not in (130, 143):
+    if local.exit_code not in (0, 130, 143):
         dist.abort(f"{ph.key} phase: {local.reason}")
     full = dist.gather_result(local)
     return full if dist.root else local
@@ -326,14 +326,14 @@ def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar):
 def _run_worker(rs, phases, W_file, models, dist) -> RunOutcome:
     """A rank other than 0: the same phases on its vehicles, nothing written."""
     check_flag = StopFlag()
-    check = _agreed_stop(check_flag, dist)
+    check = AgreedStop(check_flag, dist)
     W_bars: Dict[str, np.ndarray] = {}
     with check_flag:
         for ph in phases:
             refs, W0 = _phase_inputs(rs, ph, W_file, W_bars)
             local = _distributed_phase(rs, models, ph, refs, W0, dist, check, None)
             if not local.complete:  # a stop request, agreed by every rank (a failure aborted the job)
-                return RunOutcome({}, getattr(local.aborted, "exit_code", 1), local.reason)
+                return RunOutcome({}, local.exit_code, local.reason)
             if ph.learning:
                 W_bars[ph.key] = dist.comm.bcast(None, root=0)
     return RunOutcome({}, 0, "")

@@ -16,7 +16,7 @@ from typing import Dict, List, Literal, Optional, Tuple
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
-from cdl_fmu.core.fleet import FleetSetup, InitialState, VehicleSetup
+from cdl_fmu.core.fleet import FleetSetup, InitialState, VehicleSetup, whole_steps
 from cdl_fmu.core.graph import GraphError, adjacency_from_edges, check_assumption1, ring_with_chords
 from cdl_fmu.core.params import (
     ControllerParams,
@@ -330,8 +330,7 @@ def _check_timing_and_assignment(model: Scenario, source: str, n: int) -> List[i
                             f"learning phase ({sim.t_learn:g} s)")
     for key in ("t_learn", "t_exp", "output_interval"):
         value = getattr(sim, key)
-        k = round(value / sim.step)
-        if abs(k * sim.step - value) > 1e-9 * max(1.0, value):
+        if whole_steps(value, sim.step) is None:
             raise ScenarioError(f"{source}: simulation.{key}: {value:g} s is not a multiple of the step {sim.step:g} s")
     return assignment
 
@@ -369,8 +368,8 @@ def _sensors(model: "Scenario", source: str) -> Optional[List[Dict[str, object]]
             SensorParams(**table).validate()
         except ParameterError as exc:
             raise ScenarioError(f"{source}: vehicles.{i}.sensor: {exc}") from None
-        k = round(table["period"] / step)
-        if table["period"] > 0 and (k < 1 or abs(k * step - table["period"]) > 1e-9 * max(1.0, table["period"])):
+        k = whole_steps(table["period"], step)
+        if table["period"] > 0 and (k is None or k < 1):
             raise ScenarioError(f"{source}: vehicles.{i}.sensor.period: {table['period']:g} s is not a multiple "
                                 f"of the step {step:g} s")
         out.append(table)

@@ -19,6 +19,7 @@ from typing import Dict, Optional
 import numpy as np
 
 from cdl_fmu.build import build_templated
+from cdl_fmu.core.fleet import whole_steps
 from cdl_fmu.fmi import FMU_OF_ROLE
 from cdl_fmu.fmi.interface import N
 
@@ -247,14 +248,14 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: O
         raise SspError(f"{path}: no fixed step (give --step, or the OSP FixedStepAlgorithm annotation)")
     if T is None or not T > 0:
         raise SspError(f"{path}: no stop time (DefaultExperiment stopTime)")
-    K = int(round(T / h))
-    if abs(K * h - T) > 1e-9 * max(1.0, T):
+    K = whole_steps(T, h)
+    if K is None:
         raise SspError(f"{path}: stop time {T:g} s is not a multiple of the step {h:g} s")
     tmp = Path(tempfile.mkdtemp(prefix="cdl_ssp_run_"))
     models = {}
     try:
         _safe_extract(path, tmp)
-        models = _load_models(path, st, tmp)
+        _load_models(path, st, tmp, models)
         _check_bindings(path, st, models)
         recorded = [f"{c.name}.{v.name}" for c in st.components
                     for v in models[c.model].model_description.modelVariables
@@ -267,26 +268,20 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: O
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _load_models(path: Path, st: SystemStructure, folder: Path) -> dict:
-    """Every FMU the SSP's components name, loaded from the extracted archive (a bad one is an SspError)."""
+def _load_models(path: Path, st: SystemStructure, folder: Path, models: dict) -> None:
+    """Every FMU the SSP's components name, loaded from the extracted archive into ``models`` (by source; the
+    caller cleans them up, whatever happens); a bad one is an SspError."""
     from .loader import FmuLoadError, load_model
 
-    models = {}
-    try:
-        for c in st.components:
-            if c.model not in models:
-                f = folder / c.model
-                if not f.exists():
-                    raise SspError(f"{path}: component '{c.name}' refers to a missing FMU '{c.model}'")
-                try:
-                    models[c.model] = load_model(f)
-                except FmuLoadError as exc:
-                    raise SspError(f"{path}: component '{c.name}': {exc}") from None
-    except BaseException:
-        for m in models.values():
-            m.cleanup()
-        raise
-    return models
+    for c in st.components:
+        if c.model not in models:
+            f = folder / c.model
+            if not f.exists():
+                raise SspError(f"{path}: component '{c.name}' refers to a missing FMU '{c.model}'")
+            try:
+                models[c.model] = load_model(f)
+            except FmuLoadError as exc:
+                raise SspError(f"{path}: component '{c.name}': {exc}") from None
 
 
 def _check_bindings(path: Path, st: SystemStructure, models: dict) -> None:

@@ -21,7 +21,7 @@ from collections import namedtuple
 
 import numpy as np
 
-from .evaluation import _add_squares, evaluation_signals
+from .evaluation import EVAL_SIGNALS, _add_squares, evaluation_signals
 from .integrators import rk4_combine
 from .jit import jit
 from .kernels import all_finite, controller, controller_outputs, friction, observer, observer_outputs, \
@@ -31,19 +31,21 @@ from .metrics import weight_norm1
 from .observer import observer_field
 from .unicycle import H_true, unicycle_field, wheel_to_body
 
-__all__ = ["FleetArrays", "ROW_WIDTH", "state_views", "fleet_field", "fleet_step", "fleet_sample",
+__all__ = ["FleetArrays", "ROW_WIDTH", "SIGNALS_AT", "state_views", "fleet_field", "fleet_step", "fleet_sample",
            "fleet_advance"]
 
 #: Parameters of a fleet for the compiled closed loop: ``vehicle``, ``friction`` (plant truth),
 #: ``known`` (the constants the controller uses), ``observer``, ``controller`` and ``reference``
 #: (ellipse) are (n, fields) arrays; ``adjacency`` (n, n), ``degree`` (n,), the lattice centres
-#: ``mu_v``, ``mu_w`` (N,) and the width ``sigma``.
+#: ``mu`` (N, 2) and its two columns ``mu_v``, ``mu_w`` (N,), and the width ``sigma``.
 FleetArrays = namedtuple("FleetArrays", "vehicle friction known observer controller reference adjacency degree "
-                                        "mu_v mu_w sigma")
+                                        "mu mu_v mu_w sigma")
 
 #: Values per vehicle in a recorded row (:func:`fleet_sample`): plant 5 + H 2, observer 4, reference 7,
-#: controller 9, evaluation signals 5 (the per-vehicle block of :func:`cdl_fmu.results.series_columns`).
-ROW_WIDTH = 32
+#: controller 9 (the FMU columns), then the evaluation signals: the per-vehicle block of
+#: :func:`cdl_fmu.results.series_columns`.
+SIGNALS_AT = 27
+ROW_WIDTH = SIGNALS_AT + len(EVAL_SIGNALS)
 
 
 @jit
@@ -136,10 +138,8 @@ def fleet_sample(t, z, P, W_const, learning, row):
         row[i, 18:25] = out
         row[i, 25], row[i, 26] = norms[0], norms[1]
         x_e[i], y_e[i], v_hat[i], w_hat[i], Hv[i], Hw[i] = out[2], out[3], est[0], est[1], H[0], H[1]
-    mu = np.empty((N, 2))
-    mu[:, 0], mu[:, 1] = P.mu_v, P.mu_w
-    sig = evaluation_signals(x_e, y_e, xp[:, 3].copy(), xp[:, 4].copy(), v_hat, w_hat, Hv, Hw, Wall, mu, P.sigma)
-    row[:, 27:32] = sig.T
+    sig = evaluation_signals(x_e, y_e, xp[:, 3].copy(), xp[:, 4].copy(), v_hat, w_hat, Hv, Hw, Wall, P.mu, P.sigma)
+    row[:, SIGNALS_AT:] = sig.T
 
 
 @jit
@@ -164,6 +164,6 @@ def fleet_advance(z, k0, k1, h, P, W_const, learning, integral, t_a, t_b, sumsq,
         z[:] = z1
         if t1 >= t_metrics:
             fleet_sample(t1, z, P, W_const, learning, row)
-            _add_squares(sumsq, row[:, 27:32].T)
+            _add_squares(sumsq, row[:, SIGNALS_AT:].T)
             added += 1
     return k1 - k0, covered, added

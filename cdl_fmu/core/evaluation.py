@@ -6,7 +6,7 @@ import numpy as np
 from .jit import jit
 from .metrics import METRIC_WINDOW, estimation_error, tracking_error_norm
 
-__all__ = ["EVAL_SIGNALS", "evaluation_signals", "PhaseEvaluator", "SeriesBuffer"]
+__all__ = ["EVAL_SIGNALS", "evaluation_signals", "PhaseEvaluator", "SeriesBuffer", "sample_steps"]
 
 #: Derived per-vehicle signals, recorded as ``vehicle_<i>.<name>``.
 EVAL_SIGNALS = (
@@ -52,9 +52,14 @@ class PhaseEvaluator:
         self.sumsq = np.zeros((4, n))
         self.count = 0
 
+    @property
+    def t_from(self) -> float:
+        """The first time a sample counts (the window's start, less a rounding margin)."""
+        return self.t_start - 1e-9
+
     def add(self, t: float, sig: np.ndarray) -> None:
         """Add the (5, n) output of :func:`evaluation_signals` at time t."""
-        if t < self.t_start - 1e-9:
+        if t < self.t_from:
             return
         _add_squares(self.sumsq, sig)
         self.count += 1
@@ -67,6 +72,13 @@ class PhaseEvaluator:
             "observer_rms_omega": rms[2].tolist(),
             "estimation_rms": rms[3].tolist(),
         }
+
+
+def sample_steps(steps: int, h: float, interval: float):
+    """(every, rows): record every ``every``-th of ``steps`` steps of h (``interval`` apart, at least every
+    step) and the last one; ``rows`` bounds the number of rows that makes."""
+    every = max(1, int(round(interval / h)))
+    return every, steps // every + 2
 
 
 class SeriesBuffer:

@@ -16,7 +16,14 @@ from .params import (
     VehicleParams,
 )
 
-__all__ = ["InitialState", "VehicleSetup", "FleetSetup"]
+__all__ = ["InitialState", "VehicleSetup", "FleetSetup", "whole_steps"]
+
+
+def whole_steps(duration: float, step: float):
+    """The number of steps of ``step`` in ``duration``, or None when duration is not a multiple of step
+    (to 1e-9 relative)."""
+    k = round(duration / step)
+    return int(k) if abs(k * step - duration) <= 1e-9 * max(1.0, duration) else None
 
 
 @dataclass(frozen=True)
@@ -113,10 +120,10 @@ class FleetSetup:
 
     def steps(self, duration: float) -> int:
         """Number of communication steps in a phase (duration must be a multiple of step)."""
-        k = round(duration / self.step)
-        if abs(k * self.step - duration) > 1e-9 * max(1.0, duration):
+        k = whole_steps(duration, self.step)
+        if k is None:
             raise ParameterError(f"phase duration {duration:g} s is not a multiple of the step {self.step:g} s")
-        return int(k)
+        return k
 
     def with_(self, **changes) -> "FleetSetup":
         return replace(self, **changes)
