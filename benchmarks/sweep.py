@@ -1,4 +1,4 @@
-"""Sweep: an 8-point sweep on 2 jobs against the same sweep on 1 job, in one run (issue 12: >= 1.8x).
+"""Sweep: an 8-point sweep on 2 jobs against the same sweep on 1 job, in one run (target: >= 1.8x).
 
     python benchmarks/sweep.py [--t-learn S]
 

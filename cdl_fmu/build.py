@@ -5,7 +5,8 @@ Each FMU carries the pure core and the slave layer (``cdl_fmu/core``, ``cdl_fmu/
 imports rewritten to that name: two builds loaded in one process never share modules, and an
 FMU never picks up an installed ``cdl_fmu``. PythonFMU builds the archive; then
 :mod:`cdl_fmu.boundary` replaces its C++ wrapper by our own FMI 2.0 binary (Linux; elsewhere,
-or without a C compiler, PythonFMU's stays).
+or without a C compiler, PythonFMU's stays), and :mod:`cdl_fmu.archive` gives the FMU its content GUID
+and rewrites it reproducibly (the same sources give the same bytes).
 """
 from __future__ import annotations
 
@@ -77,7 +78,7 @@ def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary
     """
     from pythonfmu.builder import FmuBuilder
 
-    from . import boundary
+    from . import archive, boundary
 
     script, dest = Path(script), Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
@@ -96,15 +97,17 @@ def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary
             _forget(b.name, script.stem)  # PythonFMU imported them from folders that are about to go
         if binary is None:
             binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
+        members = archive.read_members(part)
+        defined_by, late = {}, None
         if binary is not None:
             from xml.etree import ElementTree
-            import zipfile
 
-            with zipfile.ZipFile(part) as zf:
-                model = ElementTree.fromstring(zf.read("modelDescription.xml")).get("modelName")
+            model = ElementTree.fromstring(members["modelDescription.xml"]).get("modelName")
             digest = hashlib.sha256((b.name + text).encode()).hexdigest()[:12]
-            boundary.install(part, binary, package=b.name, module=f"_cdlfmu_{script.stem}_{digest}",
-                             script=script.name, class_name=model)
+            defined_by, late = boundary.archive_members(members, binary, package=b.name,
+                                                        module=f"_cdlfmu_{script.stem}_{digest}",
+                                                        script=script.name, class_name=model)
+        archive.finalize(part, members, defined_by, late)
         shutil.move(str(part), dest)
     return dest
 

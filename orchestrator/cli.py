@@ -327,12 +327,18 @@ def _check_monolithic(args, rs) -> None:
     never ignored. Says so when its closed loop is about to be compiled."""
     from cdl_fmu.core.jit import first_compile
     from cdl_fmu.fmi import FMU_OF_ROLE
+    from cdl_fmu.fmi.interface import DEFAULT_STEP
 
     from .scenario import ScenarioError
 
     if rs.sensor is not None:
         raise ScenarioError(f"{rs.source}: [sensor]: --engine monolithic has no sensor model (it integrates the "
                             "exact, continuous measurement); run it with --engine cosim")
+    for group in ("plant", "observer", "controller"):
+        if {t["solver_step"] for t in getattr(rs, group)} != {DEFAULT_STEP}:
+            raise ScenarioError(f"{rs.source}: {group}.solver_step: --engine monolithic integrates the closed loop "
+                                "at the communication step and has no internal step of the FMUs to set; run it "
+                                "with --engine cosim")
     given = [r for r in FMU_OF_ROLE if r != "sensor" and rs.fmu_path(r) is not None]
     if given or args.fmus:
         what = f"--fmus {args.fmus}" if args.fmus else "the scenario's [fmus] (" + ", ".join(given) + ")"

@@ -26,7 +26,7 @@ def _source_hash() -> str:
     h = hashlib.sha256(pythonfmu.__version__.encode())
     h.update(sys.executable.encode())
     files = [p for sub in ("core", "fmi", "boundary") for p in sorted((PACKAGE_DIR / sub).glob("*.py"))]
-    for p in files + [PACKAGE_DIR / "boundary" / "fmi2_python.c", PACKAGE_DIR / "build.py"]:
+    for p in files + [PACKAGE_DIR / "boundary" / "fmi2_python.c", PACKAGE_DIR / "build.py", PACKAGE_DIR / "archive.py"]:
         h.update(p.relative_to(PACKAGE_DIR).as_posix().encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:16]
@@ -93,4 +93,5 @@ def _check_interface(models: Dict[str, FmuModel]) -> None:
             continue
         m = models[role]
         for caus in ("parameter", "input", "output"):
-            m.require([v.name for v in variables if v.causality == caus], caus)
+            # solver_step is optional: the master sets it only when a scenario changes it
+            m.require([v.name for v in variables if v.causality == caus and v.name != "solver_step"], caus)

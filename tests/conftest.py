@@ -2,6 +2,9 @@ import os
 
 import pytest
 
+#: set by .ci/run: a test that skipped for a missing tool or package fails instead, so CI runs every test
+REQUIRE_ALL = "CDL_FMU_REQUIRE_ALL_TESTS"
+
 
 @pytest.fixture(scope="session")
 def fmu_cache(tmp_path_factory):
@@ -22,3 +25,14 @@ def models(fmu_cache):
     yield loaded
     for m in loaded.values():
         m.cleanup()
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item, call):
+    """Under ``CDL_FMU_REQUIRE_ALL_TESTS=1`` every skip is a failure with the skip's reason."""
+    outcome = yield
+    rep = outcome.get_result()
+    if os.environ.get(REQUIRE_ALL) == "1" and rep.skipped and not hasattr(rep, "wasxfail"):
+        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+        rep.outcome = "failed"
+        rep.longrepr = f"{reason} ({REQUIRE_ALL}=1: every test must run)"

@@ -22,20 +22,26 @@ import site
 import subprocess
 import sys
 import sysconfig
-import tempfile
-import zipfile
 from pathlib import Path
 from typing import Optional
 from xml.etree import ElementTree
 
-__all__ = ["SOURCE", "BOOT", "platform_folder", "compile_binary", "python_record", "boundary_text", "install",
-           "bundle_package", "BoundaryBuildError"]
+__all__ = ["SOURCE", "BOOT", "platform_folder", "compile_binary", "python_record", "boundary_text",
+           "archive_members", "binary_name", "defined_by", "bundle_package", "BoundaryBuildError"]
 
 HERE = Path(__file__).resolve().parent
 SOURCE = HERE / "fmi2_python.c"
 BOOT = HERE / "boot.py"
 CONFIG_NAME = "cdlfmu_boundary.txt"
 BOOT_NAME = "cdlfmu_boot.py"
+
+
+#: how the binary is compiled and linked (part of what defines it, with its source: see :func:`defined_by`)
+CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wno-format-truncation")
+LDFLAGS = ("-ldl", "-lpthread",
+           # never unloaded: hosts (ecos) unload and reload an FMU's library while its instances live on,
+           # and the instance and state registries must survive that
+           "-Wl,-z,nodelete")
 
 
 class BoundaryBuildError(RuntimeError):
@@ -76,11 +82,7 @@ def compile_binary(dest_dir: Path, quiet: bool = False) -> Optional[Path]:
     dest_dir = Path(dest_dir)
     dest_dir.mkdir(parents=True, exist_ok=True)
     out = dest_dir / "cdlfmu_fmi2.so"
-    cmd = [cc, "-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
-           "-Wno-format-truncation", f"-I{_fmi_headers()}", "-o", str(out), str(SOURCE), "-ldl", "-lpthread",
-           # never unloaded: hosts (ecos) unload and reload an FMU's library while its instances live on,
-           # and the instance and state registries must survive that
-           "-Wl,-z,nodelete"]
+    cmd = [cc, *CFLAGS, f"-I{_fmi_headers()}", "-o", str(out), str(SOURCE), *LDFLAGS]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise BoundaryBuildError(f"compiling {SOURCE.name} failed:\n{r.stderr.strip()}")
@@ -149,32 +151,32 @@ def bundle_package(unzipdir: Path) -> Optional[str]:
     return read_config(str(path)).get("package") if path.is_file() else None
 
 
-def install(fmu: Path, binary: Path, package: str, module: str, script: str, class_name: str) -> None:
-    """Put our binary, the boundary file and the bootstrap into a PythonFMU-built archive (rewritten
-    under a temporary name, then renamed)."""
-    fmu = Path(fmu)
-    folder = platform_folder()
-    with zipfile.ZipFile(fmu) as zf:
-        md = zf.read("modelDescription.xml")
-        identifier = ElementTree.fromstring(md).find("CoSimulation").get("modelIdentifier")
-        members = [(i, zf.read(i)) for i in zf.infolist()]
-    target = f"binaries/{folder}/{identifier}.so"
-    text = boundary_text(md, package, module, script, class_name)
-    fd, tmp = tempfile.mkstemp(prefix=fmu.name + ".", suffix=".part", dir=fmu.parent)
-    os.close(fd)
-    try:
-        with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as out:
-            for info, data in members:
-                if info.filename in (target, f"resources/{CONFIG_NAME}", f"resources/{BOOT_NAME}"):
-                    continue
-                out.writestr(info, data)
-            so = zipfile.ZipInfo(target, date_time=(2026, 1, 1, 0, 0, 0))
-            so.external_attr = 0o755 << 16
-            so.compress_type = zipfile.ZIP_DEFLATED
-            out.writestr(so, binary.read_bytes())
-            out.writestr(f"resources/{CONFIG_NAME}", text)
-            out.writestr(f"resources/{BOOT_NAME}", BOOT.read_bytes())
-        os.replace(tmp, fmu)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def binary_name(identifier: str) -> str:
+    """Where our binary goes in an archive of this platform."""
+    return f"binaries/{platform_folder()}/{identifier}.so"
+
+
+def defined_by() -> bytes:
+    """What defines our binary, for the FMU's GUID: the C source, the FMI headers and the flags."""
+    from ..archive import source_digest
+
+    headers = sorted(_fmi_headers().glob("fmi2*.h"))
+    return source_digest([SOURCE.read_bytes(), *(h.read_bytes() for h in headers), " ".join(CFLAGS + LDFLAGS).encode()])
+
+
+def archive_members(members: dict, binary: Path, package: str, module: str, script: str, class_name: str):
+    """Our binary and bootstrap in a PythonFMU-built archive's members (in place); returns
+    ``(defined_by, late)`` for :func:`cdl_fmu.archive.finalize`: the binary stands in the GUID for its
+    sources, and the boundary file, which records the GUID, is made from the final modelDescription."""
+    md = members["modelDescription.xml"]
+    identifier = ElementTree.fromstring(md).find("CoSimulation").get("modelIdentifier")
+    target = binary_name(identifier)
+    members[target] = Path(binary).read_bytes()
+    members[f"resources/{BOOT_NAME}"] = BOOT.read_bytes()
+    members.pop(f"resources/{CONFIG_NAME}", None)
+
+    def late(model_description: bytes) -> dict:
+        text = boundary_text(model_description, package, module, script, class_name)
+        return {f"resources/{CONFIG_NAME}": text.encode()}
+
+    return {target: defined_by()}, late

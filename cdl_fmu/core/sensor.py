@@ -1,4 +1,4 @@
-"""Pose sensor: what the observer and the controller measure of the true pose (issue 12).
+"""Pose sensor: what the observer and the controller measure of the true pose.
 
 The paper's observer takes the pose as measured exactly and continuously; its remark that the
 ability to decrease epsilon "will be limited by practical factors such as measurement noise and

@@ -17,9 +17,9 @@ that literal pattern.
 """
 from __future__ import annotations
 
-import datetime
 import functools
 import json
+import math
 from typing import ClassVar, Optional
 from xml.etree.ElementTree import Element, SubElement
 
@@ -27,6 +27,7 @@ import numpy as np
 from pythonfmu import Fmi2Slave as _PythonFmuSlave
 
 from cdl_fmu.core.kernels import all_finite
+from cdl_fmu.fmi.interface import BASE_UNITS, DEFAULT_STEP, UNITS
 from cdl_fmu.fmi.interface import Var  # noqa: F401 (re-exported: slave scripts declare with it)
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Integer, Real, String
@@ -95,6 +96,8 @@ class TableSlave(_PythonFmuSlave):
     license = "MIT"
     version = "0.1.0"
     description = ""
+    #: the DefaultExperiment's stepSize [s]
+    default_step: ClassVar[float] = DEFAULT_STEP
     capabilities = {"canGetAndSetFMUstate": "true", "canSerializeFMUstate": "true",
                     "canHandleVariableCommunicationStepSize": "true"}
 
@@ -118,6 +121,7 @@ class TableSlave(_PythonFmuSlave):
         self._set_plans: dict = {}
         self._dirty = True
         self._initialized = False
+        self._solver_step: Optional[float] = None
         self.failure: Optional[str] = None
         for k, v in enumerate(self._vars):
             if v.type == "Real":
@@ -209,6 +213,7 @@ class TableSlave(_PythonFmuSlave):
     @guarded(lambda self: None)
     def exit_initialization_mode(self):
         try:
+            self._read_solver_step()
             self._initialize()
         except ValueError as exc:  # a parameter out of its domain: name it, and the instance
             raise FmuInputError(f"{self.instance_name}: {exc}") from None
@@ -226,7 +231,13 @@ class TableSlave(_PythonFmuSlave):
             bad = [self._vars[self._inputs[i]].name for i in np.flatnonzero(~np.isfinite(u))]
             raise FmuInputError(f"{self.instance_name}: non-finite input {', '.join(bad[:5])} at t={current_time:g}")
         try:
-            self._step(float(current_time), float(step_size))
+            t0, h = float(current_time), float(step_size)
+            n, dt = self._substeps(h)
+            if n == 1:
+                self._step(t0, h)
+            else:  # equal substeps no longer than solver_step, the inputs held; t = t0 + j dt, not accumulated
+                for j in range(n):
+                    self._step(t0 + j * dt, dt)
         except FmuInputError:
             raise  # its message already names the instance and the cause
         except Exception as exc:
@@ -237,6 +248,24 @@ class TableSlave(_PythonFmuSlave):
             raise FmuInputError(f"{self.instance_name}: {', '.join(bad[:5])} not finite after the step from "
                                 f"t={current_time:g} with h={step_size:g} (step too large, or inputs out of range)")
         return True
+
+    def _read_solver_step(self) -> None:
+        """The FMU's ``solver_step`` parameter, checked (None for an FMU that declares none)."""
+        self._solver_step = None
+        if "solver_step" in self.vr:
+            hs = self.param("solver_step")
+            if not (math.isfinite(hs) and hs > 0.0):
+                raise ValueError(f"solver_step must be a finite number > 0 (got {hs!r})")
+            self._solver_step = hs
+
+    def _substeps(self, h: float):
+        """(n, h / n): the fewest equal substeps of a communication step h that are no longer than the
+        FMU's ``solver_step`` (1, h for an FMU without one, or a step no longer than it)."""
+        hs = self._solver_step
+        if hs is None or h <= hs:
+            return 1, h
+        n = math.ceil(h / hs - 1e-9)  # h an integer multiple of hs up to rounding: exactly that many
+        return n, h / n
 
     # ---------------------------------------------------------- for subclasses
     def _initialize(self) -> None:
@@ -297,6 +326,7 @@ class TableSlave(_PythonFmuSlave):
         failure = state.get("failure")
         self.failure = failure if isinstance(failure, str) else None
         if self._initialized:
+            self._read_solver_step()
             self._restore_internal_state(_deep_copy(state["internal"]))
         self._dirty = True
 
@@ -310,32 +340,32 @@ class TableSlave(_PythonFmuSlave):
 
     # --------------------------------------------------------- model description
     def to_xml(self, model_options=None) -> Element:
-        t = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")
         cls = type(self)  # PythonFMU's __init__ shadows these class attributes with None
+        # no generationDateAndTime: the same sources give the same FMU (the build sets the GUID from
+        # the content, cdl_fmu.archive)
         root = Element("fmiModelDescription", dict(
             fmiVersion="2.0", modelName=self.modelName, guid=f"{self.guid!s}",
             description=cls.description, author=cls.author, version=cls.version,
-            license=cls.license, generationTool=GENERATION_TOOL, generationDateAndTime=t,
+            license=cls.license, generationTool=GENERATION_TOOL,
             variableNamingConvention="structured", numberOfEventIndicators="0"))
         cs = {"modelIdentifier": self.modelName, "needsExecutionTool": "true",
               "canBeInstantiatedOnlyOncePerProcess": "false", "canNotUseMemoryManagementFunctions": "true",
               "canInterpolateInputs": "false"}
         cs.update(self.capabilities)
         SubElement(root, "CoSimulation", cs)
-        units = sorted({v.unit for v in self._vars if v.unit})
+        units = sorted({v.unit for v in self._vars if v.unit and v.type == "Real"})
         if units:
             ud = SubElement(root, "UnitDefinitions")
             for u in units:
-                SubElement(ud, "Unit", {"name": u})
+                if u not in UNITS:
+                    raise ValueError(f"{self.modelName}: unit {u!r} has no base units in cdl_fmu.fmi.interface.UNITS")
+                unit = SubElement(ud, "Unit", {"name": u})
+                SubElement(unit, "BaseUnit", {k: str(UNITS[u][k]) for k in BASE_UNITS if UNITS[u].get(k)})
         cats = SubElement(root, "LogCategories")
         for name, desc in self.log_categories.items():
             SubElement(cats, "Category", {"name": name, "description": desc})
-        de = getattr(self, "default_experiment", None)
-        if de is not None:
-            attrs = {k: str(getattr(de, a)) for k, a in
-                     (("startTime", "start_time"), ("stopTime", "stop_time"), ("stepSize", "step_size"))
-                     if getattr(de, a) is not None}
-            SubElement(root, "DefaultExperiment", attrs)
+        # the experiment the loop was tuned for: from t = 0 at the 1 ms communication step
+        SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(cls.default_step)})
         mv = SubElement(root, "ModelVariables")
         index = {}
         for k, v in enumerate(self._vars):

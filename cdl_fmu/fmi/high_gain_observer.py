@@ -21,6 +21,10 @@ class HighGainObserver(Fmi2Slave):
         # theta_hat(0) = theta(0), p_x_hat(0) = p_x(0), v_hat = omega_hat = 0 (avoids peaking)
         self.x_hat = observer_init(self._pose.copy())
         self.h_max = rk4_stable_step(self.p)
+        if self._solver_step > self.h_max:
+            raise ValueError(f"solver_step = {self._solver_step:g} s is beyond the observer's RK4 stability limit "
+                             f"{self.h_max:.3g} s (about 2.6 eps, eps = {self.p.eps:g} s): its estimates would "
+                             "diverge; set solver_step below the limit, or a larger eps")
 
     def _refresh(self):
         observer_outputs(self.x_hat, self._op, self._out)

@@ -11,8 +11,36 @@ import math
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
-__all__ = ["Var", "array_vars", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
+__all__ = ["Var", "array_vars", "solver_step", "UNITS", "BASE_UNITS", "DEFAULT_STEP", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
            "N_OMEGA", "N", "MODES"]
+
+
+#: the communication step the closed loop was tuned for [s] (every FMU's DefaultExperiment stepSize)
+DEFAULT_STEP = 0.001
+
+#: the exponent attributes of FMI 2.0's ``BaseUnit``, in its order
+BASE_UNITS = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")
+
+#: every unit an FMU declares -> its exponents in SI base units (plus rad, as FMI counts it); a unit
+#: used by a variable but missing here is an error when the modelDescription is written
+UNITS = {
+    "1": {},
+    "m": {"m": 1},
+    "rad": {"rad": 1},
+    "s": {"s": 1},
+    "kg": {"kg": 1},
+    "N": {"kg": 1, "m": 1, "s": -2},
+    "N.m": {"kg": 1, "m": 2, "s": -2},
+    "kg.m2": {"kg": 1, "m": 2},
+    "kg/s": {"kg": 1, "s": -1},
+    "m/s": {"m": 1, "s": -1},
+    "m/s2": {"m": 1, "s": -2},
+    "rad/s": {"rad": 1, "s": -1},
+    "rad/s2": {"rad": 1, "s": -2},
+    "1/m": {"m": -1},
+    "1/m2": {"m": -2},
+    "1/s": {"s": -1},
+}
 
 
 @dataclass(frozen=True)
@@ -41,6 +69,13 @@ class Var:
         if self.causality == "parameter":
             return "fixed"
         return "continuous" if self.type == "Real" else "discrete"
+
+
+def solver_step() -> "Var":
+    """The fixed internal step of an FMU that integrates: a host's communication step is split into equal
+    substeps no longer than it, with the inputs held."""
+    return Var("solver_step", "parameter", "Fixed internal integration step: a communication step is split into "
+               "equal substeps no longer than this, inputs held", "s", DEFAULT_STEP)
 
 
 def array_vars(prefix: str, rows: int, cols: int, causality: str, description: str,
@@ -79,6 +114,7 @@ PLANT = (
     Var("theta0", "parameter", "Initial heading", "rad", 0.0),
     Var("v0", "parameter", "Initial linear velocity", "m/s", 0.0),
     Var("omega0", "parameter", "Initial angular velocity", "rad/s", 0.0),
+    solver_step(),
 )
 
 
@@ -95,6 +131,7 @@ OBSERVER = (
     Var("l2", "parameter", "Observer gain l2 ([[-l1, 1], [-l2, 0]] must be Hurwitz)", "1", 1.0),
     Var("v_max", "parameter", "Saturation bound of the v estimate handed to the controller", "m/s", 6.0),
     Var("omega_max", "parameter", "Saturation bound of the omega estimate handed to the controller", "rad/s", 4.0),
+    solver_step(),
 )
 
 
@@ -163,6 +200,7 @@ CONTROLLER = tuple(
     + array_vars("W_learned", N, 2, "parameter",
                  "Constant weight used in experience mode (W_bar of a learning run)", W_UNITS, COLS)
     + [
+        solver_step(),
         Var("mode", "parameter", "learning: weights adapt; experience: constant weights W_learned",
             start="learning", type="String"),
     ]

@@ -334,9 +334,10 @@ def case_nan_and_huge_inputs(d, w):
     obs = Fmu(d, "HighGainObserver")
     c, _ = obs.start()
     obs.set_real(c, {"x": 1.0, "theta": 2.0}, expect=OK)
-    n = len(LOG)
-    assert obs.step(c, 0.0, 10.0) == DISCARD  # 10 s: far beyond RK4's stability limit for eps = 0.01 s
-    assert any("stability limit" in m for m in errors_logged(n)), LOG[n:]
+    # 10 s: far beyond RK4's stability limit for eps = 0.01 s, so integrated in 10,000 substeps of 1 ms
+    assert obs.step(c, 0.0, 10.0) == OK
+    st, est = obs.get_real(c, ["v_hat", "omega_hat", "theta_hat", "p_x_hat"])
+    assert st == OK and all(math.isfinite(x) for x in est), (st, est)
     obs.free(c)
     ctl.works(), p.works(), obs.works()
 

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 
 from . import hostlib
+from ..tools import ecos_env
 from .hostlib import ALL, CLEAN_ENV, HIDE_CDL_FMU, step_each
 
 pytestmark = pytest.mark.integration
@@ -47,8 +48,9 @@ def fmpy_text(fmu_cache, tmp_path_factory):
     return hostlib.fmpy_loop(fmu_cache, STEPS, tmp_path_factory.mktemp("fmpy"))
 
 
-def _run(cmd, timeout=120, **kw):
-    return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout, env=CLEAN_ENV, **kw)
+def _run(cmd, timeout=120, env=None, **kw):
+    return subprocess.run([str(c) for c in cmd], capture_output=True, text=True, timeout=timeout,
+                          env=CLEAN_ENV if env is None else env, **kw)
 
 
 def test_our_binary_is_in_every_fmu(fmu_cache, tmp_path):
@@ -211,22 +213,22 @@ print(xs)
 
 # ------------------------------------------------------------------ ecos
 def _ecos(tmp_path):
-    try:
-        import ecospy
-    except ImportError:
+    """ecos's executable from the ecospy wheel, and the environment it runs in: the clean one plus the
+    tbb wheel's library folder (ecos links libtbb.so.12, which a fresh machine does not have)."""
+    from importlib.util import find_spec
+
+    spec = find_spec("ecospy")  # found, not imported: importing it in this process needs libtbb on the path
+    if spec is None:
         pytest.fail("ecospy is not installed (it is in the test extra)")
-    src = Path(ecospy.__file__).parent / "binaries" / "ecos"
+    env = ecos_env(CLEAN_ENV)
+    src = Path(spec.origin).parent / "binaries" / "ecos"
     exe = tmp_path / "ecos"
     shutil.copy2(src, exe)  # the wheel installs it without the executable bit
     exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
-    ldd = subprocess.run(["ldd", str(exe)], capture_output=True, text=True).stdout
-    if "not found" in ldd:
-        missing = [x.split()[0] for x in ldd.splitlines() if "not found" in x]
-        msg = f"ecos needs {missing} (Debian: libtbb12; .ci/run installs it)"
-        if os.environ.get("CI"):
-            pytest.fail(msg)
-        pytest.skip(msg)
-    return exe
+    ldd = subprocess.run(["ldd", str(exe)], capture_output=True, text=True, env=env).stdout
+    missing = [x.split()[0] for x in ldd.splitlines() if "not found" in x]
+    assert not missing, f"ecos needs {missing} beyond the tbb wheel"
+    return exe, env
 
 
 @pytest.fixture(scope="module")
@@ -255,10 +257,10 @@ def _ours(csv_path):
 def test_ecos_command_line_runs_the_exported_ssp(pair_ssp, tmp_path):
     """ecos's own executable (a C++ master with a thread pool), no environment hints: exit 0, and its CSV
     (6 decimals) holds our positions."""
-    exe = _ecos(tmp_path)
+    exe, env = _ecos(tmp_path)
     ssp, ours_csv = pair_ssp
     r = _run([exe, "simulate", "--path", ssp, "--stepSize", "0.001", "--stopTime", "2", "--parameterSet", "learning"],
-             cwd=tmp_path, timeout=300)
+             cwd=tmp_path, timeout=300, env=env)
     assert r.returncode == 0, (r.returncode, r.stdout[-1000:], r.stderr[-2000:])
     with open(tmp_path / "pair.csv") as f:  # ecos joins names with ", " and does not quote "W_hat[1,2]"
         head = f.readline().rstrip("\n").split(", ")
@@ -291,11 +293,11 @@ print(json.dumps(out))
 def test_ecos_agrees_with_our_jacobi_stepping_to_a_nanometre(pair_ssp, tmp_path):
     """The same ecos engine through its C API (full precision): positions within 1e-9 m of
     ``cdl-cosim run pair.ssp --stepping jacobi`` over 2 s."""
-    _ecos(tmp_path)
+    _, env = _ecos(tmp_path)
     import json
 
     ssp, ours_csv = pair_ssp
-    r = _run([sys.executable, "-c", ECOS_API, ssp], cwd=tmp_path, timeout=300)
+    r = _run([sys.executable, "-c", ECOS_API, ssp], cwd=tmp_path, timeout=300, env=env)
     assert r.returncode == 0, r.stderr[-2000:]
     theirs = np.array(json.loads(r.stdout))
     ours = _ours(ours_csv)

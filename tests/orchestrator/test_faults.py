@@ -86,15 +86,17 @@ def test_faulty_plant_stops_the_run_within_a_step(tmp_path, faulty, fault, needl
     assert "t=0.05" in m["reason"] or "t=0.052" in m["reason"]
 
 
-def test_a_step_beyond_the_observers_stability_limit_is_refused_at_once(tmp_path):
-    # an observer 10x faster than the step: its RK4 is unstable. The FMU refuses the first step and
-    # says why, rather than let the loop diverge
+def test_an_observer_solver_step_beyond_its_stability_limit_is_refused_at_initialization(tmp_path):
+    # an observer 10x faster than its 1 ms internal step: its RK4 would be unstable. The FMU refuses its
+    # parameters at initialization and says why and what to set, rather than let the loop diverge
     f = _scenario(tmp_path, "[parameters]\nobserver = { eps = 0.0002 }\n")
-    out = tmp_path / "out"
-    r = cli("run", f, "--out", out, "--quiet")
-    m = json.loads((out / "metrics.json").read_text())
-    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
-    assert m["complete"] is False and "stability limit" in m["reason"] and "t=0 s" in m["reason"], m["reason"]
+    r = cli("run", f, "--out", tmp_path / "out", "--quiet")
+    _assert_bad(r, "observer_1", "stability limit", "solver_step")
+    assert not (tmp_path / "out").exists()
+    # with an internal step inside the limit, the same communication step runs
+    f = _scenario(tmp_path, "[parameters]\nobserver = { eps = 0.0002, solver_step = 0.0004 }\n")
+    r = cli("run", f, "--out", tmp_path / "ok", "--quiet", "--no-figures")
+    assert r.returncode == 0, r.stderr
 
 
 def test_diverging_closed_loop_is_caught(tmp_path):

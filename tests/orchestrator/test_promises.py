@@ -1,4 +1,4 @@
-"""The README's promises that a new user met broken (issue 11), each through the real CLI."""
+"""The README's promises that a new user met broken, each through the real CLI."""
 import csv
 import json
 import shutil

@@ -1,0 +1,47 @@
+"""What a test needs from the machine beyond the README's Python and C compiler, and how it says so.
+
+A test that needs a system tool a fresh machine does not have skips with one line naming the package
+that brings it; ``.ci/run`` sets ``CDL_FMU_REQUIRE_ALL_TESTS=1``, which turns every skip into a failure
+(``tests/conftest.py``).
+"""
+from __future__ import annotations
+
+import shutil
+from importlib import metadata
+from pathlib import Path
+from typing import Optional
+
+import pytest
+
+__all__ = ["need_tool", "tbb_lib_dir", "ecos_env"]
+
+
+def need_tool(command: str, debian_package: str) -> str:
+    """The path of ``command``, or a skip: "needs X (Debian: apt-get install P)"."""
+    path = shutil.which(command)
+    if path is None:
+        pytest.skip(f"needs {command} (Debian: apt-get install {debian_package})")
+    return path
+
+
+def tbb_lib_dir() -> Optional[Path]:
+    """The folder holding ``libtbb.so.12`` of the ``tbb`` wheel (ecos's thread pool), or None."""
+    try:
+        files = metadata.files("tbb") or []
+    except metadata.PackageNotFoundError:
+        return None
+    for f in files:
+        if f.name == "libtbb.so.12":
+            return Path(f.locate()).resolve().parent
+    return None
+
+
+def ecos_env(base: dict) -> dict:
+    """``base`` with the tbb wheel's library folder on ``LD_LIBRARY_PATH``, as ecos needs it; skips
+    (naming the package) when the wheel is not installed."""
+    lib = tbb_lib_dir()
+    if lib is None:
+        pytest.skip("ecos needs libtbb.so.12 (pip install tbb; it is in the project's test extra)")
+    env = dict(base)
+    env["LD_LIBRARY_PATH"] = str(lib)
+    return env
