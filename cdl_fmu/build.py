@@ -20,7 +20,8 @@ from typing import Iterable, Optional
 
 from .fmi import SLAVES
 
-__all__ = ["build_all", "build_fmu", "build_script", "build_templated", "validate", "PACKAGE_DIR", "bundle_name"]
+__all__ = ["build_all", "build_fmu", "build_script", "build_templated", "validate", "PACKAGE_DIR", "bundle_name",
+           "check_flavour", "native_binaries", "NoNativeFlavour"]
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 _IMPORT = re.compile(r"^(\s*)(from|import)(\s+)cdl_fmu(?=[.\s])", re.MULTILINE)
@@ -61,25 +62,61 @@ def _bundle(tmp: Path) -> Path:
     return dest
 
 
-def build_fmu(model: str, out_dir: Path, bundle: Optional[Path] = None, binary: Optional[Path] = None,
-              quiet: bool = False) -> Path:
-    """Build one FMU (model name from :data:`cdl_fmu.fmi.SLAVES`) into out_dir."""
+def build_fmu(model: str, out_dir: Path, bundle: Optional[Path] = None, binary=None, quiet: bool = False,
+              flavour: str = "python") -> Path:
+    """Build one FMU (model name from :data:`cdl_fmu.fmi.SLAVES`) into out_dir, of a flavour of
+    :data:`cdl_fmu.fmi.FLAVOURS`."""
     return build_script(PACKAGE_DIR / "fmi" / f"{SLAVES[model]}.py", Path(out_dir) / f"{model}.fmu", bundle,
-                        binary=binary, quiet=quiet)
+                        binary=binary, quiet=quiet, flavour=flavour)
 
 
-def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary: Optional[Path] = None,
-                 quiet: bool = False) -> Path:
+class NoNativeFlavour(ValueError):
+    """The native flavour of an FMU that has none (or a flavour that does not exist)."""
+
+
+def check_flavour(flavour: str, model: Optional[str] = None) -> None:
+    """One line when a flavour does not exist, or ``model`` has no FMU of that flavour."""
+    from .fmi import FLAVOURS, NATIVE_MODELS
+
+    if flavour not in FLAVOURS:
+        raise NoNativeFlavour(f"flavour {flavour!r} does not exist (known: {', '.join(FLAVOURS)})")
+    if flavour == "native" and model is not None and model not in NATIVE_MODELS:
+        raise NoNativeFlavour(f"{model} has no native flavour (native: {', '.join(sorted(NATIVE_MODELS))})")
+
+
+def native_binaries(dest_dir: Path, quiet: bool = False) -> dict:
+    """The native FMU binary for every platform this machine can compile for: linux64 with the system compiler
+    (required), win64 with mingw-w64 (skipped in one line when it is not installed)."""
+    from . import boundary
+
+    out = {}
+    for folder, target in boundary.NATIVE_TARGETS.items():
+        path = boundary.compile_native(folder, Path(dest_dir) / folder)
+        if path is not None:
+            out[folder] = path
+        elif folder == "linux64":
+            raise boundary.BoundaryBuildError("no C compiler found (set CC): the native FMUs need one")
+        elif not quiet:
+            print(f"cdl-fmu: {folder} skipped: no {target['cc']} (Debian: apt-get install {target['package']})",
+                  file=sys.stderr)
+    return out
+
+
+def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary=None, quiet: bool = False,
+                 flavour: str = "python") -> Path:
     """Build an FMU from any slave script that imports cdl_fmu (e.g. a purpose-built variant).
 
     The script's ``cdl_fmu`` imports are renamed to the bundle's name. The archive is written
     under a temporary name and renamed, so a failed build never leaves a half-written FMU at
-    ``dest``. ``binary``: a compiled boundary (compiled here when not given).
+    ``dest``. ``binary``: the compiled boundary (python flavour), or the native binaries by platform
+    folder (native flavour); compiled here when not given. A native FMU takes PythonFMU's modelDescription
+    (the same declarations) and nothing else of its archive.
     """
     from pythonfmu.builder import FmuBuilder
 
     from . import archive, boundary
 
+    check_flavour(flavour)
     script, dest = Path(script), Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="cdl_fmu_build_") as tmp:
@@ -95,18 +132,23 @@ def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary
         finally:
             sys.path.remove(str(b.parent))
             _forget(b.name, script.stem)  # PythonFMU imported them from folders that are about to go
-        if binary is None:
-            binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
         members = archive.read_members(part)
-        defined_by, late = {}, None
-        if binary is not None:
-            from xml.etree import ElementTree
+        from xml.etree import ElementTree
 
-            model = ElementTree.fromstring(members["modelDescription.xml"]).get("modelName")
-            digest = hashlib.sha256((b.name + text).encode()).hexdigest()[:12]
-            defined_by, late = boundary.archive_members(members, binary, package=b.name,
-                                                        module=f"_cdlfmu_{script.stem}_{digest}",
-                                                        script=script.name, class_name=model)
+        model = ElementTree.fromstring(members["modelDescription.xml"]).get("modelName")
+        defined_by, late = {}, None
+        if flavour == "native":
+            check_flavour(flavour, model)
+            binaries = binary if binary is not None else native_binaries(Path(tmp) / "native", quiet=quiet)
+            defined_by, late = boundary.native_archive_members(members, binaries)
+        else:
+            if binary is None:
+                binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
+            if binary is not None:
+                digest = hashlib.sha256((b.name + text).encode()).hexdigest()[:12]
+                defined_by, late = boundary.archive_members(members, binary, package=b.name,
+                                                            module=f"_cdlfmu_{script.stem}_{digest}",
+                                                            script=script.name, class_name=model)
         archive.finalize(part, members, defined_by, late)
         shutil.move(str(part), dest)
     return dest
@@ -118,7 +160,7 @@ def _forget(package: str, stem: str) -> None:
         del sys.modules[key]
 
 
-def build_templated(module, class_name: str, new_name: str, appendix: str, dest: Path) -> Path:
+def build_templated(module, class_name: str, new_name: str, appendix: str, dest: Path, flavour: str = "python") -> Path:
     """Build an FMU from a slave module's own source, its class renamed and ``appendix`` added.
 
     This is how variants of a slave are made (a trained controller, an exchange for n vehicles):
@@ -135,17 +177,28 @@ def build_templated(module, class_name: str, new_name: str, appendix: str, dest:
     with tempfile.TemporaryDirectory(prefix="cdl_fmu_variant_") as tmp:
         script = Path(tmp) / f"{stem}.py"
         script.write_text(text)
-        return build_script(script, dest)
+        return build_script(script, dest, flavour=flavour)
 
 
-def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES), quiet: bool = False) -> list:
-    """Build every FMU into out_dir (one bundle and one compiled binary for all); returns their paths."""
+def build_all(out_dir: Path, models: Optional[Iterable[str]] = None, quiet: bool = False,
+              flavour: str = "python") -> list:
+    """Build every FMU of a flavour into out_dir (one bundle and one compiled binary for all); returns their
+    paths. The native flavour builds the models that have one (:data:`cdl_fmu.fmi.NATIVE_MODELS`)."""
     from . import boundary
+    from .fmi import NATIVE_MODELS
 
+    check_flavour(flavour)
+    if models is None:
+        models = [m for m in SLAVES if flavour == "python" or m in NATIVE_MODELS]
+    for m in models:
+        check_flavour(flavour, m)
     with tempfile.TemporaryDirectory(prefix="cdl_fmu_bundle_") as tmp:
         bundle = _bundle(Path(tmp))
-        binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
-        return [build_fmu(m, out_dir, bundle, binary=binary, quiet=quiet) for m in models]
+        if flavour == "native":
+            binary = native_binaries(Path(tmp) / "native", quiet=quiet)
+        else:
+            binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
+        return [build_fmu(m, out_dir, bundle, binary=binary, quiet=quiet, flavour=flavour) for m in models]
 
 
 def validate(path: Path) -> list:

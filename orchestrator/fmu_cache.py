@@ -19,14 +19,15 @@ ROLES = {role: model for role, model in FMU_OF_ROLE.items() if role != "sensor"}
 
 
 def _source_hash() -> str:
-    """Everything that goes into an FMU: the core, the slaves, the FMI boundary (C source and bootstrap),
-    the build script, PythonFMU's version and the Python the FMUs record."""
+    """Everything that goes into an FMU: the core, the slaves, the FMI layer and its backends (C sources and
+    bootstrap), the native equations, the build scripts, PythonFMU's version and the Python the FMUs record."""
     import pythonfmu
 
     h = hashlib.sha256(pythonfmu.__version__.encode())
     h.update(sys.executable.encode())
-    files = [p for sub in ("core", "fmi", "boundary") for p in sorted((PACKAGE_DIR / sub).glob("*.py"))]
-    for p in files + [PACKAGE_DIR / "boundary" / "fmi2_python.c", PACKAGE_DIR / "build.py", PACKAGE_DIR / "archive.py"]:
+    files = [p for sub in ("core", "fmi", "boundary", "native") for ext in ("*.py", "*.c", "*.h")
+             for p in sorted((PACKAGE_DIR / sub).glob(ext))]
+    for p in files + [PACKAGE_DIR / "build.py", PACKAGE_DIR / "archive.py"]:
         h.update(p.relative_to(PACKAGE_DIR).as_posix().encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:16]

@@ -17,6 +17,16 @@ def fmu_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
+def native_fmus(tmp_path_factory):
+    """The native flavour's FMUs, built once per session (linux64, and win64 where mingw-w64 is installed)."""
+    from cdl_fmu.build import build_all
+
+    d = tmp_path_factory.mktemp("native_fmus")
+    build_all(d, quiet=True, flavour="native")
+    return d
+
+
+@pytest.fixture(scope="session")
 def models(fmu_cache):
     from orchestrator.fmu_cache import ROLES
     from orchestrator.loader import load_model

@@ -14,8 +14,9 @@ def test_fmu_cache_key_covers_the_boundary_and_the_build(tmp_path, monkeypatch):
     shutil.copytree(fmu_cache.PACKAGE_DIR, src, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(fmu_cache, "PACKAGE_DIR", src)
     keys = [fmu_cache._source_hash()]
-    for f in ("boundary/fmi2_python.c", "boundary/boot.py", "build.py", "archive.py", "core/observer.py", "fmi/base.py"):
-        (src / f).write_text((src / f).read_text() + "\n/* edited */\n" if f.endswith(".c") else
+    for f in ("boundary/fmi2_layer.c", "boundary/backend_python.c", "boundary/layer.h", "native/cdl_core.c",
+              "boundary/boot.py", "build.py", "archive.py", "core/observer.py", "fmi/base.py"):
+        (src / f).write_text((src / f).read_text() + "\n/* edited */\n" if f.endswith((".c", ".h")) else
                              (src / f).read_text() + "\n# edited\n")
         keys.append(fmu_cache._source_hash())
     assert len(set(keys)) == len(keys)
@@ -48,8 +49,9 @@ def test_boundary_file_lists_every_variable_and_the_python(fmu_cache):
     keys = {x[0]: x[1] for x in lines if x[0] != "var"}
     assert keys["guid"] == md.guid and keys["class"] == "CdlController"
     assert keys["package"].startswith("cdl_fmu_") and keys["python_library"].endswith((".so", ".so.1.0"))
-    var = {x[6]: x for x in lines if x[0] == "var"}
-    assert len(var) == len(md.modelVariables)
-    assert var["mode"][1:6] == ["String", str(md.modelVariables[[v.name for v in md.modelVariables].index("mode")]
-                                                .valueReference), "parameter", "fixed", "1"]
-    assert var["tau_right"][3:6] == ["output", "continuous", "0"]
+    var = {x[7]: x for x in lines if x[0] == "var"}
+    assert len(var) == len(md.modelVariables) and keys["backend"] == "python"
+    assert var["mode"][1:7] == ["String", str(md.modelVariables[[v.name for v in md.modelVariables].index("mode")]
+                                                .valueReference), "parameter", "fixed", "1", "learning"]
+    assert var["tau_right"][3:7] == ["output", "continuous", "0", "-"]
+    assert var["Ku"][5:7] == ["1", "2.0"]

@@ -1,18 +1,23 @@
-"""The FMI boundary of our FMUs: our own FMI 2.0 binary in place of PythonFMU 0.7's C++ wrapper.
+"""The FMI layer of our FMUs and its two backends, and how they get into an archive.
 
-PythonFMU builds the archive and provides the Python slave API. This package then, at build
-time:
+``fmi2_layer.c`` is one FMI 2.0 co-simulation layer (the state machine, argument and value-reference
+checks, resource locations, logging, FMU states and their serialised form) over a backend (``layer.h``):
 
-* compiles ``fmi2_python.c`` with the system C compiler (``$CC``, else ``cc``/``gcc``) into the
-  FMU's ``binaries/<platform>/<model>.so`` (Linux only; elsewhere PythonFMU's binary stays);
-* writes ``resources/cdlfmu_boundary.txt``: the GUID, every variable (type, value reference,
-  causality, variability, whether it has a start value) for the binary's argument checks, the
-  Python the FMU was built with (executable, shared libpython, home, version, site-packages),
-  and the module names under which the bootstrap imports this build's code;
-* adds ``resources/cdlfmu_boot.py`` (:mod:`cdl_fmu.boundary.boot`), which the binary runs.
+* ``backend_python.c``, the Python flavour: a PythonFMU slave through the CPython stable ABI (no libpython
+  linked; the Python the FMUs were built with, recorded in the archive, or ``CDL_FMU_PYTHON``). PythonFMU
+  builds the archive and provides the slave API; this package compiles the layer with this backend into
+  ``binaries/<platform>/<model>.so`` (Linux; elsewhere PythonFMU's binary stays), and adds
+  ``resources/cdlfmu_boot.py`` (:mod:`cdl_fmu.boundary.boot`), which imports the build's code;
+* ``backend_native.c``, the native flavour: the equations compiled from C (:mod:`cdl_fmu.native`), for
+  linux64 and (cross-compiled with mingw-w64) win64, with the sources and a ``buildDescription.xml`` so a
+  tool can compile the FMU for any other platform. No Python at run time.
 
-Where no compiler is found the FMU keeps PythonFMU's binary and :func:`compile_binary` says so in
-one line; the FMU still works in Python hosts, with PythonFMU's limits.
+Both read ``resources/cdlfmu_boundary.txt``: the GUID, the model, the backend and every variable (type,
+value reference, causality, variability, start value); for the Python backend also the Python and the
+module names under which the bootstrap imports this build's code.
+
+Where no compiler is found a Python-flavour FMU keeps PythonFMU's binary and :func:`compile_binary` says so
+in one line; the FMU still works in Python hosts, with PythonFMU's limits.
 """
 from __future__ import annotations
 
@@ -26,22 +31,44 @@ from pathlib import Path
 from typing import Optional
 from xml.etree import ElementTree
 
-__all__ = ["SOURCE", "BOOT", "platform_folder", "compile_binary", "python_record", "boundary_text",
-           "archive_members", "binary_name", "defined_by", "bundle_package", "BoundaryBuildError"]
+__all__ = ["PYTHON_SOURCES", "NATIVE_SOURCES", "NATIVE_TARGETS", "BOOT", "platform_folder", "compile_binary",
+           "compile_native", "cross_compiler", "python_record", "boundary_text", "archive_members",
+           "native_archive_members", "binary_name", "defined_by", "native_defined_by", "bundle_package",
+           "BoundaryBuildError"]
 
 HERE = Path(__file__).resolve().parent
-SOURCE = HERE / "fmi2_python.c"
+NATIVE = HERE.parent / "native"
+LAYER = HERE / "fmi2_layer.c"
+#: the FMI layer and the Python backend (a PythonFMU slave through the CPython stable ABI)
+PYTHON_SOURCES = (LAYER, HERE / "backend_python.c")
+PYTHON_HEADERS = (HERE / "layer.h",)
+#: the FMI layer and the native backend over the C equations
+NATIVE_SOURCES = (LAYER, HERE / "backend_native.c", NATIVE / "models.c", NATIVE / "cdl_core.c")
+NATIVE_HEADERS = (HERE / "layer.h", NATIVE / "native_model.h", NATIVE / "cdl_core.h")
 BOOT = HERE / "boot.py"
 CONFIG_NAME = "cdlfmu_boundary.txt"
 BOOT_NAME = "cdlfmu_boot.py"
 
 
-#: how the binary is compiled and linked (part of what defines it, with its source: see :func:`defined_by`)
+#: how the Python flavour's binary is compiled and linked (part of what defines it, with its sources: see
+#: :func:`defined_by`)
 CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wno-format-truncation")
 LDFLAGS = ("-ldl", "-lpthread",
            # never unloaded: hosts (ecos) unload and reload an FMU's library while its instances live on,
            # and the instance and state registries must survive that
            "-Wl,-z,nodelete")
+#: the native flavour: no -ffast-math, no fused multiply-adds (the arithmetic of the Python core, in its order)
+NATIVE_CFLAGS = ("-std=c11", "-O2", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fvisibility=hidden", "-Wall",
+                 "-Wextra", "-Wno-format-truncation")
+#: per platform folder: the compiler to look for, the library suffix, its extra compile and link flags and the
+#: Debian package that brings the compiler. The DLL links libgcc statically and gets no build timestamp, so it
+#: needs only the system's own DLLs and two builds are byte-identical.
+NATIVE_TARGETS = {
+    "linux64": {"cc": None, "suffix": ".so", "cflags": ("-fPIC",), "ldflags": ("-lm", "-Wl,-z,nodelete"),
+                "package": "gcc"},
+    "win64": {"cc": "x86_64-w64-mingw32-gcc", "suffix": ".dll", "cflags": (),
+              "ldflags": ("-static-libgcc", "-Wl,--no-insert-timestamp"), "package": "gcc-mingw-w64-x86-64"},
+}
 
 
 class BoundaryBuildError(RuntimeError):
@@ -82,10 +109,34 @@ def compile_binary(dest_dir: Path, quiet: bool = False) -> Optional[Path]:
     dest_dir = Path(dest_dir)
     dest_dir.mkdir(parents=True, exist_ok=True)
     out = dest_dir / "cdlfmu_fmi2.so"
-    cmd = [cc, *CFLAGS, f"-I{_fmi_headers()}", "-o", str(out), str(SOURCE), *LDFLAGS]
+    cmd = [cc, *CFLAGS, f"-I{_fmi_headers()}", f"-I{HERE}", "-o", str(out), *map(str, PYTHON_SOURCES), *LDFLAGS]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
-        raise BoundaryBuildError(f"compiling {SOURCE.name} failed:\n{r.stderr.strip()}")
+        raise BoundaryBuildError(f"compiling {LAYER.name} with the Python backend failed:\n{r.stderr.strip()}")
+    return out
+
+
+def cross_compiler(folder: str) -> Optional[str]:
+    """The compiler of a native target on this machine (None: not installed)."""
+    want = NATIVE_TARGETS[folder]["cc"]
+    return _compiler() if want is None else shutil.which(want)
+
+
+def compile_native(folder: str, dest_dir: Path) -> Optional[Path]:
+    """Compile the FMI layer with the native backend and the C equations for a platform folder (``linux64``,
+    ``win64``) into ``dest_dir``; None when this machine has no compiler for it."""
+    target = NATIVE_TARGETS[folder]
+    cc = cross_compiler(folder)
+    if cc is None:
+        return None
+    dest_dir = Path(dest_dir)
+    dest_dir.mkdir(parents=True, exist_ok=True)
+    out = dest_dir / f"cdlfmu_native{target['suffix']}"
+    cmd = [cc, *NATIVE_CFLAGS, *target["cflags"], f"-I{_fmi_headers()}", f"-I{HERE}", f"-I{NATIVE}", "-o", str(out),
+           *map(str, NATIVE_SOURCES), *target["ldflags"]]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise BoundaryBuildError(f"compiling the native FMU binary for {folder} failed:\n{r.stderr.strip()}")
     return out
 
 
@@ -114,16 +165,18 @@ def python_record() -> dict:
 _TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
 
 
-def boundary_text(model_description: bytes, package: str, module: str, script: str, class_name: str,
-                  python: Optional[dict] = None) -> str:
-    """The boundary file: the model, its variables and the Python, as ``key<TAB>value`` lines."""
+def boundary_text(model_description: bytes, package: str = "", module: str = "", script: str = "",
+                  class_name: str = "", python: Optional[dict] = None, backend: str = "python") -> str:
+    """The boundary file: the model, its variables (with their start values) and, for the Python backend,
+    the Python and the modules to import; ``key<TAB>value`` lines."""
     root = ElementTree.fromstring(model_description)
-    lines = [("format", "1"), ("guid", root.get("guid")), ("model", root.get("modelName")),
-             ("package", package), ("module", module), ("script", script), ("class", class_name)]
-    python = python if python is not None else python_record()
-    for key in ("python_executable", "python_library", "python_home", "python_version"):
-        lines.append((key, python[key]))
-    lines += [("site", d) for d in python["site"]]
+    lines = [("format", "2"), ("guid", root.get("guid")), ("model", root.get("modelName")), ("backend", backend)]
+    if backend == "python":
+        lines += [("package", package), ("module", module), ("script", script), ("class", class_name)]
+        python = python if python is not None else python_record()
+        for key in ("python_executable", "python_library", "python_home", "python_version"):
+            lines.append((key, python[key]))
+        lines += [("site", d) for d in python["site"]]
     cats = root.find("LogCategories")
     if cats is not None:
         lines += [("category", c.get("name")) for c in cats.findall("Category")]
@@ -131,12 +184,13 @@ def boundary_text(model_description: bytes, package: str, module: str, script: s
     for sv in root.find("ModelVariables").findall("ScalarVariable"):
         typ = next(el for el in sv if el.tag in _TYPES)
         kind = "Integer" if typ.tag == "Enumeration" else typ.tag
-        name = sv.get("name")
-        if "\t" in name or "\n" in name:
-            raise ValueError(f"variable name {name!r} contains a tab or newline")
+        name, start = sv.get("name"), typ.get("start")
+        for field in (name, start or ""):
+            if "\t" in field or "\n" in field:
+                raise ValueError(f"variable {name!r}: a name or start value contains a tab or newline")
         out.append("\t".join(("var", kind, sv.get("valueReference"), sv.get("causality", "local"),
-                              sv.get("variability", "continuous"), "1" if typ.get("start") is not None else "0",
-                              name)))
+                              sv.get("variability", "continuous"), "1" if start is not None else "0",
+                              start if start is not None else "-", name)))
     for value in (v for _, v in lines):
         if value is None or "\t" in value or "\n" in value:
             raise ValueError(f"boundary field {value!r} is missing or contains a tab or newline")
@@ -157,11 +211,21 @@ def binary_name(identifier: str) -> str:
 
 
 def defined_by() -> bytes:
-    """What defines our binary, for the FMU's GUID: the C source, the FMI headers and the flags."""
+    """What defines the Python flavour's binary, for the FMU's GUID: the C sources, the FMI headers, the flags."""
+    return _digest(PYTHON_SOURCES + PYTHON_HEADERS, CFLAGS + LDFLAGS)
+
+
+def native_defined_by(folder: str) -> bytes:
+    """What defines a native binary: the C sources and headers, the FMI headers, the target's flags."""
+    t = NATIVE_TARGETS[folder]
+    return _digest(NATIVE_SOURCES + NATIVE_HEADERS, NATIVE_CFLAGS + t["cflags"] + t["ldflags"] + (folder,))
+
+
+def _digest(files, flags) -> bytes:
     from ..archive import source_digest
 
     headers = sorted(_fmi_headers().glob("fmi2*.h"))
-    return source_digest([SOURCE.read_bytes(), *(h.read_bytes() for h in headers), " ".join(CFLAGS + LDFLAGS).encode()])
+    return source_digest([*(f.read_bytes() for f in files), *(h.read_bytes() for h in headers), " ".join(flags).encode()])
 
 
 def archive_members(members: dict, binary: Path, package: str, module: str, script: str, class_name: str):
@@ -180,3 +244,43 @@ def archive_members(members: dict, binary: Path, package: str, module: str, scri
         return {f"resources/{CONFIG_NAME}": text.encode()}
 
     return {target: defined_by()}, late
+
+
+#: the FMI 2.0.4 build description of a native FMU's sources/ (read by tools that compile FMUs, and by fmpy)
+BUILD_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
+<fmiBuildDescription fmiVersion="2.0">
+  <BuildConfiguration modelIdentifier="{identifier}" description="the FMI layer, its native backend and the equations">
+    <SourceFileSet language="C99">
+{files}    </SourceFileSet>
+  </BuildConfiguration>
+</fmiBuildDescription>
+"""
+
+
+def native_archive_members(members: dict, binaries: dict):
+    """A native FMU from a PythonFMU-built archive's members (in place): its modelDescription (the same
+    declarations) with ``needsExecutionTool="false"``, no Python anywhere, our native binaries (``binaries``:
+    platform folder -> compiled library), the sources with their ``buildDescription.xml``; returns
+    ``(defined_by, late)`` for :func:`cdl_fmu.archive.finalize` (the boundary file, which records the GUID, is
+    made from the final modelDescription)."""
+    md = members["modelDescription.xml"]
+    identifier = ElementTree.fromstring(md).find("CoSimulation").get("modelIdentifier")
+    md = md.replace(b'needsExecutionTool="true"', b'needsExecutionTool="false"', 1)
+    for name in [n for n in members if n != "modelDescription.xml" and not n.startswith("documentation/")]:
+        del members[name]
+    members["modelDescription.xml"] = md
+    defined = {}
+    for folder, path in binaries.items():
+        target = f"binaries/{folder}/{identifier}{NATIVE_TARGETS[folder]['suffix']}"
+        members[target] = Path(path).read_bytes()
+        defined[target] = native_defined_by(folder)
+    sources = [f for f in NATIVE_SOURCES + NATIVE_HEADERS]
+    for f in sources:
+        members[f"sources/{f.name}"] = f.read_bytes()
+    files = "".join(f'      <SourceFile name="{f.name}"/>\n' for f in NATIVE_SOURCES)
+    members["sources/buildDescription.xml"] = BUILD_DESCRIPTION.format(identifier=identifier, files=files).encode()
+
+    def late(model_description: bytes) -> dict:
+        return {f"resources/{CONFIG_NAME}": boundary_text(model_description, backend="native").encode()}
+
+    return defined, late

@@ -1,4 +1,4 @@
-"""Bootstrap of a cdl-fmu FMU's Python side, run by the FMU's binary (``fmi2_python.c``).
+"""Bootstrap of a cdl-fmu FMU's Python side, run by the FMU's binary (``fmi2_layer.c`` with ``backend_python.c``).
 
 Shipped as ``resources/cdlfmu_boot.py`` and run once per loaded binary with ``runpy``;
 ``load_class`` is then called at each ``fmi2Instantiate``. It imports this build's code

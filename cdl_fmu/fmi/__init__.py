@@ -12,3 +12,11 @@ SLAVES = {
 #: role in a fleet's closed loop -> the FMU model that plays it (the sensor only with a scenario's [sensor])
 FMU_OF_ROLE = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "controller": "CdlController",
                "reference": "EllipseReference", "sensor": "PoseSensor"}
+
+#: the flavours of our FMUs: "python" (PythonFMU slaves through our FMI layer, the default) and "native" (the
+#: same FMI layer over the equations compiled from C: no Python at run time)
+FLAVOURS = ("python", "native")
+
+#: the FMUs that have a native flavour (cdl_fmu/native/models.c); the trained controller of export-controller too
+NATIVE_MODELS = frozenset({"UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference",
+                           "TrainedCdlController"})

@@ -113,14 +113,18 @@ def test_a_changed_source_changes_the_guid(tmp_path, monkeypatch):
     src = tmp_path / "cdl_fmu"
     shutil.copytree(build.PACKAGE_DIR, src, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(build, "PACKAGE_DIR", src)
-    monkeypatch.setattr(boundary, "SOURCE", src / "boundary" / "fmi2_python.c")
+    monkeypatch.setattr(boundary, "LAYER", src / "boundary" / "fmi2_layer.c")
+    monkeypatch.setattr(boundary, "PYTHON_SOURCES", (src / "boundary" / "fmi2_layer.c",
+                                                     src / "boundary" / "backend_python.c"))
+    monkeypatch.setattr(boundary, "PYTHON_HEADERS", (src / "boundary" / "layer.h",))
     monkeypatch.setattr(boundary, "BOOT", src / "boundary" / "boot.py")
     guids = [_guid(build.build_fmu("HighGainObserver", tmp_path / "0", quiet=True))]
     assert guids[0] == _guid(build.build_fmu("HighGainObserver", tmp_path / "again", quiet=True))
-    edits = ["core/observer.py", "fmi/base.py", "fmi/interface.py", "boundary/fmi2_python.c", "boundary/boot.py"]
+    edits = ["core/observer.py", "fmi/base.py", "fmi/interface.py", "boundary/fmi2_layer.c", "boundary/backend_python.c",
+             "boundary/layer.h", "boundary/boot.py"]
     for k, f in enumerate(edits, 1):
         p = src / f
-        p.write_text(p.read_text() + ("\n/* edited */\n" if f.endswith(".c") else "\n# edited\n"))
+        p.write_text(p.read_text() + ("\n/* edited */\n" if f.endswith((".c", ".h")) else "\n# edited\n"))
         guids.append(_guid(build.build_fmu("HighGainObserver", tmp_path / str(k), quiet=True)))
         assert guids[-1] != guids[-2], f"editing {f} left the GUID at {guids[-1]}"
     assert len(set(guids)) == len(guids)

@@ -15,6 +15,8 @@ from typing import Dict
 from orchestrator.fmu_cache import ROLES  # role -> model of the closed loop
 #: every FMU we ship: the loop's four and the sensor
 ALL = dict(ROLES, sensor="PoseSensor")
+#: the FMUs of each flavour, by role (the native flavour has no sensor yet)
+BY_FLAVOUR = {"python": ALL, "native": dict(ROLES)}
 LOOP_VARS = {
     "plant": ["x", "y", "theta", "tau_right", "tau_left"],
     "observer": ["x", "y", "theta", "v_hat", "omega_hat"],
@@ -53,21 +55,21 @@ def extract(fmu: Path, dest: Path) -> Path:
     return dest
 
 
-def model_info(fmu_dir: Path) -> Dict[str, dict]:
+def model_info(fmu_dir: Path, roles: Dict[str, str] = ALL) -> Dict[str, dict]:
     from fmpy import read_model_description
 
     out = {}
-    for role, name in ALL.items():
+    for role, name in roles.items():
         md = read_model_description(str(fmu_dir / f"{name}.fmu"))
         out[role] = {"guid": md.guid, "vr": {v.name: v.valueReference for v in md.modelVariables}}
     return out
 
 
-def write_plan(fmu_dir: Path, work: Path) -> Path:
-    """Extract the four FMUs under ``work`` and write the C host's plan file."""
-    info = model_info(fmu_dir)
+def write_plan(fmu_dir: Path, work: Path, roles: Dict[str, str] = ALL) -> Path:
+    """Extract the FMUs under ``work`` and write the C host's plan file."""
+    info = model_info(fmu_dir, roles)
     lines = []
-    for role, name in ALL.items():
+    for role, name in roles.items():
         d = extract(fmu_dir / f"{name}.fmu", work / role)
         lines.append(f"fmu {role} {d} {name} {info[role]['guid']}")
         lines += [f"vr {role} {v} {info[role]['vr'][v]}" for v in LOOP_VARS.get(role, [])]

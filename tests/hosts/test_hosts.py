@@ -38,14 +38,22 @@ def c_host(tmp_path_factory):
     return hostlib.compile_host(tmp_path_factory.mktemp("host") / "c_host")
 
 
-@pytest.fixture(scope="module")
-def plan(fmu_cache, tmp_path_factory):
-    return hostlib.write_plan(fmu_cache, tmp_path_factory.mktemp("plan"))
+@pytest.fixture(scope="module", params=["python", "native"])
+def flavoured(request):
+    """(flavour, its FMU folder, its FMUs by role): the host tests run on both flavours."""
+    name = "fmu_cache" if request.param == "python" else "native_fmus"
+    return request.param, request.getfixturevalue(name), hostlib.BY_FLAVOUR[request.param]
 
 
 @pytest.fixture(scope="module")
-def fmpy_text(fmu_cache, tmp_path_factory):
-    return hostlib.fmpy_loop(fmu_cache, STEPS, tmp_path_factory.mktemp("fmpy"))
+def plan(flavoured, tmp_path_factory):
+    _, d, roles = flavoured
+    return hostlib.write_plan(d, tmp_path_factory.mktemp("plan"), roles)
+
+
+@pytest.fixture(scope="module")
+def fmpy_text(flavoured, tmp_path_factory):
+    return hostlib.fmpy_loop(flavoured[1], STEPS, tmp_path_factory.mktemp("fmpy"))
 
 
 def _run(cmd, timeout=120, env=None, **kw):
@@ -65,6 +73,25 @@ def test_our_binary_is_in_every_fmu(fmu_cache, tmp_path):
         needed = [line.split("[")[1].rstrip("]") for line in dyn.splitlines() if "(NEEDED)" in line]
         assert needed and not any("python" in n for n in needed), needed  # loads in any host
         assert "(FLAGS_1)" in dyn and "NODELETE" in dyn
+
+
+def test_native_fmus_hold_no_python_and_link_only_the_system(native_fmus, tmp_path):
+    """A native FMU declares needsExecutionTool="false", carries no Python (no script, no bundle, no PythonFMU)
+    and its library needs only the C library and libm."""
+    fmus = sorted(native_fmus.glob("*.fmu"))
+    assert {f.stem for f in fmus} == set(hostlib.BY_FLAVOUR["native"].values())
+    for f in fmus:
+        with zipfile.ZipFile(f) as zf:
+            names = zf.namelist()
+            md = zf.read("modelDescription.xml").decode()
+            so = zf.read(f"binaries/linux64/{f.stem}.so")
+        assert 'needsExecutionTool="false"' in md
+        assert not [n for n in names if n.endswith(".py") or "pythonfmu" in n.lower()], names
+        assert b"Py_Initialize" not in so and b"libpython" not in so  # no Python backend inside
+        (tmp_path / "x.so").write_bytes(so)
+        dyn = subprocess.run(["readelf", "-d", str(tmp_path / "x.so")], capture_output=True, text=True).stdout
+        needed = sorted(line.split("[")[1].rstrip("]") for line in dyn.splitlines() if "(NEEDED)" in line)
+        assert set(needed) <= {"libc.so.6", "libm.so.6"}, needed
 
 
 def test_c_host_closed_loop_is_bit_identical_to_fmpy_every_run(c_host, plan, fmpy_text):
@@ -93,26 +120,33 @@ def test_c_host_any_free_and_unload_order(c_host, plan, fmpy_text, flags):
         assert r.stdout == fmpy_text
 
 
-def test_each_fmu_alone_in_sequence_in_a_c_host(c_host, plan):
-    for role in hostlib.ALL:
+def test_each_fmu_alone_in_sequence_in_a_c_host(c_host, plan, flavoured):
+    roles = flavoured[2]
+    for role in roles:
         for flags in ([], ["--free", "--dlclose"]):
             r = _run([c_host, plan, "alone", role, 200, *flags])
             assert r.returncode == 0, (role, r.stderr[-2000:])
-            assert r.stdout.strip() == f"{hostlib.ALL[role]} stepped 200"
+            assert r.stdout.strip() == f"{roles[role]} stepped 200"
 
 
-def test_instantiate_free_cycles_keep_memory_flat(c_host, plan):
+def test_instantiate_free_cycles_keep_memory_flat(c_host, plan, flavoured):
     """200 instantiate/step/free cycles of each FMU: resident memory grows by less than 2 MiB."""
-    for role in hostlib.ALL:
+    for role in flavoured[2]:
         r = _run([c_host, plan, "cycles", role, 200])
         assert r.returncode == 0, r.stderr[-2000:]
         before, after = map(int, r.stdout.split()[1:3])
         assert after - before < 2048, (role, before, after)
 
 
-def test_no_usable_python_is_one_line_and_null(c_host, plan, tmp_path):
-    """With CDL_FMU_PYTHON pointing at no Python, fmi2Instantiate logs one line and returns NULL."""
+def test_no_usable_python_is_one_line_and_null(c_host, plan, flavoured, tmp_path):
+    """With CDL_FMU_PYTHON pointing at no Python, fmi2Instantiate logs one line and returns NULL (the
+    Python flavour); the native flavour does not look for a Python at all."""
     env = dict(CLEAN_ENV, CDL_FMU_PYTHON=str(tmp_path / "no-python"))
+    if flavoured[0] == "native":
+        r = subprocess.run([str(c_host), str(plan), "alone", "controller", "50"], capture_output=True, text=True,
+                           env=env, timeout=60)
+        assert r.returncode == 0 and r.stdout.strip() == "CdlController stepped 50", r.stderr
+        return
     r = subprocess.run([str(c_host), str(plan), "alone", "plant", "1"], capture_output=True, text=True, env=env,
                        timeout=60)
     assert r.returncode == 3
@@ -135,8 +169,8 @@ def _cases():
 
 
 @pytest.mark.parametrize("case", _cases())
-def test_misuse_is_answered_not_crashed(fmu_cache, tmp_path, case):
-    r = _run([sys.executable, HERE / "misuse.py", case, fmu_cache, tmp_path], cwd=tmp_path)
+def test_misuse_is_answered_not_crashed(flavoured, tmp_path, case):
+    r = _run([sys.executable, HERE / "misuse.py", case, flavoured[1], tmp_path], cwd=tmp_path)
     assert r.returncode == 0, (case, r.returncode, r.stdout[-1000:], r.stderr[-3000:])
     assert r.stdout.strip().endswith(f"PASS {case}")
 
@@ -144,9 +178,9 @@ def test_misuse_is_answered_not_crashed(fmu_cache, tmp_path, case):
 # ------------------------------------------------------------------ plain fmpy scripts
 
 
-def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(fmu_cache, tmp_path):
+def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(flavoured, tmp_path):
     script = tmp_path / "no_free.py"
-    script.write_text(step_each(fmu_cache, ALL.values(), terminate=False) + "print('OK')\n")
+    script.write_text(step_each(flavoured[1], flavoured[2].values(), terminate=False) + "print('OK')\n")
 
     def one(_):
         return _run([sys.executable, script], cwd=tmp_path)
@@ -159,13 +193,13 @@ def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(fmu_cache, tmp
 
 
 
-def test_simulate_fmu_in_sequence_without_cdl_fmu(fmu_cache, tmp_path):
+def test_simulate_fmu_in_sequence_without_cdl_fmu(flavoured, tmp_path):
     """fmpy.simulate_fmu extracts, runs and deletes each FMU in turn; every one must run its own code."""
+    names = (*flavoured[2].values(), "UnicyclePlant")
     script = HIDE_CDL_FMU.format(repo=REPO) + f"""
 from fmpy import simulate_fmu
-for name in ("UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference", "PoseSensor",
-             "UnicyclePlant"):
-    r = simulate_fmu(r"{fmu_cache}/" + name + ".fmu", stop_time=0.2, step_size=1e-3, output_interval=0.01)
+for name in {names!r}:
+    r = simulate_fmu(r"{flavoured[1]}/" + name + ".fmu", stop_time=0.2, step_size=1e-3, output_interval=0.01)
     assert len(r) > 10, name
 print("OK")
 """

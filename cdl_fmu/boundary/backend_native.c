@@ -1,0 +1,458 @@
+/*
+ * The native backend of cdl-fmu's FMI layer (layer.h): the FMU's equations compiled from C
+ * (cdl_fmu/native: cdl_core.c, models.c), no Python at run time.
+ *
+ * It does what the Python slaves' table-backed base (cdl_fmu/fmi/base.py) does, with the same messages:
+ * every variable in a table by value reference, start values from the declarations, outputs refreshed
+ * after an input changed, parameters checked at the end of initialization, a host's communication step
+ * split into equal substeps no longer than the FMU's solver_step (inputs held), a NaN or infinite input
+ * or result refused with fmi2Discard, a failed instance refusing later steps, and FMU states that copy
+ * the tables and the model's internal state. Portable C (Linux, Windows); no global state, so instances
+ * may be used from different threads.
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "layer.h"
+#include "native_model.h"
+
+#define NI(c) ((NativeInst*)(c)->slave)
+
+int backend_ready(const Model* m, char* err, size_t errn) {
+    if (!native_model(m->model)) {
+        snprintf(err, errn, "fmi2Instantiate: this binary has no native model '%s'", m->model ? m->model : "(none)");
+        return 0;
+    }
+    return 1;
+}
+
+/* ------------------------------------------------------------------ tables */
+static int find_var(const Model* m, int type, const char* name, size_t* vr) {
+    for (unsigned k = 0; k < m->nvr[type]; k++)
+        if (m->vars[type][k].causality && strcmp(m->vars[type][k].name, name) == 0) { *vr = k; return 1; }
+    return 0;
+}
+
+static void native_free(NativeInst* n) {
+    if (!n) return;
+    for (size_t i = 0; i < n->ns; i++) free(n->sv[i]);
+    free(n->sv);
+    free(n->r);
+    free(n->iv);
+    free(n->x);
+    free(n->aux);
+    free(n->failure);
+    free(n);
+}
+
+/* A fresh slave: the tables at their start values, the model's variables found by name. */
+static NativeInst* native_new(Instance* c) {
+    const Model* m = &c->model;
+    const NativeModel* model = native_model(m->model);
+    NativeInst* n = calloc(1, sizeof *n);
+    if (!n) return NULL;
+    n->instance_name = c->name;
+    n->model_info = m;
+    n->m = model;
+    n->nr = m->nvr[T_REAL];
+    n->ni = m->nvr[T_INTEGER];
+    n->ns = m->nvr[T_STRING];
+    n->r = calloc(n->nr ? n->nr : 1, sizeof(double));
+    n->iv = calloc(n->ni ? n->ni : 1, sizeof(int));
+    n->sv = calloc(n->ns ? n->ns : 1, sizeof(char*));
+    n->nx = model->nx;
+    n->naux = model->naux;
+    n->x = calloc(n->nx ? n->nx : 1, sizeof(double));
+    n->aux = calloc(n->naux ? n->naux : 1, sizeof(double));
+    if (!n->r || !n->iv || !n->sv || !n->x || !n->aux) { native_free(n); return NULL; }
+    for (size_t k = 0; k < n->nr; k++) {
+        const VarInfo* v = &m->vars[T_REAL][k];
+        if (v->causality && v->start) n->r[k] = strtod(v->start, NULL);
+    }
+    for (size_t k = 0; k < n->ni; k++) {
+        const VarInfo* v = &m->vars[T_INTEGER][k];
+        if (v->causality && v->start) n->iv[k] = (int)strtol(v->start, NULL, 10);
+    }
+    for (size_t k = 0; k < n->ns; k++) {
+        const VarInfo* v = &m->vars[T_STRING][k];
+        n->sv[k] = layer_strdup(v->causality && v->start ? v->start : "");
+        if (!n->sv[k]) { native_free(n); return NULL; }
+    }
+    char err[MSG_MAX];
+    for (int i = 0; model->vars[i]; i++) {
+        const char* name = model->vars[i];
+        int type = T_REAL;
+        if (strncmp(name, "I:", 2) == 0) { type = T_INTEGER; name += 2; }
+        else if (strncmp(name, "S:", 2) == 0) { type = T_STRING; name += 2; }
+        if (!find_var(m, type, name, &n->vr[i])) {
+            snprintf(err, sizeof err, "fmi2Instantiate: the modelDescription has no variable '%s' that the native model "
+                     "%s needs", name, model->name);
+            layer_log(c, fmi2Error, "logStatusError", err);
+            native_free(n);
+            return NULL;
+        }
+    }
+    n->dirty = 1;
+    return n;
+}
+
+fmi2Status backend_create(Instance* c) {
+    c->slave = native_new(c);
+    return c->slave ? fmi2OK : fmi2Error;
+}
+
+void backend_destroy(Instance* c) {
+    native_free(NI(c));
+    c->slave = NULL;
+}
+
+fmi2Status backend_reset(Instance* c) {
+    NativeInst* fresh = native_new(c);
+    if (!fresh) return fmi2Error;
+    native_free(NI(c));
+    c->slave = fresh;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ failures */
+/* Record a failure (the first one stays) and log it at error level, as the Python slaves' fail(). */
+static void native_fail(Instance* c, const char* msg) {
+    NativeInst* n = NI(c);
+    if (!n->failure) n->failure = layer_strdup(msg);
+    layer_log(c, fmi2Error, "logStatusError", msg);
+}
+
+/* "name, name, ..." of the first five Real variables of a set that are not finite */
+static int nonfinite_names(Instance* c, int inputs_only, char* out, size_t n) {
+    NativeInst* ni = NI(c);
+    const Model* m = &c->model;
+    int count = 0;
+    out[0] = 0;
+    for (size_t k = 0; k < ni->nr && count < 5; k++) {
+        const VarInfo* v = &m->vars[T_REAL][k];
+        if (!v->causality || (inputs_only && v->causality != C_INPUT)) continue;
+        if (isfinite(ni->r[k])) continue;
+        if (count++) strncat(out, ", ", n - strlen(out) - 1);
+        strncat(out, v->name, n - strlen(out) - 1);
+    }
+    return count;
+}
+
+/* ------------------------------------------------------------------ lifecycle */
+fmi2Status backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
+                                    int stop_defined, double stop) {
+    (void)tolerance_defined; (void)tolerance; (void)stop_defined; (void)stop;
+    NI(c)->start_time = start;
+    return fmi2OK;
+}
+
+fmi2Status backend_enter_init(Instance* c) { (void)c; return fmi2OK; }
+fmi2Status backend_terminate(Instance* c) { (void)c; return fmi2OK; }
+
+/* the FMU's solver_step, checked (0 for a model without one) */
+static int read_solver_step(Instance* c, char* err, size_t errn) {
+    NativeInst* n = NI(c);
+    size_t vr;
+    n->solver_step = 0.0;
+    if (!find_var(&c->model, T_REAL, "solver_step", &vr)) return 1;
+    double hs = n->r[vr];
+    if (!(isfinite(hs) && hs > 0.0)) {
+        char rv[40];
+        native_repr(hs, rv, sizeof rv);
+        snprintf(err, errn, "solver_step must be a finite number > 0 (got %s)", rv);
+        return 0;
+    }
+    n->solver_step = hs;
+    return 1;
+}
+
+fmi2Status backend_exit_init(Instance* c) {
+    NativeInst* n = NI(c);
+    char err[NATIVE_ERR] = "", msg[MSG_MAX];
+    if (!read_solver_step(c, err, sizeof err) || !n->m->init(n, 1, err, sizeof err)) {
+        snprintf(msg, sizeof msg, "%s: %s", c->name, err); /* a parameter out of its domain: named, with the instance */
+        native_fail(c, msg);
+        return fmi2Error;
+    }
+    n->initialized = 1;
+    n->m->refresh(n);
+    n->dirty = 0;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ values */
+fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr, void* out,
+                       char*** strings) {
+    (void)fn;
+    NativeInst* n = NI(c);
+    switch (type) {
+        case T_REAL: {
+            if (n->dirty && n->initialized) {
+                for (size_t i = 0; i < nvr; i++)
+                    if (c->model.vars[T_REAL][vr[i]].causality == C_OUTPUT) {
+                        n->m->refresh(n); /* outputs with direct feedthrough follow the inputs */
+                        n->dirty = 0;
+                        break;
+                    }
+            }
+            for (size_t i = 0; i < nvr; i++) ((fmi2Real*)out)[i] = n->r[vr[i]];
+            return fmi2OK;
+        }
+        case T_INTEGER:
+            for (size_t i = 0; i < nvr; i++) ((fmi2Integer*)out)[i] = n->iv[vr[i]];
+            return fmi2OK;
+        case T_STRING: {
+            char** s = calloc(nvr, sizeof(char*));
+            if (!s) return fmi2Error;
+            for (size_t i = 0; i < nvr; i++) s[i] = layer_strdup(n->sv[vr[i]]);
+            *strings = s;
+            return fmi2OK;
+        }
+        default:
+            return fmi2OK; /* no Boolean variables: the layer has refused their value references */
+    }
+}
+
+fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr,
+                       const void* in) {
+    (void)fn;
+    NativeInst* n = NI(c);
+    switch (type) {
+        case T_REAL:
+            for (size_t i = 0; i < nvr; i++) n->r[vr[i]] = ((const fmi2Real*)in)[i];
+            break;
+        case T_INTEGER:
+            for (size_t i = 0; i < nvr; i++) n->iv[vr[i]] = ((const fmi2Integer*)in)[i];
+            break;
+        case T_STRING:
+            for (size_t i = 0; i < nvr; i++) {
+                char* s = layer_strdup(((const fmi2String*)in)[i]);
+                if (!s) return fmi2Error;
+                free(n->sv[vr[i]]);
+                n->sv[vr[i]] = s;
+            }
+            break;
+        default:
+            break;
+    }
+    n->dirty = 1;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ stepping */
+fmi2Status backend_do_step(Instance* c, double t, double h, int* completed) {
+    NativeInst* n = NI(c);
+    char names[512], msg[MSG_MAX], err[NATIVE_ERR];
+    *completed = 0;
+    if (n->failure) {
+        snprintf(msg, sizeof msg, "%s (the instance has failed; free it)", n->failure);
+        layer_log(c, fmi2Error, "logStatusError", msg);
+        return fmi2OK;
+    }
+    if (nonfinite_names(c, 1, names, sizeof names)) {
+        snprintf(msg, sizeof msg, "%s: non-finite input %s at t=%g", c->name, names, t);
+        native_fail(c, msg);
+        return fmi2OK;
+    }
+    size_t steps = 1;
+    double dt = h;
+    if (n->solver_step > 0.0 && h > n->solver_step) {
+        /* the fewest equal substeps no longer than solver_step; t = t0 + j dt, not accumulated */
+        steps = (size_t)ceil(h / n->solver_step - 1e-9);
+        dt = h / (double)steps;
+    }
+    for (size_t j = 0; j < steps; j++) {
+        err[0] = 0;
+        if (!n->m->step(n, steps == 1 ? t : t + (double)j * dt, dt, err, sizeof err)) {
+            native_fail(c, err);
+            return fmi2OK;
+        }
+    }
+    n->dirty = 1;
+    if (nonfinite_names(c, 0, names, sizeof names)) {
+        snprintf(msg, sizeof msg, "%s: %s not finite after the step from t=%g with h=%g (step too large, or inputs out "
+                 "of range)", c->name, names, t, h);
+        native_fail(c, msg);
+        return fmi2OK;
+    }
+    *completed = 1;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ FMU states */
+typedef struct {
+    double *r, *x;
+    int* iv;
+    char** sv;
+    size_t nr, ni, ns, nx;
+    int initialized;
+    char* failure;
+    double start_time;
+} NativeState;
+
+void backend_state_free(void* state) {
+    NativeState* s = state;
+    if (!s) return;
+    for (size_t i = 0; i < s->ns; i++) free(s->sv[i]);
+    free(s->sv);
+    free(s->r);
+    free(s->x);
+    free(s->iv);
+    free(s->failure);
+    free(s);
+}
+
+static NativeState* state_alloc(size_t nr, size_t ni, size_t ns, size_t nx) {
+    NativeState* s = calloc(1, sizeof *s);
+    if (!s) return NULL;
+    s->nr = nr; s->ni = ni; s->ns = ns; s->nx = nx;
+    s->r = calloc(nr ? nr : 1, sizeof(double));
+    s->x = calloc(nx ? nx : 1, sizeof(double));
+    s->iv = calloc(ni ? ni : 1, sizeof(int));
+    s->sv = calloc(ns ? ns : 1, sizeof(char*));
+    if (!s->r || !s->x || !s->iv || !s->sv) { backend_state_free(s); return NULL; }
+    return s;
+}
+
+void* backend_state_get(Instance* c, fmi2Status* st) {
+    NativeInst* n = NI(c);
+    NativeState* s = state_alloc(n->nr, n->ni, n->ns, n->nx);
+    *st = fmi2Error;
+    if (!s) return NULL;
+    memcpy(s->r, n->r, n->nr * sizeof(double));
+    memcpy(s->x, n->x, n->nx * sizeof(double));
+    memcpy(s->iv, n->iv, n->ni * sizeof(int));
+    for (size_t i = 0; i < n->ns; i++)
+        if (!(s->sv[i] = layer_strdup(n->sv[i]))) { backend_state_free(s); return NULL; }
+    s->initialized = n->initialized;
+    s->failure = n->failure ? layer_strdup(n->failure) : NULL; /* a rolled-back instance forgets a later failure */
+    s->start_time = n->start_time;
+    *st = fmi2OK;
+    return s;
+}
+
+fmi2Status backend_state_set(Instance* c, void* state) {
+    NativeInst* n = NI(c);
+    NativeState* s = state;
+    char msg[MSG_MAX], err[NATIVE_ERR] = "";
+    if (s->nr != n->nr || s->ni != n->ni || s->ns != n->ns || s->nx != n->nx) {
+        snprintf(msg, sizeof msg, "%s: the FMU state holds %zu values, not %zu", c->name, s->nr, n->nr);
+        native_fail(c, msg);
+        return fmi2Error;
+    }
+    for (size_t i = 0; i < n->ns; i++) {
+        char* v = layer_strdup(s->sv[i]);
+        if (!v) return fmi2Error;
+        free(n->sv[i]);
+        n->sv[i] = v;
+    }
+    memcpy(n->r, s->r, n->nr * sizeof(double));
+    memcpy(n->x, s->x, n->nx * sizeof(double));
+    memcpy(n->iv, s->iv, n->ni * sizeof(int));
+    free(n->failure);
+    n->failure = s->failure ? layer_strdup(s->failure) : NULL;
+    n->initialized = s->initialized;
+    n->start_time = s->start_time;
+    n->dirty = 1;
+    if (n->initialized && (!read_solver_step(c, err, sizeof err) || !n->m->init(n, 0, err, sizeof err))) {
+        snprintf(msg, sizeof msg, "%s: %s", c->name, err);
+        native_fail(c, msg);
+        return fmi2Error;
+    }
+    return fmi2OK;
+}
+
+/* serialised: "CDLNAT1\0" | u64 nr, ni, ns, nx | f64 r[nr] | i32 iv[ni] | f64 x[nx] | u32 initialized |
+ * f64 start_time | per string u32 length, bytes | u32 failure length (0xffffffff: none), bytes */
+static const char NAT_MAGIC[8] = {'C', 'D', 'L', 'N', 'A', 'T', '1', 0};
+
+fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
+    (void)c;
+    NativeState* s = state;
+    size_t total = 8 + 32 + 8 * s->nr + 4 * s->ni + 8 * s->nx + 4 + 8 + 4;
+    for (size_t i = 0; i < s->ns; i++) total += 4 + strlen(s->sv[i]);
+    if (s->failure) total += strlen(s->failure);
+    unsigned char* p = malloc(total);
+    *data = p;
+    *n = 0;
+    if (!p) return fmi2Error;
+    uint64_t counts[4] = {s->nr, s->ni, s->ns, s->nx};
+    memcpy(p, NAT_MAGIC, 8); p += 8;
+    memcpy(p, counts, 32); p += 32;
+    memcpy(p, s->r, 8 * s->nr); p += 8 * s->nr;
+    for (size_t i = 0; i < s->ni; i++) { int32_t v = s->iv[i]; memcpy(p, &v, 4); p += 4; }
+    memcpy(p, s->x, 8 * s->nx); p += 8 * s->nx;
+    uint32_t init = (uint32_t)s->initialized;
+    memcpy(p, &init, 4); p += 4;
+    memcpy(p, &s->start_time, 8); p += 8;
+    for (size_t i = 0; i < s->ns; i++) {
+        uint32_t len = (uint32_t)strlen(s->sv[i]);
+        memcpy(p, &len, 4); p += 4;
+        memcpy(p, s->sv[i], len); p += len;
+    }
+    uint32_t flen = s->failure ? (uint32_t)strlen(s->failure) : 0xffffffffu;
+    memcpy(p, &flen, 4); p += 4;
+    if (s->failure) { memcpy(p, s->failure, flen); p += flen; }
+    *n = total;
+    return fmi2OK;
+}
+
+void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t size, fmi2Status* st) {
+    NativeInst* n = NI(c);
+    char msg[MSG_MAX];
+    *st = fmi2Error;
+    const unsigned char* p = data;
+    const unsigned char* end = data + size;
+    uint64_t counts[4];
+    if (size < 40 || memcmp(p, NAT_MAGIC, 8) != 0) goto bad;
+    memcpy(counts, p + 8, 32);
+    p += 40;
+    if (counts[0] != n->nr || counts[1] != n->ni || counts[2] != n->ns || counts[3] != n->nx) {
+        snprintf(msg, sizeof msg, "%s: the FMU state holds %llu values, not %zu", c->name, (unsigned long long)counts[0],
+                 n->nr);
+        layer_log(c, fmi2Error, "logStatusError", msg);
+        return NULL;
+    }
+    if ((size_t)(end - p) < 8 * n->nr + 4 * n->ni + 8 * n->nx + 12) goto bad;
+    NativeState* s = state_alloc(n->nr, n->ni, n->ns, n->nx);
+    if (!s) return NULL;
+    memcpy(s->r, p, 8 * n->nr); p += 8 * n->nr;
+    for (size_t i = 0; i < n->ni; i++) { int32_t v; memcpy(&v, p, 4); s->iv[i] = v; p += 4; }
+    memcpy(s->x, p, 8 * n->nx); p += 8 * n->nx;
+    uint32_t init;
+    memcpy(&init, p, 4); p += 4;
+    s->initialized = init != 0;
+    memcpy(&s->start_time, p, 8); p += 8;
+    for (size_t i = 0; i < n->ns; i++) {
+        uint32_t len;
+        if ((size_t)(end - p) < 4) { backend_state_free(s); goto bad; }
+        memcpy(&len, p, 4); p += 4;
+        if ((size_t)(end - p) < len) { backend_state_free(s); goto bad; }
+        s->sv[i] = malloc(len + 1);
+        if (!s->sv[i]) { backend_state_free(s); return NULL; }
+        memcpy(s->sv[i], p, len);
+        s->sv[i][len] = 0;
+        p += len;
+    }
+    uint32_t flen;
+    if ((size_t)(end - p) < 4) { backend_state_free(s); goto bad; }
+    memcpy(&flen, p, 4); p += 4;
+    if (flen != 0xffffffffu) {
+        if ((size_t)(end - p) < flen) { backend_state_free(s); goto bad; }
+        s->failure = malloc(flen + 1);
+        if (!s->failure) { backend_state_free(s); return NULL; }
+        memcpy(s->failure, p, flen);
+        s->failure[flen] = 0;
+        p += flen;
+    }
+    if (p != end) { backend_state_free(s); goto bad; }
+    *st = fmi2OK;
+    return s;
+bad:
+    snprintf(msg, sizeof msg, "%s: the serialised state is not a state of this native FMU", c->name);
+    layer_log(c, fmi2Error, "logStatusError", msg);
+    return NULL;
+}

@@ -1,0 +1,784 @@
+/*
+ * The Python backend of cdl-fmu's FMI layer (layer.h): the FMU's equations are a PythonFMU slave (an
+ * Fmi2Slave subclass), reached through the CPython stable ABI, resolved at run time with dlsym, so that:
+ *
+ *  - the library links no libpython and loads in any host (no LD_PRELOAD). In a Python host it uses
+ *    the host's interpreter; elsewhere it dlopens the libpython recorded at build time
+ *    (resources/cdlfmu_boundary.txt) or the one of $CDL_FMU_PYTHON, starts it once per process and
+ *    never tears it down, so no exit order can crash;
+ *  - no Python exception crosses the layer: it becomes fmi2Error and a log line "where: Type: message";
+ *  - one Python thread state is kept per host thread, so a call costs one GIL hand-over.
+ *
+ * Linux (POSIX) only: Windows FMUs of the Python flavour carry PythonFMU's own binary.
+ */
+#define _GNU_SOURCE
+#include <dlfcn.h>
+#include <errno.h>
+#include <limits.h>
+#include <math.h>
+#include <pthread.h>
+#include <spawn.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <sys/types.h>
+#include <sys/wait.h>
+#include <unistd.h>
+#include <wchar.h>
+
+#include "layer.h"
+
+extern char** environ;
+
+#define BOOT_FILE "cdlfmu_boot.py"
+#define xstrdup layer_strdup
+
+static int is_file(const char* p) {
+    struct stat st;
+    return p && stat(p, &st) == 0 && S_ISREG(st.st_mode);
+}
+
+/* ------------------------------------------------------------------ CPython, by dlsym */
+typedef struct _object PyObject;
+typedef ssize_t Py_ssize_t;
+typedef int PyGILState_STATE;
+typedef void PyThreadState;
+
+static struct {
+    int (*Py_IsInitialized)(void);
+    void (*Py_InitializeEx)(int);
+    void (*Py_SetProgramName)(const wchar_t*);
+    void (*Py_SetPythonHome)(const wchar_t*);
+    wchar_t* (*Py_DecodeLocale)(const char*, size_t*);
+    PyThreadState* (*PyEval_SaveThread)(void);
+    PyGILState_STATE (*PyGILState_Ensure)(void);
+    void (*PyGILState_Release)(PyGILState_STATE);
+    PyObject* (*PyImport_ImportModule)(const char*);
+    PyObject* (*PyObject_GetAttrString)(PyObject*, const char*);
+    PyObject* (*PyObject_Call)(PyObject*, PyObject*, PyObject*);
+    PyObject* (*PyObject_CallMethodObjArgs)(PyObject*, PyObject*, ...);
+    PyObject* (*PyTuple_New)(Py_ssize_t);
+    int (*PyTuple_SetItem)(PyObject*, Py_ssize_t, PyObject*);
+    PyObject* (*PyList_New)(Py_ssize_t);
+    int (*PyList_SetItem)(PyObject*, Py_ssize_t, PyObject*);
+    Py_ssize_t (*PySequence_Size)(PyObject*);
+    PyObject* (*PySequence_GetItem)(PyObject*, Py_ssize_t);
+    PyObject* (*PyLong_FromLong)(long);
+    long (*PyLong_AsLong)(PyObject*);
+    PyObject* (*PyFloat_FromDouble)(double);
+    double (*PyFloat_AsDouble)(PyObject*);
+    PyObject* (*PyUnicode_FromString)(const char*);
+    PyObject* (*PyUnicode_InternFromString)(const char*);
+    PyObject* (*PyUnicode_AsUTF8String)(PyObject*);
+    char* (*PyBytes_AsString)(PyObject*);
+    Py_ssize_t (*PyBytes_Size)(PyObject*);
+    PyObject* (*PyBytes_FromStringAndSize)(const char*, Py_ssize_t);
+    int (*PyObject_IsTrue)(PyObject*);
+    PyObject* (*PyBool_FromLong)(long);
+    void (*Py_IncRef)(PyObject*);
+    void (*Py_DecRef)(PyObject*);
+    PyObject* (*PyErr_Occurred)(void);
+    void (*PyErr_Fetch)(PyObject**, PyObject**, PyObject**);
+    void (*PyErr_NormalizeException)(PyObject**, PyObject**, PyObject**);
+    void (*PyErr_Clear)(void);
+    PyObject* (*PyObject_Str)(PyObject*);
+    PyObject* (*PyDict_New)(void);
+    int (*PyDict_SetItemString)(PyObject*, const char*, PyObject*);
+    PyObject* None;
+} py;
+
+static pthread_mutex_t g_py_lock = PTHREAD_MUTEX_INITIALIZER;
+static int g_py_ready = 0;         /* 1: symbols resolved and the interpreter running */
+static int g_started_here = 0;     /* this library started the interpreter */
+static PyObject* g_boot = NULL;    /* the bootstrap's load_class function */
+static PyObject *s_get_real, *s_set_real, *s_get_integer, *s_set_integer, *s_get_boolean, *s_set_boolean,
+    *s_get_string, *s_set_string, *s_do_step, *s_setup_experiment, *s_enter_init, *s_exit_init, *s_terminate,
+    *s_get_state, *s_set_state, *s_to_bytes, *s_from_bytes, *s_clear, *s_msg, *s_status, *s_category;
+static __thread int t_thread_ready = 0; /* this host thread keeps one Python thread state */
+
+
+/* ------------------------------------------------------------------ the slave of an instance */
+typedef struct {
+    size_t n;
+    fmi2ValueReference* vr;
+    PyObject* list;
+} VrList;
+
+#define VRCACHE 8
+typedef struct {
+    PyObject* cls;
+    PyObject* slave;
+    PyObject* log_queue;
+    VrList vrcache[VRCACHE];
+    unsigned vrcache_next;
+} PySlave;
+
+#define PS(c) ((PySlave*)(c)->slave)
+
+/* ------------------------------------------------------------------ starting Python */
+typedef struct {
+    char executable[PATH_MAX], library[PATH_MAX], home[PATH_MAX], version[32];
+} PythonInfo;
+
+/* Ask a Python executable (from $CDL_FMU_PYTHON) for its libpython, home and version. */
+static int query_python(const char* exe, PythonInfo* info, char* err, size_t errn) {
+    static const char* script =
+        "import sys, sysconfig, os\n"
+        "d = sysconfig.get_config_var('LIBDIR') or ''\n"
+        "names = [sysconfig.get_config_var('INSTSONAME'), sysconfig.get_config_var('LDLIBRARY')]\n"
+        "libs = [os.path.join(d, n) for n in names if n and n.endswith(('.so', '.dylib')) or (n and '.so.' in n)]\n"
+        "libs = [p for p in libs if os.path.isfile(p)]\n"
+        "print(sys.executable); print(libs[0] if libs else ''); print(sys.base_prefix)\n"
+        "print('%d.%d' % sys.version_info[:2])\n";
+    int fd[2];
+    if (pipe(fd) != 0) { snprintf(err, errn, "pipe: %s", strerror(errno)); return 0; }
+    posix_spawn_file_actions_t fa;
+    posix_spawn_file_actions_init(&fa);
+    posix_spawn_file_actions_adddup2(&fa, fd[1], 1);
+    posix_spawn_file_actions_addclose(&fa, fd[0]);
+    char* argv[] = {(char*)exe, "-I", "-c", (char*)script, NULL};
+    pid_t pid;
+    int rc = posix_spawn(&pid, exe, &fa, NULL, argv, environ);
+    posix_spawn_file_actions_destroy(&fa);
+    close(fd[1]);
+    if (rc != 0) {
+        close(fd[0]);
+        snprintf(err, errn, "CDL_FMU_PYTHON=%s cannot be run: %s", exe, strerror(rc));
+        return 0;
+    }
+    char out[4 * PATH_MAX + 64];
+    size_t k = 0;
+    ssize_t r;
+    while (k < sizeof out - 1 && (r = read(fd[0], out + k, sizeof out - 1 - k)) > 0) k += (size_t)r;
+    out[k] = 0;
+    close(fd[0]);
+    int status = 0;
+    waitpid(pid, &status, 0);
+    char* lines[4] = {0};
+    char* save = NULL;
+    int n = 0;
+    for (char* tok = strtok_r(out, "\n", &save); tok && n < 4; tok = strtok_r(NULL, "\n", &save)) lines[n++] = tok;
+    if (!WIFEXITED(status) || WEXITSTATUS(status) != 0 || n < 4) {
+        snprintf(err, errn, "CDL_FMU_PYTHON=%s did not answer as a Python 3 interpreter", exe);
+        return 0;
+    }
+    snprintf(info->executable, sizeof info->executable, "%s", lines[0]);
+    snprintf(info->library, sizeof info->library, "%s", lines[1]);
+    snprintf(info->home, sizeof info->home, "%s", lines[2]);
+    snprintf(info->version, sizeof info->version, "%s", lines[3]);
+    return 1;
+}
+
+#define RESOLVE(h, name)                                                              \
+    do {                                                                              \
+        *(void**)(&py.name) = dlsym(h, #name);                                        \
+        if (!py.name) { snprintf(err, errn, "%s has no %s", where, #name); return 0; } \
+    } while (0)
+
+static int resolve_symbols(void* h, const char* where, char* err, size_t errn) {
+    RESOLVE(h, Py_IsInitialized); RESOLVE(h, Py_InitializeEx); RESOLVE(h, Py_DecodeLocale);
+    RESOLVE(h, PyEval_SaveThread); RESOLVE(h, PyGILState_Ensure); RESOLVE(h, PyGILState_Release);
+    RESOLVE(h, PyImport_ImportModule); RESOLVE(h, PyObject_GetAttrString); RESOLVE(h, PyObject_Call);
+    RESOLVE(h, PyObject_CallMethodObjArgs); RESOLVE(h, PyTuple_New); RESOLVE(h, PyTuple_SetItem);
+    RESOLVE(h, PyList_New); RESOLVE(h, PyList_SetItem); RESOLVE(h, PySequence_Size);
+    RESOLVE(h, PySequence_GetItem); RESOLVE(h, PyLong_FromLong); RESOLVE(h, PyLong_AsLong);
+    RESOLVE(h, PyFloat_FromDouble); RESOLVE(h, PyFloat_AsDouble); RESOLVE(h, PyUnicode_FromString);
+    RESOLVE(h, PyUnicode_InternFromString); RESOLVE(h, PyUnicode_AsUTF8String); RESOLVE(h, PyBytes_AsString);
+    RESOLVE(h, PyBytes_Size); RESOLVE(h, PyBytes_FromStringAndSize); RESOLVE(h, PyObject_IsTrue);
+    RESOLVE(h, PyBool_FromLong); RESOLVE(h, Py_IncRef); RESOLVE(h, Py_DecRef); RESOLVE(h, PyErr_Occurred);
+    RESOLVE(h, PyErr_Fetch); RESOLVE(h, PyErr_NormalizeException); RESOLVE(h, PyErr_Clear);
+    RESOLVE(h, PyObject_Str); RESOLVE(h, PyDict_New); RESOLVE(h, PyDict_SetItemString);
+    /* deprecated since 3.11 but present; without them the interpreter finds its home from the host */
+    *(void**)(&py.Py_SetProgramName) = dlsym(h, "Py_SetProgramName");
+    *(void**)(&py.Py_SetPythonHome) = dlsym(h, "Py_SetPythonHome");
+    py.None = (PyObject*)dlsym(h, "_Py_NoneStruct");
+    if (!py.None) { snprintf(err, errn, "%s has no _Py_NoneStruct", where); return 0; }
+    return 1;
+}
+
+/* The standard library must be there before Py_Initialize, which aborts the process otherwise. */
+static int stdlib_present(const PythonInfo* info) {
+    char p[PATH_MAX];
+    snprintf(p, sizeof p, "%s/lib/python%s/encodings/__init__.py", info->home, info->version);
+    if (is_file(p)) return 1;
+    snprintf(p, sizeof p, "%s/lib64/python%s/encodings/__init__.py", info->home, info->version);
+    return is_file(p);
+}
+
+static PyObject* intern(const char* s) { return py.PyUnicode_InternFromString(s); }
+
+/* Resolve the API and start (or join) the interpreter; once per process and library. */
+static int python_ready(const Model* m, char* err, size_t errn) {
+    pthread_mutex_lock(&g_py_lock);
+    if (g_py_ready) { pthread_mutex_unlock(&g_py_lock); return 1; }
+    int ok = 0;
+    int (*is_init)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
+    if (is_init && is_init()) {
+        ok = resolve_symbols(RTLD_DEFAULT, "the host's Python", err, errn);
+    } else {
+        PythonInfo info;
+        memset(&info, 0, sizeof info);
+        const char* over = getenv("CDL_FMU_PYTHON");
+        if (over && *over) {
+            if (!query_python(over, &info, err, errn)) goto done;
+        } else {
+            snprintf(info.executable, sizeof info.executable, "%s", m->python_executable ? m->python_executable : "");
+            snprintf(info.library, sizeof info.library, "%s", m->python_library ? m->python_library : "");
+            snprintf(info.home, sizeof info.home, "%s", m->python_home ? m->python_home : "");
+            snprintf(info.version, sizeof info.version, "%s", m->python_version ? m->python_version : "");
+        }
+        if (!info.library[0] || !is_file(info.library)) {
+            snprintf(err, errn, "no usable Python: the shared libpython '%s' %s (set CDL_FMU_PYTHON to a Python 3 "
+                     "executable with NumPy, built with --enable-shared)", info.library,
+                     info.library[0] ? "does not exist" : "is unknown");
+            goto done;
+        }
+        void* h = dlopen(info.library, RTLD_NOW | RTLD_GLOBAL);
+        if (!h) { snprintf(err, errn, "no usable Python: %s", dlerror()); goto done; }
+        if (!resolve_symbols(h, info.library, err, errn)) goto done;
+        if (!py.Py_IsInitialized()) {
+            if (!stdlib_present(&info)) {
+                snprintf(err, errn, "no usable Python: no standard library for Python %s under '%s' "
+                         "(set CDL_FMU_PYTHON)", info.version, info.home);
+                goto done;
+            }
+            /* strings handed to Py_SetProgramName/Py_SetPythonHome must live for the process */
+            if (py.Py_SetProgramName && info.executable[0]) {
+                wchar_t* w = py.Py_DecodeLocale(info.executable, NULL);
+                if (w) py.Py_SetProgramName(w);
+            }
+            if (py.Py_SetPythonHome && info.home[0]) {
+                wchar_t* w = py.Py_DecodeLocale(info.home, NULL);
+                if (w) py.Py_SetPythonHome(w);
+            }
+            py.Py_InitializeEx(0); /* 0: the host keeps its signal handlers */
+            g_started_here = 1;
+            py.PyEval_SaveThread(); /* release the GIL; threads take it with PyGILState_Ensure */
+        }
+        ok = 1;
+    }
+    if (ok) {
+        PyGILState_STATE g = py.PyGILState_Ensure();
+        s_get_real = intern("get_real"); s_set_real = intern("set_real");
+        s_get_integer = intern("get_integer"); s_set_integer = intern("set_integer");
+        s_get_boolean = intern("get_boolean"); s_set_boolean = intern("set_boolean");
+        s_get_string = intern("get_string"); s_set_string = intern("set_string");
+        s_do_step = intern("do_step"); s_setup_experiment = intern("setup_experiment");
+        s_enter_init = intern("enter_initialization_mode"); s_exit_init = intern("exit_initialization_mode");
+        s_terminate = intern("terminate"); s_get_state = intern("_get_fmu_state");
+        s_set_state = intern("_set_fmu_state"); s_to_bytes = intern("_fmu_state_to_bytes");
+        s_from_bytes = intern("_fmu_state_from_bytes"); s_clear = intern("clear");
+        s_msg = intern("msg"); s_status = intern("status"); s_category = intern("category");
+        py.PyGILState_Release(g);
+        g_py_ready = 1;
+    }
+done:
+    pthread_mutex_unlock(&g_py_lock);
+    return ok;
+}
+
+/* Take the GIL. The first call in a host thread keeps that thread's Python thread state for
+ * good (one extra PyGILState_Ensure that is never released), so later calls only hand over
+ * the GIL instead of creating and destroying a thread state each time. */
+static PyGILState_STATE gil_enter(void) {
+    PyGILState_STATE g = py.PyGILState_Ensure();
+    if (!t_thread_ready) {
+        t_thread_ready = 1;
+        py.PyGILState_Ensure();
+    }
+    return g;
+}
+
+static void gil_leave(PyGILState_STATE g) { py.PyGILState_Release(g); }
+
+/* ------------------------------------------------------------------ Python errors and logs */
+typedef struct {
+    int n, cap;
+    fmi2Status worst;
+    struct { fmi2Status status; char* category; char* text; } * m;
+} LogBuf;
+
+static void logbuf_add(LogBuf* b, fmi2Status status, const char* category, const char* text) {
+    if (b->n == b->cap) {
+        int cap = b->cap ? 2 * b->cap : 4;
+        void* m = realloc(b->m, sizeof(*b->m) * (size_t)cap);
+        if (!m) return;
+        b->m = m;
+        b->cap = cap;
+    }
+    b->m[b->n].status = status;
+    b->m[b->n].category = xstrdup(category);
+    b->m[b->n].text = xstrdup(text);
+    b->n++;
+    if (status > b->worst) b->worst = status;
+}
+
+/* UTF-8 text of any object (str() of it); the caller frees. */
+static char* py_text(PyObject* o) {
+    if (!o) return xstrdup("");
+    PyObject* s = py.PyObject_Str(o);
+    if (!s) { py.PyErr_Clear(); return xstrdup("?"); }
+    PyObject* b = py.PyUnicode_AsUTF8String(s);
+    py.Py_DecRef(s);
+    if (!b) { py.PyErr_Clear(); return xstrdup("?"); }
+    char* r = xstrdup(py.PyBytes_AsString(b));
+    py.Py_DecRef(b);
+    return r;
+}
+
+/* Fetch and clear the pending Python exception into the log buffer ("where: Type: message"). */
+static void take_exception(LogBuf* b, const char* where) {
+    PyObject *type = NULL, *value = NULL, *tb = NULL;
+    py.PyErr_Fetch(&type, &value, &tb);
+    py.PyErr_NormalizeException(&type, &value, &tb);
+    char* tname = NULL;
+    if (type) {
+        PyObject* n = py.PyObject_GetAttrString(type, "__name__");
+        if (n) { tname = py_text(n); py.Py_DecRef(n); } else py.PyErr_Clear();
+    }
+    char* msg = py_text(value);
+    char buf[MSG_MAX];
+    snprintf(buf, sizeof buf, "%s: %s: %s", where, tname ? tname : "exception", msg ? msg : "");
+    free(tname);
+    free(msg);
+    if (type) py.Py_DecRef(type);
+    if (value) py.Py_DecRef(value);
+    if (tb) py.Py_DecRef(tb);
+    py.PyErr_Clear();
+    logbuf_add(b, fmi2Error, "logStatusError", buf);
+}
+
+/* Move the slave's queued log messages into the buffer (GIL held). */
+static void drain_queue(Instance* c, LogBuf* b) {
+    PySlave* ps = PS(c);
+    if (!ps || !ps->log_queue) return;
+    Py_ssize_t n = py.PySequence_Size(ps->log_queue);
+    if (n <= 0) { if (n < 0) py.PyErr_Clear(); return; }
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject* item = py.PySequence_GetItem(ps->log_queue, i);
+        if (!item) { py.PyErr_Clear(); continue; }
+        PyObject* st = py.PyObject_GetAttrString(item, "status");
+        PyObject* msg = py.PyObject_GetAttrString(item, "msg");
+        PyObject* cat = py.PyObject_GetAttrString(item, "category");
+        py.PyErr_Clear();
+        long status = 0;
+        if (st) {
+            status = py.PyLong_AsLong(st);
+            if (status == -1 && py.PyErr_Occurred()) { py.PyErr_Clear(); status = fmi2Error; }
+        }
+        if (status < fmi2OK || status > fmi2Fatal) status = fmi2Error;
+        if (status == fmi2Fatal) status = fmi2Error; /* a slave's failure never ends the other instances */
+        char* text = py_text(msg);
+        char* category = (cat && cat != py.None) ? py_text(cat) : xstrdup(layer_status_category((fmi2Status)status));
+        logbuf_add(b, (fmi2Status)status, category, text);
+        free(text);
+        free(category);
+        if (st) py.Py_DecRef(st);
+        if (msg) py.Py_DecRef(msg);
+        if (cat) py.Py_DecRef(cat);
+        py.Py_DecRef(item);
+    }
+    PyObject* r = py.PyObject_CallMethodObjArgs(ps->log_queue, s_clear, NULL);
+    if (r) py.Py_DecRef(r); else py.PyErr_Clear();
+}
+
+/* Hand the buffered messages to the host (outside the GIL) and free them. */
+static void logbuf_flush(Instance* c, LogBuf* b) {
+    for (int i = 0; i < b->n; i++) {
+        layer_log(c, b->m[i].status, b->m[i].category, b->m[i].text);
+        free(b->m[i].category);
+        free(b->m[i].text);
+    }
+    free(b->m);
+    memset(b, 0, sizeof *b);
+}
+
+/* One call into the slave, bracketed: GIL, the call, queued logs and any exception, GIL back,
+ * logs to the host. Returns the worst status logged (fmi2Error for an exception). */
+typedef struct {
+    Instance* c;
+    PyGILState_STATE g;
+    LogBuf log;
+} Call;
+
+static void call_begin(Call* k, Instance* c) {
+    memset(k, 0, sizeof *k);
+    k->c = c;
+    k->g = gil_enter();
+}
+
+/* result: the Python call's result (new reference, may be NULL: then the exception is taken) */
+static void call_check(Call* k, PyObject* result, const char* where) {
+    if (!result && py.PyErr_Occurred()) take_exception(&k->log, where);
+    else if (!result) logbuf_add(&k->log, fmi2Error, "logStatusError", where);
+}
+
+static fmi2Status call_end(Call* k) {
+    if (py.PyErr_Occurred()) take_exception(&k->log, "slave");
+    drain_queue(k->c, &k->log);
+    gil_leave(k->g);
+    fmi2Status worst = k->log.worst;
+    logbuf_flush(k->c, &k->log);
+    return worst;
+}
+
+/* The Python list of value references for vr[0..n) (cached: masters repeat their lists). GIL held. */
+static PyObject* vr_list(Instance* c, const fmi2ValueReference vr[], size_t n) {
+    PySlave* ps = PS(c);
+    for (int i = 0; i < VRCACHE; i++) {
+        VrList* e = &ps->vrcache[i];
+        if (e->list && e->n == n && memcmp(e->vr, vr, n * sizeof *vr) == 0) return e->list;
+    }
+    PyObject* list = py.PyList_New((Py_ssize_t)n);
+    if (!list) return NULL;
+    for (size_t i = 0; i < n; i++) {
+        PyObject* v = py.PyLong_FromLong((long)vr[i]);
+        if (!v) { py.Py_DecRef(list); return NULL; }
+        py.PyList_SetItem(list, (Py_ssize_t)i, v);
+    }
+    fmi2ValueReference* copy = malloc(n * sizeof *vr);
+    if (!copy) { py.Py_DecRef(list); return NULL; }
+    memcpy(copy, vr, n * sizeof *vr);
+    VrList* e = &ps->vrcache[ps->vrcache_next++ % VRCACHE];
+    if (e->list) py.Py_DecRef(e->list);
+    free(e->vr);
+    e->vr = copy;
+    e->n = n;
+    e->list = list;
+    return list;
+}
+
+static void vrcache_clear(Instance* c) {
+    PySlave* ps = PS(c);
+    for (int i = 0; i < VRCACHE; i++) {
+        if (ps->vrcache[i].list) py.Py_DecRef(ps->vrcache[i].list);
+        free(ps->vrcache[i].vr);
+        memset(&ps->vrcache[i], 0, sizeof ps->vrcache[i]);
+    }
+}
+
+/* ------------------------------------------------------------------ the slave object */
+/* Create the Python slave (GIL held). */
+static int make_slave(Instance* c, Call* k) {
+    PyObject* kwargs = py.PyDict_New();
+    PyObject* args = py.PyTuple_New(0);
+    PyObject* name = py.PyUnicode_FromString(c->name);
+    PyObject* res = py.PyUnicode_FromString(c->resources);
+    if (!kwargs || !args || !name || !res) {
+        call_check(k, NULL, "creating the slave");
+    } else {
+        py.PyDict_SetItemString(kwargs, "instance_name", name);
+        py.PyDict_SetItemString(kwargs, "resources", res);
+        PyObject* vis = py.PyBool_FromLong(c->visible);
+        py.PyDict_SetItemString(kwargs, "visible", vis);
+        py.Py_DecRef(vis);
+        PyObject* slave = py.PyObject_Call(PS(c)->cls, args, kwargs);
+        call_check(k, slave, "creating the slave");
+        if (slave) {
+            PyObject* q = py.PyObject_GetAttrString(slave, "log_queue");
+            if (!q) {
+                call_check(k, NULL, "the slave has no log_queue");
+                py.Py_DecRef(slave);
+            } else {
+                if (PS(c)->log_queue) py.Py_DecRef(PS(c)->log_queue);
+                if (PS(c)->slave) py.Py_DecRef(PS(c)->slave);
+                PS(c)->slave = slave;
+                PS(c)->log_queue = q;
+            }
+        }
+    }
+    if (kwargs) py.Py_DecRef(kwargs);
+    if (args) py.Py_DecRef(args);
+    if (name) py.Py_DecRef(name);
+    if (res) py.Py_DecRef(res);
+    return PS(c)->slave != NULL;
+}
+
+/* The bootstrap (resources/cdlfmu_boot.py, run once per library) imports this build's code under
+ * its own module names and returns the slave class. GIL held. */
+static PyObject* load_class(Instance* c, Call* k) {
+    if (!g_boot) {
+        PyObject* runpy = py.PyImport_ImportModule("runpy");
+        call_check(k, runpy, "importing runpy");
+        if (!runpy) return NULL;
+        PyObject* run_path = py.PyObject_GetAttrString(runpy, "run_path");
+        py.Py_DecRef(runpy);
+        call_check(k, run_path, "runpy.run_path");
+        if (!run_path) return NULL;
+        char path[PATH_MAX];
+        snprintf(path, sizeof path, "%s/%s", c->resources, BOOT_FILE);
+        PyObject* args = py.PyTuple_New(1);
+        py.PyTuple_SetItem(args, 0, py.PyUnicode_FromString(path));
+        PyObject* globals = py.PyObject_Call(run_path, args, NULL);
+        py.Py_DecRef(args);
+        py.Py_DecRef(run_path);
+        call_check(k, globals, "running the FMU's bootstrap");
+        if (!globals) return NULL;
+        PyObject* key = py.PyUnicode_FromString("load_class");
+        PyObject* get = intern("get");
+        PyObject* fn = py.PyObject_CallMethodObjArgs(globals, get, key, NULL);
+        py.Py_DecRef(get);
+        py.Py_DecRef(key);
+        py.Py_DecRef(globals);
+        if (!fn || fn == py.None) {
+            if (fn) py.Py_DecRef(fn);
+            call_check(k, NULL, "the FMU's bootstrap has no load_class");
+            return NULL;
+        }
+        g_boot = fn;
+    }
+    PyObject* args = py.PyTuple_New(3);
+    char cfg[PATH_MAX];
+    snprintf(cfg, sizeof cfg, "%s/%s", c->resources, CONFIG_FILE);
+    py.PyTuple_SetItem(args, 0, py.PyUnicode_FromString(c->resources));
+    py.PyTuple_SetItem(args, 1, py.PyUnicode_FromString(cfg));
+    py.PyTuple_SetItem(args, 2, py.PyBool_FromLong(g_started_here));
+    PyObject* cls = py.PyObject_Call(g_boot, args, NULL);
+    py.Py_DecRef(args);
+    call_check(k, cls, "loading the slave class");
+    return cls;
+}
+
+/* ------------------------------------------------------------------ the backend */
+int backend_ready(const Model* m, char* err, size_t errn) { return python_ready(m, err, errn); }
+
+/* The slave's optional _free_instance() hook breaks its reference cycles (GIL held; errors ignored). */
+static void release_slave(Instance* c) {
+    if (!PS(c)->slave) return;
+    PyObject* hook = py.PyObject_GetAttrString(PS(c)->slave, "_free_instance");
+    if (!hook) { py.PyErr_Clear(); return; }
+    PyObject* args = py.PyTuple_New(0);
+    PyObject* r = py.PyObject_Call(hook, args, NULL);
+    if (r) py.Py_DecRef(r); else py.PyErr_Clear();
+    py.Py_DecRef(args);
+    py.Py_DecRef(hook);
+}
+
+fmi2Status backend_create(Instance* c) {
+    PySlave* ps = calloc(1, sizeof *ps);
+    if (!ps) return fmi2Error;
+    c->slave = ps;
+    Call k;
+    call_begin(&k, c);
+    ps->cls = load_class(c, &k);
+    if (ps->cls) make_slave(c, &k);
+    fmi2Status st = call_end(&k);
+    if (!ps->slave || st >= fmi2Error) {
+        PyGILState_STATE g = gil_enter();
+        if (ps->log_queue) py.Py_DecRef(ps->log_queue);
+        if (ps->slave) py.Py_DecRef(ps->slave);
+        if (ps->cls) py.Py_DecRef(ps->cls);
+        gil_leave(g);
+        free(ps);
+        c->slave = NULL;
+        return fmi2Error;
+    }
+    return st;
+}
+
+void backend_destroy(Instance* c) {
+    PySlave* ps = PS(c);
+    if (!ps) return;
+    PyGILState_STATE g = gil_enter();
+    vrcache_clear(c);
+    release_slave(c);
+    if (ps->log_queue) py.Py_DecRef(ps->log_queue);
+    if (ps->slave) py.Py_DecRef(ps->slave);
+    if (ps->cls) py.Py_DecRef(ps->cls);
+    gil_leave(g);
+    free(ps);
+    c->slave = NULL;
+}
+
+fmi2Status backend_reset(Instance* c) {
+    Call k;
+    call_begin(&k, c);
+    vrcache_clear(c);
+    release_slave(c);
+    int ok = make_slave(c, &k);
+    fmi2Status st = call_end(&k);
+    return ok ? st : fmi2Error;
+}
+
+fmi2Status backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
+                                    int stop_defined, double stop) {
+    Call k;
+    call_begin(&k, c);
+    PyObject* t = py.PyFloat_FromDouble(start);
+    PyObject* pstop = stop_defined ? py.PyFloat_FromDouble(stop) : (py.Py_IncRef(py.None), py.None);
+    PyObject* tol = tolerance_defined ? py.PyFloat_FromDouble(tolerance) : (py.Py_IncRef(py.None), py.None);
+    PyObject* r = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_setup_experiment, t, pstop, tol, NULL);
+    call_check(&k, r, "setup_experiment");
+    if (r) py.Py_DecRef(r);
+    py.Py_DecRef(t); py.Py_DecRef(pstop); py.Py_DecRef(tol);
+    return call_end(&k);
+}
+
+static fmi2Status simple_call(Instance* c, PyObject* method, const char* where) {
+    Call k;
+    call_begin(&k, c);
+    PyObject* r = py.PyObject_CallMethodObjArgs(PS(c)->slave, method, NULL);
+    call_check(&k, r, where);
+    if (r) py.Py_DecRef(r);
+    return call_end(&k);
+}
+
+fmi2Status backend_enter_init(Instance* c) { return simple_call(c, s_enter_init, "enter_initialization_mode"); }
+fmi2Status backend_exit_init(Instance* c) { return simple_call(c, s_exit_init, "exit_initialization_mode"); }
+fmi2Status backend_terminate(Instance* c) { return simple_call(c, s_terminate, "terminate"); }
+
+static PyObject* method_of(int type, int setting) {
+    switch (type) {
+        case T_REAL: return setting ? s_set_real : s_get_real;
+        case T_INTEGER: return setting ? s_set_integer : s_get_integer;
+        case T_BOOLEAN: return setting ? s_set_boolean : s_get_boolean;
+        default: return setting ? s_set_string : s_get_string;
+    }
+}
+
+fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr, void* out,
+                       char*** strings_out) {
+    Call k;
+    call_begin(&k, c);
+    PyObject* list = vr_list(c, vr, nvr);
+    PyObject* r = list ? py.PyObject_CallMethodObjArgs(PS(c)->slave, method_of(type, 0), list, NULL) : NULL;
+    call_check(&k, r, fn);
+    char** strings = NULL;
+    if (r) {
+        Py_ssize_t n = py.PySequence_Size(r);
+        if (n != (Py_ssize_t)nvr) {
+            if (n < 0) py.PyErr_Clear();
+            logbuf_add(&k.log, fmi2Error, "logStatusError", "the slave returned the wrong number of values");
+        } else {
+            if (type == T_STRING) strings = calloc(nvr, sizeof(char*));
+            for (size_t i = 0; i < nvr; i++) {
+                PyObject* item = py.PySequence_GetItem(r, (Py_ssize_t)i);
+                if (!item) break;
+                if (type == T_REAL) {
+                    ((fmi2Real*)out)[i] = py.PyFloat_AsDouble(item);
+                } else if (type == T_STRING) {
+                    if (strings) strings[i] = py_text(item);
+                } else {
+                    long v = type == T_BOOLEAN ? py.PyObject_IsTrue(item) : py.PyLong_AsLong(item);
+                    if (type == T_BOOLEAN) ((fmi2Boolean*)out)[i] = v > 0 ? fmi2True : fmi2False;
+                    else ((fmi2Integer*)out)[i] = (fmi2Integer)v;
+                }
+                py.Py_DecRef(item);
+                if (py.PyErr_Occurred()) break;
+            }
+        }
+        py.Py_DecRef(r);
+    }
+    fmi2Status st = call_end(&k);
+    if (strings_out) *strings_out = strings;
+    else if (strings) {
+        for (size_t i = 0; i < nvr; i++) free(strings[i]);
+        free(strings);
+    }
+    return st;
+}
+
+fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr,
+                       const void* in) {
+    Call k;
+    call_begin(&k, c);
+    PyObject* list = vr_list(c, vr, nvr);
+    PyObject* values = py.PyList_New((Py_ssize_t)nvr);
+    int built = list && values;
+    for (size_t i = 0; built && i < nvr; i++) {
+        PyObject* v;
+        switch (type) {
+            case T_REAL: v = py.PyFloat_FromDouble(((const fmi2Real*)in)[i]); break;
+            case T_INTEGER: v = py.PyLong_FromLong(((const fmi2Integer*)in)[i]); break;
+            case T_BOOLEAN: v = py.PyBool_FromLong(((const fmi2Boolean*)in)[i] != fmi2False); break;
+            default: v = py.PyUnicode_FromString(((const fmi2String*)in)[i]); break; /* raises on bad UTF-8 */
+        }
+        if (!v) { built = 0; break; }
+        py.PyList_SetItem(values, (Py_ssize_t)i, v);
+    }
+    PyObject* r = built ? py.PyObject_CallMethodObjArgs(PS(c)->slave, method_of(type, 1), list, values, NULL) : NULL;
+    call_check(&k, r, fn);
+    if (r) py.Py_DecRef(r);
+    if (values) py.Py_DecRef(values);
+    return call_end(&k);
+}
+
+fmi2Status backend_do_step(Instance* c, double t, double h, int* completed) {
+    Call k;
+    call_begin(&k, c);
+    PyObject* pt = py.PyFloat_FromDouble(t);
+    PyObject* ph = py.PyFloat_FromDouble(h);
+    PyObject* r = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_do_step, pt, ph, NULL);
+    call_check(&k, r, "do_step");
+    int done = 0;
+    if (r) {
+        done = py.PyObject_IsTrue(r);
+        if (done < 0) { py.PyErr_Clear(); done = 0; }
+        py.Py_DecRef(r);
+    }
+    py.Py_DecRef(pt);
+    py.Py_DecRef(ph);
+    fmi2Status st = call_end(&k);
+    *completed = r ? done : -1; /* an exception is an error, not a refused step */
+    return st;
+}
+
+void* backend_state_get(Instance* c, fmi2Status* st) {
+    Call k;
+    call_begin(&k, c);
+    PyObject* r = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_get_state, NULL);
+    call_check(&k, r, "_get_fmu_state");
+    *st = call_end(&k);
+    return r;
+}
+
+fmi2Status backend_state_set(Instance* c, void* state) {
+    Call k;
+    call_begin(&k, c);
+    PyObject* r = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_set_state, (PyObject*)state, NULL);
+    call_check(&k, r, "_set_fmu_state");
+    if (r) py.Py_DecRef(r);
+    return call_end(&k);
+}
+
+void backend_state_free(void* state) {
+    if (!state) return;
+    PyGILState_STATE g = gil_enter();
+    py.Py_DecRef((PyObject*)state);
+    gil_leave(g);
+}
+
+fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
+    *data = NULL;
+    *n = 0;
+    Call k;
+    call_begin(&k, c);
+    PyObject* b = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_to_bytes, (PyObject*)state, NULL);
+    call_check(&k, b, "_fmu_state_to_bytes");
+    if (b) {
+        char* bytes = py.PyBytes_AsString(b);
+        Py_ssize_t len = bytes ? py.PyBytes_Size(b) : -1;
+        if (!bytes || len < 0) {
+            py.PyErr_Clear();
+            logbuf_add(&k.log, fmi2Error, "logStatusError", "_fmu_state_to_bytes did not return bytes");
+        } else {
+            *data = malloc((size_t)len + 1);
+            if (*data) { memcpy(*data, bytes, (size_t)len); *n = (size_t)len; }
+            else logbuf_add(&k.log, fmi2Error, "logStatusError", "out of memory");
+        }
+        py.Py_DecRef(b);
+    }
+    return call_end(&k);
+}
+
+void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n, fmi2Status* st) {
+    Call k;
+    call_begin(&k, c);
+    PyObject* bytes = py.PyBytes_FromStringAndSize((const char*)data, (Py_ssize_t)n);
+    PyObject* r = bytes ? py.PyObject_CallMethodObjArgs(PS(c)->slave, s_from_bytes, bytes, NULL) : NULL;
+    call_check(&k, r, "_fmu_state_from_bytes");
+    if (bytes) py.Py_DecRef(bytes);
+    *st = call_end(&k);
+    return r;
+}

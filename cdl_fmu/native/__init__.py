@@ -1,0 +1,29 @@
+"""The native flavour's equations: ``cdl_core.c`` (the twin of :mod:`cdl_fmu.core`) and ``models.c`` (each
+FMU's parameters, state and step over them). :mod:`cdl_fmu.boundary` links them with the FMI layer into the
+native FMUs; :func:`compile_core_library` builds the equations alone as a shared library, so tests can hold
+every kernel to the Python core through ctypes."""
+from __future__ import annotations
+
+import subprocess
+from pathlib import Path
+
+__all__ = ["HERE", "CORE_SOURCES", "MODEL_SOURCES", "CFLAGS", "compile_core_library"]
+
+HERE = Path(__file__).resolve().parent
+CORE_SOURCES = (HERE / "cdl_core.c",)
+MODEL_SOURCES = (HERE / "models.c",)
+HEADERS = (HERE / "cdl_core.h",)
+#: no -ffast-math and no contraction into fused multiply-adds: the arithmetic is the Python core's, in its order
+CFLAGS = ("-std=c11", "-O2", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra")
+
+
+def compile_core_library(dest: Path, cc: str = "cc") -> Path:
+    """``cdl_core.c`` as a shared library exporting every function of ``cdl_core.h``."""
+    dest = Path(dest)
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    cmd = [cc, *CFLAGS, "-fPIC", "-shared", "-fvisibility=hidden", "-DCDL_CORE_EXPORT", "-o", str(dest),
+           *map(str, CORE_SOURCES), "-lm"]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise RuntimeError(f"compiling {CORE_SOURCES[0].name} failed:\n{r.stderr.strip()}")
+    return dest

@@ -1,0 +1,386 @@
+/*
+ * The CDL closed loop's equations in C, the twin of cdl_fmu/core (see cdl_core.h). Each function
+ * names the Python function it mirrors and keeps its arithmetic in the same order.
+ */
+#include "cdl_core.h"
+
+#include <math.h>
+
+#ifndef M_PI
+#define M_PI 3.14159265358979323846
+#endif
+
+static VehicleParams vehicle(const double a[5]) { VehicleParams p = {a[0], a[1], a[2], a[3], a[4]}; return p; }
+static FrictionParams friction(const double a[4]) { FrictionParams f = {a[0], a[1], a[2], a[3]}; return f; }
+static ObserverParams observer(const double a[5]) { ObserverParams p = {a[0], a[1], a[2], a[3], a[4]}; return p; }
+static ControllerParams controller(const double a[7]) {
+    ControllerParams c = {a[0], a[1], a[2], a[3], a[4], a[5], a[6]};
+    return c;
+}
+static EllipseParams ellipse(const double a[6]) { EllipseParams e = {a[0], a[1], a[2], a[3], a[4], a[5]}; return e; }
+
+/* ================================================================ unicycle.py */
+
+/* taubar = J^T B tau: (tau_v, tau_omega) = ((tau_R + tau_L)/r, R (tau_R - tau_L)/r)  (`dynamics_v`) */
+void wheel_to_body(double tau_R, double tau_L, const VehicleParams* p, double* tau_v, double* tau_omega) {
+    *tau_v = (tau_R + tau_L) / p->r;
+    *tau_omega = p->R * (tau_R - tau_L) / p->r;
+}
+
+/* tau = (J^T B)^-1 taubar: (tau_R, tau_L) = r/2 (tau_v +- tau_omega / R) */
+void body_to_wheel(double tau_v, double tau_omega, const VehicleParams* p, double* tau_R, double* tau_L) {
+    *tau_R = 0.5 * p->r * (tau_v + tau_omega / p->R);
+    *tau_L = 0.5 * p->r * (tau_v - tau_omega / p->R);
+}
+
+/* H(u) = Cbar(u) u + Fbar(u) (`unknown_dynamics`): Cbar u = (-m d omega^2, m d v omega),
+ * Fbar = [c_v1 m v + c_v2 m v^2, c_w1 I omega + c_w2 I omega^2] */
+void H_true(double v, double omega, const VehicleParams* p, const FrictionParams* f, double* Hv, double* Hw) {
+    double cv = -p->m * p->d * omega * omega, cw = p->m * p->d * v * omega;
+    double fv = f->c_v1 * p->m * v + f->c_v2 * p->m * v * v;
+    double fw = f->c_w1 * p->I * omega + f->c_w2 * p->I * omega * omega;
+    *Hv = cv + fv;
+    *Hw = cw + fw;
+}
+
+/* `kinematics` and `dynamics_v`: (x', y', theta') = (v cos theta, v sin theta, omega);
+ * Mbar u' = taubar - Cbar(u) u - Fbar(u), Mbar = diag(m, m d^2 + I) */
+void unicycle_field(double theta, double v, double omega, double tau_v, double tau_omega, const VehicleParams* p,
+                    const FrictionParams* f, double out[5]) {
+    double Hv, Hw;
+    H_true(v, omega, p, f, &Hv, &Hw);
+    out[0] = v * cos(theta);
+    out[1] = v * sin(theta);
+    out[2] = omega;
+    out[3] = (tau_v - Hv) / p->m;
+    out[4] = (tau_omega - Hw) / (p->m * p->d * p->d + p->I);
+}
+
+/* ================================================================ observer.py */
+
+/* an angle wrapped to (-pi, pi] as atan2(sin e, cos e) */
+double wrap(double angle) { return atan2(sin(angle), cos(angle)); }
+
+/* (p_x, p_y) = (x cos th + y sin th, y cos th - x sin th)  (`p_rotatry_frame`) */
+void rotating_frame(double x, double y, double theta, double* p_x, double* p_y) {
+    double c = cos(theta), s = sin(theta);
+    *p_x = x * c + y * s;
+    *p_y = y * c - x * s;
+}
+
+/* `observer_omega`, `observer_v`:
+ * theta_hat' = omega_hat + (l1/eps) e_th,  omega_hat' = (l2/eps^2) e_th,
+ * p_x_hat' = v_hat + p_y omega_hat + (l1/eps) e_p,  v_hat' = (l2/eps^2) e_p,
+ * e_th = wrap(theta - theta_hat), e_p = p_x - p_x_hat */
+void observer_field(double theta_hat, double omega_hat, double p_x_hat, double v_hat, double x, double y,
+                    double theta, const ObserverParams* p, double out[4]) {
+    double px, py;
+    rotating_frame(x, y, theta, &px, &py);
+    double e_th = wrap(theta - theta_hat);
+    double e_p = px - p_x_hat;
+    double k1 = p->l1 / p->eps;
+    double k2 = p->l2 / (p->eps * p->eps);
+    out[0] = omega_hat + k1 * e_th;
+    out[1] = k2 * e_th;
+    out[2] = v_hat + py * omega_hat + k1 * e_p;
+    out[3] = k2 * e_p;
+}
+
+/* theta_hat = theta, p_x_hat = p_x, v_hat = omega_hat = 0 (no peaking); x_hat = [theta_hat, omega_hat, p_x_hat, v_hat] */
+void observer_init(double x, double y, double theta, double x_hat[4]) {
+    double px, py;
+    rotating_frame(x, y, theta, &px, &py);
+    x_hat[0] = theta;
+    x_hat[1] = 0.0;
+    x_hat[2] = px;
+    x_hat[3] = 0.0;
+}
+
+/* clip(value, -bound, bound); a NaN stays NaN, as with NumPy */
+double saturate(double value, double bound) {
+    double v = value < -bound ? -bound : value;
+    return v > bound ? bound : v;
+}
+
+/* |R(h lambda)| <= 1 for both eigenvalues of [[-l1/eps, 1], [-l2/eps^2, 0]], R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24 */
+static int rk4_stable(double h, const ObserverParams* p) {
+    double disc = p->l1 * p->l1 - 4.0 * p->l2;
+    double re[2], im[2];
+    if (disc >= 0.0) {
+        double s = sqrt(disc);
+        re[0] = (-p->l1 + s) / (2.0 * p->eps); re[1] = (-p->l1 - s) / (2.0 * p->eps);
+        im[0] = im[1] = 0.0;
+    } else {
+        double s = sqrt(-disc);
+        re[0] = re[1] = -p->l1 / (2.0 * p->eps);
+        im[0] = s / (2.0 * p->eps); im[1] = -im[0];
+    }
+    for (int k = 0; k < 2; k++) {
+        double zr = h * re[k], zi = h * im[k];
+        double z2r = zr * zr - zi * zi, z2i = 2.0 * zr * zi;
+        double z3r = z2r * zr - z2i * zi, z3i = z2r * zi + z2i * zr;
+        double z4r = z2r * z2r - z2i * z2i, z4i = 2.0 * z2r * z2i;
+        double Rr = 1.0 + zr + z2r / 2.0 + z3r / 6.0 + z4r / 24.0;
+        double Ri = zi + z2i / 2.0 + z3i / 6.0 + z4i / 24.0;
+        if (!(hypot(Rr, Ri) <= 1.0)) return 0;
+    }
+    return 1;
+}
+
+/* The largest step for which classical RK4 is stable on the observer's error dynamics (bisection),
+ * about 2.6 eps for l1 = l2 = 1 (observer.rk4_stable_step) */
+double rk4_stable_step(const ObserverParams* p) {
+    double lo = 0.0, hi = 10.0 * p->eps;
+    while (rk4_stable(hi, p)) { lo = hi; hi = 2.0 * hi; }
+    for (int i = 0; i < 60; i++) {
+        double mid = 0.5 * (lo + hi);
+        if (rk4_stable(mid, p)) lo = mid; else hi = mid;
+    }
+    return lo;
+}
+
+/* ================================================================ reference.py */
+
+/* continuous heading of the tangent (-a w sin s, b w cos s) (reference._heading) */
+static double heading(double s, double a, double b, double w) {
+    double sn = sin(s), cs = cos(s);
+    double delta = atan2((a - b) * sn * cs, a * sn * sn + b * cs * cs);
+    return s + copysign(M_PI / 2, w) + delta;
+}
+
+/* The seven reference signals (x_r, y_r, theta_r, v_r, omega_r, v_r_dot, omega_r_dot) at t
+ * (reference.ellipse_signals_arrays): s = w t + phase, D(s) = a^2 sin^2 s + b^2 cos^2 s,
+ * v_r = |w| sqrt(D), omega_r = a b w / D, v_r_dot = |w| w (a^2 - b^2) sin s cos s / sqrt(D),
+ * omega_r_dot = -2 a b w^2 (a^2 - b^2) sin s cos s / D^2 */
+void ellipse_signals(double t, const EllipseParams* e, double out[7]) {
+    double a = e->a_x, b = e->a_y, w = e->rate;
+    double s = w * t + e->phase;
+    double sn = sin(s), cs = cos(s);
+    double D = a * a * sn * sn + b * b * cs * cs;
+    double k = (a * a - b * b) * sn * cs;
+    double th0 = heading(e->phase, a, b, w);
+    double offset = 2.0 * M_PI * floor((th0 - atan2(sin(th0), cos(th0))) / (2.0 * M_PI) + 0.5);
+    double sqrtD = sqrt(D);
+    out[0] = e->c_x + a * cs;
+    out[1] = e->c_y + b * sn;
+    out[2] = heading(s, a, b, w) - offset;
+    out[3] = fabs(w) * sqrtD;
+    out[4] = a * b * w / D;
+    out[5] = fabs(w) * w * k / sqrtD;
+    out[6] = -2.0 * a * b * w * w * k / (D * D);
+}
+
+/* ================================================================ control.py, rbf.py */
+
+/* [x_e, y_e, th_e] = [[cos th, sin th, 0], [-sin th, cos th, 0], [0, 0, 1]] (q_r - q), th_e wrapped */
+void body_frame_error(double x, double y, double th, double x_r, double y_r, double theta_r, double* x_e, double* y_e,
+                      double* th_e) {
+    double dx = x_r - x, dy = y_r - y;
+    double c = cos(th), s = sin(th);
+    *x_e = c * dx + s * dy;
+    *y_e = -s * dx + c * dy;
+    *th_e = wrap(theta_r - th);
+}
+
+/* `uc`: v_c = v_r cos th_e + Kx x_e; omega_c = omega_r + v_r Ky y_e + Kth sin th_e */
+void uc(double x_e, double y_e, double th_e, double v_r, double omega_r, const ControllerParams* c, double* v_c,
+        double* w_c) {
+    *v_c = v_r * cos(th_e) + c->Kx * x_e;
+    *w_c = omega_r + v_r * c->Ky * y_e + c->Kth * sin(th_e);
+}
+
+/* d/dt `uc` along the error dynamics (`error_dynamics_q`), with (v, omega) = the estimates */
+void uc_dot(double x_e, double y_e, double th_e, double v_r, double omega_r, double v_r_dot, double omega_r_dot,
+            double v, double omega, const ControllerParams* c, double* vc_dot, double* wc_dot) {
+    double cs = cos(th_e), sn = sin(th_e);
+    double xe_dot = v_r * cs + omega * y_e - v;
+    double ye_dot = v_r * sn - omega * x_e;
+    double th_dot = omega_r - omega;
+    *vc_dot = v_r_dot * cs - v_r * sn * th_dot + c->Kx * xe_dot;
+    *wc_dot = omega_r_dot + c->Ky * (v_r_dot * y_e + v_r * ye_dot) + c->Kth * cs * th_dot;
+}
+
+/* `input_actual`: taubar = Mbar u_c' + W^T S(X) + Ku (u_c - u_hat) + [x_e, sin(th_e) / Ky] */
+void torque_law(double vc_dot, double wc_dot, double nn_v, double nn_w, double v_c, double w_c, double v_hat,
+                double omega_hat, double x_e, double th_e, const VehicleParams* p, const ControllerParams* c,
+                double* tau_v, double* tau_w) {
+    *tau_v = p->m * vc_dot + nn_v + c->Ku * (v_c - v_hat) + x_e;
+    *tau_w = (p->m * p->d * p->d + p->I) * wc_dot + nn_w + c->Ku * (w_c - omega_hat) + sin(th_e) / c->Ky;
+}
+
+/* s_i = exp(-((v - mu_i,v)^2 + (omega - mu_i,omega)^2) / sigma^2) */
+void gaussian(double v, double omega, const double* mu_v, const double* mu_w, size_t n, double sigma, double* S) {
+    for (size_t i = 0; i < n; i++) {
+        double dv = v - mu_v[i];
+        double dw = omega - mu_w[i];
+        S[i] = exp(-(dv * dv + dw * dw) / (sigma * sigma));
+    }
+}
+
+/* np.linspace(lo, hi, n): lo + k (hi - lo)/(n - 1), the last exactly hi */
+static double linspace_at(double lo, double hi, int n, int k) {
+    if (n == 1) return lo;
+    if (k == n - 1) return hi;
+    double step = (hi - lo) / (double)(n - 1);
+    return (double)k * step + lo;
+}
+
+/* lattice centres, the omega index fastest: i = i_v n_omega + i_omega (rbf.centres) */
+void centres(int n_v, int n_omega, double v_min, double v_max, double omega_min, double omega_max, double* mu_v,
+             double* mu_w) {
+    for (int iv = 0; iv < n_v; iv++)
+        for (int iw = 0; iw < n_omega; iw++) {
+            mu_v[iv * n_omega + iw] = linspace_at(v_min, v_max, n_v, iv);
+            mu_w[iv * n_omega + iw] = linspace_at(omega_min, omega_max, n_omega, iw);
+        }
+}
+
+/* W^T S(X), W (n, 2) row-major */
+void nn_output(const double* W, const double* S, size_t n, double nn[2]) {
+    double a = 0.0, b = 0.0;
+    for (size_t i = 0; i < n; i++) {
+        a += W[2 * i] * S[i];
+        b += W[2 * i + 1] * S[i];
+    }
+    nn[0] = a;
+    nn[1] = b;
+}
+
+/* ================================================================ integrators.py, learning.py, metrics.py */
+
+/* RK4 of x' = c - a x with c, a held, in closed form: x + h (c - a x) (1 - z/2 + z^2/6 - z^3/24), z = a h */
+double rk4_step_linear(double x, double c, double a, double h) {
+    double z = a * h;
+    return x + h * (c - a * x) * (1.0 - z / 2.0 + z * z / 6.0 - z * z * z / 24.0);
+}
+
+/* the part of the segment (t0, W0)-(t1, W1) inside [t_a, t_b] added to integral (trapezoidal rule, linear
+ * interpolation at a window end); returns the time covered (`W_bar`) */
+double window_segment(double* integral, size_t count, double t_a, double t_b, double t0, const double* W0, double t1,
+                      const double* W1) {
+    double lo = t0 >= t_a ? t0 : t_a, hi = t1 <= t_b ? t1 : t_b;
+    if (hi <= lo || t1 <= t0) return 0.0;
+    double a = (lo - t0) / (t1 - t0), b = (hi - t0) / (t1 - t0);
+    for (size_t i = 0; i < count; i++) {
+        double Wlo = W0[i] + a * (W1[i] - W0[i]);
+        double Whi = W0[i] + b * (W1[i] - W0[i]);
+        integral[i] += 0.5 * (hi - lo) * (Wlo + Whi);
+    }
+    return hi - lo;
+}
+
+/* the 1-norms of W's two columns, W (n, 2) row-major */
+void weight_norm1(const double* W, size_t n, double norms[2]) {
+    double a = 0.0, b = 0.0;
+    for (size_t i = 0; i < n; i++) {
+        a += fabs(W[2 * i]);
+        b += fabs(W[2 * i + 1]);
+    }
+    norms[0] = a;
+    norms[1] = b;
+}
+
+/* ================================================================ kernels.py */
+
+void plant_outputs(const double s[5], const double vp[5], const double fp[4], double out[7]) {
+    VehicleParams p = vehicle(vp);
+    FrictionParams f = friction(fp);
+    double Hv, Hw;
+    H_true(s[3], s[4], &p, &f, &Hv, &Hw);
+    for (int i = 0; i < 5; i++) out[i] = s[i];
+    out[5] = Hv;
+    out[6] = Hw;
+}
+
+/* RK4 of `kinematics` and `dynamics_v` over h with the wheel torques held; s in place, then the outputs */
+void plant_step(double s[5], const double tau[2], double out[7], const double vp[5], const double fp[4], double h) {
+    VehicleParams p = vehicle(vp);
+    FrictionParams f = friction(fp);
+    double tau_v, tau_w, k1[5], k2[5], k3[5], k4[5], x[5];
+    wheel_to_body(tau[0], tau[1], &p, &tau_v, &tau_w);
+    unicycle_field(s[2], s[3], s[4], tau_v, tau_w, &p, &f, k1);
+    for (int i = 0; i < 5; i++) x[i] = s[i] + 0.5 * h * k1[i];
+    unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k2);
+    for (int i = 0; i < 5; i++) x[i] = s[i] + 0.5 * h * k2[i];
+    unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k3);
+    for (int i = 0; i < 5; i++) x[i] = s[i] + h * k3[i];
+    unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k4);
+    for (int i = 0; i < 5; i++) s[i] = s[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    plant_outputs(s, vp, fp, out);
+}
+
+/* (sat v_hat, sat omega_hat, theta_hat, p_x_hat) of x_hat = [theta_hat, omega_hat, p_x_hat, v_hat] */
+void observer_outputs(const double x_hat[4], const double op[5], double out[4]) {
+    ObserverParams p = observer(op);
+    out[0] = saturate(x_hat[3], p.v_max);
+    out[1] = saturate(x_hat[1], p.omega_max);
+    out[2] = x_hat[0];
+    out[3] = x_hat[2];
+}
+
+/* RK4 of `observer_omega`, `observer_v` over h with the measured pose held; x_hat in place */
+void observer_step(double x_hat[4], const double pose[3], double out[4], const double op[5], double h) {
+    ObserverParams p = observer(op);
+    double k1[4], k2[4], k3[4], k4[4], x[4];
+    observer_field(x_hat[0], x_hat[1], x_hat[2], x_hat[3], pose[0], pose[1], pose[2], &p, k1);
+    for (int i = 0; i < 4; i++) x[i] = x_hat[i] + 0.5 * h * k1[i];
+    observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k2);
+    for (int i = 0; i < 4; i++) x[i] = x_hat[i] + 0.5 * h * k2[i];
+    observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k3);
+    for (int i = 0; i < 4; i++) x[i] = x_hat[i] + h * k3[i];
+    observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k4);
+    for (int i = 0; i < 4; i++) x_hat[i] = x_hat[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    observer_outputs(x_hat, op, out);
+}
+
+void reference_outputs(double t, const double ep[6], double out[7]) {
+    EllipseParams e = ellipse(ep);
+    ellipse_signals(t, &e, out);
+}
+
+/* `input_actual` (with W = W_bar: `input_exp`) of one vehicle: out = (tau_R, tau_L, x_e, y_e, th_e, nn_v,
+ * nn_omega); keeps S(X), X = u_hat, and u_tilde = u_c - u_hat for the weight law */
+void controller_outputs(const double pose[3], const double est[2], const double ref[7], const double* W,
+                        const double* mu_v, const double* mu_w, size_t n, double sigma, const double vp[5],
+                        const double cp[7], double* S, double u_tilde[2], double out[7]) {
+    VehicleParams p = vehicle(vp);
+    ControllerParams c = controller(cp);
+    double v_hat = est[0], omega_hat = est[1];
+    double x_e, y_e, th_e, v_c, w_c, vc_dot, wc_dot, nn[2], tau_v, tau_w, tau_R, tau_L;
+    body_frame_error(pose[0], pose[1], pose[2], ref[0], ref[1], ref[2], &x_e, &y_e, &th_e);
+    uc(x_e, y_e, th_e, ref[3], ref[4], &c, &v_c, &w_c);
+    uc_dot(x_e, y_e, th_e, ref[3], ref[4], ref[5], ref[6], v_hat, omega_hat, &c, &vc_dot, &wc_dot);
+    gaussian(v_hat, omega_hat, mu_v, mu_w, n, sigma, S);
+    u_tilde[0] = v_c - v_hat;
+    u_tilde[1] = w_c - omega_hat;
+    nn_output(W, S, n, nn);
+    torque_law(vc_dot, wc_dot, nn[0], nn[1], v_c, w_c, v_hat, omega_hat, x_e, th_e, &p, &c, &tau_v, &tau_w);
+    body_to_wheel(tau_v, tau_w, &p, &tau_R, &tau_L);
+    out[0] = tau_R;
+    out[1] = tau_L;
+    out[2] = x_e;
+    out[3] = y_e;
+    out[4] = th_e;
+    out[5] = nn[0];
+    out[6] = nn[1];
+}
+
+/* One step of `weight_updating_law` (RK4, closed form) with S, u_tilde and the neighbour sum held:
+ * W' = c - a W, c = Gamma S u_tilde^T + beta sum_j a_ij W_j, a = gamma + beta degree; W (n, 2) in place.
+ * Adds the step to the W_bar window integral and returns the time it covered; norms = W's column 1-norms;
+ * work: 2 n doubles of scratch */
+double controller_learn(double* W, const double* S, const double u_tilde[2], const double* nsum, size_t n,
+                        double degree, const double cp[7], double t, double h, double* integral, double t_a,
+                        double t_b, double norms[2], double* work) {
+    ControllerParams c = controller(cp);
+    double a = c.gamma + c.beta * degree;
+    for (size_t i = 0; i < n; i++)
+        for (size_t j = 0; j < 2; j++) {
+            double ci = c.Gamma * S[i] * u_tilde[j] + c.beta * nsum[2 * i + j];
+            work[2 * i + j] = rk4_step_linear(W[2 * i + j], ci, a, h);
+        }
+    double covered = window_segment(integral, 2 * n, t_a, t_b, t, W, t + h, work);
+    for (size_t i = 0; i < 2 * n; i++) W[i] = work[i];
+    weight_norm1(W, n, norms);
+    return covered;
+}

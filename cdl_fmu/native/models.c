@@ -1,0 +1,278 @@
+/*
+ * The native FMUs' models over the C equations (cdl_core.c): what each Python slave of cdl_fmu/fmi does,
+ * with the same parameter checks and messages. The native backend (backend_native.c) owns the value
+ * tables, the internal substeps, the finite checks and the FMU states; a model validates, initialises,
+ * refreshes its outputs and takes one (sub)step.
+ */
+#include "native_model.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "cdl_core.h"
+
+#define R(n, k) ((n)->r[(n)->vr[k]])
+#define RP(n, k) (&(n)->r[(n)->vr[k]])
+
+void native_repr(double v, char* out, size_t n) {
+    if (isnan(v)) { snprintf(out, n, "nan"); return; }
+    if (isinf(v)) { snprintf(out, n, v > 0 ? "inf" : "-inf"); return; }
+    for (int p = 1; p <= 17; p++) {
+        snprintf(out, n, "%.*g", p, v);
+        if (strtod(out, NULL) == v) break;
+    }
+    if (!strpbrk(out, ".en")) strncat(out, ".0", n - strlen(out) - 1);
+}
+
+/* Python's message for a parameter out of its domain (cdl_fmu/core/params.py) */
+static int bad(char* err, size_t errn, const char* name, const char* rule, double v) {
+    char rv[40];
+    native_repr(v, rv, sizeof rv);
+    snprintf(err, errn, "%s must be %s (got %s)", name, rule, rv);
+    return 0;
+}
+
+static int positive(char* err, size_t errn, const char* name, double v) {
+    return (isfinite(v) && v > 0.0) ? 1 : bad(err, errn, name, "a finite number > 0", v);
+}
+
+static int nonnegative(char* err, size_t errn, const char* name, double v) {
+    return (isfinite(v) && v >= 0.0) ? 1 : bad(err, errn, name, "a finite number >= 0", v);
+}
+
+static int finite(char* err, size_t errn, const char* name, double v) {
+    return isfinite(v) ? 1 : bad(err, errn, name, "finite", v);
+}
+
+/* VehicleParams.validate */
+static int vehicle_ok(const double vp[5], char* err, size_t errn) {
+    return positive(err, errn, "m", vp[0]) && positive(err, errn, "I", vp[1]) && positive(err, errn, "R", vp[3]) &&
+           positive(err, errn, "r", vp[4]) && nonnegative(err, errn, "d", vp[2]);
+}
+
+/* ================================================================ UnicyclePlant (unicycle_plant.py) */
+enum { P_TAU, P_X, P_M, P_I, P_D, P_RR, P_RW, P_CV1, P_CV2, P_CW1, P_CW2, P_X0, P_Y0, P_TH0, P_V0, P_W0 };
+static const char* const PLANT_VARS[] = {"tau_right", "x", "m", "I", "d", "R", "r", "c_v1", "c_v2", "c_w1", "c_w2",
+                                         "x0", "y0", "theta0", "v0", "omega0", NULL};
+/* aux: vp[5], fp[4] */
+
+static int plant_init(NativeInst* n, int fresh, char* err, size_t errn) {
+    double* vp = n->aux;
+    double* fp = n->aux + 5;
+    static const int V[5] = {P_M, P_I, P_D, P_RR, P_RW};
+    static const int F[4] = {P_CV1, P_CV2, P_CW1, P_CW2};
+    for (int i = 0; i < 5; i++) vp[i] = R(n, V[i]);
+    for (int i = 0; i < 4; i++) fp[i] = R(n, F[i]);
+    if (!vehicle_ok(vp, err, errn)) return 0;
+    static const char* const FN[4] = {"c_v1", "c_v2", "c_w1", "c_w2"};
+    for (int i = 0; i < 4; i++)
+        if (!finite(err, errn, FN[i], fp[i])) return 0;
+    static const char* const INIT[5] = {"initial x", "initial y", "initial theta", "initial v", "initial omega"};
+    for (int i = 0; i < 5; i++)
+        if (!finite(err, errn, INIT[i], R(n, P_X0 + i))) return 0;
+    if (fresh)
+        for (int i = 0; i < 5; i++) n->x[i] = R(n, P_X0 + i);
+    return 1;
+}
+
+static void plant_refresh(NativeInst* n) { plant_outputs(n->x, n->aux, n->aux + 5, RP(n, P_X)); }
+
+static int plant_step_(NativeInst* n, double t, double h, char* err, size_t errn) {
+    (void)t; (void)err; (void)errn;
+    plant_step(n->x, RP(n, P_TAU), RP(n, P_X), n->aux, n->aux + 5, h);
+    return 1;
+}
+
+/* ================================================================ HighGainObserver (high_gain_observer.py) */
+enum { O_POSE, O_OUT, O_EPS, O_L1, O_L2, O_VMAX, O_WMAX };
+static const char* const OBSERVER_VARS[] = {"x", "v_hat", "eps", "l1", "l2", "v_max", "omega_max", NULL};
+/* aux: op[5], h_max */
+
+static int observer_init_(NativeInst* n, int fresh, char* err, size_t errn) {
+    double* op = n->aux;
+    for (int i = 0; i < 5; i++) op[i] = R(n, O_EPS + i);
+    if (!positive(err, errn, "eps", op[0]) || !positive(err, errn, "v_max", op[3]) ||
+        !positive(err, errn, "omega_max", op[4]) || !finite(err, errn, "l1", op[1]) || !finite(err, errn, "l2", op[2]))
+        return 0;
+    if (!(op[1] > 0.0 && op[2] > 0.0)) {
+        char a[40], b[40];
+        native_repr(op[1], a, sizeof a);
+        native_repr(op[2], b, sizeof b);
+        snprintf(err, errn, "l1, l2 must make [[-l1, 1], [-l2, 0]] Hurwitz, i.e. l1 > 0 and l2 > 0 (got l1=%s, l2=%s)",
+                 a, b);
+        return 0;
+    }
+    ObserverParams p = {op[0], op[1], op[2], op[3], op[4]};
+    n->aux[5] = rk4_stable_step(&p);
+    if (n->solver_step > n->aux[5]) {
+        snprintf(err, errn, "solver_step = %g s is beyond the observer's RK4 stability limit %.3g s (about 2.6 eps, "
+                 "eps = %g s): its estimates would diverge; set solver_step below the limit, or a larger eps",
+                 n->solver_step, n->aux[5], op[0]);
+        return 0;
+    }
+    if (fresh) {
+        const double* pose = RP(n, O_POSE); /* theta_hat(0) = theta(0), p_x_hat(0) = p_x(0), no peaking */
+        observer_init(pose[0], pose[1], pose[2], n->x);
+    }
+    return 1;
+}
+
+static void observer_refresh(NativeInst* n) { observer_outputs(n->x, n->aux, RP(n, O_OUT)); }
+
+static int observer_step_(NativeInst* n, double t, double h, char* err, size_t errn) {
+    (void)t;
+    if (h > n->aux[5]) {
+        snprintf(err, errn, "%s: the step h = %g s is beyond the observer's RK4 stability limit %.3g s (about 2.6 eps, "
+                 "eps = %g s): its estimates would diverge; use a shorter communication step or a larger eps",
+                 n->instance_name, h, n->aux[5], n->aux[0]);
+        return 0;
+    }
+    observer_step(n->x, RP(n, O_POSE), RP(n, O_OUT), n->aux, h);
+    return 1;
+}
+
+/* ================================================================ EllipseReference (ellipse_reference.py) */
+enum { E_OUT, E_CX, E_CY, E_AX, E_AY, E_PHASE, E_RATE };
+static const char* const REFERENCE_VARS[] = {"x_r", "c_x", "c_y", "a_x", "a_y", "phase", "rate", NULL};
+/* x: [t]; aux: ep[6] */
+
+static int reference_init(NativeInst* n, int fresh, char* err, size_t errn) {
+    double* ep = n->aux;
+    for (int i = 0; i < 6; i++) ep[i] = R(n, E_CX + i);
+    if (!finite(err, errn, "c_x", ep[0]) || !finite(err, errn, "c_y", ep[1]) || !finite(err, errn, "phase", ep[4]))
+        return 0;
+    if (!positive(err, errn, "a_x", ep[2]) || !positive(err, errn, "a_y", ep[3])) return 0;
+    if (!(isfinite(ep[5]) && ep[5] != 0.0)) return bad(err, errn, "rate", "finite and non-zero", ep[5]);
+    if (fresh) n->x[0] = n->start_time;
+    return 1;
+}
+
+static void reference_refresh(NativeInst* n) { reference_outputs(n->x[0], n->aux, RP(n, E_OUT)); }
+
+static int reference_step(NativeInst* n, double t, double h, char* err, size_t errn) {
+    (void)err; (void)errn;
+    n->x[0] = t + h;
+    reference_refresh(n);
+    return 1;
+}
+
+/* ================================================================ CdlController (cdl_controller.py) */
+#define NN 25
+enum {
+    C_POSE, C_EST, C_REF, C_NSUM, C_FT, C_NORMS, C_COVERED, C_W, C_WBAR, C_KX, C_KY, C_KTH, C_KU, C_GAMMA, C_GAMMA_L,
+    C_BETA, C_DEGREE, C_M, C_I, C_D, C_RR, C_RW, C_VMIN, C_VMAX, C_WMIN, C_WMAX, C_SIGMA, C_TA, C_TB, C_WL, C_MODE
+};
+static const char* const CONTROLLER_VARS[] = {
+    "x", "v_hat", "x_r", "neighbour_sum[1,1]", "tau_right", "W_hat_norm1_v", "wbar_covered", "W_hat[1,1]",
+    "W_bar[1,1]", "Kx", "Ky", "Kth", "Ku", "Gamma", "gamma", "beta", "degree", "m", "I", "d", "R", "r",
+    "rbf_v_min", "rbf_v_max", "rbf_omega_min", "rbf_omega_max", "rbf_sigma", "wbar_start", "wbar_end",
+    "W_learned[1,1]", "S:mode", NULL};
+/* x: integral[50], covered; aux: learning, vp[5], cp[7], mu_v[25], mu_w[25], S[25], u_tilde[2], work[50] */
+enum { A_LEARN = 0, A_VP = 1, A_CP = 6, A_MUV = 13, A_MUW = 38, A_S = 63, A_UT = 88, A_WORK = 90, A_END = 140 };
+
+static void publish_wbar(NativeInst* n) {
+    double covered = n->x[2 * NN];
+    R(n, C_COVERED) = covered;
+    double* Wbar = RP(n, C_WBAR);
+    for (int i = 0; i < 2 * NN; i++) Wbar[i] = covered <= 0.0 ? 0.0 : n->x[i] / covered;
+}
+
+static int controller_init(NativeInst* n, int fresh, char* err, size_t errn) {
+    const char* mode = n->sv[n->vr[C_MODE]];
+    int learning = strcmp(mode, "learning") == 0;
+    if (!learning && strcmp(mode, "experience") != 0) {
+        snprintf(err, errn, "mode must be 'learning' or 'experience' (got '%s')", mode);
+        return 0;
+    }
+    n->aux[A_LEARN] = learning;
+    double* cp = n->aux + A_CP;
+    double* vp = n->aux + A_VP;
+    for (int i = 0; i < 7; i++) cp[i] = R(n, C_KX + i);
+    static const char* const CN[7] = {"Kx", "Ky", "Kth", "Ku", "Gamma", "gamma", "beta"};
+    for (int i = 0; i < 5; i++)
+        if (!positive(err, errn, CN[i], cp[i])) return 0;
+    for (int i = 5; i < 7; i++)
+        if (!nonnegative(err, errn, CN[i], cp[i])) return 0;
+    static const int V[5] = {C_M, C_I, C_D, C_RR, C_RW};
+    for (int i = 0; i < 5; i++) vp[i] = R(n, V[i]);
+    if (!vehicle_ok(vp, err, errn)) return 0;
+    double v_min = R(n, C_VMIN), v_max = R(n, C_VMAX), w_min = R(n, C_WMIN), w_max = R(n, C_WMAX), sigma = R(n, C_SIGMA);
+    if (!positive(err, errn, "sigma", sigma) || !finite(err, errn, "v_min", v_min) || !finite(err, errn, "v_max", v_max) ||
+        !finite(err, errn, "omega_min", w_min) || !finite(err, errn, "omega_max", w_max))
+        return 0;
+    if (!(v_max > v_min)) {
+        char a[40], b[40];
+        native_repr(v_min, a, sizeof a);
+        native_repr(v_max, b, sizeof b);
+        snprintf(err, errn, "v_max must be > v_min (got %s, %s)", a, b);
+        return 0;
+    }
+    if (!(w_max > w_min)) {
+        char a[40], b[40];
+        native_repr(w_min, a, sizeof a);
+        native_repr(w_max, b, sizeof b);
+        snprintf(err, errn, "omega_max must be > omega_min (got %s, %s)", a, b);
+        return 0;
+    }
+    double degree = R(n, C_DEGREE);
+    if (!(isfinite(degree) && degree >= 0)) return bad(err, errn, "degree", "a finite number >= 0", degree);
+    centres(5, 5, v_min, v_max, w_min, w_max, n->aux + A_MUV, n->aux + A_MUW);
+    const double* WL = RP(n, C_WL);
+    for (int i = 0; i < 2 * NN; i++)
+        if (!isfinite(WL[i])) { snprintf(err, errn, "W_learned must be finite"); return 0; }
+    double t_a = R(n, C_TA), t_b = R(n, C_TB);
+    if (!(isfinite(t_a) && isfinite(t_b) && t_b > t_a)) {
+        char a[40], b[40];
+        native_repr(t_a, a, sizeof a);
+        native_repr(t_b, b, sizeof b);
+        snprintf(err, errn, "wbar_end must be > wbar_start (got %s, %s)", a, b);
+        return 0;
+    }
+    if (fresh) {
+        double* W = RP(n, C_W); /* the weights live in the W_hat outputs */
+        for (int i = 0; i < 2 * NN; i++) W[i] = learning ? 0.0 : WL[i];
+        for (int i = 0; i <= 2 * NN; i++) n->x[i] = 0.0;
+        for (int i = 0; i < NN; i++) n->aux[A_S + i] = 0.0;
+        n->aux[A_UT] = n->aux[A_UT + 1] = 0.0;
+    }
+    weight_norm1(RP(n, C_W), NN, RP(n, C_NORMS));
+    publish_wbar(n);
+    return 1;
+}
+
+static void controller_refresh(NativeInst* n) {
+    controller_outputs(RP(n, C_POSE), RP(n, C_EST), RP(n, C_REF), RP(n, C_W), n->aux + A_MUV, n->aux + A_MUW, NN,
+                       R(n, C_SIGMA), n->aux + A_VP, n->aux + A_CP, n->aux + A_S, n->aux + A_UT, RP(n, C_FT));
+}
+
+static int controller_step(NativeInst* n, double t, double h, char* err, size_t errn) {
+    (void)err; (void)errn;
+    if (!n->aux[A_LEARN]) return 1;
+    if (n->dirty) controller_refresh(n); /* S(X) and u_tilde at the current inputs, held over the step */
+    double covered = controller_learn(RP(n, C_W), n->aux + A_S, n->aux + A_UT, RP(n, C_NSUM), NN, R(n, C_DEGREE),
+                                      n->aux + A_CP, t, h, n->x, R(n, C_TA), R(n, C_TB), RP(n, C_NORMS),
+                                      n->aux + A_WORK);
+    if (covered > 0.0) { /* the mean only moves while the window is open */
+        n->x[2 * NN] += covered;
+        publish_wbar(n);
+    }
+    return 1;
+}
+
+/* ================================================================ the table */
+static const NativeModel MODELS[] = {
+    {"UnicyclePlant", 5, 9, PLANT_VARS, plant_init, plant_refresh, plant_step_},
+    {"HighGainObserver", 4, 6, OBSERVER_VARS, observer_init_, observer_refresh, observer_step_},
+    {"EllipseReference", 1, 6, REFERENCE_VARS, reference_init, reference_refresh, reference_step},
+    {"CdlController", 2 * NN + 1, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step},
+    {"TrainedCdlController", 2 * NN + 1, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step},
+};
+
+const NativeModel* native_model(const char* model_name) {
+    if (!model_name) return NULL;
+    for (size_t i = 0; i < sizeof MODELS / sizeof MODELS[0]; i++)
+        if (strcmp(MODELS[i].name, model_name) == 0) return &MODELS[i];
+    return NULL;
+}
