@@ -76,11 +76,11 @@ class NoNativeFlavour(ValueError):
 
 def check_flavour(flavour: str, model: Optional[str] = None) -> None:
     """One line when a flavour does not exist, or ``model`` has no FMU of that flavour."""
-    from .fmi import FLAVOURS, NATIVE_MODELS
+    from .fmi import FLAVOURS, NATIVE_MODELS, has_native
 
     if flavour not in FLAVOURS:
         raise NoNativeFlavour(f"flavour {flavour!r} does not exist (known: {', '.join(FLAVOURS)})")
-    if flavour == "native" and model is not None and model not in NATIVE_MODELS:
+    if flavour == "native" and model is not None and not has_native(model):
         raise NoNativeFlavour(f"{model} has no native flavour (native: {', '.join(sorted(NATIVE_MODELS))})")
 
 

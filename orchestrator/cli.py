@@ -10,6 +10,8 @@ import sys
 from pathlib import Path
 from typing import List, Optional
 
+from cdl_fmu.fmi import FLAVOURS
+
 from .master import RunAborted
 
 __all__ = ["main"]
@@ -60,16 +62,21 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("build", help="build the FMUs")
     b.set_defaults(execute=_cmd_build)
     b.add_argument("--out", type=Path, default=Path("fmus"), help="output folder (default: fmus/)")
+    b.add_argument("--flavour", choices=FLAVOURS, default="python",
+                   help="python (default): PythonFMU slaves; native: the equations compiled from C, no Python")
 
     v = sub.add_parser("validate", help="check FMUs with fmpy (zero problems expected)")
     v.set_defaults(execute=_cmd_validate)
     v.add_argument("fmus", nargs="*", type=Path, help="FMU files (default: fmus/*.fmu)")
+    v.add_argument("--flavour", choices=FLAVOURS,
+                   help="with no FMU given: validate the built-in FMUs of this flavour (built if needed)")
 
     e = sub.add_parser("export-controller", help="build a trained controller FMU from a weights file")
     e.set_defaults(execute=_cmd_export_controller)
     e.add_argument("--weights", type=Path, required=True, metavar="FILE", help="weights.npz of a learning run")
     e.add_argument("--vehicle", type=_positive_int, required=True, metavar="I", help="vehicle (1-based)")
     e.add_argument("--out", type=Path, required=True, metavar="FILE.fmu")
+    e.add_argument("--flavour", choices=FLAVOURS, default="python", help="python (default) or native")
 
     x = sub.add_parser("export-ssp", help="export a phase of a scenario as an SSP 1.0 archive")
     x.set_defaults(execute=_cmd_export_ssp)
@@ -83,6 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--window", type=_positive_float, metavar="S")
     x.add_argument("--vehicles", type=_positive_int, metavar="N")
     x.add_argument("--fmus", type=Path, metavar="DIR")
+    x.add_argument("--flavour", choices=FLAVOURS, help="the FMUs in the archive: python (default) or native")
 
     c = sub.add_parser("compare", help="how two runs of one scenario differ (tracking RMS, W_bar)")
     c.set_defaults(execute=_cmd_compare)
@@ -104,6 +112,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
     r.add_argument("--weights", type=Path, metavar="FILE", help="skip learning: experience from a weights.npz")
     r.add_argument("--fmus", type=Path, metavar="DIR", help="folder with the four FMUs (default: build cache)")
+    r.add_argument("--flavour", choices=FLAVOURS,
+                   help="the built-in FMUs: python (default) or native (overrides the scenario's [fmus] flavour)")
     r.add_argument("--distributed", action="store_true",
                    help="split the vehicles over MPI ranks (run under mpiexec -n P; needs the mpi extra)")
     r.add_argument("--no-figures", action="store_true", help="do not draw the figures")
@@ -121,6 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
     s.add_argument("--distributed", action="store_true",
                    help="spread the points over MPI ranks (run under mpiexec -n P; needs the mpi extra)")
+    s.add_argument("--flavour", choices=FLAVOURS, help="the built-in FMUs of every point: python or native")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -150,6 +161,12 @@ def _cmd_sweep(args) -> int:
         except ImportError:
             raise DistributedError("--distributed needs mpi4py (pip install -e \".[mpi]\")") from None
         dist = MPI.COMM_WORLD
+    if args.flavour is not None:
+        from .scenario import with_overrides
+
+        if study and args.flavour == "native":
+            raise ScenarioError("noise-study sweeps the PoseSensor, which has no native flavour")
+        rs = with_overrides(rs, flavour=args.flavour)
     progress = not args.quiet and sys.stderr.isatty()
     if study:
         from .sweep import run_noise_study
@@ -169,7 +186,7 @@ def _cmd_sweep(args) -> int:
 def _cmd_build(args) -> int:
     from cdl_fmu.build import build_all, validate
 
-    paths = build_all(args.out)
+    paths = build_all(args.out, flavour=args.flavour)
     bad = 0
     for p in paths:
         problems = validate(p)
@@ -181,7 +198,12 @@ def _cmd_build(args) -> int:
 def _cmd_validate(args) -> int:
     from .validate import validate_fmu_file
 
-    files = list(args.fmus) or sorted(Path("fmus").glob("*.fmu"))
+    files = list(args.fmus)
+    if not files and args.flavour:
+        from .fmu_cache import ensure_built
+
+        files = sorted(ensure_built(quiet=True, flavour=args.flavour).glob("*.fmu"))
+    files = files or sorted(Path("fmus").glob("*.fmu"))
     if not files:
         print("cdl-cosim: error: no FMU given and none in fmus/ (run 'cdl-cosim build' first)", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -204,7 +226,7 @@ def _cmd_export_controller(args) -> int:
         from .scenario import ScenarioError
 
         raise ScenarioError(f"{args.out}: the output must be a .fmu file")
-    path = export_controller(args.weights, args.vehicle, args.out)
+    path = export_controller(args.weights, args.vehicle, args.out, flavour=args.flavour)
     problems = validate(path)
     print(f"{path}: trained controller of vehicle {args.vehicle}; "
           f"{'validates with zero problems' if not problems else f'{len(problems)} problem(s)'}")
@@ -222,7 +244,11 @@ def _cmd_export_ssp(args) -> int:
     args.output_interval = args.stepping = None
     rs = _resolve_scenario(args)
     W = load_weights(args.weights, rs.n, rs.fleet.lattice) if args.weights is not None else None
-    fmu_dir = args.fmus or ensure_built(quiet=True)
+    flavour = rs.model.fmus.flavour
+    if flavour == "native" and rs.sensor is not None:
+        raise ScenarioError(f"{rs.source}: [sensor]: PoseSensor has no native flavour; export it with the python "
+                            "flavour")
+    fmu_dir = args.fmus or ensure_built(quiet=True, flavour=flavour)
     path = export_ssp(rs, args.out, fmu_dir, args.phase, W)
     from .ssp import read_ssp_system
 
@@ -259,8 +285,9 @@ def _resolve_scenario(args):
         if args.vehicles is not None and name != "fleet":
             raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
         rs = builtin(name, args.vehicles)
-    return with_overrides(rs, step=args.step, t_learn=args.t_learn, t_exp=args.t_exp, wbar_window=args.window,
-                          output_interval=args.output_interval, stepping=args.stepping)
+    return with_overrides(rs, flavour=getattr(args, "flavour", None), step=args.step, t_learn=args.t_learn,
+                          t_exp=args.t_exp, wbar_window=args.window, output_interval=args.output_interval,
+                          stepping=args.stepping)
 
 
 def _cmd_run_ssp(args) -> int:
@@ -334,6 +361,9 @@ def _check_monolithic(args, rs) -> None:
     if rs.sensor is not None:
         raise ScenarioError(f"{rs.source}: [sensor]: --engine monolithic has no sensor model (it integrates the "
                             "exact, continuous measurement); run it with --engine cosim")
+    if rs.model.fmus.flavour != "python":
+        raise ScenarioError(f"--engine monolithic integrates the built-in models, not FMUs: the {rs.model.fmus.flavour} "
+                            "flavour applies to --engine cosim")
     for group in ("plant", "observer", "controller"):
         if {t["solver_step"] for t in getattr(rs, group)} != {DEFAULT_STEP}:
             raise ScenarioError(f"{rs.source}: {group}.solver_step: --engine monolithic integrates the closed loop "

@@ -28,8 +28,8 @@ TrainedCdlController.description = {description!r}
 '''
 
 
-def export_controller(weights: Path, vehicle: int, out: Path) -> Path:
-    """Build the trained controller of ``vehicle`` (1-based) from a weights.npz into ``out``."""
+def export_controller(weights: Path, vehicle: int, out: Path, flavour: str = "python") -> Path:
+    """Build the trained controller of ``vehicle`` (1-based) from a weights.npz into ``out`` (either flavour)."""
     weights = Path(weights)
     data = read_npz(weights)
     W = checked_W_bar(weights, data, N_V * N_OMEGA)
@@ -49,4 +49,5 @@ def export_controller(weights: Path, vehicle: int, out: Path) -> Path:
     from cdl_fmu.fmi import cdl_controller
 
     appendix = OVERRIDES.format(vehicle=vehicle, source=weights.name, starts=starts, description=description)
-    return build_templated(cdl_controller, "CdlController", "TrainedCdlController", appendix, Path(out))
+    return build_templated(cdl_controller, "CdlController", "TrainedCdlController", appendix, Path(out),
+                           flavour=flavour)

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Dict, Optional
 
 from cdl_fmu.build import PACKAGE_DIR, build_all
-from cdl_fmu.fmi import FMU_OF_ROLE, SLAVES
+from cdl_fmu.fmi import FMU_OF_ROLE, NATIVE_MODELS, SLAVES
 
 from .loader import FmuLoadError, FmuModel, load_model
 
@@ -33,20 +33,25 @@ def _source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-def default_fmu_dir() -> Path:
-    """``$CDL_FMU_CACHE`` or ``~/.cache/cdl-fmu``, one subfolder per version of the FMU sources."""
+def default_fmu_dir(flavour: str = "python") -> Path:
+    """``$CDL_FMU_CACHE`` or ``~/.cache/cdl-fmu``, one subfolder per flavour and version of the FMU sources."""
     base = Path(os.environ.get("CDL_FMU_CACHE", Path.home() / ".cache" / "cdl-fmu"))
-    return base / f"fmus-{_source_hash()}"
+    return base / (f"fmus-{_source_hash()}" if flavour == "python" else f"{flavour}-{_source_hash()}")
 
 
-def ensure_built(directory: Optional[Path] = None, quiet: bool = False) -> Path:
-    """The cache folder with all FMUs built from the installed sources (built if missing)."""
-    d = Path(directory) if directory else default_fmu_dir()
-    if not all((d / f"{m}.fmu").exists() for m in SLAVES):
+def flavour_models(flavour: str = "python") -> list:
+    """The built-in FMUs of a flavour."""
+    return [m for m in SLAVES if flavour == "python" or m in NATIVE_MODELS]
+
+
+def ensure_built(directory: Optional[Path] = None, quiet: bool = False, flavour: str = "python") -> Path:
+    """The cache folder with all FMUs of a flavour built from the installed sources (built if missing)."""
+    d = Path(directory) if directory else default_fmu_dir(flavour)
+    if not all((d / f"{m}.fmu").exists() for m in flavour_models(flavour)):
         if not quiet:
-            print(f"cdl-cosim: building the FMUs into {d}", file=sys.stderr)
+            print(f"cdl-cosim: building the {flavour} FMUs into {d}", file=sys.stderr)
         tmp = d.with_name(d.name + f".tmp{os.getpid()}")
-        build_all(tmp)
+        build_all(tmp, quiet=quiet, flavour=flavour)
         tmp.mkdir(parents=True, exist_ok=True)
         d.parent.mkdir(parents=True, exist_ok=True)
         if d.exists():
@@ -59,9 +64,13 @@ def ensure_built(directory: Optional[Path] = None, quiet: bool = False) -> Path:
 
 def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict[str, FmuModel]:
     """Load the four FMUs: per-role paths of the scenario, else fmu_dir, else the build cache."""
+    flavour = rs.model.fmus.flavour
     paths = {role: rs.fmu_path(role) for role in ROLES}
+    if rs.sensor is not None and flavour == "native":
+        raise FmuLoadError(f"{rs.source}: [sensor]: PoseSensor has no native flavour (native: "
+                           f"{', '.join(flavour_models('native'))}); run the scenario with flavour \"python\"")
     if any(p is None for p in paths.values()):
-        d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet)
+        d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet, flavour=flavour)
         for role, name in ROLES.items():
             paths[role] = paths[role] or d / f"{name}.fmu"
     models = {}
@@ -74,7 +83,7 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
                 raise FmuLoadError(f"{p}: GUID {models[role].model_description.guid} differs from the scenario's "
                                    f"fmus.guids.{role} = {want} (a different build of the FMU)")
         if rs.sensor is not None:  # the pose sensor of the scenario's [sensor] table: always ours
-            d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet)
+            d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet, flavour=flavour)
             models["sensor"] = load_model(d / f"{FMU_OF_ROLE['sensor']}.fmu")
         _check_interface(models)
     except Exception:

@@ -152,6 +152,9 @@ class Experience(_Strict):
 
 
 class Fmus(_Strict):
+    #: "python": the PythonFMU slaves through our FMI layer (the default); "native": the same FMI layer over the
+    #: equations compiled from C (no Python in the FMUs). Applies to the built-in FMUs of the build cache.
+    flavour: Literal["python", "native"] = "python"
     directory: Optional[str] = None
     plant: Optional[str] = None
     observer: Optional[str] = None
@@ -230,7 +233,10 @@ class ResolvedScenario:
         # FMU paths made absolute: the resolved file lives elsewhere (in the output folder)
         fm = {}
         for k, v in d.get("fmus", {}).items():
-            if k == "guids":
+            if k == "flavour":
+                if v != "python":  # the default stays implicit, as before the key existed
+                    fm[k] = v
+            elif k == "guids":
                 fm[k] = v
             elif k == "directory":
                 fm[k] = str(v if Path(v).is_absolute() else (self.base_dir / v).resolve())
@@ -473,10 +479,12 @@ def builtin(name: str, vehicles: Optional[int] = None) -> ResolvedScenario:
     return parse(data, f"built-in '{name}'", Path.cwd())
 
 
-def with_overrides(rs: ResolvedScenario, **sim) -> ResolvedScenario:
-    """The same scenario with simulation settings replaced (from CLI flags)."""
+def with_overrides(rs: ResolvedScenario, flavour: Optional[str] = None, **sim) -> ResolvedScenario:
+    """The same scenario with simulation settings (and the FMUs' flavour) replaced (from CLI flags)."""
     data = rs.model.model_dump(mode="python", exclude_none=True)
     data["simulation"].update({k: v for k, v in sim.items() if v is not None})
+    if flavour is not None:
+        data.setdefault("fmus", {})["flavour"] = flavour
     if "graph" in data and "edges" in data["graph"]:
         data["graph"]["edges"] = [list(e) for e in data["graph"]["edges"]]
     return parse(data, rs.source, rs.base_dir)

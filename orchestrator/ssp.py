@@ -54,7 +54,7 @@ def exchange_names(i: int):
     return ins, outs
 
 
-def build_exchange_fmu(n: int, dest: Path) -> Path:
+def build_exchange_fmu(n: int, dest: Path, flavour: str = "python") -> Path:
     """Build the LaplacianExchange FMU for n vehicles (see :func:`cdl_fmu.build.build_templated`)."""
     from cdl_fmu.fmi import laplacian_exchange
 
@@ -65,7 +65,8 @@ def build_exchange_fmu(n: int, dest: Path) -> Path:
         LaplacianExchange{n}.VARIABLES = VARIABLES
         LaplacianExchange{n}.n = {n}
     """)
-    return build_templated(laplacian_exchange, "LaplacianExchange", f"LaplacianExchange{n}", appendix, dest)
+    return build_templated(laplacian_exchange, "LaplacianExchange", f"LaplacianExchange{n}", appendix, dest,
+                           flavour=flavour)
 
 
 def ssp_structure(rs: ResolvedScenario, phase: str, W_bar=None) -> SystemStructure:
@@ -137,7 +138,7 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
         for source in sorted({c.model for c in st.components if c.name != EXCHANGE}):
             shutil.copy(Path(fmu_dir) / Path(source).name, tmp / source)
         if phase == "learning":
-            build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu")
+            build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu", rs.model.fmus.flavour)
         mds = {src: read_model_description(str(tmp / src)) for src in {c.model for c in st.components}}
         description = f"cdl-fmu fleet of {n} vehicles, {phase} phase ({st.stop_time:g} s)"
         (tmp / "SystemStructure.ssd").write_bytes(ssd_document(st, mds, rs.model.name, phase, description))

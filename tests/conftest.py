@@ -17,13 +17,12 @@ def fmu_cache(tmp_path_factory):
 
 
 @pytest.fixture(scope="session")
-def native_fmus(tmp_path_factory):
-    """The native flavour's FMUs, built once per session (linux64, and win64 where mingw-w64 is installed)."""
-    from cdl_fmu.build import build_all
+def native_fmus(fmu_cache):
+    """The native flavour's FMUs in the same cache (linux64, and win64 where mingw-w64 is installed), built once
+    per session; subprocess CLI runs with the native flavour reuse them."""
+    from orchestrator.fmu_cache import ensure_built
 
-    d = tmp_path_factory.mktemp("native_fmus")
-    build_all(d, quiet=True, flavour="native")
-    return d
+    return ensure_built(quiet=True, flavour="native")
 
 
 @pytest.fixture(scope="session")

@@ -58,7 +58,7 @@ LDFLAGS = ("-ldl", "-lpthread",
            # and the instance and state registries must survive that
            "-Wl,-z,nodelete")
 #: the native flavour: no -ffast-math, no fused multiply-adds (the arithmetic of the Python core, in its order)
-NATIVE_CFLAGS = ("-std=c11", "-O2", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fvisibility=hidden", "-Wall",
+NATIVE_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fvisibility=hidden", "-Wall",
                  "-Wextra", "-Wno-format-truncation")
 #: per platform folder: the compiler to look for, the library suffix, its extra compile and link flags and the
 #: Debian package that brings the compiler. The DLL links libgcc statically and gets no build timestamp, so it
@@ -247,14 +247,27 @@ def archive_members(members: dict, binary: Path, package: str, module: str, scri
 
 
 #: the FMI 2.0.4 build description of a native FMU's sources/ (read by tools that compile FMUs, and by fmpy)
+#: (FMI 2.0.4 takes the FMI 3.0 build description; the modelDescription lists the files too, FMI 2.0's way)
 BUILD_DESCRIPTION = """<?xml version="1.0" encoding="UTF-8"?>
-<fmiBuildDescription fmiVersion="2.0">
-  <BuildConfiguration modelIdentifier="{identifier}" description="the FMI layer, its native backend and the equations">
+<fmiBuildDescription fmiVersion="3.0">
+  <BuildConfiguration modelIdentifier="{identifier}">
     <SourceFileSet language="C99">
 {files}    </SourceFileSet>
   </BuildConfiguration>
 </fmiBuildDescription>
 """
+
+
+def _with_source_files(md: bytes, names) -> bytes:
+    """The modelDescription with ``<SourceFiles>`` in its ``<CoSimulation>`` element (the rest byte for byte)."""
+    import re
+
+    m = re.search(rb"(<CoSimulation\b[^>]*?)\s*/>", md)
+    if m is None:
+        raise ValueError("the modelDescription has no empty CoSimulation element")
+    files = b"".join(b'\n\t\t\t<File name="%s"/>' % n.encode() for n in names)
+    block = m.group(1) + b">\n\t\t<SourceFiles>" + files + b"\n\t\t</SourceFiles>\n\t</CoSimulation>"
+    return md[:m.start()] + block + md[m.end():]
 
 
 def native_archive_members(members: dict, binaries: dict):
@@ -266,6 +279,7 @@ def native_archive_members(members: dict, binaries: dict):
     md = members["modelDescription.xml"]
     identifier = ElementTree.fromstring(md).find("CoSimulation").get("modelIdentifier")
     md = md.replace(b'needsExecutionTool="true"', b'needsExecutionTool="false"', 1)
+    md = _with_source_files(md, [f.name for f in NATIVE_SOURCES])
     for name in [n for n in members if n != "modelDescription.xml" and not n.startswith("documentation/")]:
         del members[name]
     members["modelDescription.xml"] = md

@@ -10,6 +10,9 @@
  * the tables and the model's internal state. Portable C (Linux, Windows); no global state, so instances
  * may be used from different threads.
  */
+#if defined(_WIN32)
+#define __USE_MINGW_ANSI_STDIO 1 /* C99 printf (%zu, two-digit exponents) with mingw-w64 */
+#endif
 #include <math.h>
 #include <stdint.h>
 #include <stdio.h>

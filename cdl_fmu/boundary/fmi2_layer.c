@@ -17,6 +17,8 @@
  */
 #if !defined(_WIN32)
 #define _GNU_SOURCE
+#else
+#define __USE_MINGW_ANSI_STDIO 1 /* C99 printf (%zu, two-digit exponents) with mingw-w64 */
 #endif
 #include <ctype.h>
 #include <errno.h>
@@ -492,8 +494,8 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     char err[MSG_MAX] = "";
     char* resources = uri_to_path(fmuResourceLocation);
     if (!is_dir(resources)) {
-        char* near = resources_next_to_library();
-        if (!near) {
+        char* beside = resources_next_to_library();
+        if (!beside) {
             snprintf(err, sizeof err, "fmi2Instantiate: the resource location '%s' is not a folder, and there is no "
                      "resources folder next to the binary", fmuResourceLocation ? fmuResourceLocation : "(NULL)");
             host_log(&cb, name, fmi2Error, "logStatusError", err);
@@ -501,7 +503,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
             return NULL;
         }
         free(resources);
-        resources = near;
+        resources = beside;
     }
     Instance* c = calloc(1, sizeof *c);
     if (!c) { free(resources); return NULL; }

@@ -14,7 +14,7 @@ CORE_SOURCES = (HERE / "cdl_core.c",)
 MODEL_SOURCES = (HERE / "models.c",)
 HEADERS = (HERE / "cdl_core.h",)
 #: no -ffast-math and no contraction into fused multiply-adds: the arithmetic is the Python core's, in its order
-CFLAGS = ("-std=c11", "-O2", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra")
+CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra")
 
 
 def compile_core_library(dest: Path, cc: str = "cc") -> Path:

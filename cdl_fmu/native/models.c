@@ -4,6 +4,9 @@
  * tables, the internal substeps, the finite checks and the FMU states; a model validates, initialises,
  * refreshes its outputs and takes one (sub)step.
  */
+#if defined(_WIN32)
+#define __USE_MINGW_ANSI_STDIO 1 /* C99 printf (%zu, two-digit exponents) with mingw-w64 */
+#endif
 #include "native_model.h"
 
 #include <math.h>
@@ -34,22 +37,22 @@ static int bad(char* err, size_t errn, const char* name, const char* rule, doubl
     return 0;
 }
 
-static int positive(char* err, size_t errn, const char* name, double v) {
+static int check_positive(char* err, size_t errn, const char* name, double v) {
     return (isfinite(v) && v > 0.0) ? 1 : bad(err, errn, name, "a finite number > 0", v);
 }
 
-static int nonnegative(char* err, size_t errn, const char* name, double v) {
+static int check_nonnegative(char* err, size_t errn, const char* name, double v) {
     return (isfinite(v) && v >= 0.0) ? 1 : bad(err, errn, name, "a finite number >= 0", v);
 }
 
-static int finite(char* err, size_t errn, const char* name, double v) {
+static int check_finite(char* err, size_t errn, const char* name, double v) {
     return isfinite(v) ? 1 : bad(err, errn, name, "finite", v);
 }
 
 /* VehicleParams.validate */
 static int vehicle_ok(const double vp[5], char* err, size_t errn) {
-    return positive(err, errn, "m", vp[0]) && positive(err, errn, "I", vp[1]) && positive(err, errn, "R", vp[3]) &&
-           positive(err, errn, "r", vp[4]) && nonnegative(err, errn, "d", vp[2]);
+    return check_positive(err, errn, "m", vp[0]) && check_positive(err, errn, "I", vp[1]) && check_positive(err, errn, "R", vp[3]) &&
+           check_positive(err, errn, "r", vp[4]) && check_nonnegative(err, errn, "d", vp[2]);
 }
 
 /* ================================================================ UnicyclePlant (unicycle_plant.py) */
@@ -68,10 +71,10 @@ static int plant_init(NativeInst* n, int fresh, char* err, size_t errn) {
     if (!vehicle_ok(vp, err, errn)) return 0;
     static const char* const FN[4] = {"c_v1", "c_v2", "c_w1", "c_w2"};
     for (int i = 0; i < 4; i++)
-        if (!finite(err, errn, FN[i], fp[i])) return 0;
+        if (!check_finite(err, errn, FN[i], fp[i])) return 0;
     static const char* const INIT[5] = {"initial x", "initial y", "initial theta", "initial v", "initial omega"};
     for (int i = 0; i < 5; i++)
-        if (!finite(err, errn, INIT[i], R(n, P_X0 + i))) return 0;
+        if (!check_finite(err, errn, INIT[i], R(n, P_X0 + i))) return 0;
     if (fresh)
         for (int i = 0; i < 5; i++) n->x[i] = R(n, P_X0 + i);
     return 1;
@@ -93,8 +96,8 @@ static const char* const OBSERVER_VARS[] = {"x", "v_hat", "eps", "l1", "l2", "v_
 static int observer_init_(NativeInst* n, int fresh, char* err, size_t errn) {
     double* op = n->aux;
     for (int i = 0; i < 5; i++) op[i] = R(n, O_EPS + i);
-    if (!positive(err, errn, "eps", op[0]) || !positive(err, errn, "v_max", op[3]) ||
-        !positive(err, errn, "omega_max", op[4]) || !finite(err, errn, "l1", op[1]) || !finite(err, errn, "l2", op[2]))
+    if (!check_positive(err, errn, "eps", op[0]) || !check_positive(err, errn, "v_max", op[3]) ||
+        !check_positive(err, errn, "omega_max", op[4]) || !check_finite(err, errn, "l1", op[1]) || !check_finite(err, errn, "l2", op[2]))
         return 0;
     if (!(op[1] > 0.0 && op[2] > 0.0)) {
         char a[40], b[40];
@@ -141,9 +144,9 @@ static const char* const REFERENCE_VARS[] = {"x_r", "c_x", "c_y", "a_x", "a_y", 
 static int reference_init(NativeInst* n, int fresh, char* err, size_t errn) {
     double* ep = n->aux;
     for (int i = 0; i < 6; i++) ep[i] = R(n, E_CX + i);
-    if (!finite(err, errn, "c_x", ep[0]) || !finite(err, errn, "c_y", ep[1]) || !finite(err, errn, "phase", ep[4]))
+    if (!check_finite(err, errn, "c_x", ep[0]) || !check_finite(err, errn, "c_y", ep[1]) || !check_finite(err, errn, "phase", ep[4]))
         return 0;
-    if (!positive(err, errn, "a_x", ep[2]) || !positive(err, errn, "a_y", ep[3])) return 0;
+    if (!check_positive(err, errn, "a_x", ep[2]) || !check_positive(err, errn, "a_y", ep[3])) return 0;
     if (!(isfinite(ep[5]) && ep[5] != 0.0)) return bad(err, errn, "rate", "finite and non-zero", ep[5]);
     if (fresh) n->x[0] = n->start_time;
     return 1;
@@ -192,15 +195,15 @@ static int controller_init(NativeInst* n, int fresh, char* err, size_t errn) {
     for (int i = 0; i < 7; i++) cp[i] = R(n, C_KX + i);
     static const char* const CN[7] = {"Kx", "Ky", "Kth", "Ku", "Gamma", "gamma", "beta"};
     for (int i = 0; i < 5; i++)
-        if (!positive(err, errn, CN[i], cp[i])) return 0;
+        if (!check_positive(err, errn, CN[i], cp[i])) return 0;
     for (int i = 5; i < 7; i++)
-        if (!nonnegative(err, errn, CN[i], cp[i])) return 0;
+        if (!check_nonnegative(err, errn, CN[i], cp[i])) return 0;
     static const int V[5] = {C_M, C_I, C_D, C_RR, C_RW};
     for (int i = 0; i < 5; i++) vp[i] = R(n, V[i]);
     if (!vehicle_ok(vp, err, errn)) return 0;
     double v_min = R(n, C_VMIN), v_max = R(n, C_VMAX), w_min = R(n, C_WMIN), w_max = R(n, C_WMAX), sigma = R(n, C_SIGMA);
-    if (!positive(err, errn, "sigma", sigma) || !finite(err, errn, "v_min", v_min) || !finite(err, errn, "v_max", v_max) ||
-        !finite(err, errn, "omega_min", w_min) || !finite(err, errn, "omega_max", w_max))
+    if (!check_positive(err, errn, "sigma", sigma) || !check_finite(err, errn, "v_min", v_min) || !check_finite(err, errn, "v_max", v_max) ||
+        !check_finite(err, errn, "omega_min", w_min) || !check_finite(err, errn, "omega_max", w_max))
         return 0;
     if (!(v_max > v_min)) {
         char a[40], b[40];
@@ -261,6 +264,53 @@ static int controller_step(NativeInst* n, double t, double h, char* err, size_t 
     return 1;
 }
 
+/* ================================================================ LaplacianExchange<n> (laplacian_exchange.py) */
+/* inputs W_<i>[k,j], outputs neighbour_sum_<i>[k,j] = sum_m a_im W_m (neighbours m in increasing order, one term at
+ * a time, as cdl_fmu.core.graph.neighbour_sums), parameters a[i,m]; n from the declarations (n^2 parameters) */
+enum { X_IN, X_OUT, X_A };
+static const char* const EXCHANGE_VARS[] = {"W_1[1,1]", "neighbour_sum_1[1,1]", "a[1,1]", NULL};
+
+static size_t exchange_n(const NativeInst* n) {
+    /* the a[i,m] block runs from its first value reference to the end of the Real table */
+    size_t count = n->nr - n->vr[X_A], k = 0;
+    while ((k + 1) * (k + 1) <= count) k++;
+    return k;
+}
+
+static int exchange_init(NativeInst* n, int fresh, char* err, size_t errn) {
+    (void)fresh;
+    size_t v = exchange_n(n);
+    const double* A = RP(n, X_A);
+    for (size_t i = 0; i < v; i++)
+        for (size_t m = 0; m < v; m++) {
+            double a = A[i * v + m];
+            if (!(isfinite(a) && a >= 0.0 && a == A[m * v + i] && !(i == m && a != 0.0))) {
+                snprintf(err, errn, "a[i,j] must be a finite, non-negative, symmetric adjacency without self-loops");
+                return 0;
+            }
+        }
+    return 1;
+}
+
+static void exchange_refresh(NativeInst* n) {
+    size_t v = exchange_n(n), width = 2 * NN;
+    const double* A = RP(n, X_A);
+    const double* W = RP(n, X_IN);
+    double* out = RP(n, X_OUT);
+    for (size_t i = 0; i < v; i++)
+        for (size_t k = 0; k < width; k++) {
+            double acc = 0.0;
+            for (size_t m = 0; m < v; m++)
+                if (A[i * v + m] != 0.0) acc += A[i * v + m] * W[m * width + k];
+            out[i * width + k] = acc;
+        }
+}
+
+static int exchange_step(NativeInst* n, double t, double h, char* err, size_t errn) {
+    (void)n; (void)t; (void)h; (void)err; (void)errn;
+    return 1; /* no state: every output is a direct function of the inputs */
+}
+
 /* ================================================================ the table */
 static const NativeModel MODELS[] = {
     {"UnicyclePlant", 5, 9, PLANT_VARS, plant_init, plant_refresh, plant_step_},
@@ -270,9 +320,13 @@ static const NativeModel MODELS[] = {
     {"TrainedCdlController", 2 * NN + 1, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step},
 };
 
+static const NativeModel EXCHANGE = {"LaplacianExchange", 0, 0, EXCHANGE_VARS, exchange_init, exchange_refresh,
+                                     exchange_step};
+
 const NativeModel* native_model(const char* model_name) {
     if (!model_name) return NULL;
     for (size_t i = 0; i < sizeof MODELS / sizeof MODELS[0]; i++)
         if (strcmp(MODELS[i].name, model_name) == 0) return &MODELS[i];
+    if (strncmp(model_name, "LaplacianExchange", 17) == 0) return &EXCHANGE; /* LaplacianExchange<n> */
     return NULL;
 }
