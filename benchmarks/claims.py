@@ -3,17 +3,20 @@
     python benchmarks/claims.py [--out DIR]
 
 Runs ``cdl-cosim run`` (the paper, by co-simulation), ``cdl-cosim run --engine monolithic`` and
-``cdl-cosim run ablation``, each in its own process with the built-in defaults, then checks:
+``cdl-cosim run ablation``, and the paper and the ablation again with the native FMUs (``--flavour native``),
+each in its own process with the built-in defaults, then checks:
 
 * learning: tracking RMS < 0.015 m for every vehicle and weight spread < 0.01 (the paper's claims);
 * experience: tracking RMS < 0.015 m for every vehicle;
 * co-simulation within 10 % of the monolithic engine (tracking RMS of both phases, W_bar);
 * ablation: experience without the NN >= 10x, with non-cooperative weights >= 5x the cooperative RMS;
 * the monolithic reference takes at most half the co-simulation's wall time on the paper run (both
-  runs' own ``wall_time_s``, measured in the same invocation; compiled kernels already cached).
+  runs' own ``wall_time_s``, measured in the same invocation; compiled kernels already cached);
+* the native flavour gives the Python flavour's results: tracking RMS and W_bar within 1e-9 relative on the
+  paper run and the ablation, the ablation ratios equal to three digits.
 
 Prints one line per claim with its value and exits 1 if any fails (``.ci/run`` runs it after the
-tests). About 2.5 minutes on 2 cores (paper 45 s, monolithic 9 s, ablation 95 s).
+tests). About 5 minutes on this project's 2-core machine.
 """
 import argparse
 import json
@@ -38,6 +41,21 @@ def run(*args) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
+def _rel_gap(ma: dict, mb: dict, a: Path, b: Path) -> float:
+    """The worst relative difference of two runs' tracking RMS (every phase) and W_bar (every vehicle)."""
+    import numpy as np
+
+    gaps = []
+    for phase in [k for k in ma if isinstance(ma[k], dict) and "tracking_rms" in ma[k]]:
+        x, y = np.array(ma[phase]["tracking_rms"]), np.array(mb[phase]["tracking_rms"])
+        gaps.append(np.max(np.abs(x - y) / np.abs(y)))
+    for f in sorted(a.glob("weights*.npz")):
+        with np.load(f) as wa, np.load(b / f.name) as wb:
+            x, y = wa["W_bar"], wb["W_bar"]
+            gaps.append(np.max(np.abs(x - y)) / np.max(np.abs(y)))
+    return float(max(gaps))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="keep the runs here (default: a temporary folder)")
@@ -51,6 +69,12 @@ def main() -> int:
         mc = run("paper", "--out", cosim)
         mm = run("paper", "--engine", "monolithic", "--out", mono)
         ma = run("ablation", "--out", abl)
+        mcn = run("paper", "--flavour", "native", "--out", base / "paper-native")
+        man = run("ablation", "--flavour", "native", "--out", base / "ablation-native")
+        flavour_gap = max(_rel_gap(mc, mcn, cosim, base / "paper-native"),
+                          _rel_gap(ma, man, abl, base / "ablation-native"))
+        ratio_digits = all(f"{ma['ablation'][k]:.3g}" == f"{man['ablation'][k]:.3g}" for k in ma["ablation"]
+                           if isinstance(ma["ablation"][k], float))
         d = compare_runs(cosim, mono)
         lt, et = max(mc["learning"]["tracking_rms"]), max(mc["experience"]["tracking_rms"])
         spread = max(mc["learning"]["weight_spread"]) if isinstance(mc["learning"]["weight_spread"], list) \
@@ -68,10 +92,14 @@ def main() -> int:
             ("ablation: non-cooperative / cooperative", a["noncooperative_over_cooperative"], ">=", 5.0),
             ("monolithic run complete", float(mm["complete"]), ">=", 1.0),
             ("monolithic / co-simulation wall time, paper run", mm["wall_time_s"] / mc["wall_time_s"], "<", 0.5),
+            ("native vs python flavour, tracking RMS and W_bar, worst relative gap", flavour_gap, "<=", 1e-9),
+            ("native vs python flavour, ablation ratios equal to three digits", float(ratio_digits), ">=", 1.0),
         ]
+        print(f"  paper wall time: python flavour {mc['wall_time_s']:.1f} s, native {mcn['wall_time_s']:.1f} s "
+              f"({mcn['wall_time_s'] / mc['wall_time_s']:.2f}x)")
         failed = 0
         for name, value, op, limit in claims:
-            ok = value < limit if op == "<" else value >= limit
+            ok = value < limit if op == "<" else value <= limit if op == "<=" else value >= limit
             failed += not ok
             print(f"{'PASS' if ok else 'FAIL'}  {name}: {value:.4g} (claim {op} {limit:g})")
         print(f"claims: {'all %d hold' % len(claims) if not failed else '%d of %d do not hold' % (failed, len(claims))}")

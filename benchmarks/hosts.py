@@ -5,7 +5,7 @@ fmi2GetReal. Measured, all in this run:
 
 * a trivial slave (one input, one output, ``y = u``), built twice from the same script: once
   by plain PythonFMU (its C++ wrapper), once with our binary (``cdl_fmu.build.build_script``);
-* our UnicyclePlant (the slave's own work included).
+* our UnicyclePlant in both flavours, Python (the slave's own work included) and native (the equations in C).
 
 Hosts: ``host_bench.c`` (a plain C program, -ldl only) and a Python loop over fmpy's raw
 ctypes functions (as our master calls them). PythonFMU's binary cannot load in a C host
@@ -54,7 +54,7 @@ FMPY = textwrap.dedent('''
 
 
 def build(tmp: Path):
-    """(label, fmu, model, input vr, output vr) of the three FMUs."""
+    """(label, fmu, model, input vr, output vr) of the four FMUs."""
     from fmpy import read_model_description
     from pythonfmu.builder import FmuBuilder
 
@@ -65,10 +65,12 @@ def build(tmp: Path):
     theirs = Path(FmuBuilder.build_FMU(script, dest=tmp / "pythonfmu"))
     ours = build_script(script, tmp / "ours" / "Trivial.fmu")
     plant = build_fmu("UnicyclePlant", tmp / "ours")
+    native = build_fmu("UnicyclePlant", tmp / "native", flavour="native", quiet=True)
     out = []
     for label, fmu, model, vin, vout in (("trivial, PythonFMU's binary", theirs, "Trivial", "u", "y"),
                                          ("trivial, our binary", ours, "Trivial", "u", "y"),
-                                         ("UnicyclePlant, our binary", plant, "UnicyclePlant", "tau_right", "x")):
+                                         ("UnicyclePlant, our binary", plant, "UnicyclePlant", "tau_right", "x"),
+                                         ("UnicyclePlant, native", native, "UnicyclePlant", "tau_right", "x")):
         vr = {v.name: v.valueReference for v in read_model_description(str(fmu)).modelVariables}
         out.append((label, fmu, model, vr[vin], vr[vout]))
     return out

@@ -164,8 +164,6 @@ def _cmd_sweep(args) -> int:
     if args.flavour is not None:
         from .scenario import with_overrides
 
-        if study and args.flavour == "native":
-            raise ScenarioError("noise-study sweeps the PoseSensor, which has no native flavour")
         rs = with_overrides(rs, flavour=args.flavour)
     progress = not args.quiet and sys.stderr.isatty()
     if study:
@@ -245,9 +243,6 @@ def _cmd_export_ssp(args) -> int:
     rs = _resolve_scenario(args)
     W = load_weights(args.weights, rs.n, rs.fleet.lattice) if args.weights is not None else None
     flavour = rs.model.fmus.flavour
-    if flavour == "native" and rs.sensor is not None:
-        raise ScenarioError(f"{rs.source}: [sensor]: PoseSensor has no native flavour; export it with the python "
-                            "flavour")
     fmu_dir = args.fmus or ensure_built(quiet=True, flavour=flavour)
     path = export_ssp(rs, args.out, fmu_dir, args.phase, W)
     from .ssp import read_ssp_system

@@ -66,9 +66,6 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
     """Load the four FMUs: per-role paths of the scenario, else fmu_dir, else the build cache."""
     flavour = rs.model.fmus.flavour
     paths = {role: rs.fmu_path(role) for role in ROLES}
-    if rs.sensor is not None and flavour == "native":
-        raise FmuLoadError(f"{rs.source}: [sensor]: PoseSensor has no native flavour (native: "
-                           f"{', '.join(flavour_models('native'))}); run the scenario with flavour \"python\"")
     if any(p is None for p in paths.values()):
         d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet, flavour=flavour)
         for role, name in ROLES.items():

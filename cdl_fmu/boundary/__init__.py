@@ -132,8 +132,11 @@ def compile_native(folder: str, dest_dir: Path) -> Optional[Path]:
     dest_dir = Path(dest_dir)
     dest_dir.mkdir(parents=True, exist_ok=True)
     out = dest_dir / f"cdlfmu_native{target['suffix']}"
-    cmd = [cc, *NATIVE_CFLAGS, *target["cflags"], f"-I{_fmi_headers()}", f"-I{HERE}", f"-I{NATIVE}", "-o", str(out),
-           *map(str, NATIVE_SOURCES), *target["ldflags"]]
+    from ..native import generated_headers
+
+    gen = generated_headers(dest_dir / "generated")[0].parent
+    cmd = [cc, *NATIVE_CFLAGS, *target["cflags"], f"-I{_fmi_headers()}", f"-I{HERE}", f"-I{NATIVE}", f"-I{gen}", "-o",
+           str(out), *map(str, NATIVE_SOURCES), *target["ldflags"]]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise BoundaryBuildError(f"compiling the native FMU binary for {folder} failed:\n{r.stderr.strip()}")
@@ -217,15 +220,19 @@ def defined_by() -> bytes:
 
 def native_defined_by(folder: str) -> bytes:
     """What defines a native binary: the C sources and headers, the FMI headers, the target's flags."""
+    from ..native.ziggurat import header_text
+
     t = NATIVE_TARGETS[folder]
-    return _digest(NATIVE_SOURCES + NATIVE_HEADERS, NATIVE_CFLAGS + t["cflags"] + t["ldflags"] + (folder,))
+    return _digest(NATIVE_SOURCES + NATIVE_HEADERS, NATIVE_CFLAGS + t["cflags"] + t["ldflags"] + (folder,),
+                   header_text().encode())
 
 
-def _digest(files, flags) -> bytes:
+def _digest(files, flags, *generated: bytes) -> bytes:
     from ..archive import source_digest
 
     headers = sorted(_fmi_headers().glob("fmi2*.h"))
-    return source_digest([*(f.read_bytes() for f in files), *(h.read_bytes() for h in headers), " ".join(flags).encode()])
+    return source_digest([*(f.read_bytes() for f in files), *(h.read_bytes() for h in headers), *generated,
+                          " ".join(flags).encode()])
 
 
 def archive_members(members: dict, binary: Path, package: str, module: str, script: str, class_name: str):
@@ -288,9 +295,11 @@ def native_archive_members(members: dict, binaries: dict):
         target = f"binaries/{folder}/{identifier}{NATIVE_TARGETS[folder]['suffix']}"
         members[target] = Path(path).read_bytes()
         defined[target] = native_defined_by(folder)
-    sources = [f for f in NATIVE_SOURCES + NATIVE_HEADERS]
-    for f in sources:
+    from ..native.ziggurat import HEADER_NAME, header_text
+
+    for f in NATIVE_SOURCES + NATIVE_HEADERS:
         members[f"sources/{f.name}"] = f.read_bytes()
+    members[f"sources/{HEADER_NAME}"] = header_text().encode()
     files = "".join(f'      <SourceFile name="{f.name}"/>\n' for f in NATIVE_SOURCES)
     members["sources/buildDescription.xml"] = BUILD_DESCRIPTION.format(identifier=identifier, files=files).encode()
 

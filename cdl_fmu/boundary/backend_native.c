@@ -120,6 +120,16 @@ fmi2Status backend_reset(Instance* c) {
     return fmi2OK;
 }
 
+int native_resize_state(NativeInst* n, size_t nx) {
+    if (nx == n->nx) return 1;
+    double* x = realloc(n->x, (nx ? nx : 1) * sizeof(double));
+    if (!x) return 0;
+    for (size_t i = n->nx; i < nx; i++) x[i] = 0.0;
+    n->x = x;
+    n->nx = nx;
+    return 1;
+}
+
 /* ------------------------------------------------------------------ failures */
 /* Record a failure (the first one stays) and log it at error level, as the Python slaves' fail(). */
 static void native_fail(Instance* c, const char* msg) {
@@ -341,7 +351,7 @@ fmi2Status backend_state_set(Instance* c, void* state) {
     NativeInst* n = NI(c);
     NativeState* s = state;
     char msg[MSG_MAX], err[NATIVE_ERR] = "";
-    if (s->nr != n->nr || s->ni != n->ni || s->ns != n->ns || s->nx != n->nx) {
+    if (s->nr != n->nr || s->ni != n->ni || s->ns != n->ns || !native_resize_state(n, s->nx)) {
         snprintf(msg, sizeof msg, "%s: the FMU state holds %zu values, not %zu", c->name, s->nr, n->nr);
         native_fail(c, msg);
         return fmi2Error;
@@ -413,18 +423,19 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t si
     if (size < 40 || memcmp(p, NAT_MAGIC, 8) != 0) goto bad;
     memcpy(counts, p + 8, 32);
     p += 40;
-    if (counts[0] != n->nr || counts[1] != n->ni || counts[2] != n->ns || counts[3] != n->nx) {
+    if (counts[0] != n->nr || counts[1] != n->ni || counts[2] != n->ns || counts[3] > (1u << 26)) {
         snprintf(msg, sizeof msg, "%s: the FMU state holds %llu values, not %zu", c->name, (unsigned long long)counts[0],
                  n->nr);
         layer_log(c, fmi2Error, "logStatusError", msg);
         return NULL;
     }
-    if ((size_t)(end - p) < 8 * n->nr + 4 * n->ni + 8 * n->nx + 12) goto bad;
-    NativeState* s = state_alloc(n->nr, n->ni, n->ns, n->nx);
+    size_t nx = (size_t)counts[3];
+    if ((size_t)(end - p) < 8 * n->nr + 4 * n->ni + 8 * nx + 12) goto bad;
+    NativeState* s = state_alloc(n->nr, n->ni, n->ns, nx);
     if (!s) return NULL;
     memcpy(s->r, p, 8 * n->nr); p += 8 * n->nr;
     for (size_t i = 0; i < n->ni; i++) { int32_t v; memcpy(&v, p, 4); s->iv[i] = v; p += 4; }
-    memcpy(s->x, p, 8 * n->nx); p += 8 * n->nx;
+    memcpy(s->x, p, 8 * nx); p += 8 * nx;
     uint32_t init;
     memcpy(&init, p, 4); p += 4;
     s->initialized = init != 0;

@@ -19,7 +19,7 @@ FLAVOURS = ("python", "native")
 
 #: the FMUs that have a native flavour (cdl_fmu/native/models.c); the trained controller of export-controller and
 #: the SSP's LaplacianExchange<n> too (:func:`has_native`)
-NATIVE_MODELS = frozenset({"UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference"})
+NATIVE_MODELS = frozenset(SLAVES)
 
 
 def has_native(model: str) -> bool:

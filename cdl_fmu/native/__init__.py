@@ -7,7 +7,7 @@ from __future__ import annotations
 import subprocess
 from pathlib import Path
 
-__all__ = ["HERE", "CORE_SOURCES", "MODEL_SOURCES", "CFLAGS", "compile_core_library"]
+__all__ = ["HERE", "CORE_SOURCES", "MODEL_SOURCES", "CFLAGS", "compile_core_library", "generated_headers"]
 
 HERE = Path(__file__).resolve().parent
 CORE_SOURCES = (HERE / "cdl_core.c",)
@@ -17,11 +17,19 @@ HEADERS = (HERE / "cdl_core.h",)
 CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-Wall", "-Wextra")
 
 
+def generated_headers(folder: Path) -> list:
+    """The headers the native build generates into ``folder`` (the ziggurat's widths, from NumPy)."""
+    from .ziggurat import write_header
+
+    return [write_header(folder)]
+
+
 def compile_core_library(dest: Path, cc: str = "cc") -> Path:
     """``cdl_core.c`` as a shared library exporting every function of ``cdl_core.h``."""
     dest = Path(dest)
     dest.parent.mkdir(parents=True, exist_ok=True)
-    cmd = [cc, *CFLAGS, "-fPIC", "-shared", "-fvisibility=hidden", "-DCDL_CORE_EXPORT", "-o", str(dest),
+    gen = generated_headers(dest.parent / "generated")[0].parent
+    cmd = [cc, *CFLAGS, "-fPIC", "-shared", "-fvisibility=hidden", "-DCDL_CORE_EXPORT", f"-I{gen}", "-o", str(dest),
            *map(str, CORE_SOURCES), "-lm"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:

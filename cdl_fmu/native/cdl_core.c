@@ -6,6 +6,8 @@
 
 #include <math.h>
 
+#include "ziggurat_widths.h" /* generated at build time from the installed NumPy (ziggurat.py) */
+
 #ifndef M_PI
 #define M_PI 3.14159265358979323846
 #endif
@@ -278,6 +280,136 @@ void weight_norm1(const double* W, size_t n, double norms[2]) {
     }
     norms[0] = a;
     norms[1] = b;
+}
+
+/* ================================================================ sensor.py: NumPy's random numbers */
+
+/* SeedSequence's hash (numpy.random.bit_generator), on 32-bit words */
+#define SS_INIT_A 0x43b0d7e5u
+#define SS_MULT_A 0x931e8875u
+#define SS_INIT_B 0x8b51f9ddu
+#define SS_MULT_B 0x58f38dedu
+#define SS_MIX_L 0xca01f9ddu
+#define SS_MIX_R 0x4973f715u
+
+static uint32_t ss_hashmix(uint32_t value, uint32_t* hash_const) {
+    value ^= *hash_const;
+    *hash_const *= SS_MULT_A;
+    value *= *hash_const;
+    value ^= value >> 16;
+    return value;
+}
+
+static uint32_t ss_mix(uint32_t x, uint32_t y) {
+    uint32_t r = SS_MIX_L * x - SS_MIX_R * y;
+    r ^= r >> 16;
+    return r;
+}
+
+/* the high 64 bits of a 64 x 64-bit product, in portable C */
+static uint64_t mulhi64(uint64_t a, uint64_t b) {
+    uint64_t a0 = a & 0xffffffffu, a1 = a >> 32, b0 = b & 0xffffffffu, b1 = b >> 32;
+    uint64_t p00 = a0 * b0, p01 = a0 * b1, p10 = a1 * b0, p11 = a1 * b1;
+    uint64_t mid = (p00 >> 32) + (p01 & 0xffffffffu) + (p10 & 0xffffffffu);
+    return p11 + (p01 >> 32) + (p10 >> 32) + (mid >> 32);
+}
+
+/* state = state * M + inc (mod 2^128), M = PCG's default 128-bit multiplier */
+static void pcg64_step(Pcg64* g) {
+    const uint64_t m_hi = 2549297995355413924ULL, m_lo = 4865540595714422341ULL;
+    uint64_t lo = g->state_lo * m_lo;
+    uint64_t hi = mulhi64(g->state_lo, m_lo) + g->state_hi * m_lo + g->state_lo * m_hi;
+    uint64_t lo2 = lo + g->inc_lo;
+    hi += g->inc_hi + (lo2 < lo);
+    g->state_hi = hi;
+    g->state_lo = lo2;
+}
+
+/* PCG64(SeedSequence(seed, spawn_key=(stream,))): the pool of 4 words from the entropy [seed, 0, 0, 0, stream]
+ * (the run entropy padded to the pool size before the spawn key), 4 64-bit words from it, then PCG's seeding with
+ * state = words 0-1 and sequence = words 2-3 */
+void pcg64_seed_sequence(uint32_t seed, uint32_t stream, Pcg64* g) {
+    uint32_t entropy[5] = {seed, 0, 0, 0, stream}, pool[4], hc = SS_INIT_A;
+    for (int i = 0; i < 4; i++) pool[i] = ss_hashmix(entropy[i], &hc);
+    for (int src = 0; src < 4; src++)
+        for (int dst = 0; dst < 4; dst++)
+            if (src != dst) pool[dst] = ss_mix(pool[dst], ss_hashmix(pool[src], &hc));
+    for (int dst = 0; dst < 4; dst++) pool[dst] = ss_mix(pool[dst], ss_hashmix(entropy[4], &hc));
+    uint32_t hb = SS_INIT_B, w[8];
+    for (int i = 0; i < 8; i++) {
+        uint32_t v = pool[i % 4];
+        v ^= hb;
+        hb *= SS_MULT_B;
+        v *= hb;
+        v ^= v >> 16;
+        w[i] = v;
+    }
+    uint64_t val[4];
+    for (int k = 0; k < 4; k++) val[k] = (uint64_t)w[2 * k] | ((uint64_t)w[2 * k + 1] << 32);
+    g->state_hi = 0;
+    g->state_lo = 0;
+    g->inc_hi = (val[2] << 1) | (val[3] >> 63);
+    g->inc_lo = (val[3] << 1) | 1u;
+    pcg64_step(g);
+    uint64_t lo = g->state_lo + val[1];
+    g->state_hi += val[0] + (lo < g->state_lo);
+    g->state_lo = lo;
+    pcg64_step(g);
+}
+
+/* the next 64 bits: XSL-RR of the advanced state */
+uint64_t pcg64_next(Pcg64* g) {
+    pcg64_step(g);
+    uint64_t x = g->state_hi ^ g->state_lo;
+    unsigned rot = (unsigned)(g->state_hi >> 58);
+    return (x >> rot) | (x << ((64u - rot) & 63u));
+}
+
+static double next_double(Pcg64* g) { return (double)(pcg64_next(g) >> 11) * (1.0 / 9007199254740992.0); }
+
+#define ZIGGURAT_R 3.6541528853610087963519472518
+#define ZIGGURAT_INV_R 0.27366123732975827203338247596
+
+/* k_0 = r / (w_0 2^52) 2^52, k_1 = 0, k_{i+1} = x_i / x_{i+1} 2^52 and f_i = exp(-x_i^2 / 2), x_i = w_i 2^52
+ * (f_0 = 1): what NumPy's tables hold, from its widths */
+void ziggurat_init(Ziggurat* z) {
+    const double m1 = 4503599627370496.0; /* 2^52 */
+    for (int i = 0; i < 256; i++) z->wi[i] = ZIGGURAT_W[i];
+    z->ki[0] = (uint64_t)((ZIGGURAT_R / (z->wi[0] * m1)) * m1);
+    z->ki[1] = 0;
+    for (int i = 1; i < 255; i++) z->ki[i + 1] = (uint64_t)(((z->wi[i] * m1) / (z->wi[i + 1] * m1)) * m1);
+    z->fi[0] = 1.0;
+    for (int i = 1; i < 256; i++) {
+        double x = z->wi[i] * m1;
+        z->fi[i] = exp(-0.5 * x * x);
+    }
+}
+
+/* Generator.standard_normal (numpy/random/src/distributions: random_standard_normal), word for word */
+double standard_normal(Pcg64* g, const Ziggurat* z) {
+    for (;;) {
+        uint64_t r = pcg64_next(g);
+        int idx = (int)(r & 0xff);
+        r >>= 8;
+        int sign = (int)(r & 0x1);
+        uint64_t rabs = (r >> 1) & 0x000fffffffffffffULL;
+        double x = (double)rabs * z->wi[idx];
+        if (sign & 0x1) x = -x;
+        if (rabs < z->ki[idx]) return x;
+        if (idx == 0) {
+            for (;;) {
+                double xx = -ZIGGURAT_INV_R * log1p(-next_double(g));
+                double yy = -log1p(-next_double(g));
+                if (yy + yy > xx * xx) return ((rabs >> 8) & 0x1) ? -(ZIGGURAT_R + xx) : ZIGGURAT_R + xx;
+            }
+        } else if (((z->fi[idx - 1] - z->fi[idx]) * next_double(g) + z->fi[idx]) < exp(-0.5 * x * x)) {
+            return x;
+        }
+    }
+}
+
+void standard_normal_fill(Pcg64* g, const Ziggurat* z, size_t n, double* out) {
+    for (size_t i = 0; i < n; i++) out[i] = standard_normal(g, z);
 }
 
 /* ================================================================ kernels.py */

@@ -17,6 +17,7 @@
 #define CDL_CORE_H
 
 #include <stddef.h>
+#include <stdint.h>
 
 #if defined(CDL_CORE_EXPORT) && defined(_WIN32)
 #define CDL_API __declspec(dllexport)
@@ -74,6 +75,19 @@ CDL_API double rk4_step_linear(double x, double c, double a, double h);
 CDL_API double window_segment(double* integral, size_t count, double t_a, double t_b, double t0, const double* W0,
                               double t1, const double* W1);
 CDL_API void weight_norm1(const double* W, size_t n, double norms[2]);
+
+/* ---------------------------------------------------------------- random numbers (sensor.py) */
+/* NumPy's PCG64 (XSL-RR 128/64): a 128-bit state and increment, as hi/lo words */
+typedef struct { uint64_t state_hi, state_lo, inc_hi, inc_lo; } Pcg64;
+/* NumPy's standard-normal ziggurat: the strip widths (from NumPy, ziggurat.py) and what follows from them */
+typedef struct { uint64_t ki[256]; double wi[256], fi[256]; } Ziggurat;
+/* PCG64(SeedSequence(seed, spawn_key=(stream,))): each vehicle its own stream */
+CDL_API void pcg64_seed_sequence(uint32_t seed, uint32_t stream, Pcg64* g);
+CDL_API uint64_t pcg64_next(Pcg64* g);
+CDL_API void ziggurat_init(Ziggurat* z);
+/* Generator.standard_normal(): the same draws, from the same words */
+CDL_API double standard_normal(Pcg64* g, const Ziggurat* z);
+CDL_API void standard_normal_fill(Pcg64* g, const Ziggurat* z, size_t n, double* out);
 
 /* ---------------------------------------------------------------- the slaves' kernels (kernels.py) */
 CDL_API void plant_outputs(const double s[5], const double vp[5], const double fp[4], double out[7]);

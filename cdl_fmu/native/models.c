@@ -22,11 +22,40 @@
 void native_repr(double v, char* out, size_t n) {
     if (isnan(v)) { snprintf(out, n, "nan"); return; }
     if (isinf(v)) { snprintf(out, n, v > 0 ? "inf" : "-inf"); return; }
-    for (int p = 1; p <= 17; p++) {
-        snprintf(out, n, "%.*g", p, v);
-        if (strtod(out, NULL) == v) break;
+    char buf[48], digits[24];
+    int p = 0;
+    for (; p < 17; p++) { /* the shortest decimal that reads back as v, as Python's repr finds it */
+        snprintf(buf, sizeof buf, "%.*e", p, v);
+        if (strtod(buf, NULL) == v) break;
     }
-    if (!strpbrk(out, ".en")) strncat(out, ".0", n - strlen(out) - 1);
+    const char* q = buf;
+    int neg = *q == '-';
+    if (neg) q++;
+    size_t nd = 0;
+    for (; *q && *q != 'e'; q++)
+        if (*q != '.') digits[nd++] = *q;
+    digits[nd] = 0;
+    int e = atoi(q + 1);
+    char* o = out;
+    size_t left = n;
+#define PUT(...) do { int w = snprintf(o, left, __VA_ARGS__); if (w < 0 || (size_t)w >= left) return; o += w; left -= (size_t)w; } while (0)
+    if (neg) PUT("-");
+    if (e >= -4 && e < 16) { /* fixed notation, with at least one decimal */
+        if (e >= 0) {
+            for (int i = 0; i <= e; i++) PUT("%c", i < (int)nd ? digits[i] : '0');
+            PUT(".");
+            if ((int)nd > e + 1) PUT("%s", digits + e + 1); else PUT("0");
+        } else {
+            PUT("0.");
+            for (int i = 0; i < -e - 1; i++) PUT("0");
+            PUT("%s", digits);
+        }
+    } else { /* d.ddde+XX */
+        PUT("%c", digits[0]);
+        if (nd > 1) PUT(".%s", digits + 1);
+        PUT("e%c%02d", e < 0 ? '-' : '+', e < 0 ? -e : e);
+    }
+#undef PUT
 }
 
 /* Python's message for a parameter out of its domain (cdl_fmu/core/params.py) */
@@ -264,6 +293,111 @@ static int controller_step(NativeInst* n, double t, double h, char* err, size_t 
     return 1;
 }
 
+/* ================================================================ PoseSensor (pose_sensor.py, core/sensor.py) */
+/* y_n = q(p(t_n) + sigma z_n) at the sample instants t_n = n T (T = 0: every communication point), held, L samples
+ * late; z_n three standard normals per sample from PCG64(SeedSequence(seed, spawn_key=(stream,))), as NumPy draws */
+enum { S_POSE, S_OUT, S_SX, S_SY, S_STH, S_PERIOD, S_QX, S_QY, S_QTH, S_LATENCY, S_SEED, S_STREAM };
+static const char* const SENSOR_VARS[] = {"x", "x_meas", "noise_std_x", "noise_std_y", "noise_std_theta", "period",
+                                          "quant_x", "quant_y", "quant_theta", "I:latency", "I:seed", "I:stream",
+                                          NULL};
+/* x: rng[4 words], t, n_next, z[3], has_sampled, sampled_at, count, held[3], samples[3 (L + 1)], oldest first;
+ * aux: the ziggurat, then sigma[3], delta[3], period, L */
+enum { X_RNG = 0, X_T = 4, X_NNEXT = 5, X_Z = 6, X_HAS = 9, X_AT = 10, X_COUNT = 11, X_HELD = 12, X_SAMPLES = 15 };
+#define ZIG_DOUBLES (sizeof(Ziggurat) / sizeof(double))
+#define A_SIGMA ZIG_DOUBLES
+#define A_DELTA (ZIG_DOUBLES + 3)
+#define A_PERIOD (ZIG_DOUBLES + 6)
+#define A_L (ZIG_DOUBLES + 7)
+
+static Pcg64 sensor_rng(const NativeInst* n) {
+    Pcg64 g;
+    memcpy(&g, n->x + X_RNG, sizeof g);
+    return g;
+}
+
+static const double* sensor_measure(NativeInst* n, double t) {
+    double* x = n->x;
+    const double* aux = n->aux;
+    double period = aux[A_PERIOD];
+    size_t cap = (size_t)aux[A_L] + 1;
+    int has = x[X_HAS] != 0.0, due;
+    if (period == 0.0) {
+        due = !has || t > x[X_AT];
+    } else {
+        double due_at = x[X_NNEXT] * period;
+        due = t >= due_at - 1e-9 * fmax(1.0, fabs(due_at)) && (!has || t > x[X_AT]);
+    }
+    if (due) { /* a new sample instant: draw its noise once */
+        Pcg64 g = sensor_rng(n);
+        standard_normal_fill(&g, (const Ziggurat*)aux, 3, x + X_Z);
+        memcpy(x + X_RNG, &g, sizeof g);
+        x[X_AT] = t;
+        x[X_HAS] = 1.0;
+        has = 1;
+        if (period > 0.0) x[X_NNEXT] = floor(t / period + 1e-9) + 1.0;
+        size_t count = (size_t)x[X_COUNT];
+        if (count == cap) memmove(x + X_SAMPLES, x + X_SAMPLES + 3, 3 * (cap - 1) * sizeof(double));
+        else x[X_COUNT] = (double)(count + 1);
+    }
+    if (has && x[X_AT] == t) { /* (re)compute this instant's sample from the current input */
+        double* slot = x + X_SAMPLES + 3 * ((size_t)x[X_COUNT] - 1);
+        const double* pose = RP(n, S_POSE);
+        for (int c = 0; c < 3; c++) {
+            double a = pose[c] + aux[A_SIGMA + c] * x[X_Z + c];
+            double d = aux[A_DELTA + c];
+            slot[c] = d > 0.0 ? d * nearbyint(a / d) : a; /* round half to even, as np.round */
+        }
+    }
+    for (int c = 0; c < 3; c++) x[X_HELD + c] = x[X_SAMPLES + c]; /* L samples late; the first until L more exist */
+    return x + X_HELD;
+}
+
+static int sensor_init(NativeInst* n, int fresh, char* err, size_t errn) {
+    static const char* const RN[7] = {"noise_std_x", "noise_std_y", "noise_std_theta", "period", "quant_x", "quant_y",
+                                      "quant_theta"};
+    for (int i = 0; i < 7; i++)
+        if (!check_nonnegative(err, errn, RN[i], R(n, S_SX + i))) return 0;
+    static const char* const IN[3] = {"latency", "seed", "stream"};
+    for (int i = 0; i < 3; i++) {
+        int v = n->iv[n->vr[S_LATENCY + i]];
+        if (v < 0) { snprintf(err, errn, "%s must be an integer >= 0 (got %d)", IN[i], v); return 0; }
+    }
+    int L = n->iv[n->vr[S_LATENCY]];
+    if (!native_resize_state(n, X_SAMPLES + 3 * ((size_t)L + 1))) {
+        snprintf(err, errn, "latency %d: out of memory", L);
+        return 0;
+    }
+    ziggurat_init((Ziggurat*)n->aux);
+    for (int c = 0; c < 3; c++) {
+        n->aux[A_SIGMA + c] = R(n, S_SX + c);
+        n->aux[A_DELTA + c] = R(n, S_QX + c);
+    }
+    n->aux[A_PERIOD] = R(n, S_PERIOD);
+    n->aux[A_L] = (double)L;
+    if (fresh) {
+        memset(n->x, 0, n->nx * sizeof(double));
+        Pcg64 g;
+        pcg64_seed_sequence((uint32_t)n->iv[n->vr[S_SEED]], (uint32_t)n->iv[n->vr[S_STREAM]], &g);
+        memcpy(n->x + X_RNG, &g, sizeof g);
+        n->x[X_T] = n->start_time;
+    } else {
+        for (int c = 0; c < 3; c++) RP(n, S_OUT)[c] = n->x[X_HELD + c];
+    }
+    return 1;
+}
+
+static void sensor_refresh(NativeInst* n) {
+    const double* y = sensor_measure(n, n->x[X_T]);
+    for (int c = 0; c < 3; c++) RP(n, S_OUT)[c] = y[c];
+}
+
+static int sensor_step(NativeInst* n, double t, double h, char* err, size_t errn) {
+    (void)err; (void)errn;
+    sensor_measure(n, t); /* the sample at t, if a host stepped without reading it */
+    n->x[X_T] = t + h;
+    return 1;
+}
+
 /* ================================================================ LaplacianExchange<n> (laplacian_exchange.py) */
 /* inputs W_<i>[k,j], outputs neighbour_sum_<i>[k,j] = sum_m a_im W_m (neighbours m in increasing order, one term at
  * a time, as cdl_fmu.core.graph.neighbour_sums), parameters a[i,m]; n from the declarations (n^2 parameters) */
@@ -318,6 +452,7 @@ static const NativeModel MODELS[] = {
     {"EllipseReference", 1, 6, REFERENCE_VARS, reference_init, reference_refresh, reference_step},
     {"CdlController", 2 * NN + 1, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step},
     {"TrainedCdlController", 2 * NN + 1, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step},
+    {"PoseSensor", X_SAMPLES + 3, ZIG_DOUBLES + 8, SENSOR_VARS, sensor_init, sensor_refresh, sensor_step},
 };
 
 static const NativeModel EXCHANGE = {"LaplacianExchange", 0, 0, EXCHANGE_VARS, exchange_init, exchange_refresh,

@@ -51,6 +51,8 @@ typedef struct NativeModel {
 
 /* the models of models.c, by modelName (NULL: none) */
 const NativeModel* native_model(const char* model_name);
+/* the model's internal state resized to nx doubles (its length may follow a parameter); 0: out of memory */
+int native_resize_state(NativeInst* n, size_t nx);
 /* Python's repr() of a float, for messages that read as the Python flavour's */
 void native_repr(double v, char* out, size_t n);
 

@@ -15,8 +15,8 @@ from typing import Dict
 from orchestrator.fmu_cache import ROLES  # role -> model of the closed loop
 #: every FMU we ship: the loop's four and the sensor
 ALL = dict(ROLES, sensor="PoseSensor")
-#: the FMUs of each flavour, by role (the native flavour has no sensor yet)
-BY_FLAVOUR = {"python": ALL, "native": dict(ROLES)}
+#: the FMUs of each flavour, by role
+BY_FLAVOUR = {"python": ALL, "native": ALL}
 LOOP_VARS = {
     "plant": ["x", "y", "theta", "tau_right", "tau_left"],
     "observer": ["x", "y", "theta", "v_hat", "omega_hat"],

@@ -265,11 +265,14 @@ def _ecos(tmp_path):
     return exe, env
 
 
-@pytest.fixture(scope="module")
-def pair_ssp(fmu_cache, tmp_path_factory):
+@pytest.fixture(scope="module", params=["python", "native"])
+def pair_ssp(request, fmu_cache, tmp_path_factory):
+    """The pair scenario as an SSP with the FMUs of either flavour, and our master's Jacobi run of it."""
+    if request.param == "native":
+        request.getfixturevalue("native_fmus")
     d = tmp_path_factory.mktemp("ssp")
-    r = subprocess.run([sys.executable, "-m", "orchestrator", "export-ssp", "pair", "--out", str(d / "pair.ssp")],
-                       capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "orchestrator", "export-ssp", "pair", "--out", str(d / "pair.ssp"),
+                        "--flavour", request.param], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
     r = subprocess.run([sys.executable, "-m", "orchestrator", "run", str(d / "pair.ssp"), "--stepping", "jacobi",
                         "--t-learn", "2", "--out", str(d / "ours"), "--quiet"], capture_output=True, text=True,

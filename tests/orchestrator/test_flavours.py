@@ -51,19 +51,31 @@ def test_the_scenario_key_chooses_the_flavour(tmp_path, native_fmus):
 @pytest.mark.parametrize("case,args,needles", [
     ("unknown flavour in a scenario", None, ("fmus.flavour", "'python' or 'native'")),
     ("unknown flavour on the command line", ["--flavour", "rust"], ("--flavour", "rust")),
-    ("a sensor in the native flavour", ["--flavour", "native"], ("[sensor]", "PoseSensor has no native flavour")),
     ("the monolithic engine", ["--flavour", "native", "--engine", "monolithic"], ("monolithic", "native")),
 ])
 def test_bad_flavour_requests_are_one_line(tmp_path, native_fmus, case, args, needles):
     if case == "unknown flavour in a scenario":
         f = _scenario(tmp_path, '[fmus]\nflavour = "java"\n')
         r = cli("run", f, "--out", tmp_path / "o", *QUICK)
-    elif case == "a sensor in the native flavour":
-        r = cli("run", _scenario(tmp_path, "[sensor]\nnoise_std = 0.001\n"), *args, "--out", tmp_path / "o", *QUICK)
     else:
         r = cli("run", "pair", *args, "--out", tmp_path / "o", *QUICK)
     _assert_bad(r, *needles)
     assert not (tmp_path / "o").exists()
+
+
+def test_a_noisy_sensor_draws_the_same_numbers_in_both_flavours(tmp_path, native_fmus):
+    """A scenario with [sensor] (noise, sampling, quantization, latency, a seed): the native PoseSensor draws
+    NumPy's normals from the same PCG64 streams, so the whole closed loop is the same, bit for bit."""
+    sensor = "[sensor]\nnoise_std = 0.001\nperiod = 0.004\nquant_x = 0.0005\nlatency = 1\nseed = 11\n"
+    f = _scenario(tmp_path, sensor)
+    for flavour in ("python", "native"):
+        r = cli("run", f, "--flavour", flavour, "--out", tmp_path / flavour, *QUICK)
+        assert r.returncode == 0, r.stderr
+    for csv in ("learning.csv", "experience.csv"):
+        a, b = ((tmp_path / fl / csv).read_bytes() for fl in ("python", "native"))
+        assert a == b, csv
+    data = np.genfromtxt(tmp_path / "native" / "learning.csv", delimiter=",", names=True, deletechars="")
+    assert np.any(data["sensor_1.x_meas"] != data["plant_1.x"])  # the noise is there
 
 
 def test_build_validate_and_export_a_native_controller(tmp_path, both):
@@ -71,9 +83,9 @@ def test_build_validate_and_export_a_native_controller(tmp_path, both):
     r = cli("build", "--flavour", "native", "--out", out)
     assert r.returncode == 0, r.stderr
     assert sorted(p.stem for p in out.glob("*.fmu")) == ["CdlController", "EllipseReference", "HighGainObserver",
-                                                        "UnicyclePlant"]
+                                                        "PoseSensor", "UnicyclePlant"]
     r = cli("validate", "--flavour", "native")
-    assert r.returncode == 0 and r.stdout.count(": ok") == 4, r.stdout + r.stderr
+    assert r.returncode == 0 and r.stdout.count(": ok") == 5, r.stdout + r.stderr
     trained = tmp_path / "Trained.fmu"
     r = cli("export-controller", "--weights", both / "python" / "weights.npz", "--vehicle", "1", "--flavour", "native",
             "--out", trained)

@@ -18,11 +18,14 @@ def _last(path):
     return header, data
 
 
-@pytest.fixture(scope="module")
-def ssp(tmp_path_factory, fmu_cache):
+@pytest.fixture(scope="module", params=["python", "native"])
+def ssp(request, tmp_path_factory, fmu_cache):
+    """The paper's learning phase as an SSP, with the FMUs of either flavour (the native one: no Python)."""
+    if request.param == "native":
+        request.getfixturevalue("native_fmus")
     d = tmp_path_factory.mktemp("ssp")
     f = d / "paper.ssp"
-    r = cli("export-ssp", "paper", "--out", f, "--t-learn", str(T), "--window", "5")
+    r = cli("export-ssp", "paper", "--out", f, "--t-learn", str(T), "--window", "5", "--flavour", request.param)
     assert r.returncode == 0, r.stderr
     assert "valid SSP 1.0" in r.stdout
     return f
