@@ -61,13 +61,15 @@ LDFLAGS = ("-ldl", "-lpthread",
 NATIVE_CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-shared", "-fvisibility=hidden", "-Wall",
                  "-Wextra", "-Wno-format-truncation")
 #: per platform folder: the compiler to look for, the library suffix, its extra compile and link flags and the
-#: Debian package that brings the compiler. The DLL links libgcc statically and gets no build timestamp, so it
-#: needs only the system's own DLLs and two builds are byte-identical.
+#: Debian package that brings the compiler. The DLL links libgcc statically, is stripped, and gets no build
+#: timestamp and no image base hashed from its (temporary) path, so it needs only the system's own DLLs and two
+#: builds are byte-identical.
 NATIVE_TARGETS = {
     "linux64": {"cc": None, "suffix": ".so", "cflags": ("-fPIC",), "ldflags": ("-lm", "-Wl,-z,nodelete"),
                 "package": "gcc"},
     "win64": {"cc": "x86_64-w64-mingw32-gcc", "suffix": ".dll", "cflags": (),
-              "ldflags": ("-static-libgcc", "-Wl,--no-insert-timestamp"), "package": "gcc-mingw-w64-x86-64"},
+              "ldflags": ("-static-libgcc", "-s", "-Wl,--no-insert-timestamp", "-Wl,--disable-auto-image-base"),
+              "package": "gcc-mingw-w64-x86-64"},
 }
 
 

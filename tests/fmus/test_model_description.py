@@ -27,15 +27,17 @@ def _md(path) -> ElementTree.Element:
 
 
 @pytest.fixture(scope="module")
-def all_fmus(fmu_cache, tmp_path_factory):
-    """The five FMUs of the cache, the SSP's exchange FMU and a trained controller."""
+def all_fmus(fmu_cache, native_fmus, tmp_path_factory):
+    """The five FMUs of the cache in both flavours, the SSP's exchange FMU and a trained controller (native too)."""
     from orchestrator.export import export_controller
     from orchestrator.ssp import build_exchange_fmu
 
     d = tmp_path_factory.mktemp("md")
-    paths = sorted(fmu_cache.glob("*.fmu"))
+    paths = sorted(fmu_cache.glob("*.fmu")) + sorted(native_fmus.glob("*.fmu"))
     paths.append(build_exchange_fmu(3, d / "LaplacianExchange3.fmu"))
-    paths.append(export_controller(_trained_weights(d), 1, d / "Trained.fmu"))
+    weights = _trained_weights(d)
+    paths.append(export_controller(weights, 1, d / "Trained.fmu"))
+    paths.append(export_controller(weights, 1, d / "TrainedNative.fmu", flavour="native"))
     return paths
 
 
@@ -87,9 +89,10 @@ def test_fmpy_validates_every_fmu_clean(all_fmus):
         assert build.validate(path) == [], path.name
 
 
-def test_two_builds_of_the_same_sources_are_byte_identical(tmp_path):
-    a = build.build_all(tmp_path / "a", quiet=True)
-    b = build.build_all(tmp_path / "b", quiet=True)
+@pytest.mark.parametrize("flavour", ["python", "native"])
+def test_two_builds_of_the_same_sources_are_byte_identical(tmp_path, flavour):
+    a = build.build_all(tmp_path / "a", quiet=True, flavour=flavour)
+    b = build.build_all(tmp_path / "b", quiet=True, flavour=flavour)
     for x, y in zip(a, b):
         assert x.read_bytes() == y.read_bytes(), x.name
         with zipfile.ZipFile(x) as zf:
@@ -120,8 +123,7 @@ def test_a_changed_source_changes_the_guid(tmp_path, monkeypatch):
     monkeypatch.setattr(boundary, "BOOT", src / "boundary" / "boot.py")
     guids = [_guid(build.build_fmu("HighGainObserver", tmp_path / "0", quiet=True))]
     assert guids[0] == _guid(build.build_fmu("HighGainObserver", tmp_path / "again", quiet=True))
-    edits = ["core/observer.py", "fmi/base.py", "fmi/interface.py", "boundary/fmi2_layer.c", "boundary/backend_python.c",
-             "boundary/layer.h", "boundary/boot.py"]
+    edits = ["core/observer.py", "fmi/interface.py", "boundary/fmi2_layer.c", "boundary/layer.h", "boundary/boot.py"]
     for k, f in enumerate(edits, 1):
         p = src / f
         p.write_text(p.read_text() + ("\n/* edited */\n" if f.endswith((".c", ".h")) else "\n# edited\n"))

@@ -8,6 +8,8 @@ import pytest
 from orchestrator.fmu_cache import ROLES
 from orchestrator.loader import FmuCallError, Instance, load_model
 
+from .test_fmus import _start
+
 pytestmark = pytest.mark.integration
 H = 1e-3
 
@@ -34,17 +36,6 @@ def pairs(fmu_cache, native_fmus):
         a.cleanup(), b.cleanup()
 
 
-def _start(model, name, params=None, inputs=None, strings=None):
-    inst = Instance(model, name)
-    inst.instantiate()
-    inst.setup(0.0)
-    inst.set_values(params or {})
-    inst.set_strings(strings or {})
-    inst.set_values(inputs or {})
-    inst.exit_init()
-    return inst
-
-
 def _outputs(model):
     return [v.name for v in model.model_description.modelVariables if v.causality == "output"
             and v.type == "Real"]
@@ -55,7 +46,7 @@ def test_native_outputs_are_the_python_ones_step_for_step(pairs, role):
     """50 steps of 1 ms and 5 of 10 ms (substeps): every Real output of the native FMU equals the Python one
     within 1e-12 relative (bit-identical where both math libraries agree, as they do here)."""
     py, nat = pairs[role]
-    a, b = (_start(m, f"{role}_{k}", PARAMS[role], INPUTS[role]) for k, m in enumerate((py, nat)))
+    a, b = (_start(m, f"{role}_{k}", PARAMS[role], inputs=INPUTS[role]) for k, m in enumerate((py, nat)))
     names = _outputs(py)
     worst = 0.0
     for k, (t, h) in enumerate([(i * H, H) for i in range(50)] + [(0.05 + i * 0.01, 0.01) for i in range(5)]):
@@ -118,7 +109,7 @@ def test_native_state_save_restore_and_serialise(pairs):
     """Save at t1, run to t2, restore and run to t2 again, and serialise into a fresh instance: bit-identical,
     as for the Python flavour (tests/fmus/test_state.py)."""
     _, nat = pairs["controller"]
-    a = _start(nat, "a", PARAMS["controller"], INPUTS["controller"])
+    a = _start(nat, "a", PARAMS["controller"], inputs=INPUTS["controller"])
     names = _outputs(nat)
     for k in range(10):
         a.fmu.doStep(k * H, H)
@@ -131,7 +122,7 @@ def test_native_state_save_restore_and_serialise(pairs):
         a.fmu.doStep(k * H, H)
     assert np.array_equal(a.get_values(names), first)
     blob = a.fmu.serializeFMUstate(s)
-    b = _start(nat, "b", PARAMS["controller"], INPUTS["controller"])
+    b = _start(nat, "b", PARAMS["controller"], inputs=INPUTS["controller"])
     b.fmu.setFMUstate(b.fmu.deSerializeFMUstate(blob))
     for k in range(10, 30):
         b.fmu.doStep(k * H, H)

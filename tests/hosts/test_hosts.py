@@ -94,13 +94,14 @@ def test_native_fmus_hold_no_python_and_link_only_the_system(native_fmus, tmp_pa
         assert set(needed) <= {"libc.so.6", "libm.so.6"}, needed
 
 
-def test_c_host_closed_loop_is_bit_identical_to_fmpy_every_run(c_host, plan, fmpy_text):
-    """20 runs with no environment hints, exiting without freeing anything: exit 0, the same bits."""
+def test_c_host_closed_loop_is_bit_identical_to_fmpy_every_run(c_host, plan, fmpy_text, flavoured):
+    """20 runs (the native flavour, which starts no interpreter: 10) with no environment hints, exiting without
+    freeing anything: exit 0, the same bits."""
     def one(_):
         return _run([c_host, plan, "loop", STEPS])
 
     with ThreadPoolExecutor(2) as pool:
-        runs = list(pool.map(one, range(20)))
+        runs = list(pool.map(one, range(20 if flavoured[0] == "python" else 10)))
     for r in runs:
         assert r.returncode == 0, (r.returncode, r.stderr[-2000:])
         assert r.stdout == fmpy_text
@@ -179,6 +180,8 @@ def test_misuse_is_answered_not_crashed(flavoured, tmp_path, case):
 
 
 def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(flavoured, tmp_path):
+    """100 fmpy processes that exit with every instance alive (the Python flavour's interpreter is never torn
+    down under them); the native flavour, with no interpreter to tear down, 20."""
     script = tmp_path / "no_free.py"
     script.write_text(step_each(flavoured[1], flavoured[2].values(), terminate=False) + "print('OK')\n")
 
@@ -186,7 +189,7 @@ def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(flavoured, tmp
         return _run([sys.executable, script], cwd=tmp_path)
 
     with ThreadPoolExecutor(2) as pool:
-        runs = list(pool.map(one, range(100)))
+        runs = list(pool.map(one, range(100 if flavoured[0] == "python" else 20)))
     bad = [(r.returncode, r.stderr[-500:]) for r in runs if r.returncode != 0 or r.stdout.strip() != "OK"]
     assert not bad, bad[:3]
 
