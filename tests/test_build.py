@@ -55,3 +55,25 @@ def test_boundary_file_lists_every_variable_and_the_python(fmu_cache):
                                                 .valueReference), "parameter", "fixed", "1", "learning"]
     assert var["tau_right"][3:7] == ["output", "continuous", "0", "-"]
     assert var["Ku"][5:7] == ["1", "2.0"]
+
+
+def test_a_native_build_without_mingw_builds_linux64_and_says_win64_was_skipped(tmp_path, monkeypatch, capsys):
+    from cdl_fmu import build
+
+    real = boundary.cross_compiler
+    monkeypatch.setattr(boundary, "cross_compiler", lambda folder: None if folder == "win64" else real(folder))
+    fmu = build.build_fmu("EllipseReference", tmp_path, flavour="native")
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "win64 skipped" in err[0] and "apt-get install gcc-mingw-w64-x86-64" in err[0], err
+    with zipfile.ZipFile(fmu) as zf:
+        names = zf.namelist()
+    assert "binaries/linux64/EllipseReference.so" in names and not any(n.startswith("binaries/win64") for n in names)
+
+
+def test_unknown_flavours_and_missing_native_models_are_one_line(tmp_path):
+    from cdl_fmu import build
+
+    with pytest.raises(build.NoNativeFlavour, match="flavour 'rust' does not exist"):
+        build.build_all(tmp_path, flavour="rust")
+    with pytest.raises(build.NoNativeFlavour, match="MyPlant has no native flavour"):
+        build.check_flavour("native", "MyPlant")
