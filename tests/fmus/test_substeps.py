@@ -110,13 +110,16 @@ print(json.dumps(out))
 """
 
 
+@pytest.mark.parametrize("flavour", ["python", "native"])
 @pytest.mark.parametrize("interval", [0.1, 0.01])
-def test_fmpy_simulate_fmu_runs_every_fmu_at_a_hosts_step(fmu_cache, interval):
+def test_fmpy_simulate_fmu_runs_every_fmu_at_a_hosts_step(request, interval, flavour):
     """``fmpy.simulate_fmu`` picks the communication step from the output interval: 0.1 s and 0.01 s run every
-    FMU to the end with finite outputs (a plain fmpy process, no project code)."""
+    FMU of both flavours to the end with finite outputs (a plain fmpy process, no project code)."""
     import json
 
-    paths = [str(p) for p in sorted(fmu_cache.glob("*.fmu"))]
+    d = request.getfixturevalue("fmu_cache" if flavour == "python" else "native_fmus")
+    paths = [str(p) for p in sorted(d.glob("*.fmu"))]
+    assert len(paths) == 5
     script = HIDE_CDL_FMU.format(repo=REPO) + SIMULATE
     r = subprocess.run([sys.executable, "-c", script, str(interval), *paths], capture_output=True, text=True,
                        timeout=300, cwd=REPO.parent)

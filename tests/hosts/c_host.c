@@ -1,12 +1,14 @@
 /*
- * A plain C FMI 2.0 host for the tests: dlopen + the fmi2 prototypes, -ldl only, no Python.
+ * A plain C FMI 2.0 host for the tests, portable: Linux (dlopen, -ldl -lpthread) and Windows (LoadLibrary, built
+ * with mingw-w64 and run under wine with an FMU's binaries/win64 DLLs). No Python.
  *
  *   c_host PLAN loop STEPS [--open-close-first] [--free] [--dlclose] [--threads]
  *   c_host PLAN alone ROLE STEPS [--free] [--dlclose]
- *   c_host PLAN cycles ROLE N
+ *   c_host PLAN cycles ROLE N                     (Linux: resident memory from /proc)
+ *   c_host PLAN misuse                            host misuse on the plant, a line "case status" each
  *
  * PLAN is a text file written by the test:
- *   fmu ROLE DIR MODEL GUID        (DIR: the extracted FMU)
+ *   fmu ROLE DIR MODEL GUID        (DIR: the extracted FMU; on Windows a drive path such as Z:/tmp/...)
  *   vr ROLE NAME VR                (the value references the loop uses)
  *   param ROLE VR VALUE            (Real parameters set in initialization mode)
  *
@@ -14,10 +16,11 @@
  * observer, then the controller's torques, then every doStep), and prints the plant's pose and the
  * torques every 50 steps with %.17g; the same loop on fmpy prints the same text. "alone" steps
  * one FMU with zero inputs. "cycles" instantiates and frees one FMU N times and prints the
- * resident memory before and after (kB). Exit codes: 0 done, 2 bad use, 3 an FMI call failed.
+ * resident memory before and after (kB). "misuse" calls the plant in a wrong state, with an unknown value
+ * reference, NULL pointers, a garbage and an invented FMU state and a NULL instance (fmi2Error expected each),
+ * then checks that it still works. Exit codes: 0 done, 2 bad use, 3 an FMI call failed.
  */
-#include <dlfcn.h>
-#include <pthread.h>
+#define __USE_MINGW_ANSI_STDIO 1
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -25,13 +28,32 @@
 
 #include "fmi2Functions.h"
 
+#if defined(_WIN32)
+#include <windows.h>
+typedef HMODULE lib_t;
+static lib_t lib_open(const char* p) { return LoadLibraryA(p); }
+static void* lib_sym(lib_t l, const char* n) { return (void*)GetProcAddress(l, n); }
+static void lib_close(lib_t l) { FreeLibrary(l); }
+#define PLATFORM "win64"
+#define SUFFIX ".dll"
+#else
+#include <dlfcn.h>
+#include <pthread.h>
+typedef void* lib_t;
+static lib_t lib_open(const char* p) { return dlopen(p, RTLD_NOW | RTLD_LOCAL); }
+static void* lib_sym(lib_t l, const char* n) { return dlsym(l, n); }
+static void lib_close(lib_t l) { dlclose(l); }
+#define PLATFORM "linux64"
+#define SUFFIX ".so"
+#endif
+
 enum { PLANT, OBSERVER, CONTROLLER, REFERENCE, SENSOR, NROLES };
 static const char* ROLES[] = {"plant", "observer", "controller", "reference", "sensor"};
 #define LOOP_ROLES 4 /* the closed loop: plant, observer, controller, reference */
 
 typedef struct {
     char dir[4096], model[256], guid[128];
-    void* lib;
+    lib_t lib;
     fmi2Component c;
     fmi2InstantiateTYPE* instantiate;
     fmi2FreeInstanceTYPE* free_instance;
@@ -42,6 +64,9 @@ typedef struct {
     fmi2GetRealTYPE* get;
     fmi2SetRealTYPE* set;
     fmi2DoStepTYPE* step;
+    fmi2GetFMUstateTYPE* get_state;
+    fmi2SetFMUstateTYPE* set_state;
+    fmi2DeSerializeFMUstateTYPE* deserialize;
     int nparams;
     fmi2ValueReference pvr[64];
     double pval[64];
@@ -108,19 +133,26 @@ static void read_plan(const char* path) {
 
 #define SYM(m, field, name)                                             \
     do {                                                                \
-        *(void**)(&(m)->field) = dlsym((m)->lib, name);                 \
+        *(void**)(&(m)->field) = lib_sym((m)->lib, name);               \
         if (!(m)->field) { fprintf(stderr, "c_host: no %s\n", name); exit(3); } \
     } while (0)
 
 static void load(Fmu* m) {
     char so[8192];
-    snprintf(so, sizeof so, "%s/binaries/linux64/%s.so", m->dir, m->model);
-    m->lib = dlopen(so, RTLD_NOW | RTLD_LOCAL);
-    if (!m->lib) { fprintf(stderr, "c_host: dlopen: %s\n", dlerror()); exit(3); }
+    snprintf(so, sizeof so, "%s/binaries/%s/%s%s", m->dir, PLATFORM, m->model, SUFFIX);
+    m->lib = lib_open(so);
+    if (!m->lib) { fprintf(stderr, "c_host: cannot load %s\n", so); exit(3); }
     SYM(m, instantiate, "fmi2Instantiate"); SYM(m, free_instance, "fmi2FreeInstance");
     SYM(m, setup, "fmi2SetupExperiment"); SYM(m, enter_init, "fmi2EnterInitializationMode");
     SYM(m, exit_init, "fmi2ExitInitializationMode"); SYM(m, terminate, "fmi2Terminate");
     SYM(m, get, "fmi2GetReal"); SYM(m, set, "fmi2SetReal"); SYM(m, step, "fmi2DoStep");
+    SYM(m, get_state, "fmi2GetFMUstate"); SYM(m, set_state, "fmi2SetFMUstate");
+    SYM(m, deserialize, "fmi2DeSerializeFMUstate");
+}
+
+/* file:///<dir>/resources: /tmp/x gives file:///tmp/x, Z:/tmp/x gives file:///Z:/tmp/x */
+static void resource_uri(const Fmu* m, char* uri, size_t n) {
+    snprintf(uri, n, "file:///%s/resources", m->dir[0] == '/' ? m->dir + 1 : m->dir);
 }
 
 static void check(fmi2Status s, const Fmu* m, const char* what) {
@@ -129,7 +161,7 @@ static void check(fmi2Status s, const Fmu* m, const char* what) {
 
 static void start(Fmu* m, const char* name) {
     char uri[8300];
-    snprintf(uri, sizeof uri, "file://%s/resources", m->dir);
+    resource_uri(m, uri, sizeof uri);
     m->c = m->instantiate(name, fmi2CoSimulation, m->guid, uri, &CALLBACKS, fmi2False, fmi2False);
     if (!m->c) { fprintf(stderr, "c_host: fmi2Instantiate of %s returned NULL\n", m->model); exit(3); }
     check(m->setup(m->c, fmi2False, 0.0, 0.0, fmi2False, 0.0), m, "fmi2SetupExperiment");
@@ -144,7 +176,7 @@ static void finish(Fmu* m, int do_free, int do_close) {
         m->free_instance(m->c);
         m->c = NULL;
     }
-    if (do_close && m->lib) { dlclose(m->lib); m->lib = NULL; }
+    if (do_close && m->lib) { lib_close(m->lib); m->lib = NULL; }
 }
 
 static int has(int argc, char** argv, const char* flag) {
@@ -154,6 +186,9 @@ static int has(int argc, char** argv, const char* flag) {
 }
 
 static long rss_kb(void) {
+#if defined(_WIN32)
+    return -1;
+#else
     FILE* f = fopen("/proc/self/status", "r");
     char line[256];
     long kb = -1;
@@ -161,15 +196,24 @@ static long rss_kb(void) {
         if (strncmp(line, "VmRSS:", 6) == 0) kb = strtol(line + 6, NULL, 10);
     if (f) fclose(f);
     return kb;
+#endif
 }
 
 /* --threads: each FMU is stepped from its own thread, as thread-pool masters do */
 typedef struct { Fmu* m; double t, h; fmi2Status s; } StepJob;
+#if defined(_WIN32)
+static DWORD WINAPI step_job(LPVOID p) {
+    StepJob* j = p;
+    j->s = j->m->step(j->m->c, j->t, j->h, fmi2True);
+    return 0;
+}
+#else
 static void* step_job(void* p) {
     StepJob* j = p;
     j->s = j->m->step(j->m->c, j->t, j->h, fmi2True);
     return NULL;
 }
+#endif
 
 static void run_loop(int steps, int threads) {
     const double h = 1e-3;
@@ -201,8 +245,20 @@ static void run_loop(int steps, int threads) {
         check(F[PLANT].set(F[PLANT].c, plant_in, 2, tau), &F[PLANT], "fmi2SetReal");
         if (k % 50 == 0) printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", t, y[0], y[1], y[2], tau[0], tau[1]);
         if (threads) {
-            pthread_t th[LOOP_ROLES];
             StepJob jobs[LOOP_ROLES];
+#if defined(_WIN32)
+            HANDLE th[LOOP_ROLES];
+            for (int r = 0; r < LOOP_ROLES; r++) {
+                jobs[r] = (StepJob){&F[r], t, h, fmi2OK};
+                th[r] = CreateThread(NULL, 0, step_job, &jobs[r], 0, NULL);
+            }
+            for (int r = 0; r < LOOP_ROLES; r++) {
+                WaitForSingleObject(th[r], INFINITE);
+                CloseHandle(th[r]);
+                check(jobs[r].s, &F[r], "fmi2DoStep");
+            }
+#else
+            pthread_t th[LOOP_ROLES];
             for (int r = 0; r < LOOP_ROLES; r++) {
                 jobs[r] = (StepJob){&F[r], t, h, fmi2OK};
                 pthread_create(&th[r], NULL, step_job, &jobs[r]);
@@ -211,6 +267,7 @@ static void run_loop(int steps, int threads) {
                 pthread_join(th[r], NULL);
                 check(jobs[r].s, &F[r], "fmi2DoStep");
             }
+#endif
         } else {
             for (int r = 0; r < LOOP_ROLES; r++) check(F[r].step(F[r].c, t, h, fmi2True), &F[r], "fmi2DoStep");
         }
@@ -218,23 +275,69 @@ static void run_loop(int steps, int threads) {
     fflush(stdout);
 }
 
+static fmi2Component make(Fmu* m, const char* name) {
+    char uri[8300];
+    resource_uri(m, uri, sizeof uri);
+    fmi2Component c = m->instantiate(name, fmi2CoSimulation, m->guid, uri, &CALLBACKS, fmi2False, fmi2False);
+    if (!c) { fprintf(stderr, "c_host: fmi2Instantiate of %s returned NULL\n", m->model); exit(3); }
+    return c;
+}
+
+/* each case prints "name status" (fmi2Error = 3 expected), then "works_after 0" */
+static int run_misuse(void) {
+    Fmu* P = &F[PLANT];
+    load(P);
+    fmi2Real v[2] = {0, 0};
+    fmi2ValueReference bad[1] = {987654};
+    fmi2Component c = make(P, "misuse");
+    printf("exit_init_before_enter %d\n", (int)P->exit_init(c)); /* a wrong state */
+    P->free_instance(c);
+    c = make(P, "misuse");
+    check(P->setup(c, fmi2False, 0.0, 0.0, fmi2False, 0.0), P, "fmi2SetupExperiment");
+    check(P->enter_init(c), P, "fmi2EnterInitializationMode");
+    check(P->exit_init(c), P, "fmi2ExitInitializationMode");
+    printf("unknown_value_reference %d\n", (int)P->get(c, bad, 1, v));
+    P->free_instance(c);
+    c = make(P, "misuse");
+    printf("null_value_array %d\n", (int)P->get(c, bad, 1, NULL));
+    P->free_instance(c);
+    c = make(P, "misuse");
+    printf("null_state_pointer %d\n", (int)P->get_state(c, NULL));
+    P->free_instance(c);
+    c = make(P, "misuse");
+    fmi2Byte garbage[64];
+    memset(garbage, 0x5a, sizeof garbage);
+    fmi2FMUstate st = NULL;
+    printf("garbage_state %d\n", (int)P->deserialize(c, garbage, sizeof garbage, &st));
+    P->free_instance(c);
+    c = make(P, "misuse");
+    printf("invented_state %d\n", (int)P->set_state(c, (fmi2FMUstate)garbage));
+    P->free_instance(c);
+    printf("null_instance %d\n", (int)P->exit_init(NULL));
+    start(P, "after"); /* the FMU still works after all of that */
+    check(P->step(P->c, 0.0, 1e-3, fmi2True), P, "fmi2DoStep");
+    P->free_instance(P->c);
+    printf("works_after 0\n");
+    return 0;
+}
+
 int main(int argc, char** argv) {
-    if (argc < 4) { fprintf(stderr, "usage: c_host PLAN loop|alone|cycles ...\n"); return 2; }
+    if (argc < 3) { fprintf(stderr, "usage: c_host PLAN loop|alone|cycles|misuse ...\n"); return 2; }
     setvbuf(stdout, NULL, _IOFBF, 1 << 16);
     read_plan(argv[1]);
     int do_free = has(argc, argv, "--free"), do_close = has(argc, argv, "--dlclose");
-    if (strcmp(argv[2], "loop") == 0) {
+    if (strcmp(argv[2], "loop") == 0 && argc >= 4) {
         if (has(argc, argv, "--open-close-first"))  /* as tools that inspect FMUs before a run do */
             for (int r = 0; r < LOOP_ROLES; r++) {
                 load(&F[r]);
                 fmi2Component c = F[r].instantiate("probe", fmi2CoSimulation, F[r].guid, "", &CALLBACKS,
                                                    fmi2False, fmi2False);
                 char uri[8300];
-                snprintf(uri, sizeof uri, "file://%s/resources", F[r].dir);
+                resource_uri(&F[r], uri, sizeof uri);
                 if (!c) c = F[r].instantiate("probe", fmi2CoSimulation, F[r].guid, uri, &CALLBACKS, fmi2False, fmi2False);
                 if (!c) { fprintf(stderr, "c_host: probe instantiation failed\n"); return 3; }
                 F[r].free_instance(c);
-                dlclose(F[r].lib);
+                lib_close(F[r].lib);
                 F[r].lib = NULL;
             }
         for (int r = 0; r < LOOP_ROLES; r++) {
@@ -243,6 +346,8 @@ int main(int argc, char** argv) {
         }
         run_loop(atoi(argv[3]), has(argc, argv, "--threads"));
         for (int r = 0; r < LOOP_ROLES; r++) finish(&F[r], do_free, do_close);
+    } else if (strcmp(argv[2], "misuse") == 0) {
+        return run_misuse();
     } else if (strcmp(argv[2], "alone") == 0 && argc >= 5) {
         Fmu* m = &F[role_of(argv[3])];
         load(m);

@@ -1,5 +1,5 @@
 """The native FMUs on every platform a user has: win64 (cross-compiled with mingw-w64, run here under wine by a
-win64 host), and sources/ that a tool compiles itself (fmpy's own build support), judged by the processes'
+win64 build of the C test host), and sources/ that a tool compiles itself (fmpy's own build support), judged by the processes'
 exits and their numbers against the linux64 binary."""
 import re
 import shutil
@@ -20,8 +20,9 @@ STEPS = 5000  # 5 s of one vehicle's closed loop at 1 ms
 
 
 def _compile(cc, out, *extra):
-    cmd = [cc, "-std=c99", "-O2", "-Wall", "-Wno-format-truncation", f"-I{hostlib.fmi_headers()}", "-o", str(out),
-           str(HERE / "portable_host.c"), *extra]
+    """The C test host (c_host.c, portable) for linux64 (the system compiler) or win64 (mingw-w64)."""
+    cmd = [cc, "-std=c11", "-O2", "-Wall", "-Wno-format-truncation", f"-I{hostlib.fmi_headers()}", "-o", str(out),
+           str(HERE / "c_host.c"), *extra]
     r = subprocess.run(cmd, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     return out
@@ -69,7 +70,7 @@ def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_p
     and loop on linux64: within 1e-9 (the two C runtimes' exp, sin and cos may differ in the last bit). Three
     runs under wine, each exiting 0 with the same numbers."""
     plan, win_plan = plans
-    linux = _compile("cc", tmp_path / "host", "-ldl")
+    linux = _compile("cc", tmp_path / "host", "-ldl", "-lpthread")
     exe = _compile(MINGW, tmp_path / "host.exe", "-static-libgcc")
     r = subprocess.run([str(linux), str(plan), "loop", str(STEPS)], capture_output=True, text=True, timeout=120,
                        env=hostlib.CLEAN_ENV)
