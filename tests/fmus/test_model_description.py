@@ -91,8 +91,9 @@ def test_fmpy_validates_every_fmu_clean(all_fmus):
 
 @pytest.mark.parametrize("flavour", ["python", "native"])
 def test_two_builds_of_the_same_sources_are_byte_identical(tmp_path, flavour):
-    a = build.build_all(tmp_path / "a", quiet=True, flavour=flavour)
-    b = build.build_all(tmp_path / "b", quiet=True, flavour=flavour)
+    models = ("UnicyclePlant", "CdlController", "PoseSensor")  # every archive is written by the same code
+    a = build.build_all(tmp_path / "a", models, quiet=True, flavour=flavour)
+    b = build.build_all(tmp_path / "b", models, quiet=True, flavour=flavour)
     for x, y in zip(a, b):
         assert x.read_bytes() == y.read_bytes(), x.name
         with zipfile.ZipFile(x) as zf:

@@ -170,3 +170,29 @@ def test_native_pose_sensor_is_the_python_one_and_keeps_its_generator_in_the_sta
     for i in insts:
         i.terminate_and_free()
     py.cleanup(), nat.cleanup()
+
+
+@pytest.mark.parametrize("model", ["UnicyclePlant", "HighGainObserver", "CdlController", "EllipseReference",
+                                   "PoseSensor"])
+def test_the_native_model_description_is_the_python_one(fmu_cache, native_fmus, model):
+    """The same declarations: variables (names, value references, causality, variability, units, start values),
+    units, dependencies and the default experiment are equal element for element; the native one differs only in
+    needsExecutionTool="false", its SourceFiles and its GUID."""
+    import zipfile
+    from xml.etree import ElementTree
+
+    def md(d):
+        with zipfile.ZipFile(d / f"{model}.fmu") as zf:
+            return ElementTree.fromstring(zf.read("modelDescription.xml"))
+
+    py, nat = md(fmu_cache), md(native_fmus)
+    for tag in ("ModelVariables", "ModelStructure", "UnitDefinitions", "DefaultExperiment", "LogCategories"):
+        assert ElementTree.tostring(py.find(tag)) == ElementTree.tostring(nat.find(tag)), tag
+    assert {k: v for k, v in py.attrib.items() if k != "guid"} == {k: v for k, v in nat.attrib.items() if k != "guid"}
+    assert py.get("guid") != nat.get("guid")
+    cs_py, cs_nat = py.find("CoSimulation"), nat.find("CoSimulation")
+    assert cs_py.get("needsExecutionTool") == "true" and cs_nat.get("needsExecutionTool") == "false"
+    assert {k: v for k, v in cs_py.attrib.items() if k != "needsExecutionTool"} == \
+           {k: v for k, v in cs_nat.attrib.items() if k != "needsExecutionTool"}
+    assert [f.get("name") for f in cs_nat.find("SourceFiles")] == ["fmi2_layer.c", "backend_native.c", "models.c",
+                                                                   "cdl_core.c"]

@@ -179,9 +179,19 @@ def test_misuse_is_answered_not_crashed(flavoured, tmp_path, case):
 # ------------------------------------------------------------------ plain fmpy scripts
 
 
+def test_plain_fmpy_script_exits_cleanly_without_freeing_10_runs(flavoured, tmp_path):
+    """10 fmpy processes that exit with every instance alive, in the default run (the soak test below does 100)."""
+    _exit_without_freeing(flavoured, tmp_path, 10)
+
+
+@pytest.mark.soak
 def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(flavoured, tmp_path):
     """100 fmpy processes that exit with every instance alive (the Python flavour's interpreter is never torn
     down under them); the native flavour, with no interpreter to tear down, 20."""
+    _exit_without_freeing(flavoured, tmp_path, 100 if flavoured[0] == "python" else 20)
+
+
+def _exit_without_freeing(flavoured, tmp_path, runs):
     script = tmp_path / "no_free.py"
     script.write_text(step_each(flavoured[1], flavoured[2].values(), terminate=False) + "print('OK')\n")
 
@@ -189,8 +199,8 @@ def test_plain_fmpy_script_exits_cleanly_without_freeing_100_runs(flavoured, tmp
         return _run([sys.executable, script], cwd=tmp_path)
 
     with ThreadPoolExecutor(2) as pool:
-        runs = list(pool.map(one, range(100 if flavoured[0] == "python" else 20)))
-    bad = [(r.returncode, r.stderr[-500:]) for r in runs if r.returncode != 0 or r.stdout.strip() != "OK"]
+        results = list(pool.map(one, range(runs)))
+    bad = [(r.returncode, r.stderr[-500:]) for r in results if r.returncode != 0 or r.stdout.strip() != "OK"]
     assert not bad, bad[:3]
 
 

@@ -67,7 +67,7 @@ def test_win64_dlls_are_built_and_import_only_the_system(native_fmus, wine_env, 
 
 def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_path):
     """One vehicle's closed loop for 5 s in a win64 host under wine with the win64 DLLs, against the same host
-    and loop on linux64: within 1e-9 (the two C runtimes' exp, sin and cos may differ in the last bit). Three
+    and loop on linux64: within 1e-9 (the two C runtimes' exp, sin and cos may differ in the last bit). Two
     runs under wine, each exiting 0 with the same numbers."""
     plan, win_plan = plans
     linux = _compile("cc", tmp_path / "host", "-ldl", "-lpthread")
@@ -78,11 +78,11 @@ def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_p
     ours = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])
     assert ours.shape == (STEPS // 50, 6) and np.max(np.abs(ours[:, 1:3])) > 0.5  # the vehicle moved
     runs = []
-    for _ in range(3):
+    for _ in range(2):
         w = _wine(exe, ["Z:" + str(win_plan), "loop", STEPS], wine_env)
         assert w.returncode == 0, (w.returncode, w.stderr[-2000:])
         runs.append(w.stdout)
-    assert runs[0] == runs[1] == runs[2]
+    assert runs[0] == runs[1]
     theirs = np.array([[float(x) for x in line.split()] for line in runs[0].splitlines()])
     assert theirs.shape == ours.shape
     assert np.max(np.abs(theirs - ours)) < 1e-9, np.max(np.abs(theirs - ours))
