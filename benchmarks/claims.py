@@ -41,7 +41,7 @@ def run(*args) -> dict:
     return json.loads((out / "metrics.json").read_text())
 
 
-def _rel_gap(ma: dict, mb: dict, a: Path, b: Path) -> float:
+def rel_gap(ma: dict, mb: dict, a: Path, b: Path) -> float:
     """The worst relative difference of two runs' tracking RMS (every phase) and W_bar (every vehicle)."""
     import numpy as np
 
@@ -71,8 +71,8 @@ def main() -> int:
         ma = run("ablation", "--out", abl)
         mcn = run("paper", "--flavour", "native", "--out", base / "paper-native")
         man = run("ablation", "--flavour", "native", "--out", base / "ablation-native")
-        flavour_gap = max(_rel_gap(mc, mcn, cosim, base / "paper-native"),
-                          _rel_gap(ma, man, abl, base / "ablation-native"))
+        flavour_gap = max(rel_gap(mc, mcn, cosim, base / "paper-native"),
+                          rel_gap(ma, man, abl, base / "ablation-native"))
         ratio_digits = all(f"{ma['ablation'][k]:.3g}" == f"{man['ablation'][k]:.3g}" for k in ma["ablation"]
                            if isinstance(ma["ablation"][k], float))
         d = compare_runs(cosim, mono)

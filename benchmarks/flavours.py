@@ -9,8 +9,6 @@
    the two runs' tracking RMS and W_bar are apart (relative).
 """
 import argparse
-import json
-import subprocess
 import sys
 import tempfile
 import time
@@ -20,6 +18,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from _common import scenario, time_cosim  # noqa: E402
+from claims import rel_gap, run  # noqa: E402 (the same runs and the same comparison as the CI claims)
 
 from orchestrator.fmu_cache import load_models  # noqa: E402
 from orchestrator.scenario import with_overrides  # noqa: E402
@@ -47,33 +46,19 @@ def per_step(seconds: float, rounds: int):
     return best, mono
 
 
-def whole_run(flavour: str, out: Path) -> dict:
-    r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "paper", "--flavour", flavour, "--no-figures",
-                        "--quiet", "--out", str(out)], capture_output=True, text=True, cwd=REPO)
-    if r.returncode != 0:
-        raise SystemExit(f"flavours: the {flavour} run failed: {r.stderr[-2000:]}")
-    return json.loads((out / "metrics.json").read_text())
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--rounds", type=int, default=3)
     a = ap.parse_args()
-    import numpy as np
-
     best, mono = per_step(a.seconds, a.rounds)
     print(f"per step: python {best['python'] * 1e6:.1f} us, native {best['native'] * 1e6:.1f} us "
           f"(native / python {best['native'] / best['python']:.3f}); monolithic engine {mono * 1e6:.1f} us "
           f"(native / monolithic {best['native'] / mono:.2f}x)")
     with tempfile.TemporaryDirectory(prefix="cdl_flavours_") as tmp:
-        m = {fl: whole_run(fl, Path(tmp) / fl) for fl in ("python", "native")}
-        gap = 0.0
-        for phase in ("learning", "experience"):
-            x, y = np.array(m["native"][phase]["tracking_rms"]), np.array(m["python"][phase]["tracking_rms"])
-            gap = max(gap, float(np.max(np.abs(x - y) / y)))
-        with np.load(Path(tmp) / "native" / "weights.npz") as wn, np.load(Path(tmp) / "python" / "weights.npz") as wp:
-            gap = max(gap, float(np.max(np.abs(wn["W_bar"] - wp["W_bar"])) / np.max(np.abs(wp["W_bar"]))))
+        runs = {fl: Path(tmp) / fl for fl in ("python", "native")}
+        m = {fl: run("paper", "--flavour", fl, "--out", out) for fl, out in runs.items()}
+        gap = rel_gap(m["native"], m["python"], runs["native"], runs["python"])
     wp, wn = m["python"]["wall_time_s"], m["native"]["wall_time_s"]
     print(f"paper run (260,000 steps): python {wp:.1f} s, native {wn:.1f} s (native / python {wn / wp:.3f}); "
           f"tracking RMS and W_bar apart by {gap:.1e} relative at most")

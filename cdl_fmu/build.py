@@ -76,12 +76,12 @@ class NoNativeFlavour(ValueError):
 
 def check_flavour(flavour: str, model: Optional[str] = None) -> None:
     """One line when a flavour does not exist, or ``model`` has no FMU of that flavour."""
-    from .fmi import FLAVOURS, NATIVE_MODELS, has_native
+    from .fmi import FLAVOURS, has_native
 
     if flavour not in FLAVOURS:
         raise NoNativeFlavour(f"flavour {flavour!r} does not exist (known: {', '.join(FLAVOURS)})")
     if flavour == "native" and model is not None and not has_native(model):
-        raise NoNativeFlavour(f"{model} has no native flavour (native: {', '.join(sorted(NATIVE_MODELS))})")
+        raise NoNativeFlavour(f"{model} has no native flavour (native: {', '.join(SLAVES)} and their variants)")
 
 
 def native_binaries(dest_dir: Path, quiet: bool = False) -> dict:
@@ -180,16 +180,13 @@ def build_templated(module, class_name: str, new_name: str, appendix: str, dest:
         return build_script(script, dest, flavour=flavour)
 
 
-def build_all(out_dir: Path, models: Optional[Iterable[str]] = None, quiet: bool = False,
+def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES), quiet: bool = False,
               flavour: str = "python") -> list:
     """Build every FMU of a flavour into out_dir (one bundle and one compiled binary for all); returns their
-    paths. The native flavour builds the models that have one (:data:`cdl_fmu.fmi.NATIVE_MODELS`)."""
+    paths."""
     from . import boundary
-    from .fmi import NATIVE_MODELS
 
     check_flavour(flavour)
-    if models is None:
-        models = [m for m in SLAVES if flavour == "python" or m in NATIVE_MODELS]
     for m in models:
         check_flavour(flavour, m)
     with tempfile.TemporaryDirectory(prefix="cdl_fmu_bundle_") as tmp:

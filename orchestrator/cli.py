@@ -349,7 +349,7 @@ def _check_monolithic(args, rs) -> None:
     never ignored. Says so when its closed loop is about to be compiled."""
     from cdl_fmu.core.jit import first_compile
     from cdl_fmu.fmi import FMU_OF_ROLE
-    from cdl_fmu.fmi.interface import DEFAULT_STEP
+    from cdl_fmu.fmi.interface import BY_ROLE, changed_optional
 
     from .scenario import ScenarioError
 
@@ -360,8 +360,9 @@ def _check_monolithic(args, rs) -> None:
         raise ScenarioError(f"--engine monolithic integrates the built-in models, not FMUs: the {rs.model.fmus.flavour} "
                             "flavour applies to --engine cosim")
     for group in ("plant", "observer", "controller"):
-        if {t["solver_step"] for t in getattr(rs, group)} != {DEFAULT_STEP}:
-            raise ScenarioError(f"{rs.source}: {group}.solver_step: --engine monolithic integrates the closed loop "
+        changed = sorted({k for t in getattr(rs, group) for k in changed_optional(BY_ROLE[group], t)})
+        if changed:
+            raise ScenarioError(f"{rs.source}: {group}.{changed[0]}: --engine monolithic integrates the closed loop "
                                 "at the communication step and has no internal step of the FMUs to set; run it "
                                 "with --engine cosim")
     given = [r for r in FMU_OF_ROLE if r != "sensor" and rs.fmu_path(r) is not None]

@@ -10,7 +10,10 @@ import numpy as np
 
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import SIGNALS
-from cdl_fmu.fmi.interface import DEFAULT_STEP, N, SENSOR_INTEGERS
+from cdl_fmu.fmi.interface import CONTROLLER as CONTROLLER_VARS
+from cdl_fmu.fmi.interface import N, SENSOR_INTEGERS, set_by_master
+from cdl_fmu.fmi.interface import OBSERVER as OBSERVER_VARS
+from cdl_fmu.fmi.interface import PLANT as PLANT_VARS
 from cdl_fmu.results import PhaseResult, series_columns
 
 from .execution import Execution
@@ -54,12 +57,6 @@ def fleet_connections(n: int, vehicles: Optional[List[int]] = None, sensor: bool
     return con
 
 
-def _set_by_master(values: Dict[str, float]) -> Dict[str, float]:
-    """The parameters the master sets on an instance: the table without ``solver_step`` when it is the FMUs'
-    default, so that an FMU of the same interface that has no internal step (a user's stand-in) still fits."""
-    return {k: v for k, v in values.items() if not (k == "solver_step" and v == DEFAULT_STEP)}
-
-
 def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, references: List[Dict[str, float]],
                     W_learned: Optional[np.ndarray] = None, beta: Optional[float] = None) -> SystemStructure:
     """The system of one phase of the fleet: every component
@@ -88,9 +85,9 @@ def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, re
             c["wbar_start"], c["wbar_end"] = 0.0, max(duration, fleet.step)
             W = np.zeros(2 * N) if W_learned is None else np.asarray(W_learned[i], dtype=float).ravel()
             c.update(dict(zip(WL_NAMES, W.tolist())))
-        comps += [Component(f"plant_{k}", "plant", _set_by_master(p)),
-                  Component(f"observer_{k}", "observer", {**_set_by_master(rs.observer[i]), **pose}),
-                  Component(f"controller_{k}", "controller", _set_by_master(c),
+        comps += [Component(f"plant_{k}", "plant", set_by_master(PLANT_VARS, p)),
+                  Component(f"observer_{k}", "observer", {**set_by_master(OBSERVER_VARS, rs.observer[i]), **pose}),
+                  Component(f"controller_{k}", "controller", set_by_master(CONTROLLER_VARS, c),
                             strings={"mode": "learning" if learning else "experience"}),
                   Component(f"reference_{k}", "reference", dict(references[i]))]
         if sensor:

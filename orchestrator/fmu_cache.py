@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Dict, Optional
 
 from cdl_fmu.build import PACKAGE_DIR, build_all
-from cdl_fmu.fmi import FMU_OF_ROLE, NATIVE_MODELS, SLAVES
+from cdl_fmu.fmi import FMU_OF_ROLE, SLAVES
 
 from .loader import FmuLoadError, FmuModel, load_model
 
@@ -39,15 +39,10 @@ def default_fmu_dir(flavour: str = "python") -> Path:
     return base / (f"fmus-{_source_hash()}" if flavour == "python" else f"{flavour}-{_source_hash()}")
 
 
-def flavour_models(flavour: str = "python") -> list:
-    """The built-in FMUs of a flavour."""
-    return [m for m in SLAVES if flavour == "python" or m in NATIVE_MODELS]
-
-
 def ensure_built(directory: Optional[Path] = None, quiet: bool = False, flavour: str = "python") -> Path:
     """The cache folder with all FMUs of a flavour built from the installed sources (built if missing)."""
     d = Path(directory) if directory else default_fmu_dir(flavour)
-    if not all((d / f"{m}.fmu").exists() for m in flavour_models(flavour)):
+    if not all((d / f"{m}.fmu").exists() for m in SLAVES):
         if not quiet:
             print(f"cdl-cosim: building the {flavour} FMUs into {d}", file=sys.stderr)
         tmp = d.with_name(d.name + f".tmp{os.getpid()}")
@@ -100,5 +95,4 @@ def _check_interface(models: Dict[str, FmuModel]) -> None:
             continue
         m = models[role]
         for caus in ("parameter", "input", "output"):
-            # solver_step is optional: the master sets it only when a scenario changes it
-            m.require([v.name for v in variables if v.causality == caus and v.name != "solver_step"], caus)
+            m.require([v.name for v in variables if v.causality == caus and not v.optional], caus)

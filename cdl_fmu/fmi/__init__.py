@@ -17,11 +17,7 @@ FMU_OF_ROLE = {"plant": "UnicyclePlant", "observer": "HighGainObserver", "contro
 #: same FMI layer over the equations compiled from C: no Python at run time)
 FLAVOURS = ("python", "native")
 
-#: the FMUs that have a native flavour (cdl_fmu/native/models.c); the trained controller of export-controller and
-#: the SSP's LaplacianExchange<n> too (:func:`has_native`)
-NATIVE_MODELS = frozenset(SLAVES)
-
-
 def has_native(model: str) -> bool:
-    """Whether an FMU of ours (by modelName) has a native flavour."""
-    return model in NATIVE_MODELS or model == "TrainedCdlController" or model.startswith("LaplacianExchange")
+    """Whether an FMU of ours (by modelName) has a native flavour (cdl_fmu/native/models.c): every one of
+    :data:`SLAVES`, the trained controller of export-controller and the SSP's LaplacianExchange<n>."""
+    return model in SLAVES or model == "TrainedCdlController" or model.startswith("LaplacianExchange")

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
-__all__ = ["Var", "array_vars", "solver_step", "UNITS", "BASE_UNITS", "DEFAULT_STEP", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
+__all__ = ["Var", "array_vars", "solver_step", "set_by_master", "changed_optional", "UNITS", "BASE_UNITS", "DEFAULT_STEP", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
            "N_OMEGA", "N", "MODES"]
 
 
@@ -61,6 +61,9 @@ class Var:
     depends: tuple = ()
     variability: Optional[str] = None  # default: fixed for parameters, continuous otherwise
     record: bool = True  # an output the runs record in their series (not the weight matrices)
+    #: a parameter a stand-in FMU of the same interface may lack: the master sets it only when a scenario gives it
+    #: another value than its start (:func:`set_by_master`)
+    optional: bool = False
 
     @property
     def fmi_variability(self) -> str:
@@ -75,7 +78,7 @@ def solver_step() -> "Var":
     """The fixed internal step of an FMU that integrates: a host's communication step is split into equal
     substeps no longer than it, with the inputs held."""
     return Var("solver_step", "parameter", "Fixed internal integration step: a communication step is split into "
-               "equal substeps no longer than this, inputs held", "s", DEFAULT_STEP)
+               "equal substeps no longer than this, inputs held", "s", DEFAULT_STEP, optional=True)
 
 
 def array_vars(prefix: str, rows: int, cols: int, causality: str, description: str,
@@ -245,6 +248,18 @@ SENSOR = (
         type="Integer"),
     Var("stream", "parameter", "Independent stream of the seed (one per vehicle)", "1", 0, type="Integer"),
 )
+
+def set_by_master(variables, values: dict) -> dict:
+    """The parameter values a master sets on an instance: ``values`` without the optional parameters that are
+    at their start value (so that an FMU of the same interface without them fits)."""
+    optional = {v.name: v.start for v in variables if v.optional}
+    return {k: x for k, x in values.items() if not (k in optional and x == optional[k])}
+
+
+def changed_optional(variables, values: dict) -> list:
+    """The optional parameters ``values`` sets to something other than their start value."""
+    return [v.name for v in variables if v.optional and v.name in values and values[v.name] != v.start]
+
 
 def recorded_outputs(variables) -> tuple:
     """The outputs of an FMU that a run records, in declaration order."""

@@ -404,16 +404,15 @@ static int sensor_step(NativeInst* n, double t, double h, char* err, size_t errn
 enum { X_IN, X_OUT, X_A };
 static const char* const EXCHANGE_VARS[] = {"W_1[1,1]", "neighbour_sum_1[1,1]", "a[1,1]", NULL};
 
-static size_t exchange_n(const NativeInst* n) {
-    /* the a[i,m] block runs from its first value reference to the end of the Real table */
-    size_t count = n->nr - n->vr[X_A], k = 0;
-    while ((k + 1) * (k + 1) <= count) k++;
-    return k;
-}
+/* aux: n, found at initialization from the a[i,m] block, which runs from its first value reference to the end
+ * of the Real table */
+static size_t exchange_n(const NativeInst* n) { return (size_t)n->aux[0]; }
 
 static int exchange_init(NativeInst* n, int fresh, char* err, size_t errn) {
     (void)fresh;
-    size_t v = exchange_n(n);
+    size_t count = n->nr - n->vr[X_A], v = 0;
+    while ((v + 1) * (v + 1) <= count) v++;
+    n->aux[0] = (double)v;
     const double* A = RP(n, X_A);
     for (size_t i = 0; i < v; i++)
         for (size_t m = 0; m < v; m++) {
@@ -455,7 +454,7 @@ static const NativeModel MODELS[] = {
     {"PoseSensor", X_SAMPLES + 3, ZIG_DOUBLES + 8, SENSOR_VARS, sensor_init, sensor_refresh, sensor_step},
 };
 
-static const NativeModel EXCHANGE = {"LaplacianExchange", 0, 0, EXCHANGE_VARS, exchange_init, exchange_refresh,
+static const NativeModel EXCHANGE = {"LaplacianExchange", 0, 1, EXCHANGE_VARS, exchange_init, exchange_refresh,
                                      exchange_step};
 
 const NativeModel* native_model(const char* model_name) {

@@ -85,7 +85,9 @@ def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_p
     assert runs[0] == runs[1]
     theirs = np.array([[float(x) for x in line.split()] for line in runs[0].splitlines()])
     assert theirs.shape == ours.shape
-    assert np.max(np.abs(theirs - ours)) < 1e-9, np.max(np.abs(theirs - ours))
+    gap = float(np.max(np.abs(theirs - ours)))
+    print(f"win64 under wine against linux64, 5 s closed loop: largest difference {gap:.2g}")  # shown with -s
+    assert gap < 1e-9, gap
 
 
 def test_win64_misuse_is_an_error_under_wine(plans, wine_env, tmp_path):
