@@ -33,21 +33,22 @@ def scenario(name="paper", vehicles=None, **sim):
     return with_overrides(builtin(name, vehicles), **sim)
 
 
-def time_cosim(rs, duration, models=None, stepping=None, warm_up=True):
+def time_cosim(rs, duration, models=None, stepping=None, warm_up=True, loop=None):
     """Wall time per communication step of the stepping loop of a learning phase of the given duration
     (instantiation and initialisation excluded: timed from the end of the first step to the end of the
-    last). A short untimed run comes first: the first run in a process loads the compiled kernels."""
+    last; the compiled loop reports once a block). A short untimed run comes first: the first run in a process loads the compiled kernels."""
     models = models or load_models(rs, quiet=True)
     if warm_up:
-        run_cosim_phase(rs, models, 0.1, learning=True, references=rs.reference, algorithm=stepping)
+        run_cosim_phase(rs, models, 0.1, learning=True, references=rs.reference, algorithm=stepping, loop=loop)
     marks = []
 
-    def progress(_t):
-        marks.append(time.perf_counter())
+    def progress(t):
+        marks.append((t, time.perf_counter()))
 
     res = run_cosim_phase(rs, models, duration, learning=True, references=rs.reference, algorithm=stepping,
-                          progress=progress)
-    return (marks[-1] - marks[0]) / (len(marks) - 1), res, models
+                          progress=progress, loop=loop)
+    (t0, w0), (t1, w1) = marks[0], marks[-1]  # one mark per point (Python loop) or per block (compiled loop)
+    return (w1 - w0) / round((t1 - t0) / rs.fleet.step), res, models
 
 
 def rss_mib() -> float:

@@ -109,6 +109,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--window", type=_positive_float, metavar="S", help="W_bar window, ending with learning [s]")
     r.add_argument("--output-interval", type=_positive_float, metavar="S", help="recording interval [s]")
     r.add_argument("--stepping", choices=("feedthrough", "jacobi"), help="master algorithm")
+    r.add_argument("--loop", choices=("compiled", "python"),
+                   help="who steps the FMUs: the compiled loop (default) or the Python loop (same results, slower)")
     r.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
     r.add_argument("--weights", type=Path, metavar="FILE", help="skip learning: experience from a weights.npz")
     r.add_argument("--fmus", type=Path, metavar="DIR", help="folder with the four FMUs (default: build cache)")
@@ -282,7 +284,7 @@ def _resolve_scenario(args):
         rs = builtin(name, args.vehicles)
     return with_overrides(rs, flavour=getattr(args, "flavour", None), step=args.step, t_learn=args.t_learn,
                           t_exp=args.t_exp, wbar_window=args.window, output_interval=args.output_interval,
-                          stepping=args.stepping)
+                          stepping=args.stepping, loop=getattr(args, "loop", None))
 
 
 def _cmd_run_ssp(args) -> int:
@@ -292,8 +294,8 @@ def _cmd_run_ssp(args) -> int:
     out = args.out or Path("results") / args.scenario_path.stem
     with StopFlag() as stop:
         try:
-            m = run_ssp(args.scenario_path, out, stepping=args.stepping or "feedthrough", step=args.step,
-                        t_stop=args.t_learn, output_interval=args.output_interval or 0.02, stop=stop)
+            m = run_ssp(args.scenario_path, out, stepping=args.stepping or "feedthrough", loop=args.loop or "compiled",
+                        step=args.step, t_stop=args.t_learn, output_interval=args.output_interval or 0.02, stop=stop)
         except RunAborted as exc:
             print(f"cdl-cosim: run incomplete: {exc} (recorded series and metrics.json kept in {out})",
                   file=sys.stderr)

@@ -21,7 +21,21 @@ from .loader import FmuCallError, FmuModel, Instance
 from .master import ALGORITHMS, System, Wiring, run_loop
 from .structure import SystemStructure
 
-__all__ = ["Execution"]
+__all__ = ["Execution", "LOOPS"]
+
+#: the executors of a stepping algorithm
+LOOPS = ("compiled", "python")
+_NOTED = set()
+
+
+def _fallback_note(why: str) -> None:
+    """One line on stderr, once per process and reason, when the compiled loop cannot run."""
+    if why not in _NOTED:
+        _NOTED.add(why)
+        import sys
+
+        print(f"cdl-cosim: the Python stepping loop runs ({why}); results are the same, only slower",
+              file=sys.stderr)
 
 
 class Execution:
@@ -85,10 +99,24 @@ class Execution:
         except ValueError as exc:
             raise InterfaceError(str(exc)) from None
 
-    def run(self, algorithm, steps: int, h: float, observers: Sequence) -> int:
+    def run(self, algorithm, steps: int, h: float, observers: Sequence, loop: str = "compiled") -> int:
         """Step ``steps`` times by h (t = k h) with an algorithm of :meth:`algorithm`; every observer
         (:mod:`orchestrator.observers`) sees every communication point. Raises RunAborted (the observers
-        keep what they saw)."""
+        keep what they saw).
+
+        ``loop``: ``"compiled"`` runs the algorithm's plan in the compiled loop (:mod:`orchestrator.compiled`)
+        where it can (a C compiler, observers that take blocks), else, after one line on stderr, in the Python
+        loop; ``"python"`` always runs the Python loop (:func:`~orchestrator.master.run_loop`). Both give the
+        same results bit for bit."""
+        if loop not in LOOPS:
+            raise BadInput(f"unknown loop '{loop}' (one of {', '.join(LOOPS)})")
+        if loop == "compiled":
+            from .compiled import CompiledLoop, supports
+
+            why = supports(algorithm, observers)
+            if why is None:
+                return CompiledLoop(algorithm, observers).run(steps, h)
+            _fallback_note(why)
         return run_loop(algorithm, steps, h, observers)
 
     @property

@@ -116,6 +116,7 @@ def run_cosim_phase(
     stop: Optional[Callable[[float], None]] = None,
     local: Optional[List[int]] = None,
     remote=None,
+    loop: Optional[str] = None,
 ) -> PhaseResult:
     """Run one phase of the fleet with the FMUs ``models`` (by role), through one :class:`Execution`
     watched by a :class:`~orchestrator.observers.FleetEvaluation` (and a stop check and progress report).
@@ -146,7 +147,8 @@ def run_cosim_phase(
         complete, reason, aborted = True, "", None
         try:
             k_done = ex.run(algo, K, h, observers(evaluation, stop and StopCheck(stop, K),
-                                                  progress and ProgressReport(progress)))
+                                                  progress and ProgressReport(progress)),
+                            loop=loop or getattr(sim, "loop", "compiled"))
         except RunAborted as exc:
             complete, reason, aborted = False, str(exc), exc
             k_done = int(round(exc.time / h))

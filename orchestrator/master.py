@@ -30,8 +30,8 @@ from cdl_fmu.core.kernels import all_finite
 
 from .loader import FmuCallError, Instance
 
-__all__ = ["Connection", "Exchange", "System", "Wiring", "FeedthroughFirst", "Jacobi", "ALGORITHMS", "RunAborted",
-           "run_loop"]
+__all__ = ["Connection", "Exchange", "System", "Wiring", "Op", "Plan", "Algorithm", "FeedthroughFirst", "Jacobi",
+           "ALGORITHMS", "RunAborted", "run_loop"]
 
 
 class RunAborted(RuntimeError):
@@ -200,10 +200,13 @@ class Wiring:
         bulk reader or writer per segment."""
         insts = self.system.instances
         self.slot: Dict[str, int] = {}
+        #: (instance, "so" | "fo" | "in") -> (first slot, end, variable names) of each bus segment
+        self.segments: Dict[Tuple[str, str], Tuple[int, int, List[str]]] = {}
         seg, pos = {}, 0
         for name in insts:
             for kind, names in (("so", self.state_out[name]), ("fo", self.ft_out[name]), ("in", in_needed[name])):
                 seg[(name, kind)] = (pos, pos + len(names))
+                self.segments[(name, kind)] = (pos, pos + len(names), list(names))
                 for v in names:
                     self.slot[f"{name}.{v}"] = pos
                     pos += 1
@@ -307,80 +310,114 @@ def _output_dependencies(inst: Instance) -> Dict[str, List[str]]:
     return out
 
 
-class FeedthroughFirst:
+@dataclass(frozen=True)
+class Op:
+    """One action of a stepping algorithm on the wiring: ``read`` an instance's state (``so``) or feedthrough
+    (``fo``) outputs into the bus, ``write`` its inputs from the bus, ``copy`` its connected inputs' bus slots
+    from their sources, ``step`` it, ``start`` or ``finish`` every function (the exchange)."""
+
+    kind: str
+    inst: str = ""
+    segment: str = ""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A stepping algorithm as data: the actions of a communication point, those of a step, and a prologue that
+    runs before a communication when the previous action was not a step (at the run's first point). The Python
+    loop (:class:`Algorithm`) and the compiled one (:mod:`orchestrator.compiled`) both run it."""
+
+    prologue: Tuple[Op, ...]
+    communicate: Tuple[Op, ...]
+    step: Tuple[Op, ...]
+
+
+class Algorithm:
+    """A stepping algorithm over a wiring: its :class:`Plan` (:meth:`make_plan`), run by :meth:`communicate`
+    and :meth:`step` as bound calls (the readable reference of the compiled loop)."""
+
+    name = ""
+
+    def __init__(self, wiring: Wiring):
+        self.w = wiring
+        self.plan = self.make_plan(wiring)
+        self._prologue = [self._call(op) for op in self.plan.prologue]
+        self._communicate = [self._call(op) for op in self.plan.communicate]
+        self._step = [self._call(op, timed=True) for op in self.plan.step]
+        self._started = False
+
+    def make_plan(self, w: Wiring) -> Plan:
+        raise NotImplementedError
+
+    def _call(self, op: Op, timed: bool = False):
+        """The wiring's callable for one action (``f(t, h)`` in a step program)."""
+        w = self.w
+        if op.kind == "step":
+            return w.steppers[op.inst]
+        f = {"read": lambda: (w.readers_state if op.segment == "so" else w.readers_ft)[op.inst],
+             "write": lambda: w.writers[op.inst], "copy": lambda: (lambda: w.copy_into(op.inst)),
+             "start": lambda: w.functions_start, "finish": lambda: w.functions_finish}[op.kind]()
+        return (lambda t, h: f()) if timed else f
+
+    def communicate(self) -> None:
+        """Bring every input up to date with the outputs at the current time."""
+        if not self._started:
+            for f in self._prologue:
+                f()
+        for f in self._communicate:
+            f()
+        self._started = False
+
+    def step(self, t: float, h: float) -> None:
+        for f in self._step:
+            f(t, h)
+        self._started = True
+
+
+def _read(inst: str, segment: str = "so") -> Op:
+    return Op("read", inst, segment)
+
+
+def _feed(w: Wiring, inst: str) -> List[Op]:
+    """Copy an instance's connected inputs and write its inputs (what it has of the two)."""
+    return ([Op("copy", inst)] if inst in w.copies else []) + ([Op("write", inst)] if inst in w.writers else [])
+
+
+class FeedthroughFirst(Algorithm):
     """Feedthrough outputs evaluated with the inputs of t_k before anything steps."""
 
     name = "feedthrough"
 
-    def __init__(self, wiring: Wiring):
-        w = self.w = wiring
-        ex = w.function_sources
+    def make_plan(self, w: Wiring) -> Plan:
         # the outputs that functions read are state outputs: read right after their instance steps, and
         # the functions started then, so remote messages travel while the other instances step
-        self.ex_readers = [r for n, r in w.readers_state.items() if n in ex]
-        self.other_readers = [r for n, r in w.readers_state.items() if n not in ex]
-        self.ft_stages = [(n, w.writers.get(n), w.readers_ft[n]) for n in w.ft_order]
+        ex = w.function_sources
         ft = set(w.ft_order)
-        self.late_writers = [(n, wr) for n, wr in w.writers.items() if n not in ft]
-        self.ex_steppers = [s for n, s in w.steppers.items() if n in ex]
-        self.other_steppers = [s for n, s in w.steppers.items() if n not in ex]
-        self._started = False
-
-    def communicate(self) -> None:
-        """Bring every input up to date with the outputs at the current time."""
-        w = self.w
-        if not self._started:  # the first step: nothing was read at a previous step
-            for r in self.ex_readers:
-                r()
-            w.functions_start()
-        for r in self.other_readers:
-            r()
-        w.functions_finish()
-        self._started = False
-        for name, writer, reader in self.ft_stages:
-            w.copy_into(name)
-            if writer is not None:
-                writer()
-            reader()
-        for name, writer in self.late_writers:
-            w.copy_into(name)
-            writer()
-
-    def step(self, t: float, h: float) -> None:
-        for s in self.ex_steppers:
-            s(t, h)
-        for r in self.ex_readers:  # their state outputs at t + h, unchanged until they step again
-            r()
-        self.w.functions_start()
-        self._started = True
-        for s in self.other_steppers:
-            s(t, h)
+        communicate = [_read(n) for n in w.readers_state if n not in ex] + [Op("finish")]
+        for n in w.ft_order:
+            communicate += _feed(w, n) + [_read(n, "fo")]
+        for n in w.writers:
+            if n not in ft:
+                communicate += _feed(w, n)
+        return Plan(prologue=tuple([_read(n) for n in w.readers_state if n in ex] + [Op("start")]),
+                    communicate=tuple(communicate),
+                    step=tuple([Op("step", n) for n in w.steppers if n in ex] + [_read(n) for n in w.readers_state
+                                                                             if n in ex]
+                               + [Op("start")] + [Op("step", n) for n in w.steppers if n not in ex]))
 
 
-class Jacobi:
+class Jacobi(Algorithm):
     """All outputs read, then all inputs set, then all instances stepped (libcosim's fixed-step
     algorithm); it needs no evaluation order, so FMUs whose outputs declare no dependencies are fine."""
 
     name = "jacobi"
 
-    def __init__(self, wiring: Wiring):
-        w = self.w = wiring
-        self.all_readers = list(w.readers_state.values()) + list(w.readers_ft.values())
-        self.all_writers = list(w.writers.items())
-        self.steppers = list(w.steppers.values())
-
-    def communicate(self) -> None:
-        w = self.w
-        for r in self.all_readers:
-            r()
-        w.exchange()
-        for name, writer in self.all_writers:
-            w.copy_into(name)
-            writer()
-
-    def step(self, t: float, h: float) -> None:
-        for s in self.steppers:
-            s(t, h)
+    def make_plan(self, w: Wiring) -> Plan:
+        communicate = [_read(n) for n in w.readers_state] + [_read(n, "fo") for n in w.readers_ft]
+        communicate += [Op("start"), Op("finish")]
+        for n in w.writers:
+            communicate += _feed(w, n)
+        return Plan(prologue=(), communicate=tuple(communicate), step=tuple(Op("step", n) for n in w.steppers))
 
 
 ALGORITHMS = {"feedthrough": FeedthroughFirst, "jacobi": Jacobi}

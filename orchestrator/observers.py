@@ -5,6 +5,11 @@ are up to date and the bus is checked finite, before the step), the last one (k 
 as libcosim's observers are. An observer may end the run by raising
 :class:`~orchestrator.master.RunAborted`; what the others saw up to then is kept.
 
+The compiled loop (:mod:`orchestrator.compiled`) hands them blocks of points instead: an observer that
+reads the bus says which slots (``watch()``) at which points (``wants(ks)``, a mask over point indices), and
+``observe_block(block)`` gets those values at those points (:class:`~orchestrator.compiled.Block`), with the
+same results as one ``observe`` per point.
+
 * :class:`Recorder`: bus values at every ``every``-th point and at the last, into a series buffer.
 * :class:`FleetEvaluation`: the fleet's derived signals (tracking, observer and estimation errors),
   the phase metrics and the recorded rows (the FMUs' outputs, then the derived signals).
@@ -18,7 +23,8 @@ from typing import Callable, List, Sequence
 import numpy as np
 
 from cdl_fmu.core.evaluation import PhaseEvaluator, SeriesBuffer, evaluation_signals, sample_steps
-from cdl_fmu.core.kernels import body_errors
+from cdl_fmu.core.evaluation import evaluation_rows
+from cdl_fmu.core.kernels import body_errors, body_errors_rows
 
 __all__ = ["Recorder", "FleetEvaluation", "StopCheck", "ProgressReport", "sample_steps"]
 
@@ -28,13 +34,23 @@ class Recorder:
 
     def __init__(self, bus: np.ndarray, idx: np.ndarray, columns: Sequence[str], steps: int, h: float,
                  interval: float):
-        self.bus, self.idx, self.steps = bus, idx, steps
+        self.bus, self.idx, self.steps, self.h = bus, idx, steps, h
         self.every, rows = sample_steps(steps, h, interval)
         self.buffer = SeriesBuffer(columns, rows)
 
     def observe(self, k: int, t: float) -> None:
         if k % self.every == 0 or k == self.steps:
             self.buffer.append(t, self.bus[self.idx])
+
+    def watch(self) -> np.ndarray:
+        return self.idx
+
+    def wants(self, ks: np.ndarray) -> np.ndarray:
+        return (ks % self.every == 0) | (ks == self.steps)
+
+    def observe_block(self, block) -> None:
+        take = Recorder.wants(self, block.ks)
+        self.buffer.extend(block.times(block.ks[take]), block.values(self.idx, take))
 
     def series(self) -> dict:
         return self.buffer.as_dict()
@@ -98,19 +114,61 @@ class FleetEvaluation(Recorder):
             self.row_v[:, width:] = sig.T
             self.buffer.append(t, self.row)
 
+    def watch(self) -> np.ndarray:
+        return np.concatenate([self.rec.ravel(), self.weights.ravel()] + [v for v in self.ix.values()])
+
+    def wants(self, ks: np.ndarray) -> np.ndarray:
+        return Recorder.wants(self, ks) | (ks * self.h >= self.t_from)
+
+    def observe_block(self, block) -> None:
+        """:meth:`observe` at every point of the block it wants: the signals of those points in one compiled
+        call, the metrics accumulated in order, the recorded rows appended at once."""
+        want = self.wants(block.ks)
+        if not want.any():
+            return
+        ks = block.ks[want]
+
+        def val(name):
+            return block.values(self.ix[name], want)
+
+        if self.sensor:
+            x_e, y_e = np.empty((len(ks), self.n)), np.empty((len(ks), self.n))
+            body_errors_rows(val("x"), val("y"), val("theta"), val("x_r"), val("y_r"), val("theta_r"), x_e, y_e)
+        else:
+            x_e, y_e = val("x_e"), val("y_e")
+        W = block.values(self.weights, want).reshape(len(ks), self.n, -1, 2)
+        sig = evaluation_rows(x_e, y_e, val("v"), val("omega"), val("v_hat"), val("omega_hat"), val("H_v"),
+                              val("H_omega"), W, self.mu, self.sigma)
+        t = block.times(ks)
+        self.evaluator.add_rows(t, sig)
+        record = Recorder.wants(self, ks)
+        if record.any():
+            width = self.rec.shape[1]
+            rows = np.empty((int(record.sum()), self.n, width + sig.shape[1]))
+            rows[:, :, :width] = block.values(self.rec, want)[record]
+            rows[:, :, width:] = sig[record].transpose(0, 2, 1)
+            self.buffer.extend(t[record], rows.reshape(len(rows), -1))
+
     def metrics(self) -> dict:
         return self.evaluator.result()
 
 
 class StopCheck:
-    """Calls ``check(t)`` at every point but the last; it raises RunAborted to stop the run there."""
+    """Calls ``check(t, points)`` at every point but the last (points: how many points since the last call, 1
+    in the Python loop); it raises RunAborted to stop the run there."""
 
     def __init__(self, check: Callable[[float], None], steps: int):
         self.check, self.steps = check, steps
 
     def observe(self, k: int, t: float) -> None:
         if k < self.steps:
-            self.check(t)
+            self.check(t, 1)
+
+    def observe_block(self, block) -> None:
+        """One check at the block's last point, counting the block's points (distributed ranks agree on a
+        stop every few steps: :class:`~orchestrator.runner.AgreedStop`)."""
+        if block.last < self.steps:
+            self.check(block.last * block.h, block.k1 - block.k0)
 
 
 class ProgressReport:
@@ -122,6 +180,10 @@ class ProgressReport:
     def observe(self, k: int, t: float) -> None:
         if k:
             self.report(t)
+
+    def observe_block(self, block) -> None:
+        if block.last:
+            self.report(block.last * block.h)
 
 
 def observers(*items) -> List:

@@ -115,7 +115,7 @@ class StopFlag:
         for s, h in self._old.items():
             signal.signal(s, h)
 
-    def __call__(self, t: float) -> None:
+    def __call__(self, t: float, points: int = 1) -> None:
         if self.received is not None:
             name = signal.Signals(self.received).name
             raise RunAborted(f"interrupted by {name} at t={t:g} s", t,
@@ -295,15 +295,17 @@ AGREE_EVERY = 10
 
 
 class AgreedStop:
-    """A stop check all ranks agree on every AGREE_EVERY calls (one per step), so they stop at the same step."""
+    """A stop check all ranks agree on every AGREE_EVERY steps (the Python loop checks every point, the compiled
+    one every block of ``points``), so they stop at the same step."""
 
     def __init__(self, flag: StopFlag, dist):
         self.flag, self.dist, self.calls = flag, dist, 0
 
-    def __call__(self, t: float) -> None:
-        self.calls += 1
-        if self.calls % AGREE_EVERY:
+    def __call__(self, t: float, points: int = 1) -> None:
+        self.calls += points
+        if self.calls < AGREE_EVERY:
             return
+        self.calls = 0
         sig = self.dist.agree(self.flag.received or 0)
         if sig:
             self.flag.received = sig

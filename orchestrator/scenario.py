@@ -69,6 +69,9 @@ class Simulation(_Strict):
                                description="W_bar window, ending with learning [s]")
     output_interval: float = Field(0.02, gt=0, allow_inf_nan=False, description="recording interval [s]")
     stepping: Literal["feedthrough", "jacobi"] = "feedthrough"
+    loop: Literal["compiled", "python"] = Field(
+        "compiled", description="who runs the stepping algorithm: the compiled loop (the Python loop where no C "
+                                "compiler exists) or the Python loop; the results are the same bit for bit")
 
 
 class Graph(_Strict):

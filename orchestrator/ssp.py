@@ -231,8 +231,8 @@ def _ssp_step_and_stop(path: Path):
     return step, stop
 
 
-def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: Optional[float] = None,
-            t_stop: Optional[float] = None, output_interval: float = 0.02, progress=None, stop=None):
+def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", loop: str = "compiled",
+            step: Optional[float] = None, t_stop: Optional[float] = None, output_interval: float = 0.02, progress=None, stop=None):
     """Run an SSP archive with our master; write ``ssp.csv`` (every output but the exchange's) and
     ``metrics.json`` into out_dir.
 
@@ -262,7 +262,8 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", step: O
                     for v in models[c.model].model_description.modelVariables
                     if v.causality == "output" and not models[c.model].name.startswith("LaplacianExchange")]
         structure = SystemStructure(st.components, st.connections, recorded=recorded)
-        return _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop)
+        return _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop,
+                              loop)
     finally:
         for m in models.values():
             m.cleanup()
@@ -298,16 +299,18 @@ def _check_bindings(path: Path, st: SystemStructure, models: dict) -> None:
                 raise SspError(f"{path}: input '{c.name}.{v.name}' is neither connected nor given a value")
 
 
-def _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop) -> dict:
+def _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop,
+                   loop="compiled") -> dict:
     """One Execution of the SSP's structure (a set-up failure is bad input: nothing written)."""
     try:
         with Execution(structure, models) as ex:
-            return _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, progress, stop)
+            return _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, progress, stop, loop)
     except (InitializationError, InterfaceError) as exc:  # bad input: exit 2, before anything is written
         raise type(exc)(f"{path}: {exc}") from None
 
 
-def _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, progress, stop) -> dict:
+def _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, progress, stop,
+                loop="compiled") -> dict:
     """Step the execution with a Recorder; the series and metrics are written whatever the outcome."""
     algo = ex.algorithm(stepping)
     recorder = Recorder(ex.bus, ex.wiring.recorded_idx, structure.recorded, K, h, output_interval)
@@ -317,7 +320,7 @@ def _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, p
     out_dir = Path(out_dir)
     try:
         metrics["steps"] = ex.run(algo, K, h, observers(recorder, stop and StopCheck(stop, K),
-                                                        progress and ProgressReport(progress)))
+                                                        progress and ProgressReport(progress)), loop=loop)
         metrics["complete"] = True
     except RunAborted as exc:
         metrics["reason"] = str(exc)

@@ -6,7 +6,7 @@ import numpy as np
 from .jit import jit
 from .metrics import METRIC_WINDOW, estimation_error, tracking_error_norm
 
-__all__ = ["EVAL_SIGNALS", "evaluation_signals", "PhaseEvaluator", "SeriesBuffer", "sample_steps"]
+__all__ = ["EVAL_SIGNALS", "evaluation_signals", "evaluation_rows", "PhaseEvaluator", "SeriesBuffer", "sample_steps"]
 
 #: Derived per-vehicle signals, recorded as ``vehicle_<i>.<name>``.
 EVAL_SIGNALS = (
@@ -43,6 +43,28 @@ def _add_squares(sumsq, sig):
         sumsq[3, i] += sig[3, i] * sig[3, i] + sig[4, i] * sig[4, i]
 
 
+@jit
+def evaluation_rows(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, sigma):
+    """:func:`evaluation_signals` at R points at once: arrays (R, n), W (R, n, N, 2); returns (R, 5, n), each
+    point by the same compiled arithmetic as one call of :func:`evaluation_signals` (compiled)."""
+    out = np.empty((x_e.shape[0], 5, x_e.shape[1]))
+    for r in range(x_e.shape[0]):
+        out[r] = evaluation_signals(x_e[r], y_e[r], v[r], omega[r], v_hat[r], omega_hat[r], H_v[r], H_omega[r], W[r],
+                                    mu, sigma)
+    return out
+
+
+@jit
+def _add_squares_rows(sumsq, sig, t, t_from):
+    """:func:`_add_squares` of every point r of sig (R, 5, n) with t[r] >= t_from, in order; returns how many."""
+    count = 0
+    for r in range(sig.shape[0]):
+        if t[r] >= t_from:
+            _add_squares(sumsq, sig[r])
+            count += 1
+    return count
+
+
 class PhaseEvaluator:
     """Accumulates the metrics of ``conventions.md`` (RMS over the last 20 s of a phase,
     sampled at every communication step)."""
@@ -63,6 +85,10 @@ class PhaseEvaluator:
             return
         _add_squares(self.sumsq, sig)
         self.count += 1
+
+    def add_rows(self, t: np.ndarray, sig: np.ndarray) -> None:
+        """:meth:`add` at the times ``t`` (R,) of the signals ``sig`` (R, 5, n), in order."""
+        self.count += int(_add_squares_rows(self.sumsq, sig, t, self.t_from))
 
     def result(self) -> dict:
         rms = np.sqrt(self.sumsq / self.count) if self.count else np.full_like(self.sumsq, np.nan)
@@ -94,6 +120,13 @@ class SeriesBuffer:
         self.time[self.rows] = t
         self.data[self.rows] = values
         self.rows += 1
+
+    def extend(self, t: np.ndarray, values: np.ndarray) -> None:
+        """:meth:`append` of each row of ``values`` (R, columns) at the times ``t`` (R,)."""
+        r = len(t)
+        self.time[self.rows:self.rows + r] = t
+        self.data[self.rows:self.rows + r] = values
+        self.rows += r
 
     def as_dict(self) -> dict:
         out = {"time": self.time[: self.rows]}

@@ -191,3 +191,10 @@ def body_errors(x, y, th, x_r, y_r, th_r, x_e, y_e):
         e = body_frame_error(x[i], y[i], th[i], x_r[i], y_r[i], th_r[i])
         x_e[i] = e[0]
         y_e[i] = e[1]
+
+
+@jit
+def body_errors_rows(x, y, th, x_r, y_r, th_r, x_e, y_e):
+    """:func:`body_errors` at R points at once (arrays (R, n))."""
+    for r in range(x.shape[0]):
+        body_errors(x[r], y[r], th[r], x_r[r], y_r[r], th_r[r], x_e[r], y_e[r])

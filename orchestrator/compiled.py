@@ -1,0 +1,308 @@
+"""The compiled stepping loop: a stepping algorithm's :class:`~orchestrator.master.Plan` run outside the
+interpreter, a block of communication points at a time (``loop.c``).
+
+:class:`CompiledLoop` compiles a :class:`~orchestrator.master.Wiring` once into the plain arrays the C loop
+takes: each instance's component and its ``fmi2GetReal``, ``fmi2SetReal`` and ``fmi2DoStep`` (the very
+functions fmpy loaded), the plan's actions with their value references and bus offsets, the copy index pairs,
+and per Laplacian exchange its slots and its graph in compressed rows. :meth:`CompiledLoop.run` then does what
+:func:`~orchestrator.master.run_loop` does, with the same calls in the same order on the same bus, so the
+series and the weights are the same bit for bit:
+
+* points k0 .. k1-1 run in C: the step from t_{k-1}, the communication at t_k, the bus checked finite, and
+  the slots the observers watch copied into a row wherever one of them wants the point;
+* the observers get the block (:class:`Block`): :meth:`observe_block` of each, vectorised over its rows;
+* a block is at most :data:`BLOCK_SECONDS` of simulated time, so a stop request (SIGINT) ends the run
+  within that; a remote exchange (MPI ranks) calls back into Python at its two halves every step.
+
+An FMI status above warning, a non-finite value or an observer's stop raise
+:class:`~orchestrator.master.RunAborted` as in the Python loop, after the observers have seen every point
+done. The library is compiled on first use into the cache (``$CDL_FMU_CACHE`` or ``~/.cache/cdl-fmu``);
+:func:`library` is None where no C compiler exists, and the Python loop runs instead.
+"""
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import subprocess
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+from typing import Optional, Sequence
+
+import numpy as np
+
+from .loader import FmuCallError
+from .master import BoundExchange, RunAborted
+
+__all__ = ["BLOCK_SECONDS", "Block", "CompiledLoop", "compiled_reason", "library", "supports"]
+
+SOURCE = Path(__file__).resolve().with_name("loop.c")
+CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared", "-Wall", "-Wextra")
+#: the longest stretch of simulated time run without returning to the master [s]
+BLOCK_SECONDS = 0.1
+
+_KIND = {"read": 1, "write": 2, "copy": 3, "step": 4, "start": 5, "finish": 6}
+_FUNCTION = {"read": "fmi2GetReal", "write": "fmi2SetReal", "step": "fmi2DoStep"}
+_NOT_FINITE, _FMI_FAILED, _REMOTE_FAILED = 2, 1, 3
+
+
+class _Op(ctypes.Structure):
+    _fields_ = [(f, ctypes.c_int64) for f in ("kind", "who", "n", "a", "b")]
+
+
+_P = ctypes.c_void_p
+_I64 = ctypes.c_int64
+REMOTE_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_int64)
+
+
+class _Exchange(ctypes.Structure):
+    _fields_ = [("rows", _I64), ("width", _I64), ("src", _P), ("dst", _P), ("indptr", _P), ("indices", _P),
+                ("weights", _P), ("W_local", _P), ("W_full", _P), ("remote", _I64)]
+
+
+class _Loop(ctypes.Structure):
+    _fields_ = [("n_instances", _I64), ("components", _P), ("get_real", _P), ("set_real", _P), ("do_step", _P),
+                ("ops", _P), ("program", (_I64 * 2) * 3), ("vr", _P), ("copy_src", _P), ("copy_dst", _P),
+                ("bus", _P), ("bus_len", _I64), ("exchanges", _P), ("n_exchanges", _I64), ("remote", REMOTE_FN),
+                ("watched", _P), ("n_watched", _I64), ("started", _I64),
+                ("fail_kind", _I64), ("fail_op", _I64), ("fail_who", _I64), ("fail_status", _I64),
+                ("fail_slot", _I64), ("fail_k", _I64)]
+
+
+def _abi() -> int:
+    return ctypes.sizeof(_Loop) * 1000000 + ctypes.sizeof(_Exchange) * 1000 + ctypes.sizeof(_Op)
+
+
+def _compiler() -> Optional[str]:
+    from cdl_fmu.boundary import _compiler as find
+
+    return find()
+
+
+def _cache_root() -> Path:
+    return Path(os.environ.get("CDL_FMU_CACHE", Path.home() / ".cache" / "cdl-fmu"))
+
+
+@lru_cache(maxsize=None)
+def _load() -> tuple:
+    """(library, None) or (None, why not)."""
+    cc = _compiler()
+    if cc is None:
+        return None, "no C compiler found (set CC)"
+    h = hashlib.sha256(SOURCE.read_bytes())
+    h.update(" ".join((cc, *CFLAGS)).encode())
+    out = _cache_root() / f"loop-{h.hexdigest()[:16]}" / "cdl_loop.so"
+    if not out.exists():
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = out.with_name(f"cdl_loop.{os.getpid()}.so")  # concurrent builds (MPI ranks) each rename their own
+        r = subprocess.run([cc, *CFLAGS, "-o", str(tmp), str(SOURCE), "-lm"], capture_output=True, text=True)
+        if r.returncode != 0:
+            return None, f"compiling {SOURCE.name} failed: {r.stderr.strip().splitlines()[-1:]}"
+        os.replace(tmp, out)
+    # the GIL stays held: Python-flavour slaves take it on every call anyway (cheaply, when it is held)
+    lib = ctypes.PyDLL(str(out))
+    lib.cdl_loop_block.restype = ctypes.c_int64
+    lib.cdl_loop_block.argtypes = [ctypes.POINTER(_Loop), _I64, _I64, ctypes.c_double, _P, _P]
+    lib.cdl_loop_abi.restype = ctypes.c_int64
+    if lib.cdl_loop_abi() != _abi():
+        return None, f"{out} does not match this master's layout"
+    return lib, None
+
+
+def library():
+    """The compiled loop's library, or None (no compiler: the Python loop runs)."""
+    return _load()[0]
+
+
+def compiled_reason() -> Optional[str]:
+    """Why the compiled loop cannot run here (None: it can)."""
+    return _load()[1]
+
+
+def supports(algo, observers: Sequence) -> Optional[str]:
+    """Why this algorithm and these observers cannot run compiled (None: they can)."""
+    if compiled_reason() is not None:
+        return compiled_reason()
+    if not hasattr(algo, "plan"):
+        return f"the stepping algorithm {type(algo).__name__} has no plan"
+    if any(not isinstance(f, BoundExchange) for f in algo.w.functions):
+        return "a function other than the Laplacian exchange"
+    lacking = [type(o).__name__ for o in observers if not hasattr(o, "observe_block")]
+    if lacking:
+        return f"observer {lacking[0]} sees one point at a time"
+    return None
+
+
+@dataclass
+class Block:
+    """Points ``k0`` .. ``k1 - 1`` of a run of step ``h``, as one compiled block left them: ``ks`` are the
+    points some observer wanted, ``rows`` the watched bus slots at each of them (``col``: bus slot -> column,
+    -1 for a slot nobody watches)."""
+
+    k0: int
+    k1: int
+    h: float
+    steps: int
+    ks: np.ndarray
+    rows: np.ndarray
+    col: np.ndarray
+
+    @property
+    def last(self) -> int:
+        return self.k1 - 1
+
+    def times(self, ks: np.ndarray) -> np.ndarray:
+        """t = k h for points ``ks`` (the same floats as the Python loop's ``k * h``)."""
+        return ks * self.h
+
+    def values(self, slots, where: Optional[np.ndarray] = None) -> np.ndarray:
+        """The bus values at ``slots`` (any shape) at every captured point (or those ``where`` is true):
+        shape (points, *slots.shape)."""
+        rows = self.rows if where is None else self.rows[where]
+        return rows[:, self.col[np.asarray(slots)]]
+
+
+class CompiledLoop:
+    """A wiring and a stepping algorithm's plan compiled into the C loop's arrays (``algo``: a
+    :class:`~orchestrator.master.Algorithm` whose :func:`supports` is None)."""
+
+    def __init__(self, algo, observers: Sequence):
+        self.lib = library()
+        self.algo, self.w = algo, algo.w
+        self.observers = list(observers)
+        w = self.w
+        names = list(w.system.instances)
+        self.instances = [w.system.instances[n] for n in names]
+        index = {n: i for i, n in enumerate(names)}
+        n = len(names)
+        self._components = (ctypes.c_void_p * n)(*[inst.component.value if hasattr(inst.component, "value")
+                                                   else inst.component for inst in self.instances])
+        fns = [inst.fmu._functions for inst in self.instances]
+        addr = [[ctypes.cast(f[name], ctypes.c_void_p).value for f in fns]
+                for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep")]
+        self._get, self._set, self._step = ((ctypes.c_void_p * n)(*a) for a in addr)
+        ops, vr, csrc, cdst, self.op_kinds = [], [], [], [], []
+        programs = []
+        for program in (algo.plan.prologue, algo.plan.communicate, algo.plan.step):
+            programs.append((len(ops), len(program)))
+            for op in program:
+                who = index.get(op.inst, 0)
+                a = b = count = 0
+                if op.kind in ("read", "write"):
+                    seg = w.segments[(op.inst, op.segment if op.kind == "read" else "in")]
+                    a, b, count = len(vr), seg[0], seg[1] - seg[0]
+                    vr += self.instances[who].model.vrs(seg[2])
+                elif op.kind == "copy":
+                    src, dst = w.copies[op.inst]
+                    a, count = len(csrc), len(src)
+                    csrc += src.tolist()
+                    cdst += dst.tolist()
+                ops.append((_KIND[op.kind], who, count, a, b))
+                self.op_kinds.append(op.kind)
+        self._ops = (_Op * max(1, len(ops)))(*[_Op(*o) for o in ops])
+        self._vr = np.array(vr or [0], dtype=np.uint32)
+        self._csrc = np.array(csrc or [0], dtype=np.int64)
+        self._cdst = np.array(cdst or [0], dtype=np.int64)
+        self._exchanges, self._keep = self._compile_exchanges(w.functions)
+        self._remote_error: Optional[BaseException] = None
+        self._remote = REMOTE_FN(self._remote_half)
+        # what the observers read, and a row for each point of a block
+        watched = [np.asarray(o.watch(), dtype=np.int64).ravel() for o in self.observers if hasattr(o, "watch")]
+        self.watched = np.unique(np.concatenate(watched)) if watched else np.zeros(0, dtype=np.int64)
+        self.col = np.full(len(w.bus), -1, dtype=np.intp)
+        self.col[self.watched] = np.arange(len(self.watched))
+        self.slot_name = {s: name for name, s in w.slot.items()}
+        L = self.L = _Loop()
+        L.n_instances = n
+        L.components = ctypes.cast(self._components, _P)
+        L.get_real, L.set_real, L.do_step = (ctypes.cast(x, _P) for x in (self._get, self._set, self._step))
+        L.ops = ctypes.cast(self._ops, _P)
+        for i, (first, count) in enumerate(programs):
+            L.program[i][0], L.program[i][1] = first, count
+        L.vr, L.copy_src, L.copy_dst = self._vr.ctypes.data, self._csrc.ctypes.data, self._cdst.ctypes.data
+        L.bus, L.bus_len = w.bus.ctypes.data, len(w.bus)
+        L.exchanges = ctypes.cast(self._exchanges, _P) if self._exchanges is not None else None
+        L.n_exchanges = len(w.functions)
+        L.remote = self._remote
+        L.watched, L.n_watched = self.watched.ctypes.data, len(self.watched)
+
+    def _compile_exchanges(self, functions):
+        if not functions:
+            return None, []
+        arr = (_Exchange * len(functions))()
+        keep = []
+        for e, f in zip(arr, functions):
+            width = f.src.shape[1]
+            parts = dict(src=np.ascontiguousarray(f.src, dtype=np.int64), dst=np.ascontiguousarray(f.dst, dtype=np.int64),
+                         indptr=np.ascontiguousarray(f.terms.indptr, dtype=np.int64),
+                         indices=np.ascontiguousarray(f.terms.indices, dtype=np.int64),
+                         weights=np.ascontiguousarray(f.terms.weights, dtype=np.float64),
+                         W_local=np.zeros(f.src.shape))
+            if f.remote is not None:
+                parts["W_full"] = np.zeros((f.A.shape[0], width))
+            keep.append(parts)
+            e.rows, e.width = f.src.shape[0], width
+            for k in ("src", "dst", "indptr", "indices", "weights", "W_local"):
+                setattr(e, k, parts[k].ctypes.data)
+            e.W_full = parts["W_full"].ctypes.data if "W_full" in parts else None
+            e.remote = int(f.remote is not None)
+        return arr, keep
+
+    def _remote_half(self, e: int, phase: int) -> int:
+        """A remote exchange's half, called from the C loop: send this process's weights (0), or fill the whole
+        matrix with what the other processes sent (1)."""
+        try:
+            f, parts = self.w.functions[e], self._keep[e]
+            if phase == 0:
+                f.remote.start(parts["W_local"])
+            else:
+                np.copyto(parts["W_full"], f.remote.finish())
+            return 0
+        except BaseException as exc:  # raised again by run(), once the C loop has returned
+            self._remote_error = exc
+            return 1
+
+    # ------------------------------------------------------------------ running
+    def run(self, steps: int, h: float) -> int:
+        """Step ``steps`` times by h (t = k h), every observer seeing every block; see the module docstring."""
+        B = max(1, int(BLOCK_SECONDS / h + 1e-9))
+        rows = np.empty((B, max(1, len(self.watched))))
+        wanting = [o for o in self.observers if hasattr(o, "wants")]
+        self.L.started = int(self.algo._started)
+        k0 = 0
+        try:
+            while k0 <= steps:
+                k1 = min(k0 + B, steps + 1)
+                ks = np.arange(k0, k1)
+                mask = np.zeros(k1 - k0, dtype=bool)
+                for o in wanting:
+                    mask |= o.wants(ks)
+                mask8 = mask.view(np.uint8)
+                done = int(self.lib.cdl_loop_block(ctypes.byref(self.L), k0, k1, h, mask8.ctypes.data,
+                                                   rows.ctypes.data))
+                got = ks[:done][mask[:done]]
+                if done:
+                    block = Block(k0, k0 + done, h, steps, got, rows[:len(got)], self.col)
+                    for o in self.observers:
+                        o.observe_block(block)
+                if done < k1 - k0:
+                    self._raise(h)
+                k0 = k1
+        finally:
+            self.algo._started = bool(self.L.started)
+        return steps
+
+    def _raise(self, h: float) -> None:
+        L = self.L
+        t = L.fail_k * h
+        if L.fail_kind == _NOT_FINITE:
+            raise RunAborted(f"{self.slot_name[L.fail_slot]} is not finite at t={t:g} s", t)
+        if L.fail_kind == _REMOTE_FAILED:
+            exc, self._remote_error = self._remote_error, None
+            raise exc
+        inst, status = self.instances[L.fail_who], int(L.fail_status)
+        if status >= 3:
+            inst.failed[0] = True
+        exc = FmuCallError(inst.name, _FUNCTION[self.op_kinds[L.fail_op]], status, inst.log)
+        raise RunAborted(f"{exc} at t={t:g} s", t) from None

@@ -1,0 +1,198 @@
+/* The compiled stepping loop: a stepping algorithm's plan (orchestrator/master.py, Plan) executed over the
+ * FMUs' own FMI 2.0 functions, for a block of communication points at a time, outside the interpreter.
+ *
+ * The master compiles its wiring once into the plain arrays of `Loop` (orchestrator/compiled.py): per instance
+ * its component and its fmi2GetReal, fmi2SetReal and fmi2DoStep; the three programs of the plan as rows of
+ * `Op`; the value references and bus offsets of every bulk get and set, the index pairs of every copy, and per
+ * Laplacian exchange its source and target slots and the graph in compressed rows. `cdl_loop_block` then runs
+ * points k0 .. k1-1 as the Python loop (run_loop) does, in the same order and with the same arithmetic:
+ *
+ *     for k: [step from t_{k-1}] ; communicate at t_k ; every bus value finite? ; capture the watched slots
+ *
+ * and returns to the master, which hands the captured rows to its observers and calls the next block. An FMI
+ * status above warning, a non-finite bus value or a failed callback stops the block there, with what failed
+ * in `Loop.fail_*`. A remote exchange (other MPI ranks) calls back into the master at its two halves.
+ *
+ * No -ffast-math and no fused multiply-adds (-ffp-contract=off): the neighbour sums are the same sums, term by
+ * term, as cdl_fmu.core.graph.neighbour_sums.
+ */
+#include <math.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#if defined(_WIN32)
+#define CDL_EXPORT __declspec(dllexport)
+#else
+#define CDL_EXPORT __attribute__((visibility("default")))
+#endif
+
+typedef int (*get_real_fn)(void*, const unsigned int*, size_t, double*);
+typedef int (*set_real_fn)(void*, const unsigned int*, size_t, const double*);
+typedef int (*do_step_fn)(void*, double, double, int);
+/* a remote exchange's halves, in the master: phase 0 sends W_local, phase 1 fills W_full; 0 when it went well */
+typedef int (*remote_fn)(int64_t exchange, int64_t phase);
+
+enum { OP_READ = 1, OP_WRITE = 2, OP_COPY = 3, OP_STEP = 4, OP_START = 5, OP_FINISH = 6 };
+enum { PROLOGUE = 0, COMMUNICATE = 1, STEP = 2 };
+/* what stopped a block (Loop.fail_kind) */
+enum { DONE = 0, FMI_FAILED = 1, NOT_FINITE = 2, REMOTE_FAILED = 3 };
+
+/* one action of a program: kind, instance (or exchange), count, and two offsets (value references and bus, or
+ * copy pairs) */
+typedef struct {
+    int64_t kind, who, n, a, b;
+} Op;
+
+typedef struct {
+    int64_t rows, width;          /* this process's vertices, values per vertex */
+    const int64_t* src;           /* rows x width bus slots read (the weights) */
+    const int64_t* dst;           /* rows x width bus slots written (the neighbour sums) */
+    const int64_t* indptr;        /* rows + 1: the neighbours of row r are indices[indptr[r] .. indptr[r+1]) */
+    const int64_t* indices;       /* vertices (rows of the matrix the sums read) */
+    const double* weights;        /* a_ij */
+    double* W_local;              /* rows x width, taken from the bus at the start */
+    const double* W_full;         /* vertices x width, filled by the remote half; NULL: sum over W_local */
+    int64_t remote;               /* whether the halves call back into the master */
+} Exchange;
+
+typedef struct {
+    int64_t n_instances;
+    void* const* components;
+    const get_real_fn* get_real;
+    const set_real_fn* set_real;
+    const do_step_fn* do_step;
+    const Op* ops;
+    int64_t program[3][2];        /* (first op, number of ops) of the prologue, communication and step */
+    const unsigned int* vr;
+    const int64_t* copy_src;
+    const int64_t* copy_dst;
+    double* bus;
+    int64_t bus_len;
+    Exchange* exchanges;
+    int64_t n_exchanges;
+    remote_fn remote;
+    const int64_t* watched;       /* bus slots captured at a masked point */
+    int64_t n_watched;
+    int64_t started;              /* the exchange was started by the last step (the plan's prologue is skipped) */
+    /* what stopped the last block */
+    int64_t fail_kind, fail_op, fail_who, fail_status, fail_slot, fail_k;
+} Loop;
+
+static void exchange_start(Exchange* e, const double* bus) {
+    const int64_t m = e->rows * e->width;
+    for (int64_t i = 0; i < m; i++) e->W_local[i] = bus[e->src[i]];
+}
+
+static void exchange_finish(Exchange* e, double* bus) {
+    const double* W = e->W_full ? e->W_full : e->W_local;
+    const int64_t width = e->width;
+    for (int64_t r = 0; r < e->rows; r++) {
+        for (int64_t k = 0; k < width; k++) {
+            double acc = 0.0;
+            for (int64_t q = e->indptr[r]; q < e->indptr[r + 1]; q++) acc += e->weights[q] * W[e->indices[q] * width + k];
+            bus[e->dst[r * width + k]] = acc;
+        }
+    }
+}
+
+/* one program; t, h for its steps. Returns DONE, or what failed (with Loop.fail_* set). */
+static int run_program(Loop* L, int which, double t, double h) {
+    const Op* op = L->ops + L->program[which][0];
+    const Op* end = op + L->program[which][1];
+    double* bus = L->bus;
+    for (; op < end; op++) {
+        int status = 0;
+        switch (op->kind) {
+            case OP_READ:
+                status = L->get_real[op->who](L->components[op->who], L->vr + op->a, (size_t)op->n, bus + op->b);
+                break;
+            case OP_WRITE:
+                status = L->set_real[op->who](L->components[op->who], L->vr + op->a, (size_t)op->n, bus + op->b);
+                break;
+            case OP_COPY: {
+                const int64_t* s = L->copy_src + op->a;
+                const int64_t* d = L->copy_dst + op->a;
+                for (int64_t i = 0; i < op->n; i++) bus[d[i]] = bus[s[i]];
+                break;
+            }
+            case OP_STEP:
+                status = L->do_step[op->who](L->components[op->who], t, h, 1);
+                break;
+            case OP_START:
+                for (int64_t e = 0; e < L->n_exchanges; e++) {
+                    exchange_start(&L->exchanges[e], bus);
+                    if (L->exchanges[e].remote && L->remote(e, 0) != 0) {
+                        L->fail_kind = REMOTE_FAILED;
+                        L->fail_op = op - L->ops;
+                        return REMOTE_FAILED;
+                    }
+                }
+                break;
+            case OP_FINISH:
+                for (int64_t e = 0; e < L->n_exchanges; e++) {
+                    if (L->exchanges[e].remote && L->remote(e, 1) != 0) {
+                        L->fail_kind = REMOTE_FAILED;
+                        L->fail_op = op - L->ops;
+                        return REMOTE_FAILED;
+                    }
+                    exchange_finish(&L->exchanges[e], bus);
+                }
+                break;
+            default:
+                break;
+        }
+        if (status > 1) { /* discard, error, fatal (warning is fine) */
+            L->fail_kind = FMI_FAILED;
+            L->fail_op = op - L->ops;
+            L->fail_who = op->who;
+            L->fail_status = status;
+            return FMI_FAILED;
+        }
+    }
+    return DONE;
+}
+
+/* Points k0 .. k1-1 of a run of communication step h: the step from t_{k-1} (for k > 0), the communication
+ * at t_k = k h, the finiteness check of the whole bus, and, where mask[k - k0], the watched slots into the
+ * next row of `rows`. Returns the number of points done; Loop.fail_kind tells whether the block ended early
+ * (fail_k: the point at which the failing step started, or at which the failing communication happened). */
+CDL_EXPORT int64_t cdl_loop_block(Loop* L, int64_t k0, int64_t k1, double h, const uint8_t* mask, double* rows) {
+    L->fail_kind = DONE;
+    double* row = rows;
+    for (int64_t k = k0; k < k1; k++) {
+        if (k > 0) {
+            if (run_program(L, STEP, (double)(k - 1) * h, h) != DONE) {
+                L->fail_k = k - 1;
+                return k - k0;
+            }
+            L->started = 1;
+        }
+        if (!L->started && run_program(L, PROLOGUE, 0.0, h) != DONE) {
+            L->fail_k = k;
+            return k - k0;
+        }
+        if (run_program(L, COMMUNICATE, 0.0, h) != DONE) {
+            L->fail_k = k;
+            return k - k0;
+        }
+        L->started = 0;
+        for (int64_t s = 0; s < L->bus_len; s++) {
+            if (!isfinite(L->bus[s])) {
+                L->fail_kind = NOT_FINITE;
+                L->fail_slot = s;
+                L->fail_k = k;
+                return k - k0;
+            }
+        }
+        if (mask[k - k0]) {
+            for (int64_t j = 0; j < L->n_watched; j++) row[j] = L->bus[L->watched[j]];
+            row += L->n_watched;
+        }
+    }
+    return k1 - k0;
+}
+
+/* The layout version of `Loop`, `Op` and `Exchange`, checked by the master before the first block. */
+CDL_EXPORT int64_t cdl_loop_abi(void) {
+    return (int64_t)(sizeof(Loop) * 1000000 + sizeof(Exchange) * 1000 + sizeof(Op));
+}
