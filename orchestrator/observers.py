@@ -18,6 +18,7 @@ same results as one ``observe`` per point.
 """
 from __future__ import annotations
 
+import inspect
 from typing import Callable, List, Sequence
 
 import numpy as np
@@ -154,21 +155,28 @@ class FleetEvaluation(Recorder):
 
 
 class StopCheck:
-    """Calls ``check(t, points)`` at every point but the last (points: how many points since the last call, 1
-    in the Python loop); it raises RunAborted to stop the run there."""
+    """Calls ``check(t)`` at every point but the last; it raises RunAborted to stop the run there. The compiled
+    loop calls it once a block, at the block's last point, with ``points=`` the block's length when ``check``
+    takes that keyword (distributed ranks agree on a stop every few steps: :class:`~orchestrator.runner.AgreedStop`)."""
 
     def __init__(self, check: Callable[[float], None], steps: int):
         self.check, self.steps = check, steps
+        try:
+            self._counts = "points" in inspect.signature(check).parameters
+        except (TypeError, ValueError):
+            self._counts = False
 
     def observe(self, k: int, t: float) -> None:
         if k < self.steps:
-            self.check(t, 1)
+            self.check(t)
 
     def observe_block(self, block) -> None:
-        """One check at the block's last point, counting the block's points (distributed ranks agree on a
-        stop every few steps: :class:`~orchestrator.runner.AgreedStop`)."""
         if block.last < self.steps:
-            self.check(block.last * block.h, block.k1 - block.k0)
+            t = block.last * block.h
+            if self._counts:
+                self.check(t, points=block.k1 - block.k0)
+            else:
+                self.check(t)
 
 
 class ProgressReport:

@@ -86,6 +86,21 @@ def test_faulty_plant_stops_the_run_within_a_step(tmp_path, faulty, fault, needl
     assert "t=0.05" in m["reason"] or "t=0.052" in m["reason"]
 
 
+def test_both_loops_abort_with_the_same_message(tmp_path, faulty):
+    """The compiled loop and the Python loop abort alike: the instance, the FMI function or variable, the FMU's
+    own message and the time, word for word, and the same rows recorded up to there."""
+    for fault in ("raise", "nan", "discard"):
+        f = _scenario(tmp_path, f'[fmus]\nplant = "{faulty[fault]}"\n')
+        reasons = []
+        for loop in ("compiled", "python"):
+            r = cli("run", f, "--out", tmp_path / loop, "--quiet", "--no-figures", "--loop", loop)
+            assert r.returncode == 1
+            reasons.append(json.loads((tmp_path / loop / "metrics.json").read_text())["reason"])
+            assert (tmp_path / loop / "learning.csv").exists()
+        assert reasons[0] == reasons[1], reasons
+        assert (tmp_path / "compiled" / "learning.csv").read_bytes() == (tmp_path / "python" / "learning.csv").read_bytes()
+
+
 def test_an_observer_solver_step_beyond_its_stability_limit_is_refused_at_initialization(tmp_path):
     # an observer 10x faster than its 1 ms internal step: its RK4 would be unstable. The FMU refuses its
     # parameters at initialization and says why and what to set, rather than let the loop diverge
