@@ -41,6 +41,9 @@ SOURCE = Path(__file__).resolve().with_name("loop.c")
 CFLAGS = ("-std=c99", "-O2", "-ffp-contract=off", "-fno-fast-math", "-fPIC", "-shared", "-Wall", "-Wextra")
 #: the longest stretch of simulated time run without returning to the master [s]
 BLOCK_SECONDS = 0.1
+#: the most memory a block's captured rows may take: a large fleet's rows stay in the cache the C loop wrote
+#: them to when the observers read them (shorter blocks, rather than rows fetched back from main memory)
+BLOCK_BYTES = 1 << 18
 
 _KIND = {"read": 1, "write": 2, "copy": 3, "step": 4, "start": 5, "finish": 6}
 _FUNCTION = {"read": "fmi2GetReal", "write": "fmi2SetReal", "step": "fmi2DoStep"}
@@ -266,7 +269,7 @@ class CompiledLoop:
     # ------------------------------------------------------------------ running
     def run(self, steps: int, h: float) -> int:
         """Step ``steps`` times by h (t = k h), every observer seeing every block; see the module docstring."""
-        B = max(1, int(BLOCK_SECONDS / h + 1e-9))
+        B = max(1, min(int(BLOCK_SECONDS / h + 1e-9), BLOCK_BYTES // (8 * max(1, len(self.watched)))))
         rows = np.empty((B, max(1, len(self.watched))))
         wanting = [o for o in self.observers if hasattr(o, "wants")]
         self.L.started = int(self.algo._started)

@@ -66,6 +66,7 @@ static struct {
     PyObject* (*PySequence_GetItem)(PyObject*, Py_ssize_t);
     PyObject* (*PyLong_FromLong)(long);
     long (*PyLong_AsLong)(PyObject*);
+    void* (*PyLong_AsVoidPtr)(PyObject*);
     PyObject* (*PyFloat_FromDouble)(double);
     double (*PyFloat_AsDouble)(PyObject*);
     PyObject* (*PyUnicode_FromString)(const char*);
@@ -105,6 +106,19 @@ typedef struct {
     PyObject* list;
 } VrList;
 
+/* The slave's value table, shared with it (TableSlave._value_table): the Real values by value reference,
+ * which of them may be set, which are outputs with direct feedthrough, and its flag "an input changed since
+ * the feedthrough outputs were computed". A Real get or set that needs no Python (every value reference a
+ * Real one, settable for a set, and for a get no feedthrough output to recompute) reads or writes the table
+ * directly, as TableSlave.get_real and set_real would; anything else calls the slave. */
+typedef struct {
+    double* values;
+    const unsigned char* settable;
+    const unsigned char* feedthrough;
+    unsigned char* dirty;
+    size_t n;
+} Table;
+
 #define VRCACHE 8
 typedef struct {
     PyObject* cls;
@@ -112,6 +126,7 @@ typedef struct {
     PyObject* log_queue;
     VrList vrcache[VRCACHE];
     unsigned vrcache_next;
+    Table table; /* values == NULL: every call goes to the slave */
 } PySlave;
 
 #define PS(c) ((PySlave*)(c)->slave)
@@ -183,6 +198,7 @@ static int resolve_symbols(void* h, const char* where, char* err, size_t errn) {
     RESOLVE(h, PyObject_CallMethodObjArgs); RESOLVE(h, PyTuple_New); RESOLVE(h, PyTuple_SetItem);
     RESOLVE(h, PyList_New); RESOLVE(h, PyList_SetItem); RESOLVE(h, PySequence_Size);
     RESOLVE(h, PySequence_GetItem); RESOLVE(h, PyLong_FromLong); RESOLVE(h, PyLong_AsLong);
+    RESOLVE(h, PyLong_AsVoidPtr);
     RESOLVE(h, PyFloat_FromDouble); RESOLVE(h, PyFloat_AsDouble); RESOLVE(h, PyUnicode_FromString);
     RESOLVE(h, PyUnicode_InternFromString); RESOLVE(h, PyUnicode_AsUTF8String); RESOLVE(h, PyBytes_AsString);
     RESOLVE(h, PyBytes_Size); RESOLVE(h, PyBytes_FromStringAndSize); RESOLVE(h, PyObject_IsTrue);
@@ -459,6 +475,56 @@ static void vrcache_clear(Instance* c) {
 }
 
 /* ------------------------------------------------------------------ the slave object */
+/* The slave's shared value table, if it has one (GIL held; a slave without _value_table has none). */
+static void attach_table(Instance* c) {
+    Table* t = &PS(c)->table;
+    memset(t, 0, sizeof *t);
+    PyObject* f = py.PyObject_GetAttrString(PS(c)->slave, "_value_table");
+    if (!f) { py.PyErr_Clear(); return; }
+    PyObject* args = py.PyTuple_New(0);
+    PyObject* r = py.PyObject_Call(f, args, NULL);
+    py.Py_DecRef(args);
+    py.Py_DecRef(f);
+    if (!r) { py.PyErr_Clear(); return; }
+    void* p[4] = {NULL, NULL, NULL, NULL};
+    long n = -1;
+    if (py.PySequence_Size(r) == 5) {
+        for (Py_ssize_t i = 0; i < 5; i++) {
+            PyObject* item = py.PySequence_GetItem(r, i);
+            if (!item) break;
+            if (i < 4) p[i] = py.PyLong_AsVoidPtr(item);
+            else n = py.PyLong_AsLong(item);
+            py.Py_DecRef(item);
+        }
+    }
+    py.Py_DecRef(r);
+    if (py.PyErr_Occurred() || n < 0 || !p[0] || !p[1] || !p[2] || !p[3]) { py.PyErr_Clear(); return; }
+    t->values = p[0];
+    t->settable = p[1];
+    t->feedthrough = p[2];
+    t->dirty = p[3];
+    t->n = (size_t)n;
+}
+
+/* A Real get straight from the table, when no value reference needs the slave (1: done). */
+static int table_get(const Table* t, const fmi2ValueReference vr[], size_t nvr, double* out) {
+    if (!t->values) return 0;
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= t->n || (t->feedthrough[vr[i]] && *t->dirty)) return 0;
+    for (size_t i = 0; i < nvr; i++) out[i] = t->values[vr[i]];
+    return 1;
+}
+
+/* A Real set straight into the table, when every value reference is a settable Real (1: done). */
+static int table_set(Table* t, const fmi2ValueReference vr[], size_t nvr, const double* in) {
+    if (!t->values) return 0;
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= t->n || !t->settable[vr[i]]) return 0;
+    for (size_t i = 0; i < nvr; i++) t->values[vr[i]] = in[i];
+    *t->dirty = 1;
+    return 1;
+}
+
 /* Create the Python slave (GIL held). */
 static int make_slave(Instance* c, Call* k) {
     PyObject* kwargs = py.PyDict_New();
@@ -485,6 +551,7 @@ static int make_slave(Instance* c, Call* k) {
                 if (PS(c)->slave) py.Py_DecRef(PS(c)->slave);
                 PS(c)->slave = slave;
                 PS(c)->log_queue = q;
+                attach_table(c);
             }
         }
     }
@@ -545,6 +612,7 @@ int backend_ready(const Model* m, char* err, size_t errn) { return python_ready(
 
 /* The slave's optional _free_instance() hook breaks its reference cycles (GIL held; errors ignored). */
 static void release_slave(Instance* c) {
+    memset(&PS(c)->table, 0, sizeof PS(c)->table);
     if (!PS(c)->slave) return;
     PyObject* hook = py.PyObject_GetAttrString(PS(c)->slave, "_free_instance");
     if (!hook) { py.PyErr_Clear(); return; }
@@ -639,6 +707,7 @@ static PyObject* method_of(int type, int setting) {
 
 fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr, void* out,
                        char*** strings_out) {
+    if (type == T_REAL && table_get(&PS(c)->table, vr, nvr, out)) return fmi2OK;
     Call k;
     call_begin(&k, c);
     PyObject* list = vr_list(c, vr, nvr);
@@ -681,6 +750,7 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
 
 fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr,
                        const void* in) {
+    if (type == T_REAL && table_set(&PS(c)->table, vr, nvr, in)) return fmi2OK;
     Call k;
     call_begin(&k, c);
     PyObject* list = vr_list(c, vr, nvr);

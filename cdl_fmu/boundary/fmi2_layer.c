@@ -64,12 +64,70 @@ static const char* STATE_NAMES[] = {"instantiated", "initialization mode", "step
 #define INSTANCE_MAGIC 0x43444c464d55494eULL /* "CDLFMUIN" */
 #define STATE_MAGIC 0x43444c464d555354ULL    /* "CDLFMUST" */
 static layer_mutex g_registry_lock = LAYER_MUTEX_INIT;
-static Instance* g_instances = NULL;
+
+/* A set of live handles (open addressing, linear probing, tombstones): a handle is checked in constant time,
+ * with one instance or thousands (a fleet of 256 vehicles has 256 instances of each FMU). */
+typedef struct {
+    const void** slot;
+    size_t cap, used, live; /* used: live entries and tombstones */
+} HandleSet;
+#define TOMBSTONE ((const void*)1)
+
+static size_t handle_hash(const void* p, size_t cap) {
+    uint64_t x = (uint64_t)(uintptr_t)p;
+    x ^= x >> 33;
+    x *= 0xff51afd7ed558ccdULL;
+    x ^= x >> 33;
+    return (size_t)(x & (cap - 1));
+}
+
+static size_t handle_find(const HandleSet* s, const void* p) { /* its slot, or cap */
+    if (!s->cap) return 0;
+    for (size_t i = handle_hash(p, s->cap);; i = (i + 1) & (s->cap - 1)) {
+        if (s->slot[i] == p) return i;
+        if (!s->slot[i]) return s->cap;
+    }
+}
+
+static int handle_add(HandleSet* s, const void* p) {
+    if ((s->used + 1) * 2 > s->cap) { /* rehash without the tombstones, at most a quarter full */
+        size_t cap = 64;
+        while (cap < 4 * (s->live + 1)) cap *= 2;
+        const void** slot = calloc(cap, sizeof *slot);
+        if (!slot) return 0;
+        for (size_t i = 0; i < s->cap; i++) {
+            if (s->slot[i] && s->slot[i] != TOMBSTONE) {
+                size_t j = handle_hash(s->slot[i], cap);
+                while (slot[j]) j = (j + 1) & (cap - 1);
+                slot[j] = s->slot[i];
+            }
+        }
+        free((void*)s->slot);
+        s->slot = slot;
+        s->cap = cap;
+        s->used = s->live;
+    }
+    size_t i = handle_hash(p, s->cap);
+    while (s->slot[i] && s->slot[i] != TOMBSTONE) i = (i + 1) & (s->cap - 1);
+    if (!s->slot[i]) s->used++;
+    s->slot[i] = p;
+    s->live++;
+    return 1;
+}
+
+static void handle_remove(HandleSet* s, const void* p) {
+    size_t i = handle_find(s, p);
+    if (i < s->cap) {
+        s->slot[i] = TOMBSTONE;
+        s->live--;
+    }
+}
+
+static HandleSet g_instances, g_states;
 static layer_mutex g_ready_lock = LAYER_MUTEX_INIT;
 
 typedef struct State {
     uint64_t magic;
-    struct State* next;
     char* guid;
     void* data; /* the backend's */
     FsmState fsm;
@@ -79,7 +137,6 @@ typedef struct State {
     unsigned char* blob; /* serialised form, made by fmi2SerializedFMUstateSize */
     size_t blob_size;
 } State;
-static State* g_states = NULL;
 
 /* serialised layout: "CDLFMUS1" | u32 guid length | guid | u32 fsm | u32 time_known | f64 time |
  * f64 start | u64 payload length | payload | u64 FNV-1a of everything before */
@@ -370,19 +427,15 @@ static int model_read(Model* m, const char* resources, char* err, size_t errn) {
 static Instance* checked(fmi2Component comp) {
     if (!comp) return NULL;
     mutex_lock(&g_registry_lock);
-    Instance* found = NULL;
-    for (Instance* i = g_instances; i; i = i->next)
-        if (i == (Instance*)comp) { found = i; break; }
+    Instance* found = handle_find(&g_instances, comp) < g_instances.cap ? (Instance*)comp : NULL;
     mutex_unlock(&g_registry_lock);
     return (found && found->magic == INSTANCE_MAGIC) ? found : NULL;
 }
 
 static State* state_checked(fmi2FMUstate s) {
     if (!s) return NULL;
-    State* found = NULL;
     mutex_lock(&g_registry_lock);
-    for (State* i = g_states; i; i = i->next)
-        if (i == (State*)s) { found = i; break; }
+    State* found = handle_find(&g_states, s) < g_states.cap ? (State*)s : NULL;
     mutex_unlock(&g_registry_lock);
     return (found && found->magic == STATE_MAGIC) ? found : NULL;
 }
@@ -541,9 +594,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     mutex_lock(&g_registry_lock);
-    c->next = g_instances;
-    g_instances = c;
+    int added = handle_add(&g_instances, c);
     mutex_unlock(&g_registry_lock);
+    if (!added) {
+        backend_destroy(c);
+        instance_free(c);
+        return NULL;
+    }
     if (trace_on()) fprintf(stderr, "cdl-fmu: fmi2Instantiate(%s) -> %p (registry %p, resources %s)\n", name, (void*)c,
                             (void*)&g_instances, resources);
     return c;
@@ -561,8 +618,7 @@ void fmi2FreeInstance(fmi2Component comp) {
     if (trace_on()) fprintf(stderr, "cdl-fmu: fmi2FreeInstance(%p)%s\n", (void*)comp, c ? "" : " unknown instance");
     if (!c) return;
     mutex_lock(&g_registry_lock);
-    for (Instance** p = &g_instances; *p; p = &(*p)->next)
-        if (*p == c) { *p = c->next; break; }
+    handle_remove(&g_instances, c);
     mutex_unlock(&g_registry_lock);
     backend_destroy(c);
     free_strings(c);
@@ -838,16 +894,19 @@ static State* state_new(Instance* c) {
     s->magic = STATE_MAGIC;
     s->guid = layer_strdup(c->model.guid);
     mutex_lock(&g_registry_lock);
-    s->next = g_states;
-    g_states = s;
+    int added = handle_add(&g_states, s);
     mutex_unlock(&g_registry_lock);
+    if (!added) {
+        free(s->guid);
+        free(s);
+        return NULL;
+    }
     return s;
 }
 
 static void state_delete(State* s) {
     mutex_lock(&g_registry_lock);
-    for (State** p = &g_states; *p; p = &(*p)->next)
-        if (*p == s) { *p = s->next; break; }
+    handle_remove(&g_states, s);
     mutex_unlock(&g_registry_lock);
     state_release(s);
     free(s->guid);

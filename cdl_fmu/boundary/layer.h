@@ -50,7 +50,6 @@ typedef enum { S_INSTANTIATED, S_INIT, S_STEP_COMPLETE, S_STEP_FAILED, S_TERMINA
 
 typedef struct Instance {
     uint64_t magic;
-    struct Instance* next;
     char* name;
     char* resources;
     fmi2CallbackFunctions cb;

@@ -119,7 +119,7 @@ class TableSlave(_PythonFmuSlave):
         self._ft_mask = np.array([v.causality == "output" and bool(v.depends) for v in reals], dtype=bool)
         self._get_plans: dict = {}
         self._set_plans: dict = {}
-        self._dirty = True
+        self._flags = np.ones(1, dtype=np.uint8)  # [dirty], shared with our FMI layer (_value_table)
         self._initialized = False
         self._solver_step: Optional[float] = None
         self.failure: Optional[str] = None
@@ -136,6 +136,24 @@ class TableSlave(_PythonFmuSlave):
                            getter=(lambda n=v.name: self._strings[n]),
                            setter=(lambda x, n=v.name, t=v.type: self._set_string(n, int(x) if t == "Integer" else x)))
             self.register_variable(var, nested=False)
+
+    @property
+    def _dirty(self) -> bool:
+        """An input changed since the feedthrough outputs were last computed (our FMI layer sets it too, when it
+        writes inputs into the table itself)."""
+        return bool(self._flags[0])
+
+    @_dirty.setter
+    def _dirty(self, value: bool) -> None:
+        self._flags[0] = value
+
+    def _value_table(self):
+        """The value table for our FMI layer's direct Real gets and sets (those that need no Python: see
+        backend_python.c): the addresses of the values (float64), of the settable and feedthrough masks and of
+        the dirty flag (one byte each), and the number of Real variables. The arrays live as long as the slave
+        and are never reallocated."""
+        return (self._values.ctypes.data, self._settable.ctypes.data, self._ft_mask.ctypes.data,
+                self._flags.ctypes.data, self._n_real)
 
     def _get_plan(self, vrs):
         """(index into the value table, whether the read includes an output with direct feedthrough)
