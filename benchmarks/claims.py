@@ -2,16 +2,17 @@
 
     python benchmarks/claims.py [--out DIR]
 
-Runs ``cdl-cosim run`` (the paper, by co-simulation), ``cdl-cosim run --engine monolithic`` and
-``cdl-cosim run ablation``, and the paper and the ablation again with the native FMUs (``--flavour native``),
-each in its own process with the built-in defaults, then checks:
+Runs ``cdl-cosim run`` (the paper, by co-simulation), the same with ``--loop python``, ``cdl-cosim run --engine
+monolithic`` and ``cdl-cosim run ablation``, and the paper and the ablation again with the native FMUs
+(``--flavour native``), each in its own process with the built-in defaults, then checks:
 
 * learning: tracking RMS < 0.015 m for every vehicle and weight spread < 0.01 (the paper's claims);
 * experience: tracking RMS < 0.015 m for every vehicle;
 * co-simulation within 10 % of the monolithic engine (tracking RMS of both phases, W_bar);
 * ablation: experience without the NN >= 10x, with non-cooperative weights >= 5x the cooperative RMS;
-* the monolithic reference takes at most half the co-simulation's wall time on the paper run (both
-  runs' own ``wall_time_s``, measured in the same invocation; compiled kernels already cached);
+* the compiled stepping loop: the paper run with the native FMUs takes at most 2x the monolithic engine's wall
+  time, and with the Python FMUs at most 0.6x the Python loop's (``--loop python``); the compiled loop's series
+  and weights are the Python loop's bit for bit (every run's own ``wall_time_s``, measured in this invocation);
 * the native flavour gives the Python flavour's results: tracking RMS and W_bar within 1e-9 relative on the
   paper run and the ablation, the ablation ratios equal to three digits.
 
@@ -56,6 +57,16 @@ def rel_gap(ma: dict, mb: dict, a: Path, b: Path) -> float:
     return float(max(gaps))
 
 
+def _same_run(a: Path, b: Path) -> bool:
+    """Whether two runs recorded the same series (CSV bytes) and weights (bit for bit)."""
+    import numpy as np
+
+    if any((a / f).read_bytes() != (b / f).read_bytes() for f in ("learning.csv", "experience.csv")):
+        return False
+    with np.load(a / "weights.npz") as x, np.load(b / "weights.npz") as y:
+        return all(np.array_equal(x[k], y[k]) for k in ("W_bar", "W_final"))
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="keep the runs here (default: a temporary folder)")
@@ -67,6 +78,7 @@ def main() -> int:
         cosim, mono, abl = base / "paper", base / "paper-mono", base / "ablation"
         print("claims: fresh runs", flush=True)
         mc = run("paper", "--out", cosim)
+        mcp = run("paper", "--loop", "python", "--out", base / "paper-python-loop")
         mm = run("paper", "--engine", "monolithic", "--out", mono)
         ma = run("ablation", "--out", abl)
         mcn = run("paper", "--flavour", "native", "--out", base / "paper-native")
@@ -75,6 +87,7 @@ def main() -> int:
                           rel_gap(ma, man, abl, base / "ablation-native"))
         ratio_digits = all(f"{ma['ablation'][k]:.3g}" == f"{man['ablation'][k]:.3g}" for k in ma["ablation"]
                            if isinstance(ma["ablation"][k], float))
+        same_loop = _same_run(cosim, base / "paper-python-loop")
         d = compare_runs(cosim, mono)
         lt, et = max(mc["learning"]["tracking_rms"]), max(mc["experience"]["tracking_rms"])
         spread = max(mc["learning"]["weight_spread"]) if isinstance(mc["learning"]["weight_spread"], list) \
@@ -91,12 +104,16 @@ def main() -> int:
             ("ablation: no NN / cooperative", a["no_nn_over_cooperative"], ">=", 10.0),
             ("ablation: non-cooperative / cooperative", a["noncooperative_over_cooperative"], ">=", 5.0),
             ("monolithic run complete", float(mm["complete"]), ">=", 1.0),
-            ("monolithic / co-simulation wall time, paper run", mm["wall_time_s"] / mc["wall_time_s"], "<", 0.5),
+            ("native FMUs in the compiled loop / monolithic engine, wall time of the paper run",
+             mcn["wall_time_s"] / mm["wall_time_s"], "<=", 2.0),
+            ("Python FMUs: compiled loop / Python loop, wall time of the paper run",
+             mc["wall_time_s"] / mcp["wall_time_s"], "<=", 0.6),
+            ("compiled loop vs Python loop: series, W_bar and W_final bit for bit", float(same_loop), ">=", 1.0),
             ("native vs python flavour, tracking RMS and W_bar, worst relative gap", flavour_gap, "<=", 1e-9),
             ("native vs python flavour, ablation ratios equal to three digits", float(ratio_digits), ">=", 1.0),
         ]
-        print(f"  paper wall time: python flavour {mc['wall_time_s']:.1f} s, native {mcn['wall_time_s']:.1f} s "
-              f"({mcn['wall_time_s'] / mc['wall_time_s']:.2f}x)")
+        print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} s (Python loop {mcp['wall_time_s']:.1f} s), "
+              f"native {mcn['wall_time_s']:.1f} s, monolithic engine {mm['wall_time_s']:.1f} s")
         failed = 0
         for name, value, op, limit in claims:
             ok = value < limit if op == "<" else value <= limit if op == "<=" else value >= limit

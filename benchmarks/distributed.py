@@ -4,7 +4,10 @@ Prints the wall time of each (the whole run, set-up included, as metrics.json re
 interleaved rounds, the speedup of the fastest of each, and whether the CSVs and weights are
 bit-identical.
 
-    python benchmarks/distributed.py [--vehicles 16] [--seconds 16] [--rounds 3]
+    python benchmarks/distributed.py [--vehicles 16] [--seconds 16] [--rounds 3] [--flavour F] [--loop L]
+
+Every run also gets compared with a one-process run in the Python loop (``--loop python``) of the first round:
+the same bits, whichever loop and however many processes.
 """
 import argparse
 import filecmp
@@ -30,14 +33,19 @@ def main():
     ap.add_argument("--seconds", type=float, default=16.0, help="learning seconds (experience: half)")
     ap.add_argument("--ranks", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the fastest of each side is kept")
+    ap.add_argument("--flavour", choices=("python", "native"), default="python")
+    ap.add_argument("--loop", choices=("compiled", "python"), default="compiled")
     a = ap.parse_args()
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
     args = ["run", "fleet", "--vehicles", str(a.vehicles), "--t-learn", str(a.seconds), "--window",
-            str(a.seconds / 2), "--t-exp", str(a.seconds / 2), "--quiet", "--no-figures"]
+            str(a.seconds / 2), "--t-exp", str(a.seconds / 2), "--quiet", "--no-figures", "--flavour", a.flavour]
     one, dist, same = [], [], True
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         base = [sys.executable, "-m", "orchestrator"]
+        ref = tmp / "reference"
+        subprocess.run(base + args + ["--out", str(ref), "--loop", "python"], check=True, capture_output=True)
+        args += ["--loop", a.loop]
         for k in range(a.rounds):  # interleaved, so a slow spell of the machine hits both sides
             o, d = tmp / f"one{k}", tmp / f"dist{k}"
             subprocess.run(base + args + ["--out", str(o)], check=True, capture_output=True)
@@ -45,14 +53,14 @@ def main():
                            check=True, capture_output=True)
             one.append(json.loads((o / "metrics.json").read_text())["wall_time_s"])
             dist.append(json.loads((d / "metrics.json").read_text())["wall_time_s"])
-            same = same and _same(o, d)
+            same = same and _same(o, d) and _same(o, ref)
     w1, w2 = min(one), min(dist)
-    print(f"fleet of {a.vehicles}, {a.seconds * 1.5:g} s simulated at 1 ms (whole runs, set-up included; "
-          f"fastest of {a.rounds} rounds):")
+    print(f"fleet of {a.vehicles}, {a.seconds * 1.5:g} s simulated at 1 ms, {a.flavour} FMUs, {a.loop} loop (whole "
+          f"runs, set-up included; fastest of {a.rounds} rounds):")
     print(f"  1 process:            {w1:8.2f} s   (rounds: {', '.join(f'{x:.2f}' for x in one)})")
     print(f"  {a.ranks} ranks (--distributed): {w2:8.2f} s   (rounds: {', '.join(f'{x:.2f}' for x in dist)})")
     print(f"  speedup {w1 / w2:.2f}x (per round: {', '.join(f'{x / y:.2f}' for x, y in zip(one, dist))})")
-    print(f"  outputs bit-identical in every round: {same}")
+    print(f"  outputs bit-identical in every round, and to one process in the Python loop: {same}")
 
 
 if __name__ == "__main__":

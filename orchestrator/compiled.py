@@ -68,7 +68,7 @@ class _Loop(ctypes.Structure):
     _fields_ = [("n_instances", _I64), ("components", _P), ("get_real", _P), ("set_real", _P), ("do_step", _P),
                 ("ops", _P), ("program", (_I64 * 2) * 3), ("vr", _P), ("copy_src", _P), ("copy_dst", _P),
                 ("bus", _P), ("bus_len", _I64), ("exchanges", _P), ("n_exchanges", _I64), ("remote", REMOTE_FN),
-                ("watched", _P), ("n_watched", _I64), ("started", _I64),
+                ("py_error", _P), ("py_clear", _P), ("watched", _P), ("n_watched", _I64), ("started", _I64),
                 ("fail_kind", _I64), ("fail_op", _I64), ("fail_who", _I64), ("fail_status", _I64),
                 ("fail_slot", _I64), ("fail_k", _I64)]
 
@@ -228,6 +228,8 @@ class CompiledLoop:
         L.exchanges = ctypes.cast(self._exchanges, _P) if self._exchanges is not None else None
         L.n_exchanges = len(w.functions)
         L.remote = self._remote
+        L.py_error = ctypes.cast(ctypes.pythonapi.PyErr_Occurred, _P).value
+        L.py_clear = ctypes.cast(ctypes.pythonapi.PyErr_Clear, _P).value
         L.watched, L.n_watched = self.watched.ctypes.data, len(self.watched)
 
     def _compile_exchanges(self, functions):

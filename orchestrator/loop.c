@@ -71,6 +71,10 @@ typedef struct {
     Exchange* exchanges;
     int64_t n_exchanges;
     remote_fn remote;
+    /* CPython's PyErr_Occurred and PyErr_Clear (the GIL is held): an FMU whose binary is PythonFMU's wrapper can
+     * return with a Python error still set, which is a fatal status, as the Python loop reads it */
+    void* (*py_error)(void);
+    void (*py_clear)(void);
     const int64_t* watched;       /* bus slots captured at a masked point */
     int64_t n_watched;
     int64_t started;              /* the exchange was started by the last step (the plan's prologue is skipped) */
@@ -140,6 +144,12 @@ static int run_program(Loop* L, int which, double t, double h) {
                 break;
             default:
                 break;
+        }
+        if (op->kind == OP_READ || op->kind == OP_WRITE || op->kind == OP_STEP) {
+            if (L->py_error && L->py_error()) {
+                L->py_clear();
+                status = 4; /* fmi2Fatal */
+            }
         }
         if (status > 1) { /* discard, error, fatal (warning is fine) */
             L->fail_kind = FMI_FAILED;

@@ -182,10 +182,12 @@ class Wiring:
         self.ft_out = {n: [v for v in out_needed[n] if self._deps_of[n].get(v)] for n in insts}
         self._layout(in_needed)
         self.copies: Dict[str, Tuple[np.ndarray, np.ndarray]] = {}  # copy index arrays, by destination instance
+        pairs: Dict[str, list] = {}
+        for c in system.connections:
+            pairs.setdefault(_split(c.dst)[0], []).append((self.slot[c.src], self.slot[c.dst]))
         for name in insts:
-            pairs = [(self.slot[c.src], self.slot[c.dst]) for c in system.connections if _split(c.dst)[0] == name]
-            if pairs:
-                src, dst = np.array(pairs, dtype=np.intp).T
+            if name in pairs:
+                src, dst = np.array(pairs[name], dtype=np.intp).T
                 self.copies[name] = (src, dst)
         self.functions = [f.bind(self.bus, self.slot) for f in system.functions]
         #: instances whose outputs a function reads (their readers run as soon as they step)
