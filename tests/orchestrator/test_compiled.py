@@ -123,3 +123,22 @@ def test_an_unknown_loop_is_bad_input(fmu_cache):
     rs = _paper("python", t_learn=0.1, wbar_window=0.05)
     with pytest.raises(BadInput, match="unknown loop 'rust'"):
         run_cosim_phase(rs, load_models(rs, quiet=True), 0.1, learning=True, references=rs.reference, loop="rust")
+
+
+def test_the_command_line_and_the_scenario_choose_the_loop(tmp_path, fmu_cache):
+    """``--loop python`` and ``[simulation] loop = "python"`` run the Python loop: the same files as the default
+    compiled loop, byte for byte; an unknown loop in a scenario is one line, exit 2."""
+    from .test_cli import GOOD, SHORT, _assert_bad, cli
+
+    runs = {}
+    for name, args in (("compiled", []), ("python", ["--loop", "python"])):
+        out = tmp_path / name
+        r = cli("run", "pair", "--out", out, *SHORT, "--no-figures", *args)
+        assert r.returncode == 0, r.stderr
+        runs[name] = out
+    for f in ("learning.csv", "experience.csv"):
+        assert (runs["compiled"] / f).read_bytes() == (runs["python"] / f).read_bytes(), f
+    assert 'loop = "python"' in (runs["python"] / "scenario.toml").read_text()
+    bad = tmp_path / "bad.toml"
+    bad.write_text(GOOD.replace("step = 0.002", 'step = 0.002\nloop = "fortran"'))
+    _assert_bad(cli("run", bad, "--out", tmp_path / "b", "--quiet"), "simulation.loop", "compiled")
