@@ -30,8 +30,8 @@ from orchestrator.scenario import with_overrides
 
 
 def bare_loops(rs, models, seconds: float) -> dict:
-    """Per step of the same instances, set up once: the plan run by a plain Python loop ("fmpy floor") and by
-    the C loop without observers ("C floor")."""
+    """Per step of the same instances (set up anew for each, instantiation excluded): the plan run by a plain
+    Python loop ("fmpy floor") and by the C loop without observers ("C floor")."""
     h = rs.fleet.step
     steps = int(round(seconds / h))
     structure = phase_structure(rs, 20.0, learning=True, references=rs.reference)
@@ -43,7 +43,8 @@ def bare_loops(rs, models, seconds: float) -> dict:
             algo.communicate()
             algo.step(k * h, h)
         out["fmpy floor"] = (time.perf_counter() - t0) / steps
-        loop = CompiledLoop(algo, [])
+    with Execution(structure, models) as ex:
+        loop = CompiledLoop(ex.algorithm("feedthrough"), [])
         t0 = time.perf_counter()
         loop.run(steps, h)
         out["C floor"] = (time.perf_counter() - t0) / (steps + 1)

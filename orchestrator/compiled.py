@@ -93,6 +93,8 @@ def _load() -> tuple:
     cc = _compiler()
     if cc is None:
         return None, "no C compiler found (set CC)"
+    if not SOURCE.is_file():
+        return None, f"{SOURCE} is not installed"
     h = hashlib.sha256(SOURCE.read_bytes())
     h.update(" ".join((cc, *CFLAGS)).encode())
     out = _cache_root() / f"loop-{h.hexdigest()[:16]}" / "cdl_loop.so"
@@ -101,7 +103,8 @@ def _load() -> tuple:
         tmp = out.with_name(f"cdl_loop.{os.getpid()}.so")  # concurrent builds (MPI ranks) each rename their own
         r = subprocess.run([cc, *CFLAGS, "-o", str(tmp), str(SOURCE), "-lm"], capture_output=True, text=True)
         if r.returncode != 0:
-            return None, f"compiling {SOURCE.name} failed: {r.stderr.strip().splitlines()[-1:]}"
+            last = (r.stderr.strip().splitlines() or ["no message"])[-1]
+            return None, f"compiling {SOURCE.name} with {cc} failed: {last}"
         os.replace(tmp, out)
     # the GIL stays held: Python-flavour slaves take it on every call anyway (cheaply, when it is held)
     lib = ctypes.PyDLL(str(out))
