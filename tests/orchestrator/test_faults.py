@@ -114,6 +114,15 @@ def test_an_observer_solver_step_beyond_its_stability_limit_is_refused_at_initia
     assert r.returncode == 0, r.stderr
 
 
+def test_the_monolithic_engine_refuses_an_internal_step_it_does_not_have(tmp_path):
+    """A scenario that sets an FMU's solver_step runs by co-simulation only: --engine monolithic says so in one
+    line, exit 2, nothing written."""
+    f = _scenario(tmp_path, "[parameters]\nobserver = { solver_step = 0.0005 }\n")
+    r = cli("run", f, "--out", tmp_path / "mono", "--quiet", "--engine", "monolithic")
+    _assert_bad(r, "observer.solver_step", "--engine monolithic", "--engine cosim")
+    assert not (tmp_path / "mono").exists()
+
+
 def test_diverging_closed_loop_is_caught(tmp_path):
     # the same loop on the monolithic engine diverges, and the master's own check stops it
     f = _scenario(tmp_path, "[parameters]\nobserver = { eps = 0.0002 }\n")
