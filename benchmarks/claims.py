@@ -2,9 +2,9 @@
 
     python benchmarks/claims.py [--out DIR]
 
-Runs ``cdl-cosim run`` (the paper, by co-simulation), the same with ``--loop python``, ``cdl-cosim run --engine
-monolithic`` and ``cdl-cosim run ablation``, and the paper and the ablation again with the native FMUs
-(``--flavour native``), each in its own process with the built-in defaults, then checks:
+Runs ``cdl-cosim run`` (the paper, by co-simulation) and the same with ``--loop python`` (twice each, alternately),
+``cdl-cosim run --engine monolithic`` and ``cdl-cosim run ablation``, and the paper and the ablation again with
+the native FMUs (``--flavour native``), each in its own process with the built-in defaults, then checks:
 
 * learning: tracking RMS < 0.015 m for every vehicle and weight spread < 0.01 (the paper's claims);
 * experience: tracking RMS < 0.015 m for every vehicle;
@@ -17,7 +17,7 @@ monolithic`` and ``cdl-cosim run ablation``, and the paper and the ablation agai
   paper run and the ablation, the ablation ratios equal to three digits.
 
 Prints one line per claim with its value and exits 1 if any fails (``.ci/run`` runs it after the
-tests). About 5 minutes on this project's 2-core machine.
+tests). About 7 minutes on this project's 2-core machine.
 """
 import argparse
 import json
@@ -77,8 +77,14 @@ def main() -> int:
         base = args.out or Path(tmp)
         cosim, mono, abl = base / "paper", base / "paper-mono", base / "ablation"
         print("claims: fresh runs", flush=True)
+        # the two loops twice each, alternately: the fastest of each, so that a slow spell of a shared machine
+        # (single runs vary by up to 30 % here) cannot decide the ratio
         mc = run("paper", "--out", cosim)
         mcp = run("paper", "--loop", "python", "--out", base / "paper-python-loop")
+        mc2 = run("paper", "--out", base / "paper-again")
+        mcp2 = run("paper", "--loop", "python", "--out", base / "paper-python-loop-again")
+        wall_compiled = min(mc["wall_time_s"], mc2["wall_time_s"])
+        wall_python = min(mcp["wall_time_s"], mcp2["wall_time_s"])
         mm = run("paper", "--engine", "monolithic", "--out", mono)
         ma = run("ablation", "--out", abl)
         mcn = run("paper", "--flavour", "native", "--out", base / "paper-native")
@@ -87,7 +93,7 @@ def main() -> int:
                           rel_gap(ma, man, abl, base / "ablation-native"))
         ratio_digits = all(f"{ma['ablation'][k]:.3g}" == f"{man['ablation'][k]:.3g}" for k in ma["ablation"]
                            if isinstance(ma["ablation"][k], float))
-        same_loop = _same_run(cosim, base / "paper-python-loop")
+        same_loop = _same_run(cosim, base / "paper-python-loop") and _same_run(cosim, base / "paper-again")
         d = compare_runs(cosim, mono)
         lt, et = max(mc["learning"]["tracking_rms"]), max(mc["experience"]["tracking_rms"])
         spread = max(mc["learning"]["weight_spread"]) if isinstance(mc["learning"]["weight_spread"], list) \
@@ -106,13 +112,14 @@ def main() -> int:
             ("monolithic run complete", float(mm["complete"]), ">=", 1.0),
             ("native FMUs in the compiled loop / monolithic engine, wall time of the paper run",
              mcn["wall_time_s"] / mm["wall_time_s"], "<=", 2.0),
-            ("Python FMUs: compiled loop / Python loop, wall time of the paper run",
-             mc["wall_time_s"] / mcp["wall_time_s"], "<=", 0.6),
+            ("Python FMUs: compiled loop / Python loop, wall time of the paper run (fastest of two each)",
+             wall_compiled / wall_python, "<=", 0.6),
             ("compiled loop vs Python loop: series, W_bar and W_final bit for bit", float(same_loop), ">=", 1.0),
             ("native vs python flavour, tracking RMS and W_bar, worst relative gap", flavour_gap, "<=", 1e-9),
             ("native vs python flavour, ablation ratios equal to three digits", float(ratio_digits), ">=", 1.0),
         ]
-        print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} s (Python loop {mcp['wall_time_s']:.1f} s), "
+        print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} and {mc2['wall_time_s']:.1f} s (Python loop "
+              f"{mcp['wall_time_s']:.1f} and {mcp2['wall_time_s']:.1f} s), "
               f"native {mcn['wall_time_s']:.1f} s, monolithic engine {mm['wall_time_s']:.1f} s")
         failed = 0
         for name, value, op, limit in claims:

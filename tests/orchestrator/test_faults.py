@@ -89,16 +89,19 @@ def test_faulty_plant_stops_the_run_within_a_step(tmp_path, faulty, fault, needl
 def test_both_loops_abort_with_the_same_message(tmp_path, faulty):
     """The compiled loop and the Python loop abort alike: the instance, the FMI function or variable, the FMU's
     own message and the time, word for word, and the same rows recorded up to there."""
+    from orchestrator.fleet import run_cosim_phase
+    from orchestrator.fmu_cache import load_models
+    from orchestrator.scenario import load_scenario
+
     for fault in ("raise", "nan", "discard"):
-        f = _scenario(tmp_path, f'[fmus]\nplant = "{faulty[fault]}"\n')
-        reasons = []
-        for loop in ("compiled", "python"):
-            r = cli("run", f, "--out", tmp_path / loop, "--quiet", "--no-figures", "--loop", loop)
-            assert r.returncode == 1
-            reasons.append(json.loads((tmp_path / loop / "metrics.json").read_text())["reason"])
-            assert (tmp_path / loop / "learning.csv").exists()
-        assert reasons[0] == reasons[1], reasons
-        assert (tmp_path / "compiled" / "learning.csv").read_bytes() == (tmp_path / "python" / "learning.csv").read_bytes()
+        rs = load_scenario(_scenario(tmp_path, f'[fmus]\nplant = "{faulty[fault]}"\n'))
+        models = load_models(rs, quiet=True)
+        a, b = (run_cosim_phase(rs, models, 0.2, learning=True, references=rs.reference, loop=loop)
+                for loop in ("compiled", "python"))
+        assert not a.complete and a.reason == b.reason and "plant_1" in a.reason, (a.reason, b.reason)
+        assert a.steps == b.steps
+        for c in a.series:
+            assert np.array_equal(a.series[c], b.series[c]), (fault, c)
 
 
 def test_an_observer_solver_step_beyond_its_stability_limit_is_refused_at_initialization(tmp_path):
