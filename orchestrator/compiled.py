@@ -165,8 +165,11 @@ class Block:
     def values(self, slots, where: Optional[np.ndarray] = None) -> np.ndarray:
         """The bus values at ``slots`` (any shape) at every captured point (or those ``where`` is true):
         shape (points, *slots.shape)."""
+        cols = self.col[np.asarray(slots)]
+        if cols.size and cols.min() < 0:  # an observer reads a slot it did not declare in watch()
+            raise ValueError("a bus slot that no observer watches was read from a block")
         rows = self.rows if where is None else self.rows[where]
-        return rows[:, self.col[np.asarray(slots)]]
+        return rows[:, cols]
 
 
 class CompiledLoop:
