@@ -180,63 +180,79 @@ class CompiledLoop:
         self.lib = library()
         self.algo, self.w = algo, algo.w
         self.observers = list(observers)
-        w = self.w
-        names = list(w.system.instances)
-        self.instances = [w.system.instances[n] for n in names]
-        index = {n: i for i, n in enumerate(names)}
-        n = len(names)
-        self._components = (ctypes.c_void_p * n)(*[inst.component.value if hasattr(inst.component, "value")
-                                                   else inst.component for inst in self.instances])
+        self.instances = list(self.w.system.instances.values())
+        self._compile_instances()
+        programs = self._compile_programs()
+        self._exchanges, self._keep = self._compile_exchanges(self.w.functions)
+        self._remote_error: Optional[BaseException] = None
+        self._remote = REMOTE_FN(self._remote_half)
+        self._compile_watch()
+        self.slot_name = {s: name for name, s in self.w.slot.items()}
+        self.L = self._loop(programs)
+
+    def _compile_instances(self) -> None:
+        """Each instance's component and its three FMI functions, as fmpy loaded them."""
+        n = len(self.instances)
+        comps = [getattr(inst.component, "value", inst.component) for inst in self.instances]
+        self._components = (ctypes.c_void_p * n)(*comps)
         fns = [inst.fmu._functions for inst in self.instances]
-        addr = [[ctypes.cast(f[name], ctypes.c_void_p).value for f in fns]
-                for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep")]
-        self._get, self._set, self._step = ((ctypes.c_void_p * n)(*a) for a in addr)
-        ops, vr, csrc, cdst, self.op_kinds = [], [], [], [], []
-        programs = []
-        for program in (algo.plan.prologue, algo.plan.communicate, algo.plan.step):
+        self._get, self._set, self._step = ((ctypes.c_void_p * n)(*[ctypes.cast(f[name], ctypes.c_void_p).value
+                                                                    for f in fns])
+                                            for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
+
+    def _compile_programs(self) -> list:
+        """The plan's three programs as rows of ``Op``, with the value references and copy pairs they use;
+        returns each program's (first op, number of ops)."""
+        w = self.w
+        index = {inst.name: i for i, inst in enumerate(self.instances)}
+        ops, vr, csrc, cdst, self.op_kinds, programs = [], [], [], [], [], []
+        for program in (self.algo.plan.prologue, self.algo.plan.communicate, self.algo.plan.step):
             programs.append((len(ops), len(program)))
             for op in program:
                 who = index.get(op.inst, 0)
                 a = b = count = 0
                 if op.kind in ("read", "write"):
-                    seg = w.segments[(op.inst, op.segment if op.kind == "read" else "in")]
-                    a, b, count = len(vr), seg[0], seg[1] - seg[0]
-                    vr += self.instances[who].model.vrs(seg[2])
+                    first, end, names = w.segments[(op.inst, op.segment if op.kind == "read" else "in")]
+                    a, b, count = len(vr), first, end - first
+                    vr += self.instances[who].model.vrs(names)
                 elif op.kind == "copy":
                     src, dst = w.copies[op.inst]
                     a, count = len(csrc), len(src)
                     csrc += src.tolist()
                     cdst += dst.tolist()
-                ops.append((_KIND[op.kind], who, count, a, b))
+                ops.append(_Op(_KIND[op.kind], who, count, a, b))
                 self.op_kinds.append(op.kind)
-        self._ops = (_Op * max(1, len(ops)))(*[_Op(*o) for o in ops])
+        self._ops = (_Op * max(1, len(ops)))(*ops)
         self._vr = np.array(vr or [0], dtype=np.uint32)
         self._csrc = np.array(csrc or [0], dtype=np.int64)
         self._cdst = np.array(cdst or [0], dtype=np.int64)
-        self._exchanges, self._keep = self._compile_exchanges(w.functions)
-        self._remote_error: Optional[BaseException] = None
-        self._remote = REMOTE_FN(self._remote_half)
-        # what the observers read, and a row for each point of a block
+        return programs
+
+    def _compile_watch(self) -> None:
+        """The bus slots any observer reads, and each slot's column in a block's rows."""
         watched = [np.asarray(o.watch(), dtype=np.int64).ravel() for o in self.observers if hasattr(o, "watch")]
         self.watched = np.unique(np.concatenate(watched)) if watched else np.zeros(0, dtype=np.int64)
-        self.col = np.full(len(w.bus), -1, dtype=np.intp)
+        self.col = np.full(len(self.w.bus), -1, dtype=np.intp)
         self.col[self.watched] = np.arange(len(self.watched))
-        self.slot_name = {s: name for name, s in w.slot.items()}
-        L = self.L = _Loop()
-        L.n_instances = n
+
+    def _loop(self, programs) -> _Loop:
+        """The C loop's ``Loop``, pointing into the arrays above (kept alive by this object)."""
+        L = _Loop()
+        L.n_instances = len(self.instances)
         L.components = ctypes.cast(self._components, _P)
         L.get_real, L.set_real, L.do_step = (ctypes.cast(x, _P) for x in (self._get, self._set, self._step))
         L.ops = ctypes.cast(self._ops, _P)
         for i, (first, count) in enumerate(programs):
             L.program[i][0], L.program[i][1] = first, count
         L.vr, L.copy_src, L.copy_dst = self._vr.ctypes.data, self._csrc.ctypes.data, self._cdst.ctypes.data
-        L.bus, L.bus_len = w.bus.ctypes.data, len(w.bus)
+        L.bus, L.bus_len = self.w.bus.ctypes.data, len(self.w.bus)
         L.exchanges = ctypes.cast(self._exchanges, _P) if self._exchanges is not None else None
-        L.n_exchanges = len(w.functions)
+        L.n_exchanges = len(self.w.functions)
         L.remote = self._remote
         L.py_error = ctypes.cast(ctypes.pythonapi.PyErr_Occurred, _P).value
         L.py_clear = ctypes.cast(ctypes.pythonapi.PyErr_Clear, _P).value
         L.watched, L.n_watched = self.watched.ctypes.data, len(self.watched)
+        return L
 
     def _compile_exchanges(self, functions):
         if not functions:
