@@ -3,9 +3,13 @@
 The sizes are timed in interleaved rounds (the same four FMUs, loaded once), and the fastest
 round of each size is kept; RSS is read after each size's first round.
 
-    python benchmarks/scale.py [--seconds S] [--sizes 4 16 64 256] [--rounds 3] [--flavour F] [--loop L]
+    python benchmarks/scale.py [--seconds S] [--sizes 4 16 64 256] [--rounds 3] [--flavour F] [--loop L] [--no-gc]
+
+``--no-gc`` disables Python's garbage collector after the FMUs are loaded (whether its passes over many Python
+slaves are what grows with the fleet).
 """
 import argparse
+import gc
 
 from _common import rss_mib, scenario, time_cosim
 
@@ -20,10 +24,13 @@ def main():
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--flavour", choices=("python", "native"), default="python")
     ap.add_argument("--loop", choices=("compiled", "python"), default="compiled")
+    ap.add_argument("--no-gc", action="store_true", help="disable the garbage collector for the timed runs")
     a = ap.parse_args()
     scenarios = {n: with_overrides(scenario("fleet", n, t_learn=20.0, wbar_window=10.0), flavour=a.flavour)
                  for n in a.sizes}
     models = load_models(scenarios[a.sizes[0]], quiet=True)
+    if a.no_gc:
+        gc.disable()
     best, rss, rounds = {}, {}, {n: [] for n in a.sizes}
     for k in range(a.rounds):  # interleaved, so a slow spell of the machine hits every size
         for n in a.sizes:
@@ -38,7 +45,7 @@ def main():
         pv = best[n] / n
         print(f"{n:>8} {best[n] * 1e6:>10.1f} {pv * 1e6:>16.1f} {pv / base:>10.2f} {rss[n]:>8.0f}  "
               f"{', '.join(f'{x * 1e6:.1f}' for x in rounds[n])}")
-    print(f"({a.flavour} FMUs, {a.loop} loop; fastest of {a.rounds} rounds per size, {a.seconds:g} s simulated "
+    print(f"({a.flavour} FMUs, {a.loop} loop{', no garbage collector' if a.no_gc else ''}; fastest of {a.rounds} rounds per size, {a.seconds:g} s simulated "
           f"each)")
 
 

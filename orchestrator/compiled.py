@@ -128,8 +128,9 @@ def compiled_reason() -> Optional[str]:
 
 def supports(algo, observers: Sequence) -> Optional[str]:
     """Why this algorithm and these observers cannot run compiled (None: they can)."""
-    if compiled_reason() is not None:
-        return compiled_reason()
+    why = compiled_reason()
+    if why is not None:
+        return why
     if not hasattr(algo, "plan"):
         return f"the stepping algorithm {type(algo).__name__} has no plan"
     if any(not isinstance(f, BoundExchange) for f in algo.w.functions):
@@ -296,7 +297,7 @@ class CompiledLoop:
         B = max(1, min(int(BLOCK_SECONDS / h + 1e-9), BLOCK_BYTES // (8 * max(1, len(self.watched)))))
         rows = np.empty((B, max(1, len(self.watched))))
         wanting = [o for o in self.observers if hasattr(o, "wants")]
-        self.L.started = int(self.algo._started)
+        self.L.started = int(self.algo.started)
         k0 = 0
         try:
             while k0 <= steps:
@@ -317,7 +318,7 @@ class CompiledLoop:
                     self._raise(h)
                 k0 = k1
         finally:
-            self.algo._started = bool(self.L.started)
+            self.algo.started = bool(self.L.started)
         return steps
 
     def _raise(self, h: float) -> None:

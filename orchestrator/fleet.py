@@ -148,7 +148,7 @@ def run_cosim_phase(
         try:
             k_done = ex.run(algo, K, h, observers(evaluation, stop and StopCheck(stop, K),
                                                   progress and ProgressReport(progress)),
-                            loop=loop or getattr(sim, "loop", "compiled"))
+                            loop=loop or sim.loop)
         except RunAborted as exc:
             complete, reason, aborted = False, str(exc), exc
             k_done = int(round(exc.time / h))

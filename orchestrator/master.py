@@ -204,25 +204,23 @@ class Wiring:
         self.slot: Dict[str, int] = {}
         #: (instance, "so" | "fo" | "in") -> (first slot, end, variable names) of each bus segment
         self.segments: Dict[Tuple[str, str], Tuple[int, int, List[str]]] = {}
-        seg, pos = {}, 0
+        pos = 0
         for name in insts:
             for kind, names in (("so", self.state_out[name]), ("fo", self.ft_out[name]), ("in", in_needed[name])):
-                seg[(name, kind)] = (pos, pos + len(names))
                 self.segments[(name, kind)] = (pos, pos + len(names), list(names))
                 for v in names:
                     self.slot[f"{name}.{v}"] = pos
                     pos += 1
         self.bus = np.zeros(pos)
         self.readers_state, self.readers_ft, self.writers = {}, {}, {}
-        for name, inst in insts.items():
-            for kind, names, store in (("so", self.state_out[name], self.readers_state),
-                                       ("fo", self.ft_out[name], self.readers_ft)):
-                if names:
-                    a, b = seg[(name, kind)]
+        for (name, kind), (a, b, names) in self.segments.items():
+            if names:
+                inst = insts[name]
+                if kind == "in":
+                    self.writers[name] = inst.writer(names, self.bus[a:b])
+                else:
+                    store = self.readers_state if kind == "so" else self.readers_ft
                     store[name] = inst.reader(names, self.bus[a:b])
-            if in_needed[name]:
-                a, b = seg[(name, "in")]
-                self.writers[name] = inst.writer(in_needed[name], self.bus[a:b])
 
     @property
     def ft_order(self) -> List[str]:
@@ -268,7 +266,7 @@ class Wiring:
             f.finish()
 
     def exchange(self) -> None:
-        """Evaluate every function now."""
+        """Evaluate every function now (both halves at once)."""
         self.functions_start()
         self.functions_finish()
 
@@ -346,7 +344,9 @@ class Algorithm:
         self._prologue = [self._call(op) for op in self.plan.prologue]
         self._communicate = [self._call(op) for op in self.plan.communicate]
         self._step = [self._call(op, timed=True) for op in self.plan.step]
-        self._started = False
+        #: the last action was a step (the next communication skips the prologue); whichever loop runs the plan
+        #: keeps it, so that a run may continue in the other
+        self.started = False
 
     def make_plan(self, w: Wiring) -> Plan:
         raise NotImplementedError
@@ -356,24 +356,30 @@ class Algorithm:
         w = self.w
         if op.kind == "step":
             return w.steppers[op.inst]
-        f = {"read": lambda: (w.readers_state if op.segment == "so" else w.readers_ft)[op.inst],
-             "write": lambda: w.writers[op.inst], "copy": lambda: (lambda: w.copy_into(op.inst)),
-             "start": lambda: w.functions_start, "finish": lambda: w.functions_finish}[op.kind]()
+        if op.kind == "read":
+            f = (w.readers_state if op.segment == "so" else w.readers_ft)[op.inst]
+        elif op.kind == "write":
+            f = w.writers[op.inst]
+        elif op.kind == "copy":
+            def f(name=op.inst):
+                w.copy_into(name)
+        else:
+            f = w.functions_start if op.kind == "start" else w.functions_finish
         return (lambda t, h: f()) if timed else f
 
     def communicate(self) -> None:
         """Bring every input up to date with the outputs at the current time."""
-        if not self._started:
+        if not self.started:
             for f in self._prologue:
                 f()
         for f in self._communicate:
             f()
-        self._started = False
+        self.started = False
 
     def step(self, t: float, h: float) -> None:
         for f in self._step:
             f(t, h)
-        self._started = True
+        self.started = True
 
 
 def _read(inst: str, segment: str = "so") -> Op:

@@ -115,7 +115,7 @@ class StopFlag:
         for s, h in self._old.items():
             signal.signal(s, h)
 
-    def __call__(self, t: float, points: int = 1) -> None:
+    def __call__(self, t: float) -> None:
         if self.received is not None:
             name = signal.Signals(self.received).name
             raise RunAborted(f"interrupted by {name} at t={t:g} s", t,
