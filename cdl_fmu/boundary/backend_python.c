@@ -83,6 +83,7 @@ static struct {
     void (*PyErr_Fetch)(PyObject**, PyObject**, PyObject**);
     void (*PyErr_NormalizeException)(PyObject**, PyObject**, PyObject**);
     void (*PyErr_Clear)(void);
+    PyObject* (*PyObject_CallFunctionObjArgs)(PyObject*, ...);
     PyObject* (*PyObject_Str)(PyObject*);
     PyObject* (*PyDict_New)(void);
     int (*PyDict_SetItemString)(PyObject*, const char*, PyObject*);
@@ -119,6 +120,21 @@ typedef struct {
     size_t n;
 } Table;
 
+/* The slave's fast path (TableSlave._fast_path): a step or a feedthrough read without the Python entry points,
+ * done as TableSlave.do_step and get_real would do it. The layer checks in C what do_step checks in Python
+ * (not failed, every input finite, h no longer than the step limit) and calls _step(t, h) itself, then marks
+ * the table dirty and checks every value is finite; when a check before the step fails it calls do_step,
+ * which reports the cause. A read of a feedthrough output after an input changed calls _refresh() and clears
+ * the dirty flag. An exception, or values not finite after the step, go to _fast_failed(exc, t, h), which
+ * records them as the entry point would. step == NULL: no fast path. */
+typedef struct {
+    const intptr_t* inputs;
+    size_t n_inputs;
+    const unsigned char* flags; /* [dirty, initialized, failed] */
+    const double* limit;
+    PyObject *step, *refresh, *failed;
+} FastPath;
+
 #define VRCACHE 8
 typedef struct {
     PyObject* cls;
@@ -127,6 +143,7 @@ typedef struct {
     VrList vrcache[VRCACHE];
     unsigned vrcache_next;
     Table table; /* values == NULL: every call goes to the slave */
+    FastPath fast;
 } PySlave;
 
 #define PS(c) ((PySlave*)(c)->slave)
@@ -204,6 +221,7 @@ static int resolve_symbols(void* h, const char* where, char* err, size_t errn) {
     RESOLVE(h, PyBytes_Size); RESOLVE(h, PyBytes_FromStringAndSize); RESOLVE(h, PyObject_IsTrue);
     RESOLVE(h, PyBool_FromLong); RESOLVE(h, Py_IncRef); RESOLVE(h, Py_DecRef); RESOLVE(h, PyErr_Occurred);
     RESOLVE(h, PyErr_Fetch); RESOLVE(h, PyErr_NormalizeException); RESOLVE(h, PyErr_Clear);
+    RESOLVE(h, PyObject_CallFunctionObjArgs);
     RESOLVE(h, PyObject_Str); RESOLVE(h, PyDict_New); RESOLVE(h, PyDict_SetItemString);
     /* deprecated since 3.11 but present; without them the interpreter finds its home from the host */
     *(void**)(&py.Py_SetProgramName) = dlsym(h, "Py_SetProgramName");
@@ -506,6 +524,53 @@ static void attach_table(Instance* c) {
     t->n = (size_t)n;
 }
 
+static void detach_fast(Instance* c) {
+    FastPath* f = &PS(c)->fast;
+    if (f->step) py.Py_DecRef(f->step);
+    if (f->refresh) py.Py_DecRef(f->refresh);
+    if (f->failed) py.Py_DecRef(f->failed);
+    memset(f, 0, sizeof *f);
+}
+
+/* The slave's fast path, if it has one and a value table (GIL held). */
+static void attach_fast(Instance* c) {
+    FastPath* f = &PS(c)->fast;
+    memset(f, 0, sizeof *f);
+    if (!PS(c)->table.values) return;
+    PyObject* fn = py.PyObject_GetAttrString(PS(c)->slave, "_fast_path");
+    if (!fn) { py.PyErr_Clear(); return; }
+    PyObject* r = py.PyObject_CallFunctionObjArgs(fn, NULL);
+    py.Py_DecRef(fn);
+    if (!r) { py.PyErr_Clear(); return; }
+    void* p[3] = {NULL, NULL, NULL};
+    long n = -1;
+    PyObject* obj[3] = {NULL, NULL, NULL};
+    if (py.PySequence_Size(r) == 7) {
+        for (Py_ssize_t i = 0; i < 7; i++) {
+            PyObject* item = py.PySequence_GetItem(r, i);
+            if (!item) break;
+            if (i == 0) p[0] = py.PyLong_AsVoidPtr(item);
+            else if (i == 1) n = py.PyLong_AsLong(item);
+            else if (i < 4) p[i - 1] = py.PyLong_AsVoidPtr(item);
+            else { obj[i - 4] = item; continue; } /* the reference is kept */
+            py.Py_DecRef(item);
+        }
+    }
+    py.Py_DecRef(r);
+    if (py.PyErr_Occurred() || n < 0 || (n > 0 && !p[0]) || !p[1] || !p[2] || !obj[0] || !obj[1] || !obj[2]) {
+        py.PyErr_Clear();
+        for (int i = 0; i < 3; i++) if (obj[i]) py.Py_DecRef(obj[i]);
+        return;
+    }
+    f->inputs = p[0];
+    f->n_inputs = (size_t)n;
+    f->flags = p[1];
+    f->limit = p[2];
+    f->step = obj[0];
+    f->refresh = obj[1];
+    f->failed = obj[2];
+}
+
 /* A Real get straight from the table, when no value reference needs the slave (1: done). */
 static int table_get(const Table* t, const fmi2ValueReference vr[], size_t nvr, double* out) {
     if (!t->values) return 0;
@@ -552,6 +617,7 @@ static int make_slave(Instance* c, Call* k) {
                 PS(c)->slave = slave;
                 PS(c)->log_queue = q;
                 attach_table(c);
+                attach_fast(c);
             }
         }
     }
@@ -612,6 +678,7 @@ int backend_ready(const Model* m, char* err, size_t errn) { return python_ready(
 
 /* The slave's optional _free_instance() hook breaks its reference cycles (GIL held; errors ignored). */
 static void release_slave(Instance* c) {
+    detach_fast(c);
     memset(&PS(c)->table, 0, sizeof PS(c)->table);
     if (!PS(c)->slave) return;
     PyObject* hook = py.PyObject_GetAttrString(PS(c)->slave, "_free_instance");
@@ -705,9 +772,88 @@ static PyObject* method_of(int type, int setting) {
     }
 }
 
+/* After a call to f->failed (its result, new reference or NULL): the step's completion, 0 as do_step answers a
+ * failure, or -1 for an exception that was not recorded (an exception is an error, not a refused step). */
+static int fast_failure_done(Call* k, PyObject* r, const char* where) {
+    call_check(k, r, where);
+    if (!r) return -1;
+    py.Py_DecRef(r);
+    return 0;
+}
+
+/* _fast_failed(exc, t, h) for the pending exception (GIL held; t, h: new references or NULL for None). */
+static PyObject* fast_failed(FastPath* f, PyObject* t, PyObject* h) {
+    PyObject *type = NULL, *value = NULL, *tb = NULL;
+    py.PyErr_Fetch(&type, &value, &tb);
+    py.PyErr_NormalizeException(&type, &value, &tb);
+    PyObject* r = py.PyObject_CallFunctionObjArgs(f->failed, value ? value : py.None, t ? t : py.None,
+                                                  h ? h : py.None, NULL);
+    if (type) py.Py_DecRef(type);
+    if (value) py.Py_DecRef(value);
+    if (tb) py.Py_DecRef(tb);
+    return r;
+}
+
+/* A Real read that needs a feedthrough refresh, on the fast path (1: done, *st its status). */
+static int fast_read(Instance* c, const fmi2ValueReference vr[], size_t nvr, double* out, fmi2Status* st) {
+    FastPath* f = &PS(c)->fast;
+    Table* t = &PS(c)->table;
+    if (!f->refresh || !f->flags[1]) return 0; /* not initialized: get_real refreshes nothing */
+    for (size_t i = 0; i < nvr; i++)
+        if (vr[i] >= t->n) return 0;
+    Call k;
+    call_begin(&k, c);
+    PyObject* r = py.PyObject_CallFunctionObjArgs(f->refresh, NULL);
+    int ok = r != NULL;
+    if (r) py.Py_DecRef(r);
+    else fast_failure_done(&k, fast_failed(f, NULL, NULL), "get_real");
+    if (ok) *t->dirty = 0;
+    for (size_t i = 0; i < nvr; i++) out[i] = ok ? t->values[vr[i]] : 0.0; /* get_real's answer to a failure */
+    *st = call_end(&k);
+    return 1;
+}
+
+/* A step on the fast path (1: done, *completed and *st set; 0: do_step must take it). */
+static int fast_step(Instance* c, double t, double h, int* completed, fmi2Status* st) {
+    FastPath* f = &PS(c)->fast;
+    Table* tb = &PS(c)->table;
+    if (!f->step || f->flags[2] || !(h <= *f->limit)) return 0;
+    for (size_t i = 0; i < f->n_inputs; i++)
+        if (!isfinite(tb->values[f->inputs[i]])) return 0;
+    Call k;
+    call_begin(&k, c);
+    PyObject* pt = py.PyFloat_FromDouble(t);
+    PyObject* ph = py.PyFloat_FromDouble(h);
+    int done = 0;
+    PyObject* r = (pt && ph) ? py.PyObject_CallFunctionObjArgs(f->step, pt, ph, NULL) : NULL;
+    if (r) {
+        py.Py_DecRef(r);
+        *tb->dirty = 1;
+        done = 1;
+        for (size_t i = 0; i < tb->n; i++)
+            if (!isfinite(tb->values[i])) {
+                done = fast_failure_done(&k, py.PyObject_CallFunctionObjArgs(f->failed, py.None, pt, ph, NULL),
+                                         "do_step");
+                break;
+            }
+    } else if (pt && ph) {
+        done = fast_failure_done(&k, fast_failed(f, pt, ph), "do_step");
+    } else {
+        call_check(&k, NULL, "do_step");
+        done = -1;
+    }
+    if (pt) py.Py_DecRef(pt);
+    if (ph) py.Py_DecRef(ph);
+    *st = call_end(&k);
+    *completed = done;
+    return 1;
+}
+
 fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr, void* out,
                        char*** strings_out) {
     if (type == T_REAL && table_get(&PS(c)->table, vr, nvr, out)) return fmi2OK;
+    fmi2Status fst;
+    if (type == T_REAL && fast_read(c, vr, nvr, out, &fst)) return fst;
     Call k;
     call_begin(&k, c);
     PyObject* list = vr_list(c, vr, nvr);
@@ -775,6 +921,8 @@ fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueRef
 }
 
 fmi2Status backend_do_step(Instance* c, double t, double h, int* completed) {
+    fmi2Status fst;
+    if (fast_step(c, t, h, completed, &fst)) return fst;
     Call k;
     call_begin(&k, c);
     PyObject* pt = py.PyFloat_FromDouble(t);

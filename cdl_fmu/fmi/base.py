@@ -119,10 +119,12 @@ class TableSlave(_PythonFmuSlave):
         self._ft_mask = np.array([v.causality == "output" and bool(v.depends) for v in reals], dtype=bool)
         self._get_plans: dict = {}
         self._set_plans: dict = {}
-        self._flags = np.ones(1, dtype=np.uint8)  # [dirty], shared with our FMI layer (_value_table)
-        self._initialized = False
+        # [dirty, initialized, failed] and the longest step taken in one piece (solver_step, else infinity):
+        # shared with our FMI layer (_value_table, _fast_path)
+        self._flags = np.array([1, 0, 0], dtype=np.uint8)
+        self._step_limit = np.array([math.inf])
         self._solver_step: Optional[float] = None
-        self.failure: Optional[str] = None
+        self._failure: Optional[str] = None
         for k, v in enumerate(self._vars):
             if v.type == "Real":
                 var = Real(v.name, causality=_CAUSALITY[v.causality], description=v.description,
@@ -147,6 +149,25 @@ class TableSlave(_PythonFmuSlave):
     def _dirty(self, value: bool) -> None:
         self._flags[0] = value
 
+    @property
+    def _initialized(self) -> bool:
+        """Initialization mode has been left (the internal state exists)."""
+        return bool(self._flags[1])
+
+    @_initialized.setter
+    def _initialized(self, value: bool) -> None:
+        self._flags[1] = value
+
+    @property
+    def failure(self) -> Optional[str]:
+        """The message of the failure that ended this instance, or None."""
+        return self._failure
+
+    @failure.setter
+    def failure(self, message: Optional[str]) -> None:
+        self._failure = message
+        self._flags[2] = message is not None
+
     def _value_table(self):
         """The value table for our FMI layer's direct Real gets and sets (those that need no Python: see
         backend_python.c): the addresses of the values (float64), of the settable and feedthrough masks and of
@@ -154,6 +175,40 @@ class TableSlave(_PythonFmuSlave):
         and are never reallocated."""
         return (self._values.ctypes.data, self._settable.ctypes.data, self._ft_mask.ctypes.data,
                 self._flags.ctypes.data, self._n_real)
+
+    def _fast_path(self):
+        """For our FMI layer's steps and feedthrough reads without the Python entry points (backend_python.c):
+        the addresses of the input value references (intp) and their number, of the flags (dirty, initialized,
+        failed) and of the step limit (float64), and the bound ``_step``, ``_refresh`` and ``_fast_failed``.
+
+        The layer steps with ``_step(t, h)`` directly when the instance has not failed, every input is finite
+        and h needs no substeps; it then marks the table dirty and checks every value is finite, as
+        :meth:`do_step` does, and calls :meth:`do_step` itself in any other case (which then reports the
+        cause). A read of a feedthrough output after an input changed calls ``_refresh()`` and clears the
+        dirty flag, as :meth:`get_real` does. An exception from either goes to :meth:`_fast_failed`.
+
+        None (every call goes through the Python entry points) for a slave class that overrides ``do_step`` or
+        ``get_real``: the layer must not step around what it adds."""
+        cls = type(self)
+        if cls.do_step is not TableSlave.do_step or cls.get_real is not TableSlave.get_real:
+            return None
+        return (self._inputs.ctypes.data, len(self._inputs), self._flags.ctypes.data, self._step_limit.ctypes.data,
+                self._step, self._refresh, self._fast_failed)
+
+    @guarded(lambda self, exc, t, h: False)
+    def _fast_failed(self, exc: BaseException, t: Optional[float], h: Optional[float]) -> bool:
+        """An exception raised by ``_step(t, h)`` (t None: by ``_refresh()``, for a read) on our FMI layer's fast
+        path, or (exc None) values not finite after such a step: recorded exactly as :meth:`do_step` or
+        :meth:`get_real` would record it. Returns False, the entry point's own answer to a failure."""
+        if exc is None:
+            self._check_values(t, h)
+        elif not isinstance(exc, Exception):
+            raise exc
+        elif t is not None:
+            raise self._step_error(exc, t)
+        else:
+            raise exc
+        return False
 
     def _get_plan(self, vrs):
         """(index into the value table, whether the read includes an output with direct feedthrough)
@@ -256,25 +311,35 @@ class TableSlave(_PythonFmuSlave):
             else:  # equal substeps no longer than solver_step, the inputs held; t = t0 + j dt, not accumulated
                 for j in range(n):
                     self._step(t0 + j * dt, dt)
-        except FmuInputError:
-            raise  # its message already names the instance and the cause
         except Exception as exc:
-            raise type(exc)(f"{self.instance_name}: {type(exc).__name__}: {exc} (t={current_time:g})") from None
+            raise self._step_error(exc, current_time) from None
         self._dirty = True
+        self._check_values(current_time, step_size)
+        return True
+
+    def _step_error(self, exc: Exception, t: float) -> Exception:
+        """The exception a step that raised exc reports: an FmuInputError as it is (its message names the
+        instance and the cause), any other with the instance, its type and the time."""
+        if isinstance(exc, FmuInputError):
+            return exc
+        return type(exc)(f"{self.instance_name}: {type(exc).__name__}: {exc} (t={t:g})")
+
+    def _check_values(self, t: float, h: float) -> None:
+        """After a step: every value finite, else the error naming the first five that are not."""
         if not all_finite(self._values):  # a step too large for the dynamics, or inputs out of range
             bad = [self._vars[i].name for i in np.flatnonzero(~np.isfinite(self._values))]
             raise FmuInputError(f"{self.instance_name}: {', '.join(bad[:5])} not finite after the step from "
-                                f"t={current_time:g} with h={step_size:g} (step too large, or inputs out of range)")
-        return True
+                                f"t={t:g} with h={h:g} (step too large, or inputs out of range)")
 
     def _read_solver_step(self) -> None:
         """The FMU's ``solver_step`` parameter, checked (None for an FMU that declares none)."""
         self._solver_step = None
+        self._step_limit[0] = math.inf
         if "solver_step" in self.vr:
             hs = self.param("solver_step")
             if not (math.isfinite(hs) and hs > 0.0):
                 raise ValueError(f"solver_step must be a finite number > 0 (got {hs!r})")
-            self._solver_step = hs
+            self._solver_step = self._step_limit[0] = hs
 
     def _substeps(self, h: float):
         """(n, h / n): the fewest equal substeps of a communication step h that are no longer than the
