@@ -12,7 +12,8 @@ series and the weights are the same bit for bit:
   the slots the observers watch copied into a row wherever one of them wants the point;
 * the observers get the block (:class:`Block`): :meth:`observe_block` of each, vectorised over its rows;
 * a block is at most :data:`BLOCK_SECONDS` of simulated time, so a stop request (SIGINT) ends the run
-  within that; a remote exchange (MPI ranks) calls back into Python at its two halves every step.
+  within that; a remote exchange (MPI ranks) runs its two halves in C on the persistent MPI request
+  (MPI_Start, MPI_Wait), or, where there is none, calls back into Python for them every step.
 
 An FMI status above warning, a non-finite value or an observer's stop raise
 :class:`~orchestrator.master.RunAborted` as in the Python loop, after the observers have seen every point
@@ -59,9 +60,15 @@ _I64 = ctypes.c_int64
 REMOTE_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_int64)
 
 
+class _Mpi(ctypes.Structure):
+    _fields_ = [("start", _P), ("wait", _P), ("request", _P), ("status", _P), ("sendbuf", _P), ("send_idx", _P),
+                ("n_send", _I64), ("recvbuf", _P), ("recv_idx", _P), ("n_recv", _I64), ("local_idx", _P),
+                ("pending", _P), ("error", _I64)]
+
+
 class _Exchange(ctypes.Structure):
     _fields_ = [("rows", _I64), ("width", _I64), ("src", _P), ("dst", _P), ("indptr", _P), ("indices", _P),
-                ("weights", _P), ("W_local", _P), ("W_full", _P), ("remote", _I64)]
+                ("weights", _P), ("W_local", _P), ("W_full", _P), ("remote", _I64), ("mpi", _P)]
 
 
 class _Loop(ctypes.Structure):
@@ -74,7 +81,8 @@ class _Loop(ctypes.Structure):
 
 
 def _abi() -> int:
-    return ctypes.sizeof(_Loop) * 1000000 + ctypes.sizeof(_Exchange) * 1000 + ctypes.sizeof(_Op)
+    return (ctypes.sizeof(_Loop) * 1000000000 + ctypes.sizeof(_Exchange) * 1000000 + ctypes.sizeof(_Mpi) * 1000
+            + ctypes.sizeof(_Op))
 
 
 def _compiler() -> Optional[str]:
@@ -173,6 +181,31 @@ class Block:
         return rows[:, cols]
 
 
+def _native_halves(remote, rows: int, width: int):
+    """(the C loop's ``Mpi``, the arrays it points into) for a remote exchange whose halves can run in C
+    (:meth:`orchestrator.distributed.Distribution.native_halves`), else None."""
+    get = getattr(remote, "native_halves", None)
+    d = get() if get is not None else None
+    if d is None:
+        return None
+    arrays = {k: np.ascontiguousarray(d[k]) for k in ("send_idx", "recv_idx", "local_idx")}
+    for k, dtype in (("sendbuf", np.float64), ("recvbuf", np.float64), ("W_full", np.float64),
+                     ("pending", np.int64)):  # shared with the Distribution: never copied
+        a = d[k]
+        if not a.flags.c_contiguous or a.dtype != dtype:
+            return None
+        arrays[k] = a
+    if (arrays["sendbuf"].shape[1:] != (width,) or arrays["recvbuf"].shape[1:] != (width,)
+            or arrays["W_full"].shape[1] != width or len(arrays["local_idx"]) != rows):
+        return None
+    m = _Mpi(start=d["start"], wait=d["wait"], request=d["request"], status=d["status"],
+             sendbuf=arrays["sendbuf"].ctypes.data, send_idx=arrays["send_idx"].ctypes.data,
+             n_send=len(arrays["send_idx"]), recvbuf=arrays["recvbuf"].ctypes.data,
+             recv_idx=arrays["recv_idx"].ctypes.data, n_recv=len(arrays["recv_idx"]),
+             local_idx=arrays["local_idx"].ctypes.data, pending=arrays["pending"].ctypes.data, error=0)
+    return m, arrays
+
+
 class CompiledLoop:
     """A wiring and a stepping algorithm's plan compiled into the C loop's arrays (``algo``: a
     :class:`~orchestrator.master.Algorithm` whose :func:`supports` is None)."""
@@ -267,7 +300,11 @@ class CompiledLoop:
                          indices=np.ascontiguousarray(f.terms.indices, dtype=np.int64),
                          weights=np.ascontiguousarray(f.terms.weights, dtype=np.float64),
                          W_local=np.zeros(f.src.shape))
-            if f.remote is not None:
+            native = _native_halves(f.remote, f.src.shape[0], width)
+            if native is not None:  # the halves run in C, on the Distribution's own buffers
+                parts["mpi"], parts["native"] = native
+                parts["W_full"] = native[1]["W_full"]
+            elif f.remote is not None:
                 parts["W_full"] = np.zeros((f.A.shape[0], width))
             keep.append(parts)
             e.rows, e.width = f.src.shape[0], width
@@ -275,7 +312,14 @@ class CompiledLoop:
                 setattr(e, k, parts[k].ctypes.data)
             e.W_full = parts["W_full"].ctypes.data if "W_full" in parts else None
             e.remote = int(f.remote is not None)
+            e.mpi = ctypes.cast(ctypes.pointer(parts["mpi"]), _P) if "mpi" in parts else None
         return arr, keep
+
+    @property
+    def native_remote(self) -> bool:
+        """Whether every remote exchange's halves run in C (no call back into Python each step)."""
+        remote = [p for f, p in zip(self.w.functions, self._keep) if f.remote is not None]
+        return bool(remote) and all("mpi" in p for p in remote)
 
     def _remote_half(self, e: int, phase: int) -> int:
         """A remote exchange's half, called from the C loop: send this process's weights (0), or fill the whole
@@ -328,6 +372,10 @@ class CompiledLoop:
             raise RunAborted(f"{self.slot_name[L.fail_slot]} is not finite at t={t:g} s", t)
         if L.fail_kind == _REMOTE_FAILED:
             exc, self._remote_error = self._remote_error, None
+            if exc is None:  # a half that ran in C: its MPI error code
+                f, parts = next((f, p) for f, p in zip(self.w.functions, self._keep) if p.get("mpi") and p["mpi"].error)
+                exc = f.remote.error(int(parts["mpi"].error))
+                parts["mpi"].error = 0
             raise exc
         inst, status = self.instances[L.fail_who], int(L.fail_status)
         if status >= 3:

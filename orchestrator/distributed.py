@@ -7,7 +7,8 @@
   one of r's vehicles is adjacent to one of s's), and each step only the weights of boundary
   vehicles travel, by a persistent ``Neighbor_alltoallv`` (MPI 4; the non-blocking call otherwise)
   on buffers allocated once, started as soon as the controllers have stepped and completed when the
-  next step needs the sums, so the messages travel while the other instances step;
+  next step needs the sums, so the messages travel while the other instances step; the compiled loop
+  starts and completes the persistent request itself (:meth:`Distribution.native_halves`);
 * every rank runs the same stepping code as a single process on its vehicles, and the neighbour
   sums are formed in the same order (:func:`cdl_fmu.core.graph.neighbour_sums`), so the results
   are bit-identical to a single-process run;
@@ -17,8 +18,9 @@
 """
 from __future__ import annotations
 
+import ctypes
 import sys
-from typing import List
+from typing import List, Optional
 
 import numpy as np
 
@@ -86,7 +88,8 @@ class Distribution:
             self._exchange = None
         self._flag = np.zeros(1, dtype=np.int64)
         self._request = None
-        self._pending = False
+        self._pending_flag = np.zeros(1, dtype=np.int64)  # shared with the compiled loop's halves
+        self._status = MPI.Status()
         self.W_full = np.zeros((n, width))
         self.local_idx = np.array(self.local, dtype=np.intp)
         self.mine = mine
@@ -94,6 +97,39 @@ class Distribution:
     @property
     def root(self) -> bool:
         return self.rank == 0
+
+    @property
+    def _pending(self) -> bool:
+        """An exchange was started and not yet waited for (by these halves or the compiled loop's)."""
+        return bool(self._pending_flag[0])
+
+    @_pending.setter
+    def _pending(self, value: bool) -> None:
+        self._pending_flag[0] = value
+
+    def native_halves(self) -> Optional[dict]:
+        """What the compiled loop needs to run :meth:`start` and :meth:`finish` itself, in C (``loop.c``, ``Mpi``):
+        MPI_Start and MPI_Wait from the MPI library mpi4py loaded, the addresses of the persistent request and of
+        a status, and the buffers and row indices. None without a persistent request (MPI before 4), or where the
+        library's functions cannot be found: then the loop calls these halves."""
+        if self._exchange is None:
+            return None
+        try:
+            lib = ctypes.CDLL(self.MPI.__file__)  # mpi4py's module; its MPI library is a dependency
+            start, wait = (ctypes.cast(getattr(lib, f), ctypes.c_void_p).value for f in ("MPI_Start", "MPI_Wait"))
+            request, status = self.MPI._addressof(self._exchange), self.MPI._addressof(self._status)
+        except (OSError, AttributeError, TypeError):
+            return None
+        if not (start and wait and request and status):
+            return None
+        return dict(start=start, wait=wait, request=request, status=status, sendbuf=self.sendbuf,
+                    send_idx=self.send_idx.astype(np.int64), recvbuf=self.recvbuf,
+                    recv_idx=self.recv_idx.astype(np.int64), local_idx=self.local_idx.astype(np.int64),
+                    pending=self._pending_flag, W_full=self.W_full)
+
+    def error(self, code: int) -> Exception:
+        """The mpi4py exception of an MPI error code (from the compiled loop's halves)."""
+        return self.MPI.Exception(code)
 
     # ------------------------------------------------------------------- per step
     def start(self, W_local: np.ndarray) -> None:

@@ -11,7 +11,9 @@
  *
  * and returns to the master, which hands the captured rows to its observers and calls the next block. An FMI
  * status above warning, a non-finite bus value or a failed callback stops the block there, with what failed
- * in `Loop.fail_*`. A remote exchange (other MPI ranks) calls back into the master at its two halves.
+ * in `Loop.fail_*`. A remote exchange (other MPI ranks) runs its two halves here, on the persistent MPI request
+ * the master set up (`Mpi`: MPI_Start and MPI_Wait of the MPI library the master loaded), or, without one,
+ * calls back into the master.
  *
  * No -ffast-math and no fused multiply-adds (-ffp-contract=off): the neighbour sums are the same sums, term by
  * term, as cdl_fmu.core.graph.neighbour_sums.
@@ -32,6 +34,11 @@ typedef int (*do_step_fn)(void*, double, double, int);
 /* a remote exchange's halves, in the master: phase 0 sends W_local, phase 1 fills W_full; 0 when it went well */
 typedef int (*remote_fn)(int64_t exchange, int64_t phase);
 
+/* MPI_Start(MPI_Request*) and MPI_Wait(MPI_Request*, MPI_Status*), taken from the MPI library the master loaded
+ * (its handles stay opaque here: whatever their type, they are passed by address) */
+typedef int (*mpi_start_fn)(void* request);
+typedef int (*mpi_wait_fn)(void* request, void* status);
+
 enum { OP_READ = 1, OP_WRITE = 2, OP_COPY = 3, OP_STEP = 4, OP_START = 5, OP_FINISH = 6 };
 enum { PROLOGUE = 0, COMMUNICATE = 1, STEP = 2 };
 /* what stopped a block (Loop.fail_kind) */
@@ -43,6 +50,25 @@ typedef struct {
     int64_t kind, who, n, a, b;
 } Op;
 
+/* A remote exchange's halves in C, as orchestrator.distributed.Distribution.start and finish do them: the rows
+ * of W_local the other ranks need into sendbuf, W_local into its rows of W_full, MPI_Start; then MPI_Wait and
+ * the rows received into W_full. `pending` is the Distribution's own flag (shared with its Python halves). */
+typedef struct {
+    mpi_start_fn start;
+    mpi_wait_fn wait;
+    void* request;                /* the persistent neighbour collective */
+    void* status;
+    double* sendbuf;              /* n_send x width */
+    const int64_t* send_idx;      /* the W_local row of each sendbuf row */
+    int64_t n_send;
+    const double* recvbuf;        /* n_recv x width */
+    const int64_t* recv_idx;      /* the W_full row of each recvbuf row */
+    int64_t n_recv;
+    const int64_t* local_idx;     /* the W_full row of each W_local row */
+    int64_t* pending;             /* a started exchange not yet waited for */
+    int64_t error;                /* the MPI error code of the call that failed */
+} Mpi;
+
 typedef struct {
     int64_t rows, width;          /* this process's vertices, values per vertex */
     const int64_t* src;           /* rows x width bus slots read (the weights) */
@@ -52,7 +78,8 @@ typedef struct {
     const double* weights;        /* a_ij */
     double* W_local;              /* rows x width, taken from the bus at the start */
     const double* W_full;         /* vertices x width, filled by the remote half; NULL: sum over W_local */
-    int64_t remote;               /* whether the halves call back into the master */
+    int64_t remote;               /* whether the halves are remote: in C (mpi) or by calling back into the master */
+    Mpi* mpi;                     /* NULL: the remote halves call back */
 } Exchange;
 
 typedef struct {
@@ -86,6 +113,44 @@ static void exchange_start(Exchange* e, const double* bus) {
     const int64_t m = e->rows * e->width;
     for (int64_t i = 0; i < m; i++) e->W_local[i] = bus[e->src[i]];
 }
+
+/* the rows of `src` listed in idx (n of them) into consecutive rows of dst, or (scatter) the other way */
+static void gather_rows(double* dst, const double* src, const int64_t* idx, int64_t n, int64_t width) {
+    for (int64_t r = 0; r < n; r++)
+        for (int64_t k = 0; k < width; k++) dst[r * width + k] = src[idx[r] * width + k];
+}
+
+static void scatter_rows(double* dst, const double* src, const int64_t* idx, int64_t n, int64_t width) {
+    for (int64_t r = 0; r < n; r++)
+        for (int64_t k = 0; k < width; k++) dst[idx[r] * width + k] = src[r * width + k];
+}
+
+/* Distribution.finish: wait for a started exchange, the received rows into W_full (0, or the MPI error) */
+static int mpi_finish(Exchange* e) {
+    Mpi* m = e->mpi;
+    if (!*m->pending) return 0;
+    int rc = m->wait(m->request, m->status);
+    *m->pending = 0;
+    if (rc != 0) return m->error = rc;
+    scatter_rows((double*)e->W_full, m->recvbuf, m->recv_idx, m->n_recv, e->width);
+    return 0;
+}
+
+/* Distribution.start: finish one still pending, then send this process's boundary rows (0, or the MPI error) */
+static int mpi_start(Exchange* e) {
+    Mpi* m = e->mpi;
+    int rc = mpi_finish(e);
+    if (rc != 0) return rc;
+    gather_rows(m->sendbuf, e->W_local, m->send_idx, m->n_send, e->width);
+    scatter_rows((double*)e->W_full, e->W_local, m->local_idx, e->rows, e->width);
+    rc = m->start(m->request);
+    if (rc != 0) return m->error = rc;
+    *m->pending = 1;
+    return 0;
+}
+
+/* a remote exchange's half (phase 0: start, 1: finish) in C or by calling back; 0 when it went well */
+static int remote_half(Loop* L, int64_t e, int phase);
 
 static void exchange_finish(Exchange* e, double* bus) {
     const double* W = e->W_full ? e->W_full : e->W_local;
@@ -125,7 +190,7 @@ static int run_program(Loop* L, int which, double t, double h) {
             case OP_START:
                 for (int64_t e = 0; e < L->n_exchanges; e++) {
                     exchange_start(&L->exchanges[e], bus);
-                    if (L->exchanges[e].remote && L->remote(e, 0) != 0) {
+                    if (L->exchanges[e].remote && remote_half(L, e, 0) != 0) {
                         L->fail_kind = REMOTE_FAILED;
                         L->fail_op = op - L->ops;
                         return REMOTE_FAILED;
@@ -134,7 +199,7 @@ static int run_program(Loop* L, int which, double t, double h) {
                 break;
             case OP_FINISH:
                 for (int64_t e = 0; e < L->n_exchanges; e++) {
-                    if (L->exchanges[e].remote && L->remote(e, 1) != 0) {
+                    if (L->exchanges[e].remote && remote_half(L, e, 1) != 0) {
                         L->fail_kind = REMOTE_FAILED;
                         L->fail_op = op - L->ops;
                         return REMOTE_FAILED;
@@ -160,6 +225,12 @@ static int run_program(Loop* L, int which, double t, double h) {
         }
     }
     return DONE;
+}
+
+static int remote_half(Loop* L, int64_t e, int phase) {
+    Exchange* x = &L->exchanges[e];
+    if (!x->mpi) return L->remote(e, phase);
+    return phase == 0 ? mpi_start(x) : mpi_finish(x);
 }
 
 /* Points k0 .. k1-1 of a run of communication step h: the step from t_{k-1} (for k > 0), the communication
@@ -202,7 +273,7 @@ CDL_EXPORT int64_t cdl_loop_block(Loop* L, int64_t k0, int64_t k1, double h, con
     return k1 - k0;
 }
 
-/* The layout version of `Loop`, `Op` and `Exchange`, checked by the master before the first block. */
+/* The layout version of `Loop`, `Exchange`, `Mpi` and `Op`, checked by the master before the first block. */
 CDL_EXPORT int64_t cdl_loop_abi(void) {
-    return (int64_t)(sizeof(Loop) * 1000000 + sizeof(Exchange) * 1000 + sizeof(Op));
+    return (int64_t)(sizeof(Loop) * 1000000000 + sizeof(Exchange) * 1000000 + sizeof(Mpi) * 1000 + sizeof(Op));
 }

@@ -87,3 +87,46 @@ def test_sigint_stops_every_rank_and_keeps_the_record(tmp_path, fmu_cache):
     assert m["complete"] is False and "interrupted by SIGINT" in m["reason"]
     rows = np.loadtxt(out / "learning.csv", delimiter=",", skiprows=1, ndmin=2)
     assert 0 < rows[-1, 0] < 200.0 and len(m["learning"]["tracking_rms"]) == 2  # gathered from both ranks
+
+
+HALVES = '''
+import sys
+import numpy as np
+from orchestrator.distributed import Distribution
+from orchestrator.fleet import run_cosim_phase
+from orchestrator.fmu_cache import load_models
+from orchestrator.scenario import builtin
+from cdl_fmu.fmi.interface import N
+
+rs = builtin("fleet", vehicles=5)
+dist = Distribution(rs.fleet.adjacency, 2 * N)
+models = load_models(rs, quiet=True)
+runs = {}
+for halves in ("C", "callback"):
+    if halves == "callback":  # the compiled loop calls Distribution.start and finish back, as without MPI 4
+        Distribution.native_halves = lambda self: None
+    runs[halves] = run_cosim_phase(rs, models, 0.3, learning=True, references=rs.reference, local=dist.local,
+                                   remote=dist, loop="compiled")
+a, b = runs["C"], runs["callback"]
+same = a.complete and b.complete and all(np.array_equal(a.series[c], b.series[c]) for c in a.series)
+same = same and np.array_equal(a.W_final, b.W_final)
+print(f"rank {dist.rank}: same {same}")
+sys.exit(0 if same else 1)
+'''
+
+
+@needs_mpi
+def test_the_compiled_loops_mpi_halves_in_c_equal_the_python_halves(tmp_path, fmu_cache):
+    """With MPI 4 the compiled loop starts and waits for the persistent neighbour collective itself (loop.c, Mpi);
+    each rank's series and weights are the same bits as with the halves called back in Python."""
+    script = tmp_path / "halves.py"
+    script.write_text(HALVES)
+    probe = subprocess.run([MPIEXEC, "-n", "2", sys.executable, "-c",
+                            "import numpy as np; from orchestrator.distributed import Distribution; "
+                            "print(Distribution(np.ones((4, 4)) - np.eye(4), 3).native_halves() is not None)"],
+                           capture_output=True, text=True, timeout=120)
+    assert probe.returncode == 0 and probe.stdout.count("True") == 2, (probe.stdout, probe.stderr)
+    r = subprocess.run([MPIEXEC, "-n", "2", sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=300, env=dict(os.environ))
+    assert r.returncode == 0, (r.stdout, r.stderr)
+    assert r.stdout.count("same True") == 2, r.stdout
