@@ -280,11 +280,11 @@ def _run_phases(rs, phases, W_file, record: _RunRecord, engine, models, dist, st
         bar.phase(ph.key, sim_offset)
         refs, W0 = _phase_inputs(rs, ph, W_file, W_bars)
         res = _run_phase(rs, ph, refs, W0, engine, models, dist, check, bar)
-        if res.complete and ph.learning:  # before the outputs: the other ranks set up the next phase meanwhile
-            W_bars[ph.key] = res.W_bar if dist is None else dist.comm.bcast(res.W_bar, root=0)
         record.phase(ph, res)
         if not res.complete:
             return res.exit_code, f"{ph.key} phase: {res.reason}"
+        if ph.learning:
+            W_bars[ph.key] = res.W_bar if dist is None else dist.comm.bcast(res.W_bar, root=0)
         sim_offset += ph.duration
     return 0, ""
 
