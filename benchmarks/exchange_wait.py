@@ -1,10 +1,10 @@
 """Exchange wait: how long each rank waits for its neighbours' weights per step under --distributed.
 
-Runs the fleet under ``mpiexec -n 2`` with :meth:`orchestrator.distributed.Distribution.finish`
-timed (the half of the exchange that waits for the messages), and prints the mean per step on
-each rank.
+Runs the fleet under ``mpiexec -n 2`` and prints, per rank, the mean time per step spent waiting in the half of
+the exchange that completes it: MPI_Wait in the compiled loop's C halves (their own count, ``loop.c``), or
+:meth:`orchestrator.distributed.Distribution.finish`, timed, where the halves are Python's (``--loop python``).
 
-    python benchmarks/exchange_wait.py [--vehicles 16] [--seconds 8]
+    python benchmarks/exchange_wait.py [--vehicles 16] [--seconds 8] [--loop L]
 """
 import argparse
 import os
@@ -30,11 +30,24 @@ def inner(cli_args):
         return out
 
     D.Distribution.finish = timed
+    import orchestrator.compiled as C
+
+    native, halves = C._native_halves, []
+
+    def kept(*args):  # the C halves' own counters
+        out = native(*args)
+        if out is not None:
+            halves.append(out[0])
+        return out
+
+    C._native_halves = kept
     rc = main(cli_args)
     from mpi4py import MPI
 
-    print(f"rank {MPI.COMM_WORLD.Get_rank()}: {acc[1]} exchanges, waiting {acc[0] / max(acc[1], 1) * 1e6:.1f} us "
-          f"per step on average", flush=True)
+    waits, seconds = acc[1] + sum(m.waits for m in halves), acc[0] + sum(m.wait_ns for m in halves) * 1e-9
+    where = "MPI_Wait in the compiled loop" if halves else "Distribution.finish"
+    print(f"rank {MPI.COMM_WORLD.Get_rank()}: {waits} exchanges, waiting {seconds / max(waits, 1) * 1e6:.1f} us "
+          f"per step on average ({where})", flush=True)
     return rc
 
 
@@ -44,11 +57,12 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--vehicles", type=int, default=16)
     ap.add_argument("--seconds", type=float, default=8.0, help="learning seconds (experience: half)")
+    ap.add_argument("--loop", choices=("compiled", "python"), default="compiled")
     a = ap.parse_args()
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
     with tempfile.TemporaryDirectory() as tmp:
         args = ["run", "fleet", "--vehicles", str(a.vehicles), "--t-learn", str(a.seconds), "--window",
-                str(a.seconds / 2), "--t-exp", str(a.seconds / 2), "--quiet", "--no-figures", "--distributed",
+                str(a.seconds / 2), "--t-exp", str(a.seconds / 2), "--quiet", "--no-figures", "--distributed", "--loop", a.loop,
                 "--out", str(Path(tmp) / "o")]
         r = subprocess.run([mpiexec, "-n", "2", sys.executable, os.path.abspath(__file__), "--inner"] + args,
                            capture_output=True, text=True, check=True)

@@ -63,7 +63,7 @@ REMOTE_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_int64)
 class _Mpi(ctypes.Structure):
     _fields_ = [("start", _P), ("wait", _P), ("request", _P), ("status", _P), ("sendbuf", _P), ("send_idx", _P),
                 ("n_send", _I64), ("recvbuf", _P), ("recv_idx", _P), ("n_recv", _I64), ("local_idx", _P),
-                ("pending", _P), ("error", _I64)]
+                ("pending", _P), ("error", _I64), ("waits", _I64), ("wait_ns", _I64)]
 
 
 class _Exchange(ctypes.Structure):

@@ -18,9 +18,11 @@
  * No -ffast-math and no fused multiply-adds (-ffp-contract=off): the neighbour sums are the same sums, term by
  * term, as cdl_fmu.core.graph.neighbour_sums.
  */
+#define _POSIX_C_SOURCE 199309L /* clock_gettime */
 #include <math.h>
 #include <stddef.h>
 #include <stdint.h>
+#include <time.h>
 
 #if defined(_WIN32)
 #define CDL_EXPORT __declspec(dllexport)
@@ -67,6 +69,7 @@ typedef struct {
     const int64_t* local_idx;     /* the W_full row of each W_local row */
     int64_t* pending;             /* a started exchange not yet waited for */
     int64_t error;                /* the MPI error code of the call that failed */
+    int64_t waits, wait_ns;       /* MPI_Wait calls and the time spent in them (benchmarks/exchange_wait.py) */
 } Mpi;
 
 typedef struct {
@@ -126,10 +129,21 @@ static void scatter_rows(double* dst, const double* src, const int64_t* idx, int
 }
 
 /* Distribution.finish: wait for a started exchange, the received rows into W_full (0, or the MPI error) */
+static int64_t now_ns(void) {
+#if defined(CLOCK_MONOTONIC)
+    struct timespec ts;
+    if (clock_gettime(CLOCK_MONOTONIC, &ts) == 0) return (int64_t)ts.tv_sec * 1000000000 + ts.tv_nsec;
+#endif
+    return 0;
+}
+
 static int mpi_finish(Exchange* e) {
     Mpi* m = e->mpi;
     if (!*m->pending) return 0;
+    int64_t t0 = now_ns();
     int rc = m->wait(m->request, m->status);
+    m->wait_ns += now_ns() - t0;
+    m->waits++;
     *m->pending = 0;
     if (rc != 0) return m->error = rc;
     scatter_rows((double*)e->W_full, m->recvbuf, m->recv_idx, m->n_recv, e->width);
