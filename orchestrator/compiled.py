@@ -315,12 +315,6 @@ class CompiledLoop:
             e.mpi = ctypes.cast(ctypes.pointer(parts["mpi"]), _P) if "mpi" in parts else None
         return arr, keep
 
-    @property
-    def native_remote(self) -> bool:
-        """Whether every remote exchange's halves run in C (no call back into Python each step)."""
-        remote = [p for f, p in zip(self.w.functions, self._keep) if f.remote is not None]
-        return bool(remote) and all("mpi" in p for p in remote)
-
     def _remote_half(self, e: int, phase: int) -> int:
         """A remote exchange's half, called from the C loop: send this process's weights (0), or fill the whole
         matrix with what the other processes sent (1)."""
