@@ -208,20 +208,51 @@ def _callbacks():
     return _CALLBACKS[0]
 
 
+#: per FMU library (its path): the library and the FMI functions fmpy loaded for its first instance
+_FUNCTIONS: Dict[str, tuple] = {}
+
+
+def _slave_class():
+    """fmpy's FMU2Slave, loading a library's FMI functions once per process rather than once per instance.
+
+    fmpy's ``_loadFunctions`` inspects every method's signature to set each function's argument types, about 3 ms
+    an instance (3 s for the 1,024 instances of a 256-vehicle fleet). Every instance of a model loads the same
+    library, whose functions are stateless pointers, so the later instances take the first one's."""
+    global _SLAVE
+    if _SLAVE is None:
+        from fmpy.fmi2 import FMU2Slave
+
+        class FMU2SlaveSharedFunctions(FMU2Slave):  # fmpy picks the FMI version by this prefix
+            def _loadFunctions(self) -> None:
+                key = str(getattr(self.dll, "_name", ""))
+                first = _FUNCTIONS.get(key) if key else None
+                if first is None:
+                    super()._loadFunctions()
+                    if key:
+                        _FUNCTIONS[key] = (self.dll, dict(self._functions))
+                else:
+                    self.dll, functions = first
+                    self._functions.update(functions)
+
+        _SLAVE = FMU2SlaveSharedFunctions
+    return _SLAVE
+
+
+_SLAVE = None
+
+
 class Instance:
     """One FMU instance: the FMI lifecycle with status checks, and bulk get/set on
     preallocated ctypes buffers that share memory with NumPy rows (no per-step allocation)."""
 
     def __init__(self, model: FmuModel, name: str):
-        from fmpy.fmi2 import FMU2Slave
-
         self.model, self.name = model, name
         self.log: List[str] = []
         _LOGS[name] = self.log
         _ERRORS.pop(name, None)
         md = model.model_description
-        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=str(model.unzipdir),
-                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        self.fmu = _slave_class()(guid=md.guid, unzipDirectory=str(model.unzipdir),
+                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
         keep_library(self.fmu.dll)
         f = self.fmu._functions
         self._get, self._set, self._step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
