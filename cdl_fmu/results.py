@@ -52,6 +52,9 @@ class PhaseResult:
     complete: bool = True
     reason: str = ""
     aborted: Optional[BaseException] = None  # what stopped an incomplete phase (RunAborted carries an exit_code)
+    #: the columns after "time", already formatted as CSV rows (a distributed run's ranks each format their own
+    #: vehicles' columns at once), or None: the writer formats the series
+    csv_rows: Optional[list] = None
 
     @property
     def exit_code(self) -> int:

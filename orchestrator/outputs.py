@@ -1,17 +1,19 @@
 """Writing a run's outputs: atomically (temporary name, then rename), CSV, JSON, TOML."""
 from __future__ import annotations
 
+import io
 import json
 import os
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
+from typing import List, Optional
 
 import numpy as np
 
 from .errors import BadInput
 
-__all__ = ["atomic_path", "write_csv", "write_json", "write_toml", "read_metrics", "OWN_FILES", "clear_own_outputs"]
+__all__ = ["atomic_path", "csv_rows", "write_csv", "write_json", "write_toml", "read_metrics", "OWN_FILES", "clear_own_outputs"]
 
 #: every file a run writes into its output folder (a re-run replaces these, and only these)
 OWN_FILES = ("metrics.json", "weights.npz", "weights_noncooperative.npz", "scenario.toml", "ssp.csv", "learning.csv",
@@ -55,18 +57,38 @@ def atomic_path(path: Path):
         raise
 
 
-def write_csv(path: Path, series: dict) -> None:
+def csv_rows(columns) -> List[str]:
+    """The rows of these equally long columns as CSV text without line ends: each value at full float precision
+    (%.17g), comma-separated, as :func:`write_csv` writes them."""
+    if not len(columns):
+        return []
+    data = np.column_stack([np.asarray(c, dtype=float) for c in columns])
+    buf = io.StringIO()
+    np.savetxt(buf, data, delimiter=",", fmt="%.17g")
+    return buf.getvalue().splitlines()
+
+
+def write_csv(path: Path, series: dict, rows: Optional[List[str]] = None) -> None:
     """``time`` first, then the ``<instance>.<variable>`` columns, full float precision (%.17g).
-    Names with a comma (``W_hat[1,1]``) are quoted as RFC 4180 says."""
+    Names with a comma (``W_hat[1,1]``) are quoted as RFC 4180 says. ``rows``: the columns after ``time``
+    already formatted by :func:`csv_rows` (the MPI ranks format the columns they recorded, each its own, at
+    once); the file is the same."""
     import csv
-    import io
 
     cols = list(series)
-    data = np.column_stack([np.asarray(series[c], dtype=float) for c in cols]) if cols else np.zeros((0, 0))
     head = io.StringIO()
     csv.writer(head, lineterminator="").writerow(cols)
+    if rows is None:
+        lines = csv_rows([series[c] for c in cols])
+    else:
+        times = csv_rows([series["time"]])
+        if len(rows) != len(times):
+            raise ValueError(f"{len(rows)} formatted rows for {len(times)} times")
+        lines = [f"{t},{r}" if r else t for t, r in zip(times, rows)]
     with atomic_path(path) as tmp:
-        np.savetxt(tmp, data, delimiter=",", header=head.getvalue(), comments="", fmt="%.17g")
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(head.getvalue() + "\n")
+            f.writelines(line + "\n" for line in lines)
 
 
 def write_json(path: Path, obj) -> None:

@@ -205,7 +205,7 @@ class _RunRecord:
         self.results[ph.key] = res
         self.metrics["steps"] += res.steps
         self.metrics[ph.key] = _phase_metrics(self.rs, ph, res)
-        write_csv(self.out_dir / f"{ph.key}.csv", res.series)
+        write_csv(self.out_dir / f"{ph.key}.csv", res.series, rows=res.csv_rows)
         if ph.learning and res.complete:
             fleet = self.rs.fleet
             name = "weights.npz" if ph.key == "learning" else f"weights_{ph.key.split('_', 1)[1]}.npz"
