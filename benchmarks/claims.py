@@ -57,7 +57,7 @@ def rel_gap(ma: dict, mb: dict, a: Path, b: Path) -> float:
     return float(max(gaps))
 
 
-def _same_run(a: Path, b: Path) -> bool:
+def same_run(a: Path, b: Path) -> bool:
     """Whether two runs recorded the same series (CSV bytes) and weights (bit for bit)."""
     import numpy as np
 
@@ -93,7 +93,7 @@ def main() -> int:
                           rel_gap(ma, man, abl, base / "ablation-native"))
         ratio_digits = all(f"{ma['ablation'][k]:.3g}" == f"{man['ablation'][k]:.3g}" for k in ma["ablation"]
                            if isinstance(ma["ablation"][k], float))
-        same_loop = _same_run(cosim, base / "paper-python-loop") and _same_run(cosim, base / "paper-again")
+        same_loop = same_run(cosim, base / "paper-python-loop") and same_run(cosim, base / "paper-again")
         d = compare_runs(cosim, mono)
         lt, et = max(mc["learning"]["tracking_rms"]), max(mc["experience"]["tracking_rms"])
         spread = max(mc["learning"]["weight_spread"]) if isinstance(mc["learning"]["weight_spread"], list) \

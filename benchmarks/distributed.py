@@ -14,7 +14,6 @@ stepping of the extra time alone, without what a run pays once whatever its leng
 libraries, loading the compiled kernels, writing the outputs), and that fixed part of each side.
 """
 import argparse
-import filecmp
 import json
 import shutil
 import subprocess
@@ -22,13 +21,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-
-def _same(a: Path, b: Path) -> bool:
-    import numpy as np
-
-    same = all(filecmp.cmp(a / f, b / f, shallow=False) for f in ("learning.csv", "experience.csv"))
-    with np.load(a / "weights.npz") as x, np.load(b / "weights.npz") as y:
-        return same and np.array_equal(x["W_bar"], y["W_bar"]) and np.array_equal(x["W_final"], y["W_final"])
+from claims import same_run as _same  # the CSVs byte for byte, W_bar and W_final bit for bit
 
 
 def main():

@@ -181,29 +181,18 @@ class Block:
         return rows[:, cols]
 
 
-def _native_halves(remote, rows: int, width: int):
-    """(the C loop's ``Mpi``, the arrays it points into) for a remote exchange whose halves can run in C
-    (:meth:`orchestrator.distributed.Distribution.native_halves`), else None."""
+def _native_halves(remote):
+    """(the C loop's ``Mpi``, the Distribution's arrays it points into) for a remote exchange whose halves can run
+    in C (:meth:`orchestrator.distributed.Distribution.native_halves`), else None."""
     get = getattr(remote, "native_halves", None)
     d = get() if get is not None else None
     if d is None:
         return None
-    arrays = {k: np.ascontiguousarray(d[k]) for k in ("send_idx", "recv_idx", "local_idx")}
-    for k, dtype in (("sendbuf", np.float64), ("recvbuf", np.float64), ("W_full", np.float64),
-                     ("pending", np.int64)):  # shared with the Distribution: never copied
-        a = d[k]
-        if not a.flags.c_contiguous or a.dtype != dtype:
-            return None
-        arrays[k] = a
-    if (arrays["sendbuf"].shape[1:] != (width,) or arrays["recvbuf"].shape[1:] != (width,)
-            or arrays["W_full"].shape[1] != width or len(arrays["local_idx"]) != rows):
-        return None
     m = _Mpi(start=d["start"], wait=d["wait"], request=d["request"], status=d["status"],
-             sendbuf=arrays["sendbuf"].ctypes.data, send_idx=arrays["send_idx"].ctypes.data,
-             n_send=len(arrays["send_idx"]), recvbuf=arrays["recvbuf"].ctypes.data,
-             recv_idx=arrays["recv_idx"].ctypes.data, n_recv=len(arrays["recv_idx"]),
-             local_idx=arrays["local_idx"].ctypes.data, pending=arrays["pending"].ctypes.data, error=0)
-    return m, arrays
+             sendbuf=d["sendbuf"].ctypes.data, send_idx=d["send_idx"].ctypes.data, n_send=len(d["send_idx"]),
+             recvbuf=d["recvbuf"].ctypes.data, recv_idx=d["recv_idx"].ctypes.data, n_recv=len(d["recv_idx"]),
+             local_idx=d["local_idx"].ctypes.data, pending=d["pending"].ctypes.data, error=0)
+    return m, d
 
 
 class CompiledLoop:
@@ -300,7 +289,7 @@ class CompiledLoop:
                          indices=np.ascontiguousarray(f.terms.indices, dtype=np.int64),
                          weights=np.ascontiguousarray(f.terms.weights, dtype=np.float64),
                          W_local=np.zeros(f.src.shape))
-            native = _native_halves(f.remote, f.src.shape[0], width)
+            native = _native_halves(f.remote)
             if native is not None:  # the halves run in C, on the Distribution's own buffers
                 parts["mpi"], parts["native"] = native
                 parts["W_full"] = native[1]["W_full"]

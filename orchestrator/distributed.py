@@ -73,8 +73,9 @@ class Distribution:
         self.graph = comm.Create_dist_graph_adjacent(self.neighbours, self.neighbours, reorder=False)
         self.comm = comm
         self.local_pos = {g: k for k, g in enumerate(self.local)}
-        self.send_idx = np.array([self.local_pos[g] for rows in self.send_rows for g in rows], dtype=np.intp)
-        self.recv_idx = np.array([g for rows in self.recv_rows for g in rows], dtype=np.intp)
+        # row indices as int64: NumPy indexes with them, and the compiled loop's halves read them (loop.c, Mpi)
+        self.send_idx = np.array([self.local_pos[g] for rows in self.send_rows for g in rows], dtype=np.int64)
+        self.recv_idx = np.array([g for rows in self.recv_rows for g in rows], dtype=np.int64)
         self.sendbuf = np.zeros((len(self.send_idx), width))
         self.recvbuf = np.zeros((len(self.recv_idx), width))
         scount = [len(r) * width for r in self.send_rows]
@@ -91,7 +92,7 @@ class Distribution:
         self._pending_flag = np.zeros(1, dtype=np.int64)  # shared with the compiled loop's halves
         self._status = MPI.Status()
         self.W_full = np.zeros((n, width))
-        self.local_idx = np.array(self.local, dtype=np.intp)
+        self.local_idx = np.array(self.local, dtype=np.int64)
         self.mine = mine
 
     @property
@@ -110,7 +111,8 @@ class Distribution:
     def native_halves(self) -> Optional[dict]:
         """What the compiled loop needs to run :meth:`start` and :meth:`finish` itself, in C (``loop.c``, ``Mpi``):
         MPI_Start and MPI_Wait from the MPI library mpi4py loaded, the addresses of the persistent request and of
-        a status, and the buffers and row indices. None without a persistent request (MPI before 4), or where the
+        a status, and this Distribution's own buffers (float64) and row indices (int64), allocated once and read and
+        written in place by the halves in C. None without a persistent request (MPI before 4), or where the
         library's functions cannot be found: then the loop calls these halves."""
         if self._exchange is None:
             return None
@@ -123,8 +125,7 @@ class Distribution:
         if not (start and wait and request and status):
             return None
         return dict(start=start, wait=wait, request=request, status=status, sendbuf=self.sendbuf,
-                    send_idx=self.send_idx.astype(np.int64), recvbuf=self.recvbuf,
-                    recv_idx=self.recv_idx.astype(np.int64), local_idx=self.local_idx.astype(np.int64),
+                    send_idx=self.send_idx, recvbuf=self.recvbuf, recv_idx=self.recv_idx, local_idx=self.local_idx,
                     pending=self._pending_flag, W_full=self.W_full)
 
     def error(self, code: int) -> Exception:

@@ -10,6 +10,7 @@ import shutil
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
@@ -212,33 +213,26 @@ def _callbacks():
 _FUNCTIONS: Dict[str, tuple] = {}
 
 
+@lru_cache(maxsize=None)
 def _slave_class():
     """fmpy's FMU2Slave, loading a library's FMI functions once per process rather than once per instance.
 
-    fmpy's ``_loadFunctions`` inspects every method's signature to set each function's argument types, about 3 ms
-    an instance (3 s for the 1,024 instances of a 256-vehicle fleet). Every instance of a model loads the same
-    library, whose functions are stateless pointers, so the later instances take the first one's."""
-    global _SLAVE
-    if _SLAVE is None:
-        from fmpy.fmi2 import FMU2Slave
+    fmpy's ``_loadFunctions`` inspects the signature of every FMI method of the instance to set each function's
+    argument types. Every instance of a model loads the same library, whose functions are stateless pointers, so
+    the later instances take the first one's."""
+    from fmpy.fmi2 import FMU2Slave
 
-        class FMU2SlaveSharedFunctions(FMU2Slave):  # fmpy picks the FMI version by this prefix
-            def _loadFunctions(self) -> None:
-                key = str(getattr(self.dll, "_name", ""))
-                first = _FUNCTIONS.get(key) if key else None
-                if first is None:
-                    super()._loadFunctions()
-                    if key:
-                        _FUNCTIONS[key] = (self.dll, dict(self._functions))
-                else:
-                    self.dll, functions = first
-                    self._functions.update(functions)
+    class FMU2SlaveSharedFunctions(FMU2Slave):  # fmpy picks the FMI version by this prefix
+        def _loadFunctions(self) -> None:
+            first = _FUNCTIONS.get(self.dll._name)
+            if first is None:
+                super()._loadFunctions()
+                _FUNCTIONS[self.dll._name] = (self.dll, dict(self._functions))
+            else:
+                self.dll, functions = first
+                self._functions.update(functions)
 
-        _SLAVE = FMU2SlaveSharedFunctions
-    return _SLAVE
-
-
-_SLAVE = None
+    return FMU2SlaveSharedFunctions
 
 
 class Instance:

@@ -80,7 +80,7 @@ typedef struct {
     const int64_t* indices;       /* vertices (rows of the matrix the sums read) */
     const double* weights;        /* a_ij */
     double* W_local;              /* rows x width, taken from the bus at the start */
-    const double* W_full;         /* vertices x width, filled by the remote half; NULL: sum over W_local */
+    double* W_full;               /* vertices x width, filled by the remote half; NULL: sum over W_local */
     int64_t remote;               /* whether the halves are remote: in C (mpi) or by calling back into the master */
     Mpi* mpi;                     /* NULL: the remote halves call back */
 } Exchange;
@@ -128,7 +128,6 @@ static void scatter_rows(double* dst, const double* src, const int64_t* idx, int
         for (int64_t k = 0; k < width; k++) dst[idx[r] * width + k] = src[r * width + k];
 }
 
-/* Distribution.finish: wait for a started exchange, the received rows into W_full (0, or the MPI error) */
 static int64_t now_ns(void) {
 #if defined(CLOCK_MONOTONIC)
     struct timespec ts;
@@ -137,6 +136,7 @@ static int64_t now_ns(void) {
     return 0;
 }
 
+/* Distribution.finish: wait for a started exchange, the received rows into W_full (0, or the MPI error) */
 static int mpi_finish(Exchange* e) {
     Mpi* m = e->mpi;
     if (!*m->pending) return 0;
@@ -146,7 +146,7 @@ static int mpi_finish(Exchange* e) {
     m->waits++;
     *m->pending = 0;
     if (rc != 0) return m->error = rc;
-    scatter_rows((double*)e->W_full, m->recvbuf, m->recv_idx, m->n_recv, e->width);
+    scatter_rows(e->W_full, m->recvbuf, m->recv_idx, m->n_recv, e->width);
     return 0;
 }
 
@@ -156,15 +156,12 @@ static int mpi_start(Exchange* e) {
     int rc = mpi_finish(e);
     if (rc != 0) return rc;
     gather_rows(m->sendbuf, e->W_local, m->send_idx, m->n_send, e->width);
-    scatter_rows((double*)e->W_full, e->W_local, m->local_idx, e->rows, e->width);
+    scatter_rows(e->W_full, e->W_local, m->local_idx, e->rows, e->width);
     rc = m->start(m->request);
     if (rc != 0) return m->error = rc;
     *m->pending = 1;
     return 0;
 }
-
-/* a remote exchange's half (phase 0: start, 1: finish) in C or by calling back; 0 when it went well */
-static int remote_half(Loop* L, int64_t e, int phase);
 
 static void exchange_finish(Exchange* e, double* bus) {
     const double* W = e->W_full ? e->W_full : e->W_local;
@@ -176,6 +173,13 @@ static void exchange_finish(Exchange* e, double* bus) {
             bus[e->dst[r * width + k]] = acc;
         }
     }
+}
+
+/* a remote exchange's half (phase 0: start, 1: finish) in C or by calling back; 0 when it went well */
+static int remote_half(Loop* L, int64_t e, int phase) {
+    Exchange* x = &L->exchanges[e];
+    if (!x->mpi) return L->remote(e, phase);
+    return phase == 0 ? mpi_start(x) : mpi_finish(x);
 }
 
 /* one program; t, h for its steps. Returns DONE, or what failed (with Loop.fail_* set). */
@@ -239,12 +243,6 @@ static int run_program(Loop* L, int which, double t, double h) {
         }
     }
     return DONE;
-}
-
-static int remote_half(Loop* L, int64_t e, int phase) {
-    Exchange* x = &L->exchanges[e];
-    if (!x->mpi) return L->remote(e, phase);
-    return phase == 0 ? mpi_start(x) : mpi_finish(x);
 }
 
 /* Points k0 .. k1-1 of a run of communication step h: the step from t_{k-1} (for k > 0), the communication

@@ -108,15 +108,15 @@ typedef struct {
 } VrList;
 
 /* The slave's value table, shared with it (TableSlave._value_table): the Real values by value reference,
- * which of them may be set, which are outputs with direct feedthrough, and its flag "an input changed since
- * the feedthrough outputs were computed". A Real get or set that needs no Python (every value reference a
+ * which of them may be set, which are outputs with direct feedthrough, and its flags: [0] "an input changed since
+ * the feedthrough outputs were computed", [1] initialized, [2] failed. A Real get or set that needs no Python (every value reference a
  * Real one, settable for a set, and for a get no feedthrough output to recompute) reads or writes the table
  * directly, as TableSlave.get_real and set_real would; anything else calls the slave. */
 typedef struct {
     double* values;
     const unsigned char* settable;
     const unsigned char* feedthrough;
-    unsigned char* dirty;
+    unsigned char* flags; /* [dirty, initialized, failed] */
     size_t n;
 } Table;
 
@@ -130,7 +130,6 @@ typedef struct {
 typedef struct {
     const intptr_t* inputs;
     size_t n_inputs;
-    const unsigned char* flags; /* [dirty, initialized, failed] */
     const double* limit;
     PyObject *step, *refresh, *failed;
 } FastPath;
@@ -493,34 +492,45 @@ static void vrcache_clear(Instance* c) {
 }
 
 /* ------------------------------------------------------------------ the slave object */
+/* The items of what the slave's method `name()` returns, when it is a sequence of n (new references; 0 and no
+ * Python error set otherwise: the slave has no such method, or it answered None). GIL held. */
+static int hook_items(Instance* c, const char* name, PyObject** items, Py_ssize_t n) {
+    PyObject* fn = py.PyObject_GetAttrString(PS(c)->slave, name);
+    if (!fn) { py.PyErr_Clear(); return 0; }
+    PyObject* r = py.PyObject_CallFunctionObjArgs(fn, NULL);
+    py.Py_DecRef(fn);
+    if (!r) { py.PyErr_Clear(); return 0; }
+    Py_ssize_t got = py.PySequence_Size(r);
+    Py_ssize_t i = 0;
+    if (got == n)
+        for (; i < n; i++)
+            if (!(items[i] = py.PySequence_GetItem(r, i))) break;
+    py.Py_DecRef(r);
+    if (got == n && i == n) return 1;
+    while (i > 0) py.Py_DecRef(items[--i]);
+    py.PyErr_Clear();
+    return 0;
+}
+
+static void release_items(PyObject** items, int n) {
+    for (int i = 0; i < n; i++) py.Py_DecRef(items[i]);
+}
+
 /* The slave's shared value table, if it has one (GIL held; a slave without _value_table has none). */
 static void attach_table(Instance* c) {
     Table* t = &PS(c)->table;
     memset(t, 0, sizeof *t);
-    PyObject* f = py.PyObject_GetAttrString(PS(c)->slave, "_value_table");
-    if (!f) { py.PyErr_Clear(); return; }
-    PyObject* args = py.PyTuple_New(0);
-    PyObject* r = py.PyObject_Call(f, args, NULL);
-    py.Py_DecRef(args);
-    py.Py_DecRef(f);
-    if (!r) { py.PyErr_Clear(); return; }
-    void* p[4] = {NULL, NULL, NULL, NULL};
-    long n = -1;
-    if (py.PySequence_Size(r) == 5) {
-        for (Py_ssize_t i = 0; i < 5; i++) {
-            PyObject* item = py.PySequence_GetItem(r, i);
-            if (!item) break;
-            if (i < 4) p[i] = py.PyLong_AsVoidPtr(item);
-            else n = py.PyLong_AsLong(item);
-            py.Py_DecRef(item);
-        }
-    }
-    py.Py_DecRef(r);
+    PyObject* it[5];
+    if (!hook_items(c, "_value_table", it, 5)) return;
+    void* p[4];
+    for (int i = 0; i < 4; i++) p[i] = py.PyLong_AsVoidPtr(it[i]);
+    long n = py.PyLong_AsLong(it[4]);
+    release_items(it, 5);
     if (py.PyErr_Occurred() || n < 0 || !p[0] || !p[1] || !p[2] || !p[3]) { py.PyErr_Clear(); return; }
     t->values = p[0];
     t->settable = p[1];
     t->feedthrough = p[2];
-    t->dirty = p[3];
+    t->flags = p[3];
     t->n = (size_t)n;
 }
 
@@ -536,46 +546,30 @@ static void detach_fast(Instance* c) {
 static void attach_fast(Instance* c) {
     FastPath* f = &PS(c)->fast;
     memset(f, 0, sizeof *f);
-    if (!PS(c)->table.values) return;
-    PyObject* fn = py.PyObject_GetAttrString(PS(c)->slave, "_fast_path");
-    if (!fn) { py.PyErr_Clear(); return; }
-    PyObject* r = py.PyObject_CallFunctionObjArgs(fn, NULL);
-    py.Py_DecRef(fn);
-    if (!r) { py.PyErr_Clear(); return; }
-    void* p[3] = {NULL, NULL, NULL};
-    long n = -1;
-    PyObject* obj[3] = {NULL, NULL, NULL};
-    if (py.PySequence_Size(r) == 7) {
-        for (Py_ssize_t i = 0; i < 7; i++) {
-            PyObject* item = py.PySequence_GetItem(r, i);
-            if (!item) break;
-            if (i == 0) p[0] = py.PyLong_AsVoidPtr(item);
-            else if (i == 1) n = py.PyLong_AsLong(item);
-            else if (i < 4) p[i - 1] = py.PyLong_AsVoidPtr(item);
-            else { obj[i - 4] = item; continue; } /* the reference is kept */
-            py.Py_DecRef(item);
-        }
-    }
-    py.Py_DecRef(r);
-    if (py.PyErr_Occurred() || n < 0 || (n > 0 && !p[0]) || !p[1] || !p[2] || !obj[0] || !obj[1] || !obj[2]) {
+    PyObject* it[6];
+    if (!PS(c)->table.values || !hook_items(c, "_fast_path", it, 6)) return;
+    void* inputs = py.PyLong_AsVoidPtr(it[0]);
+    long n = py.PyLong_AsLong(it[1]);
+    void* limit = py.PyLong_AsVoidPtr(it[2]);
+    if (py.PyErr_Occurred() || n < 0 || (n > 0 && !inputs) || !limit) {
         py.PyErr_Clear();
-        for (int i = 0; i < 3; i++) if (obj[i]) py.Py_DecRef(obj[i]);
+        release_items(it, 6);
         return;
     }
-    f->inputs = p[0];
+    release_items(it, 3);
+    f->inputs = inputs;
     f->n_inputs = (size_t)n;
-    f->flags = p[1];
-    f->limit = p[2];
-    f->step = obj[0];
-    f->refresh = obj[1];
-    f->failed = obj[2];
+    f->limit = limit;
+    f->step = it[3]; /* the references are kept */
+    f->refresh = it[4];
+    f->failed = it[5];
 }
 
 /* A Real get straight from the table, when no value reference needs the slave (1: done). */
 static int table_get(const Table* t, const fmi2ValueReference vr[], size_t nvr, double* out) {
     if (!t->values) return 0;
     for (size_t i = 0; i < nvr; i++)
-        if (vr[i] >= t->n || (t->feedthrough[vr[i]] && *t->dirty)) return 0;
+        if (vr[i] >= t->n || (t->feedthrough[vr[i]] && t->flags[0])) return 0;
     for (size_t i = 0; i < nvr; i++) out[i] = t->values[vr[i]];
     return 1;
 }
@@ -586,7 +580,7 @@ static int table_set(Table* t, const fmi2ValueReference vr[], size_t nvr, const 
     for (size_t i = 0; i < nvr; i++)
         if (vr[i] >= t->n || !t->settable[vr[i]]) return 0;
     for (size_t i = 0; i < nvr; i++) t->values[vr[i]] = in[i];
-    *t->dirty = 1;
+    t->flags[0] = 1;
     return 1;
 }
 
@@ -798,7 +792,7 @@ static PyObject* fast_failed(FastPath* f, PyObject* t, PyObject* h) {
 static int fast_read(Instance* c, const fmi2ValueReference vr[], size_t nvr, double* out, fmi2Status* st) {
     FastPath* f = &PS(c)->fast;
     Table* t = &PS(c)->table;
-    if (!f->refresh || !f->flags[1]) return 0; /* not initialized: get_real refreshes nothing */
+    if (!f->refresh || !t->flags[1]) return 0; /* not initialized: get_real refreshes nothing */
     for (size_t i = 0; i < nvr; i++)
         if (vr[i] >= t->n) return 0;
     Call k;
@@ -807,7 +801,7 @@ static int fast_read(Instance* c, const fmi2ValueReference vr[], size_t nvr, dou
     int ok = r != NULL;
     if (r) py.Py_DecRef(r);
     else fast_failure_done(&k, fast_failed(f, NULL, NULL), "get_real");
-    if (ok) *t->dirty = 0;
+    if (ok) t->flags[0] = 0;
     for (size_t i = 0; i < nvr; i++) out[i] = ok ? t->values[vr[i]] : 0.0; /* get_real's answer to a failure */
     *st = call_end(&k);
     return 1;
@@ -817,7 +811,7 @@ static int fast_read(Instance* c, const fmi2ValueReference vr[], size_t nvr, dou
 static int fast_step(Instance* c, double t, double h, int* completed, fmi2Status* st) {
     FastPath* f = &PS(c)->fast;
     Table* tb = &PS(c)->table;
-    if (!f->step || f->flags[2] || !(h <= *f->limit)) return 0;
+    if (!f->step || tb->flags[2] || !(h <= *f->limit)) return 0;
     for (size_t i = 0; i < f->n_inputs; i++)
         if (!isfinite(tb->values[f->inputs[i]])) return 0;
     Call k;
@@ -828,7 +822,7 @@ static int fast_step(Instance* c, double t, double h, int* completed, fmi2Status
     PyObject* r = (pt && ph) ? py.PyObject_CallFunctionObjArgs(f->step, pt, ph, NULL) : NULL;
     if (r) {
         py.Py_DecRef(r);
-        *tb->dirty = 1;
+        tb->flags[0] = 1;
         done = 1;
         for (size_t i = 0; i < tb->n; i++)
             if (!isfinite(tb->values[i])) {

@@ -123,7 +123,6 @@ class TableSlave(_PythonFmuSlave):
         # shared with our FMI layer (_value_table, _fast_path)
         self._flags = np.array([1, 0, 0], dtype=np.uint8)
         self._step_limit = np.array([math.inf])
-        self._solver_step: Optional[float] = None
         self._failure: Optional[str] = None
         for k, v in enumerate(self._vars):
             if v.type == "Real":
@@ -159,6 +158,12 @@ class TableSlave(_PythonFmuSlave):
         self._flags[1] = value
 
     @property
+    def _solver_step(self) -> Optional[float]:
+        """The FMU's checked ``solver_step`` (None for an FMU that declares none): the step limit, shared."""
+        hs = float(self._step_limit[0])
+        return None if hs == math.inf else hs
+
+    @property
     def failure(self) -> Optional[str]:
         """The message of the failure that ended this instance, or None."""
         return self._failure
@@ -170,16 +175,16 @@ class TableSlave(_PythonFmuSlave):
 
     def _value_table(self):
         """The value table for our FMI layer's direct Real gets and sets (those that need no Python: see
-        backend_python.c): the addresses of the values (float64), of the settable and feedthrough masks and of
-        the dirty flag (one byte each), and the number of Real variables. The arrays live as long as the slave
-        and are never reallocated."""
+        backend_python.c): the addresses of the values (float64), of the settable and feedthrough masks (one byte
+        each) and of the flags (dirty, initialized, failed: one byte each), and the number of Real variables. The
+        arrays live as long as the slave and are never reallocated."""
         return (self._values.ctypes.data, self._settable.ctypes.data, self._ft_mask.ctypes.data,
                 self._flags.ctypes.data, self._n_real)
 
     def _fast_path(self):
         """For our FMI layer's steps and feedthrough reads without the Python entry points (backend_python.c):
-        the addresses of the input value references (intp) and their number, of the flags (dirty, initialized,
-        failed) and of the step limit (float64), and the bound ``_step``, ``_refresh`` and ``_fast_failed``.
+        the addresses of the input value references (intp) and their number and of the step limit (float64), and
+        the bound ``_step``, ``_refresh`` and ``_fast_failed`` (the flags are the value table's).
 
         The layer steps with ``_step(t, h)`` directly when the instance has not failed, every input is finite
         and h needs no substeps; it then marks the table dirty and checks every value is finite, as
@@ -192,8 +197,8 @@ class TableSlave(_PythonFmuSlave):
         cls = type(self)
         if cls.do_step is not TableSlave.do_step or cls.get_real is not TableSlave.get_real:
             return None
-        return (self._inputs.ctypes.data, len(self._inputs), self._flags.ctypes.data, self._step_limit.ctypes.data,
-                self._step, self._refresh, self._fast_failed)
+        return (self._inputs.ctypes.data, len(self._inputs), self._step_limit.ctypes.data, self._step, self._refresh,
+                self._fast_failed)
 
     @guarded(lambda self, exc, t, h: False)
     def _fast_failed(self, exc: BaseException, t: Optional[float], h: Optional[float]) -> bool:
@@ -333,13 +338,12 @@ class TableSlave(_PythonFmuSlave):
 
     def _read_solver_step(self) -> None:
         """The FMU's ``solver_step`` parameter, checked (None for an FMU that declares none)."""
-        self._solver_step = None
         self._step_limit[0] = math.inf
         if "solver_step" in self.vr:
             hs = self.param("solver_step")
             if not (math.isfinite(hs) and hs > 0.0):
                 raise ValueError(f"solver_step must be a finite number > 0 (got {hs!r})")
-            self._solver_step = self._step_limit[0] = hs
+            self._step_limit[0] = hs
 
     def _substeps(self, h: float):
         """(n, h / n): the fewest equal substeps of a communication step h that are no longer than the
