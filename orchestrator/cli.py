@@ -116,6 +116,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fmus", type=Path, metavar="DIR", help="folder with the four FMUs (default: build cache)")
     r.add_argument("--flavour", choices=FLAVOURS,
                    help="the built-in FMUs: python (default) or native (overrides the scenario's [fmus] flavour)")
+    r.add_argument("--interface-type", choices=("cs", "me"),
+                   help="cs: co-simulation, each FMU integrates itself (default); me: model exchange, the master "
+                        "integrates every FMU with one RK4 (native FMUs; overrides [fmus] interface_type)")
     r.add_argument("--distributed", action="store_true",
                    help="split the vehicles over MPI ranks (run under mpiexec -n P; needs the mpi extra)")
     r.add_argument("--no-figures", action="store_true", help="do not draw the figures")
@@ -282,7 +285,8 @@ def _resolve_scenario(args):
         if args.vehicles is not None and name != "fleet":
             raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
         rs = builtin(name, args.vehicles)
-    return with_overrides(rs, flavour=getattr(args, "flavour", None), step=args.step, t_learn=args.t_learn,
+    return with_overrides(rs, flavour=getattr(args, "flavour", None),
+                          interface_type=getattr(args, "interface_type", None), step=args.step, t_learn=args.t_learn,
                           t_exp=args.t_exp, wbar_window=args.window, output_interval=args.output_interval,
                           stepping=args.stepping, loop=getattr(args, "loop", None))
 
@@ -309,9 +313,13 @@ def _cmd_run(args) -> int:
     from .scenario import ScenarioError
 
     if args.scenario.endswith(".ssp"):
+        if args.interface_type == "me":
+            raise ScenarioError("--interface-type me: an SSP archive runs by co-simulation; run the scenario it was "
+                                "exported from with --interface-type me")
         args.scenario_path = Path(args.scenario)
         return _cmd_run_ssp(args)
     rs = _resolve_scenario(args)
+    _check_interface(args, rs)
     if args.weights is not None and rs.model.kind == "ablation":
         raise ScenarioError("the ablation scenario learns both ways itself; it takes no --weights")
     out = args.out or Path("results") / rs.model.name
@@ -344,6 +352,27 @@ def _cmd_run(args) -> int:
         return outcome.exit_code
     _summary(outcome.metrics, out)
     return 0
+
+
+def _check_interface(args, rs) -> None:
+    """Model exchange runs the native FMUs in the co-simulation engine with its own integrator: any other
+    combination is one line (exit 2), before anything is instantiated."""
+    from .scenario import ScenarioError
+
+    if rs.model.fmus.interface_type != "me":
+        return
+    if args.engine != "cosim":
+        raise ScenarioError("--interface-type me runs FMUs: it applies to --engine cosim (the monolithic engine "
+                            "integrates the built-in models itself)")
+    from cdl_fmu.fmi import FMU_OF_ROLE
+
+    own = args.fmus or any(rs.fmu_path(r) is not None for r in FMU_OF_ROLE if r != "sensor")
+    if rs.model.fmus.flavour != "native" and not own:
+        raise ScenarioError("--interface-type me needs the native FMUs (--flavour native): the python flavour is "
+                            "co-simulation only (PythonFMU has no model exchange)")
+    if args.stepping is not None:
+        raise ScenarioError(f"--stepping {args.stepping}: a co-simulation algorithm; with --interface-type me the "
+                            "master integrates every FMU with one RK4")
 
 
 def _check_monolithic(args, rs) -> None:
@@ -390,6 +419,15 @@ def _load_cosim_models(args, rs, dist) -> dict:
     models = load_models(rs, args.fmus, quiet=args.quiet)
     if dist is not None and dist.root:
         dist.comm.barrier()
+    if rs.model.fmus.interface_type == "me":
+        lacking = [m for m in models.values() if m.model_description.modelExchange is None]
+        if lacking:
+            from .scenario import ScenarioError
+
+            for m in models.values():
+                m.cleanup()
+            raise ScenarioError(f"{lacking[0].path}: declares no ModelExchange, which --interface-type me needs "
+                                "(run it with --interface-type cs)")
     packages = {bundle_package(m.unzipdir) for m in models.values()} - {None}
     if not args.quiet and any(first_compile(p) for p in packages):
         print("cdl-cosim: compiling the slaves' kernels with Numba (once per version, about 15 s)", file=sys.stderr)

@@ -141,6 +141,8 @@ def supports(algo, observers: Sequence) -> Optional[str]:
         return why
     if not hasattr(algo, "plan"):
         return f"the stepping algorithm {type(algo).__name__} has no plan"
+    if any(op.kind not in _KIND for op in (*algo.plan.prologue, *algo.plan.communicate, *algo.plan.step)):
+        return "model exchange runs in the Python loop"
     if any(not isinstance(f, BoundExchange) for f in algo.w.functions):
         return "a function other than the Laplacian exchange"
     lacking = [type(o).__name__ for o in observers if not hasattr(o, "observe_block")]

@@ -41,9 +41,11 @@ def _fallback_note(why: str) -> None:
 class Execution:
     """The instances of one :class:`SystemStructure`, wired to one signal bus."""
 
-    def __init__(self, structure: SystemStructure, models: Dict[str, FmuModel]):
+    def __init__(self, structure: SystemStructure, models: Dict[str, FmuModel], interface: str = "cs"):
         self.structure = structure
         self.models = models
+        #: "cs": co-simulation, the FMUs step; "me": model exchange, the master integrates them
+        self.interface = interface
         self.instances: Dict[str, Instance] = {}
         self.wiring: Optional[Wiring] = None
 
@@ -63,7 +65,7 @@ class Execution:
         s = self.structure
         try:
             for c in s.components:
-                self.instances[c.name] = Instance(self.models[c.model], c.name)
+                self.instances[c.name] = Instance(self.models[c.model], c.name, self.interface)
             for inst in self.instances.values():
                 inst.instantiate()
                 inst.setup(0.0)
@@ -91,8 +93,13 @@ class Execution:
     # ---------------------------------------------------------------- running
     def algorithm(self, name: str):
         """The stepping algorithm ``name`` over this execution's wiring (an evaluation order is asked for only
-        by the algorithms that need one)."""
+        by the algorithms that need one). With model exchange there is one: RK4 across every instance's states
+        (:class:`~orchestrator.model_exchange.ModelExchangeRK4`)."""
         try:
+            if self.interface == "me":
+                from .model_exchange import ModelExchangeRK4
+
+                return ModelExchangeRK4(self.wiring)
             return ALGORITHMS[name](self.wiring)
         except BadInput:
             raise

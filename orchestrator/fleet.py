@@ -133,7 +133,7 @@ def run_cosim_phase(
                                 beta=beta)
     if remote is not None or len(local) < fleet.n:
         structure = structure.partition(local, remote)
-    with Execution(structure, models) as ex:
+    with Execution(structure, models, rs.model.fmus.interface_type) as ex:
         algo = ex.algorithm(algorithm or sim.stepping)
         slot = ex.wiring.slot
 

@@ -213,43 +213,55 @@ def _callbacks():
 _FUNCTIONS: Dict[str, tuple] = {}
 
 
+#: the interface types of an FMU instance (fmusim's names): co-simulation, model exchange
+INTERFACES = ("cs", "me")
+
+
 @lru_cache(maxsize=None)
-def _slave_class():
-    """fmpy's FMU2Slave, loading a library's FMI functions once per process rather than once per instance.
+def _slave_class(interface: str = "cs"):
+    """fmpy's FMU2Slave (``"cs"``) or FMU2Model (``"me"``), loading a library's FMI functions once per process
+    rather than once per instance.
 
     fmpy's ``_loadFunctions`` inspects the signature of every FMI method of the instance to set each function's
     argument types. Every instance of a model loads the same library, whose functions are stateless pointers, so
     the later instances take the first one's."""
-    from fmpy.fmi2 import FMU2Slave
+    from fmpy.fmi2 import FMU2Model, FMU2Slave
 
-    class FMU2SlaveSharedFunctions(FMU2Slave):  # fmpy picks the FMI version by this prefix
+    base = FMU2Model if interface == "me" else FMU2Slave
+
+    class FMU2SharedFunctions(base):  # fmpy picks the FMI version by this prefix
         def _loadFunctions(self) -> None:
-            first = _FUNCTIONS.get(self.dll._name)
+            key = (self.dll._name, interface)
+            first = _FUNCTIONS.get(key)
             if first is None:
                 super()._loadFunctions()
-                _FUNCTIONS[self.dll._name] = (self.dll, dict(self._functions))
+                _FUNCTIONS[key] = (self.dll, dict(self._functions))
             else:
                 self.dll, functions = first
                 self._functions.update(functions)
 
-    return FMU2SlaveSharedFunctions
+    return FMU2SharedFunctions
 
 
 class Instance:
     """One FMU instance: the FMI lifecycle with status checks, and bulk get/set on
     preallocated ctypes buffers that share memory with NumPy rows (no per-step allocation)."""
 
-    def __init__(self, model: FmuModel, name: str):
-        self.model, self.name = model, name
+    def __init__(self, model: FmuModel, name: str, interface: str = "cs"):
+        self.model, self.name, self.interface = model, name, interface
         self.log: List[str] = []
         _LOGS[name] = self.log
         _ERRORS.pop(name, None)
         md = model.model_description
-        self.fmu = _slave_class()(guid=md.guid, unzipDirectory=str(model.unzipdir),
-                                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName=name)
+        kind = md.modelExchange if interface == "me" else md.coSimulation
+        self.fmu = _slave_class(interface)(guid=md.guid, unzipDirectory=str(model.unzipdir),
+                                           modelIdentifier=kind.modelIdentifier, instanceName=name)
         keep_library(self.fmu.dll)
         f = self.fmu._functions
-        self._get, self._set, self._step = f["fmi2GetReal"], f["fmi2SetReal"], f["fmi2DoStep"]
+        self._get, self._set = f["fmi2GetReal"], f["fmi2SetReal"]
+        self._step = f.get("fmi2DoStep")
+        #: model exchange: the number of continuous states
+        self.nx = len(md.derivatives) if interface == "me" else 0
         self.component = None
         self.state = "loaded"
         self.failed = [False]  # set when a call returned error/fatal: then only fmi2FreeInstance is allowed
@@ -359,6 +371,82 @@ class Instance:
 
         call.keep = (vr, buf)  # keep the buffers alive with the closure
         return call
+
+    # ----------------------------------------------------------- model exchange
+    def _checked(self, fname: str, status) -> None:
+        if status > 1:  # discard, error, fatal
+            self.failed[0] = status >= 3
+            raise FmuCallError(self.name, fname, int(status), self.log)
+
+    def timer(self):
+        """A callable doing fmi2SetTime(t) with the status checked."""
+        func, comp, check = self.fmu._functions["fmi2SetTime"], self.component, self._checked
+
+        def set_time(t: float):
+            check("fmi2SetTime", func(comp, t))
+
+        return set_time
+
+    def states_setter(self, src: np.ndarray):
+        """A callable doing fmi2SetContinuousStates from ``src`` (a contiguous float64 view of nx values)."""
+        return self._vector("fmi2SetContinuousStates", src)
+
+    def states_getter(self, out: np.ndarray):
+        """A callable doing fmi2GetContinuousStates into ``out``."""
+        return self._vector("fmi2GetContinuousStates", out)
+
+    def derivatives_reader(self, out: np.ndarray):
+        """A callable doing fmi2GetDerivatives into ``out``."""
+        return self._vector("fmi2GetDerivatives", out)
+
+    def _vector(self, fname: str, buf: np.ndarray):
+        if not (buf.dtype == np.float64 and buf.flags.c_contiguous and buf.size == self.nx):
+            raise ValueError("state buffers must be contiguous float64 of nx values")
+        func, comp, check, n = self.fmu._functions[fname], self.component, self._checked, self.nx
+        ptr = buf.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
+
+        def call():
+            check(fname, func(comp, ptr, n))
+
+        call.keep = buf
+        return call
+
+    def completer(self):
+        """A callable doing fmi2CompletedIntegratorStep; returns whether the FMU asks for an event (a step
+        event)."""
+        from fmpy.fmi2 import fmi2Boolean, fmi2True
+
+        func, comp, check = self.fmu._functions["fmi2CompletedIntegratorStep"], self.component, self._checked
+        enter, terminate = fmi2Boolean(), fmi2Boolean()
+
+        def completed() -> bool:
+            check("fmi2CompletedIntegratorStep", func(comp, fmi2True, ctypes.byref(enter), ctypes.byref(terminate)))
+            return bool(enter.value)
+
+        return completed
+
+    def event_handler(self):
+        """A callable that handles an event at the time set: fmi2EnterEventMode (unless ``initial``: an instance
+        leaves initialization in event mode), fmi2NewDiscreteStates until no new discrete states are needed,
+        fmi2EnterContinuousTimeMode; returns the next time event (inf: none)."""
+        from fmpy.fmi2 import fmi2EventInfo
+
+        f, comp, check = self.fmu._functions, self.component, self._checked
+        enter, new, cont = f["fmi2EnterEventMode"], f["fmi2NewDiscreteStates"], f["fmi2EnterContinuousTimeMode"]
+        info = fmi2EventInfo()
+
+        def event(initial: bool = False) -> float:
+            if not initial:
+                check("fmi2EnterEventMode", enter(comp))
+            info.newDiscreteStatesNeeded = 1
+            while info.newDiscreteStatesNeeded:
+                check("fmi2NewDiscreteStates", new(comp, ctypes.byref(info)))
+                if info.terminateSimulation:
+                    raise FmuCallError(self.name, "fmi2NewDiscreteStates (terminateSimulation)", 2, self.log)
+            check("fmi2EnterContinuousTimeMode", cont(comp))
+            return info.nextEventTime if info.nextEventTimeDefined else float("inf")
+
+        return event
 
     def stepper(self):
         """A callable doing fmi2DoStep(t, h) with the status checked."""

@@ -319,6 +319,7 @@ class Op:
     kind: str
     inst: str = ""
     segment: str = ""
+    n: int = 0  # model exchange's events: the actions skipped when no event is due (orchestrator.model_exchange)
 
 
 @dataclass(frozen=True)

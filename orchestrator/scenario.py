@@ -158,6 +158,9 @@ class Fmus(_Strict):
     #: "python": the PythonFMU slaves through our FMI layer (the default); "native": the same FMI layer over the
     #: equations compiled from C (no Python in the FMUs). Applies to the built-in FMUs of the build cache.
     flavour: Literal["python", "native"] = "python"
+    #: "cs": co-simulation, each FMU integrates itself over a communication step (the default); "me": model
+    #: exchange, the master integrates every FMU's states with one RK4 (native flavour only)
+    interface_type: Literal["cs", "me"] = "cs"
     directory: Optional[str] = None
     plant: Optional[str] = None
     observer: Optional[str] = None
@@ -236,8 +239,8 @@ class ResolvedScenario:
         # FMU paths made absolute: the resolved file lives elsewhere (in the output folder)
         fm = {}
         for k, v in d.get("fmus", {}).items():
-            if k == "flavour":
-                if v != "python":  # the default stays implicit, as before the key existed
+            if k in ("flavour", "interface_type"):
+                if v != Fmus.model_fields[k].default:  # the default stays implicit, as before the key existed
                     fm[k] = v
             elif k == "guids":
                 fm[k] = v
@@ -482,12 +485,16 @@ def builtin(name: str, vehicles: Optional[int] = None) -> ResolvedScenario:
     return parse(data, f"built-in '{name}'", Path.cwd())
 
 
-def with_overrides(rs: ResolvedScenario, flavour: Optional[str] = None, **sim) -> ResolvedScenario:
-    """The same scenario with simulation settings (and the FMUs' flavour) replaced (from CLI flags)."""
+def with_overrides(rs: ResolvedScenario, flavour: Optional[str] = None, interface_type: Optional[str] = None,
+                   **sim) -> ResolvedScenario:
+    """The same scenario with simulation settings (and the FMUs' flavour and interface type) replaced (from CLI
+    flags)."""
     data = rs.model.model_dump(mode="python", exclude_none=True)
     data["simulation"].update({k: v for k, v in sim.items() if v is not None})
     if flavour is not None:
         data.setdefault("fmus", {})["flavour"] = flavour
+    if interface_type is not None:
+        data.setdefault("fmus", {})["interface_type"] = interface_type
     if "graph" in data and "edges" in data["graph"]:
         data["graph"]["edges"] = [list(e) for e in data["graph"]["edges"]]
     return parse(data, rs.source, rs.base_dir)

@@ -176,6 +176,8 @@ def boundary_text(model_description: bytes, package: str = "", module: str = "",
     the Python and the modules to import; ``key<TAB>value`` lines."""
     root = ElementTree.fromstring(model_description)
     lines = [("format", "2"), ("guid", root.get("guid")), ("model", root.get("modelName")), ("backend", backend)]
+    if root.find("ModelExchange") is not None:
+        lines.append(("interface", "me"))  # the binary serves model exchange too
     if backend == "python":
         lines += [("package", package), ("module", module), ("script", script), ("class", class_name)]
         python = python if python is not None else python_record()
@@ -279,6 +281,96 @@ def _with_source_files(md: bytes, names) -> bytes:
     return md[:m.start()] + block + md[m.end():]
 
 
+#: the attributes of ``<CoSimulation>`` that ``<ModelExchange>`` has too (FMI 2.0, section 3.3.1)
+_ME_ATTRIBUTES = ("modelIdentifier", "needsExecutionTool", "canBeInstantiatedOnlyOncePerProcess",
+                  "canNotUseMemoryManagementFunctions", "canGetAndSetFMUstate", "canSerializeFMUstate")
+
+
+def _xml_attr(value: str) -> str:
+    from xml.sax.saxutils import quoteattr
+
+    return quoteattr(value)
+
+
+def _with_units(md: bytes, units: set) -> bytes:
+    """The modelDescription's ``<UnitDefinitions>`` with ``units`` too, written as the slaves' modelDescription
+    writes them (sorted by name, base-unit exponents in FMI's order)."""
+    import re
+
+    from ..fmi.interface import BASE_UNITS, UNITS
+
+    m = re.search(rb"\t<UnitDefinitions>\n.*?\t</UnitDefinitions>\n", md, re.S)
+    have = set(re.findall(rb'<Unit name="([^"]*)"', m.group(0))) if m else set()
+    names = sorted({n.decode() for n in have} | set(units))
+    out = ["\t<UnitDefinitions>\n"]
+    for u in names:
+        exps = " ".join(f'{k}="{UNITS[u][k]}"' for k in BASE_UNITS if UNITS[u].get(k))
+        out.append(f'\t\t<Unit name="{u}">\n\t\t\t<BaseUnit{" " + exps if exps else ""}/>\n\t\t</Unit>\n')
+    out.append("\t</UnitDefinitions>\n")
+    block = "".join(out).encode()
+    if m:
+        return md[:m.start()] + block + md[m.end():]
+    at = md.index(b"\t<LogCategories")
+    return md[:at] + block + md[at:]
+
+
+def _with_model_exchange(md: bytes) -> bytes:
+    """The modelDescription with FMI 2.0 Model Exchange beside co-simulation, the same binary serving both
+    (the same modelIdentifier): ``<ModelExchange>`` before ``<CoSimulation>``, the model's continuous states
+    (:data:`cdl_fmu.fmi.interface.ME_STATES`) with their ``der(...)`` variables appended to the variables (so that
+    every existing value reference stays), ``ModelStructure/Derivatives``, and the new locals in
+    ``InitialUnknowns``. The rest stays byte for byte."""
+    import re
+
+    from ..fmi.interface import UNITS, me_states
+
+    root = ElementTree.fromstring(md)
+    cs = root.find("CoSimulation")
+    attrs = " ".join(f"{k}={_xml_attr(cs.get(k))}" for k in _ME_ATTRIBUTES if cs.get(k) is not None)
+    me = f'<ModelExchange {attrs} completedIntegratorStepNotNeeded="false">'.encode()
+    files = cs.find("SourceFiles")
+    if files is not None:
+        me += b"\n\t\t<SourceFiles>" + b"".join(b'\n\t\t\t<File name="%s"/>' % f.get("name").encode() for f in files)
+        me += b"\n\t\t</SourceFiles>\n\t</ModelExchange>"
+    else:
+        me = me[:-1] + b"/>"
+    at = md.index(b"<CoSimulation")
+    md = md[:at] + me + b"\n\t" + md[at:]
+
+    states = me_states(root.get("modelName"))
+    variables = root.find("ModelVariables").findall("ScalarVariable")
+    index = {sv.get("name"): k + 1 for k, sv in enumerate(variables)}
+    vr = len(variables)  # value references follow the declaration order (PythonFMU's, kept by the build)
+    new, initial = [], []
+
+    def declare(v, extra=""):
+        nonlocal vr
+        if v.unit not in UNITS:
+            raise ValueError(f"unit {v.unit!r} of {v.name} has no base units in cdl_fmu.fmi.interface.UNITS")
+        new.append(f'\t\t<ScalarVariable name={_xml_attr(v.name)} valueReference="{vr}" '
+                   f'description={_xml_attr(v.description)} causality="local" variability="continuous">\n'
+                   f'\t\t\t<Real unit="{v.unit}"{extra}/>\n\t\t</ScalarVariable>\n')
+        vr += 1
+        index[v.name] = len(index) + 1
+        initial.append(index[v.name])
+
+    for v in states.locals:
+        declare(v)
+    derivatives = []
+    for name, d in zip(states.states, states.derivatives()):
+        declare(d, f' derivative="{index[name]}"')
+        derivatives.append(index[d.name])
+    if new:
+        md = _with_units(md, {v.unit for v in [*states.locals, *states.derivatives()]})
+        at = md.index(b"\t</ModelVariables>")
+        md = md[:at] + "".join(new).encode() + md[at:]
+        block = b"".join(b'\n\t\t\t<Unknown index="%d"/>' % k for k in derivatives)
+        md = md.replace(b"\t\t</Outputs>", b"\t\t</Outputs>\n\t\t<Derivatives>" + block + b"\n\t\t</Derivatives>", 1)
+        unknowns = b"".join(b'\t\t\t<Unknown index="%d"/>\n' % k for k in initial)
+        md = re.sub(rb"(\t\t</InitialUnknowns>)", lambda m: unknowns + m.group(1), md, count=1)
+    return md
+
+
 def native_archive_members(members: dict, binaries: dict):
     """A native FMU from a PythonFMU-built archive's members (in place): its modelDescription (the same
     declarations) with ``needsExecutionTool="false"``, no Python anywhere, our native binaries (``binaries``:
@@ -288,7 +380,7 @@ def native_archive_members(members: dict, binaries: dict):
     md = members["modelDescription.xml"]
     identifier = ElementTree.fromstring(md).find("CoSimulation").get("modelIdentifier")
     md = md.replace(b'needsExecutionTool="true"', b'needsExecutionTool="false"', 1)
-    md = _with_source_files(md, [f.name for f in NATIVE_SOURCES])
+    md = _with_model_exchange(_with_source_files(md, [f.name for f in NATIVE_SOURCES]))
     for name in [n for n in members if n != "modelDescription.xml" and not n.startswith("documentation/")]:
         del members[name]
     members["modelDescription.xml"] = md

@@ -98,6 +98,17 @@ static NativeInst* native_new(Instance* c) {
             return NULL;
         }
     }
+    if (model->me && model->me->nz) {
+        const char* der = model->me->der_first;
+        if (!find_var(m, T_REAL, der, &n->der_vr) || n->der_vr + model->me->nz > n->nr) {
+            snprintf(err, sizeof err, "fmi2Instantiate: the modelDescription has no derivatives '%s' ... that the native "
+                     "model %s needs", der, model->name);
+            layer_log(c, fmi2Error, "logStatusError", err);
+            native_free(n);
+            return NULL;
+        }
+    }
+    n->me = c->me;
     n->dirty = 1;
     return n;
 }
@@ -159,6 +170,7 @@ fmi2Status backend_setup_experiment(Instance* c, int tolerance_defined, double t
                                     int stop_defined, double stop) {
     (void)tolerance_defined; (void)tolerance; (void)stop_defined; (void)stop;
     NI(c)->start_time = start;
+    NI(c)->time = start;
     return fmi2OK;
 }
 
@@ -203,13 +215,19 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
     NativeInst* n = NI(c);
     switch (type) {
         case T_REAL: {
-            if (n->dirty && n->initialized) {
-                for (size_t i = 0; i < nvr; i++)
-                    if (c->model.vars[T_REAL][vr[i]].causality == C_OUTPUT) {
-                        n->m->refresh(n); /* outputs with direct feedthrough follow the inputs */
-                        n->dirty = 0;
-                        break;
-                    }
+            if (n->initialized) {
+                int refresh = 0, derivatives = 0;
+                size_t nz = n->m->me ? n->m->me->nz : 0;
+                for (size_t i = 0; i < nvr; i++) {
+                    int causality = c->model.vars[T_REAL][vr[i]].causality;
+                    refresh |= causality == C_OUTPUT || causality == C_LOCAL;
+                    derivatives |= nz && vr[i] >= n->der_vr && vr[i] < n->der_vr + nz;
+                }
+                if (refresh && n->dirty) {
+                    n->m->refresh(n); /* outputs with direct feedthrough follow the inputs */
+                    n->dirty = 0;
+                }
+                if (derivatives) n->m->me->derivatives(n, &n->r[n->der_vr]); /* der(...) at the current values */
             }
             for (size_t i = 0; i < nvr; i++) ((fmi2Real*)out)[i] = n->r[vr[i]];
             return fmi2OK;
@@ -295,6 +313,95 @@ fmi2Status backend_do_step(Instance* c, double t, double h, int* completed) {
     return fmi2OK;
 }
 
+/* ------------------------------------------------------------------ model exchange */
+static size_t nz_of(const NativeInst* n) { return n->m->me ? n->m->me->nz : 0; }
+
+size_t backend_nx(Instance* c) { return nz_of(NI(c)); }
+
+fmi2Status backend_set_time(Instance* c, double t) {
+    NativeInst* n = NI(c);
+    n->time = t;
+    if (n->m->set_time) n->m->set_time(n, t);
+    n->dirty = 1;
+    return fmi2OK;
+}
+
+fmi2Status backend_get_states(Instance* c, double* x) {
+    NativeInst* n = NI(c);
+    if (nz_of(n)) n->m->me->get_states(n, x);
+    return fmi2OK;
+}
+
+/* the name of the first non-finite of x[0..nz) (a state, or with der: its derivative), or NULL */
+static const char* first_nonfinite(Instance* c, const double* x, int der, char* name, size_t n_name) {
+    NativeInst* n = NI(c);
+    size_t nz = nz_of(n);
+    for (size_t i = 0; i < nz; i++)
+        if (!isfinite(x[i])) {
+            const char* d = c->model.vars[T_REAL][n->der_vr + i].name; /* "der(state)" */
+            if (der) snprintf(name, n_name, "%s = %g", d, x[i]);
+            else snprintf(name, n_name, "%.*s = %g", (int)(strlen(d) - 5), d + 4, x[i]);
+            return name;
+        }
+    return NULL;
+}
+
+fmi2Status backend_set_states(Instance* c, const double* x) {
+    NativeInst* n = NI(c);
+    char name[300];
+    if (first_nonfinite(c, x, 0, name, sizeof name)) {
+        layer_logf(c, fmi2Discard, "fmi2SetContinuousStates: %s: the state %s is not finite (the states are kept)",
+                   c->name, name);
+        return fmi2Discard;
+    }
+    if (nz_of(n)) n->m->me->set_states(n, x);
+    n->dirty = 1;
+    return fmi2OK;
+}
+
+fmi2Status backend_derivatives(Instance* c, double* dx) {
+    NativeInst* n = NI(c);
+    size_t nz = nz_of(n);
+    char name[300];
+    if (!nz) return fmi2OK;
+    if (n->dirty) {
+        n->m->refresh(n);
+        n->dirty = 0;
+    }
+    n->m->me->derivatives(n, dx);
+    memcpy(&n->r[n->der_vr], dx, nz * sizeof(double));
+    if (first_nonfinite(c, dx, 1, name, sizeof name)) {
+        layer_logf(c, fmi2Discard, "fmi2GetDerivatives: %s: %s at t=%g is not finite (states or inputs out of range)",
+                   c->name, name, n->time);
+        return fmi2Discard;
+    }
+    return fmi2OK;
+}
+
+fmi2Status backend_nominals(Instance* c, double* x) {
+    for (size_t i = 0; i < nz_of(NI(c)); i++) x[i] = 1.0;
+    return fmi2OK;
+}
+
+fmi2Status backend_event(Instance* c, double* next) {
+    NativeInst* n = NI(c);
+    const NativeMe* me = n->m->me;
+    if (n->dirty) {
+        n->m->refresh(n);
+        n->dirty = 0;
+    }
+    if (me && me->event) me->event(n);
+    *next = me && me->next_event ? me->next_event(n) : INFINITY;
+    return fmi2OK;
+}
+
+fmi2Status backend_completed_step(Instance* c, int* enter_event) {
+    NativeInst* n = NI(c);
+    const NativeMe* me = n->m->me;
+    *enter_event = me && me->completed ? me->completed(n) : 0;
+    return fmi2OK;
+}
+
 /* ------------------------------------------------------------------ FMU states */
 typedef struct {
     double *r, *x;
@@ -303,7 +410,7 @@ typedef struct {
     size_t nr, ni, ns, nx;
     int initialized;
     char* failure;
-    double start_time;
+    double start_time, time;
 } NativeState;
 
 void backend_state_free(void* state) {
@@ -343,6 +450,7 @@ void* backend_state_get(Instance* c, fmi2Status* st) {
     s->initialized = n->initialized;
     s->failure = n->failure ? layer_strdup(n->failure) : NULL; /* a rolled-back instance forgets a later failure */
     s->start_time = n->start_time;
+    s->time = n->time;
     *st = fmi2OK;
     return s;
 }
@@ -369,6 +477,7 @@ fmi2Status backend_state_set(Instance* c, void* state) {
     n->failure = s->failure ? layer_strdup(s->failure) : NULL;
     n->initialized = s->initialized;
     n->start_time = s->start_time;
+    n->time = s->time;
     n->dirty = 1;
     if (n->initialized && (!read_solver_step(c, err, sizeof err) || !n->m->init(n, 0, err, sizeof err))) {
         snprintf(msg, sizeof msg, "%s: %s", c->name, err);
@@ -378,14 +487,14 @@ fmi2Status backend_state_set(Instance* c, void* state) {
     return fmi2OK;
 }
 
-/* serialised: "CDLNAT1\0" | u64 nr, ni, ns, nx | f64 r[nr] | i32 iv[ni] | f64 x[nx] | u32 initialized |
- * f64 start_time | per string u32 length, bytes | u32 failure length (0xffffffff: none), bytes */
-static const char NAT_MAGIC[8] = {'C', 'D', 'L', 'N', 'A', 'T', '1', 0};
+/* serialised: "CDLNAT2\0" | u64 nr, ni, ns, nx | f64 r[nr] | i32 iv[ni] | f64 x[nx] | u32 initialized |
+ * f64 start_time | f64 time | per string u32 length, bytes | u32 failure length (0xffffffff: none), bytes */
+static const char NAT_MAGIC[8] = {'C', 'D', 'L', 'N', 'A', 'T', '2', 0};
 
 fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
     (void)c;
     NativeState* s = state;
-    size_t total = 8 + 32 + 8 * s->nr + 4 * s->ni + 8 * s->nx + 4 + 8 + 4;
+    size_t total = 8 + 32 + 8 * s->nr + 4 * s->ni + 8 * s->nx + 4 + 16 + 4;
     for (size_t i = 0; i < s->ns; i++) total += 4 + strlen(s->sv[i]);
     if (s->failure) total += strlen(s->failure);
     unsigned char* p = malloc(total);
@@ -401,6 +510,7 @@ fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data
     uint32_t init = (uint32_t)s->initialized;
     memcpy(p, &init, 4); p += 4;
     memcpy(p, &s->start_time, 8); p += 8;
+    memcpy(p, &s->time, 8); p += 8;
     for (size_t i = 0; i < s->ns; i++) {
         uint32_t len = (uint32_t)strlen(s->sv[i]);
         memcpy(p, &len, 4); p += 4;
@@ -430,7 +540,7 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t si
         return NULL;
     }
     size_t nx = (size_t)counts[3];
-    if ((size_t)(end - p) < 8 * n->nr + 4 * n->ni + 8 * nx + 12) goto bad;
+    if ((size_t)(end - p) < 8 * n->nr + 4 * n->ni + 8 * nx + 20) goto bad;
     NativeState* s = state_alloc(n->nr, n->ni, n->ns, nx);
     if (!s) return NULL;
     memcpy(s->r, p, 8 * n->nr); p += 8 * n->nr;
@@ -440,6 +550,7 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t si
     memcpy(&init, p, 4); p += 4;
     s->initialized = init != 0;
     memcpy(&s->start_time, p, 8); p += 8;
+    memcpy(&s->time, p, 8); p += 8;
     for (size_t i = 0; i < n->ns; i++) {
         uint32_t len;
         if ((size_t)(end - p) < 4) { backend_state_free(s); goto bad; }

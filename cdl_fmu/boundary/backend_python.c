@@ -994,3 +994,19 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n,
     *st = call_end(&k);
     return r;
 }
+
+/* ------------------------------------------------------------------ model exchange
+ * The python flavour has none (PythonFMU slaves step; they have no derivatives): its modelDescription declares no
+ * ModelExchange, so the layer refuses fmi2ModelExchange at fmi2Instantiate and none of these is ever reached. */
+static fmi2Status no_model_exchange(Instance* c) {
+    layer_log(c, fmi2Error, "logStatusError", "the python flavour has no model exchange");
+    return fmi2Error;
+}
+size_t backend_nx(Instance* c) { (void)c; return 0; }
+fmi2Status backend_set_time(Instance* c, double t) { (void)t; return no_model_exchange(c); }
+fmi2Status backend_get_states(Instance* c, double* x) { (void)x; return no_model_exchange(c); }
+fmi2Status backend_set_states(Instance* c, const double* x) { (void)x; return no_model_exchange(c); }
+fmi2Status backend_derivatives(Instance* c, double* dx) { (void)dx; return no_model_exchange(c); }
+fmi2Status backend_nominals(Instance* c, double* x) { (void)x; return no_model_exchange(c); }
+fmi2Status backend_event(Instance* c, double* next) { (void)next; return no_model_exchange(c); }
+fmi2Status backend_completed_step(Instance* c, int* enter_event) { (void)enter_event; return no_model_exchange(c); }

@@ -59,7 +59,7 @@ static void mutex_unlock(layer_mutex* m) { pthread_mutex_unlock(m); }
 #include "layer.h"
 
 static const char* STATE_NAMES[] = {"instantiated", "initialization mode", "step complete", "step failed",
-                                    "terminated", "error"};
+                                    "terminated", "error", "event mode", "continuous-time mode"};
 
 #define INSTANCE_MAGIC 0x43444c464d55494eULL /* "CDLFMUIN" */
 #define STATE_MAGIC 0x43444c464d555354ULL    /* "CDLFMUST" */
@@ -402,6 +402,7 @@ static int model_read(Model* m, const char* resources, char* err, size_t errn) {
                 else if (strcmp(fields[0], "python_library") == 0) dst = &m->python_library;
                 else if (strcmp(fields[0], "python_home") == 0) dst = &m->python_home;
                 else if (strcmp(fields[0], "python_version") == 0) dst = &m->python_version;
+                else if (strcmp(fields[0], "interface") == 0 && strcmp(fields[1], "me") == 0) m->me = 1;
                 else if (strcmp(fields[0], "category") == 0 && m->n_categories < 64) {
                     char** cats = realloc(m->categories, sizeof(char*) * (m->n_categories + 1));
                     if (cats) { m->categories = cats; m->categories[m->n_categories++] = layer_strdup(fields[1]); }
@@ -458,7 +459,7 @@ static int trace_on(void) {
 static int in_state(Instance* c, const char* fn, unsigned mask) {
     if (mask & (1u << c->state)) return 1;
     char allowed[256] = "";
-    for (int s = 0; s <= S_ERROR; s++)
+    for (int s = 0; s <= S_CONT; s++)
         if (mask & (1u << s)) {
             if (allowed[0]) strncat(allowed, ", ", sizeof allowed - strlen(allowed) - 1);
             strncat(allowed, STATE_NAMES[s], sizeof allowed - strlen(allowed) - 1);
@@ -471,8 +472,9 @@ static int in_state(Instance* c, const char* fn, unsigned mask) {
 #define M(s) (1u << (s))
 /* FMI 2.0 lists getters from initialization mode on; hosts such as ecos read (start) values right
  * after instantiation, so that is answered too */
-#define GETTABLE (M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_TERMINATED) | M(S_ERROR))
-#define STATEFUL (M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_TERMINATED) | M(S_ERROR))
+#define GETTABLE (M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_TERMINATED) | M(S_ERROR) | \
+                  M(S_EVENT) | M(S_CONT))
+#define STATEFUL GETTABLE
 
 /* ------------------------------------------------------------------ value references */
 static const char* const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
@@ -502,8 +504,10 @@ static int check_vrs(Instance* c, const char* fn, int type, const fmi2ValueRefer
                                       (v->causality == C_PARAMETER || v->causality == C_INPUT); break;
             case S_INIT: ok = v->variability != V_CONSTANT &&
                               (v->causality == C_INPUT || (v->causality == C_PARAMETER && v->has_start)); break;
-            case S_STEP_COMPLETE: ok = v->causality == C_INPUT ||
-                                       (v->causality == C_PARAMETER && v->variability == V_TUNABLE); break;
+            case S_STEP_COMPLETE:
+            case S_EVENT: ok = v->causality == C_INPUT ||
+                               (v->causality == C_PARAMETER && v->variability == V_TUNABLE); break;
+            case S_CONT: ok = v->causality == C_INPUT && v->variability == V_CONTINUOUS; break;
             default: ok = 0;
         }
         if (!ok) {
@@ -516,6 +520,14 @@ static int check_vrs(Instance* c, const char* fn, int type, const fmi2ValueRefer
     }
     return 1;
 }
+
+/* An instance of the interface a call belongs to (logged as a usage error otherwise). */
+#define ME_ONLY()                                                                                                 \
+    if (!c->me) return fail(c, "%s: this instance was instantiated for co-simulation (model-exchange calls are " \
+                            "not allowed)", FN)
+#define CS_ONLY()                                                                                                 \
+    if (c->me) return fail(c, "%s: this instance was instantiated for model exchange (co-simulation calls are "  \
+                           "not allowed)", FN)
 
 /* ------------------------------------------------------------------ FMI: common */
 const char* fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
@@ -540,8 +552,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         host_log(&cb, name, fmi2Error, "logStatusError", "fmi2Instantiate: the instance name is NULL or empty");
         return NULL;
     }
-    if (fmuType != fmi2CoSimulation) {
-        host_log(&cb, name, fmi2Error, "logStatusError", "fmi2Instantiate: this FMU supports co-simulation only");
+    if (fmuType != fmi2CoSimulation && fmuType != fmi2ModelExchange) {
+        host_log(&cb, name, fmi2Error, "logStatusError", "fmi2Instantiate: fmuType is neither fmi2ModelExchange nor "
+                 "fmi2CoSimulation");
         return NULL;
     }
     char err[MSG_MAX] = "";
@@ -580,6 +593,13 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         instance_free(c);
         return NULL;
     }
+    if (fmuType == fmi2ModelExchange && !c->model.me) {
+        host_log(&cb, name, fmi2Error, "logStatusError", "fmi2Instantiate: this FMU supports co-simulation only (its "
+                 "modelDescription declares no ModelExchange)");
+        instance_free(c);
+        return NULL;
+    }
+    c->me = fmuType == fmi2ModelExchange;
     mutex_lock(&g_ready_lock);
     int ready = backend_ready(&c->model, err, sizeof err);
     mutex_unlock(&g_ready_lock);
@@ -678,13 +698,13 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component comp) {
     ENTER(comp, "fmi2ExitInitializationMode");
     if (!in_state(c, FN, M(S_INIT))) return fmi2Error;
     fmi2Status st = lifecycle(c, backend_exit_init(c));
-    if (st < fmi2Error) c->state = S_STEP_COMPLETE;
+    if (st < fmi2Error) c->state = c->me ? S_EVENT : S_STEP_COMPLETE; /* model exchange: in event mode (FMI 2.0, 3.2.3) */
     return st;
 }
 
 fmi2Status fmi2Terminate(fmi2Component comp) {
     ENTER(comp, "fmi2Terminate");
-    if (!in_state(c, FN, M(S_STEP_COMPLETE) | M(S_STEP_FAILED))) return fmi2Error;
+    if (!in_state(c, FN, M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_EVENT) | M(S_CONT))) return fmi2Error;
     fmi2Status st = lifecycle(c, backend_terminate(c));
     if (st < fmi2Error) c->state = S_TERMINATED;
     return st;
@@ -759,7 +779,7 @@ fmi2Status fmi2GetString(fmi2Component comp, const fmi2ValueReference vr[], size
 
 static fmi2Status set_values(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr,
                              const void* in) {
-    if (!in_state(c, fn, M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE))) return fmi2Error;
+    if (!in_state(c, fn, M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_EVENT) | M(S_CONT))) return fmi2Error;
     if (!check_vrs(c, fn, type, vr, nvr, in, 1)) return fmi2Error;
     if (nvr == 0) return fmi2OK;
     if (type == T_STRING)
@@ -792,6 +812,7 @@ fmi2Status fmi2SetString(fmi2Component comp, const fmi2ValueReference vr[], size
 fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     ENTER(comp, "fmi2DoStep");
     (void)noSetFMUStatePriorToCurrentPoint;
+    CS_ONLY();
     if (!in_state(c, FN, M(S_STEP_COMPLETE))) return fmi2Error;
     if (!isfinite(t)) return fail(c, "%s: currentCommunicationPoint %g is not finite", FN, t);
     if (!(h > 0) || !isfinite(h)) return fail(c, "%s: communicationStepSize %g must be positive and finite", FN, h);
@@ -816,12 +837,14 @@ fmi2Status fmi2DoStep(fmi2Component comp, fmi2Real t, fmi2Real h, fmi2Boolean no
 
 fmi2Status fmi2CancelStep(fmi2Component comp) {
     ENTER(comp, "fmi2CancelStep");
+    CS_ONLY();
     return fail(c, "%s: steps are synchronous; there is no step in progress", FN);
 }
 
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
                                        const fmi2Integer order[], const fmi2Real value[]) {
     ENTER(comp, "fmi2SetRealInputDerivatives");
+    CS_ONLY();
     (void)vr; (void)nvr; (void)order; (void)value;
     return fail(c, "%s: not supported (canInterpolateInputs is false)", FN);
 }
@@ -829,6 +852,7 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component comp, const fmi2ValueRefere
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component comp, const fmi2ValueReference vr[], size_t nvr,
                                         const fmi2Integer order[], fmi2Real value[]) {
     ENTER(comp, "fmi2GetRealOutputDerivatives");
+    CS_ONLY();
     (void)vr; (void)nvr; (void)order; (void)value;
     return fail(c, "%s: not supported (maxOutputDerivativeOrder is 0)", FN);
 }
@@ -843,6 +867,7 @@ fmi2Status fmi2GetDirectionalDerivative(fmi2Component comp, const fmi2ValueRefer
 
 fmi2Status fmi2GetStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Status* value) {
     ENTER(comp, "fmi2GetStatus");
+    CS_ONLY();
     if (!value) return fail(c, "%s: NULL value", FN);
     if (s == fmi2DoStepStatus) { *value = c->state == S_STEP_FAILED ? fmi2Discard : fmi2OK; return fmi2OK; }
     layer_logf(c, fmi2Discard, "%s: status kind %d is not available", FN, (int)s);
@@ -851,6 +876,7 @@ fmi2Status fmi2GetStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Status*
 
 fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Real* value) {
     ENTER(comp, "fmi2GetRealStatus");
+    CS_ONLY();
     if (!value) return fail(c, "%s: NULL value", FN);
     if (s == fmi2LastSuccessfulTime) { *value = c->time_known ? c->time : c->start_time; return fmi2OK; }
     layer_logf(c, fmi2Discard, "%s: status kind %d is not available", FN, (int)s);
@@ -859,6 +885,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Rea
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Integer* value) {
     ENTER(comp, "fmi2GetIntegerStatus");
+    CS_ONLY();
     (void)value;
     layer_logf(c, fmi2Discard, "%s: status kind %d is not available", FN, (int)s);
     return fmi2Discard;
@@ -866,6 +893,7 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component comp, const fmi2StatusKind s, fmi2
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component comp, const fmi2StatusKind s, fmi2Boolean* value) {
     ENTER(comp, "fmi2GetBooleanStatus");
+    CS_ONLY();
     if (!value) return fail(c, "%s: NULL value", FN);
     if (s == fmi2Terminated) { *value = fmi2False; return fmi2OK; }
     layer_logf(c, fmi2Discard, "%s: status kind %d is not available", FN, (int)s);
@@ -874,9 +902,130 @@ fmi2Status fmi2GetBooleanStatus(fmi2Component comp, const fmi2StatusKind s, fmi2
 
 fmi2Status fmi2GetStringStatus(fmi2Component comp, const fmi2StatusKind s, fmi2String* value) {
     ENTER(comp, "fmi2GetStringStatus");
+    CS_ONLY();
     (void)value;
     layer_logf(c, fmi2Discard, "%s: status kind %d is not available", FN, (int)s);
     return fmi2Discard;
+}
+
+/* ------------------------------------------------------------------ FMI: model exchange */
+/* a vector argument of n values: n must be the model's, the pointer non-NULL when n > 0 */
+static int check_vector(Instance* c, const char* fn, const char* what, const void* p, size_t n, size_t expected) {
+    if (n != expected) {
+        fail(c, "%s: %s = %zu, but this FMU has %zu", fn, what, n, expected);
+        return 0;
+    }
+    if (n && !p) {
+        fail(c, "%s: NULL array with %s = %zu", fn, what, n);
+        return 0;
+    }
+    return 1;
+}
+
+static fmi2Status me_status(Instance* c, fmi2Status st) {
+    if (st >= fmi2Error) { c->state = S_ERROR; return fmi2Error; }
+    return st;
+}
+
+fmi2Status fmi2EnterEventMode(fmi2Component comp) {
+    ENTER(comp, "fmi2EnterEventMode");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_EVENT) | M(S_CONT))) return fmi2Error;
+    c->state = S_EVENT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo* eventInfo) {
+    ENTER(comp, "fmi2NewDiscreteStates");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_EVENT))) return fmi2Error;
+    if (!eventInfo) return fail(c, "%s: NULL eventInfo", FN);
+    double next = INFINITY;
+    fmi2Status st = me_status(c, backend_event(c, &next));
+    eventInfo->newDiscreteStatesNeeded = fmi2False;
+    eventInfo->terminateSimulation = fmi2False;
+    eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
+    eventInfo->valuesOfContinuousStatesChanged = fmi2False;
+    eventInfo->nextEventTimeDefined = st < fmi2Error && isfinite(next) ? fmi2True : fmi2False;
+    eventInfo->nextEventTime = eventInfo->nextEventTimeDefined ? next : 0.0;
+    return st;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component comp) {
+    ENTER(comp, "fmi2EnterContinuousTimeMode");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_EVENT))) return fmi2Error;
+    c->state = S_CONT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component comp, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean* enterEventMode, fmi2Boolean* terminateSimulation) {
+    ENTER(comp, "fmi2CompletedIntegratorStep");
+    (void)noSetFMUStatePriorToCurrentPoint;
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_CONT))) return fmi2Error;
+    if (!enterEventMode || !terminateSimulation)
+        return fail(c, "%s: NULL %s", FN, enterEventMode ? "terminateSimulation" : "enterEventMode");
+    int enter = 0;
+    fmi2Status st = me_status(c, backend_completed_step(c, &enter));
+    *enterEventMode = enter && st < fmi2Error ? fmi2True : fmi2False;
+    *terminateSimulation = fmi2False;
+    return st;
+}
+
+fmi2Status fmi2SetTime(fmi2Component comp, fmi2Real time) {
+    ENTER(comp, "fmi2SetTime");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_EVENT) | M(S_CONT))) return fmi2Error;
+    if (!isfinite(time)) return fail(c, "%s: time %g is not finite", FN, time);
+    fmi2Status st = me_status(c, backend_set_time(c, time));
+    if (st < fmi2Error) {
+        c->time = time;
+        c->time_known = 1;
+    }
+    return st;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component comp, const fmi2Real x[], size_t nx) {
+    ENTER(comp, "fmi2SetContinuousStates");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_CONT))) return fmi2Error;
+    if (!check_vector(c, FN, "nx", x, nx, backend_nx(c))) return fmi2Error;
+    return nx ? me_status(c, backend_set_states(c, x)) : fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real derivatives[], size_t nx) {
+    ENTER(comp, "fmi2GetDerivatives");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_EVENT) | M(S_CONT) | M(S_TERMINATED))) return fmi2Error;
+    if (!check_vector(c, FN, "nx", derivatives, nx, backend_nx(c))) return fmi2Error;
+    return nx ? me_status(c, backend_derivatives(c, derivatives)) : fmi2OK;
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component comp, fmi2Real eventIndicators[], size_t ni) {
+    ENTER(comp, "fmi2GetEventIndicators");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_INIT) | M(S_EVENT) | M(S_CONT) | M(S_TERMINATED))) return fmi2Error;
+    /* numberOfEventIndicators="0": the samples and the W_bar window are time events, nothing crosses zero */
+    if (!check_vector(c, FN, "ni", eventIndicators, ni, 0)) return fmi2Error;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx) {
+    ENTER(comp, "fmi2GetContinuousStates");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_EVENT) | M(S_CONT) | M(S_TERMINATED))) return fmi2Error;
+    if (!check_vector(c, FN, "nx", x, nx, backend_nx(c))) return fmi2Error;
+    return nx ? me_status(c, backend_get_states(c, x)) : fmi2OK;
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component comp, fmi2Real x_nominal[], size_t nx) {
+    ENTER(comp, "fmi2GetNominalsOfContinuousStates");
+    ME_ONLY();
+    if (!in_state(c, FN, M(S_INSTANTIATED) | M(S_INIT) | M(S_EVENT) | M(S_CONT) | M(S_TERMINATED))) return fmi2Error;
+    if (!check_vector(c, FN, "nx", x_nominal, nx, backend_nx(c))) return fmi2Error;
+    return nx ? me_status(c, backend_nominals(c, x_nominal)) : fmi2OK;
 }
 
 /* ------------------------------------------------------------------ FMI: FMU states */
@@ -961,6 +1110,15 @@ fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate* FMUstate) {
     return st;
 }
 
+/* The state machine's state after a restore: a state saved in error restores the instance as usable (that is
+ * what a roll-back is for); a state saved by an instance of the other interface maps to its counterpart. */
+static FsmState restored_state(const Instance* c, FsmState saved) {
+    if (saved == S_ERROR) return c->me ? S_EVENT : S_STEP_COMPLETE;
+    if (c->me && (saved == S_STEP_COMPLETE || saved == S_STEP_FAILED)) return S_EVENT;
+    if (!c->me && (saved == S_EVENT || saved == S_CONT)) return S_STEP_COMPLETE;
+    return saved;
+}
+
 fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     ENTER(comp, "fmi2SetFMUstate");
     if (!in_state(c, FN, STATEFUL)) return fmi2Error;
@@ -969,7 +1127,7 @@ fmi2Status fmi2SetFMUstate(fmi2Component comp, fmi2FMUstate FMUstate) {
     if (!s->data) return fail(c, "%s: the FMU state is empty", FN);
     fmi2Status st = backend_state_set(c, s->data);
     if (st >= fmi2Error) { c->state = S_ERROR; return fmi2Error; }
-    c->state = s->fsm == S_ERROR ? S_STEP_COMPLETE : s->fsm;
+    c->state = restored_state(c, s->fsm);
     c->time = s->time;
     c->time_known = s->time_known;
     c->start_time = s->start_time;
@@ -1065,7 +1223,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component comp, const fmi2Byte serialized
     uint64_t n = get_u64(q + 24);
     if (n != size - head - 8) return fail(c, "%s: the serialised state is truncated or padded (%zu bytes)", FN, size);
     if (fnv1a(p, size - 8) != get_u64(p + size - 8)) return fail(c, "%s: the serialised state is corrupted (checksum)", FN);
-    if (fsm > S_ERROR) return fail(c, "%s: the serialised state is corrupted", FN);
+    if (fsm > S_CONT) return fail(c, "%s: the serialised state is corrupted", FN);
     State* s = NULL;
     if (*FMUstate) {
         s = own_state(c, FN, *FMUstate);

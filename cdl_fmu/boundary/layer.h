@@ -39,6 +39,7 @@ typedef struct {
     char* python_library;
     char* python_home;
     char* python_version;
+    int me; /* the binary serves model exchange too (the modelDescription declares it) */
     int n_categories;
     char** categories;
     unsigned nvr[N_TYPES];  /* size of the table of each type (max vr + 1) */
@@ -46,7 +47,8 @@ typedef struct {
 } Model;
 
 /* ------------------------------------------------------------------ instances */
-typedef enum { S_INSTANTIATED, S_INIT, S_STEP_COMPLETE, S_STEP_FAILED, S_TERMINATED, S_ERROR } FsmState;
+/* co-simulation: step complete and step failed; model exchange: event mode and continuous-time mode */
+typedef enum { S_INSTANTIATED, S_INIT, S_STEP_COMPLETE, S_STEP_FAILED, S_TERMINATED, S_ERROR, S_EVENT, S_CONT } FsmState;
 
 typedef struct Instance {
     uint64_t magic;
@@ -59,7 +61,8 @@ typedef struct Instance {
     void* slave; /* the backend's */
     FsmState state;
     int visible;
-    double time; /* the next expected communication point */
+    int me;      /* instantiated for model exchange */
+    double time; /* co-simulation: the next expected communication point; model exchange: the time set */
     int time_known;
     double start_time;
     char** strings; /* the strings of the last fmi2GetString */
@@ -102,6 +105,18 @@ fmi2Status backend_do_step(Instance* c, double t, double h, int* completed);
 void* backend_state_get(Instance* c, fmi2Status* st);
 fmi2Status backend_state_set(Instance* c, void* state);
 void backend_state_free(void* state);
+/* Model exchange (called only for an instance of a model that declares it). Non-finite states or derivatives
+ * answer fmi2Discard (logged, nothing changed). */
+size_t backend_nx(Instance* c);                           /* continuous states */
+fmi2Status backend_set_time(Instance* c, double t);
+fmi2Status backend_get_states(Instance* c, double* x);    /* backend_nx(c) values */
+fmi2Status backend_set_states(Instance* c, const double* x);
+fmi2Status backend_derivatives(Instance* c, double* dx);
+fmi2Status backend_nominals(Instance* c, double* x);
+/* an event at the current time: the discrete states updated; *next: the next time event (INFINITY: none) */
+fmi2Status backend_event(Instance* c, double* next);
+/* an integrator step accepted at the current time; *enter_event: a step event is due */
+fmi2Status backend_completed_step(Instance* c, int* enter_event);
 fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n); /* malloc'd */
 void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n, fmi2Status* st);
 

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
-__all__ = ["Var", "array_vars", "solver_step", "set_by_master", "changed_optional", "UNITS", "BASE_UNITS", "DEFAULT_STEP", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
+__all__ = ["Var", "States", "me_states", "array_vars", "solver_step", "set_by_master", "changed_optional", "UNITS", "BASE_UNITS", "DEFAULT_STEP", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
            "N_OMEGA", "N", "MODES"]
 
 
@@ -37,6 +37,8 @@ UNITS = {
     "m/s2": {"m": 1, "s": -2},
     "rad/s": {"rad": 1, "s": -1},
     "rad/s2": {"rad": 1, "s": -2},
+    "N/s": {"kg": 1, "m": 1, "s": -3},
+    "N.m/s": {"kg": 1, "m": 2, "s": -3},
     "1/m": {"m": -1},
     "1/m2": {"m": -2},
     "1/s": {"s": -1},
@@ -271,3 +273,46 @@ SENSOR_INTEGERS = tuple(v.name for v in SENSOR if v.type == "Integer")
 
 #: role in the fleet -> the variables of its FMU
 BY_ROLE = {"plant": PLANT, "observer": OBSERVER, "controller": CONTROLLER, "reference": REFERENCE, "sensor": SENSOR}
+
+
+@dataclass(frozen=True)
+class States:
+    """The continuous states of an FMU for FMI 2.0 Model Exchange (the native flavour), in the order of the
+    state vector a host integrates: the variables the co-simulation step integrates today.
+
+    states : the state variables' names (outputs, or the ``locals`` below).
+    units : the unit of each state's time derivative ``der(name)``.
+    locals : the states that are no output (declared as local variables).
+    """
+
+    states: tuple = ()
+    units: tuple = ()
+    locals: tuple = ()
+
+    def derivatives(self) -> list:
+        """The derivative variables ``der(name)``, in state order."""
+        return [Var(f"der({s})", "local", f"Time derivative of {s}", u, record=False)
+                for s, u in zip(self.states, self.units)]
+
+
+_W_STATES = States(tuple(v.name for v in CONTROLLER if v.name.startswith("W_hat[")),
+                   tuple(("N/s", "N.m/s")[int(v.name[-2]) - 1] for v in CONTROLLER if v.name.startswith("W_hat[")))
+
+#: the continuous states of each model (`kinematics` and `dynamics_v`; `observer_omega` and `observer_v`; the weight
+#: law); the other models have none (their outputs are functions of time and inputs, or change at events only)
+ME_STATES = {
+    "UnicyclePlant": States(("x", "y", "theta", "v", "omega"), ("m/s", "m/s", "rad/s", "m/s2", "rad/s2")),
+    "HighGainObserver": States(
+        ("theta_hat", "omega_hat_unsat", "p_x_hat", "v_hat_unsat"), ("rad/s", "rad/s2", "m/s", "m/s2"),
+        (Var("omega_hat_unsat", "local", "Estimated angular velocity before the saturation (the observer's state)",
+             "rad/s", record=False),
+         Var("v_hat_unsat", "local", "Estimated linear velocity before the saturation (the observer's state)", "m/s",
+             record=False))),
+    "CdlController": _W_STATES,
+    "TrainedCdlController": _W_STATES,
+}
+
+
+def me_states(model_name: str) -> States:
+    """The continuous states of a model by its modelName (none for a model not in :data:`ME_STATES`)."""
+    return ME_STATES.get(model_name, States())

@@ -117,9 +117,25 @@ static int plant_step_(NativeInst* n, double t, double h, char* err, size_t errn
     return 1;
 }
 
+/* model exchange: the state [x, y, theta, v, omega]; `kinematics` and `dynamics_v` with the input torques */
+static void plant_get_states(const NativeInst* n, double* z) { memcpy(z, n->x, 5 * sizeof(double)); }
+static void plant_set_states(NativeInst* n, const double* z) { memcpy(n->x, z, 5 * sizeof(double)); }
+
+static void plant_derivatives(NativeInst* n, double* dz) {
+    VehicleParams p = {n->aux[0], n->aux[1], n->aux[2], n->aux[3], n->aux[4]};
+    FrictionParams f = {n->aux[5], n->aux[6], n->aux[7], n->aux[8]};
+    const double* tau = RP(n, P_TAU);
+    double tau_v, tau_w;
+    wheel_to_body(tau[0], tau[1], &p, &tau_v, &tau_w);
+    unicycle_field(n->x[2], n->x[3], n->x[4], tau_v, tau_w, &p, &f, dz);
+}
+
+static const NativeMe PLANT_ME = {5, "der(x)", plant_get_states, plant_set_states, plant_derivatives, NULL, NULL, NULL};
+
 /* ================================================================ HighGainObserver (high_gain_observer.py) */
-enum { O_POSE, O_OUT, O_EPS, O_L1, O_L2, O_VMAX, O_WMAX };
-static const char* const OBSERVER_VARS[] = {"x", "v_hat", "eps", "l1", "l2", "v_max", "omega_max", NULL};
+enum { O_POSE, O_OUT, O_EPS, O_L1, O_L2, O_VMAX, O_WMAX, O_RAW_W, O_RAW_V };
+static const char* const OBSERVER_VARS[] = {"x", "v_hat", "eps", "l1", "l2", "v_max", "omega_max", "omega_hat_unsat",
+                                            "v_hat_unsat", NULL};
 /* aux: op[5], h_max */
 
 static int observer_init_(NativeInst* n, int fresh, char* err, size_t errn) {
@@ -151,7 +167,11 @@ static int observer_init_(NativeInst* n, int fresh, char* err, size_t errn) {
     return 1;
 }
 
-static void observer_refresh(NativeInst* n) { observer_outputs(n->x, n->aux, RP(n, O_OUT)); }
+static void observer_refresh(NativeInst* n) {
+    observer_outputs(n->x, n->aux, RP(n, O_OUT));
+    R(n, O_RAW_W) = n->x[1]; /* the estimates before the saturation: the states a model-exchange host integrates */
+    R(n, O_RAW_V) = n->x[3];
+}
 
 static int observer_step_(NativeInst* n, double t, double h, char* err, size_t errn) {
     (void)t;
@@ -162,8 +182,24 @@ static int observer_step_(NativeInst* n, double t, double h, char* err, size_t e
         return 0;
     }
     observer_step(n->x, RP(n, O_POSE), RP(n, O_OUT), n->aux, h);
+    R(n, O_RAW_W) = n->x[1];
+    R(n, O_RAW_V) = n->x[3];
     return 1;
 }
+
+/* model exchange: the state x_hat = [theta_hat, omega_hat, p_x_hat, v_hat]; `observer_omega`, `observer_v` driven
+ * by the measured pose */
+static void observer_get_states(const NativeInst* n, double* z) { memcpy(z, n->x, 4 * sizeof(double)); }
+static void observer_set_states(NativeInst* n, const double* z) { memcpy(n->x, z, 4 * sizeof(double)); }
+
+static void observer_derivatives(NativeInst* n, double* dz) {
+    ObserverParams p = {n->aux[0], n->aux[1], n->aux[2], n->aux[3], n->aux[4]};
+    const double* pose = RP(n, O_POSE);
+    observer_field(n->x[0], n->x[1], n->x[2], n->x[3], pose[0], pose[1], pose[2], &p, dz);
+}
+
+static const NativeMe OBSERVER_ME = {4, "der(theta_hat)", observer_get_states, observer_set_states,
+                                     observer_derivatives, NULL, NULL, NULL};
 
 /* ================================================================ EllipseReference (ellipse_reference.py) */
 enum { E_OUT, E_CX, E_CY, E_AX, E_AY, E_PHASE, E_RATE };
@@ -190,6 +226,8 @@ static int reference_step(NativeInst* n, double t, double h, char* err, size_t e
     return 1;
 }
 
+static void reference_set_time(NativeInst* n, double t) { n->x[0] = t; }
+
 /* ================================================================ CdlController (cdl_controller.py) */
 #define NN 25
 enum {
@@ -201,8 +239,10 @@ static const char* const CONTROLLER_VARS[] = {
     "W_bar[1,1]", "Kx", "Ky", "Kth", "Ku", "Gamma", "gamma", "beta", "degree", "m", "I", "d", "R", "r",
     "rbf_v_min", "rbf_v_max", "rbf_omega_min", "rbf_omega_max", "rbf_sigma", "wbar_start", "wbar_end",
     "W_learned[1,1]", "S:mode", NULL};
-/* x: integral[50], covered; aux: learning, vp[5], cp[7], mu_v[25], mu_w[25], S[25], u_tilde[2], work[50] */
+/* x: integral[50], covered, and for model exchange the weights and time of the last completed step (W_prev[50],
+ * t_prev); aux: learning, vp[5], cp[7], mu_v[25], mu_w[25], S[25], u_tilde[2], work[50] */
 enum { A_LEARN = 0, A_VP = 1, A_CP = 6, A_MUV = 13, A_MUW = 38, A_S = 63, A_UT = 88, A_WORK = 90, A_END = 140 };
+enum { X_COVERED = 2 * NN, X_WPREV = 2 * NN + 1, X_TPREV = 4 * NN + 1, X_CONTROLLER = 4 * NN + 2 };
 
 static void publish_wbar(NativeInst* n) {
     double covered = n->x[2 * NN];
@@ -266,6 +306,8 @@ static int controller_init(NativeInst* n, int fresh, char* err, size_t errn) {
         double* W = RP(n, C_W); /* the weights live in the W_hat outputs */
         for (int i = 0; i < 2 * NN; i++) W[i] = learning ? 0.0 : WL[i];
         for (int i = 0; i <= 2 * NN; i++) n->x[i] = 0.0;
+        for (int i = 0; i < 2 * NN; i++) n->x[X_WPREV + i] = W[i];
+        n->x[X_TPREV] = n->start_time;
         for (int i = 0; i < NN; i++) n->aux[A_S + i] = 0.0;
         n->aux[A_UT] = n->aux[A_UT + 1] = 0.0;
     }
@@ -292,6 +334,57 @@ static int controller_step(NativeInst* n, double t, double h, char* err, size_t 
     }
     return 1;
 }
+
+/* model exchange: the state W_hat (its outputs); `weight_updating_law` as W_hat' = c - a W_hat with S(X), u_tilde
+ * at the current inputs (learning; zero in experience: `input_exp`) */
+static void controller_get_states(const NativeInst* n, double* z) { memcpy(z, &n->r[n->vr[C_W]], 2 * NN * sizeof(double)); }
+
+static void controller_set_states(NativeInst* n, const double* z) {
+    memcpy(RP(n, C_W), z, 2 * NN * sizeof(double));
+    weight_norm1(RP(n, C_W), NN, RP(n, C_NORMS));
+}
+
+static void controller_derivatives(NativeInst* n, double* dz) {
+    if (!n->aux[A_LEARN]) {
+        for (int i = 0; i < 2 * NN; i++) dz[i] = 0.0;
+        return;
+    }
+    const double* cp = n->aux + A_CP; /* Kx, Ky, Kth, Ku, Gamma, gamma, beta */
+    const double *S = n->aux + A_S, *u_tilde = n->aux + A_UT, *nsum = RP(n, C_NSUM), *W = RP(n, C_W);
+    double a = cp[5] + cp[6] * R(n, C_DEGREE);
+    for (int i = 0; i < NN; i++)
+        for (int j = 0; j < 2; j++) {
+            double c = cp[4] * S[i] * u_tilde[j] + cp[6] * nsum[2 * i + j];
+            dz[2 * i + j] = c - a * W[2 * i + j];
+        }
+}
+
+/* W_bar: the trapezoid of W_hat over the completed step inside the window (`W_bar`, as in co-simulation) */
+static int controller_completed(NativeInst* n) {
+    double* W = RP(n, C_W);
+    double covered = window_segment(n->x, 2 * NN, R(n, C_TA), R(n, C_TB), n->x[X_TPREV], n->x + X_WPREV, n->time, W);
+    if (covered > 0.0) {
+        n->x[X_COVERED] += covered;
+        publish_wbar(n);
+    }
+    memcpy(n->x + X_WPREV, W, 2 * NN * sizeof(double));
+    n->x[X_TPREV] = n->time;
+    return 0;
+}
+
+/* the window's start and end are time events */
+static double controller_next_event(const NativeInst* n) {
+    double t_a = R(n, C_TA), t_b = R(n, C_TB);
+    if (n->time < t_a) return t_a;
+    if (n->time < t_b) return t_b;
+    return INFINITY;
+}
+
+static void controller_event(NativeInst* n) { publish_wbar(n); }
+
+static const NativeMe CONTROLLER_ME = {2 * NN, "der(W_hat[1,1])", controller_get_states, controller_set_states,
+                                       controller_derivatives, controller_next_event, controller_completed,
+                                       controller_event};
 
 /* ================================================================ PoseSensor (pose_sensor.py, core/sensor.py) */
 /* y_n = q(p(t_n) + sigma z_n) at the sample instants t_n = n T (T = 0: every communication point), held, L samples
@@ -387,7 +480,8 @@ static int sensor_init(NativeInst* n, int fresh, char* err, size_t errn) {
 }
 
 static void sensor_refresh(NativeInst* n) {
-    const double* y = sensor_measure(n, n->x[X_T]);
+    /* model exchange: a new sample at events only (sensor_event); the first one when initialization ends */
+    const double* y = (!n->me || n->x[X_HAS] == 0.0) ? sensor_measure(n, n->x[X_T]) : n->x + X_HELD;
     for (int c = 0; c < 3; c++) RP(n, S_OUT)[c] = y[c];
 }
 
@@ -397,6 +491,24 @@ static int sensor_step(NativeInst* n, double t, double h, char* err, size_t errn
     n->x[X_T] = t + h;
     return 1;
 }
+
+/* model exchange: the samples are events, at t_n = n T (time events), or at every completed integrator step when
+ * T = 0 (step events: the co-simulation's every communication point); between events the outputs are constant */
+static void sensor_set_time(NativeInst* n, double t) { n->x[X_T] = t; }
+
+static double sensor_next_event(const NativeInst* n) {
+    double period = n->aux[A_PERIOD];
+    return period > 0.0 ? n->x[X_NNEXT] * period : INFINITY;
+}
+
+static int sensor_completed(NativeInst* n) { return n->aux[A_PERIOD] == 0.0; }
+
+static void sensor_event(NativeInst* n) {
+    const double* y = sensor_measure(n, n->time);
+    for (int c = 0; c < 3; c++) RP(n, S_OUT)[c] = y[c];
+}
+
+static const NativeMe SENSOR_ME = {0, NULL, NULL, NULL, NULL, sensor_next_event, sensor_completed, sensor_event};
 
 /* ================================================================ LaplacianExchange<n> (laplacian_exchange.py) */
 /* inputs W_<i>[k,j], outputs neighbour_sum_<i>[k,j] = sum_m a_im W_m (neighbours m in increasing order, one term at
@@ -446,16 +558,20 @@ static int exchange_step(NativeInst* n, double t, double h, char* err, size_t er
 
 /* ================================================================ the table */
 static const NativeModel MODELS[] = {
-    {"UnicyclePlant", 5, 9, PLANT_VARS, plant_init, plant_refresh, plant_step_},
-    {"HighGainObserver", 4, 6, OBSERVER_VARS, observer_init_, observer_refresh, observer_step_},
-    {"EllipseReference", 1, 6, REFERENCE_VARS, reference_init, reference_refresh, reference_step},
-    {"CdlController", 2 * NN + 1, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step},
-    {"TrainedCdlController", 2 * NN + 1, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step},
-    {"PoseSensor", X_SAMPLES + 3, ZIG_DOUBLES + 8, SENSOR_VARS, sensor_init, sensor_refresh, sensor_step},
+    {"UnicyclePlant", 5, 9, PLANT_VARS, plant_init, plant_refresh, plant_step_, &PLANT_ME, NULL},
+    {"HighGainObserver", 4, 6, OBSERVER_VARS, observer_init_, observer_refresh, observer_step_, &OBSERVER_ME, NULL},
+    {"EllipseReference", 1, 6, REFERENCE_VARS, reference_init, reference_refresh, reference_step, NULL,
+     reference_set_time},
+    {"CdlController", X_CONTROLLER, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step,
+     &CONTROLLER_ME, NULL},
+    {"TrainedCdlController", X_CONTROLLER, A_END, CONTROLLER_VARS, controller_init, controller_refresh,
+     controller_step, &CONTROLLER_ME, NULL},
+    {"PoseSensor", X_SAMPLES + 3, ZIG_DOUBLES + 8, SENSOR_VARS, sensor_init, sensor_refresh, sensor_step, &SENSOR_ME,
+     sensor_set_time},
 };
 
 static const NativeModel EXCHANGE = {"LaplacianExchange", 0, 1, EXCHANGE_VARS, exchange_init, exchange_refresh,
-                                     exchange_step};
+                                     exchange_step, NULL, NULL};
 
 const NativeModel* native_model(const char* model_name) {
     if (!model_name) return NULL;

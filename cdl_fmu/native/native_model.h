@@ -14,6 +14,25 @@
 #define NATIVE_ERR 1024
 
 struct NativeModel;
+struct NativeInst;
+
+/* Model Exchange (FMI 2.0) of a model: its continuous states, their derivatives and its events. The
+ * derivatives are the very functions the co-simulation step integrates (cdl_core.c); a host's solver
+ * integrates them instead. */
+typedef struct NativeMe {
+    size_t nz;             /* continuous states */
+    const char* der_first; /* the first of the nz derivative variables der(...) (consecutive value references) */
+    void (*get_states)(const struct NativeInst* n, double* z);
+    void (*set_states)(struct NativeInst* n, const double* z);
+    /* dz at the current time, states and inputs (the backend refreshes the outputs first) */
+    void (*derivatives)(struct NativeInst* n, double* dz);
+    /* the time of the next time event after the current time (INFINITY: none) */
+    double (*next_event)(const struct NativeInst* n);
+    /* an integrator step was completed at the current time: 1 when that is an event (a step event) */
+    int (*completed)(struct NativeInst* n);
+    /* the discrete states at an event at the current time */
+    void (*event)(struct NativeInst* n);
+} NativeMe;
 
 typedef struct NativeInst {
     const char* instance_name;
@@ -29,9 +48,12 @@ typedef struct NativeInst {
     int initialized, dirty;
     char* failure;           /* the first failure: later steps are refused with it */
     double start_time;
+    double time;             /* model exchange: the time the host set */
+    int me;                  /* instantiated for model exchange */
     double solver_step;      /* 0: the model has no internal step */
     const struct NativeModel* m;
     size_t vr[NATIVE_MAX_VARS]; /* the model's variables (first value reference of each block) */
+    size_t der_vr;           /* model exchange: the first derivative variable's value reference */
 } NativeInst;
 
 typedef struct NativeModel {
@@ -47,6 +69,9 @@ typedef struct NativeModel {
     void (*refresh)(NativeInst* n);
     /* one (sub)step from t over h with the inputs held; 0 with a message when the step is refused */
     int (*step)(NativeInst* n, double t, double h, char* err, size_t errn);
+    /* model exchange; a model without continuous states or events has only set_time, or nothing */
+    const NativeMe* me;
+    void (*set_time)(NativeInst* n, double t); /* NULL: its outputs do not depend on time */
 } NativeModel;
 
 /* the models of models.c, by modelName (NULL: none) */

@@ -177,19 +177,40 @@ def test_native_pose_sensor_is_the_python_one_and_keeps_its_generator_in_the_sta
 def test_the_native_model_description_is_the_python_one(fmu_cache, native_fmus, model):
     """The same declarations: variables (names, value references, causality, variability, units, start values),
     units, dependencies and the default experiment are equal element for element; the native one differs only in
-    needsExecutionTool="false", its SourceFiles and its GUID."""
+    needsExecutionTool="false", its SourceFiles, its GUID and what model exchange adds: ``<ModelExchange>``, the
+    continuous states and their ``der(...)`` variables appended as locals (no existing value reference moves),
+    their units, ``ModelStructure/Derivatives`` and those locals in ``InitialUnknowns``."""
     import zipfile
     from xml.etree import ElementTree
+
+    from cdl_fmu.fmi.interface import me_states
 
     def md(d):
         with zipfile.ZipFile(d / f"{model}.fmu") as zf:
             return ElementTree.fromstring(zf.read("modelDescription.xml"))
 
+    def xml(el):
+        return ElementTree.tostring(el)
+
     py, nat = md(fmu_cache), md(native_fmus)
-    for tag in ("ModelVariables", "ModelStructure", "UnitDefinitions", "DefaultExperiment", "LogCategories"):
-        assert ElementTree.tostring(py.find(tag)) == ElementTree.tostring(nat.find(tag)), tag
+    for tag in ("DefaultExperiment", "LogCategories"):
+        assert xml(py.find(tag)) == xml(nat.find(tag)), tag
+    pv, nv = list(py.find("ModelVariables")), list(nat.find("ModelVariables"))
+    assert [xml(v).strip() for v in pv] == [xml(v).strip() for v in nv[:len(pv)]]
+    states = me_states(model)
+    extra = [v.name for v in states.locals] + [f"der({s})" for s in states.states]
+    assert [v.get("name") for v in nv[len(pv):]] == extra
+    assert all(v.get("causality") == "local" for v in nv[len(pv):])
+    assert xml(py.find("ModelStructure/Outputs")) == xml(nat.find("ModelStructure/Outputs"))
+    derivatives = nat.find("ModelStructure/Derivatives")
+    assert [int(u.get("index")) for u in (derivatives if derivatives is not None else [])] == \
+           list(range(len(pv) + len(states.locals) + 1, len(nv) + 1))
+    assert {u.get("name") for u in py.find("UnitDefinitions")} <= {u.get("name") for u in nat.find("UnitDefinitions")}
     assert {k: v for k, v in py.attrib.items() if k != "guid"} == {k: v for k, v in nat.attrib.items() if k != "guid"}
     assert py.get("guid") != nat.get("guid")
+    assert py.find("ModelExchange") is None
+    me = nat.find("ModelExchange")
+    assert me.get("modelIdentifier") == nat.find("CoSimulation").get("modelIdentifier")
     cs_py, cs_nat = py.find("CoSimulation"), nat.find("CoSimulation")
     assert cs_py.get("needsExecutionTool") == "true" and cs_nat.get("needsExecutionTool") == "false"
     assert {k: v for k, v in cs_py.attrib.items() if k != "needsExecutionTool"} == \

@@ -1,0 +1,193 @@
+"""Model exchange: one fixed-step RK4 across every instance's continuous states, the FMUs' equations
+integrated by the master (FMI 2.0 model exchange), so that nothing is held over a step.
+
+The fleet's state is one vector ``Z`` (every instance's continuous states, in instance order). A step
+from t to t + h is classical RK4 on it, as :func:`cdl_fmu.core.integrators.rk4_step` and the monolithic
+engine do it, with every stage evaluated through the FMI calls:
+
+    K1 = f(t, Z)                               (the communication at t has set Z and every input)
+    K2 = f(t + h/2, Z + h/2 K1),  K3 = f(t + h/2, Z + h/2 K2),  K4 = f(t + h, Z + h K3)
+    Z <- Z + h/6 (K1 + 2 K2 + 2 K3 + K4)
+
+where f at a stage is: fmi2SetTime and fmi2SetContinuousStates on every instance, the outputs read and
+the inputs set as a communication does (state outputs, the Laplacian exchange's neighbour sums, the
+feedthrough outputs in their evaluation order, the other inputs), and fmi2GetDerivatives. The step ends
+with fmi2SetTime(t + h), fmi2SetContinuousStates(Z) and fmi2CompletedIntegratorStep on every instance
+(where the controllers add the step to their W_bar window). Time events (the W_bar window's ends, the
+sensor's samples) and step events are handled at the step boundaries: after the communication at t + h,
+each instance with an event due enters event mode, updates its discrete states and returns to
+continuous time, and the communication is done again, so that what changed reaches the other inputs.
+
+The algorithm is a :class:`~orchestrator.master.Plan` like the co-simulation ones, with the actions of
+model exchange (:data:`ME_KINDS`); the Python loop runs it here and the compiled loop in C
+(:mod:`orchestrator.compiled`), with the same arithmetic in the same order, so both give the same bits.
+"""
+from __future__ import annotations
+
+import math
+from typing import List
+
+import numpy as np
+
+from .master import Algorithm, Op, Plan, Wiring, _feed, _read
+
+__all__ = ["ModelExchangeRK4", "ME_KINDS", "STAGE_TIME", "event_due"]
+
+#: the actions of model exchange: ``time`` (fmi2SetTime at a stage time, ``segment``), ``states``
+#: (fmi2SetContinuousStates from Z or from the stage vector), ``derivs`` (fmi2GetDerivatives into K[segment]),
+#: ``stage`` (the stage vector from Z and the previous slope), ``combine`` (the RK4 update of Z), ``clock`` (the
+#: time of the step's end, for the event check), ``completed`` (fmi2CompletedIntegratorStep), ``events`` (the
+#: instances' due events; when none is due the next ``n`` actions are skipped)
+ME_KINDS = ("time", "states", "derivs", "stage", "combine", "clock", "completed", "events")
+
+#: stage -> (time offset in h, slope coefficient in h): t + c h and Z + c h K[stage - 1]
+STAGE_TIME = {1: 0.5, 2: 0.5, 3: 1.0}
+
+
+def event_due(t: float, next_event: float) -> bool:
+    """Whether a time event at ``next_event`` is due at a step boundary t (reached, up to rounding)."""
+    return t >= next_event - 1e-9 * max(1.0, abs(next_event))
+
+
+class ModelExchangeRK4(Algorithm):
+    """Fixed-step RK4 over the model-exchange FMUs of a wiring (every instance instantiated for model
+    exchange)."""
+
+    name = "rk4"
+
+    def __init__(self, wiring: Wiring):
+        insts = wiring.system.instances
+        self.me = [n for n in insts]
+        self.stateful = [n for n in insts if insts[n].nx > 0]
+        offsets, pos = {}, 0
+        for n in self.stateful:
+            offsets[n] = (pos, pos + insts[n].nx)
+            pos += insts[n].nx
+        #: (first, end) of each stateful instance's states in Z
+        self.offsets = offsets
+        self.Z = np.zeros(pos)
+        self.Zs = np.zeros(pos)
+        self.K = np.zeros((4, pos))
+        self._tmp = np.zeros(pos)
+        #: the time of the last step's end (the event check's time) and each instance's next time event
+        self.clock = [0.0]
+        self.next_event = {n: math.inf for n in self.me}
+        self.pending = {n: False for n in self.me}
+        super().__init__(wiring)
+        for n in self.stateful:  # Z from the instances (their initial states)
+            a, b = offsets[n]
+            insts[n].states_getter(self.Z[a:b])()
+
+    # ------------------------------------------------------------ the plan
+    def evaluation(self, w: Wiring) -> List[Op]:
+        """A communication: every output read and every input set (the exchange between the state outputs and
+        the feedthrough ones)."""
+        ops = [_read(n) for n in w.readers_state] + [Op("start"), Op("finish")]
+        ft = set(w.ft_order)
+        for n in w.ft_order:
+            ops += _feed(w, n) + [_read(n, "fo")]
+        for n in w.writers:
+            if n not in ft:
+                ops += _feed(w, n)
+        return ops
+
+    def make_plan(self, w: Wiring) -> Plan:
+        evaluate = self.evaluation(w)
+        step = [Op("derivs", n, "0") for n in self.stateful]  # K1 at the communication's (t, Z)
+        for s in (1, 2, 3):
+            time = "1/2" if STAGE_TIME[s] == 0.5 else "1"
+            step += [Op("stage", segment=str(s))] + [Op("time", n, time) for n in self.me]
+            step += [Op("states", n, "stage") for n in self.stateful] + evaluate
+            step += [Op("derivs", n, str(s)) for n in self.stateful]
+        step += [Op("combine"), Op("clock")] + [Op("time", n, "1") for n in self.me]
+        step += [Op("states", n, "z") for n in self.stateful] + [Op("completed", n) for n in self.me]
+        communicate = evaluate + [Op("events", segment="due", n=len(evaluate))] + evaluate
+        # after initialization every instance is in event mode: its first discrete states, at the inputs of t0
+        prologue = evaluate + [Op("events", segment="initial")]
+        return Plan(prologue=tuple(prologue), communicate=tuple(communicate), step=tuple(step))
+
+    # ------------------------------------------------------------ the Python loop
+    def _call(self, op: Op, timed: bool = False):
+        if op.kind not in ME_KINDS:
+            return super()._call(op, timed)
+        insts = self.w.system.instances
+        Z, Zs, K, tmp = self.Z, self.Zs, self.K, self._tmp
+        if op.kind == "time":
+            set_time = insts[op.inst].timer()
+            c = {"0": 0.0, "1/2": 0.5, "1": 1.0}[op.segment]
+            if c == 0.0:
+                return lambda t, h: set_time(t)
+            if c == 1.0:
+                return lambda t, h: set_time(t + h)
+            return lambda t, h: set_time(t + 0.5 * h)
+        if op.kind == "states":
+            a, b = self.offsets[op.inst]
+            f = insts[op.inst].states_setter((Z if op.segment == "z" else Zs)[a:b])
+            return lambda t, h: f()
+        if op.kind == "derivs":
+            a, b = self.offsets[op.inst]
+            f = insts[op.inst].derivatives_reader(K[int(op.segment), a:b])
+            return (lambda t, h: f()) if timed else f
+        if op.kind == "stage":
+            s = int(op.segment)
+            prev = K[s - 1]
+            if STAGE_TIME[s] == 0.5:
+                def stage(t, h):  # Z + 0.5 h K, as rk4_step: (0.5 h) K first
+                    np.multiply(prev, 0.5 * h, out=tmp)
+                    np.add(Z, tmp, out=Zs)
+            else:
+                def stage(t, h):
+                    np.multiply(prev, h, out=tmp)
+                    np.add(Z, tmp, out=Zs)
+            return stage
+        if op.kind == "combine":
+            def combine(t, h):  # Z + (h / 6) (K1 + 2 K2 + 2 K3 + K4), as rk4_combine
+                acc = K[0] + 2.0 * K[1]
+                acc += 2.0 * K[2]
+                acc += K[3]
+                acc *= h / 6.0
+                np.add(Z, acc, out=Z)
+            return combine
+        if op.kind == "clock":
+            clock = self.clock
+
+            def tick(t, h):
+                clock[0] = t + h
+            return tick
+        if op.kind == "completed":
+            completed, pending, name = insts[op.inst].completer(), self.pending, op.inst
+
+            def complete(t, h):
+                pending[name] = completed()
+            return complete
+        # events
+        handlers = {n: insts[n].event_handler() for n in self.me}
+        nxt, pending, clock = self.next_event, self.pending, self.clock
+        if op.segment == "initial":
+            def initial():
+                for n, handle in handlers.items():
+                    nxt[n] = handle(initial=True)
+                    pending[n] = False
+                return 0
+            return initial
+        skip = op.n
+
+        def due():
+            happened = False
+            for n, handle in handlers.items():
+                if pending[n] or event_due(clock[0], nxt[n]):
+                    nxt[n] = handle()
+                    pending[n] = False
+                    happened = True
+            return 0 if happened else skip
+        return due
+
+    def communicate(self) -> None:
+        if not self.started:
+            for f in self._prologue:
+                f()
+        ops, i = self._communicate, 0
+        while i < len(ops):
+            skip = ops[i]()
+            i += 1 + (skip or 0)
+        self.started = False
