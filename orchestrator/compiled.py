@@ -46,8 +46,14 @@ BLOCK_SECONDS = 0.1
 #: them to when the observers read them (shorter blocks, rather than rows fetched back from main memory)
 BLOCK_BYTES = 1 << 18
 
-_KIND = {"read": 1, "write": 2, "copy": 3, "step": 4, "start": 5, "finish": 6}
-_FUNCTION = {"read": "fmi2GetReal", "write": "fmi2SetReal", "step": "fmi2DoStep"}
+_KIND = {"read": 1, "write": 2, "copy": 3, "step": 4, "start": 5, "finish": 6, "time": 7, "states": 8, "derivs": 9,
+         "stage": 10, "combine": 11, "clock": 12, "completed": 13, "events": 14}
+_FUNCTION = {"read": "fmi2GetReal", "write": "fmi2SetReal", "step": "fmi2DoStep", "time": "fmi2SetTime",
+             "states": "fmi2SetContinuousStates", "derivs": "fmi2GetDerivatives",
+             "completed": "fmi2CompletedIntegratorStep", "events": "fmi2NewDiscreteStates"}
+#: the model-exchange functions of every instance, in the order of loop.c's Me
+_ME_FUNCTIONS = ("fmi2SetTime", "fmi2SetContinuousStates", "fmi2GetDerivatives", "fmi2CompletedIntegratorStep",
+                 "fmi2EnterEventMode", "fmi2NewDiscreteStates", "fmi2EnterContinuousTimeMode")
 _NOT_FINITE, _FMI_FAILED, _REMOTE_FAILED = 2, 1, 3
 
 
@@ -71,18 +77,24 @@ class _Exchange(ctypes.Structure):
                 ("weights", _P), ("W_local", _P), ("W_full", _P), ("remote", _I64), ("mpi", _P)]
 
 
+class _Me(ctypes.Structure):
+    _fields_ = [(f, _P) for f in ("set_time", "set_states", "get_derivs", "completed", "enter_event", "new_discrete",
+                                  "enter_cont", "Z", "Zs", "K", "tmp")] + \
+               [("nz", _I64), ("next_event", _P), ("pending", _P), ("clock", _P)]
+
+
 class _Loop(ctypes.Structure):
     _fields_ = [("n_instances", _I64), ("components", _P), ("get_real", _P), ("set_real", _P), ("do_step", _P),
                 ("ops", _P), ("program", (_I64 * 2) * 3), ("vr", _P), ("copy_src", _P), ("copy_dst", _P),
                 ("bus", _P), ("bus_len", _I64), ("exchanges", _P), ("n_exchanges", _I64), ("remote", REMOTE_FN),
                 ("py_error", _P), ("py_clear", _P), ("watched", _P), ("n_watched", _I64), ("started", _I64),
                 ("fail_kind", _I64), ("fail_op", _I64), ("fail_who", _I64), ("fail_status", _I64),
-                ("fail_slot", _I64), ("fail_k", _I64)]
+                ("fail_slot", _I64), ("fail_k", _I64), ("me", _P)]
 
 
 def _abi() -> int:
     return (ctypes.sizeof(_Loop) * 1000000000 + ctypes.sizeof(_Exchange) * 1000000 + ctypes.sizeof(_Mpi) * 1000
-            + ctypes.sizeof(_Op))
+            + ctypes.sizeof(_Op) + ctypes.sizeof(_Me) * 100000)
 
 
 def _compiler() -> Optional[str]:
@@ -142,7 +154,7 @@ def supports(algo, observers: Sequence) -> Optional[str]:
     if not hasattr(algo, "plan"):
         return f"the stepping algorithm {type(algo).__name__} has no plan"
     if any(op.kind not in _KIND for op in (*algo.plan.prologue, *algo.plan.communicate, *algo.plan.step)):
-        return "model exchange runs in the Python loop"
+        return "an action the compiled loop does not know"
     if any(not isinstance(f, BoundExchange) for f in algo.w.functions):
         return "a function other than the Laplacian exchange"
     lacking = [type(o).__name__ for o in observers if not hasattr(o, "observe_block")]
@@ -221,9 +233,19 @@ class CompiledLoop:
         comps = [getattr(inst.component, "value", inst.component) for inst in self.instances]
         self._components = (ctypes.c_void_p * n)(*comps)
         fns = [inst.fmu._functions for inst in self.instances]
-        self._get, self._set, self._step = ((ctypes.c_void_p * n)(*[ctypes.cast(f[name], ctypes.c_void_p).value
-                                                                    for f in fns])
-                                            for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
+
+        def table(name):  # NULL where an instance has no such function (fmi2DoStep of model exchange)
+            return (ctypes.c_void_p * n)(*[ctypes.cast(f[name], ctypes.c_void_p).value if name in f else None
+                                           for f in fns])
+
+        self._get, self._set, self._step = (table(name) for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
+        self._me = None
+        if hasattr(self.algo, "Z"):  # model exchange: the functions and the algorithm's own RK4 arrays
+            a = self.algo
+            self._me_tables = [table(name) for name in _ME_FUNCTIONS]
+            self._me = _Me(*[ctypes.cast(t, _P) for t in self._me_tables],
+                           a.Z.ctypes.data, a.Zs.ctypes.data, a.K.ctypes.data, a._tmp.ctypes.data, len(a.Z),
+                           a.next_event.ctypes.data, a.pending.ctypes.data, a.clock.ctypes.data)
 
     def _compile_programs(self) -> list:
         """The plan's three programs as rows of ``Op``, with the value references and copy pairs they use;
@@ -245,6 +267,16 @@ class CompiledLoop:
                     a, count = len(csrc), len(src)
                     csrc += src.tolist()
                     cdst += dst.tolist()
+                elif op.kind == "time":
+                    a = {"0": 0, "1/2": 1, "1": 2}[op.segment]
+                elif op.kind in ("states", "derivs"):
+                    a, end = self.algo.offsets[op.inst]
+                    count = end - a
+                    b = (op.segment == "stage") if op.kind == "states" else int(op.segment)
+                elif op.kind == "stage":
+                    a = int(op.segment)
+                elif op.kind == "events":
+                    a, count = int(op.segment == "initial"), op.n
                 ops.append(_Op(_KIND[op.kind], who, count, a, b))
                 self.op_kinds.append(op.kind)
         self._ops = (_Op * max(1, len(ops)))(*ops)
@@ -277,6 +309,7 @@ class CompiledLoop:
         L.py_error = ctypes.cast(ctypes.pythonapi.PyErr_Occurred, _P).value
         L.py_clear = ctypes.cast(ctypes.pythonapi.PyErr_Clear, _P).value
         L.watched, L.n_watched = self.watched.ctypes.data, len(self.watched)
+        L.me = ctypes.cast(ctypes.pointer(self._me), _P) if self._me is not None else None
         return L
 
     def _compile_exchanges(self, functions):

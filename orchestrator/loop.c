@@ -41,7 +41,21 @@ typedef int (*remote_fn)(int64_t exchange, int64_t phase);
 typedef int (*mpi_start_fn)(void* request);
 typedef int (*mpi_wait_fn)(void* request, void* status);
 
-enum { OP_READ = 1, OP_WRITE = 2, OP_COPY = 3, OP_STEP = 4, OP_START = 5, OP_FINISH = 6 };
+/* model exchange (orchestrator/model_exchange.py: ME_KINDS) */
+typedef int (*set_time_fn)(void*, double);
+typedef int (*set_states_fn)(void*, const double*, size_t);
+typedef int (*get_derivs_fn)(void*, double*, size_t);
+typedef int (*completed_fn)(void*, int, int*, int*);
+typedef int (*mode_fn)(void*);
+typedef struct { /* fmi2EventInfo (fmi2Boolean is int) */
+    int newDiscreteStatesNeeded, terminateSimulation, nominalsOfContinuousStatesChanged,
+        valuesOfContinuousStatesChanged, nextEventTimeDefined;
+    double nextEventTime;
+} EventInfo;
+typedef int (*new_discrete_fn)(void*, EventInfo*);
+
+enum { OP_READ = 1, OP_WRITE = 2, OP_COPY = 3, OP_STEP = 4, OP_START = 5, OP_FINISH = 6, OP_TIME = 7, OP_STATES = 8,
+       OP_DERIVS = 9, OP_STAGE = 10, OP_COMBINE = 11, OP_CLOCK = 12, OP_COMPLETED = 13, OP_EVENTS = 14 };
 enum { PROLOGUE = 0, COMMUNICATE = 1, STEP = 2 };
 /* what stopped a block (Loop.fail_kind) */
 enum { DONE = 0, FMI_FAILED = 1, NOT_FINITE = 2, REMOTE_FAILED = 3 };
@@ -85,6 +99,23 @@ typedef struct {
     Mpi* mpi;                     /* NULL: the remote halves call back */
 } Exchange;
 
+/* Model exchange: every instance's model-exchange functions, and the RK4 state of the algorithm
+ * (ModelExchangeRK4's own arrays, shared with the Python loop) */
+typedef struct {
+    const set_time_fn* set_time;
+    const set_states_fn* set_states;
+    const get_derivs_fn* get_derivs;
+    const completed_fn* completed;
+    const mode_fn* enter_event;
+    const new_discrete_fn* new_discrete;
+    const mode_fn* enter_cont;
+    double *Z, *Zs, *K, *tmp;     /* the fleet's states, the stage states, the four slopes (4 x nz), scratch */
+    int64_t nz;
+    double* next_event;           /* per instance: its next time event (inf: none) */
+    int64_t* pending;             /* per instance: a step event is due */
+    double* clock;                /* the time of the last step's end */
+} Me;
+
 typedef struct {
     int64_t n_instances;
     void* const* components;
@@ -110,7 +141,31 @@ typedef struct {
     int64_t started;              /* the exchange was started by the last step (the plan's prologue is skipped) */
     /* what stopped the last block */
     int64_t fail_kind, fail_op, fail_who, fail_status, fail_slot, fail_k;
+    Me* me;                       /* model exchange (NULL: co-simulation) */
 } Loop;
+
+/* orchestrator.model_exchange.event_due */
+static int event_due(double t, double next) { return t >= next - 1e-9 * fmax(1.0, fabs(next)); }
+
+/* An event of instance i at the time set: event mode (not after initialization, which ends in it), the discrete
+ * states until none are needed, continuous-time mode; the next time event into next_event[i]. The status of the
+ * call that failed, or 0. */
+static int handle_event(Loop* L, int64_t i, int initial) {
+    Me* me = L->me;
+    void* c = L->components[i];
+    EventInfo info;
+    int status;
+    if (!initial && (status = me->enter_event[i](c)) > 1) return status;
+    info.newDiscreteStatesNeeded = 1;
+    while (info.newDiscreteStatesNeeded) {
+        if ((status = me->new_discrete[i](c, &info)) > 1) return status;
+        if (info.terminateSimulation) return 2;
+    }
+    if ((status = me->enter_cont[i](c)) > 1) return status;
+    me->next_event[i] = info.nextEventTimeDefined ? info.nextEventTime : INFINITY;
+    me->pending[i] = 0;
+    return 0;
+}
 
 static void exchange_start(Exchange* e, const double* bus) {
     const int64_t m = e->rows * e->width;
@@ -225,10 +280,75 @@ static int run_program(Loop* L, int which, double t, double h) {
                     exchange_finish(&L->exchanges[e], bus);
                 }
                 break;
+            case OP_TIME: { /* t, t + h/2 or t + h, as the Python loop computes them */
+                double at = op->a == 0 ? t : op->a == 1 ? t + 0.5 * h : t + h;
+                status = L->me->set_time[op->who](L->components[op->who], at);
+                break;
+            }
+            case OP_STATES:
+                status = L->me->set_states[op->who](L->components[op->who], (op->b ? L->me->Zs : L->me->Z) + op->a,
+                                                    (size_t)op->n);
+                break;
+            case OP_DERIVS:
+                status = L->me->get_derivs[op->who](L->components[op->who], L->me->K + op->b * L->me->nz + op->a,
+                                                    (size_t)op->n);
+                break;
+            case OP_STAGE: { /* Zs = Z + c K[s - 1], c = h/2, h/2, h: (c K) first, as rk4_step */
+                Me* me = L->me;
+                const double c = op->a == 3 ? h : 0.5 * h;
+                const double* Kp = me->K + (op->a - 1) * me->nz;
+                for (int64_t i = 0; i < me->nz; i++) {
+                    me->tmp[i] = Kp[i] * c;
+                    me->Zs[i] = me->Z[i] + me->tmp[i];
+                }
+                break;
+            }
+            case OP_COMBINE: { /* Z + (h / 6) (K1 + 2 K2 + 2 K3 + K4), in rk4_combine's order */
+                Me* me = L->me;
+                const int64_t nz = me->nz;
+                const double* K = me->K;
+                for (int64_t i = 0; i < nz; i++) {
+                    double acc = K[i] + 2.0 * K[nz + i];
+                    acc = acc + 2.0 * K[2 * nz + i];
+                    acc = acc + K[3 * nz + i];
+                    acc = acc * (h / 6.0);
+                    me->Z[i] = me->Z[i] + acc;
+                }
+                break;
+            }
+            case OP_CLOCK:
+                *L->me->clock = t + h;
+                break;
+            case OP_COMPLETED: {
+                int enter = 0, terminate = 0;
+                status = L->me->completed[op->who](L->components[op->who], 1, &enter, &terminate);
+                L->me->pending[op->who] = enter;
+                if (status <= 1 && terminate) status = 2;
+                break;
+            }
+            case OP_EVENTS: { /* initial (a = 1): every instance; else the due ones, and without any skip n ops */
+                Me* me = L->me;
+                int happened = 0;
+                for (int64_t i = 0; i < L->n_instances && status <= 1; i++) {
+                    if (op->a || me->pending[i] || event_due(*me->clock, me->next_event[i])) {
+                        status = handle_event(L, i, (int)op->a);
+                        if (status > 1) L->fail_who = i;
+                        happened = 1;
+                    }
+                }
+                if (status > 1) {
+                    L->fail_kind = FMI_FAILED;
+                    L->fail_op = op - L->ops;
+                    L->fail_status = status;
+                    return FMI_FAILED;
+                }
+                if (!happened && !op->a) op += op->n;
+                continue;
+            }
             default:
                 break;
         }
-        if (op->kind == OP_READ || op->kind == OP_WRITE || op->kind == OP_STEP) {
+        if (op->kind != OP_COPY && op->kind != OP_START && op->kind != OP_FINISH && op->kind < OP_STAGE) {
             if (L->py_error && L->py_error()) {
                 L->py_clear();
                 status = 4; /* fmi2Fatal */
@@ -287,5 +407,6 @@ CDL_EXPORT int64_t cdl_loop_block(Loop* L, int64_t k0, int64_t k1, double h, con
 
 /* The layout version of `Loop`, `Exchange`, `Mpi` and `Op`, checked by the master before the first block. */
 CDL_EXPORT int64_t cdl_loop_abi(void) {
-    return (int64_t)(sizeof(Loop) * 1000000000 + sizeof(Exchange) * 1000000 + sizeof(Mpi) * 1000 + sizeof(Op));
+    return (int64_t)(sizeof(Loop) * 1000000000 + sizeof(Exchange) * 1000000 + sizeof(Mpi) * 1000 + sizeof(Op) +
+                     sizeof(Me) * 100000);
 }

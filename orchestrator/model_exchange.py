@@ -69,10 +69,12 @@ class ModelExchangeRK4(Algorithm):
         self.Zs = np.zeros(pos)
         self.K = np.zeros((4, pos))
         self._tmp = np.zeros(pos)
-        #: the time of the last step's end (the event check's time) and each instance's next time event
-        self.clock = [0.0]
-        self.next_event = {n: math.inf for n in self.me}
-        self.pending = {n: False for n in self.me}
+        #: the time of the last step's end (the event check's time), and per instance (in instance order) its next
+        #: time event and whether a step event is due; arrays, so that the compiled loop shares them
+        self.clock = np.zeros(1)
+        self.next_event = np.full(len(self.me), math.inf)
+        self.pending = np.zeros(len(self.me), dtype=np.int64)
+        self.index = {n: i for i, n in enumerate(self.me)}
         super().__init__(wiring)
         for n in self.stateful:  # Z from the instances (their initial states)
             a, b = offsets[n]
@@ -155,29 +157,29 @@ class ModelExchangeRK4(Algorithm):
                 clock[0] = t + h
             return tick
         if op.kind == "completed":
-            completed, pending, name = insts[op.inst].completer(), self.pending, op.inst
+            completed, pending, i = insts[op.inst].completer(), self.pending, self.index[op.inst]
 
             def complete(t, h):
-                pending[name] = completed()
+                pending[i] = completed()
             return complete
         # events
-        handlers = {n: insts[n].event_handler() for n in self.me}
+        handlers = [insts[n].event_handler() for n in self.me]
         nxt, pending, clock = self.next_event, self.pending, self.clock
         if op.segment == "initial":
             def initial():
-                for n, handle in handlers.items():
-                    nxt[n] = handle(initial=True)
-                    pending[n] = False
+                for i, handle in enumerate(handlers):
+                    nxt[i] = handle(initial=True)
+                    pending[i] = 0
                 return 0
             return initial
         skip = op.n
 
         def due():
             happened = False
-            for n, handle in handlers.items():
-                if pending[n] or event_due(clock[0], nxt[n]):
-                    nxt[n] = handle()
-                    pending[n] = False
+            for i, handle in enumerate(handlers):
+                if pending[i] or event_due(float(clock[0]), float(nxt[i])):
+                    nxt[i] = handle()
+                    pending[i] = 0
                     happened = True
             return 0 if happened else skip
         return due
