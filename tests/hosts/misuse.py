@@ -15,7 +15,7 @@ from pathlib import Path
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import calloc, free
-from fmpy.fmi2 import (FMU2Slave, fmi2Boolean, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2Boolean, fmi2EventInfo, fmi2ModelExchange, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                        fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation, fmi2FMUstate, fmi2Integer,
                        fmi2Real, fmi2String, fmi2ValueReference)
 from fmpy.logging import addLoggerProxy
@@ -400,9 +400,166 @@ def case_guid_and_type(d, w):
     p = Fmu(d, "UnicyclePlant")
     assert not p.instantiate(guid="{00000000-0000-0000-0000-000000000000}")
     c = p.f["fmi2Instantiate"](b"me", 0, p.md.guid.encode(), p.uri().encode(), ctypes.byref(CALLBACKS), 0, 1)
-    assert not c  # model exchange: co-simulation only
+    if p.md.modelExchange is None:
+        assert not c  # model exchange: co-simulation only
+    else:
+        assert c  # the same binary serves model exchange
+        p.free(c)
+    c = p.f["fmi2Instantiate"](b"me", 7, p.md.guid.encode(), p.uri().encode(), ctypes.byref(CALLBACKS), 0, 1)
+    assert not c  # neither interface
     c = p.f["fmi2Instantiate"](b"", fmi2CoSimulation, p.md.guid.encode(), p.uri().encode(), ctypes.byref(CALLBACKS), 0, 1)
     assert not c  # an empty instance name
+    p.works()
+
+
+# ------------------------------------------------------------------ model exchange (FMI 2.0, section 3)
+class MeFmu(Fmu):
+    """An FMU's model-exchange functions (fmpy's FMU2Model loads them)."""
+
+    def __init__(self, fmu_dir, name):
+        super().__init__(fmu_dir, name)
+        self.slave = FMU2Model(guid=self.md.guid, unzipDirectory=self.unzipdir, modelIdentifier=name,
+                               instanceName=name)
+        self.f = self.slave._functions
+        self.nx = len(self.md.derivatives)
+
+    def instantiate(self, name="i", uri=None, guid=None, logging=True):
+        return self.f["fmi2Instantiate"](name.encode(), fmi2ModelExchange, (guid or self.md.guid).encode(),
+                                         (self.uri() if uri is None else uri).encode(), ctypes.byref(CALLBACKS),
+                                         fmi2Boolean(0), fmi2Boolean(1 if logging else 0))
+
+    def vec(self, values=None, n=None):
+        n = self.nx if n is None else n
+        return (fmi2Real * max(1, n))(*(values or [0.0] * n))
+
+    def event_iteration(self, c):
+        info = fmi2EventInfo()
+        assert self.call("fmi2NewDiscreteStates", c, ctypes.byref(info)) == OK, LOG[-3:]
+        assert self.call("fmi2EnterContinuousTimeMode", c) == OK
+
+    def running(self, name="i"):
+        """An instance in continuous-time mode."""
+        c, st = self.start(name)
+        assert st == OK, LOG[-3:]
+        self.event_iteration(c)
+        return c
+
+    def works(self):
+        """A fresh instance integrates a few explicit Euler steps, every call answering OK."""
+        c = self.running("fresh")
+        x, dx = self.vec(), self.vec()
+        for k in range(5):
+            assert self.call("fmi2GetContinuousStates", c, x, self.nx) == OK
+            assert self.call("fmi2GetDerivatives", c, dx, self.nx) == OK, LOG[-3:]
+            for i in range(self.nx):
+                x[i] += 1e-3 * dx[i]
+            assert self.call("fmi2SetTime", c, fmi2Real((k + 1) * 1e-3)) == OK
+            assert self.call("fmi2SetContinuousStates", c, x, self.nx) == OK
+            enter, term = fmi2Boolean(), fmi2Boolean()
+            assert self.call("fmi2CompletedIntegratorStep", c, 1, ctypes.byref(enter), ctypes.byref(term)) == OK
+        assert self.call("fmi2Terminate", c) == OK
+        self.free(c)
+
+
+def _me(d):
+    """The plant's model-exchange functions, or None for an FMU without model exchange (after checking that it
+    refuses fmi2ModelExchange)."""
+    md = read_model_description(str(Path(d) / "UnicyclePlant.fmu"))
+    if md.modelExchange is None:
+        assert not Fmu(d, "UnicyclePlant").f["fmi2Instantiate"](b"me", fmi2ModelExchange, md.guid.encode(),
+                                                                  b"", ctypes.byref(CALLBACKS), 0, 1)
+        return None
+    return MeFmu(d, "UnicyclePlant")
+
+
+def case_me_call_sequences(d, w):
+    p = _me(d)
+    if p is None:
+        return
+    x, enter, term, info = p.vec(), fmi2Boolean(), fmi2Boolean(), fmi2EventInfo()
+    wrong_state = [  # (call, arguments) that event mode (after initialization) does not admit
+        ("fmi2SetContinuousStates", (x, p.nx)), ("fmi2CompletedIntegratorStep", (1, ctypes.byref(enter),
+                                                                                  ctypes.byref(term))),
+        ("fmi2EnterInitializationMode", ())]
+    for fname, args in wrong_state:
+        c, _ = p.start()
+        assert p.call(fname, c, *args) == ERROR, fname
+        assert errors_logged(-1), fname
+        p.free(c)
+    cs = Fmu(d, "UnicyclePlant", p.unzipdir)  # the same library, its co-simulation functions
+    c, _ = p.start()  # a co-simulation call on a model-exchange instance
+    assert cs.step(c, 0.0, 1e-3) == ERROR
+    assert any("model exchange" in m for m in errors_logged(-1)), LOG[-1:]
+    p.free(c)
+    c = p.instantiate()  # before initialization
+    assert p.call("fmi2SetTime", c, fmi2Real(0.0)) == ERROR
+    p.free(c)
+    c = p.instantiate()
+    assert p.call("fmi2GetDerivatives", c, x, p.nx) == ERROR
+    p.free(c)
+    c = p.running()  # continuous-time mode admits no fmi2NewDiscreteStates
+    assert p.call("fmi2NewDiscreteStates", c, ctypes.byref(info)) == ERROR
+    p.free(c)
+    c, _ = p.start()
+    assert p.call("fmi2NewDiscreteStates", c, None) == ERROR  # NULL eventInfo
+    p.free(c)
+    c = p.running()
+    assert p.call("fmi2CompletedIntegratorStep", c, 1, None, ctypes.byref(term)) == ERROR  # NULL flag
+    p.free(c)
+    c, _ = cs.start()  # model-exchange calls on a co-simulation instance
+    assert p.call("fmi2SetTime", c, fmi2Real(0.0)) == ERROR
+    cs.free(c)
+    c, _ = cs.start()
+    assert p.call("fmi2GetDerivatives", c, x, p.nx) == ERROR
+    cs.free(c)
+    c = p.running()
+    assert p.call("fmi2EnterEventMode", c) == OK and p.call("fmi2EnterEventMode", c) == OK  # again: still OK
+    p.event_iteration(c)
+    assert p.call("fmi2Terminate", c) == OK and p.call("fmi2Terminate", c) == ERROR  # twice
+    p.free(c)
+    p.works()
+    cs.works()
+
+
+def case_me_state_vectors(d, w):
+    p = _me(d)
+    if p is None:
+        return
+    for fname in ("fmi2SetContinuousStates", "fmi2GetContinuousStates", "fmi2GetDerivatives",
+                  "fmi2GetNominalsOfContinuousStates"):
+        for n in (p.nx - 1, p.nx + 1, 0):  # a wrong nx
+            c = p.running()
+            assert p.call(fname, c, p.vec(n=n + 1), n) == ERROR, (fname, n)
+            assert any("nx" in m for m in errors_logged(-1)), LOG[-1:]
+            p.free(c)
+        c = p.running()
+        assert p.call(fname, c, None, p.nx) == ERROR, fname  # a NULL array
+        p.free(c)
+    c = p.running()
+    assert p.call("fmi2GetEventIndicators", c, None, 0) == OK  # none declared
+    assert p.call("fmi2GetEventIndicators", c, p.vec(n=1), 1) == ERROR
+    p.free(c)
+    p.works()
+
+
+def case_me_nonfinite_states_and_time(d, w):
+    p = _me(d)
+    if p is None:
+        return
+    c = p.running()
+    before, after = p.vec(), p.vec()
+    assert p.call("fmi2GetContinuousStates", c, before, p.nx) == OK
+    for bad in (math.nan, math.inf):
+        x = p.vec([bad] + [0.0] * (p.nx - 1))
+        assert p.call("fmi2SetContinuousStates", c, x, p.nx) == DISCARD  # refused, the states kept
+        assert p.call("fmi2GetContinuousStates", c, after, p.nx) == OK
+        assert list(after) == list(before)
+    assert p.call("fmi2SetContinuousStates", c, p.vec([0.0, 0.0, 0.0, 1e200, 0.0]), p.nx) == OK
+    dx = p.vec()
+    assert p.call("fmi2GetDerivatives", c, dx, p.nx) == DISCARD  # (1e200)^2 friction: not finite, never with OK
+    assert any("der(" in m for _, s, m in LOG[-1:]), LOG[-1:]
+    assert p.call("fmi2SetTime", c, fmi2Real(math.nan)) == ERROR
+    p.free(c)
     p.works()
 
 
