@@ -14,7 +14,11 @@ the native FMUs (``--flavour native``), each in its own process with the built-i
   time, and with the Python FMUs at most 0.6x the Python loop's (``--loop python``); the compiled loop's series
   and weights are the Python loop's bit for bit (every run's own ``wall_time_s``, measured in this invocation);
 * the native flavour gives the Python flavour's results: tracking RMS and W_bar within 1e-9 relative on the
-  paper run and the ablation, the ablation ratios equal to three digits.
+  paper run and the ablation, the ablation ratios equal to three digits;
+* model exchange (``--flavour native --interface-type me``: the master integrates the FMUs with one RK4) is the
+  monolithic engine built from FMUs: tracking RMS and W_bar within 1e-9 relative of ``--engine monolithic`` on
+  the paper run and the ablation, the ablation ratios equal to three digits. Its wall time against the
+  monolithic engine's is printed, not asserted (README, *Speed*).
 
 Prints one line per claim with its value and exits 1 if any fails (``.ci/run`` runs it after the
 tests). About 7 minutes on this project's 2-core machine.
@@ -89,6 +93,14 @@ def main() -> int:
         ma = run("ablation", "--out", abl)
         mcn = run("paper", "--flavour", "native", "--out", base / "paper-native")
         man = run("ablation", "--flavour", "native", "--out", base / "ablation-native")
+        me = ("--flavour", "native", "--interface-type", "me")
+        mme = run("paper", *me, "--out", base / "paper-me")
+        mame = run("ablation", *me, "--out", base / "ablation-me")
+        mamo = run("ablation", "--engine", "monolithic", "--out", base / "ablation-mono")
+        me_gap = max(rel_gap(mme, mm, base / "paper-me", mono), rel_gap(mame, mamo, base / "ablation-me",
+                                                                           base / "ablation-mono"))
+        me_digits = all(f"{mame['ablation'][k]:.3g}" == f"{mamo['ablation'][k]:.3g}" for k in mamo["ablation"]
+                        if isinstance(mamo["ablation"][k], float))
         flavour_gap = max(rel_gap(mc, mcn, cosim, base / "paper-native"),
                           rel_gap(ma, man, abl, base / "ablation-native"))
         ratio_digits = all(f"{ma['ablation'][k]:.3g}" == f"{man['ablation'][k]:.3g}" for k in ma["ablation"]
@@ -117,10 +129,13 @@ def main() -> int:
             ("compiled loop vs Python loop: series, W_bar and W_final bit for bit", float(same_loop), ">=", 1.0),
             ("native vs python flavour, tracking RMS and W_bar, worst relative gap", flavour_gap, "<=", 1e-9),
             ("native vs python flavour, ablation ratios equal to three digits", float(ratio_digits), ">=", 1.0),
+            ("model exchange vs monolithic, tracking RMS and W_bar, worst relative gap", me_gap, "<=", 1e-9),
+            ("model exchange vs monolithic, ablation ratios equal to three digits", float(me_digits), ">=", 1.0),
         ]
         print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} and {mc2['wall_time_s']:.1f} s (Python loop "
               f"{mcp['wall_time_s']:.1f} and {mcp2['wall_time_s']:.1f} s), "
-              f"native {mcn['wall_time_s']:.1f} s, monolithic engine {mm['wall_time_s']:.1f} s")
+              f"native {mcn['wall_time_s']:.1f} s, monolithic engine {mm['wall_time_s']:.1f} s; model exchange "
+              f"{mme['wall_time_s']:.1f} s ({mme['wall_time_s'] / mm['wall_time_s']:.2f}x the monolithic engine)")
         failed = 0
         for name, value, op, limit in claims:
             ok = value < limit if op == "<" else value <= limit if op == "<=" else value >= limit
