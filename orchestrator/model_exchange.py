@@ -9,11 +9,12 @@ engine do it, with every stage evaluated through the FMI calls:
     K2 = f(t + h/2, Z + h/2 K1),  K3 = f(t + h/2, Z + h/2 K2),  K4 = f(t + h, Z + h K3)
     Z <- Z + h/6 (K1 + 2 K2 + 2 K3 + K4)
 
-where f at a stage is: fmi2SetTime and fmi2SetContinuousStates on every instance, the outputs read and
-the inputs set as a communication does (state outputs, the Laplacian exchange's neighbour sums, the
-feedthrough outputs in their evaluation order, the other inputs), and fmi2GetDerivatives. The step ends
-with fmi2SetTime(t + h), fmi2SetContinuousStates(Z) and fmi2CompletedIntegratorStep on every instance
-(where the controllers add the step to their W_bar window). Time events (the W_bar window's ends, the
+where f at a stage is: fmi2SetTime (where the time changes: not at the second stage) and
+fmi2SetContinuousStates on every instance, the outputs read and the inputs set as a communication does
+(state outputs, the Laplacian exchange's neighbour sums, the feedthrough outputs in their evaluation order,
+the other inputs), and fmi2GetDerivatives. The step ends at the last stage's time t + h with
+fmi2SetContinuousStates(Z) and fmi2CompletedIntegratorStep on every instance (where the controllers add
+the step to their W_bar window). Time events (the W_bar window's ends, the
 sensor's samples) and step events are handled at the step boundaries: after the communication at t + h,
 each instance with an event due enters event mode, updates its discrete states and returns to
 continuous time, and the communication is done again, so that what changed reaches the other inputs.
@@ -98,11 +99,14 @@ class ModelExchangeRK4(Algorithm):
         step = [Op("derivs", n, "0") for n in self.stateful]  # K1 at the communication's (t, Z)
         for s in (1, 2, 3):
             time = "1/2" if STAGE_TIME[s] == 0.5 else "1"
-            step += [Op("stage", segment=str(s))] + [Op("time", n, time) for n in self.me]
+            step += [Op("stage", segment=str(s))]
+            if s != 2:  # the second stage's time is the first's: the FMUs keep the time set last
+                step += [Op("time", n, time) for n in self.me]
             step += [Op("states", n, "stage") for n in self.stateful] + evaluate
             step += [Op("derivs", n, str(s)) for n in self.stateful]
-        step += [Op("combine"), Op("clock")] + [Op("time", n, "1") for n in self.me]
-        step += [Op("states", n, "z") for n in self.stateful] + [Op("completed", n) for n in self.me]
+        # the step's end t + h is the last stage's time, already set
+        step += [Op("combine"), Op("clock")] + [Op("states", n, "z") for n in self.stateful]
+        step += [Op("completed", n) for n in self.me]
         communicate = evaluate + [Op("events", segment="due", n=len(evaluate))] + evaluate
         # after initialization every instance is in event mode: its first discrete states, at the inputs of t0
         prologue = evaluate + [Op("events", segment="initial")]

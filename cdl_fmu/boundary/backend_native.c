@@ -218,9 +218,12 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
             if (n->initialized) {
                 int refresh = 0, derivatives = 0;
                 size_t nz = n->m->me ? n->m->me->nz : 0;
+                size_t ft = n->m->ft_count ? n->vr[n->m->ft_var] : 0, ft_end = ft + n->m->ft_count;
                 for (size_t i = 0; i < nvr; i++) {
                     int causality = c->model.vars[T_REAL][vr[i]].causality;
-                    refresh |= causality == C_OUTPUT || causality == C_LOCAL;
+                    /* what the refresh computes: every output, or those with direct feedthrough */
+                    refresh |= (causality == C_OUTPUT && (!n->m->ft_count || (vr[i] >= ft && vr[i] < ft_end))) ||
+                               causality == C_LOCAL;
                     derivatives |= nz && vr[i] >= n->der_vr && vr[i] < n->der_vr + nz;
                 }
                 if (refresh && n->dirty) {

@@ -557,21 +557,26 @@ static int exchange_step(NativeInst* n, double t, double h, char* err, size_t er
 }
 
 /* ================================================================ the table */
+/* the controller's outputs with direct feedthrough (tau_right, tau_left, x_e, y_e, theta_e, nn_v, nn_omega): its
+ * weights, their norms and W_bar are kept in the table as they change */
+#define CONTROLLER_FT C_FT, 7
+
 static const NativeModel MODELS[] = {
-    {"UnicyclePlant", 5, 9, PLANT_VARS, plant_init, plant_refresh, plant_step_, &PLANT_ME, NULL},
-    {"HighGainObserver", 4, 6, OBSERVER_VARS, observer_init_, observer_refresh, observer_step_, &OBSERVER_ME, NULL},
-    {"EllipseReference", 1, 6, REFERENCE_VARS, reference_init, reference_refresh, reference_step, NULL,
+    {"UnicyclePlant", 5, 9, PLANT_VARS, plant_init, plant_refresh, plant_step_, 0, 0, &PLANT_ME, NULL},
+    {"HighGainObserver", 4, 6, OBSERVER_VARS, observer_init_, observer_refresh, observer_step_, 0, 0, &OBSERVER_ME,
+     NULL},
+    {"EllipseReference", 1, 6, REFERENCE_VARS, reference_init, reference_refresh, reference_step, 0, 0, NULL,
      reference_set_time},
     {"CdlController", X_CONTROLLER, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step,
-     &CONTROLLER_ME, NULL},
+     CONTROLLER_FT, &CONTROLLER_ME, NULL},
     {"TrainedCdlController", X_CONTROLLER, A_END, CONTROLLER_VARS, controller_init, controller_refresh,
-     controller_step, &CONTROLLER_ME, NULL},
-    {"PoseSensor", X_SAMPLES + 3, ZIG_DOUBLES + 8, SENSOR_VARS, sensor_init, sensor_refresh, sensor_step, &SENSOR_ME,
-     sensor_set_time},
+     controller_step, CONTROLLER_FT, &CONTROLLER_ME, NULL},
+    {"PoseSensor", X_SAMPLES + 3, ZIG_DOUBLES + 8, SENSOR_VARS, sensor_init, sensor_refresh, sensor_step, 0, 0,
+     &SENSOR_ME, sensor_set_time},
 };
 
 static const NativeModel EXCHANGE = {"LaplacianExchange", 0, 1, EXCHANGE_VARS, exchange_init, exchange_refresh,
-                                     exchange_step, NULL, NULL};
+                                     exchange_step, 0, 0, NULL, NULL};
 
 const NativeModel* native_model(const char* model_name) {
     if (!model_name) return NULL;

@@ -69,6 +69,10 @@ typedef struct NativeModel {
     void (*refresh)(NativeInst* n);
     /* one (sub)step from t over h with the inputs held; 0 with a message when the step is refused */
     int (*step)(NativeInst* n, double t, double h, char* err, size_t errn);
+    /* the only outputs refresh computes, with direct feedthrough: vars[ft_var] and the ft_count after it (ft_count
+     * 0: refresh computes every output); the others stay in the table between refreshes */
+    int ft_var;
+    size_t ft_count;
     /* model exchange; a model without continuous states or events has only set_time, or nothing */
     const NativeMe* me;
     void (*set_time)(NativeInst* n, double t); /* NULL: its outputs do not depend on time */

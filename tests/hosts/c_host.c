@@ -6,11 +6,13 @@
  *   c_host PLAN alone ROLE STEPS [--free] [--dlclose]
  *   c_host PLAN cycles ROLE N                     (Linux: resident memory from /proc)
  *   c_host PLAN misuse                            host misuse on the plant, a line "case status" each
+ *   c_host PLAN me-loop STEPS                     the closed loop as model exchange, RK4 at 1 ms
  *
  * PLAN is a text file written by the test:
  *   fmu ROLE DIR MODEL GUID        (DIR: the extracted FMU; on Windows a drive path such as Z:/tmp/...)
  *   vr ROLE NAME VR                (the value references the loop uses)
  *   param ROLE VR VALUE            (Real parameters set in initialization mode)
+ *   nx ROLE N                      (model exchange: the number of continuous states)
  *
  * "loop" runs one vehicle's closed loop, feedthrough first (plant and reference outputs, then the
  * observer, then the controller's torques, then every doStep), and prints the plant's pose and the
@@ -18,7 +20,11 @@
  * one FMU with zero inputs. "cycles" instantiates and frees one FMU N times and prints the
  * resident memory before and after (kB). "misuse" calls the plant in a wrong state, with an unknown value
  * reference, NULL pointers, a garbage and an invented FMU state and a NULL instance (fmi2Error expected each),
- * then checks that it still works. Exit codes: 0 done, 2 bad use, 3 an FMI call failed.
+ * then checks that it still works. "me-loop" runs the same loop with the FMUs instantiated for model exchange
+ * and integrated here: classical RK4 at 1 ms across the three FMUs' continuous states, each stage setting the time
+ * and the states, feeding the outputs through as "loop" does and reading fmi2GetDerivatives, then
+ * fmi2CompletedIntegratorStep and the due events; it prints what "loop" prints (the same loop on fmpy's
+ * FMU2Model prints the same text). Exit codes: 0 done, 2 bad use, 3 an FMI call failed.
  */
 #define __USE_MINGW_ANSI_STDIO 1
 #include <stdarg.h>
@@ -70,6 +76,17 @@ typedef struct {
     int nparams;
     fmi2ValueReference pvr[64];
     double pval[64];
+    /* model exchange */
+    int nx;
+    double next_event;
+    fmi2SetTimeTYPE* set_time;
+    fmi2SetContinuousStatesTYPE* set_states;
+    fmi2GetContinuousStatesTYPE* get_states;
+    fmi2GetDerivativesTYPE* get_derivs;
+    fmi2CompletedIntegratorStepTYPE* completed;
+    fmi2EnterEventModeTYPE* enter_event;
+    fmi2NewDiscreteStatesTYPE* new_discrete;
+    fmi2EnterContinuousTimeModeTYPE* enter_cont;
 } Fmu;
 
 static Fmu F[NROLES];
@@ -118,6 +135,8 @@ static void read_plan(const char* path) {
             snprintf(VRS[NVRS].name, sizeof VRS[NVRS].name, "%s", b);
             VRS[NVRS].vr = (fmi2ValueReference)strtoul(c, NULL, 10);
             NVRS++;
+        } else if (strcmp(kind, "nx") == 0 && fscanf(f, "%31s %127s", role, c) == 2) {
+            F[role_of(role)].nx = atoi(c);
         } else if (strcmp(kind, "param") == 0 && fscanf(f, "%31s %255s %127s", role, b, c) == 3) {
             Fmu* m = &F[role_of(role)];
             m->pvr[m->nparams] = (fmi2ValueReference)strtoul(b, NULL, 10);
@@ -283,6 +302,118 @@ static fmi2Component make(Fmu* m, const char* name) {
     return c;
 }
 
+/* ------------------------------------------------------------------ model exchange */
+static void me_event(Fmu* m, int initial) {
+    fmi2EventInfo info;
+    if (!initial) check(m->enter_event(m->c), m, "fmi2EnterEventMode");
+    info.newDiscreteStatesNeeded = fmi2True;
+    while (info.newDiscreteStatesNeeded) {
+        check(m->new_discrete(m->c, &info), m, "fmi2NewDiscreteStates");
+        if (info.terminateSimulation) { fprintf(stderr, "c_host: %s asks to terminate\n", m->model); exit(3); }
+    }
+    check(m->enter_cont(m->c), m, "fmi2EnterContinuousTimeMode");
+    m->next_event = info.nextEventTimeDefined ? info.nextEventTime : 1e300;
+}
+
+static void me_start(Fmu* m, const char* name) {
+    SYM(m, set_time, "fmi2SetTime"); SYM(m, set_states, "fmi2SetContinuousStates");
+    SYM(m, get_states, "fmi2GetContinuousStates"); SYM(m, get_derivs, "fmi2GetDerivatives");
+    SYM(m, completed, "fmi2CompletedIntegratorStep"); SYM(m, enter_event, "fmi2EnterEventMode");
+    SYM(m, new_discrete, "fmi2NewDiscreteStates"); SYM(m, enter_cont, "fmi2EnterContinuousTimeMode");
+    char uri[8300];
+    resource_uri(m, uri, sizeof uri);
+    m->c = m->instantiate(name, fmi2ModelExchange, m->guid, uri, &CALLBACKS, fmi2False, fmi2False);
+    if (!m->c) { fprintf(stderr, "c_host: fmi2Instantiate (model exchange) of %s returned NULL\n", m->model); exit(3); }
+    check(m->setup(m->c, fmi2False, 0.0, 0.0, fmi2False, 0.0), m, "fmi2SetupExperiment");
+    check(m->enter_init(m->c), m, "fmi2EnterInitializationMode");
+    if (m->nparams) check(m->set(m->c, m->pvr, (size_t)m->nparams, m->pval), m, "fmi2SetReal");
+    check(m->exit_init(m->c), m, "fmi2ExitInitializationMode");
+    me_event(m, 1); /* initialization ends in event mode */
+}
+
+#define NZ_MAX 128
+/* the loop's outputs fed through at the states and time set: pose and reference, the observer, the torques */
+static void me_feed(double* y, double* tau) {
+    static const char* REF[] = {"x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"};
+    static const char* CIN[] = {"x", "y", "theta", "v_hat", "omega_hat", "x_r", "y_r", "theta_r", "v_r", "omega_r",
+                                "v_r_dot", "omega_r_dot"};
+    fmi2ValueReference pose[3] = {vr_of(PLANT, "x"), vr_of(PLANT, "y"), vr_of(PLANT, "theta")};
+    fmi2ValueReference obs_in[3] = {vr_of(OBSERVER, "x"), vr_of(OBSERVER, "y"), vr_of(OBSERVER, "theta")};
+    fmi2ValueReference obs_out[2] = {vr_of(OBSERVER, "v_hat"), vr_of(OBSERVER, "omega_hat")};
+    fmi2ValueReference ref_out[7], ctl_in[12], ctl_out[2] = {vr_of(CONTROLLER, "tau_right"),
+                                                            vr_of(CONTROLLER, "tau_left")};
+    fmi2ValueReference plant_in[2] = {vr_of(PLANT, "tau_right"), vr_of(PLANT, "tau_left")};
+    for (int i = 0; i < 7; i++) ref_out[i] = vr_of(REFERENCE, REF[i]);
+    for (int i = 0; i < 12; i++) ctl_in[i] = vr_of(CONTROLLER, CIN[i]);
+    double ref[7], o[2], u[12];
+    check(F[PLANT].get(F[PLANT].c, pose, 3, y), &F[PLANT], "fmi2GetReal");
+    check(F[REFERENCE].get(F[REFERENCE].c, ref_out, 7, ref), &F[REFERENCE], "fmi2GetReal");
+    check(F[OBSERVER].set(F[OBSERVER].c, obs_in, 3, y), &F[OBSERVER], "fmi2SetReal");
+    check(F[OBSERVER].get(F[OBSERVER].c, obs_out, 2, o), &F[OBSERVER], "fmi2GetReal");
+    memcpy(u, y, 3 * sizeof(double));
+    memcpy(u + 3, o, sizeof o);
+    memcpy(u + 5, ref, sizeof ref);
+    check(F[CONTROLLER].set(F[CONTROLLER].c, ctl_in, 12, u), &F[CONTROLLER], "fmi2SetReal");
+    check(F[CONTROLLER].get(F[CONTROLLER].c, ctl_out, 2, tau), &F[CONTROLLER], "fmi2GetReal");
+    check(F[PLANT].set(F[PLANT].c, plant_in, 2, tau), &F[PLANT], "fmi2SetReal");
+}
+
+/* the states Z (the FMUs' in role order) and the time into every FMU, the outputs fed through, K = dZ/dt */
+static void me_stage(double t, const double* Z, double* K) {
+    double y[3], tau[2];
+    size_t at = 0;
+    for (int r = 0; r < LOOP_ROLES; r++) {
+        check(F[r].set_time(F[r].c, t), &F[r], "fmi2SetTime");
+        if (F[r].nx) check(F[r].set_states(F[r].c, Z + at, (size_t)F[r].nx), &F[r], "fmi2SetContinuousStates");
+        at += (size_t)F[r].nx;
+    }
+    me_feed(y, tau);
+    at = 0;
+    for (int r = 0; r < LOOP_ROLES; r++) {
+        if (F[r].nx) check(F[r].get_derivs(F[r].c, K + at, (size_t)F[r].nx), &F[r], "fmi2GetDerivatives");
+        at += (size_t)F[r].nx;
+    }
+}
+
+static void run_me_loop(int steps) {
+    const double h = 1e-3;
+    double Z[NZ_MAX], Zs[NZ_MAX], K[4][NZ_MAX], y[3], tau[2];
+    size_t nz = 0;
+    for (int r = 0; r < LOOP_ROLES; r++) {
+        if (F[r].nx) check(F[r].get_states(F[r].c, Z + nz, (size_t)F[r].nx), &F[r], "fmi2GetContinuousStates");
+        nz += (size_t)F[r].nx;
+    }
+    if (nz > NZ_MAX) { fprintf(stderr, "c_host: more than %d states\n", NZ_MAX); exit(2); }
+    me_feed(y, tau); /* the inputs at t0 */
+    for (int k = 0; k < steps; k++) {
+        double t = k * h;
+        if (k % 50 == 0) printf("%.17g %.17g %.17g %.17g %.17g %.17g\n", t, y[0], y[1], y[2], tau[0], tau[1]);
+        size_t at = 0;
+        for (int r = 0; r < LOOP_ROLES; r++) { /* K1 at (t, Z): the inputs are those fed at t */
+            if (F[r].nx) check(F[r].get_derivs(F[r].c, K[0] + at, (size_t)F[r].nx), &F[r], "fmi2GetDerivatives");
+            at += (size_t)F[r].nx;
+        }
+        for (size_t i = 0; i < nz; i++) Zs[i] = Z[i] + (0.5 * h) * K[0][i];
+        me_stage(t + 0.5 * h, Zs, K[1]);
+        for (size_t i = 0; i < nz; i++) Zs[i] = Z[i] + (0.5 * h) * K[1][i];
+        me_stage(t + 0.5 * h, Zs, K[2]);
+        for (size_t i = 0; i < nz; i++) Zs[i] = Z[i] + h * K[2][i];
+        me_stage(t + h, Zs, K[3]);
+        for (size_t i = 0; i < nz; i++) Z[i] = Z[i] + (h / 6.0) * (K[0][i] + 2.0 * K[1][i] + 2.0 * K[2][i] + K[3][i]);
+        at = 0;
+        for (int r = 0; r < LOOP_ROLES; r++) { /* the step accepted */
+            fmi2Boolean enter = fmi2False, term = fmi2False;
+            check(F[r].set_time(F[r].c, t + h), &F[r], "fmi2SetTime");
+            if (F[r].nx) check(F[r].set_states(F[r].c, Z + at, (size_t)F[r].nx), &F[r], "fmi2SetContinuousStates");
+            at += (size_t)F[r].nx;
+            check(F[r].completed(F[r].c, fmi2True, &enter, &term), &F[r], "fmi2CompletedIntegratorStep");
+            if (enter || t + h >= F[r].next_event) me_event(&F[r], 0);
+        }
+        me_feed(y, tau);
+    }
+    fflush(stdout);
+}
+
 /* each case prints "name status" (fmi2Error = 3 expected), then "works_after 0" */
 static int run_misuse(void) {
     Fmu* P = &F[PLANT];
@@ -345,6 +476,13 @@ int main(int argc, char** argv) {
             start(&F[r], ROLES[r]);
         }
         run_loop(atoi(argv[3]), has(argc, argv, "--threads"));
+        for (int r = 0; r < LOOP_ROLES; r++) finish(&F[r], do_free, do_close);
+    } else if (strcmp(argv[2], "me-loop") == 0 && argc >= 4) {
+        for (int r = 0; r < LOOP_ROLES; r++) {
+            load(&F[r]);
+            me_start(&F[r], ROLES[r]);
+        }
+        run_me_loop(atoi(argv[3]));
         for (int r = 0; r < LOOP_ROLES; r++) finish(&F[r], do_free, do_close);
     } else if (strcmp(argv[2], "misuse") == 0) {
         return run_misuse();

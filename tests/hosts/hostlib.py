@@ -61,7 +61,8 @@ def model_info(fmu_dir: Path, roles: Dict[str, str] = ALL) -> Dict[str, dict]:
     out = {}
     for role, name in roles.items():
         md = read_model_description(str(fmu_dir / f"{name}.fmu"))
-        out[role] = {"guid": md.guid, "vr": {v.name: v.valueReference for v in md.modelVariables}}
+        out[role] = {"guid": md.guid, "vr": {v.name: v.valueReference for v in md.modelVariables},
+                     "nx": len(md.derivatives) if md.modelExchange is not None else 0}
     return out
 
 
@@ -74,6 +75,7 @@ def write_plan(fmu_dir: Path, work: Path, roles: Dict[str, str] = ALL) -> Path:
         lines.append(f"fmu {role} {d} {name} {info[role]['guid']}")
         lines += [f"vr {role} {v} {info[role]['vr'][v]}" for v in LOOP_VARS.get(role, [])]
         lines += [f"param {role} {info[role]['vr'][k]} {v!r}" for k, v in PARAMS.get(role, {}).items()]
+        lines.append(f"nx {role} {info[role]['nx']}")
     plan = work / "plan.txt"
     plan.write_text("\n".join(lines) + "\n")
     return plan
@@ -127,6 +129,126 @@ print("\n".join(out))
 def fmpy_loop(fmu_dir: Path, steps: int, cwd: Path) -> str:
     """The C host's loop on plain fmpy, in a fresh interpreter; its printed text."""
     script = FMPY_LOOP.format(roles=ROLES, params=PARAMS, steps=steps, fmu_dir=fmu_dir)
+    r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=cwd,
+                       env=CLEAN_ENV)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r.stdout
+
+
+FMPY_ME_LOOP = r'''
+import ctypes
+import numpy as np
+from fmpy import read_model_description, extract
+from fmpy.fmi2 import FMU2Model
+ROLES = {roles!r}
+PARAMS = {params!r}
+steps = {steps}
+fmus, vr, nx, nxt = {{}}, {{}}, {{}}, {{}}
+LOOP = ("plant", "observer", "controller", "reference")
+
+
+def event(role, f, initial=False):
+    if not initial:
+        f.enterEventMode()
+    needed = True
+    while needed:
+        needed, terminate, _, _, defined, at = f.newDiscreteStates()
+        assert not terminate
+    f.enterContinuousTimeMode()
+    nxt[role] = at if defined else float("inf")
+
+
+for role in LOOP:
+    name = ROLES[role]
+    path = r"{fmu_dir}/" + name + ".fmu"
+    md = read_model_description(path)
+    vr[role] = {{v.name: v.valueReference for v in md.modelVariables}}
+    nx[role] = len(md.derivatives)
+    f = FMU2Model(guid=md.guid, unzipDirectory=extract(path), modelIdentifier=name, instanceName=role)
+    f.instantiate(); f.setupExperiment(startTime=0.0); f.enterInitializationMode()
+    p = PARAMS.get(role, {{}})
+    if p:
+        f.setReal([vr[role][k] for k in p], list(p.values()))
+    f.exitInitializationMode()
+    event(role, f, initial=True)
+    fmus[role] = f
+P, O, C, R = (fmus[k] for k in LOOP)
+REF = ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"]
+CIN = ["x", "y", "theta", "v_hat", "omega_hat"] + REF
+pose = [vr["plant"][k] for k in ("x", "y", "theta")]
+ref_out = [vr["reference"][k] for k in REF]
+obs_in = [vr["observer"][k] for k in ("x", "y", "theta")]
+obs_out = [vr["observer"][k] for k in ("v_hat", "omega_hat")]
+ctl_in = [vr["controller"][k] for k in CIN]
+ctl_out = [vr["controller"][k] for k in ("tau_right", "tau_left")]
+plant_in = [vr["plant"][k] for k in ("tau_right", "tau_left")]
+sl, at = {{}}, 0
+for role in LOOP:
+    sl[role] = slice(at, at + nx[role])
+    at += nx[role]
+Z, K = np.zeros(at), np.zeros((4, at))
+ptr = lambda a: a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))  # noqa: E731
+for role in LOOP:
+    if nx[role]:
+        fmus[role].getContinuousStates(ptr(Z[sl[role]]), nx[role])
+
+
+def feed():
+    y = P.getReal(pose); ref = R.getReal(ref_out)
+    O.setReal(obs_in, y); o = O.getReal(obs_out)
+    C.setReal(ctl_in, y + o + ref); tau = C.getReal(ctl_out)
+    P.setReal(plant_in, tau)
+    return y, tau
+
+
+def derivatives(k):
+    for role in LOOP:
+        if nx[role]:
+            d = np.zeros(nx[role])
+            fmus[role].getDerivatives(ptr(d), nx[role])
+            K[k, sl[role]] = d
+
+
+def stage(t, Zs, k):
+    for role in LOOP:
+        fmus[role].setTime(t)
+        if nx[role]:
+            x = np.ascontiguousarray(Zs[sl[role]])
+            fmus[role].setContinuousStates(ptr(x), nx[role])
+    feed()
+    derivatives(k)
+
+
+h = 1e-3
+out = []
+y, tau = feed()
+for k in range(steps):
+    t = k * h
+    if k % 50 == 0:
+        out.append(" ".join("%.17g" % v for v in [t] + y + tau))
+    derivatives(0)
+    stage(t + 0.5 * h, Z + 0.5 * h * K[0], 1)
+    stage(t + 0.5 * h, Z + 0.5 * h * K[1], 2)
+    stage(t + h, Z + h * K[2], 3)
+    Z = Z + (h / 6.0) * (K[0] + 2.0 * K[1] + 2.0 * K[2] + K[3])
+    for role in LOOP:
+        f = fmus[role]
+        f.setTime(t + h)
+        if nx[role]:
+            x = np.ascontiguousarray(Z[sl[role]])
+            f.setContinuousStates(ptr(x), nx[role])
+        enter, _ = f.completedIntegratorStep()
+        if enter or t + h >= nxt[role]:
+            event(role, f)
+    y, tau = feed()
+print("\n".join(out))
+'''
+
+
+def fmpy_me_loop(fmu_dir: Path, steps: int, cwd: Path) -> str:
+    """The C host's model-exchange loop on plain fmpy (``FMU2Model``, RK4 at 1 ms, in a fresh interpreter); its
+    printed text."""
+    script = FMPY_ME_LOOP.format(roles=ROLES, params=PARAMS, steps=steps, fmu_dir=fmu_dir)
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=cwd,
                        env=CLEAN_ENV)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -108,6 +108,33 @@ def test_c_host_closed_loop_is_bit_identical_to_fmpy_every_run(c_host, plan, fmp
     assert len(fmpy_text.splitlines()) == STEPS // 50
 
 
+def test_model_exchange_loop_in_a_c_host_is_fmpys_and_our_masters(c_host, plan, flavoured, tmp_path):
+    """One vehicle's closed loop as model exchange, integrated by the host with RK4 at 1 ms through
+    fmi2GetDerivatives: the C host, a plain fmpy script (FMU2Model calls only) and our master's
+    ``--interface-type me`` run of the same single vehicle print the same numbers, bit for bit. A python-flavour
+    FMU refuses model exchange at fmi2Instantiate (the host exits 3, nothing crashes)."""
+    r = _run([c_host, plan, "me-loop", STEPS])
+    if flavoured[0] == "python":
+        assert r.returncode == 3 and "returned NULL" in r.stderr, (r.returncode, r.stderr[-2000:])
+        assert "co-simulation only" in r.stderr
+        return
+    assert r.returncode == 0, (r.returncode, r.stderr[-2000:])
+    assert r.stdout == hostlib.fmpy_me_loop(flavoured[1], STEPS, tmp_path)
+    host = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])
+    assert host.shape == (STEPS // 50, 6) and np.max(np.abs(host[:, 1:3])) > 0.05  # the vehicle moved
+    sc = tmp_path / "one.toml"  # the loop's vehicle: alone (degree 0), on the unit circle
+    sc.write_text('name = "one"\n[graph]\nedges = []\n[[vehicles]]\nreference = { a_x = 1.0, a_y = 1.0 }\n')
+    m = subprocess.run([sys.executable, "-m", "orchestrator", "run", str(sc), "--flavour", "native",
+                        "--interface-type", "me", "--t-learn", str(STEPS * 1e-3), "--window", "0.1", "--t-exp",
+                        "0.05", "--output-interval", "0.05", "--out", str(tmp_path / "run"), "--quiet",
+                        "--no-figures"], capture_output=True, text=True, timeout=300)
+    assert m.returncode == 0, m.stderr
+    d = np.genfromtxt(tmp_path / "run" / "learning.csv", delimiter=",", names=True, deletechars="")
+    cols = ["time", "plant_1.x", "plant_1.y", "plant_1.theta", "controller_1.tau_right", "controller_1.tau_left"]
+    ours = np.array([d[c] for c in cols]).T[:len(host)]
+    assert np.array_equal(ours, host)
+
+
 @pytest.mark.parametrize("flags", [["--free"], ["--free", "--dlclose"], ["--dlclose"], ["--open-close-first"],
                                    ["--open-close-first", "--free", "--dlclose"], ["--threads"],
                                    ["--threads", "--free", "--dlclose"]],

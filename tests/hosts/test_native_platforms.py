@@ -90,6 +90,26 @@ def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_p
     assert gap < 1e-9, gap
 
 
+def test_win64_model_exchange_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_path):
+    """The same closed loop as model exchange (the host integrates the FMUs with RK4 at 1 ms through
+    fmi2GetDerivatives) with the win64 DLLs under wine, against linux64: within 1e-9."""
+    plan, win_plan = plans
+    linux = _compile("cc", tmp_path / "host", "-ldl", "-lpthread")
+    exe = _compile(MINGW, tmp_path / "host.exe", "-static-libgcc")
+    r = subprocess.run([str(linux), str(plan), "me-loop", str(STEPS)], capture_output=True, text=True, timeout=120,
+                       env=hostlib.CLEAN_ENV)
+    assert r.returncode == 0, r.stderr[-2000:]
+    ours = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])
+    assert ours.shape == (STEPS // 50, 6) and np.max(np.abs(ours[:, 1:3])) > 0.5  # the vehicle moved
+    w = _wine(exe, ["Z:" + str(win_plan), "me-loop", STEPS], wine_env)
+    assert w.returncode == 0, (w.returncode, w.stderr[-2000:])
+    theirs = np.array([[float(x) for x in line.split()] for line in w.stdout.splitlines()])
+    assert theirs.shape == ours.shape
+    gap = float(np.max(np.abs(theirs - ours)))
+    print(f"win64 under wine against linux64, 5 s model-exchange loop: largest difference {gap:.2g}")
+    assert gap < 1e-9, gap
+
+
 def test_win64_misuse_is_an_error_under_wine(plans, wine_env, tmp_path):
     """A subset of the misuse catalogue on the win64 DLL: wrong state, unknown value reference, NULL pointers,
     garbage and invented states, a NULL instance: fmi2Error each, and the FMU still works after them."""
