@@ -38,6 +38,21 @@ def test_distributed_equals_single_process(tmp_path, fmu_cache, scenario):
         np.testing.assert_array_equal(a["W_bar"], b["W_bar"])
 
 
+@needs_mpi
+def test_distributed_model_exchange_equals_single_process(tmp_path, native_fmus):
+    """Model exchange (the master's RK4 across the FMUs' states) split over two ranks: the neighbour sums are
+    exchanged at every RK4 stage, and the outputs are one process's, bit for bit."""
+    me = ["--flavour", "native", "--interface-type", "me"]
+    r = cli("run", "fleet", "--vehicles", "5", "--out", tmp_path / "serial", *SHORT, *me)
+    assert r.returncode == 0, r.stderr
+    r = mpirun(2, "run", "fleet", "--vehicles", "5", "--out", tmp_path / "dist", *SHORT, *me, "--distributed")
+    assert r.returncode == 0, r.stderr
+    for f in ("learning.csv", "experience.csv"):
+        assert filecmp.cmp(tmp_path / "serial" / f, tmp_path / "dist" / f, shallow=False), f
+    with np.load(tmp_path / "serial" / "weights.npz") as a, np.load(tmp_path / "dist" / "weights.npz") as b:
+        np.testing.assert_array_equal(a["W_bar"], b["W_bar"])
+
+
 def test_distributed_outside_mpiexec(tmp_path, fmu_cache):
     r = cli("run", "pair", "--out", tmp_path / "o", *SHORT, "--distributed")
     _assert_bad(r, "mpiexec")
