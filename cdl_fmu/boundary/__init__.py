@@ -39,12 +39,14 @@ __all__ = ["PYTHON_SOURCES", "NATIVE_SOURCES", "NATIVE_TARGETS", "BOOT", "platfo
 HERE = Path(__file__).resolve().parent
 NATIVE = HERE.parent / "native"
 LAYER = HERE / "fmi2_layer.c"
+#: the slave protocol (tables, refresh, the step's checks and substeps, the failure latch), both backends'
+PROTOCOL = HERE / "slave.c"
 #: the FMI layer and the Python backend (a PythonFMU slave through the CPython stable ABI)
-PYTHON_SOURCES = (LAYER, HERE / "backend_python.c")
-PYTHON_HEADERS = (HERE / "layer.h",)
+PYTHON_SOURCES = (LAYER, PROTOCOL, HERE / "backend_python.c")
+PYTHON_HEADERS = (HERE / "layer.h", HERE / "slave.h")
 #: the FMI layer and the native backend over the C equations
-NATIVE_SOURCES = (LAYER, HERE / "backend_native.c", NATIVE / "models.c", NATIVE / "cdl_core.c")
-NATIVE_HEADERS = (HERE / "layer.h", NATIVE / "native_model.h", NATIVE / "cdl_core.h")
+NATIVE_SOURCES = (LAYER, PROTOCOL, HERE / "backend_native.c", NATIVE / "models.c", NATIVE / "cdl_core.c")
+NATIVE_HEADERS = (HERE / "layer.h", HERE / "slave.h", NATIVE / "native_model.h", NATIVE / "cdl_core.h")
 BOOT = HERE / "boot.py"
 CONFIG_NAME = "cdlfmu_boundary.txt"
 BOOT_NAME = "cdlfmu_boot.py"

@@ -2,13 +2,12 @@
  * The native backend of cdl-fmu's FMI layer (layer.h): the FMU's equations compiled from C
  * (cdl_fmu/native: cdl_core.c, models.c), no Python at run time.
  *
- * It does what the Python slaves' table-backed base (cdl_fmu/fmi/base.py) does, with the same messages:
- * every variable in a table by value reference, start values from the declarations, outputs refreshed
- * after an input changed, parameters checked at the end of initialization, a host's communication step
- * split into equal substeps no longer than the FMU's solver_step (inputs held), a NaN or infinite input
- * or result refused with fmi2Discard, a failed instance refusing later steps, and FMU states that copy
- * the tables and the model's internal state. Portable C (Linux, Windows); no global state, so instances
- * may be used from different threads.
+ * Every variable in a table by value reference, start values from the declarations, parameters checked at the
+ * end of initialization, FMU states that copy the tables and the model's internal state, and model exchange's
+ * states, derivatives and events; what a slave does between FMI calls (outputs refreshed after an input
+ * changed, a host's step split into substeps no longer than solver_step, non-finite inputs and results refused,
+ * the failure latch) is the slave protocol's (slave.c), shared with the Python backend. Portable C (Linux,
+ * Windows); no global state, so instances may be used from different threads.
  */
 #if defined(_WIN32)
 #define __USE_MINGW_ANSI_STDIO 1 /* C99 printf (%zu, two-digit exponents) with mingw-w64 */
@@ -48,7 +47,65 @@ static void native_free(NativeInst* n) {
     free(n->x);
     free(n->aux);
     free(n->failure);
+    free(n->names);
+    free(n->inputs);
+    free(n->computed);
     free(n);
+}
+
+/* ------------------------------------------------------------------ the slave protocol's callbacks */
+static void native_fail(Instance* c, const char* msg);
+
+static int protocol_step(void* self, double t, double h) {
+    Instance* c = self;
+    NativeInst* n = NI(c);
+    char err[NATIVE_ERR] = "";
+    if (n->m->step(n, t, h, err, sizeof err)) return 1;
+    native_fail(c, err);
+    return 0;
+}
+
+static int protocol_refresh(void* self) {
+    NativeInst* n = NI((Instance*)self);
+    n->m->refresh(n);
+    return 1;
+}
+
+static int protocol_refuse(void* self, int why, double t, double h, const char* message) {
+    Instance* c = self;
+    (void)t; (void)h;
+    if (why == SLAVE_LATCHED) { /* refused with the recorded failure, which stays the first */
+        char msg[MSG_MAX];
+        snprintf(msg, sizeof msg, "%s (the instance has failed; free it)", NI(c)->failure);
+        layer_log(c, fmi2Error, "logStatusError", msg);
+    } else {
+        native_fail(c, message);
+    }
+    return 0;
+}
+
+/* The slave protocol over the instance's tables: the names for its messages, the inputs it checks, what refresh
+ * computes (every output, or the model's feedthrough block, and the locals). 0: out of memory. */
+static int protocol_attach(Instance* c, NativeInst* n) {
+    const Model* m = &c->model;
+    size_t k_inputs = 0;
+    n->names = calloc(n->nr ? n->nr : 1, sizeof(char*));
+    n->inputs = calloc(n->nr ? n->nr : 1, sizeof(intptr_t));
+    n->computed = calloc(n->nr ? n->nr : 1, 1);
+    if (!n->names || !n->inputs || !n->computed) return 0;
+    size_t ft = n->m->ft_count ? n->vr[n->m->ft_var] : 0, ft_end = ft + n->m->ft_count;
+    for (size_t k = 0; k < n->nr; k++) {
+        const VarInfo* v = &m->vars[T_REAL][k];
+        if (!v->causality) continue;
+        n->names[k] = v->name;
+        if (v->causality == C_INPUT) n->inputs[k_inputs++] = (intptr_t)k;
+        n->computed[k] = (v->causality == C_OUTPUT && (!n->m->ft_count || (k >= ft && k < ft_end))) ||
+                         v->causality == C_LOCAL;
+    }
+    n->step_limit = INFINITY;
+    n->slave = (Slave){c->name, n->names, n->r, n->nr, n->flags, n->computed, n->inputs, k_inputs, &n->step_limit,
+                       c, protocol_step, protocol_refresh, protocol_refuse};
+    return 1;
 }
 
 /* A fresh slave: the tables at their start values, the model's variables found by name. */
@@ -109,7 +166,8 @@ static NativeInst* native_new(Instance* c) {
         }
     }
     n->me = c->me;
-    n->dirty = 1;
+    if (!protocol_attach(c, n)) { native_free(n); return NULL; }
+    NATIVE_DIRTY(n) = 1;
     return n;
 }
 
@@ -146,23 +204,8 @@ int native_resize_state(NativeInst* n, size_t nx) {
 static void native_fail(Instance* c, const char* msg) {
     NativeInst* n = NI(c);
     if (!n->failure) n->failure = layer_strdup(msg);
+    n->flags[SLAVE_FAILED] = 1;
     layer_log(c, fmi2Error, "logStatusError", msg);
-}
-
-/* "name, name, ..." of the first five Real variables of a set that are not finite */
-static int nonfinite_names(Instance* c, int inputs_only, char* out, size_t n) {
-    NativeInst* ni = NI(c);
-    const Model* m = &c->model;
-    int count = 0;
-    out[0] = 0;
-    for (size_t k = 0; k < ni->nr && count < 5; k++) {
-        const VarInfo* v = &m->vars[T_REAL][k];
-        if (!v->causality || (inputs_only && v->causality != C_INPUT)) continue;
-        if (isfinite(ni->r[k])) continue;
-        if (count++) strncat(out, ", ", n - strlen(out) - 1);
-        strncat(out, v->name, n - strlen(out) - 1);
-    }
-    return count;
 }
 
 /* ------------------------------------------------------------------ lifecycle */
@@ -182,6 +225,7 @@ static int read_solver_step(Instance* c, char* err, size_t errn) {
     NativeInst* n = NI(c);
     size_t vr;
     n->solver_step = 0.0;
+    n->step_limit = INFINITY;
     if (!find_var(&c->model, T_REAL, "solver_step", &vr)) return 1;
     double hs = n->r[vr];
     if (!(isfinite(hs) && hs > 0.0)) {
@@ -191,6 +235,7 @@ static int read_solver_step(Instance* c, char* err, size_t errn) {
         return 0;
     }
     n->solver_step = hs;
+    n->step_limit = hs;
     return 1;
 }
 
@@ -202,9 +247,9 @@ fmi2Status backend_exit_init(Instance* c) {
         native_fail(c, msg);
         return fmi2Error;
     }
-    n->initialized = 1;
+    n->flags[SLAVE_INITIALIZED] = 1;
     n->m->refresh(n);
-    n->dirty = 0;
+    NATIVE_DIRTY(n) = 0;
     return fmi2OK;
 }
 
@@ -215,23 +260,14 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
     NativeInst* n = NI(c);
     switch (type) {
         case T_REAL: {
-            if (n->initialized) {
-                int refresh = 0, derivatives = 0;
-                size_t nz = n->m->me ? n->m->me->nz : 0;
-                size_t ft = n->m->ft_count ? n->vr[n->m->ft_var] : 0, ft_end = ft + n->m->ft_count;
-                for (size_t i = 0; i < nvr; i++) {
-                    int causality = c->model.vars[T_REAL][vr[i]].causality;
-                    /* what the refresh computes: every output, or those with direct feedthrough */
-                    refresh |= (causality == C_OUTPUT && (!n->m->ft_count || (vr[i] >= ft && vr[i] < ft_end))) ||
-                               causality == C_LOCAL;
-                    derivatives |= nz && vr[i] >= n->der_vr && vr[i] < n->der_vr + nz;
-                }
-                if (refresh && n->dirty) {
-                    n->m->refresh(n); /* outputs with direct feedthrough follow the inputs */
-                    n->dirty = 0;
-                }
-                if (derivatives) n->m->me->derivatives(n, &n->r[n->der_vr]); /* der(...) at the current values */
-            }
+            slave_prepare_read(&n->slave, vr, nvr); /* outputs with direct feedthrough follow the inputs */
+            size_t nz = n->m->me ? n->m->me->nz : 0;
+            if (nz && n->flags[SLAVE_INITIALIZED])
+                for (size_t i = 0; i < nvr; i++)
+                    if (vr[i] >= n->der_vr && vr[i] < n->der_vr + nz) { /* der(...) at the current values */
+                        n->m->me->derivatives(n, &n->r[n->der_vr]);
+                        break;
+                    }
             for (size_t i = 0; i < nvr; i++) ((fmi2Real*)out)[i] = n->r[vr[i]];
             return fmi2OK;
         }
@@ -256,7 +292,7 @@ fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueRef
     NativeInst* n = NI(c);
     switch (type) {
         case T_REAL:
-            for (size_t i = 0; i < nvr; i++) n->r[vr[i]] = ((const fmi2Real*)in)[i];
+            slave_write(&n->slave, vr, nvr, in);
             break;
         case T_INTEGER:
             for (size_t i = 0; i < nvr; i++) n->iv[vr[i]] = ((const fmi2Integer*)in)[i];
@@ -272,47 +308,13 @@ fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueRef
         default:
             break;
     }
-    n->dirty = 1;
+    NATIVE_DIRTY(n) = 1;
     return fmi2OK;
 }
 
 /* ------------------------------------------------------------------ stepping */
 fmi2Status backend_do_step(Instance* c, double t, double h, int* completed) {
-    NativeInst* n = NI(c);
-    char names[512], msg[MSG_MAX], err[NATIVE_ERR];
-    *completed = 0;
-    if (n->failure) {
-        snprintf(msg, sizeof msg, "%s (the instance has failed; free it)", n->failure);
-        layer_log(c, fmi2Error, "logStatusError", msg);
-        return fmi2OK;
-    }
-    if (nonfinite_names(c, 1, names, sizeof names)) {
-        snprintf(msg, sizeof msg, "%s: non-finite input %s at t=%g", c->name, names, t);
-        native_fail(c, msg);
-        return fmi2OK;
-    }
-    size_t steps = 1;
-    double dt = h;
-    if (n->solver_step > 0.0 && h > n->solver_step) {
-        /* the fewest equal substeps no longer than solver_step; t = t0 + j dt, not accumulated */
-        steps = (size_t)ceil(h / n->solver_step - 1e-9);
-        dt = h / (double)steps;
-    }
-    for (size_t j = 0; j < steps; j++) {
-        err[0] = 0;
-        if (!n->m->step(n, steps == 1 ? t : t + (double)j * dt, dt, err, sizeof err)) {
-            native_fail(c, err);
-            return fmi2OK;
-        }
-    }
-    n->dirty = 1;
-    if (nonfinite_names(c, 0, names, sizeof names)) {
-        snprintf(msg, sizeof msg, "%s: %s not finite after the step from t=%g with h=%g (step too large, or inputs out "
-                 "of range)", c->name, names, t, h);
-        native_fail(c, msg);
-        return fmi2OK;
-    }
-    *completed = 1;
+    *completed = slave_step(&NI(c)->slave, t, h) == 1; /* a refused step stays consistent: fmi2Discard */
     return fmi2OK;
 }
 
@@ -325,7 +327,7 @@ fmi2Status backend_set_time(Instance* c, double t) {
     NativeInst* n = NI(c);
     n->time = t;
     if (n->m->set_time) n->m->set_time(n, t);
-    n->dirty = 1;
+    NATIVE_DIRTY(n) = 1;
     return fmi2OK;
 }
 
@@ -358,7 +360,7 @@ fmi2Status backend_set_states(Instance* c, const double* x) {
         return fmi2Discard;
     }
     if (nz_of(n)) n->m->me->set_states(n, x);
-    n->dirty = 1;
+    NATIVE_DIRTY(n) = 1;
     return fmi2OK;
 }
 
@@ -367,9 +369,9 @@ fmi2Status backend_derivatives(Instance* c, double* dx) {
     size_t nz = nz_of(n);
     char name[300];
     if (!nz) return fmi2OK;
-    if (n->dirty) {
+    if (NATIVE_DIRTY(n)) {
         n->m->refresh(n);
-        n->dirty = 0;
+        NATIVE_DIRTY(n) = 0;
     }
     n->m->me->derivatives(n, dx);
     memcpy(&n->r[n->der_vr], dx, nz * sizeof(double));
@@ -389,9 +391,9 @@ fmi2Status backend_nominals(Instance* c, double* x) {
 fmi2Status backend_event(Instance* c, double* next) {
     NativeInst* n = NI(c);
     const NativeMe* me = n->m->me;
-    if (n->dirty) {
+    if (NATIVE_DIRTY(n)) {
         n->m->refresh(n);
-        n->dirty = 0;
+        NATIVE_DIRTY(n) = 0;
     }
     if (me && me->event) me->event(n);
     *next = me && me->next_event ? me->next_event(n) : INFINITY;
@@ -450,7 +452,7 @@ void* backend_state_get(Instance* c, fmi2Status* st) {
     memcpy(s->iv, n->iv, n->ni * sizeof(int));
     for (size_t i = 0; i < n->ns; i++)
         if (!(s->sv[i] = layer_strdup(n->sv[i]))) { backend_state_free(s); return NULL; }
-    s->initialized = n->initialized;
+    s->initialized = n->flags[SLAVE_INITIALIZED];
     s->failure = n->failure ? layer_strdup(n->failure) : NULL; /* a rolled-back instance forgets a later failure */
     s->start_time = n->start_time;
     s->time = n->time;
@@ -478,11 +480,12 @@ fmi2Status backend_state_set(Instance* c, void* state) {
     memcpy(n->iv, s->iv, n->ni * sizeof(int));
     free(n->failure);
     n->failure = s->failure ? layer_strdup(s->failure) : NULL;
-    n->initialized = s->initialized;
+    n->flags[SLAVE_FAILED] = n->failure != NULL;
+    n->flags[SLAVE_INITIALIZED] = (unsigned char)s->initialized;
     n->start_time = s->start_time;
     n->time = s->time;
-    n->dirty = 1;
-    if (n->initialized && (!read_solver_step(c, err, sizeof err) || !n->m->init(n, 0, err, sizeof err))) {
+    NATIVE_DIRTY(n) = 1;
+    if (n->flags[SLAVE_INITIALIZED] && (!read_solver_step(c, err, sizeof err) || !n->m->init(n, 0, err, sizeof err))) {
         snprintf(msg, sizeof msg, "%s: %s", c->name, err);
         native_fail(c, msg);
         return fmi2Error;

@@ -324,7 +324,7 @@ static void controller_refresh(NativeInst* n) {
 static int controller_step(NativeInst* n, double t, double h, char* err, size_t errn) {
     (void)err; (void)errn;
     if (!n->aux[A_LEARN]) return 1;
-    if (n->dirty) controller_refresh(n); /* S(X) and u_tilde at the current inputs, held over the step */
+    if (NATIVE_DIRTY(n)) controller_refresh(n); /* S(X) and u_tilde at the current inputs, held over the step */
     double covered = controller_learn(RP(n, C_W), n->aux + A_S, n->aux + A_UT, RP(n, C_NSUM), NN, R(n, C_DEGREE),
                                       n->aux + A_CP, t, h, n->x, R(n, C_TA), R(n, C_TB), RP(n, C_NORMS),
                                       n->aux + A_WORK);

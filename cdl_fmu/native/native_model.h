@@ -10,8 +10,11 @@
 
 #include <stddef.h>
 
+#include "slave.h"
+
 #define NATIVE_MAX_VARS 48
 #define NATIVE_ERR 1024
+#define NATIVE_DIRTY(n) ((n)->flags[SLAVE_DIRTY])
 
 struct NativeModel;
 struct NativeInst;
@@ -45,7 +48,7 @@ typedef struct NativeInst {
     size_t nx;
     double* aux;             /* derived from the parameters at initialization (not part of an FMU state) */
     size_t naux;
-    int initialized, dirty;
+    unsigned char flags[3];  /* the slave protocol's [SLAVE_DIRTY, SLAVE_INITIALIZED, SLAVE_FAILED] (slave.h) */
     char* failure;           /* the first failure: later steps are refused with it */
     double start_time;
     double time;             /* model exchange: the time the host set */
@@ -54,6 +57,11 @@ typedef struct NativeInst {
     const struct NativeModel* m;
     size_t vr[NATIVE_MAX_VARS]; /* the model's variables (first value reference of each block) */
     size_t der_vr;           /* model exchange: the first derivative variable's value reference */
+    Slave slave;             /* the slave protocol over the tables (backend_native.c) */
+    double step_limit;       /* solver_step, or inf for a model without one */
+    const char** names;      /* the Real variables' names, by value reference */
+    intptr_t* inputs;        /* the Real inputs' value references */
+    unsigned char* computed; /* per Real value reference: what refresh computes */
 } NativeInst;
 
 typedef struct NativeModel {

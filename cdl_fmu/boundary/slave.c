@@ -1,0 +1,78 @@
+/*
+ * The slave protocol (slave.h): the table reads and writes, the step with its checks and substeps, for every
+ * backend. The messages are the Python slaves' (cdl_fmu/fmi/base.py), word for word.
+ */
+#if defined(_WIN32)
+#define __USE_MINGW_ANSI_STDIO 1 /* C99 printf (%zu, two-digit exponents) with mingw-w64 */
+#endif
+#include "slave.h"
+
+#include <math.h>
+#include <stdio.h>
+#include <string.h>
+
+#define MESSAGE_MAX 2048
+
+int slave_needs_refresh(const Slave* s, const unsigned int vr[], size_t n) {
+    if (!s->flags[SLAVE_DIRTY] || !s->flags[SLAVE_INITIALIZED]) return 0;
+    for (size_t i = 0; i < n; i++)
+        if (vr[i] < s->nr && s->feedthrough[vr[i]]) return 1;
+    return 0;
+}
+
+int slave_prepare_read(Slave* s, const unsigned int vr[], size_t n) {
+    if (!slave_needs_refresh(s, vr, n)) return 1;
+    if (!s->refresh(s->self)) return 0;
+    s->flags[SLAVE_DIRTY] = 0;
+    return 1;
+}
+
+void slave_write(Slave* s, const unsigned int vr[], size_t n, const double* in) {
+    for (size_t i = 0; i < n; i++) s->r[vr[i]] = in[i];
+    s->flags[SLAVE_DIRTY] = 1;
+}
+
+size_t slave_substeps(const Slave* s, double h, double* dt) {
+    double limit = *s->limit;
+    *dt = h;
+    if (!(h > limit)) return 1;
+    size_t steps = (size_t)ceil(h / limit - 1e-9); /* h an integer multiple of the limit up to rounding: that many */
+    *dt = h / (double)steps;
+    return steps;
+}
+
+/* "name, name, ..." of the first five of the Real values (or of the inputs) that are not finite; their count */
+static int nonfinite(const Slave* s, int inputs_only, char* out, size_t n) {
+    int count = 0;
+    size_t m = inputs_only ? s->n_inputs : s->nr;
+    out[0] = 0;
+    for (size_t i = 0; i < m && count < 5; i++) {
+        size_t k = inputs_only ? (size_t)s->inputs[i] : i;
+        if (isfinite(s->r[k]) || !s->names[k]) continue;
+        if (count++) strncat(out, ", ", n - strlen(out) - 1);
+        strncat(out, s->names[k], n - strlen(out) - 1);
+    }
+    return count;
+}
+
+int slave_step(Slave* s, double t, double h) {
+    char names[512], msg[MESSAGE_MAX];
+    if (s->flags[SLAVE_FAILED]) return s->refuse(s->self, SLAVE_LATCHED, t, h, NULL);
+    if (nonfinite(s, 1, names, sizeof names)) {
+        snprintf(msg, sizeof msg, "%s: non-finite input %s at t=%g", s->name, names, t);
+        return s->refuse(s->self, SLAVE_NONFINITE_INPUT, t, h, msg);
+    }
+    double dt;
+    size_t steps = slave_substeps(s, h, &dt);
+    for (size_t j = 0; j < steps; j++) { /* t = t0 + j dt, not accumulated */
+        int done = s->step(s->self, steps == 1 ? t : t + (double)j * dt, dt);
+        if (done != 1) return done;
+    }
+    s->flags[SLAVE_DIRTY] = 1;
+    if (nonfinite(s, 0, names, sizeof names)) {
+        snprintf(msg, sizeof msg, "%s: %s not finite after the step from t=%g with h=%g (step too large, or inputs "
+                 "out of range)", s->name, names, t, h);
+        return s->refuse(s->self, SLAVE_NONFINITE_AFTER, t, h, msg);
+    }
+    return 1;
+}

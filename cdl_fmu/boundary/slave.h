@@ -1,0 +1,58 @@
+/*
+ * The slave protocol: what a slave of ours does between FMI calls, whatever computes its equations and whatever
+ * FMI version calls it. One implementation for both backends (backend_native.c over the C models,
+ * backend_python.c's fast path over a Python slave's _step and _refresh):
+ *
+ *   - a table of the Real values by value reference, shared with what computes them;
+ *   - outputs with direct feedthrough computed again (refresh) when read after an input changed;
+ *   - a step: refused while the instance has failed (the failure latch), refused for a non-finite input, split
+ *     into the fewest equal substeps no longer than the step limit (t = t0 + j dt, inputs held), then every value
+ *     checked finite.
+ *
+ * The Python slaves' base class (cdl_fmu/slaves' TableSlave, base.py) does the same where PythonFMU's own binary
+ * runs them; tests hold the two to the same bits and messages.
+ */
+#ifndef CDLFMU_SLAVE_H
+#define CDLFMU_SLAVE_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+/* the flags of a slave's table (one byte each, shared with the Python slave's table) */
+enum { SLAVE_DIRTY = 0, SLAVE_INITIALIZED = 1, SLAVE_FAILED = 2 };
+
+/* why slave_step refuses a step before or after it (Slave.refuse) */
+enum { SLAVE_LATCHED = 1, SLAVE_NONFINITE_INPUT = 2, SLAVE_NONFINITE_AFTER = 3 };
+
+typedef struct Slave {
+    const char* name;                 /* the instance's, for messages */
+    const char* const* names;         /* the Real variables' names by value reference, for messages */
+    double* r;                        /* the Real values by value reference */
+    size_t nr;
+    unsigned char* flags;             /* [SLAVE_DIRTY, SLAVE_INITIALIZED, SLAVE_FAILED] */
+    const unsigned char* feedthrough; /* per Real value reference: computed by refresh (read after a change) */
+    const intptr_t* inputs;           /* the value references of the Real inputs */
+    size_t n_inputs;
+    const double* limit;              /* the step limit (solver_step; inf: none) */
+    void* self;                       /* the backend's */
+    /* one substep from t over h, inputs held: 1 done, 0 refused (the backend recorded why), -1 an error */
+    int (*step)(void* self, double t, double h);
+    /* every output refresh computes, from the inputs and the state: 1 done, 0 failed (recorded by the backend) */
+    int (*refresh)(void* self);
+    /* a step this protocol refuses (why, the step, the message naming the cause; NULL for SLAVE_LATCHED, whose
+     * message is the recorded failure's): the backend records or reports it and returns slave_step's answer */
+    int (*refuse)(void* self, int why, double t, double h, const char* message);
+} Slave;
+
+/* Whether reading these value references needs a refresh first (a feedthrough output after an input changed). */
+int slave_needs_refresh(const Slave* s, const unsigned int vr[], size_t n);
+/* The refresh, if a read of these needs one: 1 done (or none needed), 0 it failed. */
+int slave_prepare_read(Slave* s, const unsigned int vr[], size_t n);
+/* Values into the table (an input changed: the feedthrough outputs are computed again when read). */
+void slave_write(Slave* s, const unsigned int vr[], size_t n, const double* in);
+/* The fewest equal substeps of h no longer than the step limit, and their length. */
+size_t slave_substeps(const Slave* s, double h, double* dt);
+/* A step from t over h: 1 done, 0 refused, -1 an error (see above). */
+int slave_step(Slave* s, double t, double h);
+
+#endif
