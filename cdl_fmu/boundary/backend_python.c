@@ -28,6 +28,7 @@
 #include <wchar.h>
 
 #include "layer.h"
+#include "slave.h"
 
 extern char** environ;
 
@@ -121,12 +122,13 @@ typedef struct {
 } Table;
 
 /* The slave's fast path (TableSlave._fast_path): a step or a feedthrough read without the Python entry points,
- * done as TableSlave.do_step and get_real would do it. The layer checks in C what do_step checks in Python
- * (not failed, every input finite, h no longer than the step limit) and calls _step(t, h) itself, then marks
- * the table dirty and checks every value is finite; when a check before the step fails it calls do_step,
- * which reports the cause. A read of a feedthrough output after an input changed calls _refresh() and clears
- * the dirty flag. An exception, or values not finite after the step, go to _fast_failed(exc, t, h), which
- * records them as the entry point would. step == NULL: no fast path. */
+ * done by the slave protocol (slave.c) over the slave's table, as TableSlave.do_step and get_real would do it:
+ * the failure latch, every input finite, the substeps no longer than the step limit, each a call of
+ * _step(t, h), then the table dirty and every value checked finite; a read of a feedthrough output after an
+ * input changed calls _refresh() and clears the dirty flag. When the protocol refuses a step before it (the
+ * latch, a non-finite input) the entry point do_step takes it and reports the cause in its own words; an
+ * exception, or values not finite after the step, go to _fast_failed(exc, t, h), which records them as the entry
+ * point would. step == NULL: no fast path. */
 typedef struct {
     const intptr_t* inputs;
     size_t n_inputs;
@@ -143,6 +145,8 @@ typedef struct {
     unsigned vrcache_next;
     Table table; /* values == NULL: every call goes to the slave */
     FastPath fast;
+    Slave protocol;       /* the slave protocol over the table (with the fast path) */
+    struct FastCall* now; /* the fast-path call in progress (the protocol's callbacks need it) */
 } PySlave;
 
 #define PS(c) ((PySlave*)(c)->slave)
@@ -516,6 +520,8 @@ static void release_items(PyObject** items, int n) {
     for (int i = 0; i < n; i++) py.Py_DecRef(items[i]);
 }
 
+static void protocol_attach(Instance* c);
+
 /* The slave's shared value table, if it has one (GIL held; a slave without _value_table has none). */
 static void attach_table(Instance* c) {
     Table* t = &PS(c)->table;
@@ -532,6 +538,7 @@ static void attach_table(Instance* c) {
     t->feedthrough = p[2];
     t->flags = p[3];
     t->n = (size_t)n;
+    protocol_attach(c); /* its writes; its reads and steps with the fast path */
 }
 
 static void detach_fast(Instance* c) {
@@ -563,24 +570,25 @@ static void attach_fast(Instance* c) {
     f->step = it[3]; /* the references are kept */
     f->refresh = it[4];
     f->failed = it[5];
+    protocol_attach(c);
 }
 
 /* A Real get straight from the table, when no value reference needs the slave (1: done). */
 static int table_get(const Table* t, const fmi2ValueReference vr[], size_t nvr, double* out) {
     if (!t->values) return 0;
     for (size_t i = 0; i < nvr; i++)
-        if (vr[i] >= t->n || (t->feedthrough[vr[i]] && t->flags[0])) return 0;
+        if (vr[i] >= t->n || (t->feedthrough[vr[i]] && t->flags[SLAVE_DIRTY])) return 0;
     for (size_t i = 0; i < nvr; i++) out[i] = t->values[vr[i]];
     return 1;
 }
 
 /* A Real set straight into the table, when every value reference is a settable Real (1: done). */
-static int table_set(Table* t, const fmi2ValueReference vr[], size_t nvr, const double* in) {
+static int table_set(Instance* c, const fmi2ValueReference vr[], size_t nvr, const double* in) {
+    const Table* t = &PS(c)->table;
     if (!t->values) return 0;
     for (size_t i = 0; i < nvr; i++)
         if (vr[i] >= t->n || !t->settable[vr[i]]) return 0;
-    for (size_t i = 0; i < nvr; i++) t->values[vr[i]] = in[i];
-    t->flags[0] = 1;
+    slave_write(&PS(c)->protocol, vr, nvr, in);
     return 1;
 }
 
@@ -788,57 +796,106 @@ static PyObject* fast_failed(FastPath* f, PyObject* t, PyObject* h) {
     return r;
 }
 
+/* A fast-path call in progress: its bracket, and for a step the communication point and step (as Python floats)
+ * that a failure names */
+typedef struct FastCall {
+    Call k;
+    PyObject *t, *h;
+} FastCall;
+
+/* the protocol's step: _step(t, h) (a substep) */
+static int fast_protocol_step(void* self, double t, double h) {
+    Instance* c = self;
+    FastPath* f = &PS(c)->fast;
+    FastCall* now = PS(c)->now;
+    PyObject* pt = py.PyFloat_FromDouble(t);
+    PyObject* ph = py.PyFloat_FromDouble(h);
+    PyObject* r = (pt && ph) ? py.PyObject_CallFunctionObjArgs(f->step, pt, ph, NULL) : NULL;
+    int done;
+    if (r) {
+        py.Py_DecRef(r);
+        done = 1;
+    } else if (pt && ph) {
+        done = fast_failure_done(&now->k, fast_failed(f, now->t, now->h), "do_step");
+    } else {
+        call_check(&now->k, NULL, "do_step");
+        done = -1;
+    }
+    if (pt) py.Py_DecRef(pt);
+    if (ph) py.Py_DecRef(ph);
+    return done;
+}
+
+/* the protocol's refresh: _refresh() */
+static int fast_protocol_refresh(void* self) {
+    Instance* c = self;
+    FastPath* f = &PS(c)->fast;
+    PyObject* r = py.PyObject_CallFunctionObjArgs(f->refresh, NULL);
+    if (r) {
+        py.Py_DecRef(r);
+        return 1;
+    }
+    fast_failure_done(&PS(c)->now->k, fast_failed(f, NULL, NULL), "get_real");
+    return 0;
+}
+
+/* a step the protocol refuses before it: the entry point do_step takes it, with its message (FAST_DEFER) */
+#define FAST_DEFER 2
+
+static int fast_protocol_refuse(void* self, int why, double t, double h, const char* message) {
+    Instance* c = self;
+    (void)t; (void)h; (void)message;
+    if (why != SLAVE_NONFINITE_AFTER) return FAST_DEFER;
+    FastCall* now = PS(c)->now;
+    return fast_failure_done(&now->k, py.PyObject_CallFunctionObjArgs(PS(c)->fast.failed, py.None, now->t, now->h,
+                                                                     NULL), "do_step");
+}
+
+/* The slave protocol over the slave's table and fast path (GIL held). */
+static void protocol_attach(Instance* c) {
+    PySlave* ps = PS(c);
+    Table* t = &ps->table;
+    FastPath* f = &ps->fast;
+    ps->protocol = (Slave){c->name, NULL, t->values, t->n, t->flags, t->feedthrough, f->inputs, f->n_inputs,
+                           f->limit, c, fast_protocol_step, fast_protocol_refresh, fast_protocol_refuse};
+}
+
 /* A Real read that needs a feedthrough refresh, on the fast path (1: done, *st its status). */
 static int fast_read(Instance* c, const fmi2ValueReference vr[], size_t nvr, double* out, fmi2Status* st) {
-    FastPath* f = &PS(c)->fast;
     Table* t = &PS(c)->table;
-    if (!f->refresh || !t->flags[1]) return 0; /* not initialized: get_real refreshes nothing */
+    if (!PS(c)->fast.refresh || !t->flags[SLAVE_INITIALIZED]) return 0; /* not initialized: get_real refreshes nothing */
     for (size_t i = 0; i < nvr; i++)
         if (vr[i] >= t->n) return 0;
-    Call k;
-    call_begin(&k, c);
-    PyObject* r = py.PyObject_CallFunctionObjArgs(f->refresh, NULL);
-    int ok = r != NULL;
-    if (r) py.Py_DecRef(r);
-    else fast_failure_done(&k, fast_failed(f, NULL, NULL), "get_real");
-    if (ok) t->flags[0] = 0;
+    FastCall now;
+    call_begin(&now.k, c);
+    now.t = now.h = NULL;
+    PS(c)->now = &now;
+    int ok = slave_prepare_read(&PS(c)->protocol, vr, nvr);
+    PS(c)->now = NULL;
     for (size_t i = 0; i < nvr; i++) out[i] = ok ? t->values[vr[i]] : 0.0; /* get_real's answer to a failure */
-    *st = call_end(&k);
+    *st = call_end(&now.k);
     return 1;
 }
 
 /* A step on the fast path (1: done, *completed and *st set; 0: do_step must take it). */
 static int fast_step(Instance* c, double t, double h, int* completed, fmi2Status* st) {
-    FastPath* f = &PS(c)->fast;
-    Table* tb = &PS(c)->table;
-    if (!f->step || tb->flags[2] || !(h <= *f->limit)) return 0;
-    for (size_t i = 0; i < f->n_inputs; i++)
-        if (!isfinite(tb->values[f->inputs[i]])) return 0;
-    Call k;
-    call_begin(&k, c);
-    PyObject* pt = py.PyFloat_FromDouble(t);
-    PyObject* ph = py.PyFloat_FromDouble(h);
-    int done = 0;
-    PyObject* r = (pt && ph) ? py.PyObject_CallFunctionObjArgs(f->step, pt, ph, NULL) : NULL;
-    if (r) {
-        py.Py_DecRef(r);
-        tb->flags[0] = 1;
-        done = 1;
-        for (size_t i = 0; i < tb->n; i++)
-            if (!isfinite(tb->values[i])) {
-                done = fast_failure_done(&k, py.PyObject_CallFunctionObjArgs(f->failed, py.None, pt, ph, NULL),
-                                         "do_step");
-                break;
-            }
-    } else if (pt && ph) {
-        done = fast_failure_done(&k, fast_failed(f, pt, ph), "do_step");
+    if (!PS(c)->fast.step) return 0;
+    FastCall now;
+    call_begin(&now.k, c);
+    now.t = py.PyFloat_FromDouble(t);
+    now.h = py.PyFloat_FromDouble(h);
+    int done = -1;
+    if (now.t && now.h) {
+        PS(c)->now = &now;
+        done = slave_step(&PS(c)->protocol, t, h);
+        PS(c)->now = NULL;
     } else {
-        call_check(&k, NULL, "do_step");
-        done = -1;
+        call_check(&now.k, NULL, "do_step");
     }
-    if (pt) py.Py_DecRef(pt);
-    if (ph) py.Py_DecRef(ph);
-    *st = call_end(&k);
+    if (now.t) py.Py_DecRef(now.t);
+    if (now.h) py.Py_DecRef(now.h);
+    *st = call_end(&now.k);
+    if (done == FAST_DEFER) return 0;
     *completed = done;
     return 1;
 }
@@ -890,7 +947,7 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
 
 fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr,
                        const void* in) {
-    if (type == T_REAL && table_set(&PS(c)->table, vr, nvr, in)) return fmi2OK;
+    if (type == T_REAL && table_set(c, vr, nvr, in)) return fmi2OK;
     Call k;
     call_begin(&k, c);
     PyObject* list = vr_list(c, vr, nvr);

@@ -48,9 +48,9 @@ static int nonfinite(const Slave* s, int inputs_only, char* out, size_t n) {
     out[0] = 0;
     for (size_t i = 0; i < m && count < 5; i++) {
         size_t k = inputs_only ? (size_t)s->inputs[i] : i;
-        if (isfinite(s->r[k]) || !s->names[k]) continue;
+        if (isfinite(s->r[k]) || (s->names && !s->names[k])) continue;
         if (count++) strncat(out, ", ", n - strlen(out) - 1);
-        strncat(out, s->names[k], n - strlen(out) - 1);
+        if (s->names) strncat(out, s->names[k], n - strlen(out) - 1);
     }
     return count;
 }

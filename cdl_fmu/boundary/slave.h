@@ -26,7 +26,8 @@ enum { SLAVE_LATCHED = 1, SLAVE_NONFINITE_INPUT = 2, SLAVE_NONFINITE_AFTER = 3 }
 
 typedef struct Slave {
     const char* name;                 /* the instance's, for messages */
-    const char* const* names;         /* the Real variables' names by value reference, for messages */
+    const char* const* names;         /* the Real variables' names by value reference, for messages (NULL: the
+                                       * backend words its own) */
     double* r;                        /* the Real values by value reference */
     size_t nr;
     unsigned char* flags;             /* [SLAVE_DIRTY, SLAVE_INITIALIZED, SLAVE_FAILED] */
