@@ -1,7 +1,10 @@
 """The FMI layer of our FMUs and its two backends, and how they get into an archive.
 
-``fmi2_layer.c`` is one FMI 2.0 co-simulation layer (the state machine, argument and value-reference
-checks, resource locations, logging, FMU states and their serialised form) over a backend (``layer.h``):
+The layer is ``layer.c`` (what does not depend on the FMI version: the registries, the configuration,
+resource locations, logging, the state machine's and value references' checks, FMU states and their serialised
+form) with one front per FMI version, ``fmi2_layer.c`` (the FMI 2.0 functions, co-simulation and model
+exchange), over a backend (``layer.h``) that runs on the slave protocol (``slave.c``: the value table, the
+refresh, the step's checks, substeps and failure latch):
 
 * ``backend_python.c``, the Python flavour: a PythonFMU slave through the CPython stable ABI (no libpython
   linked; the Python the FMUs were built with, recorded in the archive, or ``CDL_FMU_PYTHON``). PythonFMU
@@ -38,14 +41,15 @@ __all__ = ["PYTHON_SOURCES", "NATIVE_SOURCES", "NATIVE_TARGETS", "BOOT", "platfo
 
 HERE = Path(__file__).resolve().parent
 NATIVE = HERE.parent / "native"
-LAYER = HERE / "fmi2_layer.c"
+#: the FMI layer: its version-independent part and the FMI 2.0 front
+LAYER = (HERE / "layer.c", HERE / "fmi2_layer.c")
 #: the slave protocol (tables, refresh, the step's checks and substeps, the failure latch), both backends'
 PROTOCOL = HERE / "slave.c"
 #: the FMI layer and the Python backend (a PythonFMU slave through the CPython stable ABI)
-PYTHON_SOURCES = (LAYER, PROTOCOL, HERE / "backend_python.c")
+PYTHON_SOURCES = (*LAYER, PROTOCOL, HERE / "backend_python.c")
 PYTHON_HEADERS = (HERE / "layer.h", HERE / "slave.h")
 #: the FMI layer and the native backend over the C equations
-NATIVE_SOURCES = (LAYER, PROTOCOL, HERE / "backend_native.c", NATIVE / "models.c", NATIVE / "cdl_core.c")
+NATIVE_SOURCES = (*LAYER, PROTOCOL, HERE / "backend_native.c", NATIVE / "models.c", NATIVE / "cdl_core.c")
 NATIVE_HEADERS = (HERE / "layer.h", HERE / "slave.h", NATIVE / "native_model.h", NATIVE / "cdl_core.h")
 BOOT = HERE / "boot.py"
 CONFIG_NAME = "cdlfmu_boundary.txt"
@@ -116,7 +120,7 @@ def compile_binary(dest_dir: Path, quiet: bool = False) -> Optional[Path]:
     cmd = [cc, *CFLAGS, f"-I{_fmi_headers()}", f"-I{HERE}", "-o", str(out), *map(str, PYTHON_SOURCES), *LDFLAGS]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
-        raise BoundaryBuildError(f"compiling {LAYER.name} with the Python backend failed:\n{r.stderr.strip()}")
+        raise BoundaryBuildError(f"compiling {LAYER[-1].name} with the Python backend failed:\n{r.stderr.strip()}")
     return out
 
 

@@ -77,7 +77,7 @@ static int protocol_refuse(void* self, int why, double t, double h, const char* 
     if (why == SLAVE_LATCHED) { /* refused with the recorded failure, which stays the first */
         char msg[MSG_MAX];
         snprintf(msg, sizeof msg, "%s (the instance has failed; free it)", NI(c)->failure);
-        layer_log(c, fmi2Error, "logStatusError", msg);
+        layer_log(c, LAYER_ERROR, "logStatusError", msg);
     } else {
         native_fail(c, message);
     }
@@ -150,7 +150,7 @@ static NativeInst* native_new(Instance* c) {
         if (!find_var(m, type, name, &n->vr[i])) {
             snprintf(err, sizeof err, "fmi2Instantiate: the modelDescription has no variable '%s' that the native model "
                      "%s needs", name, model->name);
-            layer_log(c, fmi2Error, "logStatusError", err);
+            layer_log(c, LAYER_ERROR, "logStatusError", err);
             native_free(n);
             return NULL;
         }
@@ -160,7 +160,7 @@ static NativeInst* native_new(Instance* c) {
         if (!find_var(m, T_REAL, der, &n->der_vr) || n->der_vr + model->me->nz > n->nr) {
             snprintf(err, sizeof err, "fmi2Instantiate: the modelDescription has no derivatives '%s' ... that the native "
                      "model %s needs", der, model->name);
-            layer_log(c, fmi2Error, "logStatusError", err);
+            layer_log(c, LAYER_ERROR, "logStatusError", err);
             native_free(n);
             return NULL;
         }
@@ -171,9 +171,9 @@ static NativeInst* native_new(Instance* c) {
     return n;
 }
 
-fmi2Status backend_create(Instance* c) {
+LayerStatus backend_create(Instance* c) {
     c->slave = native_new(c);
-    return c->slave ? fmi2OK : fmi2Error;
+    return c->slave ? LAYER_OK : LAYER_ERROR;
 }
 
 void backend_destroy(Instance* c) {
@@ -181,12 +181,12 @@ void backend_destroy(Instance* c) {
     c->slave = NULL;
 }
 
-fmi2Status backend_reset(Instance* c) {
+LayerStatus backend_reset(Instance* c) {
     NativeInst* fresh = native_new(c);
-    if (!fresh) return fmi2Error;
+    if (!fresh) return LAYER_ERROR;
     native_free(NI(c));
     c->slave = fresh;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
 int native_resize_state(NativeInst* n, size_t nx) {
@@ -205,20 +205,20 @@ static void native_fail(Instance* c, const char* msg) {
     NativeInst* n = NI(c);
     if (!n->failure) n->failure = layer_strdup(msg);
     n->flags[SLAVE_FAILED] = 1;
-    layer_log(c, fmi2Error, "logStatusError", msg);
+    layer_log(c, LAYER_ERROR, "logStatusError", msg);
 }
 
 /* ------------------------------------------------------------------ lifecycle */
-fmi2Status backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
+LayerStatus backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
                                     int stop_defined, double stop) {
     (void)tolerance_defined; (void)tolerance; (void)stop_defined; (void)stop;
     NI(c)->start_time = start;
     NI(c)->time = start;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
-fmi2Status backend_enter_init(Instance* c) { (void)c; return fmi2OK; }
-fmi2Status backend_terminate(Instance* c) { (void)c; return fmi2OK; }
+LayerStatus backend_enter_init(Instance* c) { (void)c; return LAYER_OK; }
+LayerStatus backend_terminate(Instance* c) { (void)c; return LAYER_OK; }
 
 /* the FMU's solver_step, checked (0 for a model without one) */
 static int read_solver_step(Instance* c, char* err, size_t errn) {
@@ -239,22 +239,22 @@ static int read_solver_step(Instance* c, char* err, size_t errn) {
     return 1;
 }
 
-fmi2Status backend_exit_init(Instance* c) {
+LayerStatus backend_exit_init(Instance* c) {
     NativeInst* n = NI(c);
     char err[NATIVE_ERR] = "", msg[MSG_MAX];
     if (!read_solver_step(c, err, sizeof err) || !n->m->init(n, 1, err, sizeof err)) {
         snprintf(msg, sizeof msg, "%s: %s", c->name, err); /* a parameter out of its domain: named, with the instance */
         native_fail(c, msg);
-        return fmi2Error;
+        return LAYER_ERROR;
     }
     n->flags[SLAVE_INITIALIZED] = 1;
     n->m->refresh(n);
     NATIVE_DIRTY(n) = 0;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
 /* ------------------------------------------------------------------ values */
-fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr, void* out,
+LayerStatus backend_get(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, void* out,
                        char*** strings) {
     (void)fn;
     NativeInst* n = NI(c);
@@ -268,25 +268,25 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
                         n->m->me->derivatives(n, &n->r[n->der_vr]);
                         break;
                     }
-            for (size_t i = 0; i < nvr; i++) ((fmi2Real*)out)[i] = n->r[vr[i]];
-            return fmi2OK;
+            for (size_t i = 0; i < nvr; i++) ((double*)out)[i] = n->r[vr[i]];
+            return LAYER_OK;
         }
         case T_INTEGER:
-            for (size_t i = 0; i < nvr; i++) ((fmi2Integer*)out)[i] = n->iv[vr[i]];
-            return fmi2OK;
+            for (size_t i = 0; i < nvr; i++) ((int*)out)[i] = n->iv[vr[i]];
+            return LAYER_OK;
         case T_STRING: {
             char** s = calloc(nvr, sizeof(char*));
-            if (!s) return fmi2Error;
+            if (!s) return LAYER_ERROR;
             for (size_t i = 0; i < nvr; i++) s[i] = layer_strdup(n->sv[vr[i]]);
             *strings = s;
-            return fmi2OK;
+            return LAYER_OK;
         }
         default:
-            return fmi2OK; /* no Boolean variables: the layer has refused their value references */
+            return LAYER_OK; /* no Boolean variables: the layer has refused their value references */
     }
 }
 
-fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr,
+LayerStatus backend_set(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr,
                        const void* in) {
     (void)fn;
     NativeInst* n = NI(c);
@@ -295,12 +295,12 @@ fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueRef
             slave_write(&n->slave, vr, nvr, in);
             break;
         case T_INTEGER:
-            for (size_t i = 0; i < nvr; i++) n->iv[vr[i]] = ((const fmi2Integer*)in)[i];
+            for (size_t i = 0; i < nvr; i++) n->iv[vr[i]] = ((const int*)in)[i];
             break;
         case T_STRING:
             for (size_t i = 0; i < nvr; i++) {
-                char* s = layer_strdup(((const fmi2String*)in)[i]);
-                if (!s) return fmi2Error;
+                char* s = layer_strdup(((const char* const*)in)[i]);
+                if (!s) return LAYER_ERROR;
                 free(n->sv[vr[i]]);
                 n->sv[vr[i]] = s;
             }
@@ -309,13 +309,13 @@ fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueRef
             break;
     }
     NATIVE_DIRTY(n) = 1;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
 /* ------------------------------------------------------------------ stepping */
-fmi2Status backend_do_step(Instance* c, double t, double h, int* completed) {
-    *completed = slave_step(&NI(c)->slave, t, h) == 1; /* a refused step stays consistent: fmi2Discard */
-    return fmi2OK;
+LayerStatus backend_do_step(Instance* c, double t, double h, int* completed) {
+    *completed = slave_step(&NI(c)->slave, t, h) == 1; /* a refused step stays consistent: LAYER_DISCARD */
+    return LAYER_OK;
 }
 
 /* ------------------------------------------------------------------ model exchange */
@@ -323,18 +323,18 @@ static size_t nz_of(const NativeInst* n) { return n->m->me ? n->m->me->nz : 0; }
 
 size_t backend_nx(Instance* c) { return nz_of(NI(c)); }
 
-fmi2Status backend_set_time(Instance* c, double t) {
+LayerStatus backend_set_time(Instance* c, double t) {
     NativeInst* n = NI(c);
     n->time = t;
     if (n->m->set_time) n->m->set_time(n, t);
     NATIVE_DIRTY(n) = 1;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
-fmi2Status backend_get_states(Instance* c, double* x) {
+LayerStatus backend_get_states(Instance* c, double* x) {
     NativeInst* n = NI(c);
     if (nz_of(n)) n->m->me->get_states(n, x);
-    return fmi2OK;
+    return LAYER_OK;
 }
 
 /* the name of the first non-finite of x[0..nz) (a state, or with der: its derivative), or NULL */
@@ -351,24 +351,24 @@ static const char* first_nonfinite(Instance* c, const double* x, int der, char* 
     return NULL;
 }
 
-fmi2Status backend_set_states(Instance* c, const double* x) {
+LayerStatus backend_set_states(Instance* c, const double* x) {
     NativeInst* n = NI(c);
     char name[300];
     if (first_nonfinite(c, x, 0, name, sizeof name)) {
-        layer_logf(c, fmi2Discard, "fmi2SetContinuousStates: %s: the state %s is not finite (the states are kept)",
+        layer_logf(c, LAYER_DISCARD, "fmi2SetContinuousStates: %s: the state %s is not finite (the states are kept)",
                    c->name, name);
-        return fmi2Discard;
+        return LAYER_DISCARD;
     }
     if (nz_of(n)) n->m->me->set_states(n, x);
     NATIVE_DIRTY(n) = 1;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
-fmi2Status backend_derivatives(Instance* c, double* dx) {
+LayerStatus backend_derivatives(Instance* c, double* dx) {
     NativeInst* n = NI(c);
     size_t nz = nz_of(n);
     char name[300];
-    if (!nz) return fmi2OK;
+    if (!nz) return LAYER_OK;
     if (NATIVE_DIRTY(n)) {
         n->m->refresh(n);
         NATIVE_DIRTY(n) = 0;
@@ -376,19 +376,19 @@ fmi2Status backend_derivatives(Instance* c, double* dx) {
     n->m->me->derivatives(n, dx);
     memcpy(&n->r[n->der_vr], dx, nz * sizeof(double));
     if (first_nonfinite(c, dx, 1, name, sizeof name)) {
-        layer_logf(c, fmi2Discard, "fmi2GetDerivatives: %s: %s at t=%g is not finite (states or inputs out of range)",
+        layer_logf(c, LAYER_DISCARD, "fmi2GetDerivatives: %s: %s at t=%g is not finite (states or inputs out of range)",
                    c->name, name, n->time);
-        return fmi2Discard;
+        return LAYER_DISCARD;
     }
-    return fmi2OK;
+    return LAYER_OK;
 }
 
-fmi2Status backend_nominals(Instance* c, double* x) {
+LayerStatus backend_nominals(Instance* c, double* x) {
     for (size_t i = 0; i < nz_of(NI(c)); i++) x[i] = 1.0;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
-fmi2Status backend_event(Instance* c, double* next) {
+LayerStatus backend_event(Instance* c, double* next) {
     NativeInst* n = NI(c);
     const NativeMe* me = n->m->me;
     if (NATIVE_DIRTY(n)) {
@@ -397,14 +397,14 @@ fmi2Status backend_event(Instance* c, double* next) {
     }
     if (me && me->event) me->event(n);
     *next = me && me->next_event ? me->next_event(n) : INFINITY;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
-fmi2Status backend_completed_step(Instance* c, int* enter_event) {
+LayerStatus backend_completed_step(Instance* c, int* enter_event) {
     NativeInst* n = NI(c);
     const NativeMe* me = n->m->me;
     *enter_event = me && me->completed ? me->completed(n) : 0;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
 /* ------------------------------------------------------------------ FMU states */
@@ -442,10 +442,10 @@ static NativeState* state_alloc(size_t nr, size_t ni, size_t ns, size_t nx) {
     return s;
 }
 
-void* backend_state_get(Instance* c, fmi2Status* st) {
+void* backend_state_get(Instance* c, LayerStatus* st) {
     NativeInst* n = NI(c);
     NativeState* s = state_alloc(n->nr, n->ni, n->ns, n->nx);
-    *st = fmi2Error;
+    *st = LAYER_ERROR;
     if (!s) return NULL;
     memcpy(s->r, n->r, n->nr * sizeof(double));
     memcpy(s->x, n->x, n->nx * sizeof(double));
@@ -456,22 +456,22 @@ void* backend_state_get(Instance* c, fmi2Status* st) {
     s->failure = n->failure ? layer_strdup(n->failure) : NULL; /* a rolled-back instance forgets a later failure */
     s->start_time = n->start_time;
     s->time = n->time;
-    *st = fmi2OK;
+    *st = LAYER_OK;
     return s;
 }
 
-fmi2Status backend_state_set(Instance* c, void* state) {
+LayerStatus backend_state_set(Instance* c, void* state) {
     NativeInst* n = NI(c);
     NativeState* s = state;
     char msg[MSG_MAX], err[NATIVE_ERR] = "";
     if (s->nr != n->nr || s->ni != n->ni || s->ns != n->ns || !native_resize_state(n, s->nx)) {
         snprintf(msg, sizeof msg, "%s: the FMU state holds %zu values, not %zu", c->name, s->nr, n->nr);
         native_fail(c, msg);
-        return fmi2Error;
+        return LAYER_ERROR;
     }
     for (size_t i = 0; i < n->ns; i++) {
         char* v = layer_strdup(s->sv[i]);
-        if (!v) return fmi2Error;
+        if (!v) return LAYER_ERROR;
         free(n->sv[i]);
         n->sv[i] = v;
     }
@@ -488,16 +488,16 @@ fmi2Status backend_state_set(Instance* c, void* state) {
     if (n->flags[SLAVE_INITIALIZED] && (!read_solver_step(c, err, sizeof err) || !n->m->init(n, 0, err, sizeof err))) {
         snprintf(msg, sizeof msg, "%s: %s", c->name, err);
         native_fail(c, msg);
-        return fmi2Error;
+        return LAYER_ERROR;
     }
-    return fmi2OK;
+    return LAYER_OK;
 }
 
 /* serialised: "CDLNAT2\0" | u64 nr, ni, ns, nx | f64 r[nr] | i32 iv[ni] | f64 x[nx] | u32 initialized |
  * f64 start_time | f64 time | per string u32 length, bytes | u32 failure length (0xffffffff: none), bytes */
 static const char NAT_MAGIC[8] = {'C', 'D', 'L', 'N', 'A', 'T', '2', 0};
 
-fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
+LayerStatus backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
     (void)c;
     NativeState* s = state;
     size_t total = 8 + 32 + 8 * s->nr + 4 * s->ni + 8 * s->nx + 4 + 16 + 4;
@@ -506,7 +506,7 @@ fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data
     unsigned char* p = malloc(total);
     *data = p;
     *n = 0;
-    if (!p) return fmi2Error;
+    if (!p) return LAYER_ERROR;
     uint64_t counts[4] = {s->nr, s->ni, s->ns, s->nx};
     memcpy(p, NAT_MAGIC, 8); p += 8;
     memcpy(p, counts, 32); p += 32;
@@ -526,13 +526,13 @@ fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data
     memcpy(p, &flen, 4); p += 4;
     if (s->failure) { memcpy(p, s->failure, flen); p += flen; }
     *n = total;
-    return fmi2OK;
+    return LAYER_OK;
 }
 
-void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t size, fmi2Status* st) {
+void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t size, LayerStatus* st) {
     NativeInst* n = NI(c);
     char msg[MSG_MAX];
-    *st = fmi2Error;
+    *st = LAYER_ERROR;
     const unsigned char* p = data;
     const unsigned char* end = data + size;
     uint64_t counts[4];
@@ -542,7 +542,7 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t si
     if (counts[0] != n->nr || counts[1] != n->ni || counts[2] != n->ns || counts[3] > (1u << 26)) {
         snprintf(msg, sizeof msg, "%s: the FMU state holds %llu values, not %zu", c->name, (unsigned long long)counts[0],
                  n->nr);
-        layer_log(c, fmi2Error, "logStatusError", msg);
+        layer_log(c, LAYER_ERROR, "logStatusError", msg);
         return NULL;
     }
     size_t nx = (size_t)counts[3];
@@ -580,10 +580,10 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t si
         p += flen;
     }
     if (p != end) { backend_state_free(s); goto bad; }
-    *st = fmi2OK;
+    *st = LAYER_OK;
     return s;
 bad:
     snprintf(msg, sizeof msg, "%s: the serialised state is not a state of this native FMU", c->name);
-    layer_log(c, fmi2Error, "logStatusError", msg);
+    layer_log(c, LAYER_ERROR, "logStatusError", msg);
     return NULL;
 }

@@ -6,7 +6,7 @@
  *    the host's interpreter; elsewhere it dlopens the libpython recorded at build time
  *    (resources/cdlfmu_boundary.txt) or the one of $CDL_FMU_PYTHON, starts it once per process and
  *    never tears it down, so no exit order can crash;
- *  - no Python exception crosses the layer: it becomes fmi2Error and a log line "where: Type: message";
+ *  - no Python exception crosses the layer: it becomes LAYER_ERROR and a log line "where: Type: message";
  *  - one Python thread state is kept per host thread, so a call costs one GIL hand-over.
  *
  * Linux (POSIX) only: Windows FMUs of the Python flavour carry PythonFMU's own binary.
@@ -104,7 +104,7 @@ static __thread int t_thread_ready = 0; /* this host thread keeps one Python thr
 /* ------------------------------------------------------------------ the slave of an instance */
 typedef struct {
     size_t n;
-    fmi2ValueReference* vr;
+    LayerVr* vr;
     PyObject* list;
 } VrList;
 
@@ -332,11 +332,11 @@ static void gil_leave(PyGILState_STATE g) { py.PyGILState_Release(g); }
 /* ------------------------------------------------------------------ Python errors and logs */
 typedef struct {
     int n, cap;
-    fmi2Status worst;
-    struct { fmi2Status status; char* category; char* text; } * m;
+    LayerStatus worst;
+    struct { LayerStatus status; char* category; char* text; } * m;
 } LogBuf;
 
-static void logbuf_add(LogBuf* b, fmi2Status status, const char* category, const char* text) {
+static void logbuf_add(LogBuf* b, LayerStatus status, const char* category, const char* text) {
     if (b->n == b->cap) {
         int cap = b->cap ? 2 * b->cap : 4;
         void* m = realloc(b->m, sizeof(*b->m) * (size_t)cap);
@@ -383,7 +383,7 @@ static void take_exception(LogBuf* b, const char* where) {
     if (value) py.Py_DecRef(value);
     if (tb) py.Py_DecRef(tb);
     py.PyErr_Clear();
-    logbuf_add(b, fmi2Error, "logStatusError", buf);
+    logbuf_add(b, LAYER_ERROR, "logStatusError", buf);
 }
 
 /* Move the slave's queued log messages into the buffer (GIL held). */
@@ -402,13 +402,13 @@ static void drain_queue(Instance* c, LogBuf* b) {
         long status = 0;
         if (st) {
             status = py.PyLong_AsLong(st);
-            if (status == -1 && py.PyErr_Occurred()) { py.PyErr_Clear(); status = fmi2Error; }
+            if (status == -1 && py.PyErr_Occurred()) { py.PyErr_Clear(); status = LAYER_ERROR; }
         }
-        if (status < fmi2OK || status > fmi2Fatal) status = fmi2Error;
-        if (status == fmi2Fatal) status = fmi2Error; /* a slave's failure never ends the other instances */
+        if (status < LAYER_OK || status > LAYER_FATAL) status = LAYER_ERROR;
+        if (status == LAYER_FATAL) status = LAYER_ERROR; /* a slave's failure never ends the other instances */
         char* text = py_text(msg);
-        char* category = (cat && cat != py.None) ? py_text(cat) : xstrdup(layer_status_category((fmi2Status)status));
-        logbuf_add(b, (fmi2Status)status, category, text);
+        char* category = (cat && cat != py.None) ? py_text(cat) : xstrdup(layer_status_category((LayerStatus)status));
+        logbuf_add(b, (LayerStatus)status, category, text);
         free(text);
         free(category);
         if (st) py.Py_DecRef(st);
@@ -432,7 +432,7 @@ static void logbuf_flush(Instance* c, LogBuf* b) {
 }
 
 /* One call into the slave, bracketed: GIL, the call, queued logs and any exception, GIL back,
- * logs to the host. Returns the worst status logged (fmi2Error for an exception). */
+ * logs to the host. Returns the worst status logged (LAYER_ERROR for an exception). */
 typedef struct {
     Instance* c;
     PyGILState_STATE g;
@@ -448,20 +448,20 @@ static void call_begin(Call* k, Instance* c) {
 /* result: the Python call's result (new reference, may be NULL: then the exception is taken) */
 static void call_check(Call* k, PyObject* result, const char* where) {
     if (!result && py.PyErr_Occurred()) take_exception(&k->log, where);
-    else if (!result) logbuf_add(&k->log, fmi2Error, "logStatusError", where);
+    else if (!result) logbuf_add(&k->log, LAYER_ERROR, "logStatusError", where);
 }
 
-static fmi2Status call_end(Call* k) {
+static LayerStatus call_end(Call* k) {
     if (py.PyErr_Occurred()) take_exception(&k->log, "slave");
     drain_queue(k->c, &k->log);
     gil_leave(k->g);
-    fmi2Status worst = k->log.worst;
+    LayerStatus worst = k->log.worst;
     logbuf_flush(k->c, &k->log);
     return worst;
 }
 
 /* The Python list of value references for vr[0..n) (cached: masters repeat their lists). GIL held. */
-static PyObject* vr_list(Instance* c, const fmi2ValueReference vr[], size_t n) {
+static PyObject* vr_list(Instance* c, const LayerVr vr[], size_t n) {
     PySlave* ps = PS(c);
     for (int i = 0; i < VRCACHE; i++) {
         VrList* e = &ps->vrcache[i];
@@ -474,7 +474,7 @@ static PyObject* vr_list(Instance* c, const fmi2ValueReference vr[], size_t n) {
         if (!v) { py.Py_DecRef(list); return NULL; }
         py.PyList_SetItem(list, (Py_ssize_t)i, v);
     }
-    fmi2ValueReference* copy = malloc(n * sizeof *vr);
+    LayerVr* copy = malloc(n * sizeof *vr);
     if (!copy) { py.Py_DecRef(list); return NULL; }
     memcpy(copy, vr, n * sizeof *vr);
     VrList* e = &ps->vrcache[ps->vrcache_next++ % VRCACHE];
@@ -574,7 +574,7 @@ static void attach_fast(Instance* c) {
 }
 
 /* A Real get straight from the table, when no value reference needs the slave (1: done). */
-static int table_get(const Table* t, const fmi2ValueReference vr[], size_t nvr, double* out) {
+static int table_get(const Table* t, const LayerVr vr[], size_t nvr, double* out) {
     if (!t->values) return 0;
     for (size_t i = 0; i < nvr; i++)
         if (vr[i] >= t->n || (t->feedthrough[vr[i]] && t->flags[SLAVE_DIRTY])) return 0;
@@ -583,7 +583,7 @@ static int table_get(const Table* t, const fmi2ValueReference vr[], size_t nvr, 
 }
 
 /* A Real set straight into the table, when every value reference is a settable Real (1: done). */
-static int table_set(Instance* c, const fmi2ValueReference vr[], size_t nvr, const double* in) {
+static int table_set(Instance* c, const LayerVr vr[], size_t nvr, const double* in) {
     const Table* t = &PS(c)->table;
     if (!t->values) return 0;
     for (size_t i = 0; i < nvr; i++)
@@ -692,16 +692,16 @@ static void release_slave(Instance* c) {
     py.Py_DecRef(hook);
 }
 
-fmi2Status backend_create(Instance* c) {
+LayerStatus backend_create(Instance* c) {
     PySlave* ps = calloc(1, sizeof *ps);
-    if (!ps) return fmi2Error;
+    if (!ps) return LAYER_ERROR;
     c->slave = ps;
     Call k;
     call_begin(&k, c);
     ps->cls = load_class(c, &k);
     if (ps->cls) make_slave(c, &k);
-    fmi2Status st = call_end(&k);
-    if (!ps->slave || st >= fmi2Error) {
+    LayerStatus st = call_end(&k);
+    if (!ps->slave || st >= LAYER_ERROR) {
         PyGILState_STATE g = gil_enter();
         if (ps->log_queue) py.Py_DecRef(ps->log_queue);
         if (ps->slave) py.Py_DecRef(ps->slave);
@@ -709,7 +709,7 @@ fmi2Status backend_create(Instance* c) {
         gil_leave(g);
         free(ps);
         c->slave = NULL;
-        return fmi2Error;
+        return LAYER_ERROR;
     }
     return st;
 }
@@ -728,17 +728,17 @@ void backend_destroy(Instance* c) {
     c->slave = NULL;
 }
 
-fmi2Status backend_reset(Instance* c) {
+LayerStatus backend_reset(Instance* c) {
     Call k;
     call_begin(&k, c);
     vrcache_clear(c);
     release_slave(c);
     int ok = make_slave(c, &k);
-    fmi2Status st = call_end(&k);
-    return ok ? st : fmi2Error;
+    LayerStatus st = call_end(&k);
+    return ok ? st : LAYER_ERROR;
 }
 
-fmi2Status backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
+LayerStatus backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
                                     int stop_defined, double stop) {
     Call k;
     call_begin(&k, c);
@@ -752,7 +752,7 @@ fmi2Status backend_setup_experiment(Instance* c, int tolerance_defined, double t
     return call_end(&k);
 }
 
-static fmi2Status simple_call(Instance* c, PyObject* method, const char* where) {
+static LayerStatus simple_call(Instance* c, PyObject* method, const char* where) {
     Call k;
     call_begin(&k, c);
     PyObject* r = py.PyObject_CallMethodObjArgs(PS(c)->slave, method, NULL);
@@ -761,9 +761,9 @@ static fmi2Status simple_call(Instance* c, PyObject* method, const char* where) 
     return call_end(&k);
 }
 
-fmi2Status backend_enter_init(Instance* c) { return simple_call(c, s_enter_init, "enter_initialization_mode"); }
-fmi2Status backend_exit_init(Instance* c) { return simple_call(c, s_exit_init, "exit_initialization_mode"); }
-fmi2Status backend_terminate(Instance* c) { return simple_call(c, s_terminate, "terminate"); }
+LayerStatus backend_enter_init(Instance* c) { return simple_call(c, s_enter_init, "enter_initialization_mode"); }
+LayerStatus backend_exit_init(Instance* c) { return simple_call(c, s_exit_init, "exit_initialization_mode"); }
+LayerStatus backend_terminate(Instance* c) { return simple_call(c, s_terminate, "terminate"); }
 
 static PyObject* method_of(int type, int setting) {
     switch (type) {
@@ -861,7 +861,7 @@ static void protocol_attach(Instance* c) {
 }
 
 /* A Real read that needs a feedthrough refresh, on the fast path (1: done, *st its status). */
-static int fast_read(Instance* c, const fmi2ValueReference vr[], size_t nvr, double* out, fmi2Status* st) {
+static int fast_read(Instance* c, const LayerVr vr[], size_t nvr, double* out, LayerStatus* st) {
     Table* t = &PS(c)->table;
     if (!PS(c)->fast.refresh || !t->flags[SLAVE_INITIALIZED]) return 0; /* not initialized: get_real refreshes nothing */
     for (size_t i = 0; i < nvr; i++)
@@ -878,7 +878,7 @@ static int fast_read(Instance* c, const fmi2ValueReference vr[], size_t nvr, dou
 }
 
 /* A step on the fast path (1: done, *completed and *st set; 0: do_step must take it). */
-static int fast_step(Instance* c, double t, double h, int* completed, fmi2Status* st) {
+static int fast_step(Instance* c, double t, double h, int* completed, LayerStatus* st) {
     if (!PS(c)->fast.step) return 0;
     FastCall now;
     call_begin(&now.k, c);
@@ -900,10 +900,10 @@ static int fast_step(Instance* c, double t, double h, int* completed, fmi2Status
     return 1;
 }
 
-fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr, void* out,
+LayerStatus backend_get(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, void* out,
                        char*** strings_out) {
-    if (type == T_REAL && table_get(&PS(c)->table, vr, nvr, out)) return fmi2OK;
-    fmi2Status fst;
+    if (type == T_REAL && table_get(&PS(c)->table, vr, nvr, out)) return LAYER_OK;
+    LayerStatus fst;
     if (type == T_REAL && fast_read(c, vr, nvr, out, &fst)) return fst;
     Call k;
     call_begin(&k, c);
@@ -915,20 +915,20 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
         Py_ssize_t n = py.PySequence_Size(r);
         if (n != (Py_ssize_t)nvr) {
             if (n < 0) py.PyErr_Clear();
-            logbuf_add(&k.log, fmi2Error, "logStatusError", "the slave returned the wrong number of values");
+            logbuf_add(&k.log, LAYER_ERROR, "logStatusError", "the slave returned the wrong number of values");
         } else {
             if (type == T_STRING) strings = calloc(nvr, sizeof(char*));
             for (size_t i = 0; i < nvr; i++) {
                 PyObject* item = py.PySequence_GetItem(r, (Py_ssize_t)i);
                 if (!item) break;
                 if (type == T_REAL) {
-                    ((fmi2Real*)out)[i] = py.PyFloat_AsDouble(item);
+                    ((double*)out)[i] = py.PyFloat_AsDouble(item);
                 } else if (type == T_STRING) {
                     if (strings) strings[i] = py_text(item);
                 } else {
                     long v = type == T_BOOLEAN ? py.PyObject_IsTrue(item) : py.PyLong_AsLong(item);
-                    if (type == T_BOOLEAN) ((fmi2Boolean*)out)[i] = v > 0 ? fmi2True : fmi2False;
-                    else ((fmi2Integer*)out)[i] = (fmi2Integer)v;
+                    if (type == T_BOOLEAN) ((int*)out)[i] = v > 0 ? 1 : 0;
+                    else ((int*)out)[i] = (int)v;
                 }
                 py.Py_DecRef(item);
                 if (py.PyErr_Occurred()) break;
@@ -936,7 +936,7 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
         }
         py.Py_DecRef(r);
     }
-    fmi2Status st = call_end(&k);
+    LayerStatus st = call_end(&k);
     if (strings_out) *strings_out = strings;
     else if (strings) {
         for (size_t i = 0; i < nvr; i++) free(strings[i]);
@@ -945,9 +945,9 @@ fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueRef
     return st;
 }
 
-fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr,
+LayerStatus backend_set(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr,
                        const void* in) {
-    if (type == T_REAL && table_set(c, vr, nvr, in)) return fmi2OK;
+    if (type == T_REAL && table_set(c, vr, nvr, in)) return LAYER_OK;
     Call k;
     call_begin(&k, c);
     PyObject* list = vr_list(c, vr, nvr);
@@ -956,10 +956,10 @@ fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueRef
     for (size_t i = 0; built && i < nvr; i++) {
         PyObject* v;
         switch (type) {
-            case T_REAL: v = py.PyFloat_FromDouble(((const fmi2Real*)in)[i]); break;
-            case T_INTEGER: v = py.PyLong_FromLong(((const fmi2Integer*)in)[i]); break;
-            case T_BOOLEAN: v = py.PyBool_FromLong(((const fmi2Boolean*)in)[i] != fmi2False); break;
-            default: v = py.PyUnicode_FromString(((const fmi2String*)in)[i]); break; /* raises on bad UTF-8 */
+            case T_REAL: v = py.PyFloat_FromDouble(((const double*)in)[i]); break;
+            case T_INTEGER: v = py.PyLong_FromLong(((const int*)in)[i]); break;
+            case T_BOOLEAN: v = py.PyBool_FromLong(((const int*)in)[i] != 0); break;
+            default: v = py.PyUnicode_FromString(((const char* const*)in)[i]); break; /* raises on bad UTF-8 */
         }
         if (!v) { built = 0; break; }
         py.PyList_SetItem(values, (Py_ssize_t)i, v);
@@ -971,8 +971,8 @@ fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueRef
     return call_end(&k);
 }
 
-fmi2Status backend_do_step(Instance* c, double t, double h, int* completed) {
-    fmi2Status fst;
+LayerStatus backend_do_step(Instance* c, double t, double h, int* completed) {
+    LayerStatus fst;
     if (fast_step(c, t, h, completed, &fst)) return fst;
     Call k;
     call_begin(&k, c);
@@ -988,12 +988,12 @@ fmi2Status backend_do_step(Instance* c, double t, double h, int* completed) {
     }
     py.Py_DecRef(pt);
     py.Py_DecRef(ph);
-    fmi2Status st = call_end(&k);
+    LayerStatus st = call_end(&k);
     *completed = r ? done : -1; /* an exception is an error, not a refused step */
     return st;
 }
 
-void* backend_state_get(Instance* c, fmi2Status* st) {
+void* backend_state_get(Instance* c, LayerStatus* st) {
     Call k;
     call_begin(&k, c);
     PyObject* r = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_get_state, NULL);
@@ -1002,7 +1002,7 @@ void* backend_state_get(Instance* c, fmi2Status* st) {
     return r;
 }
 
-fmi2Status backend_state_set(Instance* c, void* state) {
+LayerStatus backend_state_set(Instance* c, void* state) {
     Call k;
     call_begin(&k, c);
     PyObject* r = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_set_state, (PyObject*)state, NULL);
@@ -1018,7 +1018,7 @@ void backend_state_free(void* state) {
     gil_leave(g);
 }
 
-fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
+LayerStatus backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
     *data = NULL;
     *n = 0;
     Call k;
@@ -1030,18 +1030,18 @@ fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data
         Py_ssize_t len = bytes ? py.PyBytes_Size(b) : -1;
         if (!bytes || len < 0) {
             py.PyErr_Clear();
-            logbuf_add(&k.log, fmi2Error, "logStatusError", "_fmu_state_to_bytes did not return bytes");
+            logbuf_add(&k.log, LAYER_ERROR, "logStatusError", "_fmu_state_to_bytes did not return bytes");
         } else {
             *data = malloc((size_t)len + 1);
             if (*data) { memcpy(*data, bytes, (size_t)len); *n = (size_t)len; }
-            else logbuf_add(&k.log, fmi2Error, "logStatusError", "out of memory");
+            else logbuf_add(&k.log, LAYER_ERROR, "logStatusError", "out of memory");
         }
         py.Py_DecRef(b);
     }
     return call_end(&k);
 }
 
-void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n, fmi2Status* st) {
+void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n, LayerStatus* st) {
     Call k;
     call_begin(&k, c);
     PyObject* bytes = py.PyBytes_FromStringAndSize((const char*)data, (Py_ssize_t)n);
@@ -1055,15 +1055,15 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n,
 /* ------------------------------------------------------------------ model exchange
  * The python flavour has none (PythonFMU slaves step; they have no derivatives): its modelDescription declares no
  * ModelExchange, so the layer refuses fmi2ModelExchange at fmi2Instantiate and none of these is ever reached. */
-static fmi2Status no_model_exchange(Instance* c) {
-    layer_log(c, fmi2Error, "logStatusError", "the python flavour has no model exchange");
-    return fmi2Error;
+static LayerStatus no_model_exchange(Instance* c) {
+    layer_log(c, LAYER_ERROR, "logStatusError", "the python flavour has no model exchange");
+    return LAYER_ERROR;
 }
 size_t backend_nx(Instance* c) { (void)c; return 0; }
-fmi2Status backend_set_time(Instance* c, double t) { (void)t; return no_model_exchange(c); }
-fmi2Status backend_get_states(Instance* c, double* x) { (void)x; return no_model_exchange(c); }
-fmi2Status backend_set_states(Instance* c, const double* x) { (void)x; return no_model_exchange(c); }
-fmi2Status backend_derivatives(Instance* c, double* dx) { (void)dx; return no_model_exchange(c); }
-fmi2Status backend_nominals(Instance* c, double* x) { (void)x; return no_model_exchange(c); }
-fmi2Status backend_event(Instance* c, double* next) { (void)next; return no_model_exchange(c); }
-fmi2Status backend_completed_step(Instance* c, int* enter_event) { (void)enter_event; return no_model_exchange(c); }
+LayerStatus backend_set_time(Instance* c, double t) { (void)t; return no_model_exchange(c); }
+LayerStatus backend_get_states(Instance* c, double* x) { (void)x; return no_model_exchange(c); }
+LayerStatus backend_set_states(Instance* c, const double* x) { (void)x; return no_model_exchange(c); }
+LayerStatus backend_derivatives(Instance* c, double* dx) { (void)dx; return no_model_exchange(c); }
+LayerStatus backend_nominals(Instance* c, double* x) { (void)x; return no_model_exchange(c); }
+LayerStatus backend_event(Instance* c, double* next) { (void)next; return no_model_exchange(c); }
+LayerStatus backend_completed_step(Instance* c, int* enter_event) { (void)enter_event; return no_model_exchange(c); }

@@ -1,13 +1,14 @@
 /*
- * cdl-fmu's FMI 2.0 layer and its backends.
+ * cdl-fmu's FMI layer, its fronts and its backends.
  *
- * fmi2_layer.c is the FMI layer every FMU of ours ships, whatever computes its equations: the
- * per-instance state machine, argument and value-reference checks against the modelDescription,
- * resource locations, logging as "%s", the registries of instances and FMU states, the serialised
- * form of a state (GUID and checksum) and the statuses (never fmi2Fatal, never a NaN with fmi2OK).
- * A backend computes: backend_python.c runs a PythonFMU slave through the CPython stable ABI,
- * backend_native.c runs the equations compiled from C (cdl_fmu/native). One of them is linked
- * with the layer into each binary; this header is all they share.
+ * The layer is what every FMU of ours ships, whatever computes its equations: the per-instance state machine,
+ * argument and value-reference checks against the modelDescription, resource locations, logging as "%s", the
+ * registries of instances and FMU states, the serialised form of a state (GUID and checksum) and the statuses
+ * (never fatal, never a NaN with OK). layer.c is its part that does not depend on the FMI version; a front is
+ * one FMI version's functions over it (fmi2_layer.c: FMI 2.0). A backend computes: backend_python.c runs a
+ * PythonFMU slave through the CPython stable ABI, backend_native.c the equations compiled from C
+ * (cdl_fmu/native); both run the slave protocol (slave.c). One backend is linked with the layer into each
+ * binary. This header speaks no FMI version's types: statuses are numbered as FMI 2.0 and 3.0 number theirs.
  */
 #ifndef CDLFMU_LAYER_H
 #define CDLFMU_LAYER_H
@@ -15,7 +16,10 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#include "fmi2Functions.h"
+/* the statuses, as FMI 2.0 (fmi2OK ... fmi2Fatal) and FMI 3.0 number theirs */
+typedef int LayerStatus;
+enum { LAYER_OK = 0, LAYER_WARNING = 1, LAYER_DISCARD = 2, LAYER_ERROR = 3, LAYER_FATAL = 4 };
+typedef unsigned int LayerVr; /* a value reference */
 
 #define CONFIG_FILE "cdlfmu_boundary.txt"
 #define MSG_MAX 2048
@@ -54,7 +58,10 @@ typedef struct Instance {
     uint64_t magic;
     char* name;
     char* resources;
-    fmi2CallbackFunctions cb;
+    /* the front's: how a message reaches the host (user text as "%s"), and what it needs for that (freed with the
+     * instance) */
+    void (*host_log)(const struct Instance* c, LayerStatus status, const char* category, const char* text);
+    void* host;
     int logging_on;
     unsigned long long category_mask; /* enabled categories when logging is on (bit i: category i) */
     Model model;
@@ -69,55 +76,110 @@ typedef struct Instance {
     size_t n_strings;
 } Instance;
 
+/* An FMU state: the backend's copy of the slave, and the state machine's and the time's */
+typedef struct State {
+    uint64_t magic;
+    char* guid;
+    void* data; /* the backend's */
+    FsmState fsm;
+    double time;
+    int time_known;
+    double start_time;
+    unsigned char* blob; /* serialised form, made when a host asks for its size */
+    size_t blob_size;
+} State;
+
 /* ------------------------------------------------------------------ what the layer offers backends */
 /* A message to the host for this instance: user text is passed as "%s", never as a format. Messages
- * with fmi2OK are shown only with logging on and their category enabled. */
-void layer_log(Instance* c, fmi2Status status, const char* category, const char* text);
+ * with LAYER_OK are shown only with logging on and their category enabled. */
+void layer_log(Instance* c, LayerStatus status, const char* category, const char* text);
 /* The same, formatted here (the format is ours, never user text). */
-void layer_logf(Instance* c, fmi2Status status, const char* fmt, ...)
+void layer_logf(Instance* c, LayerStatus status, const char* fmt, ...)
 #if defined(__GNUC__)
     __attribute__((format(printf, 3, 4)))
 #endif
     ;
-const char* layer_status_category(fmi2Status s);
+const char* layer_status_category(LayerStatus s);
 char* layer_strdup(const char* s);
 
+/* ------------------------------------------------------------------ what the layer offers its fronts */
+extern const char* const layer_state_names[]; /* by FsmState */
+/* A usage error or failure: logged, the instance in its error state, LAYER_ERROR. */
+LayerStatus layer_fail(Instance* c, const char* fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+int layer_trace_on(void);                      /* CDL_FMU_TRACE=1: every call on stderr */
+int layer_is_dir(const char* p);
+char* layer_uri_to_path(const char* uri);      /* a resource location (file URI or path) as a path (malloc'd) */
+char* layer_resources_next_to_library(void);   /* the FMU's resources folder found from the binary, or NULL */
+int layer_model_read(Model* m, const char* resources, char* err, size_t errn);
+void layer_model_free(Model* m);
+Instance* layer_instance_new(const char* name, char* resources,
+                             void (*host_log)(const Instance*, LayerStatus, const char*, const char*), void* host,
+                             int visible, int logging_on);
+void layer_instance_free(Instance* c);
+int layer_backend_ready(const Model* m, char* err, size_t errn); /* backend_ready, once at a time */
+int layer_register(Instance* c);               /* the instance among the live ones (0: out of memory) */
+void layer_unregister(Instance* c);
+Instance* layer_checked(const void* comp);     /* a live instance of this binary, or NULL */
+/* whether the instance is in one of the states of mask (bit s: FsmState s); logs and fails the call if not */
+int layer_in_state(Instance* c, const char* fn, unsigned mask);
+/* value references of a type (and, setting, whether the state admits setting them); logs and fails if not */
+int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, const void* values,
+                    int setting);
+/* FMU states: the registry, and the serialised form's checksum and fields */
+State* layer_state_checked(void* s);
+State* layer_state_new(Instance* c);
+void layer_state_release(State* s);
+void layer_state_delete(State* s);
+State* layer_own_state(Instance* c, const char* fn, void* p); /* a state of this model, or NULL (logged) */
+LayerStatus layer_state_store(Instance* c, State* s, void* data, FsmState fsm, double t, int known, double t0,
+                              void** FMUstate);
+extern const char LAYER_BLOB_MAGIC[8];
+uint64_t layer_fnv1a(const unsigned char* p, size_t n);
+void layer_put_u32(unsigned char* p, uint32_t v);
+void layer_put_u64(unsigned char* p, uint64_t v);
+uint32_t layer_get_u32(const unsigned char* p);
+uint64_t layer_get_u64(const unsigned char* p);
+
 /* ------------------------------------------------------------------ what a backend provides
- * Each returns the worst status it logged; fmi2Error means the call failed (the layer then puts the
+ * Each returns the worst status it logged; LAYER_ERROR means the call failed (the layer then puts the
  * instance in its error state). The layer has checked the state machine and the arguments before. */
 int backend_ready(const Model* m, char* err, size_t errn);  /* once per process; 0 with err: unusable */
-fmi2Status backend_create(Instance* c);                      /* c->slave, a fresh slave */
+LayerStatus backend_create(Instance* c);                      /* c->slave, a fresh slave */
 void backend_destroy(Instance* c);                           /* frees c->slave */
-fmi2Status backend_reset(Instance* c);                       /* a fresh slave in place of c->slave */
-fmi2Status backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
+LayerStatus backend_reset(Instance* c);                       /* a fresh slave in place of c->slave */
+LayerStatus backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
                                     int stop_defined, double stop);
-fmi2Status backend_enter_init(Instance* c);
-fmi2Status backend_exit_init(Instance* c);
-fmi2Status backend_terminate(Instance* c);
+LayerStatus backend_enter_init(Instance* c);
+LayerStatus backend_exit_init(Instance* c);
+LayerStatus backend_terminate(Instance* c);
 /* values of vr[0..n) into out (T_STRING: *strings gets n malloc'd strings, which the layer keeps) */
-fmi2Status backend_get(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t n, void* out,
+LayerStatus backend_get(Instance* c, const char* fn, int type, const LayerVr vr[], size_t n, void* out,
                        char*** strings);
-fmi2Status backend_set(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t n,
+LayerStatus backend_set(Instance* c, const char* fn, int type, const LayerVr vr[], size_t n,
                        const void* in);
-/* *completed = 0: the slave refused the step (it logged why) and stays consistent (fmi2Discard) */
-fmi2Status backend_do_step(Instance* c, double t, double h, int* completed);
+/* *completed = 0: the slave refused the step (it logged why) and stays consistent (LAYER_DISCARD) */
+LayerStatus backend_do_step(Instance* c, double t, double h, int* completed);
 /* FMU states: an opaque copy of everything the slave holds */
-void* backend_state_get(Instance* c, fmi2Status* st);
-fmi2Status backend_state_set(Instance* c, void* state);
+void* backend_state_get(Instance* c, LayerStatus* st);
+LayerStatus backend_state_set(Instance* c, void* state);
 void backend_state_free(void* state);
 /* Model exchange (called only for an instance of a model that declares it). Non-finite states or derivatives
- * answer fmi2Discard (logged, nothing changed). */
+ * answer LAYER_DISCARD (logged, nothing changed). */
 size_t backend_nx(Instance* c);                           /* continuous states */
-fmi2Status backend_set_time(Instance* c, double t);
-fmi2Status backend_get_states(Instance* c, double* x);    /* backend_nx(c) values */
-fmi2Status backend_set_states(Instance* c, const double* x);
-fmi2Status backend_derivatives(Instance* c, double* dx);
-fmi2Status backend_nominals(Instance* c, double* x);
+LayerStatus backend_set_time(Instance* c, double t);
+LayerStatus backend_get_states(Instance* c, double* x);    /* backend_nx(c) values */
+LayerStatus backend_set_states(Instance* c, const double* x);
+LayerStatus backend_derivatives(Instance* c, double* dx);
+LayerStatus backend_nominals(Instance* c, double* x);
 /* an event at the current time: the discrete states updated; *next: the next time event (INFINITY: none) */
-fmi2Status backend_event(Instance* c, double* next);
+LayerStatus backend_event(Instance* c, double* next);
 /* an integrator step accepted at the current time; *enter_event: a step event is due */
-fmi2Status backend_completed_step(Instance* c, int* enter_event);
-fmi2Status backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n); /* malloc'd */
-void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n, fmi2Status* st);
+LayerStatus backend_completed_step(Instance* c, int* enter_event);
+LayerStatus backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n); /* malloc'd */
+void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n, LayerStatus* st);
 
 #endif

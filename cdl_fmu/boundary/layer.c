@@ -1,0 +1,598 @@
+/*
+ * cdl-fmu's FMI layer, the part that does not depend on the FMI version (layer.h): the registries of instances
+ * and FMU states, the configuration (resources/cdlfmu_boundary.txt), resource locations, logging as "%s",
+ * the state machine's checks, the value-reference checks against the modelDescription, and the serialised form of
+ * an FMU state (GUID, state machine, time and checksum around the backend's bytes). The FMI functions themselves
+ * are a front over it: fmi2_layer.c for FMI 2.0.
+ *
+ * Portable C11 for Linux (and other POSIX systems) and Windows (mingw-w64 or MSVC).
+ */
+#if !defined(_WIN32)
+#define _GNU_SOURCE
+#else
+#define __USE_MINGW_ANSI_STDIO 1 /* C99 printf (%zu, two-digit exponents) with mingw-w64 */
+#endif
+#include <ctype.h>
+#include <errno.h>
+#include <float.h>
+#include <limits.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <sys/types.h>
+
+#if defined(_WIN32)
+#define WIN32_LEAN_AND_MEAN
+#include <windows.h>
+typedef SRWLOCK layer_mutex;
+#define LAYER_MUTEX_INIT SRWLOCK_INIT
+static void layer_mutex_lock(layer_mutex* m) { AcquireSRWLockExclusive(m); }
+static void layer_mutex_unlock(layer_mutex* m) { ReleaseSRWLockExclusive(m); }
+#ifndef PATH_MAX
+#define PATH_MAX 4096
+#endif
+#define S_ISDIR_(m) (((m) & _S_IFMT) == _S_IFDIR)
+#define S_ISREG_(m) (((m) & _S_IFMT) == _S_IFREG)
+#else
+#include <dlfcn.h>
+#include <pthread.h>
+typedef pthread_mutex_t layer_mutex;
+#define LAYER_MUTEX_INIT PTHREAD_MUTEX_INITIALIZER
+static void layer_mutex_lock(layer_mutex* m) { pthread_mutex_lock(m); }
+static void layer_mutex_unlock(layer_mutex* m) { pthread_mutex_unlock(m); }
+#define S_ISDIR_(m) S_ISDIR(m)
+#define S_ISREG_(m) S_ISREG(m)
+#endif
+
+#include "layer.h"
+
+
+const char* const layer_state_names[] = {"instantiated", "initialization mode", "step complete", "step failed",
+                                    "terminated", "error", "event mode", "continuous-time mode"};
+
+#define INSTANCE_MAGIC 0x43444c464d55494eULL /* "CDLFMUIN" */
+#define STATE_MAGIC 0x43444c464d555354ULL    /* "CDLFMUST" */
+static layer_mutex g_registry_lock = LAYER_MUTEX_INIT;
+
+/* A set of live handles (open addressing, linear probing, tombstones): a handle is layer_checked in constant time,
+ * with one instance or thousands (a fleet of 256 vehicles has 256 instances of each FMU). */
+typedef struct {
+    const void** slot;
+    size_t cap, used, live; /* used: live entries and tombstones */
+} HandleSet;
+#define TOMBSTONE ((const void*)1)
+
+static size_t handle_hash(const void* p, size_t cap) {
+    uint64_t x = (uint64_t)(uintptr_t)p;
+    x ^= x >> 33;
+    x *= 0xff51afd7ed558ccdULL;
+    x ^= x >> 33;
+    return (size_t)(x & (cap - 1));
+}
+
+static size_t handle_find(const HandleSet* s, const void* p) { /* its slot, or cap */
+    if (!s->cap) return 0;
+    for (size_t i = handle_hash(p, s->cap);; i = (i + 1) & (s->cap - 1)) {
+        if (s->slot[i] == p) return i;
+        if (!s->slot[i]) return s->cap;
+    }
+}
+
+static int handle_add(HandleSet* s, const void* p) {
+    if ((s->used + 1) * 2 > s->cap) { /* rehash without the tombstones, at most a quarter full */
+        size_t cap = 64;
+        while (cap < 4 * (s->live + 1)) cap *= 2;
+        const void** slot = calloc(cap, sizeof *slot);
+        if (!slot) return 0;
+        for (size_t i = 0; i < s->cap; i++) {
+            if (s->slot[i] && s->slot[i] != TOMBSTONE) {
+                size_t j = handle_hash(s->slot[i], cap);
+                while (slot[j]) j = (j + 1) & (cap - 1);
+                slot[j] = s->slot[i];
+            }
+        }
+        free((void*)s->slot);
+        s->slot = slot;
+        s->cap = cap;
+        s->used = s->live;
+    }
+    size_t i = handle_hash(p, s->cap);
+    while (s->slot[i] && s->slot[i] != TOMBSTONE) i = (i + 1) & (s->cap - 1);
+    if (!s->slot[i]) s->used++;
+    s->slot[i] = p;
+    s->live++;
+    return 1;
+}
+
+static void handle_remove(HandleSet* s, const void* p) {
+    size_t i = handle_find(s, p);
+    if (i < s->cap) {
+        s->slot[i] = TOMBSTONE;
+        s->live--;
+    }
+}
+
+static HandleSet g_instances, g_states;
+static layer_mutex g_ready_lock = LAYER_MUTEX_INIT;
+
+
+/* serialised layout: "CDLFMUS1" | u32 guid length | guid | u32 fsm | u32 time_known | f64 time |
+ * f64 start | u64 payload length | payload | u64 FNV-1a of everything before */
+const char LAYER_BLOB_MAGIC[8] = {'C', 'D', 'L', 'F', 'M', 'U', 'S', '1'};
+
+/* ------------------------------------------------------------------ small helpers */
+char* layer_strdup(const char* s) {
+    if (!s) return NULL;
+    size_t n = strlen(s) + 1;
+    char* d = malloc(n);
+    if (d) memcpy(d, s, n);
+    return d;
+}
+
+int layer_is_dir(const char* p) {
+    struct stat st;
+    return p && stat(p, &st) == 0 && S_ISDIR_(st.st_mode);
+}
+
+static int ascii_ncaseeq(const char* a, const char* b, size_t n) {
+    for (size_t i = 0; i < n; i++) {
+        if (tolower((unsigned char)a[i]) != tolower((unsigned char)b[i])) return 0;
+        if (!a[i]) return 1;
+    }
+    return 1;
+}
+
+uint64_t layer_fnv1a(const unsigned char* p, size_t n) {
+    uint64_t h = 1469598103934665603ULL;
+    for (size_t i = 0; i < n; i++) {
+        h ^= p[i];
+        h *= 1099511628211ULL;
+    }
+    return h;
+}
+
+const char* layer_status_category(LayerStatus s) {
+    switch (s) {
+        case LAYER_WARNING: return "logStatusWarning";
+        case LAYER_DISCARD: return "logStatusDiscard";
+        case LAYER_ERROR: return "logStatusError";
+        case LAYER_FATAL: return "logStatusFatal";
+        default: return "logAll";
+    }
+}
+
+static int category_enabled(Instance* c, const char* category) {
+    if (!c->model.n_categories || c->category_mask == ~0ULL) return 1;
+    for (int i = 0; i < c->model.n_categories && i < 64; i++)
+        if (strcmp(c->model.categories[i], category) == 0) return (int)((c->category_mask >> i) & 1ULL);
+    return 1;
+}
+
+void layer_log(Instance* c, LayerStatus status, const char* category, const char* text) {
+    if (!category) category = layer_status_category(status);
+    if (status != LAYER_OK || (c->logging_on && category_enabled(c, category)))
+        c->host_log(c, status, category, text);
+}
+
+void layer_logf(Instance* c, LayerStatus status, const char* fmt, ...) {
+    if (status == LAYER_OK && !c->logging_on) return;
+    char buf[MSG_MAX];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    va_end(ap);
+    c->host_log(c, status, layer_status_category(status), buf);
+}
+
+/* A usage error or failure: log it, enter the error state, answer LAYER_ERROR. */
+LayerStatus layer_fail(Instance* c, const char* fmt, ...)
+#if defined(__GNUC__)
+    __attribute__((format(printf, 2, 3)))
+#endif
+    ;
+LayerStatus layer_fail(Instance* c, const char* fmt, ...) {
+    char buf[MSG_MAX];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(buf, sizeof buf, fmt, ap);
+    va_end(ap);
+    c->host_log(c, LAYER_ERROR, "logStatusError", buf);
+    c->state = S_ERROR;
+    return LAYER_ERROR;
+}
+
+/* ------------------------------------------------------------------ resource location -> path */
+static int hexval(int ch) {
+    if (ch >= '0' && ch <= '9') return ch - '0';
+    if (ch >= 'a' && ch <= 'f') return ch - 'a' + 10;
+    if (ch >= 'A' && ch <= 'F') return ch - 'A' + 10;
+    return -1;
+}
+
+/* file:///a, file:/a, file://localhost/a, percent-encoded (RFC 3986), or a plain path; on Windows also
+ * file:///C:/a and backslashes (file:///C:\a, C:\a). */
+char* layer_uri_to_path(const char* uri) {
+    if (!uri || !*uri) return NULL;
+    const char* p = uri;
+    if (ascii_ncaseeq(p, "file:", 5)) {
+        p += 5;
+        if (strncmp(p, "//", 2) == 0) {
+            p += 2;
+            if (ascii_ncaseeq(p, "localhost", 9)) p += 9;
+            else if (*p != '/') return NULL; /* a remote host */
+        }
+        if (*p != '/') return NULL;
+#if defined(_WIN32)
+        if (isalpha((unsigned char)p[1]) && (p[2] == ':' || p[2] == '|')) p++; /* /C:/a -> C:/a */
+#endif
+    }
+    size_t n = strlen(p);
+    char* out = malloc(n + 1);
+    if (!out) return NULL;
+    size_t k = 0;
+    for (size_t i = 0; i < n; i++) {
+        if (p[i] == '%' && i + 2 < n && hexval((unsigned char)p[i + 1]) >= 0 &&
+            hexval((unsigned char)p[i + 2]) >= 0) {
+            int v = hexval((unsigned char)p[i + 1]) * 16 + hexval((unsigned char)p[i + 2]);
+            if (v == 0) { free(out); return NULL; }
+            out[k++] = (char)v;
+            i += 2;
+        } else {
+            out[k++] = p[i];
+        }
+    }
+#if defined(_WIN32)
+    if (k >= 2 && out[1] == '|') out[1] = ':';
+    for (size_t i = 0; i < k; i++)
+        if (out[i] == '\\') out[i] = '/';
+#endif
+    while (k > 1 && out[k - 1] == '/') k--;
+    out[k] = 0;
+    return out;
+}
+
+/* <fmu>/resources, found from this library's own path <fmu>/binaries/<platform>/<model>.so|.dll */
+char* layer_resources_next_to_library(void) {
+    char* real = NULL;
+#if defined(_WIN32)
+    HMODULE h = NULL;
+    if (!GetModuleHandleExA(GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS | GET_MODULE_HANDLE_EX_FLAG_UNCHANGED_REFCOUNT,
+                            (LPCSTR)(void*)&layer_uri_to_path, &h))
+        return NULL;
+    char buf[PATH_MAX];
+    DWORD n = GetModuleFileNameA(h, buf, sizeof buf);
+    if (n == 0 || n >= sizeof buf) return NULL;
+    real = _fullpath(NULL, buf, PATH_MAX);
+    if (!real) return NULL;
+    for (char* q = real; *q; q++)
+        if (*q == '\\') *q = '/';
+#else
+    Dl_info info;
+    if (!dladdr((void*)&layer_uri_to_path, &info) || !info.dli_fname) return NULL;
+    real = realpath(info.dli_fname, NULL);
+    if (!real) return NULL;
+#endif
+    for (int up = 0; up < 3; up++) {
+        char* slash = strrchr(real, '/');
+        if (!slash) { free(real); return NULL; }
+        *slash = 0;
+    }
+    size_t n2 = strlen(real) + sizeof "/resources";
+    char* res = malloc(n2);
+    if (res) snprintf(res, n2, "%s/resources", real);
+    free(real);
+    if (!layer_is_dir(res)) { free(res); return NULL; }
+    return res;
+}
+
+/* ------------------------------------------------------------------ config file */
+static int code_of(const char* s, const char* const* names, int n) {
+    for (int i = 0; i < n; i++)
+        if (strcmp(s, names[i]) == 0) return i + 1;
+    return 0;
+}
+
+void layer_model_free(Model* m) {
+    free(m->guid); free(m->model); free(m->backend); free(m->python_executable); free(m->python_library);
+    free(m->python_home); free(m->python_version);
+    for (int i = 0; i < m->n_categories; i++) free(m->categories[i]);
+    free(m->categories);
+    for (int t = 0; t < N_TYPES; t++) {
+        if (m->vars[t])
+            for (unsigned k = 0; k < m->nvr[t]; k++) { free(m->vars[t][k].name); free(m->vars[t][k].start); }
+        free(m->vars[t]);
+    }
+    memset(m, 0, sizeof *m);
+}
+
+/* Splits a line at tabs into at most nmax fields (the last field keeps any further text). */
+static int split_tabs(char* line, char** fields, int nmax) {
+    int nf = 0;
+    char* p = line;
+    while (nf < nmax) {
+        fields[nf++] = p;
+        if (nf == nmax) break;
+        char* tab = strchr(p, '\t');
+        if (!tab) break;
+        *tab = 0;
+        p = tab + 1;
+    }
+    return nf;
+}
+
+/* Lines "key<TAB>value"; variables
+ * "var<TAB>type<TAB>vr<TAB>causality<TAB>variability<TAB>has_start<TAB>start<TAB>name" (start "-": none). */
+int layer_model_read(Model* m, const char* resources, char* err, size_t errn) {
+    static const char* const TYPES[] = {"Real", "Integer", "Boolean", "String"};
+    static const char* const CAUS[] = {"parameter", "calculatedParameter", "input", "output", "local", "independent"};
+    static const char* const VARI[] = {"constant", "fixed", "tunable", "discrete", "continuous"};
+    char path[PATH_MAX];
+    snprintf(path, sizeof path, "%s/%s", resources, CONFIG_FILE);
+    FILE* f = fopen(path, "rb");
+    if (!f) { snprintf(err, errn, "cannot read %s: %s", path, strerror(errno)); return 0; }
+    memset(m, 0, sizeof *m);
+    enum { LINE_MAX_ = 65536 };
+    char* line = malloc(LINE_MAX_);
+    if (!line) { fclose(f); snprintf(err, errn, "out of memory"); return 0; }
+    int ok = 1;
+    /* first pass sizes the tables, second fills them */
+    for (int pass = 0; pass < 2 && ok; pass++) {
+        rewind(f);
+        while (fgets(line, LINE_MAX_, f)) {
+            line[strcspn(line, "\r\n")] = 0;
+            char* fields[8];
+            int nf = split_tabs(line, fields, 8);
+            if (nf < 2) continue;
+            if (strcmp(fields[0], "var") == 0) {
+                if (nf < 8) { ok = 0; snprintf(err, errn, "%s: malformed variable line", path); break; }
+                int t = code_of(fields[1], TYPES, 4) - 1;
+                char* end;
+                unsigned long vr = strtoul(fields[2], &end, 10);
+                int ca = code_of(fields[3], CAUS, 6), va = code_of(fields[4], VARI, 5);
+                if (t < 0 || *end || vr > 10000000UL || !ca || !va) {
+                    ok = 0; snprintf(err, errn, "%s: malformed variable line", path); break;
+                }
+                if (pass == 0) {
+                    if (vr + 1 > m->nvr[t]) m->nvr[t] = (unsigned)vr + 1;
+                } else {
+                    VarInfo* v = &m->vars[t][vr];
+                    v->causality = (unsigned char)ca;
+                    v->variability = (unsigned char)va;
+                    v->has_start = fields[5][0] == '1';
+                    free(v->name);
+                    free(v->start);
+                    v->name = layer_strdup(fields[7]);
+                    v->start = v->has_start ? layer_strdup(fields[6]) : NULL;
+                }
+            } else if (pass == 1) {
+                char** dst = NULL;
+                if (strcmp(fields[0], "guid") == 0) dst = &m->guid;
+                else if (strcmp(fields[0], "model") == 0) dst = &m->model;
+                else if (strcmp(fields[0], "backend") == 0) dst = &m->backend;
+                else if (strcmp(fields[0], "python_executable") == 0) dst = &m->python_executable;
+                else if (strcmp(fields[0], "python_library") == 0) dst = &m->python_library;
+                else if (strcmp(fields[0], "python_home") == 0) dst = &m->python_home;
+                else if (strcmp(fields[0], "python_version") == 0) dst = &m->python_version;
+                else if (strcmp(fields[0], "interface") == 0 && strcmp(fields[1], "me") == 0) m->me = 1;
+                else if (strcmp(fields[0], "category") == 0 && m->n_categories < 64) {
+                    char** cats = realloc(m->categories, sizeof(char*) * (m->n_categories + 1));
+                    if (cats) { m->categories = cats; m->categories[m->n_categories++] = layer_strdup(fields[1]); }
+                }
+                if (dst) { free(*dst); *dst = layer_strdup(fields[1]); }
+            }
+        }
+        if (pass == 0 && ok)
+            for (int t = 0; t < N_TYPES; t++)
+                if (m->nvr[t]) {
+                    m->vars[t] = calloc(m->nvr[t], sizeof(VarInfo));
+                    if (!m->vars[t]) { ok = 0; snprintf(err, errn, "out of memory"); }
+                }
+    }
+    fclose(f);
+    free(line);
+    if (ok && !m->guid) { ok = 0; snprintf(err, errn, "%s has no guid", path); }
+    if (!ok) layer_model_free(m);
+    return ok;
+}
+
+/* ------------------------------------------------------------------ registry */
+Instance* layer_checked(const void* comp) {
+    if (!comp) return NULL;
+    layer_mutex_lock(&g_registry_lock);
+    Instance* found = handle_find(&g_instances, comp) < g_instances.cap ? (Instance*)comp : NULL;
+    layer_mutex_unlock(&g_registry_lock);
+    return (found && found->magic == INSTANCE_MAGIC) ? found : NULL;
+}
+
+State* layer_state_checked(void* s) {
+    if (!s) return NULL;
+    layer_mutex_lock(&g_registry_lock);
+    State* found = handle_find(&g_states, s) < g_states.cap ? (State*)s : NULL;
+    layer_mutex_unlock(&g_registry_lock);
+    return (found && found->magic == STATE_MAGIC) ? found : NULL;
+}
+
+/* CDL_FMU_TRACE=1: every call on stderr (for debugging a host's call sequence) */
+int layer_trace_on(void) {
+    static int on = -1;
+    if (on < 0) { const char* e = getenv("CDL_FMU_TRACE"); on = e && *e && strcmp(e, "0") != 0; }
+    return on;
+}
+
+int layer_in_state(Instance* c, const char* fn, unsigned mask) {
+    if (mask & (1u << c->state)) return 1;
+    char allowed[256] = "";
+    for (int s = 0; s <= S_CONT; s++)
+        if (mask & (1u << s)) {
+            if (allowed[0]) strncat(allowed, ", ", sizeof allowed - strlen(allowed) - 1);
+            strncat(allowed, layer_state_names[s], sizeof allowed - strlen(allowed) - 1);
+        }
+    FsmState was = c->state;
+    layer_fail(c, "%s is not allowed in state '%s' (allowed in: %s)", fn, layer_state_names[was], allowed);
+    return 0;
+}
+
+/* ------------------------------------------------------------------ value references */
+static const char* const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
+
+int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, const void* values,
+                     int setting) {
+    if (nvr == 0) return 1;
+    if (!vr || !values) { layer_fail(c, "%s: NULL %s with nvr = %zu", fn, vr ? "value array" : "vr array", nvr); return 0; }
+    const Model* m = &c->model;
+    for (size_t i = 0; i < nvr; i++) {
+        if (vr[i] >= m->nvr[type] || !m->vars[type][vr[i]].causality) {
+            int other = -1;
+            for (int t = 0; t < N_TYPES; t++)
+                if (t != type && vr[i] < m->nvr[t] && m->vars[t][vr[i]].causality) other = t;
+            if (other >= 0)
+                layer_fail(c, "%s: value reference %u is a %s variable ('%s'), not %s", fn, vr[i], TYPE_NAMES[other],
+                     m->vars[other][vr[i]].name, TYPE_NAMES[type]);
+            else
+                layer_fail(c, "%s: no %s variable has value reference %u", fn, TYPE_NAMES[type], vr[i]);
+            return 0;
+        }
+        if (!setting) continue;
+        const VarInfo* v = &m->vars[type][vr[i]];
+        int ok;
+        switch (c->state) {
+            case S_INSTANTIATED: ok = v->variability != V_CONSTANT && v->has_start &&
+                                      (v->causality == C_PARAMETER || v->causality == C_INPUT); break;
+            case S_INIT: ok = v->variability != V_CONSTANT &&
+                              (v->causality == C_INPUT || (v->causality == C_PARAMETER && v->has_start)); break;
+            case S_STEP_COMPLETE:
+            case S_EVENT: ok = v->causality == C_INPUT ||
+                               (v->causality == C_PARAMETER && v->variability == V_TUNABLE); break;
+            case S_CONT: ok = v->causality == C_INPUT && v->variability == V_CONTINUOUS; break;
+            default: ok = 0;
+        }
+        if (!ok) {
+            static const char* const CN[] = {"?", "parameter", "calculated parameter", "input", "output", "local", "independent"};
+            static const char* const VN[] = {"?", "constant", "fixed", "tunable", "discrete", "continuous"};
+            layer_fail(c, "%s: '%s' (%s, %s) cannot be set in state '%s'", fn, v->name, CN[v->causality],
+                 VN[v->variability], layer_state_names[c->state]);
+            return 0;
+        }
+    }
+    return 1;
+}
+
+void layer_instance_free(Instance* c) {
+    layer_model_free(&c->model);
+    free(c->name);
+    free(c->resources);
+    free(c->host);
+    c->magic = 0;
+    free(c);
+}
+
+/* ------------------------------------------------------------------ FMI: FMU states */
+void layer_state_release(State* s) {
+    if (s->data) backend_state_free(s->data);
+    s->data = NULL;
+    free(s->blob);
+    s->blob = NULL;
+    s->blob_size = 0;
+}
+
+State* layer_state_new(Instance* c) {
+    State* s = calloc(1, sizeof *s);
+    if (!s) return NULL;
+    s->magic = STATE_MAGIC;
+    s->guid = layer_strdup(c->model.guid);
+    layer_mutex_lock(&g_registry_lock);
+    int added = handle_add(&g_states, s);
+    layer_mutex_unlock(&g_registry_lock);
+    if (!added) {
+        free(s->guid);
+        free(s);
+        return NULL;
+    }
+    return s;
+}
+
+void layer_state_delete(State* s) {
+    layer_mutex_lock(&g_registry_lock);
+    handle_remove(&g_states, s);
+    layer_mutex_unlock(&g_registry_lock);
+    layer_state_release(s);
+    free(s->guid);
+    s->magic = 0;
+    free(s);
+}
+
+/* A state of this model (registered and with this GUID), or NULL after logging why. */
+State* layer_own_state(Instance* c, const char* fn, void* p) {
+    State* s = layer_state_checked(p);
+    if (!s) { layer_fail(c, "%s: %p is not an FMU state of this FMU (never made, already freed, or another FMU's)", fn, p); return NULL; }
+    if (strcmp(s->guid, c->model.guid) != 0) { layer_fail(c, "%s: the FMU state belongs to another FMU (GUID %s)", fn, s->guid); return NULL; }
+    return s;
+}
+
+/* Put the backend's state data into s (a fresh state when s is NULL; *FMUstate then points to it). */
+LayerStatus layer_state_store(Instance* c, State* s, void* data, FsmState fsm, double t, int known, double t0,
+                              void** FMUstate) {
+    int fresh = !s;
+    if (fresh) s = layer_state_new(c);
+    if (!s) {
+        backend_state_free(data);
+        layer_log(c, LAYER_ERROR, "logStatusError", "out of memory");
+        return LAYER_ERROR;
+    }
+    layer_state_release(s);
+    s->data = data;
+    s->fsm = fsm;
+    s->time = t;
+    s->time_known = known;
+    s->start_time = t0;
+    if (fresh) *FMUstate = s;
+    return LAYER_OK;
+}
+
+void layer_put_u32(unsigned char* p, uint32_t v) { memcpy(p, &v, 4); }
+void layer_put_u64(unsigned char* p, uint64_t v) { memcpy(p, &v, 8); }
+uint32_t layer_get_u32(const unsigned char* p) { uint32_t v; memcpy(&v, p, 4); return v; }
+uint64_t layer_get_u64(const unsigned char* p) { uint64_t v; memcpy(&v, p, 8); return v; }
+
+
+/* ------------------------------------------------------------------ instances */
+Instance* layer_instance_new(const char* name, char* resources,
+                             void (*host_log)(const Instance*, LayerStatus, const char*, const char*), void* host,
+                             int visible, int logging_on) {
+    Instance* c = calloc(1, sizeof *c);
+    if (!c) return NULL;
+    c->magic = INSTANCE_MAGIC;
+    c->host_log = host_log;
+    c->host = host;
+    c->name = layer_strdup(name);
+    c->resources = resources;
+    c->logging_on = logging_on;
+    c->category_mask = ~0ULL;
+    c->visible = visible;
+    c->state = S_INSTANTIATED;
+    return c;
+}
+
+int layer_backend_ready(const Model* m, char* err, size_t errn) {
+    layer_mutex_lock(&g_ready_lock);
+    int ready = backend_ready(m, err, errn);
+    layer_mutex_unlock(&g_ready_lock);
+    return ready;
+}
+
+int layer_register(Instance* c) {
+    layer_mutex_lock(&g_registry_lock);
+    int added = handle_add(&g_instances, c);
+    layer_mutex_unlock(&g_registry_lock);
+    return added;
+}
+
+void layer_unregister(Instance* c) {
+    layer_mutex_lock(&g_registry_lock);
+    handle_remove(&g_instances, c);
+    layer_mutex_unlock(&g_registry_lock);
+}
