@@ -95,6 +95,16 @@ def test_build_validate_and_export_a_native_controller(tmp_path, both):
     with zipfile.ZipFile(trained) as zf:
         assert 'needsExecutionTool="false"' in zf.read("modelDescription.xml").decode()
         assert not [n for n in zf.namelist() if n.endswith(".py")]
+    # the trained controller is a model-exchange FMU too: its weights are states with zero derivatives (input_exp)
+    from fmpy import read_model_description, simulate_fmu
+
+    md = read_model_description(str(trained))
+    assert md.modelExchange is not None and len(md.derivatives) == 50
+    start = {"x_r": 0.5, "v_r": 1.0, "omega_r": 0.5, "v_hat": 0.5, "omega_hat": 0.3}
+    me = simulate_fmu(str(trained), fmi_type="ModelExchange", solver="CVode", stop_time=1.0, start_values=start)
+    cs = simulate_fmu(str(trained), fmi_type="CoSimulation", stop_time=1.0, start_values=start)
+    assert me["W_hat_norm1_v"][-1] == cs["W_hat_norm1_v"][-1] > 0  # the learned weights, unchanged
+    np.testing.assert_allclose(me["tau_right"][-1], cs["tau_right"][-1], rtol=1e-12)
 
 
 def test_export_ssp_in_the_native_flavour_runs_in_our_master(tmp_path, native_fmus):
