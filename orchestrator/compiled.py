@@ -268,7 +268,7 @@ class CompiledLoop:
                     csrc += src.tolist()
                     cdst += dst.tolist()
                 elif op.kind == "time":
-                    a = {"0": 0, "1/2": 1, "1": 2}[op.segment]
+                    a = {"1/2": 1, "1": 2}[op.segment]
                 elif op.kind in ("states", "derivs"):
                     a, end = self.algo.offsets[op.inst]
                     count = end - a

@@ -280,8 +280,8 @@ static int run_program(Loop* L, int which, double t, double h) {
                     exchange_finish(&L->exchanges[e], bus);
                 }
                 break;
-            case OP_TIME: { /* t, t + h/2 or t + h, as the Python loop computes them */
-                double at = op->a == 0 ? t : op->a == 1 ? t + 0.5 * h : t + h;
+            case OP_TIME: { /* t + h/2 (a = 1) or t + h (a = 2), as the Python loop computes them */
+                double at = op->a == 1 ? t + 0.5 * h : t + h;
                 status = L->me->set_time[op->who](L->components[op->who], at);
                 break;
             }

@@ -58,7 +58,7 @@ class ModelExchangeRK4(Algorithm):
 
     def __init__(self, wiring: Wiring):
         insts = wiring.system.instances
-        self.me = [n for n in insts]
+        self.names = list(insts)  # every instance, in the wiring's order
         self.stateful = [n for n in insts if insts[n].nx > 0]
         offsets, pos = {}, 0
         for n in self.stateful:
@@ -73,9 +73,9 @@ class ModelExchangeRK4(Algorithm):
         #: the time of the last step's end (the event check's time), and per instance (in instance order) its next
         #: time event and whether a step event is due; arrays, so that the compiled loop shares them
         self.clock = np.zeros(1)
-        self.next_event = np.full(len(self.me), math.inf)
-        self.pending = np.zeros(len(self.me), dtype=np.int64)
-        self.index = {n: i for i, n in enumerate(self.me)}
+        self.next_event = np.full(len(self.names), math.inf)
+        self.pending = np.zeros(len(self.names), dtype=np.int64)
+        self.index = {n: i for i, n in enumerate(self.names)}
         super().__init__(wiring)
         for n in self.stateful:  # Z from the instances (their initial states)
             a, b = offsets[n]
@@ -101,12 +101,12 @@ class ModelExchangeRK4(Algorithm):
             time = "1/2" if STAGE_TIME[s] == 0.5 else "1"
             step += [Op("stage", segment=str(s))]
             if s != 2:  # the second stage's time is the first's: the FMUs keep the time set last
-                step += [Op("time", n, time) for n in self.me]
+                step += [Op("time", n, time) for n in self.names]
             step += [Op("states", n, "stage") for n in self.stateful] + evaluate
             step += [Op("derivs", n, str(s)) for n in self.stateful]
         # the step's end t + h is the last stage's time, already set
         step += [Op("combine"), Op("clock")] + [Op("states", n, "z") for n in self.stateful]
-        step += [Op("completed", n) for n in self.me]
+        step += [Op("completed", n) for n in self.names]
         communicate = evaluate + [Op("events", segment="due", n=len(evaluate))] + evaluate
         # after initialization every instance is in event mode: its first discrete states, at the inputs of t0
         prologue = evaluate + [Op("events", segment="initial")]
@@ -120,10 +120,7 @@ class ModelExchangeRK4(Algorithm):
         Z, Zs, K, tmp = self.Z, self.Zs, self.K, self._tmp
         if op.kind == "time":
             set_time = insts[op.inst].timer()
-            c = {"0": 0.0, "1/2": 0.5, "1": 1.0}[op.segment]
-            if c == 0.0:
-                return lambda t, h: set_time(t)
-            if c == 1.0:
+            if op.segment == "1":
                 return lambda t, h: set_time(t + h)
             return lambda t, h: set_time(t + 0.5 * h)
         if op.kind == "states":
@@ -167,7 +164,7 @@ class ModelExchangeRK4(Algorithm):
                 pending[i] = completed()
             return complete
         # events
-        handlers = [insts[n].event_handler() for n in self.me]
+        handlers = [insts[n].event_handler() for n in self.names]
         nxt, pending, clock = self.next_event, self.pending, self.clock
         if op.segment == "initial":
             def initial():
