@@ -127,7 +127,9 @@ def _ablation(plt, path, results, assignment):
     ax.set_yscale("log")
     ax.set_ylabel("tracking RMS [m], last 20 s")
     ax.set_title("Experience on another vehicle's reference")
-    ax.legend()
+    ax.set_ylim(top=ax.get_ylim()[1] * 4)  # room above the bars for the legend (log scale)
+    ax.legend(ncol=3, loc="upper center", fontsize="small")
+    fig.tight_layout()  # the two-line vehicle labels inside the figure
     fig.savefig(path)
     plt.close(fig)
 

@@ -421,6 +421,8 @@ class Instance:
 
         def completed() -> bool:
             check("fmi2CompletedIntegratorStep", func(comp, fmi2True, ctypes.byref(enter), ctypes.byref(terminate)))
+            if terminate.value:  # as the compiled loop: the run ends there
+                check("fmi2CompletedIntegratorStep (terminateSimulation)", 2)
             return bool(enter.value)
 
         return completed

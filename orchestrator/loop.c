@@ -153,7 +153,7 @@ static int event_due(double t, double next) { return t >= next - 1e-9 * fmax(1.0
 static int handle_event(Loop* L, int64_t i, int initial) {
     Me* me = L->me;
     void* c = L->components[i];
-    EventInfo info;
+    EventInfo info = {0, 0, 0, 0, 0, 0.0}; /* what an FMU leaves unwritten reads as false */
     int status;
     if (!initial && (status = me->enter_event[i](c)) > 1) return status;
     info.newDiscreteStatesNeeded = 1;

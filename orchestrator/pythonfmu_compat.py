@@ -4,8 +4,8 @@ Our own FMUs ship our FMI binary (:mod:`cdl_fmu.boundary`) and need none of thes
 for FMUs that carry PythonFMU's: a user's stand-in built with plain PythonFMU (such as
 ``examples/third_party_plant``), Windows builds, and builds on a machine without a C compiler.
 Each workaround says what it does, the cause in PythonFMU 0.7.0's source (``src/pythonfmu/
-PySlaveInstance.cpp``, ``PyState.hpp``; measured in ``shared/design/fmi-boundary.md``) and the
-upstream report. All are harmless for our binary, so the loader applies them to every FMU.
+PySlaveInstance.cpp``, ``PyState.hpp``; each measured on Linux x86_64 with pythonfmu 0.7.0 and fmpy) and
+the upstream report. All are harmless for our binary, so the loader applies them to every FMU.
 
 1. **One extraction per FMU file per process** (:data:`EXTRACTED`). The wrapper imports the slave
    script by its bare stem (``resources/slavemodule.txt``) with ``PyImport_ImportModule``, so a

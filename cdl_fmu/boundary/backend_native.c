@@ -313,13 +313,26 @@ LayerStatus backend_set(Instance* c, const char* fn, int type, const LayerVr vr[
 }
 
 /* ------------------------------------------------------------------ stepping */
+/* An instance whose model was never initialized (an FMU state saved before fmi2ExitInitializationMode, restored):
+ * it has no parameters checked, no internal state; nothing may run on it. */
+static int uninitialized(Instance* c, const char* fn) {
+    if (NI(c)->flags[SLAVE_INITIALIZED]) return 0;
+    layer_logf(c, LAYER_ERROR, "%s: %s was never initialized (an FMU state saved before the end of initialization "
+               "mode was restored)", fn, c->name);
+    return 1;
+}
+
 LayerStatus backend_do_step(Instance* c, double t, double h, int* completed) {
-    *completed = slave_step(&NI(c)->slave, t, h) == 1; /* a refused step stays consistent: LAYER_DISCARD */
+    NativeInst* n = NI(c);
+    if (uninitialized(c, "fmi2DoStep")) { *completed = -1; return LAYER_ERROR; }
+    *completed = slave_step(&n->slave, t, h) == 1; /* a refused step stays consistent: LAYER_DISCARD */
+    if (*completed) n->time = t + h;                /* the time a model-exchange instance restored here goes on from */
     return LAYER_OK;
 }
 
 /* ------------------------------------------------------------------ model exchange */
 static size_t nz_of(const NativeInst* n) { return n->m->me ? n->m->me->nz : 0; }
+static const char* first_nonfinite(Instance* c, const double* x, int der, char* name, size_t n_name);
 
 size_t backend_nx(Instance* c) { return nz_of(NI(c)); }
 
@@ -333,7 +346,13 @@ LayerStatus backend_set_time(Instance* c, double t) {
 
 LayerStatus backend_get_states(Instance* c, double* x) {
     NativeInst* n = NI(c);
+    char name[300];
+    if (uninitialized(c, "fmi2GetContinuousStates")) return LAYER_ERROR;
     if (nz_of(n)) n->m->me->get_states(n, x);
+    if (first_nonfinite(c, x, 0, name, sizeof name)) { /* never a NaN with OK */
+        layer_logf(c, LAYER_DISCARD, "fmi2GetContinuousStates: %s: the state %s is not finite", c->name, name);
+        return LAYER_DISCARD;
+    }
     return LAYER_OK;
 }
 
@@ -369,17 +388,18 @@ LayerStatus backend_derivatives(Instance* c, double* dx) {
     size_t nz = nz_of(n);
     char name[300];
     if (!nz) return LAYER_OK;
+    if (uninitialized(c, "fmi2GetDerivatives")) return LAYER_ERROR;
     if (NATIVE_DIRTY(n)) {
         n->m->refresh(n);
         NATIVE_DIRTY(n) = 0;
     }
     n->m->me->derivatives(n, dx);
-    memcpy(&n->r[n->der_vr], dx, nz * sizeof(double));
     if (first_nonfinite(c, dx, 1, name, sizeof name)) {
         layer_logf(c, LAYER_DISCARD, "fmi2GetDerivatives: %s: %s at t=%g is not finite (states or inputs out of range)",
                    c->name, name, n->time);
         return LAYER_DISCARD;
     }
+    memcpy(&n->r[n->der_vr], dx, nz * sizeof(double)); /* der(...) as read by fmi2GetReal */
     return LAYER_OK;
 }
 
@@ -391,6 +411,7 @@ LayerStatus backend_nominals(Instance* c, double* x) {
 LayerStatus backend_event(Instance* c, double* next) {
     NativeInst* n = NI(c);
     const NativeMe* me = n->m->me;
+    if (uninitialized(c, "fmi2NewDiscreteStates")) return LAYER_ERROR;
     if (NATIVE_DIRTY(n)) {
         n->m->refresh(n);
         NATIVE_DIRTY(n) = 0;
@@ -403,6 +424,8 @@ LayerStatus backend_event(Instance* c, double* next) {
 LayerStatus backend_completed_step(Instance* c, int* enter_event) {
     NativeInst* n = NI(c);
     const NativeMe* me = n->m->me;
+    *enter_event = 0;
+    if (uninitialized(c, "fmi2CompletedIntegratorStep")) return LAYER_ERROR;
     *enter_event = me && me->completed ? me->completed(n) : 0;
     return LAYER_OK;
 }

@@ -186,16 +186,17 @@ class TableSlave(_PythonFmuSlave):
         the addresses of the input value references (intp) and their number and of the step limit (float64), and
         the bound ``_step``, ``_refresh`` and ``_fast_failed`` (the flags are the value table's).
 
-        The layer steps with ``_step(t, h)`` directly when the instance has not failed, every input is finite
-        and h needs no substeps; it then marks the table dirty and checks every value is finite, as
-        :meth:`do_step` does, and calls :meth:`do_step` itself in any other case (which then reports the
-        cause). A read of a feedthrough output after an input changed calls ``_refresh()`` and clears the
+        The layer steps with ``_step(t, h)`` directly (once per substep no longer than the step limit, t = t0 +
+        j dt, as :meth:`do_step` does) when the instance has not failed and every input is finite; it then marks
+        the table dirty and checks every value is finite, as :meth:`do_step` does, and calls :meth:`do_step`
+        itself when a check before the step fails (which then reports the cause). A read of a feedthrough output after an input changed calls ``_refresh()`` and clears the
         dirty flag, as :meth:`get_real` does. An exception from either goes to :meth:`_fast_failed`.
 
-        None (every call goes through the Python entry points) for a slave class that overrides ``do_step`` or
-        ``get_real``: the layer must not step around what it adds."""
+        None (every call goes through the Python entry points) for a slave class that overrides ``do_step``,
+        ``get_real``, ``_substeps`` or ``_check_values``: the layer must not step around what it adds."""
         cls = type(self)
-        if cls.do_step is not TableSlave.do_step or cls.get_real is not TableSlave.get_real:
+        if any(getattr(cls, m) is not getattr(TableSlave, m) for m in ("do_step", "get_real", "_substeps",
+                                                                     "_check_values")):
             return None
         return (self._inputs.ctypes.data, len(self._inputs), self._step_limit.ctypes.data, self._step, self._refresh,
                 self._fast_failed)

@@ -332,6 +332,9 @@ static int controller_step(NativeInst* n, double t, double h, char* err, size_t 
         n->x[2 * NN] += covered;
         publish_wbar(n);
     }
+    /* the window's last point, where a model-exchange instance restored from this state goes on */
+    memcpy(n->x + X_WPREV, RP(n, C_W), 2 * NN * sizeof(double));
+    n->x[X_TPREV] = t + h;
     return 1;
 }
 

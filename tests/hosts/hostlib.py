@@ -81,6 +81,19 @@ def write_plan(fmu_dir: Path, work: Path, roles: Dict[str, str] = ALL) -> Path:
     return plan
 
 
+#: the value references the loop scripts below feed through (part of their text)
+LOOP_VRS = '''
+REF = ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"]
+CIN = ["x", "y", "theta", "v_hat", "omega_hat"] + REF
+pose = [vr["plant"][k] for k in ("x", "y", "theta")]
+ref_out = [vr["reference"][k] for k in REF]
+obs_in = [vr["observer"][k] for k in ("x", "y", "theta")]
+obs_out = [vr["observer"][k] for k in ("v_hat", "omega_hat")]
+ctl_in = [vr["controller"][k] for k in CIN]
+ctl_out = [vr["controller"][k] for k in ("tau_right", "tau_left")]
+plant_in = [vr["plant"][k] for k in ("tau_right", "tau_left")]
+'''
+
 FMPY_LOOP = r'''
 import sys
 from fmpy import read_model_description, extract
@@ -101,15 +114,7 @@ for role, name in ROLES.items():
     f.exitInitializationMode()
     fmus[role] = f
 P, O, C, R = (fmus[k] for k in ("plant", "observer", "controller", "reference"))
-REF = ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"]
-CIN = ["x", "y", "theta", "v_hat", "omega_hat"] + REF
-pose = [vr["plant"][k] for k in ("x", "y", "theta")]
-ref_out = [vr["reference"][k] for k in REF]
-obs_in = [vr["observer"][k] for k in ("x", "y", "theta")]
-obs_out = [vr["observer"][k] for k in ("v_hat", "omega_hat")]
-ctl_in = [vr["controller"][k] for k in CIN]
-ctl_out = [vr["controller"][k] for k in ("tau_right", "tau_left")]
-plant_in = [vr["plant"][k] for k in ("tau_right", "tau_left")]
+{loop_vrs}
 h = 1e-3
 out = []
 for k in range(steps):
@@ -128,7 +133,7 @@ print("\n".join(out))
 
 def fmpy_loop(fmu_dir: Path, steps: int, cwd: Path) -> str:
     """The C host's loop on plain fmpy, in a fresh interpreter; its printed text."""
-    script = FMPY_LOOP.format(roles=ROLES, params=PARAMS, steps=steps, fmu_dir=fmu_dir)
+    script = FMPY_LOOP.format(roles=ROLES, params=PARAMS, steps=steps, fmu_dir=fmu_dir, loop_vrs=LOOP_VRS)
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=cwd,
                        env=CLEAN_ENV)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -173,15 +178,7 @@ for role in LOOP:
     event(role, f, initial=True)
     fmus[role] = f
 P, O, C, R = (fmus[k] for k in LOOP)
-REF = ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"]
-CIN = ["x", "y", "theta", "v_hat", "omega_hat"] + REF
-pose = [vr["plant"][k] for k in ("x", "y", "theta")]
-ref_out = [vr["reference"][k] for k in REF]
-obs_in = [vr["observer"][k] for k in ("x", "y", "theta")]
-obs_out = [vr["observer"][k] for k in ("v_hat", "omega_hat")]
-ctl_in = [vr["controller"][k] for k in CIN]
-ctl_out = [vr["controller"][k] for k in ("tau_right", "tau_left")]
-plant_in = [vr["plant"][k] for k in ("tau_right", "tau_left")]
+{loop_vrs}
 sl, at = {{}}, 0
 for role in LOOP:
     sl[role] = slice(at, at + nx[role])
@@ -248,7 +245,7 @@ print("\n".join(out))
 def fmpy_me_loop(fmu_dir: Path, steps: int, cwd: Path) -> str:
     """The C host's model-exchange loop on plain fmpy (``FMU2Model``, RK4 at 1 ms, in a fresh interpreter); its
     printed text."""
-    script = FMPY_ME_LOOP.format(roles=ROLES, params=PARAMS, steps=steps, fmu_dir=fmu_dir)
+    script = FMPY_ME_LOOP.format(roles=ROLES, params=PARAMS, steps=steps, fmu_dir=fmu_dir, loop_vrs=LOOP_VRS)
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300, cwd=cwd,
                        env=CLEAN_ENV)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -563,6 +563,37 @@ def case_me_nonfinite_states_and_time(d, w):
     p.works()
 
 
+def case_state_saved_before_initialization(d, w):
+    """An FMU state saved in the error state before initialization ended, set back: the instance is not
+    initialized, so stepping it, or its model-exchange calls, answer fmi2Error (never run on unchecked parameters,
+    never hang)."""
+    bad = (fmi2ValueReference * 1)(987654)
+    one = (fmi2Real * 1)(0.0)
+    p = Fmu(d, "PoseSensor")
+    c = p.instantiate()
+    assert p.call("fmi2SetReal", c, bad, 1, one) == ERROR  # the error state, before any initialization
+    s = fmi2FMUstate()
+    assert p.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
+    assert p.call("fmi2SetFMUstate", c, s) == OK
+    if p.md.modelExchange is None:  # the python flavour: its entry point answers for itself
+        p.free(c)
+        p.works()
+        return
+    assert p.step(c, 0.0, 1e-3) == ERROR
+    p.free(c)
+    m = MeFmu(d, "PoseSensor")
+    c = m.instantiate()
+    assert m.call("fmi2SetReal", c, bad, 1, one) == ERROR
+    s = fmi2FMUstate()
+    assert m.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
+    assert m.call("fmi2SetFMUstate", c, s) == OK
+    info = fmi2EventInfo()
+    assert m.call("fmi2NewDiscreteStates", c, ctypes.byref(info)) == ERROR
+    assert any("never initialized" in msg for msg in errors_logged(-1)), LOG[-1:]
+    m.free(c)
+    p.works()
+
+
 CASES = {k[5:]: v for k, v in globals().items() if k.startswith("case_")}
 
 if __name__ == "__main__":

@@ -65,27 +65,33 @@ def test_win64_dlls_are_built_and_import_only_the_system(native_fmus, wine_env, 
         assert "fmi2DoStep" in out and "fmi2Instantiate" in out
 
 
-def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_path):
-    """One vehicle's closed loop for 5 s in a win64 host under wine with the win64 DLLs, against the same host
-    and loop on linux64: within 1e-9 (the two C runtimes' exp, sin and cos may differ in the last bit). Two
-    runs under wine, each exiting 0 with the same numbers."""
+def _linux_against_wine(plans, wine_env, tmp_path, command: str, wine_runs: int) -> float:
+    """The largest difference between the C host's ``command`` loop on linux64 and (``wine_runs`` times, each
+    exiting 0 with the same numbers) on the win64 DLLs under wine."""
     plan, win_plan = plans
     linux = _compile("cc", tmp_path / "host", "-ldl", "-lpthread")
     exe = _compile(MINGW, tmp_path / "host.exe", "-static-libgcc")
-    r = subprocess.run([str(linux), str(plan), "loop", str(STEPS)], capture_output=True, text=True, timeout=120,
+    r = subprocess.run([str(linux), str(plan), command, str(STEPS)], capture_output=True, text=True, timeout=120,
                        env=hostlib.CLEAN_ENV)
     assert r.returncode == 0, r.stderr[-2000:]
     ours = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])
     assert ours.shape == (STEPS // 50, 6) and np.max(np.abs(ours[:, 1:3])) > 0.5  # the vehicle moved
     runs = []
-    for _ in range(2):
-        w = _wine(exe, ["Z:" + str(win_plan), "loop", STEPS], wine_env)
+    for _ in range(wine_runs):
+        w = _wine(exe, ["Z:" + str(win_plan), command, STEPS], wine_env)
         assert w.returncode == 0, (w.returncode, w.stderr[-2000:])
         runs.append(w.stdout)
-    assert runs[0] == runs[1]
+    assert all(run == runs[0] for run in runs)
     theirs = np.array([[float(x) for x in line.split()] for line in runs[0].splitlines()])
     assert theirs.shape == ours.shape
-    gap = float(np.max(np.abs(theirs - ours)))
+    return float(np.max(np.abs(theirs - ours)))
+
+
+def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_path):
+    """One vehicle's closed loop for 5 s in a win64 host under wine with the win64 DLLs, against the same host
+    and loop on linux64: within 1e-9 (the two C runtimes' exp, sin and cos may differ in the last bit). Two
+    runs under wine, each exiting 0 with the same numbers."""
+    gap = _linux_against_wine(plans, wine_env, tmp_path, "loop", 2)
     print(f"win64 under wine against linux64, 5 s closed loop: largest difference {gap:.2g}")  # shown with -s
     assert gap < 1e-9, gap
 
@@ -93,19 +99,7 @@ def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_p
 def test_win64_model_exchange_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_path):
     """The same closed loop as model exchange (the host integrates the FMUs with RK4 at 1 ms through
     fmi2GetDerivatives) with the win64 DLLs under wine, against linux64: within 1e-9."""
-    plan, win_plan = plans
-    linux = _compile("cc", tmp_path / "host", "-ldl", "-lpthread")
-    exe = _compile(MINGW, tmp_path / "host.exe", "-static-libgcc")
-    r = subprocess.run([str(linux), str(plan), "me-loop", str(STEPS)], capture_output=True, text=True, timeout=120,
-                       env=hostlib.CLEAN_ENV)
-    assert r.returncode == 0, r.stderr[-2000:]
-    ours = np.array([[float(x) for x in line.split()] for line in r.stdout.splitlines()])
-    assert ours.shape == (STEPS // 50, 6) and np.max(np.abs(ours[:, 1:3])) > 0.5  # the vehicle moved
-    w = _wine(exe, ["Z:" + str(win_plan), "me-loop", STEPS], wine_env)
-    assert w.returncode == 0, (w.returncode, w.stderr[-2000:])
-    theirs = np.array([[float(x) for x in line.split()] for line in w.stdout.splitlines()])
-    assert theirs.shape == ours.shape
-    gap = float(np.max(np.abs(theirs - ours)))
+    gap = _linux_against_wine(plans, wine_env, tmp_path, "me-loop", 1)
     print(f"win64 under wine against linux64, 5 s model-exchange loop: largest difference {gap:.2g}")
     assert gap < 1e-9, gap
 
