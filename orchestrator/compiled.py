@@ -33,6 +33,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
+from cdl_fmu.boundary import runs_without_python
+
 from .loader import FmuCallError
 from .master import BoundExchange, RunAborted
 
@@ -87,7 +89,7 @@ class _Loop(ctypes.Structure):
     _fields_ = [("n_instances", _I64), ("components", _P), ("get_real", _P), ("set_real", _P), ("do_step", _P),
                 ("ops", _P), ("program", (_I64 * 2) * 3), ("vr", _P), ("copy_src", _P), ("copy_dst", _P),
                 ("bus", _P), ("bus_len", _I64), ("exchanges", _P), ("n_exchanges", _I64), ("remote", REMOTE_FN),
-                ("py_error", _P), ("py_clear", _P), ("watched", _P), ("n_watched", _I64), ("started", _I64),
+                ("py_error", _P), ("py_clear", _P), ("py_check", _P), ("watched", _P), ("n_watched", _I64), ("started", _I64),
                 ("fail_kind", _I64), ("fail_op", _I64), ("fail_who", _I64), ("fail_status", _I64),
                 ("fail_slot", _I64), ("fail_k", _I64), ("me", _P)]
 
@@ -239,6 +241,9 @@ class CompiledLoop:
                                            for f in fns])
 
         self._get, self._set, self._step = (table(name) for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep"))
+        #: a Python error left set is checked for after the calls of an FMU that can leave one (PythonFMU's binary)
+        self._py_check = np.array([not runs_without_python(inst.model.unzipdir) for inst in self.instances],
+                                  dtype=np.uint8)
         self._me = None
         if hasattr(self.algo, "Z"):  # model exchange: the functions and the algorithm's own RK4 arrays
             a = self.algo
@@ -308,6 +313,7 @@ class CompiledLoop:
         L.remote = self._remote
         L.py_error = ctypes.cast(ctypes.pythonapi.PyErr_Occurred, _P).value
         L.py_clear = ctypes.cast(ctypes.pythonapi.PyErr_Clear, _P).value
+        L.py_check = self._py_check.ctypes.data
         L.watched, L.n_watched = self.watched.ctypes.data, len(self.watched)
         L.me = ctypes.cast(ctypes.pointer(self._me), _P) if self._me is not None else None
         return L

@@ -136,6 +136,7 @@ typedef struct {
      * return with a Python error still set, which is a fatal status, as the Python loop reads it */
     void* (*py_error)(void);
     void (*py_clear)(void);
+    const uint8_t* py_check;      /* per instance: whether its calls can leave a Python error set */
     const int64_t* watched;       /* bus slots captured at a masked point */
     int64_t n_watched;
     int64_t started;              /* the exchange was started by the last step (the plan's prologue is skipped) */
@@ -348,7 +349,8 @@ static int run_program(Loop* L, int which, double t, double h) {
             default:
                 break;
         }
-        if (op->kind != OP_COPY && op->kind != OP_START && op->kind != OP_FINISH && op->kind < OP_STAGE) {
+        if (op->kind != OP_COPY && op->kind != OP_START && op->kind != OP_FINISH && op->kind < OP_STAGE &&
+            L->py_check[op->who]) {
             if (L->py_error && L->py_error()) {
                 L->py_clear();
                 status = 4; /* fmi2Fatal */

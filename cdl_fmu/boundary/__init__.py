@@ -36,7 +36,7 @@ from xml.etree import ElementTree
 
 __all__ = ["PYTHON_SOURCES", "NATIVE_SOURCES", "NATIVE_TARGETS", "BOOT", "platform_folder", "compile_binary",
            "compile_native", "cross_compiler", "python_record", "boundary_text", "archive_members",
-           "native_archive_members", "binary_name", "defined_by", "native_defined_by", "bundle_package",
+           "native_archive_members", "runs_without_python", "binary_name", "defined_by", "native_defined_by", "bundle_package",
            "BoundaryBuildError"]
 
 HERE = Path(__file__).resolve().parent
@@ -216,6 +216,16 @@ def bundle_package(unzipdir: Path) -> Optional[str]:
 
     path = Path(unzipdir) / "resources" / CONFIG_NAME
     return read_config(str(path)).get("package") if path.is_file() else None
+
+
+def runs_without_python(unzipdir: Path) -> bool:
+    """Whether an extracted FMU is a native FMU of ours (our FMI layer over the C equations): no Python runs in
+    its calls, so none can leave a Python error set (which a master must check after calls into FMUs that carry
+    PythonFMU's binary)."""
+    from .boot import read_config
+
+    path = Path(unzipdir) / "resources" / CONFIG_NAME
+    return path.is_file() and read_config(str(path)).get("backend") == "native"
 
 
 def binary_name(identifier: str) -> str:

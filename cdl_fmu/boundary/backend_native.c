@@ -389,7 +389,7 @@ LayerStatus backend_derivatives(Instance* c, double* dx) {
     char name[300];
     if (!nz) return LAYER_OK;
     if (uninitialized(c, "fmi2GetDerivatives")) return LAYER_ERROR;
-    if (NATIVE_DIRTY(n)) {
+    if (n->m->me->refreshed && NATIVE_DIRTY(n)) {
         n->m->refresh(n);
         NATIVE_DIRTY(n) = 0;
     }

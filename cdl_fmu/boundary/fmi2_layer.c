@@ -234,9 +234,11 @@ static void blank(int type, void* out, size_t nvr) {
 }
 static fmi2Status get_values(Instance* c, const char* fn, int type, const fmi2ValueReference vr[], size_t nvr,
                              void* out) {
-    blank(type, out, nvr);
-    if (!layer_in_state(c, fn, GETTABLE)) return fmi2Error;
-    if (!layer_check_vrs(c, fn, type, vr, nvr, out, 0)) return fmi2Error;
+    /* safe values in every output slot on any error, so that a host ignoring the status never reads garbage */
+    if (!layer_in_state(c, fn, GETTABLE) || !layer_check_vrs(c, fn, type, vr, nvr, out, 0)) {
+        blank(type, out, nvr);
+        return fmi2Error;
+    }
     if (nvr == 0) return fmi2OK;
     char** strings = NULL;
     fmi2Status st = backend_get(c, fn, type, vr, nvr, out, type == T_STRING ? &strings : NULL);

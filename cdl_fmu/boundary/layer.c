@@ -439,10 +439,46 @@ int layer_in_state(Instance* c, const char* fn, unsigned mask) {
 /* ------------------------------------------------------------------ value references */
 static const char* const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
 
+static int check_vrs_now(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, int setting);
+
+/* whether this list was found valid last time for the same type, direction and (setting) state */
+static int vrs_checked_before(const Instance* c, int type, const LayerVr vr[], size_t nvr, int setting) {
+    for (int k = 0; k < 4; k++) {
+        const struct CheckedVrs* e = &c->vr_checked[k];
+        if (e->n == nvr && e->type == type && e->setting == setting && (!setting || e->state == c->state) &&
+            memcmp(e->vr, vr, nvr * sizeof *vr) == 0)
+            return 1;
+    }
+    return 0;
+}
+
+static void vrs_remember(Instance* c, int type, const LayerVr vr[], size_t nvr, int setting) {
+    struct CheckedVrs* e = &c->vr_checked[c->vr_checked_next++ % 4];
+    if (e->cap < nvr) {
+        LayerVr* p = realloc(e->vr, nvr * sizeof *vr);
+        if (!p) { e->n = 0; return; }
+        e->vr = p;
+        e->cap = nvr;
+    }
+    memcpy(e->vr, vr, nvr * sizeof *vr);
+    e->n = nvr;
+    e->type = type;
+    e->setting = setting;
+    e->state = c->state;
+}
+
 int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, const void* values,
-                     int setting) {
+                    int setting) {
     if (nvr == 0) return 1;
     if (!vr || !values) { layer_fail(c, "%s: NULL %s with nvr = %zu", fn, vr ? "value array" : "vr array", nvr); return 0; }
+    if (vrs_checked_before(c, type, vr, nvr, setting)) return 1;
+    if (!check_vrs_now(c, fn, type, vr, nvr, setting)) return 0;
+    vrs_remember(c, type, vr, nvr, setting);
+    return 1;
+}
+
+/* every value reference of vr[0..nvr) against the declarations (and, setting, the state): 0 after failing */
+static int check_vrs_now(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, int setting) {
     const Model* m = &c->model;
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] >= m->nvr[type] || !m->vars[type][vr[i]].causality) {
@@ -486,6 +522,7 @@ void layer_instance_free(Instance* c) {
     free(c->name);
     free(c->resources);
     free(c->host);
+    for (int k = 0; k < 4; k++) free(c->vr_checked[k].vr);
     c->magic = 0;
     free(c);
 }

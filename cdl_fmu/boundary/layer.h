@@ -73,6 +73,10 @@ typedef struct Instance {
     int time_known;
     double start_time;
     char** strings; /* the strings of the last fmi2GetString */
+    /* the value-reference lists checked last (a master repeats a few lists every step): what layer_check_vrs
+     * found valid, with the type, whether setting and the state it was checked for */
+    struct CheckedVrs { LayerVr* vr; size_t n, cap; int type, setting; FsmState state; } vr_checked[4];
+    unsigned vr_checked_next;
     size_t n_strings;
 } Instance;
 

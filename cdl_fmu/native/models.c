@@ -130,7 +130,8 @@ static void plant_derivatives(NativeInst* n, double* dz) {
     unicycle_field(n->x[2], n->x[3], n->x[4], tau_v, tau_w, &p, &f, dz);
 }
 
-static const NativeMe PLANT_ME = {5, "der(x)", plant_get_states, plant_set_states, plant_derivatives, NULL, NULL, NULL};
+static const NativeMe PLANT_ME = {5, "der(x)", plant_get_states, plant_set_states, plant_derivatives, 0, NULL, NULL,
+                                  NULL};
 
 /* ================================================================ HighGainObserver (high_gain_observer.py) */
 enum { O_POSE, O_OUT, O_EPS, O_L1, O_L2, O_VMAX, O_WMAX, O_RAW_W, O_RAW_V };
@@ -199,7 +200,7 @@ static void observer_derivatives(NativeInst* n, double* dz) {
 }
 
 static const NativeMe OBSERVER_ME = {4, "der(theta_hat)", observer_get_states, observer_set_states,
-                                     observer_derivatives, NULL, NULL, NULL};
+                                     observer_derivatives, 0, NULL, NULL, NULL};
 
 /* ================================================================ EllipseReference (ellipse_reference.py) */
 enum { E_OUT, E_CX, E_CY, E_AX, E_AY, E_PHASE, E_RATE };
@@ -386,7 +387,7 @@ static double controller_next_event(const NativeInst* n) {
 static void controller_event(NativeInst* n) { publish_wbar(n); }
 
 static const NativeMe CONTROLLER_ME = {2 * NN, "der(W_hat[1,1])", controller_get_states, controller_set_states,
-                                       controller_derivatives, controller_next_event, controller_completed,
+                                       controller_derivatives, 1, controller_next_event, controller_completed,
                                        controller_event};
 
 /* ================================================================ PoseSensor (pose_sensor.py, core/sensor.py) */
@@ -511,7 +512,7 @@ static void sensor_event(NativeInst* n) {
     for (int c = 0; c < 3; c++) RP(n, S_OUT)[c] = y[c];
 }
 
-static const NativeMe SENSOR_ME = {0, NULL, NULL, NULL, NULL, sensor_next_event, sensor_completed, sensor_event};
+static const NativeMe SENSOR_ME = {0, NULL, NULL, NULL, NULL, 0, sensor_next_event, sensor_completed, sensor_event};
 
 /* ================================================================ LaplacianExchange<n> (laplacian_exchange.py) */
 /* inputs W_<i>[k,j], outputs neighbour_sum_<i>[k,j] = sum_m a_im W_m (neighbours m in increasing order, one term at

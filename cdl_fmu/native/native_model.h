@@ -27,8 +27,9 @@ typedef struct NativeMe {
     const char* der_first; /* the first of the nz derivative variables der(...) (consecutive value references) */
     void (*get_states)(const struct NativeInst* n, double* z);
     void (*set_states)(struct NativeInst* n, const double* z);
-    /* dz at the current time, states and inputs (the backend refreshes the outputs first) */
+    /* dz at the current time, states and inputs (after a refresh where refreshed is set) */
     void (*derivatives)(struct NativeInst* n, double* dz);
+    int refreshed; /* the derivatives use what refresh computes (the controller's S(X) and u_tilde) */
     /* the time of the next time event after the current time (INFINITY: none) */
     double (*next_event)(const struct NativeInst* n);
     /* an integrator step was completed at the current time: 1 when that is an event (a step event) */
