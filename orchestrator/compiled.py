@@ -265,6 +265,8 @@ class CompiledLoop:
                 a = b = count = 0
                 if op.kind in ("read", "write"):
                     first, end, names = w.segments[(op.inst, op.segment if op.kind == "read" else "in")]
+                    if op.kind == "read" and op.n:  # the leading op.n outputs (model exchange's stages)
+                        names, end = names[:op.n], first + op.n
                     a, b, count = len(vr), first, end - first
                     vr += self.instances[who].model.vrs(names)
                 elif op.kind == "copy":

@@ -319,7 +319,9 @@ class Op:
     kind: str
     inst: str = ""
     segment: str = ""
-    n: int = 0  # model exchange's events: the actions skipped when no event is due (orchestrator.model_exchange)
+    #: model exchange (orchestrator.model_exchange): for ``events``, the actions skipped when no event is due; for
+    #: ``read``, how many of the segment's leading outputs are read (0: all)
+    n: int = 0
 
 
 @dataclass(frozen=True)

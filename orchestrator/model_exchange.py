@@ -82,27 +82,44 @@ class ModelExchangeRK4(Algorithm):
             insts[n].states_getter(self.Z[a:b])()
 
     # ------------------------------------------------------------ the plan
-    def evaluation(self, w: Wiring) -> List[Op]:
+    @staticmethod
+    def _coupled(w: Wiring, name: str, segment: str) -> int:
+        """How many of an instance's outputs in a bus segment another FMU reads (through a connection or the
+        exchange): they lead the segment (the wiring lays the connected and exchanged outputs out first); 0 where
+        they do not, and the whole segment is read."""
+        coupled = {c.src for c in w.system.connections} | {r for f in w.system.functions for r in f.sources()}
+        names = w.segments[(name, segment)][2]
+        k = 0
+        while k < len(names) and f"{name}.{names[k]}" in coupled:
+            k += 1
+        return k if k and all(f"{name}.{v}" not in coupled for v in names[k:]) else 0
+
+    def evaluation(self, w: Wiring, coupled_only: bool = False) -> List[Op]:
         """A communication: every output read and every input set (the exchange between the state outputs and
-        the feedthrough ones)."""
-        ops = [_read(n) for n in w.readers_state] + [Op("start"), Op("finish")]
+        the feedthrough ones). ``coupled_only`` (an RK4 stage): only the outputs another FMU reads; the recorded
+        ones are read at the communication points."""
+        def read(n, segment="so"):
+            return Op("read", n, segment, n=self._coupled(w, n, segment) if coupled_only else 0)
+
+        ops = [read(n) for n in w.readers_state if not coupled_only or self._coupled(w, n, "so")]
+        ops += [Op("start"), Op("finish")]
         ft = set(w.ft_order)
         for n in w.ft_order:
-            ops += _feed(w, n) + [_read(n, "fo")]
+            ops += _feed(w, n) + ([read(n, "fo")] if not coupled_only or self._coupled(w, n, "fo") else [])
         for n in w.writers:
             if n not in ft:
                 ops += _feed(w, n)
         return ops
 
     def make_plan(self, w: Wiring) -> Plan:
-        evaluate = self.evaluation(w)
+        evaluate, stage_evaluate = self.evaluation(w), self.evaluation(w, coupled_only=True)
         step = [Op("derivs", n, "0") for n in self.stateful]  # K1 at the communication's (t, Z)
         for s in (1, 2, 3):
             time = "1/2" if STAGE_TIME[s] == 0.5 else "1"
             step += [Op("stage", segment=str(s))]
             if s != 2:  # the second stage's time is the first's: the FMUs keep the time set last
                 step += [Op("time", n, time) for n in self.names]
-            step += [Op("states", n, "stage") for n in self.stateful] + evaluate
+            step += [Op("states", n, "stage") for n in self.stateful] + stage_evaluate
             step += [Op("derivs", n, str(s)) for n in self.stateful]
         # the step's end t + h is the last stage's time, already set
         step += [Op("combine"), Op("clock")] + [Op("states", n, "z") for n in self.stateful]
@@ -114,6 +131,10 @@ class ModelExchangeRK4(Algorithm):
 
     # ------------------------------------------------------------ the Python loop
     def _call(self, op: Op, timed: bool = False):
+        if op.kind == "read" and op.n:  # the leading op.n outputs of the segment
+            a, _, names = self.w.segments[(op.inst, op.segment)]
+            f = self.w.system.instances[op.inst].reader(names[:op.n], self.w.bus[a:a + op.n])
+            return (lambda t, h: f()) if timed else f
         if op.kind not in ME_KINDS:
             return super()._call(op, timed)
         insts = self.w.system.instances
