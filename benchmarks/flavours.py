@@ -9,9 +9,8 @@ compiled loop and by the Python loop, against the compiled monolithic engine, si
 2. The whole paper run, ``cdl-cosim run paper --no-figures`` for each flavour and loop and with
    ``--engine monolithic``, each its ``wall_time_s``; the ratios the README claims (native FMUs in the compiled
    loop against the monolithic engine, the compiled loop against the Python loop with the Python FMUs); and how
-   far the runs' tracking RMS and W_bar are apart (relative); and the native FMUs by model exchange
-   (``--interface-type me``: the master's RK4 across every FMU's states) against the monolithic engine, which it
-   should equal within 1e-9.
+   far the runs' tracking RMS and W_bar are apart (relative). Model exchange against the monolithic engine is
+   ``benchmarks/model_exchange.py``.
 """
 import argparse
 import sys
@@ -70,8 +69,6 @@ def main():
         runs = {side: Path(tmp) / f"{side[0]}-{side[1]}" for side in SIDES}
         m = {side: run("paper", "--flavour", side[0], "--loop", side[1], "--out", out) for side, out in runs.items()}
         mm = run("paper", "--engine", "monolithic", "--out", Path(tmp) / "mono")
-        mme = run("paper", "--flavour", "native", "--interface-type", "me", "--out", Path(tmp) / "me")
-        me_gap = rel_gap(mme, mm, Path(tmp) / "me", Path(tmp) / "mono")
         ref = ("python", "python")
         gap = max(rel_gap(m[side], m[ref], runs[side], runs[ref]) for side in SIDES if side != ref)
     w = {side: m[side]["wall_time_s"] for side in SIDES}
@@ -83,10 +80,6 @@ def main():
           f"native FMUs compiled / Python loop {w[('native', 'compiled')] / w[('native', 'python')]:.2f}x")
     print(f"  tracking RMS and W_bar of every run apart from the python FMUs' Python-loop run by {gap:.1e} relative "
           f"at most")
-    print(f"model exchange (native FMUs, compiled loop) {mme['wall_time_s']:.1f} s: "
-          f"{mme['wall_time_s'] / mm['wall_time_s']:.2f}x the monolithic engine (target <= 1), "
-          f"{mme['wall_time_s'] / w[('native', 'compiled')]:.2f}x native co-simulation; tracking RMS and W_bar "
-          f"{me_gap:.1e} relative from the monolithic engine (claim <= 1e-9)")
 
 
 if __name__ == "__main__":

@@ -40,7 +40,7 @@ def main() -> int:
                 print(f"  round {r + 1}: {k:21s} {metrics[k]['wall_time_s']:6.1f} s", flush=True)
         gap = rel_gap(metrics["model exchange"], metrics["monolithic engine"], out["model exchange"],
                       out["monolithic engine"])
-        steps = metrics["model exchange"]["steps"] if "steps" in metrics["model exchange"] else 260000
+        steps = metrics["model exchange"]["steps"]
     for k in SIDES:
         print(f"{k}: {best[k]:.1f} s ({best[k] / steps * 1e6:.1f} us per step), fastest of {a.rounds}")
     ratio = best["model exchange"] / best["monolithic engine"]

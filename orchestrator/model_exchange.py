@@ -41,7 +41,7 @@ __all__ = ["ModelExchangeRK4", "ME_KINDS", "STAGE_TIME", "event_due"]
 #: instances' due events; when none is due the next ``n`` actions are skipped)
 ME_KINDS = ("time", "states", "derivs", "stage", "combine", "clock", "completed", "events")
 
-#: stage -> (time offset in h, slope coefficient in h): t + c h and Z + c h K[stage - 1]
+#: stage -> c: its time t + c h and its states Z + c h K[stage - 1]
 STAGE_TIME = {1: 0.5, 2: 0.5, 3: 1.0}
 
 
@@ -82,30 +82,28 @@ class ModelExchangeRK4(Algorithm):
             insts[n].states_getter(self.Z[a:b])()
 
     # ------------------------------------------------------------ the plan
-    @staticmethod
-    def _coupled(w: Wiring, name: str, segment: str) -> int:
-        """How many of an instance's outputs in a bus segment another FMU reads (through a connection or the
-        exchange): they lead the segment (the wiring lays the connected and exchanged outputs out first); 0 where
-        they do not, and the whole segment is read."""
-        coupled = {c.src for c in w.system.connections} | {r for f in w.system.functions for r in f.sources()}
-        names = w.segments[(name, segment)][2]
-        k = 0
-        while k < len(names) and f"{name}.{names[k]}" in coupled:
-            k += 1
-        return k if k and all(f"{name}.{v}" not in coupled for v in names[k:]) else 0
-
     def evaluation(self, w: Wiring, coupled_only: bool = False) -> List[Op]:
         """A communication: every output read and every input set (the exchange between the state outputs and
-        the feedthrough ones). ``coupled_only`` (an RK4 stage): only the outputs another FMU reads; the recorded
-        ones are read at the communication points."""
-        def read(n, segment="so"):
-            return Op("read", n, segment, n=self._coupled(w, n, segment) if coupled_only else 0)
+        the feedthrough ones). ``coupled_only`` (an RK4 stage): only the outputs another FMU reads (through a
+        connection or the exchange); the recorded ones are read at the communication points."""
+        coupled = {c.src for c in w.system.connections} | {r for f in w.system.functions for r in f.sources()}
 
-        ops = [read(n) for n in w.readers_state if not coupled_only or self._coupled(w, n, "so")]
-        ops += [Op("start"), Op("finish")]
+        def read(n, segment="so"):
+            """The segment's read, or in a stage that of its leading outputs another FMU reads (the wiring lays them
+            out first; where they do not lead, the whole segment); [] when none is read by another FMU."""
+            if not coupled_only:
+                return [_read(n, segment)]
+            names = w.segments[(n, segment)][2]
+            used = [f"{n}.{v}" in coupled for v in names]
+            k = used.index(False) if False in used else len(used)
+            if not any(used):
+                return []
+            return [Op("read", n, segment, n=k) if not any(used[k:]) else _read(n, segment)]
+
+        ops = [op for n in w.readers_state for op in read(n)] + [Op("start"), Op("finish")]
         ft = set(w.ft_order)
         for n in w.ft_order:
-            ops += _feed(w, n) + ([read(n, "fo")] if not coupled_only or self._coupled(w, n, "fo") else [])
+            ops += _feed(w, n) + read(n, "fo")
         for n in w.writers:
             if n not in ft:
                 ops += _feed(w, n)

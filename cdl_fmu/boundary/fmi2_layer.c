@@ -57,8 +57,7 @@ static void instance_log(const Instance* c, LayerStatus status, const char* cate
 #define STATEFUL GETTABLE
 /* An instance of the interface a call belongs to (logged as a usage error otherwise). */
 #define ME_ONLY()                                                                                                 \
-    if (!c->me) return layer_fail(c, "%s: this instance was instantiated for co-simulation (model-exchange calls are " \
-                            "not allowed)", FN)
+    if (!me_instance(c, FN)) return fmi2Error
 #define CS_ONLY()                                                                                                 \
     if (c->me) return layer_fail(c, "%s: this instance was instantiated for model exchange (co-simulation calls are "  \
                            "not allowed)", FN)
@@ -409,6 +408,18 @@ static int check_vector(Instance* c, const char* fn, const char* what, const voi
     }
     return 1;
 }
+/* whether the instance was instantiated for model exchange (a usage error, logged, if not) */
+static int me_instance(Instance* c, const char* fn) {
+    if (c->me) return 1;
+    layer_fail(c, "%s: this instance was instantiated for co-simulation (model-exchange calls are not allowed)", fn);
+    return 0;
+}
+
+/* what every model-exchange call on the nx continuous states checks: the interface, the state, nx and the array */
+static int me_vector_call(Instance* c, const char* fn, unsigned states, const void* x, size_t nx) {
+    return me_instance(c, fn) && layer_in_state(c, fn, states) && check_vector(c, fn, "nx", x, nx, backend_nx(c));
+}
+
 static fmi2Status me_status(Instance* c, fmi2Status st) {
     if (st >= fmi2Error) { c->state = S_ERROR; return fmi2Error; }
     return st;
@@ -470,16 +481,12 @@ fmi2Status fmi2SetTime(fmi2Component comp, fmi2Real time) {
 }
 fmi2Status fmi2SetContinuousStates(fmi2Component comp, const fmi2Real x[], size_t nx) {
     ENTER(comp, "fmi2SetContinuousStates");
-    ME_ONLY();
-    if (!layer_in_state(c, FN, M(S_CONT))) return fmi2Error;
-    if (!check_vector(c, FN, "nx", x, nx, backend_nx(c))) return fmi2Error;
+    if (!me_vector_call(c, FN, M(S_CONT), x, nx)) return fmi2Error;
     return nx ? me_status(c, backend_set_states(c, x)) : fmi2OK;
 }
 fmi2Status fmi2GetDerivatives(fmi2Component comp, fmi2Real derivatives[], size_t nx) {
     ENTER(comp, "fmi2GetDerivatives");
-    ME_ONLY();
-    if (!layer_in_state(c, FN, M(S_EVENT) | M(S_CONT) | M(S_TERMINATED))) return fmi2Error;
-    if (!check_vector(c, FN, "nx", derivatives, nx, backend_nx(c))) return fmi2Error;
+    if (!me_vector_call(c, FN, M(S_EVENT) | M(S_CONT) | M(S_TERMINATED), derivatives, nx)) return fmi2Error;
     return nx ? me_status(c, backend_derivatives(c, derivatives)) : fmi2OK;
 }
 fmi2Status fmi2GetEventIndicators(fmi2Component comp, fmi2Real eventIndicators[], size_t ni) {
@@ -492,16 +499,12 @@ fmi2Status fmi2GetEventIndicators(fmi2Component comp, fmi2Real eventIndicators[]
 }
 fmi2Status fmi2GetContinuousStates(fmi2Component comp, fmi2Real x[], size_t nx) {
     ENTER(comp, "fmi2GetContinuousStates");
-    ME_ONLY();
-    if (!layer_in_state(c, FN, M(S_EVENT) | M(S_CONT) | M(S_TERMINATED))) return fmi2Error;
-    if (!check_vector(c, FN, "nx", x, nx, backend_nx(c))) return fmi2Error;
+    if (!me_vector_call(c, FN, M(S_EVENT) | M(S_CONT) | M(S_TERMINATED), x, nx)) return fmi2Error;
     return nx ? me_status(c, backend_get_states(c, x)) : fmi2OK;
 }
 fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component comp, fmi2Real x_nominal[], size_t nx) {
     ENTER(comp, "fmi2GetNominalsOfContinuousStates");
-    ME_ONLY();
-    if (!layer_in_state(c, FN, M(S_INSTANTIATED) | M(S_INIT) | M(S_EVENT) | M(S_CONT) | M(S_TERMINATED))) return fmi2Error;
-    if (!check_vector(c, FN, "nx", x_nominal, nx, backend_nx(c))) return fmi2Error;
+    if (!me_vector_call(c, FN, M(S_INSTANTIATED) | M(S_INIT) | M(S_EVENT) | M(S_CONT) | M(S_TERMINATED), x_nominal, nx)) return fmi2Error;
     return nx ? me_status(c, backend_nominals(c, x_nominal)) : fmi2OK;
 }
 fmi2Status fmi2GetFMUstate(fmi2Component comp, fmi2FMUstate* FMUstate) {

@@ -58,7 +58,7 @@ const char* const layer_state_names[] = {"instantiated", "initialization mode", 
 #define STATE_MAGIC 0x43444c464d555354ULL    /* "CDLFMUST" */
 static layer_mutex g_registry_lock = LAYER_MUTEX_INIT;
 
-/* A set of live handles (open addressing, linear probing, tombstones): a handle is layer_checked in constant time,
+/* A set of live handles (open addressing, linear probing, tombstones): a handle is checked in constant time,
  * with one instance or thousands (a fleet of 256 vehicles has 256 instances of each FMU). */
 typedef struct {
     const void** slot;

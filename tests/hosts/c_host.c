@@ -178,16 +178,19 @@ static void check(fmi2Status s, const Fmu* m, const char* what) {
     if (s > fmi2Warning) { fprintf(stderr, "c_host: %s of %s returned %d\n", what, m->model, (int)s); exit(3); }
 }
 
-static void start(Fmu* m, const char* name) {
+/* instantiate (co-simulation or model exchange), set up, set the plan's parameters, initialize */
+static void start_as(Fmu* m, const char* name, fmi2Type type) {
     char uri[8300];
     resource_uri(m, uri, sizeof uri);
-    m->c = m->instantiate(name, fmi2CoSimulation, m->guid, uri, &CALLBACKS, fmi2False, fmi2False);
+    m->c = m->instantiate(name, type, m->guid, uri, &CALLBACKS, fmi2False, fmi2False);
     if (!m->c) { fprintf(stderr, "c_host: fmi2Instantiate of %s returned NULL\n", m->model); exit(3); }
     check(m->setup(m->c, fmi2False, 0.0, 0.0, fmi2False, 0.0), m, "fmi2SetupExperiment");
     check(m->enter_init(m->c), m, "fmi2EnterInitializationMode");
     if (m->nparams) check(m->set(m->c, m->pvr, (size_t)m->nparams, m->pval), m, "fmi2SetReal");
     check(m->exit_init(m->c), m, "fmi2ExitInitializationMode");
 }
+
+static void start(Fmu* m, const char* name) { start_as(m, name, fmi2CoSimulation); }
 
 static void finish(Fmu* m, int do_free, int do_close) {
     if (do_free && m->c) {
@@ -320,14 +323,7 @@ static void me_start(Fmu* m, const char* name) {
     SYM(m, get_states, "fmi2GetContinuousStates"); SYM(m, get_derivs, "fmi2GetDerivatives");
     SYM(m, completed, "fmi2CompletedIntegratorStep"); SYM(m, enter_event, "fmi2EnterEventMode");
     SYM(m, new_discrete, "fmi2NewDiscreteStates"); SYM(m, enter_cont, "fmi2EnterContinuousTimeMode");
-    char uri[8300];
-    resource_uri(m, uri, sizeof uri);
-    m->c = m->instantiate(name, fmi2ModelExchange, m->guid, uri, &CALLBACKS, fmi2False, fmi2False);
-    if (!m->c) { fprintf(stderr, "c_host: fmi2Instantiate (model exchange) of %s returned NULL\n", m->model); exit(3); }
-    check(m->setup(m->c, fmi2False, 0.0, 0.0, fmi2False, 0.0), m, "fmi2SetupExperiment");
-    check(m->enter_init(m->c), m, "fmi2EnterInitializationMode");
-    if (m->nparams) check(m->set(m->c, m->pvr, (size_t)m->nparams, m->pval), m, "fmi2SetReal");
-    check(m->exit_init(m->c), m, "fmi2ExitInitializationMode");
+    start_as(m, name, fmi2ModelExchange);
     me_event(m, 1); /* initialization ends in event mode */
 }
 

@@ -153,8 +153,11 @@ def test_fmpy_integrates_each_native_fmu_as_model_exchange(native_fmus, model):
                           input=signal, record_events=False, **kw)
         since, tol = DIFFER.get(model, (0.0, tol))
         at = cs["time"] >= since
+        errs = {}
         for name in cs.dtype.names[1:]:
             a = np.interp(cs["time"], me["time"], me[name])
-            scale = max(1.0, np.ptp(cs[name]))
-            err = np.max(np.abs(a - cs[name])[at]) / scale
+            errs[name] = np.max(np.abs(a - cs[name])[at]) / max(1.0, np.ptp(cs[name]))
+        worst = max(errs, key=errs.get)
+        print(f"{model}, {solver} against co-simulation: {errs[worst]:.2g} ({worst}, from t = {since:g} s)")  # -s
+        for name, err in errs.items():
             assert err < tol, (solver, name, err)
