@@ -19,6 +19,15 @@
 #define R(n, k) ((n)->r[(n)->vr[k]])
 #define RP(n, k) (&(n)->r[(n)->vr[k]])
 
+/* Each model keeps its internal state and its derived data as a typed struct (Reference-FMUs' ModelData) over the
+ * backend's buffers n->x and n->aux (whole doubles). FMU states copy and serialise n->x as it lies in memory, so a
+ * state struct fills whole doubles without padding (STATE_IS_DOUBLES) and its serialised form is its fields in
+ * order; the derived data is never copied. */
+#define STATE(T, n) ((T*)(n)->x)
+#define AUX(T, n) ((T*)(n)->aux)
+#define DOUBLES(T) ((sizeof(T) + sizeof(double) - 1) / sizeof(double))
+#define STATE_IS_DOUBLES(T) typedef char T##_is_doubles[sizeof(T) % sizeof(double) == 0 ? 1 : -1]
+
 void native_repr(double v, char* out, size_t n) {
     if (isnan(v)) { snprintf(out, n, "nan"); return; }
     if (isinf(v)) { snprintf(out, n, v > 0 ? "inf" : "-inf"); return; }
@@ -88,11 +97,18 @@ static int vehicle_ok(const double vp[5], char* err, size_t errn) {
 enum { P_TAU, P_X, P_M, P_I, P_D, P_RR, P_RW, P_CV1, P_CV2, P_CW1, P_CW2, P_X0, P_Y0, P_TH0, P_V0, P_W0 };
 static const char* const PLANT_VARS[] = {"tau_right", "x", "m", "I", "d", "R", "r", "c_v1", "c_v2", "c_w1", "c_w2",
                                          "x0", "y0", "theta0", "v0", "omega0", NULL};
-/* aux: vp[5], fp[4] */
+typedef struct {
+    double s[5]; /* [x, y, theta, v, omega] */
+} PlantState;
+STATE_IS_DOUBLES(PlantState);
+typedef struct {
+    double vp[5]; /* vehicle (m, I, d, R, r) */
+    double fp[4]; /* friction (c_v1, c_v2, c_w1, c_w2) */
+} PlantAux;
 
 static int plant_init(NativeInst* n, int fresh, char* err, size_t errn) {
-    double* vp = n->aux;
-    double* fp = n->aux + 5;
+    double* vp = AUX(PlantAux, n)->vp;
+    double* fp = AUX(PlantAux, n)->fp;
     static const int V[5] = {P_M, P_I, P_D, P_RR, P_RW};
     static const int F[4] = {P_CV1, P_CV2, P_CW1, P_CW2};
     for (int i = 0; i < 5; i++) vp[i] = R(n, V[i]);
@@ -105,29 +121,34 @@ static int plant_init(NativeInst* n, int fresh, char* err, size_t errn) {
     for (int i = 0; i < 5; i++)
         if (!check_finite(err, errn, INIT[i], R(n, P_X0 + i))) return 0;
     if (fresh)
-        for (int i = 0; i < 5; i++) n->x[i] = R(n, P_X0 + i);
+        for (int i = 0; i < 5; i++) STATE(PlantState, n)->s[i] = R(n, P_X0 + i);
     return 1;
 }
 
-static void plant_refresh(NativeInst* n) { plant_outputs(n->x, n->aux, n->aux + 5, RP(n, P_X)); }
+static void plant_refresh(NativeInst* n) {
+    const PlantAux* a = AUX(PlantAux, n);
+    plant_outputs(STATE(PlantState, n)->s, a->vp, a->fp, RP(n, P_X));
+}
 
 static int plant_model_step(NativeInst* n, double t, double h, char* err, size_t errn) {
     (void)t; (void)err; (void)errn;
-    plant_step(n->x, RP(n, P_TAU), RP(n, P_X), n->aux, n->aux + 5, h);
+    const PlantAux* a = AUX(PlantAux, n);
+    plant_step(STATE(PlantState, n)->s, RP(n, P_TAU), RP(n, P_X), a->vp, a->fp, h);
     return 1;
 }
 
 /* model exchange: the state [x, y, theta, v, omega]; `kinematics` and `dynamics_v` with the input torques */
-static void plant_get_states(const NativeInst* n, double* z) { memcpy(z, n->x, 5 * sizeof(double)); }
-static void plant_set_states(NativeInst* n, const double* z) { memcpy(n->x, z, 5 * sizeof(double)); }
+static void plant_get_states(const NativeInst* n, double* z) { memcpy(z, STATE(const PlantState, n)->s, 5 * sizeof(double)); }
+static void plant_set_states(NativeInst* n, const double* z) { memcpy(STATE(PlantState, n)->s, z, 5 * sizeof(double)); }
 
 static void plant_derivatives(NativeInst* n, double* dz) {
-    VehicleParams p = {n->aux[0], n->aux[1], n->aux[2], n->aux[3], n->aux[4]};
-    FrictionParams f = {n->aux[5], n->aux[6], n->aux[7], n->aux[8]};
+    const double *vp = AUX(PlantAux, n)->vp, *fp = AUX(PlantAux, n)->fp, *s = STATE(PlantState, n)->s;
+    VehicleParams p = {vp[0], vp[1], vp[2], vp[3], vp[4]};
+    FrictionParams f = {fp[0], fp[1], fp[2], fp[3]};
     const double* tau = RP(n, P_TAU);
     double tau_v, tau_w;
     wheel_to_body(tau[0], tau[1], &p, &tau_v, &tau_w);
-    unicycle_field(n->x[2], n->x[3], n->x[4], tau_v, tau_w, &p, &f, dz);
+    unicycle_field(s[2], s[3], s[4], tau_v, tau_w, &p, &f, dz);
 }
 
 static const NativeMe PLANT_ME = {5, "der(x)", plant_get_states, plant_set_states, plant_derivatives, 0, NULL, NULL,
@@ -137,10 +158,18 @@ static const NativeMe PLANT_ME = {5, "der(x)", plant_get_states, plant_set_state
 enum { O_POSE, O_OUT, O_EPS, O_L1, O_L2, O_VMAX, O_WMAX, O_RAW_W, O_RAW_V };
 static const char* const OBSERVER_VARS[] = {"x", "v_hat", "eps", "l1", "l2", "v_max", "omega_max", "omega_hat_unsat",
                                             "v_hat_unsat", NULL};
-/* aux: op[5], h_max */
+typedef struct {
+    double x_hat[4]; /* [theta_hat, omega_hat, p_x_hat, v_hat] */
+} ObserverState;
+STATE_IS_DOUBLES(ObserverState);
+typedef struct {
+    double op[5]; /* observer (eps, l1, l2, v_max, omega_max) */
+    double h_max; /* the RK4 stability limit of a step */
+} ObserverAux;
 
 static int observer_model_init(NativeInst* n, int fresh, char* err, size_t errn) {
-    double* op = n->aux;
+    ObserverAux* aux = AUX(ObserverAux, n);
+    double* op = aux->op;
     for (int i = 0; i < 5; i++) op[i] = R(n, O_EPS + i);
     if (!check_positive(err, errn, "eps", op[0]) || !check_positive(err, errn, "v_max", op[3]) ||
         !check_positive(err, errn, "omega_max", op[4]) || !check_finite(err, errn, "l1", op[1]) || !check_finite(err, errn, "l2", op[2]))
@@ -154,49 +183,58 @@ static int observer_model_init(NativeInst* n, int fresh, char* err, size_t errn)
         return 0;
     }
     ObserverParams p = {op[0], op[1], op[2], op[3], op[4]};
-    n->aux[5] = rk4_stable_step(&p);
-    if (n->solver_step > n->aux[5]) {
+    aux->h_max = rk4_stable_step(&p);
+    if (n->solver_step > aux->h_max) {
         snprintf(err, errn, "solver_step = %g s is beyond the observer's RK4 stability limit %.3g s (about 2.6 eps, "
                  "eps = %g s): its estimates would diverge; set solver_step below the limit, or a larger eps",
-                 n->solver_step, n->aux[5], op[0]);
+                 n->solver_step, aux->h_max, op[0]);
         return 0;
     }
     if (fresh) {
         const double* pose = RP(n, O_POSE); /* theta_hat(0) = theta(0), p_x_hat(0) = p_x(0), no peaking */
-        observer_init(pose[0], pose[1], pose[2], n->x);
+        observer_init(pose[0], pose[1], pose[2], STATE(ObserverState, n)->x_hat);
     }
     return 1;
 }
 
+/* the estimates before the saturation: the states a model-exchange host integrates */
+static void observer_publish_raw(NativeInst* n) {
+    const double* x_hat = STATE(ObserverState, n)->x_hat;
+    R(n, O_RAW_W) = x_hat[1];
+    R(n, O_RAW_V) = x_hat[3];
+}
+
 static void observer_refresh(NativeInst* n) {
-    observer_outputs(n->x, n->aux, RP(n, O_OUT));
-    R(n, O_RAW_W) = n->x[1]; /* the estimates before the saturation: the states a model-exchange host integrates */
-    R(n, O_RAW_V) = n->x[3];
+    observer_outputs(STATE(ObserverState, n)->x_hat, AUX(ObserverAux, n)->op, RP(n, O_OUT));
+    observer_publish_raw(n);
 }
 
 static int observer_model_step(NativeInst* n, double t, double h, char* err, size_t errn) {
     (void)t;
-    if (h > n->aux[5]) {
+    const ObserverAux* a = AUX(ObserverAux, n);
+    if (h > a->h_max) {
         snprintf(err, errn, "%s: the step h = %g s is beyond the observer's RK4 stability limit %.3g s (about 2.6 eps, "
                  "eps = %g s): its estimates would diverge; use a shorter communication step or a larger eps",
-                 n->instance_name, h, n->aux[5], n->aux[0]);
+                 n->instance_name, h, a->h_max, a->op[0]);
         return 0;
     }
-    observer_step(n->x, RP(n, O_POSE), RP(n, O_OUT), n->aux, h);
-    R(n, O_RAW_W) = n->x[1];
-    R(n, O_RAW_V) = n->x[3];
+    observer_step(STATE(ObserverState, n)->x_hat, RP(n, O_POSE), RP(n, O_OUT), a->op, h);
+    observer_publish_raw(n);
     return 1;
 }
 
 /* model exchange: the state x_hat = [theta_hat, omega_hat, p_x_hat, v_hat]; `observer_omega`, `observer_v` driven
  * by the measured pose */
-static void observer_get_states(const NativeInst* n, double* z) { memcpy(z, n->x, 4 * sizeof(double)); }
-static void observer_set_states(NativeInst* n, const double* z) { memcpy(n->x, z, 4 * sizeof(double)); }
+static void observer_get_states(const NativeInst* n, double* z) {
+    memcpy(z, STATE(const ObserverState, n)->x_hat, 4 * sizeof(double));
+}
+static void observer_set_states(NativeInst* n, const double* z) { memcpy(STATE(ObserverState, n)->x_hat, z, 4 * sizeof(double)); }
 
 static void observer_derivatives(NativeInst* n, double* dz) {
-    ObserverParams p = {n->aux[0], n->aux[1], n->aux[2], n->aux[3], n->aux[4]};
+    const double *op = AUX(ObserverAux, n)->op, *x_hat = STATE(ObserverState, n)->x_hat;
+    ObserverParams p = {op[0], op[1], op[2], op[3], op[4]};
     const double* pose = RP(n, O_POSE);
-    observer_field(n->x[0], n->x[1], n->x[2], n->x[3], pose[0], pose[1], pose[2], &p, dz);
+    observer_field(x_hat[0], x_hat[1], x_hat[2], x_hat[3], pose[0], pose[1], pose[2], &p, dz);
 }
 
 static const NativeMe OBSERVER_ME = {4, "der(theta_hat)", observer_get_states, observer_set_states,
@@ -205,29 +243,37 @@ static const NativeMe OBSERVER_ME = {4, "der(theta_hat)", observer_get_states, o
 /* ================================================================ EllipseReference (ellipse_reference.py) */
 enum { E_OUT, E_CX, E_CY, E_AX, E_AY, E_PHASE, E_RATE };
 static const char* const REFERENCE_VARS[] = {"x_r", "c_x", "c_y", "a_x", "a_y", "phase", "rate", NULL};
-/* x: [t]; aux: ep[6] */
+typedef struct {
+    double t; /* the current time */
+} ReferenceState;
+STATE_IS_DOUBLES(ReferenceState);
+typedef struct {
+    double ep[6]; /* ellipse (c_x, c_y, a_x, a_y, phase, rate) */
+} ReferenceAux;
 
 static int reference_init(NativeInst* n, int fresh, char* err, size_t errn) {
-    double* ep = n->aux;
+    double* ep = AUX(ReferenceAux, n)->ep;
     for (int i = 0; i < 6; i++) ep[i] = R(n, E_CX + i);
     if (!check_finite(err, errn, "c_x", ep[0]) || !check_finite(err, errn, "c_y", ep[1]) || !check_finite(err, errn, "phase", ep[4]))
         return 0;
     if (!check_positive(err, errn, "a_x", ep[2]) || !check_positive(err, errn, "a_y", ep[3])) return 0;
     if (!(isfinite(ep[5]) && ep[5] != 0.0)) return bad(err, errn, "rate", "finite and non-zero", ep[5]);
-    if (fresh) n->x[0] = n->start_time;
+    if (fresh) STATE(ReferenceState, n)->t = n->start_time;
     return 1;
 }
 
-static void reference_refresh(NativeInst* n) { reference_outputs(n->x[0], n->aux, RP(n, E_OUT)); }
+static void reference_refresh(NativeInst* n) {
+    reference_outputs(STATE(ReferenceState, n)->t, AUX(ReferenceAux, n)->ep, RP(n, E_OUT));
+}
 
 static int reference_step(NativeInst* n, double t, double h, char* err, size_t errn) {
     (void)err; (void)errn;
-    n->x[0] = t + h;
+    STATE(ReferenceState, n)->t = t + h;
     reference_refresh(n);
     return 1;
 }
 
-static void reference_set_time(NativeInst* n, double t) { n->x[0] = t; }
+static void reference_set_time(NativeInst* n, double t) { STATE(ReferenceState, n)->t = t; }
 
 /* ================================================================ CdlController (cdl_controller.py) */
 #define NN 25
@@ -240,16 +286,30 @@ static const char* const CONTROLLER_VARS[] = {
     "W_bar[1,1]", "Kx", "Ky", "Kth", "Ku", "Gamma", "gamma", "beta", "degree", "m", "I", "d", "R", "r",
     "rbf_v_min", "rbf_v_max", "rbf_omega_min", "rbf_omega_max", "rbf_sigma", "wbar_start", "wbar_end",
     "W_learned[1,1]", "S:mode", NULL};
-/* x: integral[50], covered, and for model exchange the weights and time of the last completed step (W_prev[50],
- * t_prev); aux: learning, vp[5], cp[7], mu_v[25], mu_w[25], S[25], u_tilde[2], work[50] */
-enum { A_LEARN = 0, A_VP = 1, A_CP = 6, A_MUV = 13, A_MUW = 38, A_S = 63, A_UT = 88, A_WORK = 90, A_END = 140 };
-enum { CTL_X_COVERED = 2 * NN, CTL_X_WPREV = 2 * NN + 1, CTL_X_TPREV = 4 * NN + 1, CTL_X_CONTROLLER = 4 * NN + 2 };
+typedef struct {
+    double integral[2 * NN]; /* the integral of W_hat over the part of the window [t_a, t_b] passed so far */
+    double covered;          /* the length of that part: W_bar = integral / covered */
+    double W_prev[2 * NN];   /* the weights at the last completed step (where model exchange goes on) */
+    double t_prev;           /* and its time */
+} ControllerState;
+STATE_IS_DOUBLES(ControllerState);
+typedef struct {
+    int learning;      /* mode 'learning' (else 'experience': the weights are held) */
+    double vp[5];      /* vehicle (m, I, d, R, r) */
+    double cp[7];      /* controller (Kx, Ky, Kth, Ku, Gamma, gamma, beta) */
+    double mu_v[NN];   /* the RBF centres */
+    double mu_w[NN];
+    double S[NN];      /* S(X) at the current inputs */
+    double u_tilde[2]; /* and u_tilde */
+    double work[2 * NN];
+} ControllerAux;
 
 static void publish_wbar(NativeInst* n) {
-    double covered = n->x[2 * NN];
+    const ControllerState* x = STATE(ControllerState, n);
+    double covered = x->covered;
     R(n, CTL_COVERED) = covered;
     double* Wbar = RP(n, CTL_WBAR);
-    for (int i = 0; i < 2 * NN; i++) Wbar[i] = covered <= 0.0 ? 0.0 : n->x[i] / covered;
+    for (int i = 0; i < 2 * NN; i++) Wbar[i] = covered <= 0.0 ? 0.0 : x->integral[i] / covered;
 }
 
 static int controller_init(NativeInst* n, int fresh, char* err, size_t errn) {
@@ -259,9 +319,11 @@ static int controller_init(NativeInst* n, int fresh, char* err, size_t errn) {
         snprintf(err, errn, "mode must be 'learning' or 'experience' (got '%s')", mode);
         return 0;
     }
-    n->aux[A_LEARN] = learning;
-    double* cp = n->aux + A_CP;
-    double* vp = n->aux + A_VP;
+    ControllerAux* aux = AUX(ControllerAux, n);
+    ControllerState* x = STATE(ControllerState, n);
+    aux->learning = learning;
+    double* cp = aux->cp;
+    double* vp = aux->vp;
     for (int i = 0; i < 7; i++) cp[i] = R(n, CTL_KX + i);
     static const char* const CN[7] = {"Kx", "Ky", "Kth", "Ku", "Gamma", "gamma", "beta"};
     for (int i = 0; i < 5; i++)
@@ -291,7 +353,7 @@ static int controller_init(NativeInst* n, int fresh, char* err, size_t errn) {
     }
     double degree = R(n, CTL_DEGREE);
     if (!(isfinite(degree) && degree >= 0)) return bad(err, errn, "degree", "a finite number >= 0", degree);
-    centres(5, 5, v_min, v_max, w_min, w_max, n->aux + A_MUV, n->aux + A_MUW);
+    centres(5, 5, v_min, v_max, w_min, w_max, aux->mu_v, aux->mu_w);
     const double* WL = RP(n, CTL_WL);
     for (int i = 0; i < 2 * NN; i++)
         if (!isfinite(WL[i])) { snprintf(err, errn, "W_learned must be finite"); return 0; }
@@ -306,11 +368,12 @@ static int controller_init(NativeInst* n, int fresh, char* err, size_t errn) {
     if (fresh) {
         double* W = RP(n, CTL_W); /* the weights live in the W_hat outputs */
         for (int i = 0; i < 2 * NN; i++) W[i] = learning ? 0.0 : WL[i];
-        for (int i = 0; i <= 2 * NN; i++) n->x[i] = 0.0;
-        for (int i = 0; i < 2 * NN; i++) n->x[CTL_X_WPREV + i] = W[i];
-        n->x[CTL_X_TPREV] = n->start_time;
-        for (int i = 0; i < NN; i++) n->aux[A_S + i] = 0.0;
-        n->aux[A_UT] = n->aux[A_UT + 1] = 0.0;
+        for (int i = 0; i < 2 * NN; i++) x->integral[i] = 0.0;
+        x->covered = 0.0;
+        for (int i = 0; i < 2 * NN; i++) x->W_prev[i] = W[i];
+        x->t_prev = n->start_time;
+        for (int i = 0; i < NN; i++) aux->S[i] = 0.0;
+        aux->u_tilde[0] = aux->u_tilde[1] = 0.0;
     }
     weight_norm1(RP(n, CTL_W), NN, RP(n, CTL_NORMS));
     publish_wbar(n);
@@ -318,24 +381,26 @@ static int controller_init(NativeInst* n, int fresh, char* err, size_t errn) {
 }
 
 static void controller_refresh(NativeInst* n) {
-    controller_outputs(RP(n, CTL_POSE), RP(n, CTL_EST), RP(n, CTL_REF), RP(n, CTL_W), n->aux + A_MUV, n->aux + A_MUW, NN,
-                       R(n, CTL_SIGMA), n->aux + A_VP, n->aux + A_CP, n->aux + A_S, n->aux + A_UT, RP(n, CTL_FT));
+    ControllerAux* a = AUX(ControllerAux, n);
+    controller_outputs(RP(n, CTL_POSE), RP(n, CTL_EST), RP(n, CTL_REF), RP(n, CTL_W), a->mu_v, a->mu_w, NN,
+                       R(n, CTL_SIGMA), a->vp, a->cp, a->S, a->u_tilde, RP(n, CTL_FT));
 }
 
 static int controller_step(NativeInst* n, double t, double h, char* err, size_t errn) {
     (void)err; (void)errn;
-    if (!n->aux[A_LEARN]) return 1;
+    ControllerAux* a = AUX(ControllerAux, n);
+    ControllerState* x = STATE(ControllerState, n);
+    if (!a->learning) return 1;
     if (NATIVE_DIRTY(n)) controller_refresh(n); /* S(X) and u_tilde at the current inputs, held over the step */
-    double covered = controller_learn(RP(n, CTL_W), n->aux + A_S, n->aux + A_UT, RP(n, CTL_NSUM), NN, R(n, CTL_DEGREE),
-                                      n->aux + A_CP, t, h, n->x, R(n, CTL_TA), R(n, CTL_TB), RP(n, CTL_NORMS),
-                                      n->aux + A_WORK);
+    double covered = controller_learn(RP(n, CTL_W), a->S, a->u_tilde, RP(n, CTL_NSUM), NN, R(n, CTL_DEGREE), a->cp, t,
+                                      h, x->integral, R(n, CTL_TA), R(n, CTL_TB), RP(n, CTL_NORMS), a->work);
     if (covered > 0.0) { /* the mean only moves while the window is open */
-        n->x[2 * NN] += covered;
+        x->covered += covered;
         publish_wbar(n);
     }
     /* the window's last point, where a model-exchange instance restored from this state goes on */
-    memcpy(n->x + CTL_X_WPREV, RP(n, CTL_W), 2 * NN * sizeof(double));
-    n->x[CTL_X_TPREV] = t + h;
+    memcpy(x->W_prev, RP(n, CTL_W), 2 * NN * sizeof(double));
+    x->t_prev = t + h;
     return 1;
 }
 
@@ -349,12 +414,13 @@ static void controller_set_states(NativeInst* n, const double* z) {
 }
 
 static void controller_derivatives(NativeInst* n, double* dz) {
-    if (!n->aux[A_LEARN]) {
+    const ControllerAux* aux = AUX(ControllerAux, n);
+    if (!aux->learning) {
         for (int i = 0; i < 2 * NN; i++) dz[i] = 0.0;
         return;
     }
-    const double* cp = n->aux + A_CP; /* Kx, Ky, Kth, Ku, Gamma, gamma, beta */
-    const double *S = n->aux + A_S, *u_tilde = n->aux + A_UT, *nsum = RP(n, CTL_NSUM), *W = RP(n, CTL_W);
+    const double* cp = aux->cp; /* Kx, Ky, Kth, Ku, Gamma, gamma, beta */
+    const double *S = aux->S, *u_tilde = aux->u_tilde, *nsum = RP(n, CTL_NSUM), *W = RP(n, CTL_W);
     double a = cp[5] + cp[6] * R(n, CTL_DEGREE);
     for (int i = 0; i < NN; i++)
         for (int j = 0; j < 2; j++) {
@@ -365,14 +431,15 @@ static void controller_derivatives(NativeInst* n, double* dz) {
 
 /* W_bar: the trapezoid of W_hat over the completed step inside the window (`W_bar`, as in co-simulation) */
 static int controller_completed(NativeInst* n) {
+    ControllerState* x = STATE(ControllerState, n);
     double* W = RP(n, CTL_W);
-    double covered = window_segment(n->x, 2 * NN, R(n, CTL_TA), R(n, CTL_TB), n->x[CTL_X_TPREV], n->x + CTL_X_WPREV, n->time, W);
+    double covered = window_segment(x->integral, 2 * NN, R(n, CTL_TA), R(n, CTL_TB), x->t_prev, x->W_prev, n->time, W);
     if (covered > 0.0) {
-        n->x[CTL_X_COVERED] += covered;
+        x->covered += covered;
         publish_wbar(n);
     }
-    memcpy(n->x + CTL_X_WPREV, W, 2 * NN * sizeof(double));
-    n->x[CTL_X_TPREV] = n->time;
+    memcpy(x->W_prev, W, 2 * NN * sizeof(double));
+    x->t_prev = n->time;
     return 0;
 }
 
@@ -397,56 +464,59 @@ enum { SEN_POSE, SEN_OUT, SEN_SX, SEN_SY, SEN_STH, SEN_PERIOD, SEN_QX, SEN_QY, S
 static const char* const SENSOR_VARS[] = {"x", "x_meas", "noise_std_x", "noise_std_y", "noise_std_theta", "period",
                                           "quant_x", "quant_y", "quant_theta", "I:latency", "I:seed", "I:stream",
                                           NULL};
-/* x: rng[4 words], t, n_next, z[3], has_sampled, sampled_at, count, held[3], samples[3 (L + 1)], oldest first;
- * aux: the ziggurat, then sigma[3], delta[3], period, L */
-enum { SEN_X_RNG = 0, SEN_X_T = 4, SEN_X_NNEXT = 5, SEN_X_Z = 6, SEN_X_HAS = 9, SEN_X_AT = 10, SEN_X_COUNT = 11, SEN_X_HELD = 12, SEN_X_SAMPLES = 15 };
-#define ZIG_DOUBLES (sizeof(Ziggurat) / sizeof(double))
-#define A_SIGMA ZIG_DOUBLES
-#define A_DELTA (ZIG_DOUBLES + 3)
-#define A_PERIOD (ZIG_DOUBLES + 6)
-#define A_L (ZIG_DOUBLES + 7)
-
-static Pcg64 sensor_rng(const NativeInst* n) {
-    Pcg64 g;
-    memcpy(&g, n->x + SEN_X_RNG, sizeof g);
-    return g;
-}
+typedef struct {
+    Pcg64 rng;          /* the generator, four 64-bit words */
+    double t;           /* the current time */
+    double n_next;      /* the index n of the next sample instant n T (T > 0) */
+    double z[3];        /* the last sample's standard normals */
+    double has_sampled; /* 1 once a sample was drawn */
+    double sampled_at;  /* the last sample's instant */
+    double count;       /* the samples kept, at most L + 1 */
+    double held[3];     /* the output: the sample L samples late */
+    double samples[];   /* 3 (L + 1): the last L + 1 samples, oldest first (the state's length follows L) */
+} SensorState;
+STATE_IS_DOUBLES(SensorState);
+typedef struct {
+    Ziggurat zig;
+    double sigma[3]; /* noise_std_x, _y, _theta */
+    double delta[3]; /* quant_x, _y, _theta (0: none) */
+    double period;   /* T (0: every communication point) */
+    size_t L;        /* latency, in samples */
+} SensorAux;
 
 static const double* sensor_measure(NativeInst* n, double t) {
-    double* x = n->x;
-    const double* aux = n->aux;
-    double period = aux[A_PERIOD];
-    size_t cap = (size_t)aux[A_L] + 1;
-    int has = x[SEN_X_HAS] != 0.0, due;
+    SensorState* x = STATE(SensorState, n);
+    const SensorAux* aux = AUX(SensorAux, n);
+    double period = aux->period;
+    size_t cap = aux->L + 1;
+    int has = x->has_sampled != 0.0, due;
     if (period == 0.0) {
-        due = !has || t > x[SEN_X_AT];
+        due = !has || t > x->sampled_at;
     } else {
-        double due_at = x[SEN_X_NNEXT] * period;
-        due = t >= due_at - 1e-9 * fmax(1.0, fabs(due_at)) && (!has || t > x[SEN_X_AT]);
+        double due_at = x->n_next * period;
+        due = t >= due_at - 1e-9 * fmax(1.0, fabs(due_at)) && (!has || t > x->sampled_at);
     }
     if (due) { /* a new sample instant: draw its noise once */
-        Pcg64 g = sensor_rng(n);
-        standard_normal_fill(&g, (const Ziggurat*)aux, 3, x + SEN_X_Z);
-        memcpy(x + SEN_X_RNG, &g, sizeof g);
-        x[SEN_X_AT] = t;
-        x[SEN_X_HAS] = 1.0;
+        standard_normal_fill(&x->rng, &aux->zig, 3, x->z);
+        x->sampled_at = t;
+        x->has_sampled = 1.0;
         has = 1;
-        if (period > 0.0) x[SEN_X_NNEXT] = floor(t / period + 1e-9) + 1.0;
-        size_t count = (size_t)x[SEN_X_COUNT];
-        if (count == cap) memmove(x + SEN_X_SAMPLES, x + SEN_X_SAMPLES + 3, 3 * (cap - 1) * sizeof(double));
-        else x[SEN_X_COUNT] = (double)(count + 1);
+        if (period > 0.0) x->n_next = floor(t / period + 1e-9) + 1.0;
+        size_t count = (size_t)x->count;
+        if (count == cap) memmove(x->samples, x->samples + 3, 3 * (cap - 1) * sizeof(double));
+        else x->count = (double)(count + 1);
     }
-    if (has && x[SEN_X_AT] == t) { /* (re)compute this instant's sample from the current input */
-        double* slot = x + SEN_X_SAMPLES + 3 * ((size_t)x[SEN_X_COUNT] - 1);
+    if (has && x->sampled_at == t) { /* (re)compute this instant's sample from the current input */
+        double* slot = x->samples + 3 * ((size_t)x->count - 1);
         const double* pose = RP(n, SEN_POSE);
         for (int c = 0; c < 3; c++) {
-            double a = pose[c] + aux[A_SIGMA + c] * x[SEN_X_Z + c];
-            double d = aux[A_DELTA + c];
+            double a = pose[c] + aux->sigma[c] * x->z[c];
+            double d = aux->delta[c];
             slot[c] = d > 0.0 ? d * nearbyint(a / d) : a; /* round half to even, as np.round */
         }
     }
-    for (int c = 0; c < 3; c++) x[SEN_X_HELD + c] = x[SEN_X_SAMPLES + c]; /* L samples late; the first until L more exist */
-    return x + SEN_X_HELD;
+    for (int c = 0; c < 3; c++) x->held[c] = x->samples[c]; /* L samples late; the first until L more exist */
+    return x->held;
 }
 
 static int sensor_init(NativeInst* n, int fresh, char* err, size_t errn) {
@@ -460,52 +530,53 @@ static int sensor_init(NativeInst* n, int fresh, char* err, size_t errn) {
         if (v < 0) { snprintf(err, errn, "%s must be an integer >= 0 (got %d)", IN[i], v); return 0; }
     }
     int L = n->iv[n->vr[SEN_LATENCY]];
-    if (!native_resize_state(n, SEN_X_SAMPLES + 3 * ((size_t)L + 1))) {
+    if (!native_resize_state(n, DOUBLES(SensorState) + 3 * ((size_t)L + 1))) {
         snprintf(err, errn, "latency %d: out of memory", L);
         return 0;
     }
-    ziggurat_init((Ziggurat*)n->aux);
+    SensorAux* aux = AUX(SensorAux, n);
+    SensorState* x = STATE(SensorState, n);
+    ziggurat_init(&aux->zig);
     for (int c = 0; c < 3; c++) {
-        n->aux[A_SIGMA + c] = R(n, SEN_SX + c);
-        n->aux[A_DELTA + c] = R(n, SEN_QX + c);
+        aux->sigma[c] = R(n, SEN_SX + c);
+        aux->delta[c] = R(n, SEN_QX + c);
     }
-    n->aux[A_PERIOD] = R(n, SEN_PERIOD);
-    n->aux[A_L] = (double)L;
+    aux->period = R(n, SEN_PERIOD);
+    aux->L = (size_t)L;
     if (fresh) {
         memset(n->x, 0, n->nx * sizeof(double));
-        Pcg64 g;
-        pcg64_seed_sequence((uint32_t)n->iv[n->vr[SEN_SEED]], (uint32_t)n->iv[n->vr[SEN_STREAM]], &g);
-        memcpy(n->x + SEN_X_RNG, &g, sizeof g);
-        n->x[SEN_X_T] = n->start_time;
+        pcg64_seed_sequence((uint32_t)n->iv[n->vr[SEN_SEED]], (uint32_t)n->iv[n->vr[SEN_STREAM]], &x->rng);
+        x->t = n->start_time;
     } else {
-        for (int c = 0; c < 3; c++) RP(n, SEN_OUT)[c] = n->x[SEN_X_HELD + c];
+        for (int c = 0; c < 3; c++) RP(n, SEN_OUT)[c] = x->held[c];
     }
     return 1;
 }
 
 static void sensor_refresh(NativeInst* n) {
     /* model exchange: a new sample at events only (sensor_event); the first one when initialization ends */
-    const double* y = (!n->me || n->x[SEN_X_HAS] == 0.0) ? sensor_measure(n, n->x[SEN_X_T]) : n->x + SEN_X_HELD;
+    SensorState* x = STATE(SensorState, n);
+    const double* y = (!n->me || x->has_sampled == 0.0) ? sensor_measure(n, x->t) : x->held;
     for (int c = 0; c < 3; c++) RP(n, SEN_OUT)[c] = y[c];
 }
 
 static int sensor_step(NativeInst* n, double t, double h, char* err, size_t errn) {
     (void)err; (void)errn;
     sensor_measure(n, t); /* the sample at t, if a host stepped without reading it */
-    n->x[SEN_X_T] = t + h;
+    STATE(SensorState, n)->t = t + h;
     return 1;
 }
 
 /* model exchange: the samples are events, at t_n = n T (time events), or at every completed integrator step when
  * T = 0 (step events: the co-simulation's every communication point); between events the outputs are constant */
-static void sensor_set_time(NativeInst* n, double t) { n->x[SEN_X_T] = t; }
+static void sensor_set_time(NativeInst* n, double t) { STATE(SensorState, n)->t = t; }
 
 static double sensor_next_event(const NativeInst* n) {
-    double period = n->aux[A_PERIOD];
-    return period > 0.0 ? n->x[SEN_X_NNEXT] * period : INFINITY;
+    double period = AUX(const SensorAux, n)->period;
+    return period > 0.0 ? STATE(const SensorState, n)->n_next * period : INFINITY;
 }
 
-static int sensor_completed(NativeInst* n) { return n->aux[A_PERIOD] == 0.0; }
+static int sensor_completed(NativeInst* n) { return AUX(SensorAux, n)->period == 0.0; }
 
 static void sensor_event(NativeInst* n) {
     const double* y = sensor_measure(n, n->time);
@@ -520,15 +591,18 @@ static const NativeMe SENSOR_ME = {0, NULL, NULL, NULL, NULL, 0, sensor_next_eve
 enum { LAP_IN, LAP_OUT, LAP_A };
 static const char* const EXCHANGE_VARS[] = {"W_1[1,1]", "neighbour_sum_1[1,1]", "a[1,1]", NULL};
 
-/* aux: n, found at initialization from the a[i,m] block, which runs from its first value reference to the end
- * of the Real table */
-static size_t exchange_n(const NativeInst* n) { return (size_t)n->aux[0]; }
+typedef struct {
+    size_t vehicles; /* n, found at initialization from the a[i,m] block, which runs from its first value reference
+                      * to the end of the Real table */
+} ExchangeAux;
+
+static size_t exchange_n(const NativeInst* n) { return AUX(const ExchangeAux, n)->vehicles; }
 
 static int exchange_init(NativeInst* n, int fresh, char* err, size_t errn) {
     (void)fresh;
     size_t count = n->nr - n->vr[LAP_A], v = 0;
     while ((v + 1) * (v + 1) <= count) v++;
-    n->aux[0] = (double)v;
+    AUX(ExchangeAux, n)->vehicles = v;
     const double* A = RP(n, LAP_A);
     for (size_t i = 0; i < v; i++)
         for (size_t m = 0; m < v; m++) {
@@ -566,21 +640,23 @@ static int exchange_step(NativeInst* n, double t, double h, char* err, size_t er
 #define CONTROLLER_FT CTL_FT, 7
 
 static const NativeModel MODELS[] = {
-    {"UnicyclePlant", 5, 9, PLANT_VARS, plant_init, plant_refresh, plant_model_step, 0, 0, &PLANT_ME, NULL},
-    {"HighGainObserver", 4, 6, OBSERVER_VARS, observer_model_init, observer_refresh, observer_model_step, 0, 0, &OBSERVER_ME,
-     NULL},
-    {"EllipseReference", 1, 6, REFERENCE_VARS, reference_init, reference_refresh, reference_step, 0, 0, NULL,
-     reference_set_time},
-    {"CdlController", CTL_X_CONTROLLER, A_END, CONTROLLER_VARS, controller_init, controller_refresh, controller_step,
-     CONTROLLER_FT, &CONTROLLER_ME, NULL},
-    {"TrainedCdlController", CTL_X_CONTROLLER, A_END, CONTROLLER_VARS, controller_init, controller_refresh,
-     controller_step, CONTROLLER_FT, &CONTROLLER_ME, NULL},
-    {"PoseSensor", SEN_X_SAMPLES + 3, ZIG_DOUBLES + 8, SENSOR_VARS, sensor_init, sensor_refresh, sensor_step, 0, 0,
-     &SENSOR_ME, sensor_set_time},
+    {"UnicyclePlant", DOUBLES(PlantState), DOUBLES(PlantAux), PLANT_VARS, plant_init, plant_refresh, plant_model_step,
+     0, 0, &PLANT_ME, NULL},
+    {"HighGainObserver", DOUBLES(ObserverState), DOUBLES(ObserverAux), OBSERVER_VARS, observer_model_init,
+     observer_refresh, observer_model_step, 0, 0, &OBSERVER_ME, NULL},
+    {"EllipseReference", DOUBLES(ReferenceState), DOUBLES(ReferenceAux), REFERENCE_VARS, reference_init,
+     reference_refresh, reference_step, 0, 0, NULL, reference_set_time},
+    {"CdlController", DOUBLES(ControllerState), DOUBLES(ControllerAux), CONTROLLER_VARS, controller_init,
+     controller_refresh, controller_step, CONTROLLER_FT, &CONTROLLER_ME, NULL},
+    {"TrainedCdlController", DOUBLES(ControllerState), DOUBLES(ControllerAux), CONTROLLER_VARS, controller_init,
+     controller_refresh, controller_step, CONTROLLER_FT, &CONTROLLER_ME, NULL},
+    /* the sensor's state for latency 0; sensor_init resizes it to the latency's */
+    {"PoseSensor", DOUBLES(SensorState) + 3, DOUBLES(SensorAux), SENSOR_VARS, sensor_init, sensor_refresh, sensor_step,
+     0, 0, &SENSOR_ME, sensor_set_time},
 };
 
-static const NativeModel EXCHANGE = {"LaplacianExchange", 0, 1, EXCHANGE_VARS, exchange_init, exchange_refresh,
-                                     exchange_step, 0, 0, NULL, NULL};
+static const NativeModel EXCHANGE = {"LaplacianExchange", 0, DOUBLES(ExchangeAux), EXCHANGE_VARS, exchange_init,
+                                     exchange_refresh, exchange_step, 0, 0, NULL, NULL};
 
 const NativeModel* native_model(const char* model_name) {
     if (!model_name) return NULL;
