@@ -94,15 +94,15 @@ def native_binaries(dest_dir: Path, quiet: bool = False, fmi_version: int = 2) -
     """The native FMU binary for every platform this machine can compile for: linux64 (FMI 3.0: x86_64-linux) with
     the system compiler (required), win64 (x86_64-windows) with mingw-w64 and, FMI 3.0 only, aarch64-linux with
     Debian's cross compiler (each skipped in one line when it is not installed)."""
-    from . import fmi_layer as boundary
+    from . import fmi_layer
 
     out = {}
-    for folder, target in boundary.native_targets(fmi_version).items():
-        path = boundary.compile_native(folder, Path(dest_dir) / folder, fmi_version)
+    for folder, target in fmi_layer.native_targets(fmi_version).items():
+        path = fmi_layer.compile_native(folder, Path(dest_dir) / folder, fmi_version)
         if path is not None:
             out[folder] = path
         elif target["cc"] is None:
-            raise boundary.BoundaryBuildError("no C compiler found (set CC): the native FMUs need one")
+            raise fmi_layer.LayerBuildError("no C compiler found (set CC): the native FMUs need one")
         elif not quiet:
             print(f"cdl-fmu: {folder} skipped: no {target['cc']} (Debian: apt-get install {target['package']})",
                   file=sys.stderr)
@@ -115,14 +115,14 @@ def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary
 
     The script's ``cdl_fmu`` imports are renamed to the bundle's name. The archive is written
     under a temporary name and renamed, so a failed build never leaves a half-written FMU at
-    ``dest``. ``binary``: the compiled boundary (python flavour), or the native binaries by platform
+    ``dest``. ``binary``: the compiled layer (python flavour), or the native binaries by platform
     folder (native flavour); compiled here when not given. A native FMU takes PythonFMU's modelDescription
     (the same declarations) and nothing else of its archive.
     """
     from pythonfmu.builder import FmuBuilder
 
     from . import archive
-    from . import fmi_layer as boundary
+    from . import fmi_layer
 
     check_flavour(flavour, fmi_version=fmi_version)
     script, dest = Path(script), Path(dest)
@@ -149,13 +149,13 @@ def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary
             check_flavour(flavour, model)
             binaries = binary if binary is not None else native_binaries(Path(tmp) / "native", quiet=quiet,
                                                                          fmi_version=fmi_version)
-            defined_by, late = boundary.native_archive_members(members, binaries, fmi_version)
+            defined_by, late = fmi_layer.native_archive_members(members, binaries, fmi_version)
         else:
             if binary is None:
-                binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
+                binary = fmi_layer.compile_binary(Path(tmp) / "native", quiet=quiet)
             if binary is not None:
                 digest = hashlib.sha256((b.name + text).encode()).hexdigest()[:12]
-                defined_by, late = boundary.archive_members(members, binary, package=b.name,
+                defined_by, late = fmi_layer.archive_members(members, binary, package=b.name,
                                                             module=f"_cdlfmu_{script.stem}_{digest}",
                                                             script=script.name, class_name=model)
         archive.finalize(part, members, defined_by, late)
@@ -198,7 +198,7 @@ def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES), quiet: bool 
               flavour: str = "python", fmi_version: int = 2) -> list:
     """Build every FMU of a flavour and FMI version into out_dir (one bundle and one compiled binary for all);
     returns their paths."""
-    from . import fmi_layer as boundary
+    from . import fmi_layer
 
     check_flavour(flavour, fmi_version=fmi_version)
     for m in models:
@@ -208,7 +208,7 @@ def build_all(out_dir: Path, models: Iterable[str] = tuple(SLAVES), quiet: bool 
         if flavour == "native":
             binary = native_binaries(Path(tmp) / "native", quiet=quiet, fmi_version=fmi_version)
         else:
-            binary = boundary.compile_binary(Path(tmp) / "native", quiet=quiet)
+            binary = fmi_layer.compile_binary(Path(tmp) / "native", quiet=quiet)
         return [build_fmu(m, out_dir, bundle, binary=binary, quiet=quiet, flavour=flavour, fmi_version=fmi_version)
                 for m in models]
 

@@ -4,7 +4,7 @@ Instance names are ``plant_<i>``, ``observer_<i>``, ``controller_<i>``, ``refere
 """
 from __future__ import annotations
 
-from typing import Callable, Dict, List, Optional
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 

@@ -38,9 +38,9 @@ from ..toolchain import BIT_IDENTICAL
 
 __all__ = ["PYTHON_SOURCES", "NATIVE_SOURCES", "NATIVE_SOURCES3", "NATIVE_TARGETS", "NATIVE_TARGETS3", "FMI_VERSIONS",
            "native_targets", "BOOT", "platform_folder", "compile_binary",
-           "compile_native", "cross_compiler", "python_record", "boundary_text", "archive_members",
+           "compile_native", "cross_compiler", "python_record", "layer_config_text", "archive_members",
            "native_archive_members", "runs_without_python", "binary_name", "defined_by", "native_defined_by", "bundle_package",
-           "BoundaryBuildError"]
+           "LayerBuildError"]
 
 HERE = Path(__file__).resolve().parent
 NATIVE = HERE.parent / "native"
@@ -103,8 +103,8 @@ def native_targets(fmi_version: int = 2) -> dict:
     return NATIVE_TARGETS if fmi_version == 2 else NATIVE_TARGETS3
 
 
-class BoundaryBuildError(RuntimeError):
-    """The boundary binary could not be compiled (the compiler's message is attached)."""
+class LayerBuildError(RuntimeError):
+    """The layer's binary could not be compiled (the compiler's message is attached)."""
 
 
 def platform_folder() -> Optional[str]:
@@ -125,7 +125,7 @@ def _fmi_headers() -> Path:
 
 
 def compile_binary(dest_dir: Path, quiet: bool = False) -> Optional[Path]:
-    """Compile the boundary into ``dest_dir/cdlfmu_fmi2.so``; None (after one line on stderr) when
+    """Compile the layer into ``dest_dir/cdlfmu_fmi2.so``; None (after one line on stderr) when
     this platform or machine cannot (no C compiler): the FMUs then keep PythonFMU's binary."""
     folder = platform_folder()
     cc = _compiler()
@@ -141,7 +141,7 @@ def compile_binary(dest_dir: Path, quiet: bool = False) -> Optional[Path]:
     cmd = [cc, *CFLAGS, f"-I{_fmi_headers()}", f"-I{HERE}", "-o", str(out), *map(str, PYTHON_SOURCES), *LDFLAGS]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
-        raise BoundaryBuildError(f"compiling {LAYER[-1].name} with the Python backend failed:\n{r.stderr.strip()}")
+        raise LayerBuildError(f"compiling {LAYER[-1].name} with the Python backend failed:\n{r.stderr.strip()}")
     return out
 
 
@@ -169,7 +169,7 @@ def compile_native(folder: str, dest_dir: Path, fmi_version: int = 2) -> Optiona
            str(out), *map(str, NATIVE_SOURCES if fmi_version == 2 else NATIVE_SOURCES3), *target["ldflags"]]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
-        raise BoundaryBuildError(f"compiling the native FMU binary for {folder} failed:\n{r.stderr.strip()}")
+        raise LayerBuildError(f"compiling the native FMU binary for {folder} failed:\n{r.stderr.strip()}")
     return out
 
 
@@ -198,9 +198,9 @@ def python_record() -> dict:
 _TYPES = ("Real", "Integer", "Boolean", "String", "Enumeration")
 
 
-def boundary_text(model_description: bytes, package: str = "", module: str = "", script: str = "",
+def layer_config_text(model_description: bytes, package: str = "", module: str = "", script: str = "",
                   class_name: str = "", python: Optional[dict] = None, backend: str = "python", fmi3=None) -> str:
-    """The boundary file: the model, its variables (with their start values) and, for the Python backend,
+    """The layer's configuration file: the model, its variables (with their start values) and, for the Python backend,
     the Python and the modules to import; ``key<TAB>value`` lines. ``fmi3``: ``(arrays, time_vr)`` of an FMI 3.0
     FMU (:func:`cdl_fmu.fmi_layer.fmi3.model_description`), whose table is the FMI 2.0 modelDescription's."""
     root = ElementTree.fromstring(model_description)
@@ -235,7 +235,7 @@ def boundary_text(model_description: bytes, package: str = "", module: str = "",
         out += ["\t".join(("array", a.type, str(a.vr), str(a.size))) for a in arrays]
     for value in (v for _, v in lines):
         if value is None or "\t" in value or "\n" in value:
-            raise ValueError(f"boundary field {value!r} is missing or contains a tab or newline")
+            raise ValueError(f"configuration field {value!r} is missing or contains a tab or newline")
     return "\n".join(out) + "\n"
 
 
@@ -288,7 +288,7 @@ def _digest(files, flags, *generated: bytes, fmi_version: int = 2) -> bytes:
 def archive_members(members: dict, binary: Path, package: str, module: str, script: str, class_name: str):
     """Our binary and bootstrap in a PythonFMU-built archive's members (in place); returns
     ``(defined_by, late)`` for :func:`cdl_fmu.archive.finalize`: the binary stands in the GUID for its
-    sources, and the boundary file, which records the GUID, is made from the final modelDescription."""
+    sources, and the configuration file, which records the GUID, is made from the final modelDescription."""
     md = members["modelDescription.xml"]
     identifier = ElementTree.fromstring(md).find("CoSimulation").get("modelIdentifier")
     target = binary_name(identifier)
@@ -297,7 +297,7 @@ def archive_members(members: dict, binary: Path, package: str, module: str, scri
     members.pop(f"resources/{CONFIG_NAME}", None)
 
     def late(model_description: bytes) -> dict:
-        text = boundary_text(model_description, package, module, script, class_name)
+        text = layer_config_text(model_description, package, module, script, class_name)
         return {f"resources/{CONFIG_NAME}": text.encode()}
 
     return {target: defined_by()}, late
@@ -421,14 +421,14 @@ def native_archive_members(members: dict, binaries: dict, fmi_version: int = 2):
     """A native FMU from a PythonFMU-built archive's members (in place): its modelDescription (the same
     declarations) with ``needsExecutionTool="false"``, no Python anywhere, our native binaries (``binaries``:
     platform folder -> compiled library), the sources with their ``buildDescription.xml``; returns
-    ``(defined_by, late)`` for :func:`cdl_fmu.archive.finalize` (the boundary file, which records the GUID, is
+    ``(defined_by, late)`` for :func:`cdl_fmu.archive.finalize` (the configuration file, which records the GUID, is
     made from the final modelDescription)."""
     md = members["modelDescription.xml"]
     identifier = ElementTree.fromstring(md).find("CoSimulation").get("modelIdentifier")
     md = md.replace(b'needsExecutionTool="true"', b'needsExecutionTool="false"', 1)
     sources = NATIVE_SOURCES if fmi_version == 2 else NATIVE_SOURCES3
     md = _with_model_exchange(_with_source_files(md, [f.name for f in sources]))
-    if fmi_version == 3:  # the same declarations in FMI 3.0's form, the FMI 2.0 one kept for the boundary file
+    if fmi_version == 3:  # the same declarations in FMI 3.0's form, the FMI 2.0 one kept for the configuration file
         from . import fmi3
 
         md2 = md
@@ -451,11 +451,11 @@ def native_archive_members(members: dict, binaries: dict, fmi_version: int = 2):
 
     def late(model_description: bytes) -> dict:
         if fmi_version == 2:
-            return {f"resources/{CONFIG_NAME}": boundary_text(model_description, backend="native").encode()}
+            return {f"resources/{CONFIG_NAME}": layer_config_text(model_description, backend="native").encode()}
         from ..archive import with_guid
 
         token = ElementTree.fromstring(model_description).get("instantiationToken")
-        text = boundary_text(with_guid(md2, token), backend="native", fmi3=(arrays, time_vr))
+        text = layer_config_text(with_guid(md2, token), backend="native", fmi3=(arrays, time_vr))
         return {f"resources/{CONFIG_NAME}": text.encode()}
 
     return defined, late

@@ -22,7 +22,7 @@ _CONFIGS = {}
 
 
 def read_config(path):
-    """The ``key<TAB>value`` lines of the boundary file (``site`` may repeat; ``var`` lines are the C side's)."""
+    """The ``key<TAB>value`` lines of the configuration file (``site`` may repeat; ``var`` lines are the C side's)."""
     cfg = _CONFIGS.get(path)
     if cfg is None:
         cfg = {"site": []}

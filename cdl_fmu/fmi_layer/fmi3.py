@@ -4,7 +4,7 @@ what the FMI 3.0 front of the layer (``fmi3_layer.c``) reads beside the variable
 FMI 3.0 has arrays where FMI 2.0 has one scalar per element: the elements ``W_hat[1,1]`` ... ``W_hat[25,2]``
 (consecutive value references, row-major: the last index runs fastest) become one ``Float64`` variable ``W_hat``
 with ``<Dimension start="25"/><Dimension start="2"/>``, whose value reference is its first element's. The layer's
-table keeps one slot per element, so the binary's model code is the FMI 2.0 one; the boundary file's ``array``
+table keeps one slot per element, so the binary's model code is the FMI 2.0 one; the configuration file's ``array``
 lines tell the FMI 3.0 front how many slots each array's value reference addresses. Every other value reference
 stays, and the independent variable ``time`` that FMI 3.0 asks for is appended after the last. Types are FMI 3.0's
 (``Float64``, ``Int32``, ``Boolean``, ``String``), the ModelStructure is by value reference, and the root carries

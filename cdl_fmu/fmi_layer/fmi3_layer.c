@@ -5,7 +5,7 @@
  * What is FMI 3.0's own is here: its signatures and types (fmi3Boolean is a C bool, the layer's booleans are
  * ints), the logMessage callback, the instantiation token, a resource path that must exist, the arrays (an array's
  * value reference addresses its elements, which are consecutive values of the layer's table, in row-major order:
- * the boundary file's "array" lines), the independent variable `time`, fmi3DoStep's outputs and
+ * the configuration file's "array" lines), the independent variable `time`, fmi3DoStep's outputs and
  * fmi3UpdateDiscreteStates. The co-simulation interface has no event mode and no intermediate update; the
  * functions of the features the FMUs do not declare (clocks, binaries, directional and adjoint derivatives,
  * configuration mode, scheduled execution) answer fmi3Error with a message.

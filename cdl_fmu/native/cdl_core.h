@@ -1,7 +1,7 @@
 /*
  * The CDL closed loop's equations in C: the twin of the Python core (cdl_fmu/core), function by
  * function, with the paper's symbols and equation labels. The Python core is the readable reference;
- * tests hold every kernel here to it on random inputs (tests/native/test_kernels.py).
+ * tests hold every kernel here to it on random inputs (tests/native/test_c_equations.py).
  *
  * Parameter groups arrive as arrays of their fields in the order of the core's dataclasses
  * (cdl_fmu.core.params.as_array), as the compiled Python kernels take them:

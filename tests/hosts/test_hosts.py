@@ -9,7 +9,6 @@
   two builds side by side;
 * resident memory over instantiate/free cycles.
 """
-import os
 import shutil
 import stat
 import subprocess

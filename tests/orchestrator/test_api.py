@@ -9,7 +9,7 @@ import pytest
 from orchestrator import api
 from orchestrator.fmi_master.errors import BadInput
 
-from .test_cli import cli
+from ..helpers import cli
 
 pytestmark = pytest.mark.integration
 SHORT = {"simulation.t_learn": 3.0, "simulation.wbar_window": 1.5, "simulation.t_exp": 1.0}

@@ -1,6 +1,6 @@
 """Every CLI path through a real subprocess, and bad input: exit 2, one line, nothing looking complete."""
 import json
-import os
+import shutil
 import subprocess
 import sys
 import textwrap
@@ -8,15 +8,11 @@ import textwrap
 import numpy as np
 import pytest
 
+from ..helpers import GOOD, SHORT, assert_bad, assert_cli_error, cli
+
 pytestmark = pytest.mark.integration
+QUICK = ["--t-learn", "0.4", "--window", "0.2", "--t-exp", "0.2", "--quiet", "--no-figures"]
 
-SHORT = ["--t-learn", "1", "--window", "0.5", "--t-exp", "0.5", "--step", "0.002", "--quiet"]
-
-
-def cli(*args, cwd=None, timeout=300):
-    env = dict(os.environ)
-    return subprocess.run([sys.executable, "-m", "orchestrator", *map(str, args)], capture_output=True, text=True,
-                          cwd=cwd, env=env, timeout=timeout)
 
 
 def test_build_and_validate(tmp_path, fmu_cache):
@@ -140,21 +136,6 @@ def test_ablation_and_fleet(tmp_path):
     assert len(m["learning"]["tracking_rms"]) == 6
 
 
-GOOD = """
-name = "t"
-[simulation]
-step = 0.002
-t_learn = 1.0
-t_exp = 0.5
-wbar_window = 0.5
-[graph]
-edges = [[1, 2]]
-[[vehicles]]
-reference = { a_x = 1.0, a_y = 2.0 }
-[[vehicles]]
-reference = { a_x = 2.0, a_y = 1.0 }
-"""
-
 BAD_TOML = {
     "malformed": ("[simulation\nstep = 1", "malformed TOML"),
     "unknown_key": (GOOD + "\ncolour = 'red'\n", "colour: unknown key"),
@@ -176,15 +157,6 @@ BAD_TOML = {
 }
 
 
-def _assert_bad(r, *needles):
-    assert r.returncode == 2, (r.returncode, r.stdout, r.stderr)
-    lines = [x for x in r.stderr.splitlines() if x.strip()]
-    assert len(lines) == 1, r.stderr
-    assert "Traceback" not in r.stderr
-    for n in needles:
-        assert n in lines[0], lines[0]
-
-
 @pytest.mark.parametrize("case", list(BAD_TOML))
 def test_bad_scenario_file(tmp_path, case):
     text, needle = BAD_TOML[case]
@@ -192,7 +164,7 @@ def test_bad_scenario_file(tmp_path, case):
     f.write_text(textwrap.dedent(text))
     out = tmp_path / "out"
     r = cli("run", f, "--out", out, "--quiet")
-    _assert_bad(r, str(f), needle)
+    assert_bad(r, str(f), needle)
     assert not out.exists()
 
 
@@ -207,7 +179,7 @@ def test_bad_scenario_file(tmp_path, case):
 ])
 def test_bad_cli_input(tmp_path, args, needle):
     r = cli(*args, "--out", tmp_path / "out")
-    _assert_bad(r, needle)
+    assert_bad(r, needle)
     assert not (tmp_path / "out").exists()
 
 
@@ -230,7 +202,7 @@ def test_bad_weights_files(tmp_path, paper_run):
     for f, needle in ((trunc, "not a readable"), (wrong, "shape (3, 25, 2)"), (lat, "different RBF lattice"),
                       (nan, "NaN"), (pick, "pickle"), (tmp_path / "none.npz", "no such weights file")):
         r = cli("run", "paper", "--weights", f, "--out", tmp_path / "o", *SHORT)
-        _assert_bad(r, str(f), needle)
+        assert_bad(r, str(f), needle)
         assert not (tmp_path / "o").exists()
 
 
@@ -254,4 +226,34 @@ def test_compare_two_runs(paper_run, tmp_path):
     want = [np.linalg.norm(Wa[i] - Wb[i]) / np.linalg.norm(Wb[i]) * 100 for i in range(4)]
     assert np.allclose(printed, want, atol=0.006) and max(want) > 0  # two engines never agree to the bit
     r = cli("compare", out, tmp_path / "nowhere")
-    _assert_bad(r, "metrics.json: no such file")
+    assert_bad(r, "metrics.json: no such file")
+
+
+def test_builtin_names_resolve_beside_folders_of_that_name(tmp_path, fmu_cache):
+    (tmp_path / "pair").mkdir()
+    r = cli("run", "pair", *QUICK, "--out", "pair", cwd=tmp_path)  # also an earlier run's --out pair
+    assert r.returncode == 0, r.stderr
+    r = cli("run", "pair", *QUICK, "--out", "pair", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    (tmp_path / "mine").mkdir()
+    assert_cli_error(cli("run", "mine", cwd=tmp_path), "is a folder", "mine/scenario.toml")
+    shutil.copy(tmp_path / "pair" / "scenario.toml", tmp_path / "mine" / "scenario.toml")
+    r = cli("run", "mine/scenario.toml", *QUICK, "--out", "again", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+
+
+def test_the_monolithic_engine_needs_neither_pythonfmu_nor_fmpy(tmp_path):
+    """Interface declarations (cdl_fmu/slaves/interface.py) are plain data: the reference simulator runs
+    in a process where pythonfmu and fmpy cannot be imported."""
+    code = f"""
+import sys
+sys.modules["pythonfmu"] = None
+sys.modules["fmpy"] = None
+from orchestrator.cli import main
+rc = main(["run", "pair", "--engine", "monolithic", "--t-learn", "0.2", "--window", "0.1", "--t-exp", "0.1",
+           "--quiet", "--no-figures", "--out", r"{tmp_path / 'm'}"])
+sys.exit(rc)
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((tmp_path / "m" / "metrics.json").read_text())["complete"] is True

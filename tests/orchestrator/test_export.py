@@ -4,7 +4,7 @@ in a plain fmpy loop (no project code on the loop) exactly as the master's exper
 import numpy as np
 import pytest
 
-from .test_cli import _assert_bad, cli
+from ..helpers import assert_bad, cli
 
 pytestmark = pytest.mark.integration
 SHORT = ["--step", "0.002", "--quiet", "--no-figures"]
@@ -104,7 +104,7 @@ def test_trained_controller_as_fmi3_carries_w_bar_as_one_array(tmp_path, learned
         W = z["W_bar"][1]
     assert [float(x) for x in v["W_learned"].start.split()] == W.ravel().tolist()  # row-major, as FMI 3.0
     assert v["mode"].start == "experience" and md_version(out) == "3.0"
-    _assert_bad(cli("export-controller", "--weights", weights, "--vehicle", "2", "--out", tmp_path / "p.fmu",
+    assert_bad(cli("export-controller", "--weights", weights, "--vehicle", "2", "--out", tmp_path / "p.fmu",
                     "--fmi-version", "3"), "FMI 3.0 FMUs are native only")
 
 
@@ -117,12 +117,12 @@ def md_version(fmu) -> str:
 def test_export_controller_bad_input(tmp_path, learned):
     weights, _ = learned
     r = cli("export-controller", "--weights", weights, "--vehicle", "9", "--out", tmp_path / "x.fmu")
-    _assert_bad(r, "vehicle 9 is out of range")
+    assert_bad(r, "vehicle 9 is out of range")
     assert not (tmp_path / "x.fmu").exists()
     bad = tmp_path / "bad.npz"
     bad.write_bytes(b"nope")
     r = cli("export-controller", "--weights", bad, "--vehicle", "1", "--out", tmp_path / "y.fmu")
-    _assert_bad(r, "not a readable")
+    assert_bad(r, "not a readable")
     assert not (tmp_path / "y.fmu").exists()
 
 

@@ -11,36 +11,9 @@ import pytest
 
 from cdl_fmu.build import build_script
 
-from .test_cli import GOOD, _assert_bad, cli
+from ..helpers import FAULTY, assert_bad, cli, faulty_scenario as _scenario
 
 pytestmark = pytest.mark.integration
-
-FAULTY = '''
-import math
-from cdl_fmu.slaves.unicycle_plant import UnicyclePlant as Fmi2Slave
-
-FAULT = "{fault}"
-T_FAULT = 0.05
-
-
-class UnicyclePlant(Fmi2Slave):
-    """A plant that fails on purpose at T_FAULT: {fault}."""
-
-    def _step(self, t, h):
-        if t >= T_FAULT:
-            if FAULT == "raise":
-                raise RuntimeError("deliberate failure inside do_step")
-            if FAULT == "nan":
-                self.state[0] = math.nan
-        super()._step(t, h)
-        if t >= T_FAULT and FAULT == "nan":
-            self._out[:] = math.nan
-
-    def do_step(self, current_time, step_size):
-        ok = super().do_step(current_time, step_size)
-        return not (FAULT == "discard" and current_time >= T_FAULT) and ok
-'''
-
 
 @pytest.fixture(scope="module")
 def faulty(tmp_path_factory, fmu_cache):
@@ -51,14 +24,6 @@ def faulty(tmp_path_factory, fmu_cache):
         script.write_text(FAULTY.format(fault=fault))
         out[fault] = build_script(script, d / f"faulty_{fault}.fmu")
     return out
-
-
-def _scenario(tmp_path, extra="", t_learn=1.0):
-    """test_cli's two-vehicle scenario, with its learning length and a 10 ms recording interval."""
-    f = tmp_path / "s.toml"
-    f.write_text(GOOD.replace('name = "t"', 'name = "faulty"').replace("t_learn = 1.0", f"t_learn = {t_learn}")
-                 .replace("wbar_window = 0.5", "wbar_window = 0.5\noutput_interval = 0.01") + extra)
-    return f
 
 
 def _assert_incomplete(out, r, *needles, code=1):
@@ -109,7 +74,7 @@ def test_an_observer_solver_step_beyond_its_stability_limit_is_refused_at_initia
     # parameters at initialization and says why and what to set, rather than let the loop diverge
     f = _scenario(tmp_path, "[parameters]\nobserver = { eps = 0.0002 }\n")
     r = cli("run", f, "--out", tmp_path / "out", "--quiet")
-    _assert_bad(r, "observer_1", "stability limit", "solver_step")
+    assert_bad(r, "observer_1", "stability limit", "solver_step")
     assert not (tmp_path / "out").exists()
     # with an internal step inside the limit, the same communication step runs
     f = _scenario(tmp_path, "[parameters]\nobserver = { eps = 0.0002, solver_step = 0.0004 }\n")
@@ -122,7 +87,7 @@ def test_the_monolithic_engine_refuses_an_internal_step_it_does_not_have(tmp_pat
     line, exit 2, nothing written."""
     f = _scenario(tmp_path, "[parameters]\nobserver = { solver_step = 0.0005 }\n")
     r = cli("run", f, "--out", tmp_path / "mono", "--quiet", "--engine", "monolithic")
-    _assert_bad(r, "observer.solver_step", "--engine monolithic", "--engine cosim")
+    assert_bad(r, "observer.solver_step", "--engine monolithic", "--engine cosim")
     assert not (tmp_path / "mono").exists()
 
 
@@ -181,7 +146,7 @@ def test_bad_fmu_files(tmp_path, fmu_cache):
         f = _scenario(tmp_path, f'[fmus]\nplant = "{path}"\n')
         out = tmp_path / f"out_{case}"
         r = cli("run", f, "--out", out, "--quiet")
-        _assert_bad(r, needle)
+        assert_bad(r, needle)
         assert not out.exists(), case
     assert not (tmp_path.parent / "evil.txt").exists()
 
@@ -189,7 +154,7 @@ def test_bad_fmu_files(tmp_path, fmu_cache):
 def test_guid_pinning(tmp_path, fmu_cache):
     f = _scenario(tmp_path, '[fmus]\nguids = { plant = "not-the-guid" }\n')
     r = cli("run", f, "--out", tmp_path / "out", "--quiet")
-    _assert_bad(r, "GUID", "fmus.guids.plant")
+    assert_bad(r, "GUID", "fmus.guids.plant")
 
 
 def test_scenario_paths_resolve_relative_to_the_scenario_file(tmp_path, fmu_cache):

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from .test_cli import SHORT, _assert_bad, cli
+from ..helpers import SHORT, assert_bad, cli
 
 pytestmark = pytest.mark.integration
 QUICK = [*SHORT, "--no-figures"]
@@ -59,7 +59,7 @@ def test_bad_flavour_requests_are_one_line(tmp_path, native_fmus, case, args, ne
         r = cli("run", f, "--out", tmp_path / "o", *QUICK)
     else:
         r = cli("run", "pair", *args, "--out", tmp_path / "o", *QUICK)
-    _assert_bad(r, *needles)
+    assert_bad(r, *needles)
     assert not (tmp_path / "o").exists()
 
 

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from .test_cli import _assert_bad, cli
+from ..helpers import assert_bad, cli
 
 pytestmark = pytest.mark.integration
 SHORT = ["--t-learn", "3", "--window", "1.5", "--t-exp", "1", "--quiet", "--no-figures"]
@@ -52,17 +52,17 @@ def test_a_scenario_asks_for_fmi3_in_its_fmus_table(tmp_path, native3_fmus):
     _same(tmp_path / "a", tmp_path / "b")
     bad = tmp_path / "bad.toml"
     bad.write_text(toml.read_text().replace("fmi_version = 3", "fmi_version = 4"))
-    _assert_bad(cli("run", bad, "--out", tmp_path / "c", *SHORT), "fmi_version")
+    assert_bad(cli("run", bad, "--out", tmp_path / "c", *SHORT), "fmi_version")
 
 
 def test_fmi3_combinations_that_cannot_run_are_one_line(tmp_path):
-    _assert_bad(cli("run", "paper", "--fmi-version", "3", "--out", tmp_path / "a", *SHORT), "--flavour native")
-    _assert_bad(cli("run", "paper", "--fmi-version", "3", "--flavour", "native", "--engine", "monolithic",
+    assert_bad(cli("run", "paper", "--fmi-version", "3", "--out", tmp_path / "a", *SHORT), "--flavour native")
+    assert_bad(cli("run", "paper", "--fmi-version", "3", "--flavour", "native", "--engine", "monolithic",
                     "--out", tmp_path / "b", *SHORT), "--engine cosim")
-    _assert_bad(cli("run", "paper", "--fmi-version", "4", "--out", tmp_path / "c", *SHORT), "--fmi-version")
+    assert_bad(cli("run", "paper", "--fmi-version", "4", "--out", tmp_path / "c", *SHORT), "--fmi-version")
 
 
 def test_an_fmi3_ssp_export_is_refused_in_one_line(tmp_path):
     """SSP 1.0 connectors are scalars; an FMI 3.0 array has no scalar variables for them to name."""
-    _assert_bad(cli("export-ssp", "paper", "--flavour", "native", "--fmi-version", "3", "--out", tmp_path / "x.ssp"),
+    assert_bad(cli("export-ssp", "paper", "--flavour", "native", "--fmi-version", "3", "--out", tmp_path / "x.ssp"),
                 "SSP 1.0 connector is a scalar")

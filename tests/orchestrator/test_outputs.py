@@ -1,9 +1,13 @@
-"""Durability: outputs appear complete or not at all."""
+"""Durability: outputs appear complete or not at all, and a run's output folder keeps the user's own files."""
 import json
 
 import pytest
 
 from orchestrator.outputs import atomic_path, write_json
+
+from ..helpers import cli
+
+QUICK = ["--t-learn", "0.4", "--window", "0.2", "--t-exp", "0.2", "--quiet", "--no-figures"]
 
 
 def test_a_failed_write_leaves_the_good_file_and_no_temporary(tmp_path):
@@ -47,3 +51,21 @@ def test_a_csv_from_rows_formatted_in_blocks_is_the_same_file(tmp_path):
     assert np.signbit(back[3, 3])
     with pytest.raises(ValueError, match="formatted rows"):
         write_csv(tmp_path / "short.csv", series, rows=blocks[1][:-1])
+
+
+@pytest.mark.integration
+def test_out_folder_keeps_the_users_files(tmp_path, fmu_cache):
+    out = tmp_path / "out"
+    (out / "figures").mkdir(parents=True)
+    (out / "survey.csv").write_text("mine\n")
+    (out / "notes.txt").write_text("mine\n")
+    (out / "figures" / "my_plot.png").write_bytes(b"mine")
+    (out / "learning.csv").write_text("an earlier run's\n")
+    r = cli("run", "pair", *QUICK, "--out", out)
+    assert r.returncode == 0, r.stderr
+    assert (out / "survey.csv").read_text() == "mine\n" and (out / "notes.txt").read_text() == "mine\n"
+    assert (out / "figures" / "my_plot.png").read_bytes() == b"mine"
+    assert (out / "learning.csv").read_text() != "an earlier run's\n"  # the run's own file is replaced
+    r = cli("run", "pair", "--t-learn", "0.4", "--window", "0.2", "--t-exp", "0.2", "--quiet", "--out", out)
+    assert r.returncode == 0 and (out / "figures" / "DLC_tracking_error.png").exists()
+    assert (out / "figures" / "my_plot.png").read_bytes() == b"mine"

@@ -8,7 +8,7 @@ import tomli_w
 
 from orchestrator.scenario import builtin
 
-from .test_cli import cli
+from ..helpers import cli
 
 pytestmark = pytest.mark.integration
 
@@ -79,7 +79,7 @@ def test_a_noisy_sensor_is_deterministic_and_measured_from_the_true_pose(tmp_pat
     m0 = json.loads((plain / "metrics.json").read_text())
     m1 = json.loads((outs[0] / "metrics.json").read_text())
     assert min(m1["learning"]["observer_rms_v"]) > 1.5 * max(m0["learning"]["observer_rms_v"])
-    # each vehicle has its own stream (their independence is tested on the FMU, tests/fmus/test_sensor.py)
+    # each vehicle has its own stream (their independence is tested on the FMU, tests/slaves/test_pose_sensor.py)
     n2 = a[:, h.index("sensor_2.x_meas")] - a[:, h.index("plant_2.x")]
     assert not np.allclose(noise, n2)
 

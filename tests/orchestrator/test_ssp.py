@@ -5,7 +5,7 @@ import zipfile
 import numpy as np
 import pytest
 
-from .test_cli import _assert_bad, cli
+from ..helpers import assert_bad, assert_cli_error, cli
 
 pytestmark = pytest.mark.integration
 T = 10.0  # seconds of learning compared with libcosim
@@ -124,7 +124,7 @@ def test_bad_ssp_files(tmp_path, ssp):
     (tmp_path / "junk.ssp").write_text("junk")
     for case, (path, needle) in cases.items():
         r = cli("run", path, "--out", tmp_path / f"o_{case}", "--quiet")
-        _assert_bad(r, needle)
+        assert_bad(r, needle)
         assert not (tmp_path / f"o_{case}").exists(), case
 
 
@@ -171,3 +171,24 @@ def test_ssp_round_trip_gives_the_same_system_structure(tmp_path, fmu_cache, pha
         assert back.component("sensor_1").integers == {"latency": 2, "seed": 3, "stream": 0}
     if phase == "experience":  # the learned weights travel bit for bit
         assert back.component("controller_2").reals["W_learned[25,2]"] == W[1, 24, 1]
+
+
+def test_an_initialisation_failure_in_an_ssp_is_one_line_and_exit_2(tmp_path, fmu_cache):
+    ssp = tmp_path / "pair.ssp"
+    assert cli("export-ssp", "pair", "--out", ssp).returncode == 0
+    bad = tmp_path / "bad.ssp"
+    with zipfile.ZipFile(ssp) as zin, zipfile.ZipFile(bad, "w") as zout:
+        for item in zin.infolist():
+            data = zin.read(item)
+            if item.filename == "SystemStructure.ssd":
+                text = data.decode()
+                i = text.index('name="observer_1"')
+                j = text.index('name="eps"', i)
+                k = text.index('value="', j) + len('value="')
+                text = text[:k] + "0" + text[text.index('"', k):]
+                data = text.encode()
+            zout.writestr(item, data)
+    out = tmp_path / "out"
+    r = cli("run", bad, "--t-learn", "0.1", "--out", out)
+    assert_cli_error(r, "observer_1", "eps must be")
+    assert not out.exists()

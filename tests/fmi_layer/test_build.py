@@ -1,16 +1,16 @@
-"""The build: the cache key, the no-compiler fallback, the boundary file."""
+"""The build: the cache key, the no-compiler fallback, the configuration file."""
 import shutil
 import zipfile
 
 import pytest
 
-import cdl_fmu.fmi_layer as boundary
+import cdl_fmu.fmi_layer as fmi_layer
 import cdl_fmu.toolchain as toolchain
 from orchestrator import fmu_cache
 
 
-def test_fmu_cache_key_covers_the_boundary_and_the_build(tmp_path, monkeypatch):
-    """A change to the C boundary, the bootstrap or the build script gives new FMUs, never stale ones."""
+def test_fmu_cache_key_covers_the_layer_and_the_build(tmp_path, monkeypatch):
+    """A change to the C layer, the bootstrap or the build script gives new FMUs, never stale ones."""
     src = tmp_path / "cdl_fmu"
     shutil.copytree(fmu_cache.PACKAGE_DIR, src, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(fmu_cache, "PACKAGE_DIR", src)
@@ -26,7 +26,7 @@ def test_fmu_cache_key_covers_the_boundary_and_the_build(tmp_path, monkeypatch):
 
 def test_without_a_compiler_the_fmus_keep_pythonfmus_binary_and_say_so(tmp_path, monkeypatch, capsys):
     monkeypatch.setattr(toolchain, "find_compiler", lambda: None)
-    assert boundary.compile_binary(tmp_path) is None
+    assert fmi_layer.compile_binary(tmp_path) is None
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no C compiler" in err[0] and "PythonFMU's binary" in err[0]
 
@@ -36,11 +36,11 @@ def test_a_failing_compiler_is_an_error_with_its_message(tmp_path, monkeypatch):
     fake.write_text("#!/bin/sh\necho 'fatal: no headers' >&2\nexit 1\n")
     fake.chmod(0o755)
     monkeypatch.setattr(toolchain, "find_compiler", lambda: str(fake))
-    with pytest.raises(boundary.BoundaryBuildError, match="no headers"):
-        boundary.compile_binary(tmp_path)
+    with pytest.raises(fmi_layer.LayerBuildError, match="no headers"):
+        fmi_layer.compile_binary(tmp_path)
 
 
-def test_boundary_file_lists_every_variable_and_the_python(fmu_cache):
+def test_layer_file_lists_every_variable_and_the_python(fmu_cache):
     from fmpy import read_model_description
 
     f = fmu_cache / "CdlController.fmu"
@@ -62,8 +62,8 @@ def test_boundary_file_lists_every_variable_and_the_python(fmu_cache):
 def test_a_native_build_without_mingw_builds_linux64_and_says_win64_was_skipped(tmp_path, monkeypatch, capsys):
     from cdl_fmu import build
 
-    real = boundary.cross_compiler
-    monkeypatch.setattr(boundary, "cross_compiler",
+    real = fmi_layer.cross_compiler
+    monkeypatch.setattr(fmi_layer, "cross_compiler",
                         lambda folder, fmi_version=2: None if folder == "win64" else real(folder, fmi_version))
     fmu = build.build_fmu("EllipseReference", tmp_path, flavour="native")
     err = capsys.readouterr().err.strip().splitlines()
@@ -76,8 +76,8 @@ def test_a_native_build_without_mingw_builds_linux64_and_says_win64_was_skipped(
 def test_an_fmi3_build_without_the_aarch64_compiler_says_so_in_one_line(tmp_path, monkeypatch, capsys):
     from cdl_fmu import build
 
-    real = boundary.cross_compiler
-    monkeypatch.setattr(boundary, "cross_compiler",
+    real = fmi_layer.cross_compiler
+    monkeypatch.setattr(fmi_layer, "cross_compiler",
                         lambda folder, fmi_version=2: None if folder == "aarch64-linux" else real(folder, fmi_version))
     fmu = build.build_fmu("EllipseReference", tmp_path, flavour="native", fmi_version=3)
     err = capsys.readouterr().err.strip().splitlines()

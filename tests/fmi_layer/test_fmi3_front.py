@@ -8,7 +8,7 @@ import zipfile
 import pytest
 
 from cdl_fmu import build
-from tests.hosts import hostlib
+from ..hosts import hostlib
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
 

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from tests.orchestrator.test_cli import cli
+from ..helpers import cli
 
 pytestmark = pytest.mark.integration
 

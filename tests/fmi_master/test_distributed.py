@@ -1,26 +1,15 @@
 """MPI-distributed runs under mpiexec -n 2: bit-identical to one process; bad input; a failing rank."""
 import filecmp
 import os
-import shutil
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from .test_cli import _assert_bad, cli
+from ..helpers import MPIEXEC, assert_bad, cli, mpirun, needs_mpi
 
 pytestmark = pytest.mark.integration
-
-MPIEXEC = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
-needs_mpi = pytest.mark.skipif(MPIEXEC is None, reason="no mpiexec (install the 'mpi' extra: mpi4py and mpich)")
-
-
-def mpirun(n, *args, timeout=300):
-    return subprocess.run([MPIEXEC, "-n", str(n), sys.executable, "-m", "orchestrator", *map(str, args)],
-                          capture_output=True, text=True, timeout=timeout, env=dict(os.environ))
-
 
 SHORT = ["--t-learn", "1", "--window", "0.5", "--t-exp", "0.5", "--step", "0.002", "--quiet", "--no-figures"]
 
@@ -55,14 +44,14 @@ def test_distributed_model_exchange_equals_single_process(tmp_path, native_fmus)
 
 def test_distributed_outside_mpiexec(tmp_path, fmu_cache):
     r = cli("run", "pair", "--out", tmp_path / "o", *SHORT, "--distributed")
-    _assert_bad(r, "mpiexec")
+    assert_bad(r, "mpiexec")
     assert not (tmp_path / "o").exists()
 
 
 @needs_mpi
 def test_more_ranks_than_vehicles(tmp_path, fmu_cache):
     r = mpirun(3, "run", "pair", "--out", tmp_path / "o", *SHORT, "--distributed")
-    _assert_bad(r, "3 ranks for 2 vehicles")
+    assert_bad(r, "3 ranks for 2 vehicles")
     assert not (tmp_path / "o").exists()
 
 
@@ -70,12 +59,12 @@ def test_more_ranks_than_vehicles(tmp_path, fmu_cache):
 def test_a_failing_rank_ends_the_job_with_its_message(tmp_path, fmu_cache):
     from cdl_fmu.build import build_script
 
-    from .test_faults import FAULTY, _scenario
+    from ..helpers import FAULTY, faulty_scenario
 
     script = tmp_path / "faulty_plant_mpi.py"
     script.write_text(FAULTY.format(fault="raise"))
     fmu = build_script(script, tmp_path / "faulty.fmu")
-    f = _scenario(tmp_path, f'[fmus]\nplant = "{fmu}"\n', t_learn=20.0)
+    f = faulty_scenario(tmp_path, f'[fmus]\nplant = "{fmu}"\n', t_learn=20.0)
     r = mpirun(2, "run", f, "--out", tmp_path / "o", "--quiet", "--distributed", timeout=120)
     assert r.returncode != 0
     assert "deliberate failure" in r.stderr and "rank" in r.stderr

@@ -4,7 +4,7 @@ from cdl_fmu.slaves.docs import tables
 
 
 def test_the_variables_page_is_current():
-    text = (Path(__file__).resolve().parents[1] / "docs" / "variables.md").read_text()
+    text = (Path(__file__).resolve().parents[2] / "docs" / "variables.md").read_text()
     body = text.split("<!-- tables:begin -->\n", 1)[1].split("<!-- tables:end -->", 1)[0]
     assert body.strip() == tables().strip(), "regenerate with: python -m cdl_fmu.slaves.docs"
 
@@ -16,14 +16,14 @@ def test_declared_python_floor_is_the_readmes_and_is_met():
     import sys
     import tomllib
 
-    root = Path(__file__).resolve().parents[1]
+    root = Path(__file__).resolve().parents[2]
     spec = tomllib.loads((root / "pyproject.toml").read_text())["project"]["requires-python"]
     floor = tuple(int(x) for x in re.fullmatch(r">=(\d+)\.(\d+)", spec).groups())
     assert f"Python {floor[0]}.{floor[1]}+" in (root / "README.md").read_text()
     assert sys.version_info[:2] >= floor
 
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PAGES = [ROOT / "README.md", ROOT / "fmus" / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 
 

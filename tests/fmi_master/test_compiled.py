@@ -128,7 +128,7 @@ def test_an_unknown_loop_is_bad_input(fmu_cache):
 def test_the_command_line_and_the_scenario_choose_the_loop(tmp_path, fmu_cache):
     """``--loop python`` and ``[simulation] loop = "python"`` run the Python loop: the same files as the default
     compiled loop, byte for byte; an unknown loop in a scenario is one line, exit 2."""
-    from .test_cli import GOOD, SHORT, _assert_bad, cli
+    from ..helpers import GOOD, SHORT, assert_bad, cli
 
     runs = {}
     for name, args in (("compiled", []), ("python", ["--loop", "python"])):
@@ -141,4 +141,4 @@ def test_the_command_line_and_the_scenario_choose_the_loop(tmp_path, fmu_cache):
     assert 'loop = "python"' in (runs["python"] / "scenario.toml").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(GOOD.replace("step = 0.002", 'step = 0.002\nloop = "fortran"'))
-    _assert_bad(cli("run", bad, "--out", tmp_path / "b", "--quiet"), "simulation.loop", "compiled")
+    assert_bad(cli("run", bad, "--out", tmp_path / "b", "--quiet"), "simulation.loop", "compiled")

@@ -14,21 +14,11 @@ from cdl_fmu.core.unicycle import H_true, body_to_wheel, unicycle_rhs, wheel_to_
 from orchestrator.fmu_cache import ROLES
 from orchestrator.fmi_master.loader import FmuCallError, Instance
 
+from ..helpers import start_instance as _start
 from ..hosts.hostlib import HIDE_CDL_FMU, step_each
 
 pytestmark = pytest.mark.integration
 H = 1e-3
-
-
-def _start(model, name, params=None, strings=None, inputs=None):
-    inst = Instance(model, name)
-    inst.instantiate()
-    inst.setup(0.0)
-    inst.set_values(params or {})
-    inst.set_strings(strings or {})
-    inst.set_values(inputs or {})
-    inst.exit_init()
-    return inst
 
 
 def test_all_four_validate_clean(fmu_cache):

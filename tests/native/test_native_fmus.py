@@ -8,7 +8,7 @@ import pytest
 from orchestrator.fmu_cache import ROLES
 from orchestrator.fmi_master.loader import FmuCallError, Instance, load_model
 
-from .test_fmus import _start
+from ..helpers import start_instance as _start
 
 pytestmark = pytest.mark.integration
 H = 1e-3
@@ -107,7 +107,7 @@ def test_native_refuses_a_bad_mode_and_a_nan_input_like_python(pairs):
 
 def test_native_state_save_restore_and_serialise(pairs):
     """Save at t1, run to t2, restore and run to t2 again, and serialise into a fresh instance: bit-identical,
-    as for the Python flavour (tests/fmus/test_state.py)."""
+    as for the Python flavour (tests/slaves/test_fmu_state.py)."""
     _, nat = pairs["controller"]
     a = _start(nat, "a", PARAMS["controller"], inputs=INPUTS["controller"])
     names = _outputs(nat)

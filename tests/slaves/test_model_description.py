@@ -110,19 +110,19 @@ def _guid(path) -> str:
 
 
 def test_a_changed_source_changes_the_guid(tmp_path, monkeypatch):
-    """Each edit below (the core, the slave layer, the C boundary, the bootstrap) must give another GUID;
+    """Each edit below (the core, the slave layer, the C layer, the bootstrap) must give another GUID;
     a build whose sources changed but whose GUID did not fails here."""
-    from cdl_fmu import fmi_layer as boundary
+    from cdl_fmu import fmi_layer
 
     src = tmp_path / "cdl_fmu"
     shutil.copytree(build.PACKAGE_DIR, src, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(build, "PACKAGE_DIR", src)
-    monkeypatch.setattr(boundary, "LAYER", tuple(src / "fmi_layer" / f for f in ("layer.c", "calls.c", "fmi2_layer.c")))
-    monkeypatch.setattr(boundary, "PYTHON_SOURCES", tuple(src / "fmi_layer" / f for f in
+    monkeypatch.setattr(fmi_layer, "LAYER", tuple(src / "fmi_layer" / f for f in ("layer.c", "calls.c", "fmi2_layer.c")))
+    monkeypatch.setattr(fmi_layer, "PYTHON_SOURCES", tuple(src / "fmi_layer" / f for f in
                                                           ("layer.c", "calls.c", "fmi2_layer.c", "slave.c",
                                                            "backend_python.c")))
-    monkeypatch.setattr(boundary, "PYTHON_HEADERS", (src / "fmi_layer" / "layer.h", src / "fmi_layer" / "slave.h"))
-    monkeypatch.setattr(boundary, "BOOT", src / "fmi_layer" / "boot.py")
+    monkeypatch.setattr(fmi_layer, "PYTHON_HEADERS", (src / "fmi_layer" / "layer.h", src / "fmi_layer" / "slave.h"))
+    monkeypatch.setattr(fmi_layer, "BOOT", src / "fmi_layer" / "boot.py")
     guids = [_guid(build.build_fmu("HighGainObserver", tmp_path / "0", quiet=True))]
     assert guids[0] == _guid(build.build_fmu("HighGainObserver", tmp_path / "again", quiet=True))
     edits = ["core/observer.py", "slaves/interface.py", "fmi_layer/fmi2_layer.c", "fmi_layer/layer.c", "fmi_layer/calls.c",
