@@ -47,7 +47,7 @@ def time_cosim(rs, duration, models=None, stepping=None, warm_up=True, loop=None
 
     res = run_cosim_phase(rs, models, duration, learning=True, references=rs.reference, algorithm=stepping,
                           progress=progress, loop=loop)
-    (t0, w0), (t1, w1) = marks[0], marks[-1]  # one mark per point (Python loop) or per block (compiled loop)
+    (t0, w0), (t1, w1) = marks[0], marks[-1]  # one mark per point (interpreted loop) or per block (compiled loop)
     return (w1 - w0) / round((t1 - t0) / rs.fleet.step), res, models
 
 

@@ -2,7 +2,7 @@
 
     python benchmarks/claims.py [--out DIR]
 
-Runs ``cdl-cosim run`` (the paper, by co-simulation) and the same with ``--loop python`` (twice each, alternately),
+Runs ``cdl-cosim run`` (the paper, by co-simulation) and the same with ``--loop interpreted`` (twice each, alternately),
 ``cdl-cosim run --engine monolithic`` and ``cdl-cosim run ablation``, and the paper and the ablation again with
 the native FMUs (``--flavour native``), each in its own process with the built-in defaults, then checks:
 
@@ -11,8 +11,8 @@ the native FMUs (``--flavour native``), each in its own process with the built-i
 * co-simulation within 10 % of the monolithic engine (tracking RMS of both phases, W_bar);
 * ablation: experience without the NN >= 10x, with non-cooperative weights >= 5x the cooperative RMS;
 * the compiled stepping loop: the paper run with the native FMUs takes at most 2x the monolithic engine's wall
-  time, and with the Python FMUs at most 0.6x the Python loop's (``--loop python``); the compiled loop's series
-  and weights are the Python loop's bit for bit (every run's own ``wall_time_s``, measured in this invocation);
+  time, and with the Python FMUs at most 0.6x the interpreted loop's (``--loop interpreted``); the compiled loop's series
+  and weights are the interpreted loop's bit for bit (every run's own ``wall_time_s``, measured in this invocation);
 * the native flavour gives the Python flavour's results: tracking RMS and W_bar within 1e-9 relative on the
   paper run and the ablation, the ablation ratios equal to three digits;
 * model exchange (``--flavour native --interface-type me``: the master integrates the FMUs with one RK4) is the
@@ -86,9 +86,9 @@ def main() -> int:
         # the two loops twice each, alternately: the fastest of each, so that a slow spell of a shared machine
         # (single runs vary by up to 30 % here) cannot decide the ratio
         mc = run("paper", "--out", cosim)
-        mcp = run("paper", "--loop", "python", "--out", base / "paper-python-loop")
+        mcp = run("paper", "--loop", "interpreted", "--out", base / "paper-interpreted-loop")
         mc2 = run("paper", "--out", base / "paper-again")
-        mcp2 = run("paper", "--loop", "python", "--out", base / "paper-python-loop-again")
+        mcp2 = run("paper", "--loop", "interpreted", "--out", base / "paper-interpreted-loop-again")
         wall_compiled = min(mc["wall_time_s"], mc2["wall_time_s"])
         wall_python = min(mcp["wall_time_s"], mcp2["wall_time_s"])
         mm = run("paper", "--engine", "monolithic", "--out", mono)
@@ -111,7 +111,7 @@ def main() -> int:
                           rel_gap(ma, man, abl, base / "ablation-native"))
         ratio_digits = all(f"{ma['ablation'][k]:.3g}" == f"{man['ablation'][k]:.3g}" for k in ma["ablation"]
                            if isinstance(ma["ablation"][k], float))
-        same_loop = same_run(cosim, base / "paper-python-loop") and same_run(cosim, base / "paper-again")
+        same_loop = same_run(cosim, base / "paper-interpreted-loop") and same_run(cosim, base / "paper-again")
         d = compare_runs(cosim, mono)
         lt, et = max(mc["learning"]["tracking_rms"]), max(mc["experience"]["tracking_rms"])
         spread = max(mc["learning"]["weight_spread"]) if isinstance(mc["learning"]["weight_spread"], list) \
@@ -130,9 +130,9 @@ def main() -> int:
             ("monolithic run complete", float(mm["complete"]), ">=", 1.0),
             ("native FMUs in the compiled loop / monolithic engine, wall time of the paper run",
              mcn["wall_time_s"] / mm["wall_time_s"], "<=", 2.0),
-            ("Python FMUs: compiled loop / Python loop, wall time of the paper run (fastest of two each)",
+            ("Python FMUs: compiled loop / interpreted loop, wall time of the paper run (fastest of two each)",
              wall_compiled / wall_python, "<=", 0.6),
-            ("compiled loop vs Python loop: series, W_bar and W_final bit for bit", float(same_loop), ">=", 1.0),
+            ("compiled loop vs interpreted loop: series, W_bar and W_final bit for bit", float(same_loop), ">=", 1.0),
             ("native vs python flavour, tracking RMS and W_bar, worst relative gap", flavour_gap, "<=", 1e-9),
             ("native vs python flavour, ablation ratios equal to three digits", float(ratio_digits), ">=", 1.0),
             ("model exchange vs monolithic, tracking RMS and W_bar, worst relative gap", me_gap, "<=", 1e-9),
@@ -140,7 +140,7 @@ def main() -> int:
             ("FMI 3.0 vs FMI 2.0, paper run by co-simulation and by model exchange, bit for bit", float(same_fmi3),
              ">=", 1.0),
         ]
-        print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} and {mc2['wall_time_s']:.1f} s (Python loop "
+        print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} and {mc2['wall_time_s']:.1f} s (interpreted loop "
               f"{mcp['wall_time_s']:.1f} and {mcp2['wall_time_s']:.1f} s), "
               f"native {mcn['wall_time_s']:.1f} s, monolithic engine {mm['wall_time_s']:.1f} s; model exchange "
               f"{mme['wall_time_s']:.1f} s ({mme['wall_time_s'] / mm['wall_time_s']:.2f}x the monolithic engine)")

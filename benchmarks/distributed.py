@@ -6,7 +6,7 @@ bit-identical.
 
     python benchmarks/distributed.py [--vehicles 16] [--seconds 16] [--rounds 3] [--flavour F] [--loop L] [--marginal]
 
-Every run also gets compared with a one-process run in the Python loop (``--loop python``) of the first round:
+Every run also gets compared with a one-process run in the interpreted loop (``--loop interpreted``) of the first round:
 the same bits, whichever loop and however many processes.
 
 ``--marginal`` also runs twice the simulated time in every round and reports the speedup of the difference: the
@@ -31,7 +31,7 @@ def main():
     ap.add_argument("--ranks", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the fastest of each side is kept")
     ap.add_argument("--flavour", choices=("python", "native"), default="python")
-    ap.add_argument("--loop", choices=("compiled", "python"), default="compiled")
+    ap.add_argument("--loop", choices=("compiled", "interpreted"), default="compiled")
     ap.add_argument("--marginal", action="store_true", help="also twice the time: the speedup of the difference")
     a = ap.parse_args()
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
@@ -46,7 +46,7 @@ def main():
         tmp = Path(tmp)
         base = [sys.executable, "-m", "orchestrator"]
         ref = tmp / "reference"
-        subprocess.run(base + args(a.seconds) + ["--out", str(ref), "--loop", "python"], check=True,
+        subprocess.run(base + args(a.seconds) + ["--out", str(ref), "--loop", "interpreted"], check=True,
                        capture_output=True)
         for k in range(a.rounds):  # interleaved, so a slow spell of the machine hits both sides
             for s in lengths:
@@ -67,7 +67,7 @@ def main():
     print(f"  1 process:            {w1:8.2f} s   (rounds: {', '.join(f'{x:.2f}' for x in one)})")
     print(f"  {a.ranks} ranks (--distributed): {w2:8.2f} s   (rounds: {', '.join(f'{x:.2f}' for x in dist)})")
     print(f"  speedup {w1 / w2:.2f}x (per round: {', '.join(f'{x / y:.2f}' for x, y in zip(one, dist))})")
-    print(f"  outputs bit-identical in every round, and to one process in the Python loop: {same}")
+    print(f"  outputs bit-identical in every round, and to one process in the interpreted loop: {same}")
 
 
 def _marginal(a, one, dist):

@@ -2,7 +2,7 @@
 
 Runs the fleet under ``mpiexec -n 2`` and prints, per rank, the mean time per step spent waiting in the half of
 the exchange that completes it: MPI_Wait in the compiled loop's C halves (their own count, ``loop.c``), or
-:meth:`orchestrator.fmi_master.distributed.Distribution.finish`, timed, where the halves are Python's (``--loop python``).
+:meth:`orchestrator.fmi_master.distributed.Distribution.finish`, timed, where the halves are Python's (``--loop interpreted``).
 
     python benchmarks/exchange_wait.py [--vehicles 16] [--seconds 8] [--loop L]
 """
@@ -57,7 +57,7 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--vehicles", type=int, default=16)
     ap.add_argument("--seconds", type=float, default=8.0, help="learning seconds (experience: half)")
-    ap.add_argument("--loop", choices=("compiled", "python"), default="compiled")
+    ap.add_argument("--loop", choices=("compiled", "interpreted"), default="compiled")
     a = ap.parse_args()
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
     with tempfile.TemporaryDirectory() as tmp:

@@ -1,5 +1,5 @@
 """Flavours and loops: the paper co-simulation with the Python FMUs and with the native FMUs, each stepped by the
-compiled loop and by the Python loop, against the compiled monolithic engine, side by side in one run.
+compiled loop and by the interpreted loop, against the compiled monolithic engine, side by side in one run.
 
     python benchmarks/flavours.py [--seconds S] [--rounds R]
 
@@ -8,7 +8,7 @@ compiled loop and by the Python loop, against the compiled monolithic engine, si
    compiled monolithic engine's step beside them.
 2. The whole paper run, ``cdl-cosim run paper --no-figures`` for each flavour and loop and with
    ``--engine monolithic``, each its ``wall_time_s``; the ratios the README claims (native FMUs in the compiled
-   loop against the monolithic engine, the compiled loop against the Python loop with the Python FMUs); and how
+   loop against the monolithic engine, the compiled loop against the interpreted loop with the Python FMUs); and how
    far the runs' tracking RMS and W_bar are apart (relative). Model exchange against the monolithic engine is
    ``benchmarks/model_exchange.py``.
 """
@@ -27,7 +27,7 @@ from claims import rel_gap, run  # noqa: E402 (the same runs and the same compar
 from orchestrator.fmu_cache import load_models  # noqa: E402
 from orchestrator.scenario import with_overrides  # noqa: E402
 
-SIDES = [(fl, loop) for fl in ("python", "native") for loop in ("compiled", "python")]
+SIDES = [(fl, loop) for fl in ("python", "native") for loop in ("compiled", "interpreted")]
 
 
 def per_step(seconds: float, rounds: int):
@@ -43,7 +43,7 @@ def per_step(seconds: float, rounds: int):
         for fl, loop in SIDES:
             t, _, _ = time_cosim(rs[fl], seconds, models=models[fl], loop=loop, warm_up=(k == 0))
             best[(fl, loop)] = min(best[(fl, loop)], t)
-            print(f"  round {k + 1}: {fl:6s} FMUs, {loop:8s} loop {t * 1e6:8.1f} us per step", flush=True)
+            print(f"  round {k + 1}: {fl:6s} FMUs, {loop:11s} loop {t * 1e6:8.1f} us per step", flush=True)
         t0 = time.perf_counter()
         res = simulate_phase(rs["python"].fleet, seconds, rs["python"].fleet.references, learning=True)
         mono = min(mono, (time.perf_counter() - t0) / res.steps)
@@ -62,23 +62,23 @@ def main():
     best, mono = per_step(a.seconds, a.rounds)
     print("per step: " + ", ".join(f"{fl} FMUs {loop} loop {best[(fl, loop)] * 1e6:.1f} us" for fl, loop in SIDES)
           + f"; monolithic engine {mono * 1e6:.1f} us")
-    print(f"  native compiled / monolithic {best[('native', 'compiled')] / mono:.2f}x; python FMUs compiled / Python "
-          f"loop {best[('python', 'compiled')] / best[('python', 'python')]:.2f}x; native FMUs compiled / Python loop "
-          f"{best[('native', 'compiled')] / best[('native', 'python')]:.2f}x")
+    print(f"  native compiled / monolithic {best[('native', 'compiled')] / mono:.2f}x; python FMUs compiled / interpreted "
+          f"loop {best[('python', 'compiled')] / best[('python', 'interpreted')]:.2f}x; native FMUs compiled / interpreted loop "
+          f"{best[('native', 'compiled')] / best[('native', 'interpreted')]:.2f}x")
     with tempfile.TemporaryDirectory(prefix="cdl_flavours_") as tmp:
         runs = {side: Path(tmp) / f"{side[0]}-{side[1]}" for side in SIDES}
         m = {side: run("paper", "--flavour", side[0], "--loop", side[1], "--out", out) for side, out in runs.items()}
         mm = run("paper", "--engine", "monolithic", "--out", Path(tmp) / "mono")
-        ref = ("python", "python")
+        ref = ("python", "interpreted")
         gap = max(rel_gap(m[side], m[ref], runs[side], runs[ref]) for side in SIDES if side != ref)
     w = {side: m[side]["wall_time_s"] for side in SIDES}
     print("paper run (260,000 steps): " + ", ".join(f"{fl} FMUs {loop} loop {w[(fl, loop)]:.1f} s"
                                                    for fl, loop in SIDES)
           + f"; monolithic engine {mm['wall_time_s']:.1f} s")
     print(f"  native compiled / monolithic {w[('native', 'compiled')] / mm['wall_time_s']:.2f}x (claim <= 2); python "
-          f"FMUs compiled / Python loop {w[('python', 'compiled')] / w[('python', 'python')]:.2f}x (claim <= 0.6); "
-          f"native FMUs compiled / Python loop {w[('native', 'compiled')] / w[('native', 'python')]:.2f}x")
-    print(f"  tracking RMS and W_bar of every run apart from the python FMUs' Python-loop run by {gap:.1e} relative "
+          f"FMUs compiled / interpreted loop {w[('python', 'compiled')] / w[('python', 'interpreted')]:.2f}x (claim <= 0.6); "
+          f"native FMUs compiled / interpreted loop {w[('native', 'compiled')] / w[('native', 'interpreted')]:.2f}x")
+    print(f"  tracking RMS and W_bar of every run apart from the python FMUs' interpreted-loop run by {gap:.1e} relative "
           f"at most")
 
 

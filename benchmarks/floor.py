@@ -3,7 +3,7 @@
 For each flavour of the FMUs (python, native), the paper scenario's learning phase, per communication step:
 
 * ours: ``cdl-cosim``'s loop as a run uses it (the compiled loop, observers evaluating and recording), and the
-  Python loop (the readable reference), both through ``run_cosim_phase``;
+  interpreted loop (the readable reference), both through ``run_cosim_phase``;
 * fmpy floor: the cheapest loop fmpy allows over the same instances and the same calls: the plan's bulk
   ``fmi2GetReal``/``fmi2SetReal`` on preallocated ctypes buffers, NumPy index copies and ``fmi2DoStep``, in a
   plain Python loop with no status beyond fmpy's, no finiteness check and no observer;
@@ -118,7 +118,7 @@ def fmi_calls_per_vehicle_step(rs, models, duration=0.05) -> float:
     try:
         for m, make in originals.items():
             setattr(Instance, m, counted(make))
-        res = run_cosim_phase(rs, models, duration, learning=True, references=rs.reference, loop="python")
+        res = run_cosim_phase(rs, models, duration, learning=True, references=rs.reference, loop="interpreted")
     finally:
         for m, make in originals.items():
             setattr(Instance, m, make)
@@ -145,8 +145,8 @@ def main():
         for k in range(a.rounds):  # interleaved, so a slow spell of the machine hits every side
             for fl, rs in scen.items():
                 note((fl, "ours, compiled loop"), time_cosim(rs, a.seconds, models[fl], warm_up=(k == 0))[0])
-                note((fl, "ours, Python loop"), time_cosim(rs, a.seconds, models[fl], warm_up=(k == 0),
-                                                          loop="python")[0])
+                note((fl, "ours, interpreted loop"), time_cosim(rs, a.seconds, models[fl], warm_up=(k == 0),
+                                                          loop="interpreted")[0])
                 for side, t in bare_loops(rs, models[fl], a.seconds).items():
                     note((fl, side), t)
             note(("trivial PythonFMU", "fmpy floor"), trivial.per_step(steps))
@@ -159,8 +159,8 @@ def main():
     for fl in scen:
         ours = best[(fl, "ours, compiled loop")]
         print(f"{fl}: ours / fmpy floor {ours / best[(fl, 'fmpy floor')]:.2f}x, ours / C floor "
-              f"{ours / best[(fl, 'C floor')]:.2f}x, Python loop / fmpy floor "
-              f"{best[(fl, 'ours, Python loop')] / best[(fl, 'fmpy floor')]:.2f}x")
+              f"{ours / best[(fl, 'C floor')]:.2f}x, interpreted loop / fmpy floor "
+              f"{best[(fl, 'ours, interpreted loop')] / best[(fl, 'fmpy floor')]:.2f}x")
     print(f"FMI calls per vehicle-step: paper {fmi_calls_per_vehicle_step(scen['python'], models['python']):.1f}, "
           f"trivial floor 12 (4 FMUs x one get, one set, one doStep); fastest of {a.rounds} rounds each")
 

@@ -23,7 +23,7 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="+", default=[4, 16, 64, 256])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--flavour", choices=("python", "native"), default="python")
-    ap.add_argument("--loop", choices=("compiled", "python"), default="compiled")
+    ap.add_argument("--loop", choices=("compiled", "interpreted"), default="compiled")
     ap.add_argument("--no-gc", action="store_true", help="disable the garbage collector for the timed runs")
     a = ap.parse_args()
     scenarios = {n: with_overrides(scenario("fleet", n, t_learn=20.0, wbar_window=10.0), flavour=a.flavour)

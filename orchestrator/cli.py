@@ -12,6 +12,7 @@ from typing import List, Optional
 
 from cdl_fmu.slaves import FLAVOURS
 
+from .fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
 from .fmi_master.master import RunAborted
 
 __all__ = ["main"]
@@ -47,6 +48,11 @@ def _positive_int(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be >= 1 (got {text})")
     return value
+
+
+def _loop(text: str) -> str:
+    """--loop: a loop's name, or its former name (checked against the choices after this)."""
+    return FORMER_LOOP_NAMES.get(text, text)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -116,8 +122,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--window", type=_positive_float, metavar="S", help="W_bar window, ending with learning [s]")
     r.add_argument("--output-interval", type=_positive_float, metavar="S", help="recording interval [s]")
     r.add_argument("--stepping", choices=("feedthrough", "jacobi"), help="master algorithm")
-    r.add_argument("--loop", choices=("compiled", "python"),
-                   help="who steps the FMUs: the compiled loop (default) or the Python loop (same results, slower)")
+    r.add_argument("--loop", choices=LOOPS, type=_loop,
+                   help="who steps the FMUs: the compiled loop (default) or the interpreted loop, written in Python "
+                        "(same results, slower; 'python' is accepted as its former name)")
     r.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
     r.add_argument("--weights", type=Path, metavar="FILE", help="skip learning: experience from a weights.npz")
     r.add_argument("--fmus", type=Path, metavar="DIR", help="folder with the four FMUs (default: build cache)")

@@ -310,7 +310,7 @@ AGREE_EVERY = 10
 
 
 class AgreedStop:
-    """A stop check all ranks agree on every AGREE_EVERY steps (the Python loop checks every point, the compiled
+    """A stop check all ranks agree on every AGREE_EVERY steps (the interpreted loop checks every point, the compiled
     one every block of ``points``), so they stop at the same step."""
 
     def __init__(self, flag: StopFlag, dist):

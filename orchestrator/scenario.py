@@ -69,9 +69,15 @@ class Simulation(_Strict):
                                description="W_bar window, ending with learning [s]")
     output_interval: float = Field(0.02, gt=0, allow_inf_nan=False, description="recording interval [s]")
     stepping: Literal["feedthrough", "jacobi"] = "feedthrough"
-    loop: Literal["compiled", "python"] = Field(
-        "compiled", description="who runs the stepping algorithm: the compiled loop (the Python loop where no C "
-                                "compiler exists) or the Python loop; the results are the same bit for bit")
+    loop: Literal["compiled", "interpreted"] = Field(
+        "compiled", description="who runs the stepping algorithm: the compiled loop (the interpreted loop where no C "
+                                "compiler exists) or the interpreted loop, written in Python ('python' is accepted "
+                                "as its former name); the results are the same bit for bit")
+
+    @field_validator("loop", mode="before")
+    @classmethod
+    def _former_loop_name(cls, value):
+        return "interpreted" if value == "python" else value
 
 
 class Graph(_Strict):

@@ -3,4 +3,4 @@
 stepping algorithms and plans (``execution``, ``master``, ``model_exchange``), the compiled loop (``compiled``,
 ``loop.c``), the generic observers (``observers``), MPI ranks (``distributed``) and the errors (``errors``). It never
 imports the application around it (``orchestrator``: scenarios, the fleet, runs, outputs, the CLI);
-``tests/fmi_master/test_layers.py`` holds it to that."""
+``tests/test_layers.py`` holds it to that."""

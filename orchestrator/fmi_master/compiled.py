@@ -16,9 +16,9 @@ series and the weights are the same bit for bit:
   (MPI_Start, MPI_Wait), or, where there is none, calls back into Python for them every step.
 
 An FMI status above warning, a non-finite value or an observer's stop raise
-:class:`~orchestrator.fmi_master.master.RunAborted` as in the Python loop, after the observers have seen every point
+:class:`~orchestrator.fmi_master.master.RunAborted` as in the interpreted loop, after the observers have seen every point
 done. The library is compiled on first use into the cache (``$CDL_FMU_CACHE`` or ``~/.cache/cdl-fmu``);
-:func:`library` is None where no C compiler exists, and the Python loop runs instead.
+:func:`library` is None where no C compiler exists, and the interpreted loop runs instead.
 """
 from __future__ import annotations
 
@@ -145,7 +145,7 @@ def _load() -> tuple:
 
 
 def library():
-    """The compiled loop's library, or None (no compiler: the Python loop runs)."""
+    """The compiled loop's library, or None (no compiler: the interpreted loop runs)."""
     return _load()[0]
 
 
@@ -190,7 +190,7 @@ class Block:
         return self.k1 - 1
 
     def times(self, ks: np.ndarray) -> np.ndarray:
-        """t = k h for points ``ks`` (the same floats as the Python loop's ``k * h``)."""
+        """t = k h for points ``ks`` (the same floats as the interpreted loop's ``k * h``)."""
         return ks * self.h
 
     def values(self, slots, where: Optional[np.ndarray] = None) -> np.ndarray:

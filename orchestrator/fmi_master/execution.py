@@ -21,10 +21,20 @@ from .loader import FmuCallError, FmuModel, Instance
 from .master import ALGORITHMS, System, Wiring, run_loop
 from .structure import SystemStructure
 
-__all__ = ["Execution", "LOOPS"]
+__all__ = ["Execution", "LOOPS", "loop_name"]
 
 #: the executors of a stepping algorithm
-LOOPS = ("compiled", "python")
+LOOPS = ("compiled", "interpreted")
+#: earlier names of the loops, still accepted
+FORMER_LOOP_NAMES = {"python": "interpreted"}
+
+
+def loop_name(loop: str) -> str:
+    """The loop's name in :data:`LOOPS`, from it or a former name (``"python"``: the interpreted loop)."""
+    loop = FORMER_LOOP_NAMES.get(loop, loop)
+    if loop not in LOOPS:
+        raise BadInput(f"unknown loop '{loop}' (one of {', '.join(LOOPS)})")
+    return loop
 _NOTED = set()
 
 
@@ -111,12 +121,10 @@ class Execution:
         keep what they saw).
 
         ``loop``: ``"compiled"`` runs the algorithm's plan in the compiled loop (:mod:`orchestrator.fmi_master.compiled`)
-        where it can (a C compiler, observers that take blocks), else, after one line on stderr, in the Python
-        loop; ``"python"`` always runs the Python loop (:func:`~orchestrator.fmi_master.master.run_loop`). Both give the
-        same results bit for bit."""
-        if loop not in LOOPS:
-            raise BadInput(f"unknown loop '{loop}' (one of {', '.join(LOOPS)})")
-        if loop == "compiled":
+        where it can (a C compiler, observers that take blocks), else, after one line on stderr, in the interpreted
+        loop; ``"interpreted"`` (formerly ``"python"``) always runs the interpreted loop, written in Python
+        (:func:`~orchestrator.fmi_master.master.run_loop`). Both give the same results bit for bit."""
+        if loop_name(loop) == "compiled":
             from .compiled import CompiledLoop, supports
 
             why = supports(algorithm, observers)

@@ -65,7 +65,10 @@ class Instance3(Instance):
         return self._c  # the functions of the fast path, with their C signatures
 
     # ----------------------------------------------------------- lifecycle
-    def instantiate(self) -> None:
+    #: the lifecycle's FMI functions, for messages
+    INSTANTIATE, EXIT_INIT = "fmi3Instantiate", "fmi3ExitInitializationMode"
+
+    def _instantiate(self) -> None:
         log, name = self.log, self.name
 
         def message(env, status, category, text):
@@ -73,20 +76,10 @@ class Instance3(Instance):
             if status >= 3:
                 _ERRORS[name] = max(_ERRORS.get(name, 0), int(status))
 
-        try:
-            self.fmu.instantiate(loggingOn=True, logMessage=message)
-        except Exception:
-            raise FmuCallError(self.name, "fmi3Instantiate", 4, self.log) from None
-        self.component = self.fmu.component
-        self.state = "instantiated"
+        self.fmu.instantiate(loggingOn=True, logMessage=message)
 
-    def setup(self, start_time: float = 0.0) -> None:
+    def _enter_initialization(self, start_time: float) -> None:
         self._wrap("fmi3EnterInitializationMode", self.fmu.enterInitializationMode, None, start_time)
-        self.state = "initializing"
-
-    def exit_init(self) -> None:
-        self._wrap("fmi3ExitInitializationMode", self.fmu.exitInitializationMode)
-        self.state = "running"
 
     def get_values(self, names: Sequence[str]) -> np.ndarray:
         return np.array(self._wrap("fmi3GetFloat64", self.fmu.getFloat64, self.model.vrs(names), len(names)))

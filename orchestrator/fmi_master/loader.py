@@ -338,21 +338,30 @@ class Instance:
             self.failed[0] = True
             raise FmuCallError(self.name, function, FATAL, self.log) from None
 
+    #: the lifecycle's FMI functions, for messages
+    INSTANTIATE, EXIT_INIT = "fmi2Instantiate", "fmi2ExitInitializationMode"
+
     def instantiate(self) -> None:
         try:
-            self.fmu.instantiate(callbacks=_callbacks(), loggingOn=True)
+            self._instantiate()
         except Exception:
-            raise FmuCallError(self.name, "fmi2Instantiate", 4, self.log) from None
+            raise FmuCallError(self.name, self.INSTANTIATE, 4, self.log) from None
         self.component = self.fmu.component
         self.state = "instantiated"
 
+    def _instantiate(self) -> None:
+        self.fmu.instantiate(callbacks=_callbacks(), loggingOn=True)
+
     def setup(self, start_time: float = 0.0) -> None:
-        self._wrap("fmi2SetupExperiment", self.fmu.setupExperiment, None, start_time)
-        self._wrap("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+        self._enter_initialization(start_time)
         self.state = "initializing"
 
+    def _enter_initialization(self, start_time: float) -> None:
+        self._wrap("fmi2SetupExperiment", self.fmu.setupExperiment, None, start_time)
+        self._wrap("fmi2EnterInitializationMode", self.fmu.enterInitializationMode)
+
     def exit_init(self) -> None:
-        self._wrap("fmi2ExitInitializationMode", self.fmu.exitInitializationMode)
+        self._wrap(self.EXIT_INIT, self.fmu.exitInitializationMode)
         self.state = "running"
 
     #: the setters by kind: the FMI function (for messages) and fmpy's method

@@ -5,7 +5,7 @@
  * its component and its fmi2GetReal, fmi2SetReal and fmi2DoStep; the three programs of the plan as rows of
  * `Op`; the value references and bus offsets of every bulk get and set, the index pairs of every copy, and per
  * Laplacian exchange its source and target slots and the graph in compressed rows. `cdl_loop_block` then runs
- * points k0 .. k1-1 as the Python loop (run_loop) does, in the same order and with the same arithmetic:
+ * points k0 .. k1-1 as the interpreted loop (run_loop) does, in the same order and with the same arithmetic:
  *
  *     for k: [step from t_{k-1}] ; communicate at t_k ; every bus value finite? ; capture the watched slots
  *
@@ -110,7 +110,7 @@ typedef struct {
 } Exchange;
 
 /* Model exchange: every instance's model-exchange functions, and the RK4 state of the algorithm
- * (ModelExchangeRK4's own arrays, shared with the Python loop) */
+ * (ModelExchangeRK4's own arrays, shared with the interpreted loop) */
 typedef struct {
     const set_time_fn* set_time;
     const set_states_fn* set_states;
@@ -143,7 +143,7 @@ typedef struct {
     int64_t n_exchanges;
     remote_fn remote;
     /* CPython's PyErr_Occurred and PyErr_Clear (the GIL is held): an FMU whose binary is PythonFMU's wrapper can
-     * return with a Python error still set, which is a fatal status, as the Python loop reads it */
+     * return with a Python error still set, which is a fatal status, as the interpreted loop reads it */
     void* (*py_error)(void);
     void (*py_clear)(void);
     const uint8_t* py_check;      /* per instance: whether its calls can leave a Python error set */
@@ -323,7 +323,7 @@ static int run_program(Loop* L, int which, double t, double h) {
                     exchange_finish(&L->exchanges[e], bus);
                 }
                 break;
-            case OP_TIME: { /* t + h/2 (a = 1) or t + h (a = 2), as the Python loop computes them */
+            case OP_TIME: { /* t + h/2 (a = 1) or t + h (a = 2), as the interpreted loop computes them */
                 double at = op->a == 1 ? t + 0.5 * h : t + h;
                 status = L->me->set_time[op->who](L->components[op->who], at);
                 break;

@@ -20,7 +20,7 @@ each instance with an event due enters event mode, updates its discrete states a
 continuous time, and the communication is done again, so that what changed reaches the other inputs.
 
 The algorithm is a :class:`~orchestrator.fmi_master.master.Plan` like the co-simulation ones, with the actions of
-model exchange (:data:`ME_KINDS`); the Python loop runs it here and the compiled loop in C
+model exchange (:data:`ME_KINDS`); the interpreted loop runs it here and the compiled loop in C
 (:mod:`orchestrator.fmi_master.compiled`), with the same arithmetic in the same order, so both give the same bits.
 """
 from __future__ import annotations
@@ -127,7 +127,7 @@ class ModelExchangeRK4(Algorithm):
         prologue = evaluate + [Op("events", segment="initial")]
         return Plan(prologue=tuple(prologue), communicate=tuple(communicate), step=tuple(step))
 
-    # ------------------------------------------------------------ the Python loop
+    # ------------------------------------------------------------ the interpreted loop
     def _call(self, op: Op, timed: bool = False):
         if op.kind == "read" and op.n:  # the leading op.n outputs of the segment
             a, _, names = self.w.segments[(op.inst, op.segment)]

@@ -1,6 +1,6 @@
-"""The compiled stepping loop (orchestrator/fmi_master/compiled.py, loop.c) against the Python loop, the readable reference:
+"""The compiled stepping loop (orchestrator/fmi_master/compiled.py, loop.c) against the interpreted loop, the readable reference:
 the same series, weights and metrics bit for bit for both flavours and both stepping algorithms, the same
-aborts, a stop within a block, and the Python loop where no compiler exists."""
+aborts, a stop within a block, and the interpreted loop where no compiler exists."""
 import numpy as np
 import pytest
 
@@ -28,7 +28,7 @@ def _paper(flavour, sensor=False, **sim):
 def _both(rs, duration, **kw):
     models = load_models(rs, quiet=True)
     return [run_cosim_phase(rs, models, duration, learning=True, references=rs.reference, loop=loop, **kw)
-            for loop in ("python", "compiled")]
+            for loop in ("interpreted", "compiled")]
 
 
 def _assert_same(a, b):
@@ -67,9 +67,9 @@ def test_a_phase_longer_than_its_metric_window(fmu_cache):
 
 
 def test_a_stop_request_ends_the_run_within_a_block_and_keeps_the_rows(fmu_cache):
-    """A stop raised from t = 0.25 s: the Python loop stops at the first point after it, the compiled loop at the
+    """A stop raised from t = 0.25 s: the interpreted loop stops at the first point after it, the compiled loop at the
     end of the block it falls in, at most BLOCK_SECONDS of simulated time later; every row recorded up to the stop
-    is the Python loop's."""
+    is the interpreted loop's."""
     rs = _paper("native", t_learn=2.0, wbar_window=0.5)
 
     def stop(t):
@@ -126,19 +126,29 @@ def test_an_unknown_loop_is_bad_input(fmu_cache):
 
 
 def test_the_command_line_and_the_scenario_choose_the_loop(tmp_path, fmu_cache):
-    """``--loop python`` and ``[simulation] loop = "python"`` run the Python loop: the same files as the default
-    compiled loop, byte for byte; an unknown loop in a scenario is one line, exit 2."""
+    """``--loop interpreted`` and ``[simulation] loop = "interpreted"`` run the interpreted loop: the same files as the
+    default compiled loop, byte for byte; its former name ``python`` still runs it, on the command line and in a
+    scenario; an unknown loop in a scenario is one line, exit 2."""
     from ..helpers import GOOD, SHORT, assert_bad, cli
 
     runs = {}
-    for name, args in (("compiled", []), ("python", ["--loop", "python"])):
+    for name, args in (("compiled", []), ("interpreted", ["--loop", "interpreted"]), ("former", ["--loop", "python"])):
         out = tmp_path / name
         r = cli("run", "pair", "--out", out, *SHORT, "--no-figures", *args)
         assert r.returncode == 0, r.stderr
         runs[name] = out
     for f in ("learning.csv", "experience.csv"):
-        assert (runs["compiled"] / f).read_bytes() == (runs["python"] / f).read_bytes(), f
-    assert 'loop = "python"' in (runs["python"] / "scenario.toml").read_text()
+        assert (runs["compiled"] / f).read_bytes() == (runs["interpreted"] / f).read_bytes(), f
+        assert (runs["former"] / f).read_bytes() == (runs["interpreted"] / f).read_bytes(), f
+    for name in ("interpreted", "former"):
+        assert 'loop = "interpreted"' in (runs[name] / "scenario.toml").read_text()
+    old = tmp_path / "old.toml"
+    old.write_text((runs["compiled"] / "scenario.toml").read_text().replace('loop = "compiled"', 'loop = "python"'))
+    assert 'loop = "python"' in old.read_text()
+    r = cli("run", old, "--out", tmp_path / "o", "--quiet", "--no-figures")
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "o" / "learning.csv").read_bytes() == (runs["compiled"] / "learning.csv").read_bytes()
+    assert 'loop = "interpreted"' in (tmp_path / "o" / "scenario.toml").read_text()
     bad = tmp_path / "bad.toml"
     bad.write_text(GOOD.replace("step = 0.002", 'step = 0.002\nloop = "fortran"'))
     assert_bad(cli("run", bad, "--out", tmp_path / "b", "--quiet"), "simulation.loop", "compiled")

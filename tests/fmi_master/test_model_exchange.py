@@ -20,7 +20,7 @@ def runs(tmp_path_factory, native_fmus):
     base = tmp_path_factory.mktemp("me")
     out = {}
     for name, args in (("compiled", ["--flavour", "native", "--interface-type", "me", "--loop", "compiled"]),
-                       ("python", ["--flavour", "native", "--interface-type", "me", "--loop", "python"]),
+                       ("interpreted", ["--flavour", "native", "--interface-type", "me", "--loop", "interpreted"]),
                        ("monolithic", ["--engine", "monolithic"])):
         r = cli("run", "paper", *SHORT, *args, "--out", base / name, timeout=600)
         assert r.returncode == 0, r.stderr
@@ -49,8 +49,8 @@ def test_model_exchange_is_the_monolithic_engine_built_from_fmus(runs):
 
 def test_both_loops_run_model_exchange_with_the_same_bits(runs):
     for f in ("learning.csv", "experience.csv"):
-        assert (runs["compiled"] / f).read_bytes() == (runs["python"] / f).read_bytes(), f
-    a, b = np.load(runs["compiled"] / "weights.npz"), np.load(runs["python"] / "weights.npz")
+        assert (runs["compiled"] / f).read_bytes() == (runs["interpreted"] / f).read_bytes(), f
+    a, b = np.load(runs["compiled"] / "weights.npz"), np.load(runs["interpreted"] / "weights.npz")
     assert a.files == b.files
     for k in a.files:
         assert np.array_equal(a[k], b[k]), k

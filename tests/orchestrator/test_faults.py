@@ -52,7 +52,7 @@ def test_faulty_plant_stops_the_run_within_a_step(tmp_path, faulty, fault, needl
 
 
 def test_both_loops_abort_with_the_same_message(tmp_path, faulty):
-    """The compiled loop and the Python loop abort alike: the instance, the FMI function or variable, the FMU's
+    """The compiled loop and the interpreted loop abort alike: the instance, the FMI function or variable, the FMU's
     own message and the time, word for word, and the same rows recorded up to there."""
     from orchestrator.fleet import run_cosim_phase
     from orchestrator.fmu_cache import load_models
@@ -62,7 +62,7 @@ def test_both_loops_abort_with_the_same_message(tmp_path, faulty):
         rs = load_scenario(_scenario(tmp_path, f'[fmus]\nplant = "{faulty[fault]}"\n'))
         models = load_models(rs, quiet=True)
         a, b = (run_cosim_phase(rs, models, 0.2, learning=True, references=rs.reference, loop=loop)
-                for loop in ("compiled", "python"))
+                for loop in ("compiled", "interpreted"))
         assert not a.complete and a.reason == b.reason and "plant_1" in a.reason, (a.reason, b.reason)
         assert a.steps == b.steps
         for c in a.series:

@@ -23,13 +23,13 @@ def _same(a, b):
 @pytest.mark.parametrize("interface", ["cs", "me"])
 def test_the_paper_run_with_fmi3_gives_the_fmi2_bits(tmp_path, interface, native_fmus, native3_fmus):
     outs = {}
-    for version, loop in ((2, "compiled"), (3, "compiled"), (3, "python")):
+    for version, loop in ((2, "compiled"), (3, "compiled"), (3, "interpreted")):
         out = outs[(version, loop)] = tmp_path / f"{version}-{loop}"
         r = cli("run", "paper", "--flavour", "native", "--fmi-version", str(version), "--interface-type", interface,
                 "--loop", loop, "--out", out, *SHORT)
         assert r.returncode == 0, r.stderr
     _same(outs[(2, "compiled")], outs[(3, "compiled")])
-    _same(outs[(2, "compiled")], outs[(3, "python")])
+    _same(outs[(2, "compiled")], outs[(3, "interpreted")])
     assert "fmi_version = 3" in (outs[(3, "compiled")] / "scenario.toml").read_text()
 
 
