@@ -23,6 +23,8 @@ from pathlib import Path
 
 from claims import same_run as _same  # the CSVs byte for byte, W_bar and W_final bit for bit
 
+from orchestrator.fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
+
 
 def main():
     ap = argparse.ArgumentParser()
@@ -31,7 +33,8 @@ def main():
     ap.add_argument("--ranks", type=int, default=2)
     ap.add_argument("--rounds", type=int, default=3, help="interleaved rounds; the fastest of each side is kept")
     ap.add_argument("--flavour", choices=("python", "native"), default="python")
-    ap.add_argument("--loop", choices=("compiled", "interpreted"), default="compiled")
+    ap.add_argument("--loop", choices=LOOPS, type=lambda s: FORMER_LOOP_NAMES.get(s, s), default="compiled",
+                    help="compiled (default) or interpreted (formerly python)")
     ap.add_argument("--marginal", action="store_true", help="also twice the time: the speedup of the difference")
     a = ap.parse_args()
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")

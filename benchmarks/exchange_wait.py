@@ -15,6 +15,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from orchestrator.fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
+
 
 def inner(cli_args):
     import orchestrator.fmi_master.distributed as D
@@ -57,7 +59,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--vehicles", type=int, default=16)
     ap.add_argument("--seconds", type=float, default=8.0, help="learning seconds (experience: half)")
-    ap.add_argument("--loop", choices=("compiled", "interpreted"), default="compiled")
+    ap.add_argument("--loop", choices=LOOPS, type=lambda s: FORMER_LOOP_NAMES.get(s, s), default="compiled",
+                    help="compiled (default) or interpreted (formerly python)")
     a = ap.parse_args()
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
     with tempfile.TemporaryDirectory() as tmp:

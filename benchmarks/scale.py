@@ -14,6 +14,7 @@ import gc
 from _common import rss_mib, scenario, time_cosim
 
 from orchestrator.fmu_cache import load_models
+from orchestrator.fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
 from orchestrator.scenario import with_overrides
 
 
@@ -23,7 +24,8 @@ def main():
     ap.add_argument("--sizes", type=int, nargs="+", default=[4, 16, 64, 256])
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--flavour", choices=("python", "native"), default="python")
-    ap.add_argument("--loop", choices=("compiled", "interpreted"), default="compiled")
+    ap.add_argument("--loop", choices=LOOPS, type=lambda s: FORMER_LOOP_NAMES.get(s, s), default="compiled",
+                    help="compiled (default) or interpreted (formerly python)")
     ap.add_argument("--no-gc", action="store_true", help="disable the garbage collector for the timed runs")
     a = ap.parse_args()
     scenarios = {n: with_overrides(scenario("fleet", n, t_learn=20.0, wbar_window=10.0), flavour=a.flavour)

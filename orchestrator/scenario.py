@@ -33,6 +33,7 @@ from cdl_fmu.slaves.interface import CONTROLLER as CONTROLLER_VARS
 from cdl_fmu.slaves.interface import OBSERVER as OBSERVER_VARS
 from cdl_fmu.slaves.interface import PLANT as PLANT_VARS
 from .fmi_master.errors import BadInput
+from .fmi_master.execution import FORMER_LOOP_NAMES
 
 __all__ = ["ScenarioError", "Scenario", "ResolvedScenario", "load_scenario", "builtin", "BUILTINS"]
 
@@ -77,7 +78,7 @@ class Simulation(_Strict):
     @field_validator("loop", mode="before")
     @classmethod
     def _former_loop_name(cls, value):
-        return "interpreted" if value == "python" else value
+        return FORMER_LOOP_NAMES.get(value, value) if isinstance(value, str) else value
 
 
 class Graph(_Strict):

@@ -87,7 +87,6 @@ def assert_bad(r, *needles):
         assert n in lines[0], lines[0]
 
 
-
 def assert_cli_error(r, *needles):
     """``assert_bad``, the line being the CLI's own error ("cdl-cosim: error: ...")."""
     assert_bad(r, *needles)

@@ -59,7 +59,7 @@ MAY_IMPORT = {
     "cdl_fmu.results": {"cdl_fmu.core", "cdl_fmu.slaves"},
     "cdl_fmu.monolithic": {"cdl_fmu.core", "cdl_fmu.results"},
     "cdl_fmu.build": {"cdl_fmu.slaves", "cdl_fmu.fmi_layer", "cdl_fmu.archive"},
-    "cdl_fmu": {"cdl_fmu.build", "cdl_fmu.monolithic"},  # the package's __init__
+    "cdl_fmu": set(),  # the package's __init__, and any module of cdl_fmu not listed here
     "orchestrator.fmi_master": {"cdl_fmu.core", "cdl_fmu.toolchain", "cdl_fmu.fmi_layer"},
 }
 PACKAGES = sorted(MAY_IMPORT, key=len, reverse=True)
@@ -111,3 +111,7 @@ def test_the_package_rule_would_see_a_wrong_import(tmp_path):
     found = [n for n, _ in _project_imports(f, "cdl_fmu.core.m")]
     assert found == ["cdl_fmu.fmi_layer.x", "cdl_fmu.core.kernels", "orchestrator.cli"]
     assert [_package(n) for n in found] == ["cdl_fmu.fmi_layer", "cdl_fmu.core", None]
+    init = tmp_path / "__init__.py"  # a package's own relative imports start from the package itself
+    init.write_text("from . import calls\nfrom .. import toolchain\nfrom ..native import generated_headers\n")
+    found = [n for n, _ in _project_imports(init, "cdl_fmu.fmi_layer")]
+    assert found == ["cdl_fmu.fmi_layer.calls", "cdl_fmu.toolchain", "cdl_fmu.native.generated_headers"]

@@ -27,6 +27,8 @@
 #define AUX(T, n) ((T*)(n)->aux)
 #define DOUBLES(T) ((sizeof(T) + sizeof(double) - 1) / sizeof(double))
 #define STATE_IS_DOUBLES(T) typedef char T##_is_doubles[sizeof(T) % sizeof(double) == 0 ? 1 : -1]
+/* a field's place in a serialised state, in doubles: fixed, so that states saved by one build restore in another */
+#define FIELD_AT(T, field, k) typedef char T##_##field##_at[offsetof(T, field) == (k) * sizeof(double) ? 1 : -1]
 
 void native_repr(double v, char* out, size_t n) {
     if (isnan(v)) { snprintf(out, n, "nan"); return; }
@@ -293,6 +295,9 @@ typedef struct {
     double t_prev;           /* and its time */
 } ControllerState;
 STATE_IS_DOUBLES(ControllerState);
+FIELD_AT(ControllerState, covered, 2 * NN);
+FIELD_AT(ControllerState, W_prev, 2 * NN + 1);
+FIELD_AT(ControllerState, t_prev, 4 * NN + 1);
 typedef struct {
     int learning;      /* mode 'learning' (else 'experience': the weights are held) */
     double vp[5];      /* vehicle (m, I, d, R, r) */
@@ -476,6 +481,10 @@ typedef struct {
     double samples[];   /* 3 (L + 1): the last L + 1 samples, oldest first (the state's length follows L) */
 } SensorState;
 STATE_IS_DOUBLES(SensorState);
+FIELD_AT(SensorState, t, 4);
+FIELD_AT(SensorState, z, 6);
+FIELD_AT(SensorState, held, 12);
+FIELD_AT(SensorState, samples, 15);
 typedef struct {
     Ziggurat zig;
     double sigma[3]; /* noise_std_x, _y, _theta */

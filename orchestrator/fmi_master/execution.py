@@ -44,7 +44,7 @@ def _fallback_note(why: str) -> None:
         _NOTED.add(why)
         import sys
 
-        print(f"cdl-cosim: the Python stepping loop runs ({why}); results are the same, only slower",
+        print(f"cdl-cosim: the interpreted stepping loop runs ({why}); results are the same, only slower",
               file=sys.stderr)
 
 

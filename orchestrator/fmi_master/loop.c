@@ -1,7 +1,7 @@
-/* The compiled stepping loop: a stepping algorithm's plan (orchestrator/master.py, Plan) executed over the
+/* The compiled stepping loop: a stepping algorithm's plan (orchestrator/fmi_master/master.py, Plan) executed over the
  * FMUs' own FMI 2.0 (or FMI 3.0) functions, for a block of communication points at a time, outside the interpreter.
  *
- * The master compiles its wiring once into the plain arrays of `Loop` (orchestrator/compiled.py): per instance
+ * The master compiles its wiring once into the plain arrays of `Loop` (orchestrator/fmi_master/compiled.py): per instance
  * its component and its fmi2GetReal, fmi2SetReal and fmi2DoStep; the three programs of the plan as rows of
  * `Op`; the value references and bus offsets of every bulk get and set, the index pairs of every copy, and per
  * Laplacian exchange its source and target slots and the graph in compressed rows. `cdl_loop_block` then runs
@@ -45,7 +45,7 @@ typedef int (*remote_fn)(int64_t exchange, int64_t phase);
 typedef int (*mpi_start_fn)(void* request);
 typedef int (*mpi_wait_fn)(void* request, void* status);
 
-/* model exchange (orchestrator/model_exchange.py: ME_KINDS) */
+/* model exchange (orchestrator/fmi_master/model_exchange.py: ME_KINDS) */
 typedef fmi2SetTimeTYPE* set_time_fn; /* fmi3SetTime has the same signature */
 typedef fmi2SetContinuousStatesTYPE* set_states_fn; /* and fmi3SetContinuousStates */
 typedef fmi2GetDerivativesTYPE* get_derivs_fn; /* and fmi3GetContinuousStateDerivatives */

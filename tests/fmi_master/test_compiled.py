@@ -112,7 +112,7 @@ def test_without_a_compiler_the_python_loop_runs_after_one_line(fmu_cache, monke
     monkeypatch.setattr(compiled, "_load", lambda: (None, "no C compiler found (set CC)"))
     slow = run_cosim_phase(rs, models, 0.2, learning=True, references=rs.reference)
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["cdl-cosim: the Python stepping loop runs (no C compiler found (set CC)); results are the same, "
+    assert err == ["cdl-cosim: the interpreted stepping loop runs (no C compiler found (set CC)); results are the same, "
                    "only slower"]
     _assert_same(slow, fast)
 
