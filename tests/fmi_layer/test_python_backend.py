@@ -152,7 +152,7 @@ def test_failures_as_the_python_entry_points_report_them(built, kind, fault, sta
     got, end = _drive(model, source, name, *io, steps=60)
     assert end["fmu"] is not None and end["python"] is not None, end
     (k_f, st_f, log_f), (k_p, st_p, msgs) = end["fmu"], end["python"]
-    assert (k_f, st_f) == (k_p, status), (end["fmu"][:2], end["python"][:2])
+    assert (k_f, st_f) == (k_p, status) == (k_p, st_p), (end["fmu"][:2], end["python"][:2])
     assert np.array_equal(np.array(got["fmu"]), np.array(got["python"][:len(got["fmu"])]))
     if needle is None:
         return

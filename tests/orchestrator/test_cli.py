@@ -8,11 +8,9 @@ import textwrap
 import numpy as np
 import pytest
 
-from ..helpers import GOOD, SHORT, assert_bad, assert_cli_error, cli
+from ..helpers import GOOD, QUICK, SHORT, assert_bad, assert_cli_error, cli
 
 pytestmark = pytest.mark.integration
-QUICK = ["--t-learn", "0.4", "--window", "0.2", "--t-exp", "0.2", "--quiet", "--no-figures"]
-
 
 
 def test_build_and_validate(tmp_path, fmu_cache):

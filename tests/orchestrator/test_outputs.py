@@ -5,9 +5,7 @@ import pytest
 
 from orchestrator.outputs import atomic_path, write_json
 
-from ..helpers import cli
-
-QUICK = ["--t-learn", "0.4", "--window", "0.2", "--t-exp", "0.2", "--quiet", "--no-figures"]
+from ..helpers import QUICK, cli
 
 
 def test_a_failed_write_leaves_the_good_file_and_no_temporary(tmp_path):

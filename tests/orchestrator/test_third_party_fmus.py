@@ -8,11 +8,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ..helpers import assert_cli_error, cli
+from ..helpers import QUICK, assert_cli_error, cli
 
 pytestmark = pytest.mark.integration
 EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "third_party_plant" / "my_unicycle_plant.py"
-QUICK = ["--t-learn", "0.4", "--window", "0.2", "--t-exp", "0.2", "--quiet", "--no-figures"]
 
 
 @pytest.fixture(scope="module")
