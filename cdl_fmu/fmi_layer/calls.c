@@ -309,9 +309,10 @@ LayerStatus call_enter_event_mode(Instance* c, const char* fn) {
     return LAYER_OK;
 }
 
-LayerStatus call_event_update(Instance* c, const char* fn, double* next) {
+LayerStatus call_event_update(Instance* c, const char* fn, const char* missing, double* next) {
     *next = INFINITY;
     if (!call_me_only(c, fn) || !layer_in_state(c, fn, M(S_EVENT))) return LAYER_ERROR;
+    if (missing) return layer_fail(c, "%s: %s", fn, missing);
     LayerStatus st = me_status(c, backend_event(c, next));
     if (st >= LAYER_ERROR) *next = INFINITY;
     return st;
@@ -323,9 +324,10 @@ LayerStatus call_enter_continuous_time(Instance* c, const char* fn) {
     return LAYER_OK;
 }
 
-LayerStatus call_completed_step(Instance* c, const char* fn, int* enter_event) {
+LayerStatus call_completed_step(Instance* c, const char* fn, const char* missing, int* enter_event) {
     *enter_event = 0;
     if (!call_me_only(c, fn) || !layer_in_state(c, fn, M(S_CONT))) return LAYER_ERROR;
+    if (missing) return layer_fail(c, "%s: %s", fn, missing);
     int enter = 0;
     LayerStatus st = me_status(c, backend_completed_step(c, &enter));
     *enter_event = enter && st < LAYER_ERROR;

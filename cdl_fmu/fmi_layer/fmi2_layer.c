@@ -49,8 +49,6 @@ static void instance_log(const Instance* c, LayerStatus status, const char* cate
     if (!c) return fmi2Error; /* NULL, freed or foreign: nothing to log to */                   \
     static const char* const FN = fname;                                                           \
     c->fn = FN
-#define ME_ONLY()                                                                                                 \
-    if (!call_me_only(c, FN)) return fmi2Error
 #define CS_ONLY()                                                                                                 \
     if (!call_cs_only(c, FN)) return fmi2Error
 /* ------------------------------------------------------------------ FMI: common */
@@ -221,11 +219,9 @@ fmi2Status fmi2EnterEventMode(fmi2Component comp) {
 }
 fmi2Status fmi2NewDiscreteStates(fmi2Component comp, fmi2EventInfo* eventInfo) {
     ENTER(comp, "fmi2NewDiscreteStates");
-    ME_ONLY();
-    if (!layer_in_state(c, FN, 1u << S_EVENT)) return fmi2Error;
-    if (!eventInfo) return layer_fail(c, "%s: NULL eventInfo", FN);
     double next;
-    fmi2Status st = call_event_update(c, FN, &next);
+    fmi2Status st = call_event_update(c, FN, eventInfo ? NULL : "NULL eventInfo", &next);
+    if (!eventInfo) return st;
     eventInfo->newDiscreteStatesNeeded = fmi2False;
     eventInfo->terminateSimulation = fmi2False;
     eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
@@ -242,12 +238,10 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component comp, fmi2Boolean noSetFMUS
                                        fmi2Boolean* enterEventMode, fmi2Boolean* terminateSimulation) {
     ENTER(comp, "fmi2CompletedIntegratorStep");
     (void)noSetFMUStatePriorToCurrentPoint;
-    ME_ONLY();
-    if (!layer_in_state(c, FN, 1u << S_CONT)) return fmi2Error;
-    if (!enterEventMode || !terminateSimulation)
-        return layer_fail(c, "%s: NULL %s", FN, enterEventMode ? "terminateSimulation" : "enterEventMode");
+    const char* missing = !enterEventMode ? "NULL enterEventMode" : !terminateSimulation ? "NULL terminateSimulation" : NULL;
     int enter = 0;
-    fmi2Status st = call_completed_step(c, FN, &enter);
+    fmi2Status st = call_completed_step(c, FN, missing, &enter);
+    if (missing) return st;
     *enterEventMode = enter ? fmi2True : fmi2False;
     *terminateSimulation = fmi2False;
     return st;

@@ -452,13 +452,11 @@ fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean* discrete
                                     fmi3Boolean* valuesOfContinuousStatesChanged, fmi3Boolean* nextEventTimeDefined,
                                     fmi3Float64* nextEventTime) {
     ENTER(instance, "fmi3UpdateDiscreteStates");
-    ME_ONLY();
-    if (!layer_in_state(c, FN, 1u << S_EVENT)) return fmi3Error;
-    if (!discreteStatesNeedUpdate || !terminateSimulation || !nominalsOfContinuousStatesChanged ||
-        !valuesOfContinuousStatesChanged || !nextEventTimeDefined || !nextEventTime)
-        return layer_fail(c, "%s: a NULL output argument", FN);
+    int all = discreteStatesNeedUpdate && terminateSimulation && nominalsOfContinuousStatesChanged &&
+              valuesOfContinuousStatesChanged && nextEventTimeDefined && nextEventTime;
     double next;
-    fmi3Status st = call_event_update(c, FN, &next);
+    fmi3Status st = call_event_update(c, FN, all ? NULL : "a NULL output argument", &next);
+    if (!all) return st;
     *discreteStatesNeedUpdate = fmi3False;
     *terminateSimulation = fmi3False;
     *nominalsOfContinuousStatesChanged = fmi3False;
@@ -475,12 +473,10 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetF
                                        fmi3Boolean* enterEventMode, fmi3Boolean* terminateSimulation) {
     ENTER(instance, "fmi3CompletedIntegratorStep");
     (void)noSetFMUStatePriorToCurrentPoint;
-    ME_ONLY();
-    if (!layer_in_state(c, FN, 1u << S_CONT)) return fmi3Error;
-    if (!enterEventMode || !terminateSimulation)
-        return layer_fail(c, "%s: NULL %s", FN, enterEventMode ? "terminateSimulation" : "enterEventMode");
+    const char* missing = !enterEventMode ? "NULL enterEventMode" : !terminateSimulation ? "NULL terminateSimulation" : NULL;
     int enter = 0;
-    fmi3Status st = call_completed_step(c, FN, &enter);
+    fmi3Status st = call_completed_step(c, FN, missing, &enter);
+    if (missing) return st;
     *enterEventMode = enter != 0;
     *terminateSimulation = fmi3False;
     return st;

@@ -183,9 +183,11 @@ int call_me_only(Instance* c, const char* fn); /* 0 (logged, failed) on a co-sim
 int call_check_vector(Instance* c, const char* fn, const char* what, const void* p, size_t n, size_t expected);
 LayerStatus call_do_step(Instance* c, const char* fn, double t, double h);
 LayerStatus call_enter_event_mode(Instance* c, const char* fn);
-LayerStatus call_event_update(Instance* c, const char* fn, double* next); /* *next: INFINITY when none */
+/* missing: what the front found NULL among its output arguments, as the message says it (NULL: none), refused after
+ * the mode and state checks */
+LayerStatus call_event_update(Instance* c, const char* fn, const char* missing, double* next); /* *next: INFINITY when none */
 LayerStatus call_enter_continuous_time(Instance* c, const char* fn);
-LayerStatus call_completed_step(Instance* c, const char* fn, int* enter_event);
+LayerStatus call_completed_step(Instance* c, const char* fn, const char* missing, int* enter_event);
 LayerStatus call_set_time(Instance* c, const char* fn, double t);
 /* what: the count's name in the version's signature (nx, nContinuousStates) */
 LayerStatus call_set_states(Instance* c, const char* fn, const char* what, const double x[], size_t nx);
