@@ -93,19 +93,22 @@ def check_flavour(flavour: str, model: Optional[str] = None, fmi_version: int = 
 def native_binaries(dest_dir: Path, quiet: bool = False, fmi_version: int = 2) -> dict:
     """The native FMU binary for every platform this machine can compile for: linux64 (FMI 3.0: x86_64-linux) with
     the system compiler (required), win64 (x86_64-windows) with mingw-w64 and, FMI 3.0 only, aarch64-linux with
-    Debian's cross compiler (each skipped in one line when it is not installed)."""
+    Debian's cross compiler (those not installed are named in one line, with the packages that bring them)."""
     from . import fmi_layer
 
-    out = {}
+    out, skipped = {}, []
     for folder, target in fmi_layer.native_targets(fmi_version).items():
         path = fmi_layer.compile_native(folder, Path(dest_dir) / folder, fmi_version)
         if path is not None:
             out[folder] = path
         elif target["cc"] is None:
             raise fmi_layer.LayerBuildError("no C compiler found (set CC): the native FMUs need one")
-        elif not quiet:
-            print(f"cdl-fmu: {folder} skipped: no {target['cc']} (Debian: apt-get install {target['package']})",
-                  file=sys.stderr)
+        else:
+            skipped.append(target | {"folder": folder})
+    if skipped and not quiet:
+        print(f"cdl-fmu: {', '.join(t['folder'] for t in skipped)} skipped: no "
+              f"{', '.join(t['cc'] for t in skipped)} (Debian: apt-get install "
+              f"{' '.join(t['package'] for t in skipped)})", file=sys.stderr)
     return out
 
 

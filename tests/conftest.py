@@ -4,6 +4,11 @@ import pytest
 
 #: set by .ci/run: a test that skipped for a missing tool or package fails instead, so CI runs every test
 REQUIRE_ALL = "CDL_FMU_REQUIRE_ALL_TESTS"
+#: set by .ci/run for its run on a newcomer's machine (the optional tools hidden from PATH): a test may skip, but only
+#: with a reason that names the package to install
+BARE_MACHINE = "CDL_FMU_BARE_MACHINE"
+#: how a skip names what to install (tests/tools.py words it so)
+INSTALL_HINTS = ("apt-get install", "pip install")
 
 
 @pytest.fixture(scope="session")
@@ -47,10 +52,16 @@ def models(fmu_cache):
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_makereport(item, call):
-    """Under ``CDL_FMU_REQUIRE_ALL_TESTS=1`` every skip is a failure with the skip's reason."""
+    """Under ``CDL_FMU_REQUIRE_ALL_TESTS=1`` every skip is a failure with the skip's reason; under
+    ``CDL_FMU_BARE_MACHINE=1`` a skip that does not name the package to install is one."""
     outcome = yield
     rep = outcome.get_result()
-    if os.environ.get(REQUIRE_ALL) == "1" and rep.skipped and not hasattr(rep, "wasxfail"):
-        reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+    if not rep.skipped or hasattr(rep, "wasxfail"):
+        return
+    reason = rep.longrepr[2] if isinstance(rep.longrepr, tuple) else str(rep.longrepr)
+    if os.environ.get(REQUIRE_ALL) == "1":
         rep.outcome = "failed"
         rep.longrepr = f"{reason} ({REQUIRE_ALL}=1: every test must run)"
+    elif os.environ.get(BARE_MACHINE) == "1" and not any(h in reason for h in INSTALL_HINTS):
+        rep.outcome = "failed"
+        rep.longrepr = f"{reason} ({BARE_MACHINE}=1: a skip names the package that brings what it needs)"

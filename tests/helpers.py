@@ -96,7 +96,7 @@ def assert_cli_error(r, *needles):
 
 
 MPIEXEC = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
-needs_mpi = pytest.mark.skipif(MPIEXEC is None, reason="no mpiexec (install the 'mpi' extra: mpi4py and mpich)")
+needs_mpi = pytest.mark.skipif(MPIEXEC is None, reason="no mpiexec (pip install 'cdl-fmu[mpi]': mpi4py and mpich)")
 
 
 def mpirun(n, *args, timeout=300):

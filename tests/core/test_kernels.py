@@ -169,7 +169,7 @@ def test_without_numba_the_kernels_run_as_python_with_the_same_results():
     np.testing.assert_allclose(plain["W"], compiled["W"], rtol=1e-13, atol=1e-16)
 
 
-@pytest.mark.skipif(not jit.ENABLED, reason="Numba is not installed")
+@pytest.mark.skipif(not jit.ENABLED, reason="Numba is not installed (pip install numba)")
 def test_compiled_kernels_are_cached_under_the_core_hash():
     kernels.all_finite(np.zeros(3))
     d = jit.cache_dir()

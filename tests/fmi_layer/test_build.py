@@ -59,12 +59,18 @@ def test_layer_file_lists_every_variable_and_the_python(fmu_cache):
     assert var["Ku"][5:7] == ["1", "2.0"]
 
 
+def _without(monkeypatch, *missing):
+    """fmi_layer.cross_compiler as on a machine without the cross compilers of these binary folders (the others
+    as this machine has them)."""
+    real = fmi_layer.cross_compiler
+    monkeypatch.setattr(fmi_layer, "cross_compiler",
+                        lambda folder, fmi_version=2: None if folder in missing else real(folder, fmi_version))
+
+
 def test_a_native_build_without_mingw_builds_linux64_and_says_win64_was_skipped(tmp_path, monkeypatch, capsys):
     from cdl_fmu import build
 
-    real = fmi_layer.cross_compiler
-    monkeypatch.setattr(fmi_layer, "cross_compiler",
-                        lambda folder, fmi_version=2: None if folder == "win64" else real(folder, fmi_version))
+    _without(monkeypatch, "win64")
     fmu = build.build_fmu("EllipseReference", tmp_path, flavour="native")
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "win64 skipped" in err[0] and "apt-get install gcc-mingw-w64-x86-64" in err[0], err
@@ -73,18 +79,25 @@ def test_a_native_build_without_mingw_builds_linux64_and_says_win64_was_skipped(
     assert "binaries/linux64/EllipseReference.so" in names and not any(n.startswith("binaries/win64") for n in names)
 
 
-def test_an_fmi3_build_without_the_aarch64_compiler_says_so_in_one_line(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("missing, says", [(("aarch64-linux",), "aarch64-linux skipped"),
+                                           (("x86_64-windows", "aarch64-linux"), "x86_64-windows, aarch64-linux skipped")],
+                         ids=["aarch64", "aarch64-and-mingw"])
+def test_an_fmi3_build_without_cross_compilers_says_so_in_one_line(tmp_path, monkeypatch, capsys, missing, says):
+    """One line, whichever cross compilers are missing (a bare machine has neither mingw-w64 nor aarch64's), naming
+    every skipped binary and every package that would bring it."""
     from cdl_fmu import build
 
-    real = fmi_layer.cross_compiler
-    monkeypatch.setattr(fmi_layer, "cross_compiler",
-                        lambda folder, fmi_version=2: None if folder == "aarch64-linux" else real(folder, fmi_version))
+    _without(monkeypatch, *missing)
     fmu = build.build_fmu("EllipseReference", tmp_path, flavour="native", fmi_version=3)
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "aarch64-linux skipped" in err[0] and "apt-get install gcc-aarch64-linux-gnu" in err[0], err
+    packages = {"aarch64-linux": "gcc-aarch64-linux-gnu", "x86_64-windows": "gcc-mingw-w64-x86-64"}
+    assert len(err) == 1, err
+    assert says in err[0], err
+    assert all(packages[m] in err[0].split("apt-get install", 1)[1] for m in missing), err
     with zipfile.ZipFile(fmu) as zf:
         names = zf.namelist()
-    assert "binaries/x86_64-linux/EllipseReference.so" in names and not any("aarch64" in n for n in names)
+    assert "binaries/x86_64-linux/EllipseReference.so" in names
+    assert not any(m in n for n in names for m in missing)
 
 
 def test_unknown_flavours_and_missing_native_models_are_one_line(tmp_path):

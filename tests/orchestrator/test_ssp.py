@@ -71,7 +71,7 @@ def test_libcosim_runs_the_exported_ssp(ssp, tmp_path):
     test allows C h with C = 2.5 m/s, and 5 %.
     """
     libcosim = pytest.importorskip("libcosimpy.CosimExecution",
-                                   reason="libcosimpy is not installable here (binary wheels: Linux x86_64)")
+                                   reason="needs libcosimpy (pip install 'cdl-fmu[interop]'; binary wheels: Linux x86_64)")
     from libcosimpy.CosimObserver import CosimObserver
 
     ex = libcosim.CosimExecution.from_ssp_file(str(ssp), step_size=int(1e6))
