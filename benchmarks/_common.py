@@ -9,7 +9,6 @@ from orchestrator.fleet import run_cosim_phase
 from orchestrator.fmu_cache import load_models
 from orchestrator.scenario import builtin, with_overrides
 
-
 #: a trivial PythonFMU slave (one input, one output, a do_step that copies one to the other): the
 #: FMI-call floor of floor.py, and the per-call cost of hosts.py
 TRIVIAL = textwrap.dedent('''

@@ -22,9 +22,9 @@ from pathlib import Path
 
 from _common import TRIVIAL, scenario, time_cosim
 
+from orchestrator.fleet import phase_structure
 from orchestrator.fmi_master.compiled import CompiledLoop
 from orchestrator.fmi_master.execution import Execution
-from orchestrator.fleet import phase_structure
 from orchestrator.fmu_cache import load_models
 from orchestrator.scenario import with_overrides
 

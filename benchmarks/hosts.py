@@ -29,7 +29,6 @@ HERE = Path(__file__).resolve().parent
 
 from _common import TRIVIAL  # noqa: E402 (the floor's slave, built twice here)
 
-
 FMPY = textwrap.dedent('''
     import ctypes, sys, time
     from fmpy import read_model_description, extract
@@ -131,9 +130,11 @@ def main():
         for rnd in range(1, args.rounds + 1):
             for label, fmu, model, vin, vout in fmus:
                 recipe = "PythonFMU" in label
-                for hname, run in (("C host", lambda: c_run(host, fmu, model, vin, vout, args.steps, tmp, recipe)),
-                                   ("fmpy", lambda: py_run(fmu, model, vin, vout, args.steps))):
-                    r = run()
+                for hname in ("C host", "fmpy"):
+                    if hname == "C host":
+                        r = c_run(host, fmu, model, vin, vout, args.steps, tmp, recipe)
+                    else:
+                        r = py_run(fmu, model, vin, vout, args.steps)
                     us = parse(r)
                     key = (label, hname)
                     exits.setdefault(key, []).append(r.returncode)
@@ -145,10 +146,12 @@ def main():
         print()
         print("| FMU | C host [us/FMU-step] | fmpy [us/FMU-step] | C host / fmpy | exit statuses (C host; fmpy) |")
         print("|---|---|---|---|---|")
+        def fmt(v):
+            return f"{v:.2f}" if v is not None else "failed"
+
         for label, *_ in fmus:
             c, p = best.get((label, "C host")), best.get((label, "fmpy"))
             ratio = f"{c / p:.2f}" if c and p else "-"
-            fmt = lambda v: f"{v:.2f}" if v is not None else "failed"
             print(f"| {label}{' (with LD_PRELOAD, PYTHONHOME, PYTHONPATH in the C host)' if 'PythonFMU' in label else ''} "
                   f"| {fmt(c)} | {fmt(p)} | {ratio} | {exits[(label, 'C host')]}; {exits[(label, 'fmpy')]} |")
 

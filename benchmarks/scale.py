@@ -13,8 +13,8 @@ import gc
 
 from _common import rss_mib, scenario, time_cosim
 
-from orchestrator.fmu_cache import load_models
 from orchestrator.fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
+from orchestrator.fmu_cache import load_models
 from orchestrator.scenario import with_overrides
 
 

@@ -124,8 +124,7 @@ def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary
     """
     from pythonfmu.builder import FmuBuilder
 
-    from . import archive
-    from . import fmi_layer
+    from . import archive, fmi_layer
 
     check_flavour(flavour, fmi_version=fmi_version)
     script, dest = Path(script), Path(dest)

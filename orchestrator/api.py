@@ -260,8 +260,8 @@ def check_monolithic(rs: ResolvedScenario, fmus: Optional[Path], quiet: bool) ->
 def load_cosim_models(rs: ResolvedScenario, fmus: Optional[Path], dist, quiet: bool) -> dict:
     """The FMUs of every role (built into the cache first if needed; on MPI ranks, by rank 0 alone). Says so
     when their kernels are about to be compiled."""
-    from cdl_fmu.fmi_layer import bundle_package
     from cdl_fmu.core.jit import first_compile
+    from cdl_fmu.fmi_layer import bundle_package
 
     from .fmu_cache import load_models
 

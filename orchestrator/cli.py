@@ -206,9 +206,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_build(args) -> int:
-    from cdl_fmu.build import build_all, validate
-
-    from cdl_fmu.build import NoNativeFlavour
+    from cdl_fmu.build import NoNativeFlavour, build_all, validate
 
     from .fmi_master.errors import BadInput
 

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-
 from cdl_fmu.build import build_templated
 from cdl_fmu.slaves.interface import N_OMEGA, N_V
 

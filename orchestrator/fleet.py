@@ -12,11 +12,11 @@ from cdl_fmu.core.evaluation import PhaseEvaluator, evaluation_rows, evaluation_
 from cdl_fmu.core.kernels import body_errors, body_errors_rows
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import SIGNALS
+from cdl_fmu.results import PhaseResult, series_columns
 from cdl_fmu.slaves.interface import CONTROLLER as CONTROLLER_VARS
-from cdl_fmu.slaves.interface import N, SENSOR_INTEGERS, set_by_master
 from cdl_fmu.slaves.interface import OBSERVER as OBSERVER_VARS
 from cdl_fmu.slaves.interface import PLANT as PLANT_VARS
-from cdl_fmu.results import PhaseResult, series_columns
+from cdl_fmu.slaves.interface import SENSOR_INTEGERS, N, set_by_master
 
 from .fmi_master.execution import Execution
 from .fmi_master.loader import FmuModel

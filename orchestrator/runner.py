@@ -14,8 +14,8 @@ from cdl_fmu.core.metrics import weight_norm1, weight_spread
 from cdl_fmu.monolithic import simulate_phase
 from cdl_fmu.results import PhaseResult
 
-from .fmi_master.master import RunAborted
 from .fmi_master.errors import BadInput
+from .fmi_master.master import RunAborted
 from .outputs import clear_own_outputs, write_csv, write_json, write_toml
 from .scenario import ResolvedScenario
 from .weights import load_weights, save_weights

@@ -32,6 +32,7 @@ from cdl_fmu.slaves import FMU_OF_ROLE
 from cdl_fmu.slaves.interface import CONTROLLER as CONTROLLER_VARS
 from cdl_fmu.slaves.interface import OBSERVER as OBSERVER_VARS
 from cdl_fmu.slaves.interface import PLANT as PLANT_VARS
+
 from .fmi_master.errors import BadInput
 from .fmi_master.execution import FORMER_LOOP_NAMES
 

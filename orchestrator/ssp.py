@@ -23,14 +23,14 @@ from cdl_fmu.core.fleet import whole_steps
 from cdl_fmu.slaves import FMU_OF_ROLE
 from cdl_fmu.slaves.interface import N
 
-from .fmi_master.execution import Execution
 from .fleet import NSUM_NAMES, W_NAMES, phase_structure
+from .fmi_master.errors import BadInput, InitializationError, InterfaceError
+from .fmi_master.execution import Execution
 from .fmi_master.master import Connection, RunAborted
 from .fmi_master.observers import ProgressReport, Recorder, StopCheck, observers
+from .fmi_master.structure import Component, SystemStructure
 from .outputs import write_csv, write_json
 from .scenario import ResolvedScenario
-from .fmi_master.structure import Component, SystemStructure
-from .fmi_master.errors import BadInput, InitializationError, InterfaceError
 
 __all__ = ["export_ssp", "SspError", "read_ssp_system"]
 

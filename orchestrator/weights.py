@@ -11,6 +11,7 @@ import numpy as np
 
 from cdl_fmu.core.params import LatticeParams
 from cdl_fmu.core.rbf import centres
+
 from .fmi_master.errors import BadInput
 
 __all__ = ["WeightsError", "save_weights", "load_weights", "read_npz", "checked_W_bar", "FORMAT"]

@@ -41,8 +41,8 @@ def native3_fmus(fmu_cache):
 
 @pytest.fixture(scope="session")
 def models(fmu_cache):
-    from orchestrator.fmu_cache import ROLES
     from orchestrator.fmi_master.loader import load_model
+    from orchestrator.fmu_cache import ROLES
 
     loaded = {role: load_model(fmu_cache / f"{name}.fmu", name) for role, name in ROLES.items()}
     yield loaded

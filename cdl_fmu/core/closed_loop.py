@@ -24,8 +24,16 @@ import numpy as np
 from .evaluation import EVAL_SIGNALS, _add_squares, evaluation_signals
 from .integrators import rk4_combine
 from .jit import jit
-from .kernels import all_finite, controller, controller_outputs, friction, observer, observer_outputs, \
-    reference_outputs, vehicle
+from .kernels import (
+    all_finite,
+    controller,
+    controller_outputs,
+    friction,
+    observer,
+    observer_outputs,
+    reference_outputs,
+    vehicle,
+)
 from .learning import weight_law_linear_form, window_segment
 from .metrics import weight_norm1
 from .observer import observer_field

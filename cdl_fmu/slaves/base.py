@@ -25,12 +25,16 @@ from xml.etree.ElementTree import Element, SubElement
 
 import numpy as np
 from pythonfmu import Fmi2Slave as _PythonFmuSlave
-
-from cdl_fmu.core.kernels import all_finite
-from cdl_fmu.slaves.interface import BASE_UNITS, DEFAULT_STEP, UNITS
-from cdl_fmu.slaves.interface import Var  # noqa: F401 (re-exported: slave scripts declare with it)
 from pythonfmu.enums import Fmi2Causality, Fmi2Status, Fmi2Variability
 from pythonfmu.variables import Integer, Real, String
+
+from cdl_fmu.core.kernels import all_finite
+from cdl_fmu.slaves.interface import (
+    BASE_UNITS,
+    DEFAULT_STEP,
+    UNITS,
+    Var,  # noqa: F401 (re-exported: slave scripts declare with it)
+)
 
 __all__ = ["Var", "TableSlave", "FmuInputError"]
 

@@ -16,8 +16,8 @@ from cdl_fmu.core.metrics import weight_norm1
 from cdl_fmu.core.params import ControllerParams, LatticeParams, ParameterError, VehicleParams, as_array
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.slaves.base import TableSlave as Fmi2Slave
-from cdl_fmu.slaves.interface import MODES, N, N_OMEGA, N_V  # noqa: F401 (N_V, N_OMEGA: the lattice of this FMU)
 from cdl_fmu.slaves.interface import CONTROLLER as VARIABLES
+from cdl_fmu.slaves.interface import MODES, N_OMEGA, N_V, N  # noqa: F401 (N_V, N_OMEGA: the lattice of this FMU)
 
 
 class CdlController(Fmi2Slave):

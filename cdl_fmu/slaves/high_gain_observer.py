@@ -2,8 +2,8 @@
 from cdl_fmu.core.kernels import observer_outputs, observer_step
 from cdl_fmu.core.observer import observer_init, rk4_stable_step
 from cdl_fmu.core.params import ObserverParams, as_array
-from cdl_fmu.slaves.base import TableSlave as Fmi2Slave
 from cdl_fmu.slaves.base import FmuInputError
+from cdl_fmu.slaves.base import TableSlave as Fmi2Slave
 from cdl_fmu.slaves.interface import OBSERVER as VARIABLES
 
 

@@ -17,8 +17,7 @@ from cdl_fmu.core.integrators import rk4_step
 from cdl_fmu.core.learning import WBarAccumulator, weight_updating_law
 from cdl_fmu.core.metrics import weight_norm1
 from cdl_fmu.core.observer import observer_rhs, saturate_estimates
-from cdl_fmu.core.params import (ControllerParams, FrictionParams, LatticeParams, ObserverParams, VehicleParams,
-                                 as_array)
+from cdl_fmu.core.params import ControllerParams, FrictionParams, LatticeParams, ObserverParams, VehicleParams, as_array
 from cdl_fmu.core.rbf import centres, rbf_regressor
 from cdl_fmu.core.reference import PAPER_REFERENCES, ellipse_signals
 from cdl_fmu.core.unicycle import H_true, unicycle_rhs, wheel_to_body

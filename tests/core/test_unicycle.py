@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from cdl_fmu.core.params import FrictionParams, VehicleParams
-from cdl_fmu.core.unicycle import JTB, JTB_inv, Cbar_u, Fbar, H_true, body_to_wheel, unicycle_rhs, wheel_to_body
+from cdl_fmu.core.unicycle import JTB, Cbar_u, Fbar, H_true, JTB_inv, body_to_wheel, unicycle_rhs, wheel_to_body
 
 P = VehicleParams()
 F = FrictionParams()

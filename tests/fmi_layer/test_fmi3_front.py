@@ -8,6 +8,7 @@ import zipfile
 import pytest
 
 from cdl_fmu import build
+
 from ..hosts import hostlib
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")

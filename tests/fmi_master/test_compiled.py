@@ -4,12 +4,12 @@ aborts, a stop within a block, and the interpreted loop where no compiler exists
 import numpy as np
 import pytest
 
+from orchestrator.fleet import phase_structure, run_cosim_phase
 from orchestrator.fmi_master import compiled
 from orchestrator.fmi_master.execution import Execution
-from orchestrator.fleet import phase_structure, run_cosim_phase
-from orchestrator.fmu_cache import load_models
 from orchestrator.fmi_master.master import RunAborted
 from orchestrator.fmi_master.observers import ProgressReport, Recorder, StopCheck
+from orchestrator.fmu_cache import load_models
 from orchestrator.scenario import builtin, parse, with_overrides
 
 pytestmark = pytest.mark.integration

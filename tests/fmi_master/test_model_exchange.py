@@ -63,8 +63,8 @@ def test_every_output_file_is_what_a_cosimulation_run_writes(runs, tmp_path, nat
     cs = sorted(p.name for p in (tmp_path / "cs").iterdir())
     assert sorted(p.name for p in runs["compiled"].iterdir()) == cs
     for f in ("learning.csv", "experience.csv"):
-        head = lambda d: (d / f).read_text().splitlines()[0]  # noqa: E731
-        assert head(runs["compiled"]) == head(tmp_path / "cs"), f
+        assert [(d / f).read_text().splitlines()[0] for d in (runs["compiled"], tmp_path / "cs")] == \
+            [(runs["compiled"] / f).read_text().splitlines()[0]] * 2, f
 
 
 @pytest.mark.parametrize("args, needle", [

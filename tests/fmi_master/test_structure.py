@@ -6,8 +6,8 @@ import pytest
 from orchestrator.fleet import W_NAMES, phase_structure
 from orchestrator.fmi_master.master import Connection, RunAborted, run_loop
 from orchestrator.fmi_master.observers import ProgressReport, Recorder, StopCheck, sample_steps
-from orchestrator.scenario import builtin
 from orchestrator.fmi_master.structure import SystemStructure
+from orchestrator.scenario import builtin
 
 
 @pytest.fixture(scope="module")

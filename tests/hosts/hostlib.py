@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Dict
 
 from orchestrator.fmu_cache import ROLES  # role -> model of the closed loop
+
 #: every FMU we ship: the loop's four and the sensor
 ALL = dict(ROLES, sensor="PoseSensor")
 #: the FMUs of each flavour, by role

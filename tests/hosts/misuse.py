@@ -15,9 +15,23 @@ from pathlib import Path
 
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import calloc, free
-from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2Boolean, fmi2EventInfo, fmi2ModelExchange, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2CoSimulation, fmi2FMUstate, fmi2Integer,
-                       fmi2Real, fmi2String, fmi2ValueReference)
+from fmpy.fmi2 import (
+    FMU2Model,
+    FMU2Slave,
+    fmi2Boolean,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2CoSimulation,
+    fmi2EventInfo,
+    fmi2FMUstate,
+    fmi2Integer,
+    fmi2ModelExchange,
+    fmi2Real,
+    fmi2String,
+    fmi2ValueReference,
+)
 from fmpy.logging import addLoggerProxy
 
 OK, WARNING, DISCARD, ERROR, FATAL = 0, 1, 2, 3, 4

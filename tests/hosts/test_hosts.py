@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from . import hostlib
 from ..tools import ecos_env
+from . import hostlib
 from .hostlib import ALL, CLEAN_ENV, HIDE_CDL_FMU, step_each
 
 pytestmark = pytest.mark.integration

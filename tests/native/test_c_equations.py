@@ -8,9 +8,8 @@ import pytest
 
 from cdl_fmu.core import kernels as K
 from cdl_fmu.core.observer import rk4_stable_step
-from cdl_fmu.core.params import ObserverParams
+from cdl_fmu.core.params import LatticeParams, ObserverParams
 from cdl_fmu.core.rbf import centres
-from cdl_fmu.core.params import LatticeParams
 from cdl_fmu.native import compile_core_library
 
 RTOL = 1e-12

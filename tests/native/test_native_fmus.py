@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.fmu_cache import ROLES
 from orchestrator.fmi_master.loader import FmuCallError, Instance, load_model
+from orchestrator.fmu_cache import ROLES
 
 from ..helpers import start_instance as _start
 

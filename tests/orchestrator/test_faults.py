@@ -11,7 +11,8 @@ import pytest
 
 from cdl_fmu.build import build_script
 
-from ..helpers import FAULTY, assert_bad, cli, faulty_scenario as _scenario
+from ..helpers import FAULTY, assert_bad, cli
+from ..helpers import faulty_scenario as _scenario
 
 pytestmark = pytest.mark.integration
 

@@ -10,8 +10,7 @@ import pytest
 
 from orchestrator.sweep import SweepError, parse_set
 
-from ..helpers import cli
-from ..helpers import MPIEXEC, mpirun, needs_mpi
+from ..helpers import MPIEXEC, cli, mpirun, needs_mpi
 
 pytestmark = pytest.mark.integration
 GRID = ["--set", "observer.eps=0.005,0.02", "--set", "controller.Ku=1,2"]

@@ -56,7 +56,9 @@ def test_noise_mean_and_standard_deviation_match_the_parameters(sensor):
 
 def test_exact_without_noise_every_step_no_latency(sensor):
     inst = _start(sensor, "exact")
-    pose = lambda k: (math.sin(0.01 * k), 0.3 * k * H, 0.1 * k)
+    def pose(k):
+        return math.sin(0.01 * k), 0.3 * k * H, 0.1 * k
+
     y = _run(inst, 300, pose)
     inst.terminate_and_free()
     assert np.array_equal(y, np.array([pose(k) for k in range(300)]))  # bit for bit: the sensor is transparent
@@ -71,7 +73,9 @@ def test_sample_and_hold_between_samples(sensor):
 
 def test_quantization(sensor):
     inst = _start(sensor, "quant", {"quant_x": 0.01, "quant_theta": 0.05})
-    pose = lambda k: (0.0123 * k, 0.777, 0.0314 * k)
+    def pose(k):
+        return 0.0123 * k, 0.777, 0.0314 * k
+
     y = _run(inst, 100, pose)
     inst.terminate_and_free()
     p = np.array([pose(k) for k in range(100)])
@@ -117,7 +121,9 @@ def test_common_random_numbers_across_noise_levels(sensor):
 def test_state_restore_continues_the_same_random_stream(sensor):
     params, ints = {"noise_std_x": 0.05, "noise_std_theta": 0.01, "period": 3 * H, "quant_y": 0.01}, {"seed": 9,
                                                                                                       "latency": 2}
-    pose = lambda k: (0.01 * k, 0.002 * k, 0.0)
+    def pose(k):
+        return 0.01 * k, 0.002 * k, 0.0
+
     inst = _start(sensor, "st", params, ints)
     _run(inst, 100, pose)
     state = inst.fmu.getFMUstate()

@@ -11,8 +11,8 @@ from cdl_fmu.core.params import ControllerParams, FrictionParams, LatticeParams,
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import PAPER_REFERENCES, ellipse_signals
 from cdl_fmu.core.unicycle import H_true, body_to_wheel, unicycle_rhs, wheel_to_body
-from orchestrator.fmu_cache import ROLES
 from orchestrator.fmi_master.loader import FmuCallError, Instance
+from orchestrator.fmu_cache import ROLES
 
 from ..helpers import start_instance as _start
 from ..hosts.hostlib import HIDE_CDL_FMU, step_each
@@ -51,7 +51,7 @@ def test_plant_against_core(models):
         p.set_values({"tau_right": tau[0], "tau_left": tau[1]})
         p.fmu.doStep(k * H, H)
         tb = np.array(wheel_to_body(*tau, vp))
-        x = rk4_step(lambda t, s: unicycle_rhs(s, tb, vp, fp), k * H, x, H)
+        x = rk4_step(lambda t, s, tb=tb: unicycle_rhs(s, tb, vp, fp), k * H, x, H)
     out = p.get_values(["x", "y", "theta", "v", "omega", "H_v", "H_omega"])
     np.testing.assert_allclose(out[:5], x, rtol=1e-13, atol=1e-15)
     np.testing.assert_allclose(out[5:], H_true(x[3], x[4], vp, fp), rtol=1e-13)
@@ -68,7 +68,7 @@ def test_observer_against_core_and_initialised_from_first_measurement(models):
         pose = np.array([1.0 + 0.001 * k, 2.0, 0.4 + 0.0005 * k])
         o.set_values(dict(zip(("x", "y", "theta"), pose)))
         o.fmu.doStep(k * H, H)
-        xh = rk4_step(lambda t, s: observer_rhs(s, pose, op), k * H, xh, H)
+        xh = rk4_step(lambda t, s, pose=pose: observer_rhs(s, pose, op), k * H, xh, H)
     np.testing.assert_allclose(o.get_values(["theta_hat", "omega_hat", "p_x_hat", "v_hat"]), xh, rtol=1e-12)
     o.terminate_and_free()
 
