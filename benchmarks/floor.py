@@ -98,7 +98,7 @@ def fmi_calls_per_vehicle_step(rs, models, duration=0.05) -> float:
     """Count the master's bulk get/set and doStep calls in a short run (a separate, untimed run: the
     counting wrappers cost time)."""
     from orchestrator.fleet import run_cosim_phase
-    from orchestrator.fmi_master.loader import Instance
+    from orchestrator.fmi_master.instances import Instance2 as Instance
 
     calls = [0]
     originals = {m: getattr(Instance, m) for m in ("reader", "writer", "stepper")}

@@ -38,10 +38,12 @@ def fleet_arrays(fleet: FleetSetup, references, beta: Optional[float] = None) ->
     ctrl = rows("controller")
     if beta is not None:
         ctrl[:, _BETA] = beta
-    A = np.ascontiguousarray(fleet.adjacency, dtype=float)
+    g = fleet.graph
     mu = centres(fleet.lattice)
     return FleetArrays(rows("plant"), rows("friction"), rows("known"), rows("observer"), ctrl,
-                       np.ascontiguousarray([as_array(r) for r in references], dtype=float), A, A.sum(axis=1),
+                       np.ascontiguousarray([as_array(r) for r in references], dtype=float),
+                       np.ascontiguousarray(g.indptr, dtype=np.int64), np.ascontiguousarray(g.indices, dtype=np.int64),
+                       np.ascontiguousarray(g.weights, dtype=float), g.degree(),
                        np.ascontiguousarray(mu), np.ascontiguousarray(mu[:, 0]), np.ascontiguousarray(mu[:, 1]),
                        float(fleet.lattice.sigma))
 

@@ -15,14 +15,23 @@ import numpy as np
 from .core.evaluation import EVAL_SIGNALS
 from .slaves.interface import CONTROLLER, OBSERVER, PLANT, REFERENCE, SENSOR, recorded_outputs
 
-__all__ = ["PhaseResult", "series_columns", "PLANT_OUT", "OBSERVER_OUT", "REFERENCE_OUT", "CONTROLLER_OUT",
-           "SENSOR_OUT"]
+__all__ = ["PhaseResult", "series_columns", "vehicle_columns", "PLANT_OUT", "OBSERVER_OUT", "REFERENCE_OUT",
+           "CONTROLLER_OUT", "SENSOR_OUT"]
 
 PLANT_OUT = recorded_outputs(PLANT)
 OBSERVER_OUT = recorded_outputs(OBSERVER)
 REFERENCE_OUT = recorded_outputs(REFERENCE)
 CONTROLLER_OUT = recorded_outputs(CONTROLLER)
 SENSOR_OUT = recorded_outputs(SENSOR)
+
+
+def vehicle_columns(sensor: bool = False) -> list:
+    """One vehicle's recorded columns by role, ``<role>.<variable>`` (``plant.x``, ...), then its derived signals
+    (``tracking_error``, ...): the columns of the long (one row per time and vehicle) form of a series, in the
+    order of :func:`series_columns`' columns of each vehicle."""
+    return ([f"plant.{v}" for v in PLANT_OUT] + ([f"sensor.{v}" for v in SENSOR_OUT] if sensor else [])
+            + [f"observer.{v}" for v in OBSERVER_OUT] + [f"reference.{v}" for v in REFERENCE_OUT]
+            + [f"controller.{v}" for v in CONTROLLER_OUT] + list(EVAL_SIGNALS))
 
 
 def series_columns(n: int, vehicles=None, sensor: bool = False) -> list:

@@ -13,7 +13,7 @@ from typing import List, Optional
 from cdl_fmu.slaves import FLAVOURS
 
 from .fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
-from .fmi_master.master import RunAborted
+from .fmi_master.errors import RunAborted
 
 __all__ = ["main"]
 
@@ -377,7 +377,8 @@ def _cmd_run(args) -> int:
             raise ScenarioError("--distributed runs the co-simulation engine only")
         from cdl_fmu.slaves.interface import N
 
-        dist = Distribution(rs.fleet.adjacency, 2 * N)
+        g = rs.fleet.graph
+        dist = Distribution(g.n, g.indptr, g.indices, 2 * N)
         args.quiet = args.quiet or not dist.root
     models = None
     if args.engine == "monolithic":

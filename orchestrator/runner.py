@@ -14,8 +14,7 @@ from cdl_fmu.core.metrics import weight_norm1, weight_spread
 from cdl_fmu.monolithic import simulate_phase
 from cdl_fmu.results import PhaseResult
 
-from .fmi_master.errors import BadInput
-from .fmi_master.master import RunAborted
+from .fmi_master.errors import BadInput, RunAborted
 from .outputs import clear_own_outputs, write_csv, write_json, write_toml
 from .scenario import ResolvedScenario
 from .weights import load_weights, save_weights
@@ -209,7 +208,7 @@ class _RunRecord:
         if ph.learning and res.complete:
             fleet = self.rs.fleet
             name = "weights.npz" if ph.key == "learning" else f"weights_{ph.key.split('_', 1)[1]}.npz"
-            save_weights(self.out_dir / name, res.W_bar, res.W_final, fleet.lattice, fleet.adjacency, fleet.step,
+            save_weights(self.out_dir / name, res.W_bar, res.W_final, fleet.lattice, fleet.graph, fleet.step,
                          ph.duration, fleet.window, self.engine)
 
     def end(self, wall: float, reason: str = "") -> None:

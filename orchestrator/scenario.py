@@ -17,7 +17,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
 from cdl_fmu.core.fleet import FleetSetup, InitialState, VehicleSetup, whole_steps
-from cdl_fmu.core.graph import GraphError, adjacency_from_edges, check_assumption1, ring_with_chords
+from cdl_fmu.core.graph import Graph, GraphError, check_assumption1, graph_from_adjacency, graph_from_edges, ring_with_chords
 from cdl_fmu.core.params import (
     ControllerParams,
     FrictionParams,
@@ -82,7 +82,7 @@ class Simulation(_Strict):
         return FORMER_LOOP_NAMES.get(value, value) if isinstance(value, str) else value
 
 
-class Graph(_Strict):
+class GraphTable(_Strict):
     edges: Optional[List[Tuple[int, int]]] = None
     weights: Optional[List[float]] = None
     adjacency: Optional[List[List[float]]] = None
@@ -184,7 +184,7 @@ class Scenario(_Strict):
     description: str = ""
     kind: Literal["standard", "ablation"] = "standard"
     simulation: Simulation = Field(default_factory=Simulation)
-    graph: Graph
+    graph: GraphTable
     parameters: Overrides = Field(default_factory=Overrides)
     vehicles: List[Vehicle] = Field(min_length=1)
     experience: Experience = Field(default_factory=Experience)
@@ -232,20 +232,23 @@ class ResolvedScenario:
         return p if p.is_absolute() else (self.base_dir / p)
 
     def to_toml_dict(self) -> dict:
-        """Fully resolved scenario: every default explicit, per-vehicle parameter tables complete."""
+        """Fully resolved scenario: every default explicit in the fleet-wide tables ([parameters], [sensor]), each
+        vehicle with the values of its own, the graph as its edges. Its size follows what the scenario gives (a
+        large fleet of alike vehicles is one table, not one per vehicle)."""
         d = self.model.model_dump(mode="python", exclude_none=True)
-        d["parameters"] = {"plant": {}, "observer": {}, "controller": {}}
+        d["parameters"] = {g: {**PARAMETERS[g], **getattr(self.model.parameters, g)}
+                           for g in ("plant", "observer", "controller")}
         d["experience"] = {"assignment": [a + 1 for a in self.fleet.assignment]}
-        for i, v in enumerate(d["vehicles"]):
-            v["parameters"] = {"plant": self.plant[i], "observer": self.observer[i],
-                               "controller": self.controller[i]}
-            if self.sensor is not None:
-                v["sensor"] = {k: val for k, val in self.sensor[i].items() if k != "stream"}
+        for v in d["vehicles"]:
+            own = {g: t for g, t in v.get("parameters", {}).items() if t}
+            if own:
+                v["parameters"] = own
+            else:
+                v.pop("parameters", None)
         if self.sensor is not None:
-            d["sensor"] = {}
-        g = d["graph"]
-        if "edges" in g:
-            g["edges"] = [list(e) for e in g["edges"]]
+            table = {f: getattr(SensorParams(), f) for f in SensorParams.__dataclass_fields__ if f != "stream"}
+            d["sensor"] = self.model.sensor.apply(table)
+        d["graph"] = graph_table(self.fleet.graph)
         # FMU paths made absolute: the resolved file lives elsewhere (in the output folder)
         fm = {}
         for k, v in d.get("fmus", {}).items():
@@ -265,6 +268,15 @@ class ResolvedScenario:
         return d
 
 
+def graph_table(graph: Graph) -> dict:
+    """The scenario file's [graph] of a graph: its edges (1-based), and their weights unless every one is 1."""
+    i, j, w = graph.edges()
+    table = {"edges": np.column_stack([i + 1, j + 1]).tolist()}
+    if not np.all(w == 1.0):
+        table["weights"] = w.tolist()
+    return table
+
+
 def _format_validation(source: str, err: ValidationError) -> str:
     e = err.errors()[0]
     loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
@@ -276,26 +288,30 @@ def _format_validation(source: str, err: ValidationError) -> str:
     return f"{source}: {loc}: {msg}"
 
 
-def _adjacency(model: Scenario, n: int) -> np.ndarray:
+def _graph(model: Scenario, n: int) -> Graph:
+    """The scenario's graph (its edges, or a small adjacency matrix), checked against Assumption 1."""
     g = model.graph
     if g.edges is not None:
-        for k, (i, j) in enumerate(g.edges):
-            for x in (i, j):
-                if not 1 <= x <= n:
-                    raise GraphError(f"edges.{k}: vehicle {x} does not exist (vehicles are 1..{n})")
-        A = adjacency_from_edges(n, [(i - 1, j - 1) for i, j in g.edges], g.weights)
+        e = np.array(g.edges, dtype=np.int64).reshape(-1, 2)
+        bad = np.flatnonzero(((e < 1) | (e > n)).any(axis=1))
+        if len(bad):
+            k = int(bad[0])
+            x = int(e[k, 0] if not 1 <= e[k, 0] <= n else e[k, 1])
+            raise GraphError(f"edges.{k}: vehicle {x} does not exist (vehicles are 1..{n})")
+        graph = graph_from_edges(n, e - 1, g.weights)
     else:
         A = np.array(g.adjacency, dtype=float)
         if A.shape != (n, n):
             raise GraphError(f"adjacency is {A.shape[0]}x{A.shape[1] if A.ndim == 2 else '?'} for {n} vehicles")
-    return check_assumption1(A)
+        graph = graph_from_adjacency(A)
+    return check_assumption1(graph)
 
 
 def resolve(model: Scenario, source: str, base_dir: Path) -> ResolvedScenario:
     """Validate the cross-field rules and build the engines' view of a scenario."""
     n = len(model.vehicles)
     try:
-        A = _adjacency(model, n)
+        graph = _graph(model, n)
     except GraphError as exc:
         raise ScenarioError(f"{source}: graph: {exc}") from None
     plant, observer, controller = (_tables(model, group) for group in ("plant", "observer", "controller"))
@@ -323,7 +339,7 @@ def resolve(model: Scenario, source: str, base_dir: Path) -> ResolvedScenario:
     fleet = FleetSetup(
         vehicles=tuple(vehicles),
         references=tuple(EllipseParams(**r) for r in reference),
-        adjacency=A, lattice=lattice, step=sim.step, t_learn=sim.t_learn, t_exp=sim.t_exp,
+        graph=graph, lattice=lattice, step=sim.step, t_learn=sim.t_learn, t_exp=sim.t_exp,
         window=sim.wbar_window, assignment=tuple(a - 1 for a in assignment),
     )
     return ResolvedScenario(model, source, base_dir, fleet, plant, observer, controller, reference,
@@ -332,9 +348,10 @@ def resolve(model: Scenario, source: str, base_dir: Path) -> ResolvedScenario:
 
 def _tables(model: Scenario, group: str) -> List[Dict[str, float]]:
     """Each vehicle's complete parameter table of one FMU group: the defaults, the fleet-wide overrides, the
-    vehicle's own."""
-    return [{**PARAMETERS[group], **getattr(model.parameters, group), **getattr(v.parameters, group)}
-            for v in model.vehicles]
+    vehicle's own. The vehicles without parameters of their own share one table (read only), so a large fleet
+    holds one table, not one per vehicle."""
+    fleet_wide = {**PARAMETERS[group], **getattr(model.parameters, group)}
+    return [{**fleet_wide, **own} if (own := getattr(v.parameters, group)) else fleet_wide for v in model.vehicles]
 
 
 def _check_timing_and_assignment(model: Scenario, source: str, n: int) -> List[int]:

@@ -23,12 +23,11 @@ from cdl_fmu.core.fleet import whole_steps
 from cdl_fmu.slaves import FMU_OF_ROLE
 from cdl_fmu.slaves.interface import N
 
-from .fleet import NSUM_NAMES, W_NAMES, phase_structure
-from .fmi_master.errors import BadInput, InitializationError, InterfaceError
+from .fleet import NSUM_NAMES, ROLES_IN_ORDER, W_NAMES, fleet_connections, phase_structure
+from .fmi_master.errors import BadInput, InitializationError, InterfaceError, RunAborted
 from .fmi_master.execution import Execution
-from .fmi_master.master import Connection, RunAborted
 from .fmi_master.observers import ProgressReport, Recorder, StopCheck, observers
-from .fmi_master.structure import Component, SystemStructure
+from .fmi_master.structure import Component, Connection, SystemStructure
 from .outputs import write_csv, write_json
 from .scenario import ResolvedScenario
 
@@ -75,23 +74,34 @@ def ssp_structure(rs: ResolvedScenario, phase: str, W_bar=None) -> SystemStructu
     ``a[i,j]``) with plain connections. It is what :func:`export_ssp` writes and :func:`read_ssp_structure`
     gives back."""
     fleet = rs.fleet
-    n, A = fleet.n, fleet.adjacency
+    n, g = fleet.n, fleet.graph
     sim = rs.model.simulation
     learning = phase == "learning"
     duration = sim.t_learn if learning else sim.t_exp
     refs = rs.reference if learning else [rs.experience_reference(i) for i in range(n)]
     st = phase_structure(rs, duration, learning=learning, references=refs, W_learned=W_bar)
-    comps = [Component(c.name, f"resources/{FMU_OF_ROLE[c.model]}.fmu", {k: float(v) for k, v in c.reals.items()},
-                       integers=dict(c.integers), strings=dict(c.strings)) for c in st.components]
-    cons = list(st.connections)
+    groups = {gr.name: gr for gr in st.groups}
+    comps = []
+    for k in range(n):  # vehicle by vehicle, each vehicle's components in its columns' order
+        for role in ROLES_IN_ORDER:
+            if role in groups:
+                c = groups[role].component(k)
+                comps.append(Component(c.name, f"resources/{FMU_OF_ROLE[role]}.fmu", c.reals, c.integers,
+                                       c.strings))
+    cons = fleet_connections(n, sensor=rs.sensor is not None)
     if learning:
+        # the exchange FMU's interface is the adjacency a[i,j]: n^2 parameters, each set (0 off the edges)
+        i, j, w = g.edges()
+        a = {}
+        for x, y, v in zip(i.tolist(), j.tolist(), w.tolist()):
+            a[(x, y)] = a[(y, x)] = v
         comps.append(Component(EXCHANGE, f"resources/LaplacianExchange{n}.fmu",
-                               {f"a[{i + 1},{j + 1}]": float(A[i, j]) for i in range(n) for j in range(n)}))
+                               {f"a[{x + 1},{y + 1}]": a.get((x, y), 0.0) for x in range(n) for y in range(n)}))
         for i in range(1, n + 1):
             ins, outs = exchange_names(i)
             cons += [Connection(f"controller_{i}.{w}", f"{EXCHANGE}.{x}") for w, x in zip(W_NAMES, ins)]
             cons += [Connection(f"{EXCHANGE}.{x}", f"controller_{i}.{s}") for x, s in zip(outs, NSUM_NAMES)]
-    return SystemStructure(comps, cons, step=sim.step, stop_time=duration)
+    return SystemStructure.of(comps, cons, step=sim.step, stop_time=duration)
 
 
 def read_ssp_structure(path: Path) -> SystemStructure:
@@ -114,7 +124,7 @@ def read_ssp_structure(path: Path) -> SystemStructure:
                                strings={k: v for k, v in vals.items() if isinstance(v, str)}))
     cons = [Connection(f"{c.startElement}.{c.startConnector}", f"{c.endElement}.{c.endConnector}")
             for c in ssd.system.connections]
-    return SystemStructure(comps, cons, step=step, stop_time=stop_time)
+    return SystemStructure.of(comps, cons, step=step, stop_time=stop_time)
 
 
 def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "learning",
@@ -135,11 +145,12 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
         tmp = Path(tmp)
         res = tmp / "resources"
         res.mkdir()
-        for source in sorted({c.model for c in st.components if c.name != EXCHANGE}):
+        components = list(st.components())
+        for source in sorted({c.model for c in components if c.name != EXCHANGE}):
             shutil.copy(Path(fmu_dir) / Path(source).name, tmp / source)
         if phase == "learning":
             build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu", rs.model.fmus.flavour)
-        mds = {src: read_model_description(str(tmp / src)) for src in {c.model for c in st.components}}
+        mds = {src: read_model_description(str(tmp / src)) for src in {c.model for c in components}}
         description = f"cdl-fmu fleet of {n} vehicles, {phase} phase ({st.stop_time:g} s)"
         (tmp / "SystemStructure.ssd").write_bytes(ssd_document(st, mds, rs.model.name, phase, description))
         part = tmp / "archive.ssp"
@@ -168,13 +179,14 @@ def ssd_document(st: SystemStructure, mds: dict, name: str, parameter_set: str, 
     root = etree.Element(f"{{{NS['ssd']}}}SystemStructureDescription", nsmap={**NS, "osp": OSP_NS},
                          version="1.0", name=f"{name}-{parameter_set}")
     system = S(root, "ssd", "System", name=name, description=description)
-    used: Dict[str, set] = {c.name: set() for c in st.components}
-    for con in st.connections:
+    components, connections = list(st.components()), list(st.connections())
+    used: Dict[str, set] = {c.name: set() for c in components}
+    for con in connections:
         for ref in (con.src, con.dst):
             inst, var = ref.split(".", 1)
             used[inst].add(var)
     elements = S(system, "ssd", "Elements")
-    for c in st.components:
+    for c in components:
         comp = S(elements, "ssd", "Component", name=c.name, source=c.model, type="application/x-fmu-sharedlibrary")
         conns = S(comp, "ssd", "Connectors")
         for v in mds[c.model].modelVariables:
@@ -189,7 +201,7 @@ def ssd_document(st: SystemStructure, mds: dict, name: str, parameter_set: str, 
             for pname, value in values.items():
                 S(S(plist, "ssv", "Parameter", name=pname), "ssv", kind, value=text(value))
     cs = S(system, "ssd", "Connections")
-    for con in st.connections:
+    for con in connections:
         (ea, ca), (eb, cb) = con.src.split(".", 1), con.dst.split(".", 1)
         S(cs, "ssd", "Connection", startElement=ea, startConnector=ca, endElement=eb, endConnector=cb)
     de = S(root, "ssd", "DefaultExperiment", startTime="0", stopTime=repr(float(st.stop_time)))
@@ -258,10 +270,11 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", loop: s
         safe_extract(path, tmp)
         _load_models(path, st, tmp, models)
         _check_bindings(path, st, models)
-        recorded = [f"{c.name}.{v.name}" for c in st.components
+        components = list(st.components())
+        recorded = [f"{c.name}.{v.name}" for c in components
                     for v in models[c.model].model_description.modelVariables
                     if v.causality == "output" and not models[c.model].name.startswith("LaplacianExchange")]
-        structure = SystemStructure(st.components, st.connections, recorded=recorded)
+        structure = SystemStructure.of(components, list(st.connections()), recorded=recorded)
         return _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop,
                               loop)
     finally:
@@ -275,7 +288,7 @@ def _load_models(path: Path, st: SystemStructure, folder: Path, models: dict) ->
     caller cleans them up, whatever happens); a bad one is an SspError."""
     from .fmi_master.loader import FmuLoadError, load_model
 
-    for c in st.components:
+    for c in st.components():
         if c.model not in models:
             f = folder / c.model
             if not f.exists():
@@ -288,8 +301,8 @@ def _load_models(path: Path, st: SystemStructure, folder: Path, models: dict) ->
 
 def _check_bindings(path: Path, st: SystemStructure, models: dict) -> None:
     """Every parameter binding names a variable, and every input is connected or given a value."""
-    fed = {c.dst for c in st.connections}
-    for c in st.components:
+    fed = {c.dst for c in st.connections()}
+    for c in st.components():
         m = models[c.model]
         for name in (*c.reals, *c.integers, *c.strings):
             if name not in m.variables:
@@ -313,7 +326,8 @@ def _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, p
                 loop="compiled") -> dict:
     """Step the execution with a Recorder; the series and metrics are written whatever the outcome."""
     algo = ex.algorithm(stepping)
-    recorder = Recorder(ex.bus, ex.wiring.recorded_idx, structure.recorded, K, h, output_interval)
+    recorder = Recorder(ex.bus, ex.wiring.recorded_idx, structure.references(structure.recorded), K, h,
+                        output_interval)
     metrics = {"source": str(path), "engine": "cosim", "stepping": stepping, "step": h, "steps": 0,
                "wall_time_s": 0.0, "complete": False, "reason": ""}
     t0 = time.perf_counter()

@@ -141,10 +141,12 @@ def apply_values(base: dict, values: Dict[str, object]) -> dict:
             for table in [d.setdefault("sensor", {})] + [veh["sensor"] for veh in d["vehicles"] if "sensor" in veh]:
                 for q in names:
                     table[q] = value
-        else:
+        else:  # the fleet-wide value, and every vehicle's own where it has one
             d["parameters"][group][name] = v
             for veh in d["vehicles"]:
-                veh["parameters"][group][name] = v
+                own = veh.get("parameters", {}).get(group, {})
+                if name in own:
+                    own[name] = v
     return d
 
 

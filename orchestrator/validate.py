@@ -12,7 +12,9 @@ def validate_fmu_file(path: Path) -> List[str]:
     from fmpy import read_model_description
     from fmpy.validation import validate_fmu
 
-    from .fmi_master.loader import FmuCallError, FmuLoadError, Instance, archive_problem, load_model
+    from .fmi_master.errors import FmuCallError, FmuLoadError
+    from .fmi_master.instances import instance
+    from .fmi_master.loader import archive_problem, load_model
 
     path = Path(path)
     problem = archive_problem(path, "FMU", "modelDescription.xml")
@@ -47,7 +49,10 @@ def validate_fmu_file(path: Path) -> List[str]:
         model = load_model(path)
     except FmuLoadError as exc:
         return problems + [str(exc)]
-    inst = Instance(model, "validate")
+    try:
+        inst = instance(model, "validate")
+    except FmuLoadError as exc:
+        return problems + [str(exc)]
     try:
         inst.instantiate()
         inst.setup(0.0)

@@ -16,7 +16,8 @@ from .fmi_master.errors import BadInput
 
 __all__ = ["WeightsError", "save_weights", "load_weights", "read_npz", "checked_W_bar", "FORMAT"]
 
-FORMAT = "cdl-fmu-weights-1"
+#: the file's format: 2 stores the graph as its edges in compressed rows (1 stored the adjacency matrix)
+FORMAT = "cdl-fmu-weights-2"
 _LATTICE = ("n_v", "n_omega", "v_min", "v_max", "omega_min", "omega_max", "sigma")
 
 
@@ -24,17 +25,29 @@ class WeightsError(BadInput):
     """A weights file is unreadable or does not match the fleet or lattice (exit 2)."""
 
 
-def save_weights(path: Path, W_bar, W_final, lattice: LatticeParams, adjacency, step, t_learn, window,
+def save_weights(path: Path, W_bar, W_final, lattice: LatticeParams, graph, step, t_learn, window,
                  engine: str) -> None:
+    """W_bar and W_final (n, N, 2) with the lattice, the graph (``graph_indptr``, ``graph_indices``,
+    ``graph_weights``: the neighbours of each vehicle in compressed rows, O(vehicles + edges)) and the settings.
+    Written whole under a temporary name, then renamed, with the umask's file mode."""
+    from .outputs import atomic_path
+
+    with atomic_path(Path(path)) as tmp, open(tmp, "wb") as f:
+        _savez(f, W_bar, W_final, lattice, graph, step, t_learn, window, engine)
+
+
+def _savez(f, W_bar, W_final, lattice, graph, step, t_learn, window, engine) -> None:
     np.savez(
-        path,
+        f,
         format=np.array(FORMAT),
         W_bar=np.asarray(W_bar, dtype=float),
         W_final=np.asarray(W_final, dtype=float),
         centres=centres(lattice),
         lattice=np.array([float(getattr(lattice, k)) for k in _LATTICE]),
         lattice_fields=np.array(_LATTICE),
-        adjacency=np.asarray(adjacency, dtype=float),
+        graph_indptr=np.asarray(graph.indptr, dtype=np.int64),
+        graph_indices=np.asarray(graph.indices, dtype=np.int64),
+        graph_weights=np.asarray(graph.weights, dtype=float),
         step=np.array(float(step)), t_learn=np.array(float(t_learn)), window=np.array(float(window)),
         engine=np.array(engine),
     )

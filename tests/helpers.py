@@ -108,9 +108,9 @@ def mpirun(n, *args, timeout=300):
 def start_instance(model, name, params=None, strings=None, inputs=None):
     """An instance of a loaded model (``orchestrator.fmi_master.loader``), set up at t = 0 with these values and
     out of initialization."""
-    from orchestrator.fmi_master.loader import Instance
+    from orchestrator.fmi_master.instances import instance
 
-    inst = Instance(model, name)
+    inst = instance(model, name)
     inst.instantiate()
     inst.setup(0.0)
     inst.set_values(params or {})

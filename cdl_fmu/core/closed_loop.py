@@ -44,10 +44,11 @@ __all__ = ["FleetArrays", "ROW_WIDTH", "SIGNALS_AT", "state_views", "fleet_field
 
 #: Parameters of a fleet for the compiled closed loop: ``vehicle``, ``friction`` (plant truth),
 #: ``known`` (the constants the controller uses), ``observer``, ``controller`` and ``reference``
-#: (ellipse) are (n, fields) arrays; ``adjacency`` (n, n), ``degree`` (n,), the lattice centres
+#: (ellipse) are (n, fields) arrays; the graph in compressed rows, ``indptr`` (n + 1,), ``indices`` and
+#: ``weights`` (the neighbours j of vehicle i, increasing, and a_ij), ``degree`` (n,), the lattice centres
 #: ``mu`` (N, 2) and its two columns ``mu_v``, ``mu_w`` (N,), and the width ``sigma``.
-FleetArrays = namedtuple("FleetArrays", "vehicle friction known observer controller reference adjacency degree "
-                                        "mu mu_v mu_w sigma")
+FleetArrays = namedtuple("FleetArrays", "vehicle friction known observer controller reference indptr indices weights "
+                                        "degree mu mu_v mu_w sigma")
 
 #: Values per vehicle in a recorded row (:func:`fleet_sample`): plant 5 + H 2, observer 4, reference 7,
 #: controller 9 (the FMU columns), then the evaluation signals: the per-vehicle block of
@@ -83,7 +84,7 @@ def fleet_field(t, z, P, W_const, learning, dz):
     as c - a W_hat_i (:func:`~cdl_fmu.core.learning.weight_law_linear_form`); experience: the weights are
     the constant ``W_const`` (`input_exp`) and their derivative is zero.
     """
-    n, N = P.adjacency.shape[0], P.mu_v.shape[0]
+    n, N = P.degree.shape[0], P.mu_v.shape[0]
     xp, xo, W = state_views(z, n, N)
     dxp, dxo, dW = state_views(dz, n, N)
     ref, est, out = np.empty(7), np.empty(4), np.empty(7)
@@ -102,9 +103,8 @@ def fleet_field(t, z, P, W_const, learning, dz):
             dxo[i, k] = e[k]
         if learning:
             nsum[:, :] = 0.0
-            for j in range(n):
-                if P.adjacency[i, j] != 0.0:
-                    nsum += P.adjacency[i, j] * W[j]
+            for q in range(P.indptr[i], P.indptr[i + 1]):  # the neighbours j in increasing order
+                nsum += P.weights[q] * W[P.indices[q]]
             c, a = weight_law_linear_form(S, u_tilde, nsum, P.degree[i], controller(P.controller[i]))
             dW[i] = c - a * Wi
         else:
@@ -129,7 +129,7 @@ def fleet_sample(t, z, P, W_const, learning, row):
     plant (x, y, theta, v, omega, H_v, H_omega); observer (sat v_hat, sat omega_hat, theta_hat, p_x_hat);
     reference (7 signals); controller (tau_R, tau_L, x_e, y_e, th_e, nn_v, nn_omega, |W_v|_1, |W_omega|_1);
     then the :data:`~cdl_fmu.core.evaluation.EVAL_SIGNALS` (by :func:`evaluation_signals`)."""
-    n, N = P.adjacency.shape[0], P.mu_v.shape[0]
+    n, N = P.degree.shape[0], P.mu_v.shape[0]
     xp, xo, W = state_views(z, n, N)
     Wall = W if learning else W_const
     ref, est, out = np.empty(7), np.empty(4), np.empty(7)
@@ -158,7 +158,7 @@ def fleet_advance(z, k0, k1, h, P, W_const, learning, integral, t_a, t_b, sumsq,
     learning only), and the squared metric signals of every step that ends at or after ``t_metrics`` to
     ``sumsq``. Returns (steps done, window time covered, metric samples added); fewer steps than asked
     when the state stops being finite (z then holds the first non-finite state)."""
-    n, N = P.adjacency.shape[0], P.mu_v.shape[0]
+    n, N = P.degree.shape[0], P.mu_v.shape[0]
     row = np.empty((n, ROW_WIDTH))
     covered, added = 0.0, 0
     for k in range(k0, k1):

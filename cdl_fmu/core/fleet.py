@@ -6,7 +6,7 @@ from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 
-from .graph import check_assumption1
+from .graph import Graph, check_assumption1
 from .params import (
     ControllerParams,
     FrictionParams,
@@ -65,7 +65,8 @@ class VehicleSetup:
 
 @dataclass(frozen=True)
 class FleetSetup:
-    """A fleet: vehicles, references, graph, lattice and the phase timing.
+    """A fleet: vehicles, references, graph (its edges: :class:`~cdl_fmu.core.graph.Graph`), lattice and the
+    phase timing.
 
     ``assignment[i]`` is the (0-based) index of the learning reference that vehicle i
     follows in the experience phase. ``window`` is the length of the W_bar window,
@@ -74,7 +75,7 @@ class FleetSetup:
 
     vehicles: tuple
     references: tuple
-    adjacency: np.ndarray
+    graph: Graph
     lattice: LatticeParams = field(default_factory=LatticeParams)
     step: float = 1e-3
     t_learn: float = 200.0
@@ -95,9 +96,9 @@ class FleetSetup:
             raise ParameterError(f"{self.n} vehicles but {len(self.references)} references")
         for r in self.references:
             r.validate()
-        A = check_assumption1(self.adjacency)
-        if A.shape[0] != self.n:
-            raise ParameterError(f"graph has {A.shape[0]} vertices but the fleet {self.n} vehicles")
+        g = check_assumption1(self.graph)
+        if g.n != self.n:
+            raise ParameterError(f"graph has {g.n} vertices but the fleet {self.n} vehicles")
         self.lattice.validate()
         if not (math.isfinite(self.step) and self.step > 0):
             raise ParameterError(f"step must be a finite number > 0 (got {self.step!r})")

@@ -1,45 +1,25 @@
-"""Communication graph: adjacency, Laplacian and the check of Assumption 1."""
+"""Communication graph (section 2.1): the graph as its edges in compressed sparse rows, the Laplacian terms and
+the check of Assumption 1.
+
+A fleet's graph is a :class:`Graph`: vertex i's neighbours j (increasing) and the weights a_ij, O(vertices +
+edges) memory. No n x n matrix is formed on the way from a scenario to the results; :meth:`Graph.dense` gives
+one for a small graph (a figure, a test, the ``LaplacianExchange<n>`` FMU whose interface is the adjacency).
+"""
 from __future__ import annotations
 
-from typing import NamedTuple
+from collections import deque
+from typing import NamedTuple, Optional, Sequence
 
 import numpy as np
 
 from .jit import jit
 
-__all__ = ["GraphError", "adjacency_from_edges", "laplacian", "check_assumption1", "NeighbourTerms", "neighbour_sums",
-           "neighbour_terms", "ring", "ring_with_chords"]
+__all__ = ["GraphError", "Graph", "graph_from_edges", "graph_from_adjacency", "laplacian", "check_assumption1",
+           "NeighbourTerms", "neighbour_sums", "neighbour_terms", "ring", "ring_with_chords"]
 
 
 class GraphError(ValueError):
     """The graph violates Assumption 1 (undirected, connected) or is malformed."""
-
-
-def adjacency_from_edges(n: int, edges, weights=None) -> np.ndarray:
-    """Symmetric adjacency from undirected edges (i, j), 0-based, a_ij = a_ji = weight (default 1)."""
-    if n < 1:
-        raise GraphError(f"a graph needs at least one vertex (got n={n})")
-    A = np.zeros((n, n))
-    weights = [1.0] * len(edges) if weights is None else list(weights)
-    if len(weights) != len(edges):
-        raise GraphError(f"{len(edges)} edges but {len(weights)} weights")
-    for (i, j), w in zip(edges, weights):
-        if not (0 <= i < n and 0 <= j < n):
-            raise GraphError(f"edge ({i + 1}, {j + 1}) names a vehicle outside 1..{n}")
-        if i == j:
-            raise GraphError(f"edge ({i + 1}, {j + 1}) is a self-loop")
-        if not (np.isfinite(w) and w > 0):
-            raise GraphError(f"edge ({i + 1}, {j + 1}) has weight {w!r}; weights must be > 0")
-        if A[i, j] != 0:
-            raise GraphError(f"edge ({i + 1}, {j + 1}) is given twice")
-        A[i, j] = A[j, i] = w
-    return A
-
-
-def laplacian(A: np.ndarray) -> np.ndarray:
-    """L = D - A with l_ii = sum_{j != i} a_ij, l_ij = -a_ij."""
-    A = np.asarray(A, dtype=float)
-    return np.diag(A.sum(axis=1)) - A
 
 
 class NeighbourTerms(NamedTuple):
@@ -51,20 +31,162 @@ class NeighbourTerms(NamedTuple):
     weights: np.ndarray
 
 
-def neighbour_terms(A: np.ndarray, rows=None) -> NeighbourTerms:
-    """For each vehicle of ``rows`` (default all), its neighbours j in increasing order with a_ij:
-    the graph resolved once, before a loop that forms :func:`neighbour_sums` every step."""
+class Graph(NamedTuple):
+    """An undirected graph on the vertices 0 .. n-1 with positive weights a_ij = a_ji, in compressed sparse rows:
+    the neighbours of i are ``indices[indptr[i]:indptr[i + 1]]``, increasing, with the weights a_ij in the same
+    places of ``weights``. Every edge is stored in both of its rows."""
+
+    n: int
+    indptr: np.ndarray  # (n + 1,) int64
+    indices: np.ndarray  # (2 edges,) int64
+    weights: np.ndarray  # (2 edges,) float64
+
+    @property
+    def n_edges(self) -> int:
+        return len(self.indices) // 2
+
+    def degree(self) -> np.ndarray:
+        """d_i = sum_j a_ij, summed over the neighbours in increasing order (as the weight law's coupling
+        term is formed)."""
+        return _row_sums(self.indptr, self.weights)
+
+    def terms(self, rows: Optional[Sequence[int]] = None) -> NeighbourTerms:
+        """The neighbour lists of ``rows`` (default all), for a loop that forms :func:`neighbour_sums` every step."""
+        if rows is None:
+            return NeighbourTerms(self.indptr, self.indices, self.weights)
+        rows = np.asarray(rows, dtype=np.int64)
+        starts, ends = self.indptr[rows], self.indptr[rows + 1]
+        counts = ends - starts
+        indptr = np.zeros(len(rows) + 1, dtype=np.int64)
+        np.cumsum(counts, out=indptr[1:])
+        pick = np.repeat(starts - indptr[:-1], counts) + np.arange(indptr[-1], dtype=np.int64)
+        return NeighbourTerms(indptr, self.indices[pick], self.weights[pick])
+
+    def edges(self):
+        """(i, j, a_ij) of every edge once, i < j, ordered by i then j (0-based)."""
+        rows = np.repeat(np.arange(self.n, dtype=np.int64), np.diff(self.indptr))
+        upper = rows < self.indices
+        return rows[upper], self.indices[upper], self.weights[upper]
+
+    def dense(self) -> np.ndarray:
+        """The adjacency matrix (n, n): for a small graph only."""
+        A = np.zeros((self.n, self.n))
+        rows = np.repeat(np.arange(self.n), np.diff(self.indptr))
+        A[rows, self.indices] = self.weights
+        return A
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, Graph) and self.n == other.n and np.array_equal(self.indptr, other.indptr)
+                and np.array_equal(self.indices, other.indices) and np.array_equal(self.weights, other.weights))
+
+    __hash__ = None
+
+
+@jit
+def _row_sums(indptr, weights):
+    out = np.zeros(len(indptr) - 1)
+    for i in range(len(indptr) - 1):
+        acc = 0.0
+        for q in range(indptr[i], indptr[i + 1]):
+            acc += weights[q]
+        out[i] = acc
+    return out
+
+
+def graph_from_edges(n: int, edges, weights=None) -> Graph:
+    """The graph of undirected edges (i, j), 0-based, a_ij = a_ji = weight (default 1): every vertex in 0 .. n-1,
+    no self-loop, no edge twice, weights finite and > 0 (GraphError naming the first wrong edge, 1-based)."""
+    if n < 1:
+        raise GraphError(f"a graph needs at least one vertex (got n={n})")
+    e = np.asarray(edges, dtype=np.int64).reshape(-1, 2)
+    w = np.ones(len(e)) if weights is None else np.asarray(weights, dtype=float).ravel()
+    if len(w) != len(e):
+        raise GraphError(f"{len(e)} edges but {len(w)} weights")
+
+    def first(bad, what):
+        k = int(np.flatnonzero(bad)[0])
+        raise GraphError(f"edge ({e[k, 0] + 1}, {e[k, 1] + 1}) {what(k)}")
+
+    outside = (e < 0).any(axis=1) | (e >= n).any(axis=1)
+    if outside.any():
+        first(outside, lambda k: f"names a vehicle outside 1..{n}")
+    loops = e[:, 0] == e[:, 1]
+    if loops.any():
+        first(loops, lambda k: "is a self-loop")
+    bad_w = ~(np.isfinite(w) & (w > 0))
+    if bad_w.any():
+        first(bad_w, lambda k: f"has weight {w[k]!r}; weights must be > 0")
+    lo, hi = np.minimum(e[:, 0], e[:, 1]), np.maximum(e[:, 0], e[:, 1])
+    key = lo * n + hi
+    order = np.argsort(key, kind="stable")
+    twice = np.zeros(len(e), dtype=bool)
+    twice[order[1:]] = key[order[1:]] == key[order[:-1]]
+    if twice.any():
+        first(twice, lambda k: "is given twice")
+    return _csr(n, np.concatenate([lo, hi]), np.concatenate([hi, lo]), np.concatenate([w, w]))
+
+
+def _csr(n: int, rows: np.ndarray, cols: np.ndarray, weights: np.ndarray) -> Graph:
+    order = np.lexsort((cols, rows))
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    return Graph(n, indptr, np.ascontiguousarray(cols[order], dtype=np.int64),
+                 np.ascontiguousarray(weights[order], dtype=float))
+
+
+def graph_from_adjacency(A) -> Graph:
+    """The graph of a (small) adjacency matrix: square, finite, non-negative, without self-loops and symmetric
+    (undirected), else GraphError."""
     A = np.asarray(A, dtype=float)
-    rows = range(A.shape[0]) if rows is None else rows
-    nbrs = [np.flatnonzero(A[i]) for i in rows]
-    indptr = np.zeros(len(nbrs) + 1, dtype=np.intp)
-    indptr[1:] = np.cumsum([len(j) for j in nbrs])
-    indices = np.concatenate(nbrs).astype(np.intp) if nbrs else np.zeros(0, dtype=np.intp)
-    weights = np.array([A[i, j] for i, js in zip(rows, nbrs) for j in js], dtype=float)
-    return NeighbourTerms(indptr, indices, weights)
+    if A.ndim != 2 or A.shape[0] != A.shape[1]:
+        raise GraphError(f"adjacency must be square (got shape {A.shape})")
+    if not np.all(np.isfinite(A)) or np.any(A < 0):
+        raise GraphError("adjacency entries must be finite and >= 0")
+    if np.any(np.diag(A) != 0):
+        i = int(np.flatnonzero(np.diag(A))[0])
+        raise GraphError(f"vehicle {i + 1} has a self-loop (a_ii != 0)")
+    if not np.array_equal(A, A.T):
+        i, j = np.argwhere(A != A.T)[0]
+        raise GraphError(f"graph is directed: a_{i + 1}{j + 1} = {A[i, j]:g} but a_{j + 1}{i + 1} = {A[j, i]:g}")
+    rows, cols = np.nonzero(A)
+    return _csr(A.shape[0], rows.astype(np.int64), cols.astype(np.int64), A[rows, cols])
 
 
-def neighbour_sums(A: np.ndarray, W: np.ndarray, rows=None, terms=None) -> np.ndarray:
+def laplacian(A: np.ndarray) -> np.ndarray:
+    """L = D - A with l_ii = sum_{j != i} a_ij, l_ij = -a_ij (of a small adjacency matrix)."""
+    A = np.asarray(A, dtype=float)
+    return np.diag(A.sum(axis=1)) - A
+
+
+def check_assumption1(graph: Graph) -> Graph:
+    """Check Assumption 1: the graph is connected (undirected by construction: a :class:`Graph` holds every
+    edge in both directions). Breadth-first search from vertex 1, exact (no eigenvalue tolerance), O(vertices +
+    edges). Returns the graph; raises :class:`GraphError` otherwise."""
+    seen = np.zeros(graph.n, dtype=bool)
+    seen[0] = True
+    frontier = deque([0])
+    indptr, indices = graph.indptr, graph.indices
+    while frontier:
+        k = frontier.popleft()
+        for j in indices[indptr[k]:indptr[k + 1]]:
+            if not seen[j]:
+                seen[j] = True
+                frontier.append(int(j))
+    if not seen.all():
+        missing = np.flatnonzero(~seen)
+        more = f" and {len(missing) - 10} more" if len(missing) > 10 else ""
+        raise GraphError(f"graph is not connected: vehicle(s) {', '.join(str(m + 1) for m in missing[:10])}{more} "
+                         "cannot be reached from vehicle 1")
+    return graph
+
+
+def neighbour_terms(graph: Graph, rows=None) -> NeighbourTerms:
+    """For each vehicle of ``rows`` (default all), its neighbours j in increasing order with a_ij: the graph
+    resolved once, before a loop that forms :func:`neighbour_sums` every step."""
+    return graph.terms(rows)
+
+
+def neighbour_sums(graph: Graph, W: np.ndarray, rows=None, terms=None) -> np.ndarray:
     """The message each vehicle receives: sum_j a_ij W_j for W of shape (n, ...).
 
     Summed over the neighbours j in increasing order, one term at a time, so the result does not
@@ -72,7 +194,7 @@ def neighbour_sums(A: np.ndarray, W: np.ndarray, rows=None, terms=None) -> np.nd
     order for another matrix shape). ``rows`` restricts the result to those vehicles; ``terms``
     (from :func:`neighbour_terms`) saves resolving the graph again.
     """
-    terms = neighbour_terms(A, rows) if terms is None else terms
+    terms = graph.terms(rows) if terms is None else terms
     W = np.asarray(W, dtype=float)
     flat = np.ascontiguousarray(W.reshape(W.shape[0], -1))
     out = np.empty((len(terms.indptr) - 1, flat.shape[1]))
@@ -89,40 +211,6 @@ def _sum_terms(W, indptr, indices, weights, out):
             for q in range(indptr[r], indptr[r + 1]):
                 acc += weights[q] * W[indices[q], k]
             out[r, k] = acc
-
-
-def check_assumption1(A: np.ndarray) -> np.ndarray:
-    """Check Assumption 1: A is square, non-negative, symmetric (undirected), without
-    self-loops, and the graph is connected (L has exactly one zero eigenvalue).
-    Returns A as a float array; raises :class:`GraphError` otherwise."""
-    A = np.asarray(A, dtype=float)
-    if A.ndim != 2 or A.shape[0] != A.shape[1]:
-        raise GraphError(f"adjacency must be square (got shape {A.shape})")
-    n = A.shape[0]
-    if not np.all(np.isfinite(A)) or np.any(A < 0):
-        raise GraphError("adjacency entries must be finite and >= 0")
-    if np.any(np.diag(A) != 0):
-        i = int(np.flatnonzero(np.diag(A))[0])
-        raise GraphError(f"vehicle {i + 1} has a self-loop (a_ii != 0)")
-    if not np.array_equal(A, A.T):
-        i, j = np.argwhere(A != A.T)[0]
-        raise GraphError(f"graph is directed: a_{i + 1}{j + 1} = {A[i, j]:g} but a_{j + 1}{i + 1} = {A[j, i]:g}")
-    # connectivity by breadth-first search (exact, no eigenvalue tolerance)
-    seen = {0}
-    frontier = [0]
-    while frontier:
-        k = frontier.pop()
-        for j in np.flatnonzero(A[k]):
-            if int(j) not in seen:
-                seen.add(int(j))
-                frontier.append(int(j))
-    if len(seen) != n:
-        missing = sorted(set(range(n)) - seen)
-        raise GraphError(
-            f"graph is not connected: vehicle(s) {', '.join(str(m + 1) for m in missing)} "
-            f"cannot be reached from vehicle 1"
-        )
-    return A
 
 
 def ring(n: int) -> list:

@@ -7,7 +7,7 @@ parameters the adjacency ``a[i,j]``. Plain connections then wire it to the contr
 """
 import numpy as np
 
-from cdl_fmu.core.graph import neighbour_sums, neighbour_terms
+from cdl_fmu.core.graph import graph_from_adjacency, neighbour_sums
 from cdl_fmu.slaves.base import TableSlave as Fmi2Slave
 from cdl_fmu.slaves.base import Var
 from cdl_fmu.slaves.cdl_controller import N
@@ -47,14 +47,14 @@ class LaplacianExchange(Fmi2Slave):
         A = self._values[self.block("a[1,1]", n * n)].reshape(n, n).copy()
         if not (np.isfinite(A).all() and (A >= 0).all() and np.array_equal(A, A.T) and not np.diag(A).any()):
             raise ValueError("a[i,j] must be a finite, non-negative, symmetric adjacency without self-loops")
-        self.A = A
-        self.terms = neighbour_terms(A)
+        self.graph = graph_from_adjacency(A)
+        self.terms = self.graph.terms()
         self._in = self.block("W_1[1,1]", n * 2 * N)
         self._out = self.block("neighbour_sum_1[1,1]", n * 2 * N)
 
     def _refresh(self):
         W = self._values[self._in].reshape(self.n, 2 * N)
-        self._values[self._out] = neighbour_sums(self.A, W, terms=self.terms).ravel()
+        self._values[self._out] = neighbour_sums(self.graph, W, terms=self.terms).ravel()
 
     def _step(self, t, h):
         pass  # no state: every output is a direct function of the inputs

@@ -33,11 +33,10 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from cdl_fmu.fmi_layer import runs_without_python
 from cdl_fmu.toolchain import BIT_IDENTICAL, cache_root, find_compiler
 
-from .loader import FmuCallError
-from .master import BoundExchange, RunAborted
+from .errors import FmuCallError, RunAborted
+from .master import BoundExchange
 
 __all__ = ["BLOCK_SECONDS", "Block", "CompiledLoop", "compiled_reason", "library", "supports"]
 
@@ -219,89 +218,123 @@ def _native_halves(remote):
 
 class CompiledLoop:
     """A wiring and a stepping algorithm's plan compiled into the C loop's arrays (``algo``: a
-    :class:`~orchestrator.fmi_master.master.Algorithm` whose :func:`supports` is None)."""
+    :class:`~orchestrator.fmi_master.master.Algorithm` whose :func:`supports` is None). Every array is made group by
+    group with vector operations: O(instances + connections), whatever the fleet's size."""
 
     def __init__(self, algo, observers: Sequence):
         self.lib = library()
         self.algo, self.w = algo, algo.w
         self.observers = list(observers)
-        self.instances = list(self.w.system.instances.values())
+        self.groups = [g for g in self.w.groups if len(self.w.groups[g])]
         self._compile_instances()
         programs = self._compile_programs()
         self._exchanges, self._keep = self._compile_exchanges(self.w.functions)
         self._remote_error: Optional[BaseException] = None
         self._remote = REMOTE_FN(self._remote_half)
         self._compile_watch()
-        self.slot_name = {s: name for name, s in self.w.slot.items()}
         self.L = self._loop(programs)
 
     def _compile_instances(self) -> None:
-        """Each instance's component and its three FMI functions, as fmpy loaded them."""
-        n = len(self.instances)
-        comps = [getattr(inst.component, "value", inst.component) for inst in self.instances]
-        self._components = (ctypes.c_void_p * n)(*comps)
+        """Each instance's component and the FMI functions of its group's binary, as arrays by instance."""
+        w = self.w
+        members = w.system.members
+        n = w.n_instances
+        comps = [getattr(i.component, "value", i.component) for g in self.groups for i in members[g]]
+        self._components = np.array(comps or [0], dtype=np.uint64)
+        sizes = [len(w.groups[g]) for g in self.groups]
+        first = [members[g][0] for g in self.groups]
 
-        def table(role):  # NULL where an instance has no such function (the step of model exchange)
-            return (ctypes.c_void_p * n)(*[inst.pointer(role) for inst in self.instances])
+        def table(role):  # 0 (NULL) where a group's FMU has no such function (the step of model exchange)
+            return np.repeat(np.array([i.pointer(role) or 0 for i in first], dtype=np.uint64), sizes) \
+                if n else np.zeros(1, dtype=np.uint64)
 
         self._get, self._set, self._step = (table(role) for role in ("get", "set", "step"))
         #: per instance: its functions are FMI 3.0's (called with their own signatures)
-        self._fmi3 = np.array([inst.FMI_VERSION == 3 for inst in self.instances], dtype=np.uint8)
+        self._fmi3 = np.repeat(np.array([i.FMI_VERSION == 3 for i in first], dtype=np.uint8), sizes)
         #: a Python error left set is checked for after the calls of an FMU that can leave one (PythonFMU's binary)
-        self._py_check = np.array([not runs_without_python(inst.model.unzipdir) for inst in self.instances],
-                                  dtype=np.uint8)
+        self._py_check = np.repeat(np.array([i.lib.pythonfmu for i in first], dtype=np.uint8), sizes)
         self._me = None
         if hasattr(self.algo, "Z"):  # model exchange: the functions and the algorithm's own RK4 arrays
             a = self.algo
             self._me_tables = [table(role) for role in _ME_ROLES]
-            self._me = _Me(*[ctypes.cast(t, _P) for t in self._me_tables],
+            self._me = _Me(*[t.ctypes.data for t in self._me_tables],
                            a.Z.ctypes.data, a.Zs.ctypes.data, a.K.ctypes.data, a._tmp.ctypes.data, len(a.Z),
                            a.next_event.ctypes.data, a.pending.ctypes.data, a.clock.ctypes.data)
 
     def _compile_programs(self) -> list:
-        """The plan's three programs as rows of ``Op``, with the value references and copy pairs they use;
-        returns each program's (first op, number of ops)."""
+        """The plan's three programs as rows of ``Op`` (an op on a group becomes one row per member), with the value
+        references and copy pairs they use; returns each program's (first op, number of ops)."""
         w = self.w
-        index = {inst.name: i for i, inst in enumerate(self.instances)}
-        ops, vr, csrc, cdst, self.op_kinds, programs = [], [], [], [], [], []
+        rows, kinds, programs = [], [], []
+        vr: list = []
+        vr_at: dict = {}
+        count = 0
+
+        def vr_offset(group, names):
+            """Where the value references of a read or write of ``names`` of a group start in ``vr`` (once per
+            group and names: every member passes the same)."""
+            key = (group, tuple(names))
+            if key not in vr_at:
+                model = w.models[group]
+                refs = model.vrs(names)
+                vr_at[key] = len(vr)
+                if model.fmi_version == 3:  # FMI 3.0: the number of value references first (an array's one)
+                    vr.append(len(refs))
+                vr.extend(refs)
+            return vr_at[key]
+
         for program in (self.algo.plan.prologue, self.algo.plan.communicate, self.algo.plan.step):
-            programs.append((len(ops), len(program)))
+            start = count
             for op in program:
-                who = index.get(op.inst, 0)
-                a = b = count = 0
+                if not op.group:  # one row: the system's (start, finish, stage, combine, clock, events)
+                    a = n = 0
+                    if op.kind == "stage":
+                        a = int(op.segment)
+                    elif op.kind == "events":
+                        a, n = int(op.segment == "initial"), op.n
+                    block = np.array([[_KIND[op.kind], 0, n, a, 0]], dtype=np.int64)
+                    rows.append(block)
+                    kinds.append((op.kind, np.zeros(1, dtype=np.int64)))
+                    count += 1
+                    continue
+                lay = w.layouts[op.group]
+                m = lay.m
+                k = np.arange(m, dtype=np.int64)
+                who = w.offset[op.group] + k
+                a = np.zeros(m, dtype=np.int64)
+                b = np.zeros(m, dtype=np.int64)
+                n = np.zeros(m, dtype=np.int64)
                 if op.kind in ("read", "write"):
-                    first, end, names = w.segments[(op.inst, op.segment if op.kind == "read" else "in")]
+                    segment = op.segment if op.kind == "read" else "in"
+                    names = lay.vars[segment]
                     if op.kind == "read" and op.n:  # the leading op.n outputs (model exchange's stages)
-                        names, end = names[:op.n], first + op.n
-                    a, b, count = len(vr), first, end - first
-                    vrs = self.instances[who].model.vrs(names)
-                    if self._fmi3[who]:  # FMI 3.0: the number of value references first (an array's one)
-                        vr.append(len(vrs))
-                    vr += vrs
+                        names = names[:op.n]
+                    a[:] = vr_offset(op.group, names)
+                    b = lay.start[segment] + k * lay.width(segment)
+                    n[:] = len(names)
                 elif op.kind == "copy":
-                    src, dst = w.copies[op.inst]
-                    a, count = len(csrc), len(src)
-                    csrc += src.tolist()
-                    cdst += dst.tolist()
+                    a, n = w.copy_start[who], w.copy_count[who]
                 elif op.kind == "time":
-                    a = {"1/2": 1, "1": 2}[op.segment]
+                    a[:] = {"1/2": 1, "1": 2}[op.segment]
                 elif op.kind in ("states", "derivs"):
-                    a, end = self.algo.offsets[op.inst]
-                    count = end - a
-                    b = (op.segment == "stage") if op.kind == "states" else int(op.segment)
-                elif op.kind == "stage":
-                    a = int(op.segment)
-                elif op.kind == "events":
-                    a, count = int(op.segment == "initial"), op.n
+                    first, nx = self.algo.offsets[op.group]
+                    a = first + k * nx
+                    n[:] = nx
+                    b[:] = (op.segment == "stage") if op.kind == "states" else int(op.segment)
                 kind = _KIND[op.kind]
-                if self._fmi3[who] and op.kind in _KIND3:  # FMI 3.0's signatures, chosen here once
+                if w.models[op.group].fmi_version == 3 and op.kind in _KIND3:  # FMI 3.0's signatures, chosen once
                     kind = _KIND3[op.kind]
-                ops.append(_Op(kind, who, count, a, b))
-                self.op_kinds.append(op.kind)
-        self._ops = (_Op * max(1, len(ops)))(*ops)
+                rows.append(np.column_stack([np.full(m, kind, dtype=np.int64), who, n, a, b]))
+                kinds.append((op.kind, who))
+                count += m
+            programs.append((start, count - start))
+        self._ops = np.ascontiguousarray(np.concatenate(rows) if rows else np.zeros((1, 5), dtype=np.int64))
+        #: per op row: what it does (for the message of a failure)
+        self._op_kind = np.concatenate([np.full(len(who), list(_KIND).index(k)) for k, who in kinds]) \
+            if kinds else np.zeros(1, dtype=np.int64)
         self._vr = np.array(vr or [0], dtype=np.uint32)
-        self._csrc = np.array(csrc or [0], dtype=np.int64)
-        self._cdst = np.array(cdst or [0], dtype=np.int64)
+        self._csrc = np.ascontiguousarray(w.copy_src if len(w.copy_src) else np.zeros(1, dtype=np.int64))
+        self._cdst = np.ascontiguousarray(w.copy_dst if len(w.copy_dst) else np.zeros(1, dtype=np.int64))
         return programs
 
     def _compile_watch(self) -> None:
@@ -314,10 +347,10 @@ class CompiledLoop:
     def _loop(self, programs) -> _Loop:
         """The C loop's ``Loop``, pointing into the arrays above (kept alive by this object)."""
         L = _Loop()
-        L.n_instances = len(self.instances)
-        L.components = ctypes.cast(self._components, _P)
-        L.get_real, L.set_real, L.do_step = (ctypes.cast(x, _P) for x in (self._get, self._set, self._step))
-        L.ops = ctypes.cast(self._ops, _P)
+        L.n_instances = self.w.n_instances
+        L.components = self._components.ctypes.data
+        L.get_real, L.set_real, L.do_step = (x.ctypes.data for x in (self._get, self._set, self._step))
+        L.ops = self._ops.ctypes.data
         for i, (first, count) in enumerate(programs):
             L.program[i][0], L.program[i][1] = first, count
         L.vr, L.copy_src, L.copy_dst = self._vr.ctypes.data, self._csrc.ctypes.data, self._cdst.ctypes.data
@@ -327,7 +360,7 @@ class CompiledLoop:
         L.remote = self._remote
         L.py_error = ctypes.cast(ctypes.pythonapi.PyErr_Occurred, _P).value
         L.py_clear = ctypes.cast(ctypes.pythonapi.PyErr_Clear, _P).value
-        L.py_check = self._py_check.ctypes.data
+        L.py_check = self._py_check.ctypes.data if len(self._py_check) else None
         L.watched, L.n_watched = self.watched.ctypes.data, len(self.watched)
         L.me = ctypes.cast(ctypes.pointer(self._me), _P) if self._me is not None else None
         L.fmi3 = self._fmi3.ctypes.data if self._fmi3.any() else None
@@ -341,16 +374,16 @@ class CompiledLoop:
         for e, f in zip(arr, functions):
             width = f.src.shape[1]
             parts = dict(src=np.ascontiguousarray(f.src, dtype=np.int64), dst=np.ascontiguousarray(f.dst, dtype=np.int64),
-                         indptr=np.ascontiguousarray(f.terms.indptr, dtype=np.int64),
-                         indices=np.ascontiguousarray(f.terms.indices, dtype=np.int64),
-                         weights=np.ascontiguousarray(f.terms.weights, dtype=np.float64),
+                         indptr=np.ascontiguousarray(f.indptr, dtype=np.int64),
+                         indices=np.ascontiguousarray(f.indices, dtype=np.int64),
+                         weights=np.ascontiguousarray(f.weights, dtype=np.float64),
                          W_local=np.zeros(f.src.shape))
             native = _native_halves(f.remote)
             if native is not None:  # the halves run in C, on the Distribution's own buffers
                 parts["mpi"], parts["native"] = native
                 parts["W_full"] = native[1]["W_full"]
             elif f.remote is not None:
-                parts["W_full"] = np.zeros((f.A.shape[0], width))
+                parts["W_full"] = np.zeros((f.full_rows, width))
             keep.append(parts)
             e.rows, e.width = f.src.shape[0], width
             for k in ("src", "dst", "indptr", "indices", "weights", "W_local"):
@@ -408,7 +441,7 @@ class CompiledLoop:
         L = self.L
         t = L.fail_k * h
         if L.fail_kind == _NOT_FINITE:
-            raise RunAborted(f"{self.slot_name[L.fail_slot]} is not finite at t={t:g} s", t)
+            raise RunAborted(f"{self.w.slot_name(int(L.fail_slot))} is not finite at t={t:g} s", t)
         if L.fail_kind == _REMOTE_FAILED:
             exc, self._remote_error = self._remote_error, None
             if exc is None:  # a half that ran in C: its MPI error code
@@ -416,8 +449,17 @@ class CompiledLoop:
                 exc = f.remote.error(int(parts["mpi"].error))
                 parts["mpi"].error = 0
             raise exc
-        inst, status = self.instances[L.fail_who], int(L.fail_status)
+        inst, status = self._instance(int(L.fail_who)), int(L.fail_status)
         if status >= 3:
             inst.failed[0] = True
-        exc = FmuCallError(inst.name, inst.POINTERS[_ROLE[self.op_kinds[L.fail_op]]], status, inst.log)
+        kind = list(_KIND)[int(self._op_kind[L.fail_op])]
+        exc = FmuCallError(inst.name, inst.POINTERS[_ROLE.get(kind, "events")], status, inst.log)
         raise RunAborted(f"{exc} at t={t:g} s", t) from None
+
+    def _instance(self, i: int):
+        """The instance of global index i (instances are numbered group by group)."""
+        for g in self.groups:
+            off = self.w.offset[g]
+            if off <= i < off + len(self.w.groups[g]):
+                return self.w.system.members[g][i - off]
+        raise IndexError(i)

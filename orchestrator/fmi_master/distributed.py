@@ -24,19 +24,20 @@ from typing import List, Optional
 
 import numpy as np
 
-from .errors import BadInput
+from .errors import DistributedError
 
 __all__ = ["DistributedError", "Distribution"]
 
 
-class DistributedError(BadInput):
-    """--distributed cannot run here (no MPI, no mpiexec, more ranks than vehicles): exit 2."""
-
-
 class Distribution:
-    """The partition of a fleet over the ranks of MPI.COMM_WORLD, and its exchange buffers."""
+    """The partition of a graph's vertices over the ranks of MPI.COMM_WORLD, and its exchange buffers.
 
-    def __init__(self, adjacency: np.ndarray, width: int):
+    Each rank holds only its part: its vertices' rows and the halo it receives (the rows of the other ranks'
+    vertices adjacent to its own), in ``W_full`` (local rows first, in vertex order, then the halo by rank), and
+    sends only its boundary rows. ``row_of(vertices)`` gives the rows of ``W_full`` that hold them.
+    """
+
+    def __init__(self, n: int, indptr: np.ndarray, indices: np.ndarray, width: int):
         try:
             from mpi4py import MPI
         except ImportError:
@@ -44,38 +45,35 @@ class Distribution:
         self.MPI = MPI
         comm = MPI.COMM_WORLD
         self.rank, self.size = comm.Get_rank(), comm.Get_size()
-        A = np.asarray(adjacency, dtype=float)
-        n = A.shape[0]
         if self.size < 2:
             raise DistributedError("--distributed must run under mpiexec with 2 or more ranks "
                                    "(e.g. mpiexec -n 2 cdl-cosim run paper --distributed)")
         if self.size > n:
             raise DistributedError(f"{self.size} ranks for {n} vehicles: a rank would have no vehicle")
-        self.n, self.A, self.width = n, A, width
-        blocks = np.array_split(np.arange(n), self.size)
-        self.owner = np.empty(n, dtype=int)
-        for r, b in enumerate(blocks):
-            self.owner[b] = r
-        self.blocks = [b.tolist() for b in blocks]
-        self.local: List[int] = self.blocks[self.rank]
-        # what each neighbouring rank needs from me, and what I need from it (boundary vehicles only)
-        mine = set(self.local)
-        send, recv = {}, {}
-        for i in self.local:
-            for j in np.flatnonzero(A[i]):
-                r = int(self.owner[j])
-                if r != self.rank:
-                    send.setdefault(r, set()).add(i)  # j (on r) needs my i
-                    recv.setdefault(r, set()).add(int(j))  # I need r's j
-        self.neighbours = sorted(set(send) | set(recv))
-        self.send_rows = [sorted(send.get(r, ())) for r in self.neighbours]
-        self.recv_rows = [sorted(recv.get(r, ())) for r in self.neighbours]
+        self.n, self.width = n, width
+        bounds = np.array([len(b) for b in np.array_split(np.arange(n), self.size)]).cumsum()
+        self.starts = np.concatenate([[0], bounds[:-1]])
+        self.owner = np.repeat(np.arange(self.size), np.diff(np.concatenate([[0], bounds])))
+        lo, hi = int(self.starts[self.rank]), int(bounds[self.rank])
+        self.blocks = [list(range(int(a), int(b))) for a, b in zip(self.starts, bounds)]
+        self.local: List[int] = list(range(lo, hi))
+        # what each neighbouring rank needs from me, and what I need from it (boundary vertices only)
+        indptr, indices = np.asarray(indptr, dtype=np.int64), np.asarray(indices, dtype=np.int64)
+        rows = np.repeat(np.arange(lo, hi, dtype=np.int64), np.diff(indptr[lo:hi + 1]))
+        cols = indices[indptr[lo]:indptr[hi]]
+        far = self.owner[cols] != self.rank
+        rows, cols, ranks = rows[far], cols[far], self.owner[cols[far]]
+        self.neighbours = sorted(set(ranks.tolist()))
+        self.send_rows = [np.unique(rows[ranks == r]).tolist() for r in self.neighbours]  # r needs my i
+        self.recv_rows = [np.unique(cols[ranks == r]).tolist() for r in self.neighbours]  # I need r's j
         self.graph = comm.Create_dist_graph_adjacent(self.neighbours, self.neighbours, reorder=False)
         self.comm = comm
-        self.local_pos = {g: k for k, g in enumerate(self.local)}
+        n_local = hi - lo
+        halo = np.array([g for rows_ in self.recv_rows for g in rows_], dtype=np.int64)
+        self._halo = halo
         # row indices as int64: NumPy indexes with them, and the compiled loop's halves read them (loop.c, Mpi)
-        self.send_idx = np.array([self.local_pos[g] for rows in self.send_rows for g in rows], dtype=np.int64)
-        self.recv_idx = np.array([g for rows in self.recv_rows for g in rows], dtype=np.int64)
+        self.send_idx = np.array([g - lo for rows_ in self.send_rows for g in rows_], dtype=np.int64)
+        self.recv_idx = n_local + np.arange(len(halo), dtype=np.int64)
         self.sendbuf = np.zeros((len(self.send_idx), width))
         self.recvbuf = np.zeros((len(self.recv_idx), width))
         scount = [len(r) * width for r in self.send_rows]
@@ -91,9 +89,24 @@ class Distribution:
         self._request = None
         self._pending_flag = np.zeros(1, dtype=np.int64)  # shared with the compiled loop's halves
         self._status = MPI.Status()
-        self.W_full = np.zeros((n, width))
-        self.local_idx = np.array(self.local, dtype=np.int64)
-        self.mine = mine
+        #: this rank's part of the full matrix: its rows, then the halo
+        self.W_full = np.zeros((n_local + len(halo), width))
+        self.local_idx = np.arange(n_local, dtype=np.int64)
+        self._lo = lo
+
+    def row_of(self, vertices: np.ndarray) -> np.ndarray:
+        """The rows of :attr:`W_full` that hold these vertices (-1: not held here, not adjacent to this rank)."""
+        v = np.asarray(vertices, dtype=np.int64)
+        out = np.full(v.shape, -1, dtype=np.int64)
+        mine = (v >= self._lo) & (v < self._lo + len(self.local))
+        out[mine] = v[mine] - self._lo
+        if len(self._halo):
+            order = np.argsort(self._halo)
+            at = np.searchsorted(self._halo[order], v[~mine])
+            at = np.minimum(at, len(order) - 1)
+            hit = self._halo[order][at] == v[~mine]
+            out[~mine] = np.where(hit, self.recv_idx[order][at], -1)
+        return out
 
     @property
     def root(self) -> bool:
@@ -147,8 +160,8 @@ class Distribution:
         self._pending = True
 
     def finish(self) -> np.ndarray:
-        """Full (n, width) weights with this rank's vehicles and its neighbours' boundary vehicles
-        filled in (others stay zero: they are not adjacent to any local vehicle)."""
+        """This rank's part of the weights (:attr:`W_full`: its vertices' rows, then the halo received from the
+        neighbouring ranks)."""
         if self._pending:
             (self._exchange or self._request).Wait()
             self._pending = False

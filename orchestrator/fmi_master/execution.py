@@ -5,28 +5,38 @@
         W_bar = ex.values("controller_1", WBAR_NAMES)
                                                    # terminate and free, whatever happened
 
-Scenario phases, SSP runs and each MPI rank's part of a fleet all run through it. A failure while
-the instances are set up is bad input (:class:`~orchestrator.fmi_master.errors.InitializationError`: an FMU
-refused its values; :class:`~orchestrator.fmi_master.errors.InterfaceError`: the interfaces do not fit), raised
-before anything is stepped; a failure while stepping is :class:`~orchestrator.fmi_master.master.RunAborted`.
+Scenario phases, SSP runs and each MPI rank's part of a fleet all run through it. A failure while the instances
+are set up is bad input (:class:`~orchestrator.fmi_master.errors.InitializationError`: an FMU refused its values;
+:class:`~orchestrator.fmi_master.errors.InterfaceError`: the interfaces do not fit), raised before anything is
+stepped; a failure while stepping is :class:`~orchestrator.fmi_master.errors.RunAborted`.
+
+Set-up is group by group: the value references of a group's values are resolved once and every member gets its
+row of values in one call per type, so it costs O(instances + values), whatever the fleet's size. A set-up that
+takes long reports its progress to ``progress(done, total)``.
 """
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence
+import ctypes
+import logging
+import time
+from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from .errors import BadInput, InitializationError, InterfaceError
-from .loader import FmuCallError, FmuModel, Instance
+from .errors import BadInput, FmuCallError, InitializationError, InterfaceError
+from .instances import Instance, instance
+from .loader import FmuModel
 from .master import ALGORITHMS, System, Wiring, run_loop
-from .structure import SystemStructure
+from .structure import Group, SystemStructure
 
-__all__ = ["Execution", "LOOPS", "loop_name"]
+__all__ = ["Execution", "LOOPS", "loop_name", "NOTES"]
 
 #: the executors of a stepping algorithm
 LOOPS = ("compiled", "interpreted")
 #: earlier names of the loops, still accepted
 FORMER_LOOP_NAMES = {"python": "interpreted"}
+#: the master's notes to whoever runs it (the application prints them: one line each)
+NOTES = logging.getLogger("orchestrator.fmi_master")
 
 
 def loop_name(loop: str) -> str:
@@ -35,29 +45,34 @@ def loop_name(loop: str) -> str:
     if loop not in LOOPS:
         raise BadInput(f"unknown loop '{loop}' (one of {', '.join(LOOPS)})")
     return loop
+
+
 _NOTED = set()
 
 
 def _fallback_note(why: str) -> None:
-    """One line on stderr, once per process and reason, when the compiled loop cannot run."""
+    """One note, once per process and reason, when the compiled loop cannot run."""
     if why not in _NOTED:
         _NOTED.add(why)
-        import sys
-
-        print(f"cdl-cosim: the interpreted stepping loop runs ({why}); results are the same, only slower",
-              file=sys.stderr)
+        NOTES.warning("the interpreted stepping loop runs (%s); results are the same, only slower", why)
 
 
 class Execution:
     """The instances of one :class:`SystemStructure`, wired to one signal bus."""
 
-    def __init__(self, structure: SystemStructure, models: Dict[str, FmuModel], interface: str = "cs"):
+    def __init__(self, structure: SystemStructure, models: Dict[str, FmuModel], interface: str = "cs",
+                 progress: Optional[Callable[[int, int], None]] = None):
         self.structure = structure
         self.models = models
         #: "cs": co-simulation, the FMUs step; "me": model exchange, the master integrates them
         self.interface = interface
-        self.instances: Dict[str, Instance] = {}
+        self.members: Dict[str, List[Instance]] = {}
         self.wiring: Optional[Wiring] = None
+        self.progress = progress
+
+    @property
+    def instances(self) -> Dict[str, Instance]:
+        return {i.name: i for g in self.structure.groups for i in self.members.get(g.name, ())}
 
     # ---------------------------------------------------------------- lifecycle
     def __enter__(self) -> "Execution":
@@ -73,20 +88,36 @@ class Execution:
 
     def _set_up(self) -> None:
         s = self.structure
+        total, done = 2 * s.n_components, 0
+        last = time.perf_counter()
+
+        def tick(count: int) -> None:
+            nonlocal done, last
+            done += count
+            now = time.perf_counter()
+            if self.progress is not None and (now - last > 0.25 or done == total):
+                self.progress(done, total)
+                last = now
+
         try:
-            for c in s.components:
-                self.instances[c.name] = Instance(self.models[c.model], c.name, self.interface)
-            for inst in self.instances.values():
-                inst.instantiate()
-                inst.setup(0.0)
-            for c in s.components:
-                inst = self.instances[c.name]
-                inst.set_values(c.reals)
-                inst.set_integers(c.integers)
-                inst.set_strings(c.strings)
-            self.wiring = Wiring(System(self.instances, s))
-            for inst in self.instances.values():
-                inst.exit_init()
+            for g in s.groups:
+                try:
+                    model = self.models[g.model]
+                except KeyError:
+                    raise InterfaceError(f"{g.name}: no FMU '{g.model}' was loaded for it") from None
+                insts = self.members[g.name] = []
+                for name in g.instances:
+                    inst = instance(model, name, self.interface)
+                    insts.append(inst)
+                    inst.instantiate()
+                    inst.setup(0.0)
+                self._set_values(g, model, insts)
+                tick(len(g))
+            self.wiring = Wiring(System(s, self.members))
+            for g in s.groups:
+                for inst in self.members[g.name]:
+                    inst.exit_init()
+                tick(len(g))
         except FmuCallError as exc:
             raise InitializationError(str(exc)) from None
         except BadInput:
@@ -94,10 +125,35 @@ class Execution:
         except ValueError as exc:  # the wiring: interfaces that do not fit
             raise InterfaceError(str(exc)) from None
 
+    @staticmethod
+    def _set_values(g: Group, model: FmuModel, insts: Sequence[Instance]) -> None:
+        """Every member's values, one call per type and member: the value references resolved once for the
+        group, the values a row of one matrix per type."""
+        for kind, table, ctype in (("real", g.reals, ctypes.c_double), ("integer", g.integers, ctypes.c_int)):
+            if not table:
+                continue
+            names = list(table)
+            model.require(names)
+            values = np.ascontiguousarray(np.column_stack([np.asarray(table[v]) for v in names]),
+                                          dtype=np.float64 if kind == "real" else np.int32)
+            vrs = model.vrs(names)
+            vr = ((ctypes.c_uint32 if model.fmi_version == 3 else ctypes.c_uint) * len(vrs))(*vrs)
+            row = values.strides[0]
+            base = values.ctypes.data
+            for k, inst in enumerate(insts):
+                inst.set_block(kind, vr, ctypes.cast(base + k * row, ctypes.POINTER(ctype)), len(names))
+        if g.strings:
+            names = list(g.strings)
+            model.require(names)
+            vrs = model.vrs(names)
+            for k, inst in enumerate(insts):
+                inst.set_block("string", vrs, [g.strings[v][k] for v in names], len(names))
+
     def close(self) -> None:
         """Terminate and free every instance (safe to call more than once, never raises)."""
-        for inst in self.instances.values():
-            inst.terminate_and_free()
+        for insts in self.members.values():
+            for inst in insts:
+                inst.terminate_and_free()
 
     # ---------------------------------------------------------------- running
     def algorithm(self, name: str):
@@ -121,8 +177,8 @@ class Execution:
         keep what they saw).
 
         ``loop``: ``"compiled"`` runs the algorithm's plan in the compiled loop (:mod:`orchestrator.fmi_master.compiled`)
-        where it can (a C compiler, observers that take blocks), else, after one line on stderr, in the interpreted
-        loop; ``"interpreted"`` (formerly ``"python"``) always runs the interpreted loop, written in Python
+        where it can (a C compiler, observers that take blocks), else, after one note, in the interpreted loop;
+        ``"interpreted"`` (formerly ``"python"``) always runs the interpreted loop, written in Python
         (:func:`~orchestrator.fmi_master.master.run_loop`). Both give the same results bit for bit."""
         if loop_name(loop) == "compiled":
             from .compiled import CompiledLoop, supports
@@ -140,3 +196,11 @@ class Execution:
     def values(self, instance: str, names: Sequence[str]) -> np.ndarray:
         """Real values read from one instance now (outside the bus)."""
         return self.instances[instance].get_values(names)
+
+    def group_values(self, group: str, names: Sequence[str]) -> np.ndarray:
+        """Real values read from every member of a group now: (members, len(names))."""
+        insts = self.members[group]
+        out = np.zeros((len(insts), len(names)))
+        for k, inst in enumerate(insts):
+            inst.reader(names, out[k])()
+        return out

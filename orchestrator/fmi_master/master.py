@@ -1,13 +1,15 @@
-"""The co-simulation master: wiring resolved to one signal bus, and the stepping algorithms.
+"""The co-simulation master: the wiring resolved to one signal bus, and the stepping algorithms.
 
-A :class:`System` lists instances, connections ``"inst.var" -> "inst.var"`` and functions
-(stateless elements that read outputs and set inputs: the Laplacian exchange); :class:`Wiring` resolves every name to a value reference and a
-slot in one float64 bus once, before the loop. Each step is then bulk
-``fmi2GetReal`` into bus segments, one NumPy index copy per destination, the
-exchange ``sum_j a_ij W_hat_j`` as one matrix product, bulk ``fmi2SetReal`` and
+A :class:`System` is a structure's instances, group by group; :class:`Wiring` resolves the structure onto one
+float64 bus once, before the loop, in arrays: every group's members lie alike on the bus ([state outputs |
+feedthrough outputs | inputs] per instance), so a variable of a whole group is one arithmetic progression of bus
+slots, and a fleet of any size is wired by a handful of vector operations, never a name looked up per member.
+Each step is then bulk ``fmi2GetReal`` into bus segments, one index copy per destination instance, the
+exchange ``sum_j a_ij W_hat_j`` term by term over the graph's compressed rows, bulk ``fmi2SetReal`` and
 ``fmi2DoStep``, with integer step counting (t = t0 + k h).
 
-Stepping algorithms (named classes, like libcosim's ``algorithm``):
+Stepping algorithms (named classes, like libcosim's ``algorithm``), each a :class:`Plan` of actions on whole
+groups:
 
 * :class:`FeedthroughFirst` (default): outputs that depend on no input are read,
   then instances with direct feedthrough are fed and evaluated in topological order
@@ -25,202 +27,310 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from cdl_fmu.core.graph import neighbour_sums, neighbour_terms
-from cdl_fmu.core.kernels import all_finite
+from .errors import FmuCallError, RunAborted
+from .instances import Instance
+from .structure import Exchange, Group, SystemStructure
 
-from .loader import FmuCallError, Instance
-from .structure import Connection, Exchange, SystemStructure  # the system's data (Connection, Exchange re-exported)
+__all__ = ["System", "Wiring", "BoundExchange", "Op", "Plan", "Algorithm", "FeedthroughFirst", "Jacobi",
+           "ALGORITHMS", "run_loop", "neighbour_sums"]
 
-__all__ = ["Connection", "Exchange", "System", "Wiring", "Op", "Plan", "Algorithm", "FeedthroughFirst", "Jacobi",
-           "ALGORITHMS", "RunAborted", "run_loop"]
+#: the segments of an instance on the bus: state outputs (depend on no input), feedthrough outputs, inputs
+SEGMENTS = ("so", "fo", "in")
 
 
-class RunAborted(RuntimeError):
-    """The run stopped before its end (FMU error, non-finite value, signal)."""
+@dataclass
+class System:
+    """A running system: its structure (the one record of its groups, links, functions and what the run reads)
+    and the instances of every group, member by member."""
 
-    def __init__(self, message: str, time: float, exit_code: int = 1):
-        super().__init__(message)
-        self.time, self.exit_code = time, exit_code
+    structure: SystemStructure
+    members: Dict[str, List[Instance]]
 
-    def __reduce__(self):  # picklable (a distributed rank's incomplete result carries it to rank 0)
-        return RunAborted, (str(self), self.time, self.exit_code)
+    @property
+    def instances(self) -> Dict[str, Instance]:
+        """Every instance by name (in group order)."""
+        return {i.name: i for g in self.structure.groups for i in self.members[g.name]}
+
+
+def neighbour_sums(indptr: np.ndarray, indices: np.ndarray, weights: np.ndarray, W: np.ndarray,
+                   out: np.ndarray) -> np.ndarray:
+    """out[r] = sum over the neighbours j of row r, in their order, of a_rj W[j]: term by term from 0.0, so every
+    process split gives the same bits (a matrix product may sum in another order). Vectorised over the rows
+    by the position of the term (the compiled loop does the same sums in C)."""
+    out[...] = 0.0
+    degree = np.diff(indptr)
+    for p in range(int(degree.max()) if len(degree) else 0):
+        rows = np.flatnonzero(degree > p)
+        q = indptr[rows] + p
+        out[rows] = out[rows] + weights[q][:, None] * W[indices[q]]
+    return out
 
 
 class BoundExchange:
     """An exchange resolved on a bus, in two halves so that remote messages travel while instances step:
     :meth:`start` takes the sources from the bus (and sends them to other processes), :meth:`finish` writes
-    sum_j a_ij W_j into the targets' slots."""
+    sum_j a_ij W_j into the targets' slots. ``src``, ``dst``: (rows, width) bus slots; ``indptr``, ``indices``,
+    ``weights``: the rows' neighbour lists (indices into the full matrix of a remote exchange, else into the
+    rows)."""
 
-    def __init__(self, ex: Exchange, bus: np.ndarray, slot: Dict[str, int]):
-        self.bus = bus
-        self.src = np.array([[slot[f"{n}.{v}"] for v in ex.src] for n in ex.instances], dtype=np.intp)
-        self.dst = np.array([[slot[f"{n}.{v}"] for v in ex.dst] for n in ex.instances], dtype=np.intp)
-        self.A = np.asarray(ex.adjacency, dtype=float)
-        rows = list(ex.rows) if ex.rows is not None else list(range(len(ex.instances)))
-        self.terms = neighbour_terms(self.A, rows)  # the graph resolved once
-        self.remote = ex.remote
-        self._W = None
+    def __init__(self, ex: Exchange, src: np.ndarray, dst: np.ndarray, bus: np.ndarray):
+        self.bus, self.src, self.dst, self.remote = bus, src, dst, ex.remote
+        self.n = ex.n
+        rows = ex.rows(len(src))
+        starts, ends = ex.indptr[rows], ex.indptr[rows + 1]
+        counts = ends - starts
+        self.indptr = np.zeros(len(rows) + 1, dtype=np.int64)
+        np.cumsum(counts, out=self.indptr[1:])
+        pick = np.repeat(starts - self.indptr[:-1], counts) + np.arange(self.indptr[-1], dtype=np.int64)
+        indices = np.asarray(ex.indices, dtype=np.int64)[pick]
+        self.weights = np.ascontiguousarray(np.asarray(ex.weights, dtype=float)[pick])
+        #: the rows of the matrix finish() sums over: a remote's part (its own rows and the halo it receives), or
+        #: this process's rows
+        self.full_rows = len(rows)
+        if self.remote is None or not hasattr(self.remote, "row_of"):  # a neighbour is the row of its vertex
+            row_of = np.full(ex.n, -1, dtype=np.int64)
+            row_of[rows] = np.arange(len(rows))
+            indices = row_of[indices]
+        else:  # the remote's part: its rows, then the halo
+            indices = self.remote.row_of(indices)
+            self.full_rows = self.remote.W_full.shape[0]
+        if (indices < 0).any():
+            raise ValueError("the exchange's graph has vertices no instance of this process holds (a partition "
+                             "needs the other processes' values: a remote exchange)")
+        self.indices = np.ascontiguousarray(indices)
+        self._W = np.zeros(src.shape)
+        self._out = np.zeros(src.shape)
 
     def start(self) -> None:
-        W = self.bus[self.src]
+        np.take(self.bus, self.src, out=self._W)
         if self.remote is not None:
-            self.remote.start(W)
-        else:
-            self._W = W
+            self.remote.start(self._W)
 
     def finish(self) -> None:
         W = self.remote.finish() if self.remote is not None else self._W
-        self.bus[self.dst] = neighbour_sums(self.A, W, terms=self.terms)
+        neighbour_sums(self.indptr, self.indices, self.weights, W, self._out)
+        self.bus[self.dst] = self._out
 
 
-@dataclass
-class System:
-    """A running system: its structure (:class:`~orchestrator.fmi_master.structure.SystemStructure`, the one record of the
-    connections, the functions and what the run reads) and the instances of its components, by name."""
+class _Layout:
+    """One group on the bus: its members' segments (``so``, ``fo``, ``in``: the variables and their width),
+    starting at ``base``; member k's segment s starts at ``start[s] + k * width[s]``."""
 
-    instances: Dict[str, Instance]
-    structure: SystemStructure
+    def __init__(self, group: Group, so: List[str], fo: List[str], inputs: List[str], base: int):
+        self.group, self.m = group, len(group)
+        self.vars = {"so": so, "fo": fo, "in": inputs}
+        self.start: Dict[str, int] = {}
+        self.pos: Dict[str, Tuple[str, int]] = {}
+        pos = base
+        for s in SEGMENTS:
+            self.start[s] = pos
+            pos += self.m * len(self.vars[s])
+            for k, v in enumerate(self.vars[s]):
+                self.pos[v] = (s, k)
+        self.base, self.end = base, pos
 
-    @property
-    def connections(self) -> List[Connection]:
-        return self.structure.connections
+    def width(self, segment: str) -> int:
+        return len(self.vars[segment])
 
-    @property
-    def functions(self) -> List[Exchange]:  # stateless elements: sources -> targets
-        return self.structure.functions
+    def slots(self, var: str) -> np.ndarray:
+        """The bus slot of ``var`` of every member."""
+        s, k = self.pos[var]
+        return self.start[s] + np.arange(self.m, dtype=np.int64) * len(self.vars[s]) + k
 
-    @property
-    def recorded(self) -> List[str]:  # "instance.variable"
-        return self.structure.recorded
-
-    @property
-    def observed(self) -> List[str]:  # needed every step by the evaluator
-        return self.structure.observed
-
-
-def _split(ref: str) -> Tuple[str, str]:
-    inst, _, var = ref.partition(".")
-    return inst, var
-
-
-def _check_connections(system: System) -> None:
-    """Every connection joins an output to an input of existing instances, and no input is fed twice."""
-    insts = system.instances
-    fed: Dict[str, str] = {}
-    for c in system.connections:
-        for ref, caus in ((c.src, "output"), (c.dst, "input")):
-            inst, var = _split(ref)
-            if inst not in insts:
-                raise ValueError(f"connection {c.src} -> {c.dst}: no instance '{inst}'")
-            insts[inst].model.require([var], caus)
-        if c.dst in fed:
-            raise ValueError(f"input {c.dst} is fed twice ({fed[c.dst]} and {c.src})")
-        fed[c.dst] = c.src
+    def segment(self, member: int, segment: str) -> Tuple[int, int]:
+        """(first slot, end) of a member's segment."""
+        a = self.start[segment] + member * len(self.vars[segment])
+        return a, a + len(self.vars[segment])
 
 
-def _needed(system: System):
-    """(outputs, inputs) of each instance that the run touches: connected, exchanged, recorded or observed."""
-    insts = system.instances
-    out_needed: Dict[str, List[str]] = {n: [] for n in insts}
-    in_needed: Dict[str, List[str]] = {n: [] for n in insts}
-
-    def need(d, ref):
-        inst, var = _split(ref)
-        if var not in d[inst]:
-            d[inst].append(var)
-
-    for c in system.connections:
-        need(out_needed, c.src)
-        need(in_needed, c.dst)
-    for f in system.functions:
-        for refs, d, caus in ((f.sources(), out_needed, "output"), (f.targets(), in_needed, "input")):
-            for ref in refs:
-                inst, var = _split(ref)
-                if inst not in insts:
-                    raise ValueError(f"function {type(f).__name__}: no instance '{inst}'")
-                insts[inst].model.require([var], caus)
-                need(d, ref)
-    for ref in list(system.recorded) + list(system.observed):
-        insts[_split(ref)[0]].model.require([_split(ref)[1]], "output")
-        need(out_needed, ref)
-    return out_needed, in_needed
+def _output_dependencies(model) -> Dict[str, set]:
+    """Output name -> names of the inputs it depends on (ModelStructure/Outputs). An output without a
+    dependencies attribute depends on every input (FMI 2.0)."""
+    md = model.model_description
+    inputs = {v.name for v in md.modelVariables if v.causality == "input"}
+    out = {}
+    for u in md.outputs:
+        if u.dependencies is None:
+            out[u.variable.name] = set(inputs)
+        else:
+            out[u.variable.name] = {d.name for d in u.dependencies if d.causality == "input"}
+    return out
 
 
 class Wiring:
-    """Names resolved once: bus slots, bulk readers/writers, copy index arrays, evaluation order."""
+    """The structure resolved once, in arrays: the bus layout of every group, the copies, the exchange, the
+    feedthrough evaluation order."""
 
     def __init__(self, system: System):
         self.system = system
-        insts = system.instances
-        _check_connections(system)
-        out_needed, in_needed = _needed(system)
-        # split outputs into state outputs (no input dependency) and feedthrough outputs
-        self._deps_of = {name: _output_dependencies(inst) for name, inst in insts.items()}
-        self.state_out = {n: [v for v in out_needed[n] if not self._deps_of[n].get(v)] for n in insts}
-        self.ft_out = {n: [v for v in out_needed[n] if self._deps_of[n].get(v)] for n in insts}
-        self._layout(in_needed)
-        self.copies: Dict[str, Tuple[np.ndarray, np.ndarray]] = {}  # copy index arrays, by destination instance
-        pairs: Dict[str, list] = {}
-        for c in system.connections:
-            pairs.setdefault(_split(c.dst)[0], []).append((self.slot[c.src], self.slot[c.dst]))
-        for name in insts:
-            if name in pairs:
-                src, dst = np.array(pairs[name], dtype=np.intp).T
-                self.copies[name] = (src, dst)
-        self.functions = [f.bind(self.bus, self.slot) for f in system.functions]
-        #: instances whose outputs a function reads (their readers run as soon as they step)
-        self.function_sources = {_split(ref)[0] for f in system.functions for ref in f.sources()}
-        # the evaluation order of feedthrough instances is computed when an algorithm asks for it
-        self._ft_order_cache: Optional[List[str]] = None
-        self.steppers = {name: inst.stepper() for name, inst in insts.items()}
-        self.recorded_idx = np.array([self.slot[r] for r in system.recorded], dtype=np.intp)
-
-    def _layout(self, in_needed: Dict[str, List[str]]) -> None:
-        """The bus, per instance [state outputs | feedthrough outputs | inputs], with a slot per name and a
-        bulk reader or writer per segment."""
-        insts = self.system.instances
-        self.slot: Dict[str, int] = {}
-        #: (instance, "so" | "fo" | "in") -> (first slot, end, variable names) of each bus segment
-        self.segments: Dict[Tuple[str, str], Tuple[int, int, List[str]]] = {}
+        st = system.structure
+        self.groups = {g.name: g for g in st.groups}
+        self.models = {g.name: system.members[g.name][0].model for g in st.groups if len(g)}
+        self._deps = {name: _output_dependencies(m) for name, m in self.models.items()}
+        outs, ins = self._needed(st)
+        self.layouts: Dict[str, _Layout] = {}
         pos = 0
-        for name in insts:
-            for kind, names in (("so", self.state_out[name]), ("fo", self.ft_out[name]), ("in", in_needed[name])):
-                self.segments[(name, kind)] = (pos, pos + len(names), list(names))
-                for v in names:
-                    self.slot[f"{name}.{v}"] = pos
-                    pos += 1
+        for g in st.groups:
+            deps = self._deps[g.name]
+            so = [v for v in outs[g.name] if not deps.get(v)]
+            fo = [v for v in outs[g.name] if deps.get(v)]
+            self.layouts[g.name] = lay = _Layout(g, so, fo, ins[g.name], pos)
+            pos = lay.end
         self.bus = np.zeros(pos)
-        self.readers_state, self.readers_ft, self.writers = {}, {}, {}
-        for (name, kind), (a, b, names) in self.segments.items():
-            if names:
-                inst = insts[name]
-                if kind == "in":
-                    self.writers[name] = inst.writer(names, self.bus[a:b])
-                else:
-                    store = self.readers_state if kind == "so" else self.readers_ft
-                    store[name] = inst.reader(names, self.bus[a:b])
+        #: the first global instance index of each group (instances are numbered group by group)
+        self.offset: Dict[str, int] = {}
+        n = 0
+        for g in st.groups:
+            self.offset[g.name] = n
+            n += len(g)
+        self.n_instances = n
+        self._copies(st)
+        self.functions = [self._bind(f) for f in st.functions]
+        #: groups whose outputs a function reads (their readers run as soon as they step)
+        self.function_sources = {f.group for f in st.functions if isinstance(f, Exchange)}
+        self._ft_order_cache: Optional[List[str]] = None
+        self.recorded_idx = self.read_slots(st.recorded)
+        self._callables: Dict[tuple, object] = {}
 
+    # ------------------------------------------------------------------ resolution
+    def _needed(self, st: SystemStructure):
+        """(outputs, inputs) of each group that the run touches: connected, exchanged, recorded or observed, in
+        the order first met; every connection's ends checked (an output to an input, each input fed once)."""
+        outs: Dict[str, List[str]] = {g.name: [] for g in st.groups}
+        ins: Dict[str, List[str]] = {g.name: [] for g in st.groups}
+        fed: Dict[Tuple[str, str], np.ndarray] = {}
+
+        def need(d, group, names, causality, what):
+            if group not in self.groups:
+                raise ValueError(f"{what}: no group of instances '{group}'")
+            if group in self.models:
+                self.models[group].require(list(names), causality)
+            have = set(d[group])
+            d[group].extend(v for v in dict.fromkeys(names) if v not in have)
+
+        def feed(group, var, members, source):
+            g = self.groups[group]
+            count = fed.setdefault((group, var), np.zeros(len(g), dtype=np.int64))
+            np.add.at(count, members, 1)
+            twice = np.flatnonzero(count > 1)
+            if len(twice):
+                raise ValueError(f"input {g.instances[twice[0]]}.{var} is fed twice (the second time by {source})")
+
+        for lk in st.links:
+            what = f"connection {lk.src_group}.{lk.src_vars[0]} -> {lk.dst_group}.{lk.dst_vars[0]}"
+            need(outs, lk.src_group, lk.src_vars, "output", what)
+            need(ins, lk.dst_group, lk.dst_vars, "input", what)
+            src_names = self.groups[lk.src_group].instances
+            for x, y in zip(lk.src_vars, lk.dst_vars):
+                feed(lk.dst_group, y, lk.dst, f"{src_names[lk.src[0]]}.{x}" if len(lk.src) == 1 else lk.src_group)
+        for f in st.functions:
+            if not isinstance(f, Exchange):
+                raise ValueError(f"function {type(f).__name__}: the wiring knows the Laplacian exchange only")
+            need(outs, f.group, f.src, "output", f"function {type(f).__name__}")
+            need(ins, f.group, f.dst, "input", f"function {type(f).__name__}")
+            for y in f.dst:
+                feed(f.group, y, np.arange(len(self.groups[f.group])), "the exchange")
+        for group, names in list(st.recorded) + list(st.observed):
+            need(outs, group, names, "output", "recorded outputs")
+        for (group, var), count in fed.items():  # every member of a group is fed alike
+            if count.min() == 0:
+                g = self.groups[group]
+                raise ValueError(f"input {var} is connected for some instances of group '{group}' only (not for "
+                                 f"{g.instances[int(np.argmin(count))]}): a group's instances are wired alike")
+        return outs, ins
+
+    def _copies(self, st: SystemStructure) -> None:
+        """The copy pairs (source slot, destination slot) of every connection, grouped by destination instance
+        (``copy_start``, ``copy_count`` per instance, in the links' order)."""
+        src, dst, who = [], [], []
+        for lk in st.links:
+            a, b = self.layouts[lk.src_group], self.layouts[lk.dst_group]
+            for x, y in zip(lk.src_vars, lk.dst_vars):
+                src.append(a.slots(x)[lk.src])
+                dst.append(b.slots(y)[lk.dst])
+                who.append(self.offset[lk.dst_group] + lk.dst)
+        if src:
+            src_a, dst_a, who_a = (np.concatenate(x) for x in (src, dst, who))
+        else:
+            src_a = dst_a = who_a = np.zeros(0, dtype=np.int64)
+        order = np.argsort(who_a, kind="stable")
+        self.copy_src, self.copy_dst = src_a[order], dst_a[order]
+        count = np.bincount(who_a, minlength=self.n_instances)
+        self.copy_count = count.astype(np.int64)
+        self.copy_start = np.zeros(self.n_instances, dtype=np.int64)
+        np.cumsum(count[:-1], out=self.copy_start[1:])
+        #: the groups with an instance whose inputs are copied
+        self.copied = {name for name, off in self.offset.items()
+                       if self.copy_count[off:off + len(self.groups[name])].any()}
+
+    def _bind(self, ex: Exchange) -> BoundExchange:
+        lay = self.layouts[ex.group]
+        src = np.stack([lay.slots(v) for v in ex.src], axis=1)
+        dst = np.stack([lay.slots(v) for v in ex.dst], axis=1)
+        return BoundExchange(ex, src, dst, self.bus)
+
+    # ------------------------------------------------------------------ lookups
+    def slots(self, group: str, var: str) -> np.ndarray:
+        """The bus slots of ``var`` of every member of ``group``."""
+        return self.layouts[group].slots(var)
+
+    def read_slots(self, reads) -> np.ndarray:
+        """The bus slots of (group, variables) reads (``recorded``, ``observed``), member by member of each
+        group."""
+        parts = [np.stack([self.slots(g, v) for v in names], axis=1).ravel() for g, names in reads]
+        return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+
+    def slot_of(self, ref: str) -> int:
+        """The bus slot of one ``"instance.variable"`` (a lookup over the groups: for messages and tests)."""
+        inst, _, var = ref.partition(".")
+        for name, lay in self.layouts.items():
+            if inst in lay.group.instances and var in lay.pos:
+                return int(lay.slots(var)[lay.group.instances.index(inst)])
+        raise KeyError(ref)
+
+    def slot_name(self, s: int) -> str:
+        """The ``"instance.variable"`` of a bus slot."""
+        for lay in self.layouts.values():
+            if lay.base <= s < lay.end:
+                for seg in SEGMENTS:
+                    w = lay.width(seg)
+                    a = lay.start[seg]
+                    if w and a <= s < a + lay.m * w:
+                        k, j = divmod(s - a, w)
+                        return f"{lay.group.instances[k]}.{lay.vars[seg][j]}"
+        return f"bus slot {s}"
+
+    def segments(self, group: str):
+        return self.layouts[group]
+
+    def groups_with(self, segment: str) -> List[str]:
+        """The groups whose instances have a ``segment`` (outputs read, inputs written), in group order."""
+        return [name for name, lay in self.layouts.items() if lay.m and lay.width(segment)]
+
+    # ------------------------------------------------------------------ evaluation order
     @property
     def ft_order(self) -> List[str]:
-        """Feedthrough instances in evaluation order (only algorithms that evaluate outputs before
+        """Groups with feedthrough outputs in evaluation order (only algorithms that evaluate outputs before
         stepping, like feedthrough-first, ask for it; Jacobi needs none)."""
         if self._ft_order_cache is None:
-            self._ft_order_cache = self._ft_order(self.system.instances, self._deps_of)
+            self._ft_order_cache = self._ft_order()
         return self._ft_order_cache
 
-    def _ft_order(self, insts, deps_of) -> List[str]:
-        """Feedthrough instances in topological order. Preferably every input of an instance is
-        fresh when it is fed (edges from all connected feedthrough outputs); if that has a cycle,
-        only the edges into inputs its outputs depend on (a cycle there is an algebraic loop)."""
-        ft = [n for n in insts if self.ft_out[n]]
+    def _ft_order(self) -> List[str]:
+        """Feedthrough groups in topological order. Preferably every input of a group is fresh when it is fed
+        (edges from all connected feedthrough outputs); if that has a cycle, only the edges into inputs its
+        outputs depend on (a cycle there is an algebraic loop)."""
+        ft = self.groups_with("fo")
+        done: set = set()
         for strict in (True, False):
             feeds: Dict[str, set] = {n: set() for n in ft}
-            for c in self.system.connections:
-                si, sv = _split(c.src)
-                di, dv = _split(c.dst)
-                if di in feeds and si in feeds and sv in self.ft_out[si] and si != di:
-                    if strict or any(dv in deps for deps in deps_of[di].values()):
-                        feeds[di].add(si)
+            for lk in self.system.structure.links:
+                si, di = lk.src_group, lk.dst_group
+                if di in feeds and si in feeds and si != di:
+                    fo = set(self.layouts[si].vars["fo"])
+                    for x, y in zip(lk.src_vars, lk.dst_vars):
+                        if x in fo and (strict or any(y in d for d in self._deps[di].values())):
+                            feeds[di].add(si)
             order, done = [], set()
             while len(order) < len(ft):
                 ready = [n for n in ft if n not in done and feeds[n] <= done]
@@ -231,8 +341,31 @@ class Wiring:
                     done.add(n)
             if len(order) == len(ft):
                 return order
-        raise ValueError(_loop_message(insts, sorted(set(ft) - done), self.ft_out))
+        raise ValueError(self._loop_message(sorted(set(ft) - done)))
 
+    def _loop_message(self, names: List[str]) -> str:
+        """One line: the FMUs in the loop whose outputs declare no dependencies (FMI 2.0 then means every
+        input), which outputs, and what to declare; else the groups in the loop."""
+        by_file: Dict[str, tuple] = {}
+        for n in names:
+            model = self.models[n]
+            fo = set(self.layouts[n].vars["fo"])
+            missing = [u.variable.name for u in model.model_description.outputs
+                       if u.dependencies is None and u.variable.name in fo]
+            if missing:
+                entry = by_file.setdefault(str(model.path), ([], missing))
+                entry[0].extend(self.groups[n].instances)
+        if by_file:
+            parts = [f"{path} ({', '.join(inst)}): outputs {', '.join(out[:4])}{', ...' if len(out) > 4 else ''}"
+                     for path, (inst, out) in by_file.items()]
+            return ("algebraic loop: " + "; ".join(parts) + " declare no dependencies in ModelStructure/Outputs, "
+                    "which FMI 2.0 reads as depending on every input; declare dependencies=\"\" for outputs that "
+                    "are functions of the state (docs/fmus.md, 'Writing a compatible FMU'), or run with "
+                    "--stepping jacobi")
+        return "algebraic loop between feedthrough outputs of " + ", ".join(
+            i for n in names for i in self.groups[n].instances)
+
+    # ------------------------------------------------------------------ the exchange (the interpreted loop)
     def functions_start(self) -> None:
         """Every function takes its sources from the bus (a remote exchange sends them)."""
         for f in self.functions:
@@ -248,65 +381,68 @@ class Wiring:
         self.functions_start()
         self.functions_finish()
 
-    def copy_into(self, name: str) -> None:
-        c = self.copies.get(name)
-        if c is not None:
-            self.bus[c[1]] = self.bus[c[0]]
+    # ------------------------------------------------------------------ per-instance callables (interpreted loop)
+    def reader(self, group: str, k: int, segment: str, n: int = 0):
+        """Member k's bulk read of its ``segment`` outputs into the bus (``n``: only its first n; 0: all)."""
+        key = ("read", group, k, segment, n)
+        f = self._callables.get(key)
+        if f is None:
+            lay = self.layouts[group]
+            a, b = lay.segment(k, segment)
+            names = lay.vars[segment][:n] if n else lay.vars[segment]
+            f = self._callables[key] = self.system.members[group][k].reader(names, self.bus[a:a + len(names)])
+        return f
 
+    def writer(self, group: str, k: int):
+        """Member k's bulk write of its inputs from the bus."""
+        key = ("write", group, k)
+        f = self._callables.get(key)
+        if f is None:
+            lay = self.layouts[group]
+            a, b = lay.segment(k, "in")
+            f = self._callables[key] = self.system.members[group][k].writer(lay.vars["in"], self.bus[a:b])
+        return f
 
-def _loop_message(insts, names: List[str], ft_out: Dict[str, List[str]]) -> str:
-    """One line: the FMUs in the loop whose outputs declare no dependencies (FMI 2.0 then means every
-    input), which outputs, and what to declare; else the instances in the loop."""
-    by_file: Dict[str, tuple] = {}
-    for n in names:
-        model = insts[n].model
-        missing = [u.variable.name for u in model.model_description.outputs
-                   if u.dependencies is None and u.variable.name in ft_out[n]]
-        if missing:
-            entry = by_file.setdefault(str(model.path), ([], missing))
-            entry[0].append(n)
-    if by_file:
-        parts = [f"{path} ({', '.join(inst)}): outputs {', '.join(out[:4])}{', ...' if len(out) > 4 else ''}"
-                 for path, (inst, out) in by_file.items()]
-        return ("algebraic loop: " + "; ".join(parts) + " declare no dependencies in ModelStructure/Outputs, which "
-                "FMI 2.0 reads as depending on every input; declare dependencies=\"\" for outputs that are "
-                "functions of the state (docs/fmus.md, 'Writing a compatible FMU'), or run with --stepping jacobi")
-    return "algebraic loop between feedthrough outputs of " + ", ".join(names)
+    def copier(self, group: str, k: int):
+        """Member k's connected inputs copied from their sources' bus slots."""
+        i = self.offset[group] + k
+        a, n = self.copy_start[i], self.copy_count[i]
+        src, dst, bus = self.copy_src[a:a + n], self.copy_dst[a:a + n], self.bus
 
+        def copy():
+            bus[dst] = bus[src]
 
-def _output_dependencies(inst: Instance) -> Dict[str, List[str]]:
-    """Output name -> names of the inputs it depends on (ModelStructure/Outputs).
-    An output without a dependencies attribute depends on every input (FMI 2.0)."""
-    md = inst.model.model_description
-    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
-    out = {}
-    for u in md.outputs:
-        if u.dependencies is None:
-            out[u.variable.name] = list(inputs)
-        else:
-            out[u.variable.name] = [d.name for d in u.dependencies if d.causality == "input"]
-    return out
+        return copy
+
+    def stepper(self, group: str, k: int):
+        key = ("step", group, k)
+        f = self._callables.get(key)
+        if f is None:
+            f = self._callables[key] = self.system.members[group][k].stepper()
+        return f
 
 
 @dataclass(frozen=True)
 class Op:
-    """One action of a stepping algorithm on the wiring: ``read`` an instance's state (``so``) or feedthrough
-    (``fo``) outputs into the bus, ``write`` its inputs from the bus, ``copy`` its connected inputs' bus slots
-    from their sources, ``step`` it, ``start`` or ``finish`` every function (the exchange)."""
+    """One action of a stepping algorithm on the wiring, for every member of a ``group`` in turn: ``read`` their
+    state (``so``) or feedthrough (``fo``) outputs into the bus, ``write`` their inputs from the bus, ``copy`` their
+    connected inputs' bus slots from their sources, ``step`` them; or, for the system, ``start`` or ``finish``
+    every function (the exchange)."""
 
     kind: str
-    inst: str = ""
+    group: str = ""
     segment: str = ""
-    #: model exchange (orchestrator.fmi_master.model_exchange): for ``events``, the actions skipped when no event is due; for
-    #: ``read``, how many of the segment's leading outputs are read (0: all)
+    #: model exchange (orchestrator.fmi_master.model_exchange): for ``events``, the actions skipped when no event is
+    #: due; for ``read``, how many of the segment's leading outputs are read (0: all)
     n: int = 0
 
 
 @dataclass(frozen=True)
 class Plan:
     """A stepping algorithm as data: the actions of a communication point, those of a step, and a prologue that
-    runs before a communication when the previous action was not a step (at the run's first point). The Python
-    loop (:class:`Algorithm`) and the compiled one (:mod:`orchestrator.fmi_master.compiled`) both run it."""
+    runs before a communication when the previous action was not a step (at the run's first point). The
+    interpreted loop (:class:`Algorithm`) and the compiled one (:mod:`orchestrator.fmi_master.compiled`) both run
+    it."""
 
     prologue: Tuple[Op, ...]
     communicate: Tuple[Op, ...]
@@ -314,17 +450,16 @@ class Plan:
 
 
 class Algorithm:
-    """A stepping algorithm over a wiring: its :class:`Plan` (:meth:`make_plan`), run by :meth:`communicate`
-    and :meth:`step` as bound calls (the readable reference of the compiled loop)."""
+    """A stepping algorithm over a wiring: its :class:`Plan` (:meth:`make_plan`), run by :meth:`communicate` and
+    :meth:`step` as bound calls, member by member (the readable reference of the compiled loop). The calls are
+    made when the interpreted loop first runs, so that a compiled run makes none."""
 
     name = ""
 
     def __init__(self, wiring: Wiring):
         self.w = wiring
         self.plan = self.make_plan(wiring)
-        self._prologue = [self._call(op) for op in self.plan.prologue]
-        self._communicate = [self._call(op) for op in self.plan.communicate]
-        self._step = [self._call(op, timed=True) for op in self.plan.step]
+        self._bound: Optional[tuple] = None
         #: the last action was a step (the next communication skips the prologue); whichever loop runs the plan
         #: keeps it, so that a run may continue in the other
         self.started = False
@@ -332,44 +467,53 @@ class Algorithm:
     def make_plan(self, w: Wiring) -> Plan:
         raise NotImplementedError
 
-    def _call(self, op: Op, timed: bool = False):
-        """The wiring's callable for one action (``f(t, h)`` in a step program)."""
+    def _calls(self):
+        if self._bound is None:
+            self._bound = ([c for op in self.plan.prologue for c in self._call(op)],
+                           [c for op in self.plan.communicate for c in self._call(op)],
+                           [c for op in self.plan.step for c in self._call(op, timed=True)])
+        return self._bound
+
+    def _call(self, op: Op, timed: bool = False) -> list:
+        """The wiring's callables for one action, one per member (``f(t, h)`` in a step program)."""
         w = self.w
+        members = range(len(w.groups[op.group])) if op.group else ()
         if op.kind == "step":
-            return w.steppers[op.inst]
+            return [w.stepper(op.group, k) for k in members]
         if op.kind == "read":
-            f = (w.readers_state if op.segment == "so" else w.readers_ft)[op.inst]
+            fs = [w.reader(op.group, k, op.segment, op.n) for k in members]
         elif op.kind == "write":
-            f = w.writers[op.inst]
+            fs = [w.writer(op.group, k) for k in members]
         elif op.kind == "copy":
-            def f(name=op.inst):
-                w.copy_into(name)
+            fs = [w.copier(op.group, k) for k in members]
         else:
-            f = w.functions_start if op.kind == "start" else w.functions_finish
-        return (lambda t, h: f()) if timed else f
+            fs = [w.functions_start if op.kind == "start" else w.functions_finish]
+        return [(lambda t, h, f=f: f()) for f in fs] if timed else fs
 
     def communicate(self) -> None:
         """Bring every input up to date with the outputs at the current time."""
+        prologue, communicate, _ = self._calls()
         if not self.started:
-            for f in self._prologue:
+            for f in prologue:
                 f()
-        for f in self._communicate:
+        for f in communicate:
             f()
         self.started = False
 
     def step(self, t: float, h: float) -> None:
-        for f in self._step:
+        for f in self._calls()[2]:
             f(t, h)
         self.started = True
 
 
-def _read(inst: str, segment: str = "so") -> Op:
-    return Op("read", inst, segment)
+def _read(group: str, segment: str = "so") -> Op:
+    return Op("read", group, segment)
 
 
-def _feed(w: Wiring, inst: str) -> List[Op]:
-    """Copy an instance's connected inputs and write its inputs (what it has of the two)."""
-    return ([Op("copy", inst)] if inst in w.copies else []) + ([Op("write", inst)] if inst in w.writers else [])
+def _feed(w: Wiring, group: str) -> List[Op]:
+    """Copy a group's connected inputs and write its inputs (what it has of the two)."""
+    return (([Op("copy", group)] if group in w.copied else [])
+            + ([Op("write", group)] if w.layouts[group].width("in") else []))
 
 
 class FeedthroughFirst(Algorithm):
@@ -378,21 +522,22 @@ class FeedthroughFirst(Algorithm):
     name = "feedthrough"
 
     def make_plan(self, w: Wiring) -> Plan:
-        # the outputs that functions read are state outputs: read right after their instance steps, and
+        # the outputs that functions read are state outputs: read right after their instances step, and
         # the functions started then, so remote messages travel while the other instances step
         ex = w.function_sources
         ft = set(w.ft_order)
-        communicate = [_read(n) for n in w.readers_state if n not in ex] + [Op("finish")]
+        state = w.groups_with("so")
+        steppers = [g for g, lay in w.layouts.items() if lay.m]
+        communicate = [_read(n) for n in state if n not in ex] + [Op("finish")]
         for n in w.ft_order:
             communicate += _feed(w, n) + [_read(n, "fo")]
-        for n in w.writers:
+        for n in w.groups_with("in"):
             if n not in ft:
                 communicate += _feed(w, n)
-        return Plan(prologue=tuple([_read(n) for n in w.readers_state if n in ex] + [Op("start")]),
+        return Plan(prologue=tuple([_read(n) for n in state if n in ex] + [Op("start")]),
                     communicate=tuple(communicate),
-                    step=tuple([Op("step", n) for n in w.steppers if n in ex] + [_read(n) for n in w.readers_state
-                                                                             if n in ex]
-                               + [Op("start")] + [Op("step", n) for n in w.steppers if n not in ex]))
+                    step=tuple([Op("step", n) for n in steppers if n in ex] + [_read(n) for n in state if n in ex]
+                               + [Op("start")] + [Op("step", n) for n in steppers if n not in ex]))
 
 
 class Jacobi(Algorithm):
@@ -402,11 +547,12 @@ class Jacobi(Algorithm):
     name = "jacobi"
 
     def make_plan(self, w: Wiring) -> Plan:
-        communicate = [_read(n) for n in w.readers_state] + [_read(n, "fo") for n in w.readers_ft]
+        communicate = [_read(n) for n in w.groups_with("so")] + [_read(n, "fo") for n in w.groups_with("fo")]
         communicate += [Op("start"), Op("finish")]
-        for n in w.writers:
+        for n in w.groups_with("in"):
             communicate += _feed(w, n)
-        return Plan(prologue=(), communicate=tuple(communicate), step=tuple(Op("step", n) for n in w.steppers))
+        steppers = [g for g, lay in w.layouts.items() if lay.m]
+        return Plan(prologue=(), communicate=tuple(communicate), step=tuple(Op("step", n) for n in steppers))
 
 
 ALGORITHMS = {"feedthrough": FeedthroughFirst, "jacobi": Jacobi}
@@ -416,19 +562,21 @@ def run_loop(algo, steps: int, h: float, observers: Sequence) -> int:
     """The fixed-step loop: t = k h; communicate, check every bus value is finite, let every observer
     (:mod:`orchestrator.fmi_master.observers`) see the point, step.
 
-    Returns the number of steps done. Raises :class:`RunAborted` (naming the instance or variable
-    and the time) on an FMI failure, a non-finite value or an observer's stop; the observers keep
-    what they saw.
+    Returns the number of steps done. Raises :class:`~orchestrator.fmi_master.errors.RunAborted` (naming the
+    instance or variable and the time) on an FMI failure, a non-finite value or an observer's stop; the observers
+    keep what they saw.
     """
-    bus, slot = algo.w.bus, algo.w.slot
+    bus = algo.w.bus
+    finite = np.zeros(bus.shape, dtype=bool)
     t = 0.0
     try:
         for k in range(steps + 1):
             t = k * h
             algo.communicate()
-            if not all_finite(bus):
-                bad = next(name for name, s in slot.items() if not np.isfinite(bus[s]))
-                raise RunAborted(f"{bad} is not finite at t={t:g} s", t)
+            np.isfinite(bus, out=finite)
+            if not finite.all():
+                bad = int(np.argmin(finite))
+                raise RunAborted(f"{algo.w.slot_name(bad)} is not finite at t={t:g} s", t)
             for o in observers:
                 o.observe(k, t)
             if k < steps:

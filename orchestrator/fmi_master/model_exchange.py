@@ -57,14 +57,15 @@ class ModelExchangeRK4(Algorithm):
     name = "rk4"
 
     def __init__(self, wiring: Wiring):
-        insts = wiring.system.instances
-        self.names = list(insts)  # every instance, in the wiring's order
-        self.stateful = [n for n in insts if insts[n].nx > 0]
+        w = wiring
+        self.names = [g for g, lay in w.layouts.items() if lay.m]  # every group, in the wiring's order
+        self.stateful = [g for g in self.names if w.system.members[g][0].nx > 0]
         offsets, pos = {}, 0
-        for n in self.stateful:
-            offsets[n] = (pos, pos + insts[n].nx)
-            pos += insts[n].nx
-        #: (first, end) of each stateful instance's states in Z
+        for g in self.stateful:
+            nx = w.system.members[g][0].nx
+            offsets[g] = (pos, nx)
+            pos += nx * len(w.groups[g])
+        #: (first, states per instance) of each stateful group's states in Z (member k at first + k nx)
         self.offsets = offsets
         self.Z = np.zeros(pos)
         self.Zs = np.zeros(pos)
@@ -73,38 +74,39 @@ class ModelExchangeRK4(Algorithm):
         #: the time of the last step's end (the event check's time), and per instance (in instance order) its next
         #: time event and whether a step event is due; arrays, so that the compiled loop shares them
         self.clock = np.zeros(1)
-        self.next_event = np.full(len(self.names), math.inf)
-        self.pending = np.zeros(len(self.names), dtype=np.int64)
-        self.index = {n: i for i, n in enumerate(self.names)}
+        self.next_event = np.full(w.n_instances, math.inf)
+        self.pending = np.zeros(w.n_instances, dtype=np.int64)
         super().__init__(wiring)
-        for n in self.stateful:  # Z from the instances (their initial states)
-            a, b = offsets[n]
-            insts[n].states_getter(self.Z[a:b])()
+        for g in self.stateful:  # Z from the instances (their initial states)
+            first, nx = offsets[g]
+            for k, inst in enumerate(w.system.members[g]):
+                inst.states_getter(self.Z[first + k * nx:first + (k + 1) * nx])()
 
     # ------------------------------------------------------------ the plan
     def evaluation(self, w: Wiring, coupled_only: bool = False) -> List[Op]:
         """A communication: every output read and every input set (the exchange between the state outputs and
         the feedthrough ones). ``coupled_only`` (an RK4 stage): only the outputs another FMU reads (through a
         connection or the exchange); the recorded ones are read at the communication points."""
-        coupled = {c.src for c in w.system.connections} | {r for f in w.system.functions for r in f.sources()}
+        coupled = {(lk.src_group, x) for lk in w.system.structure.links for x in lk.src_vars}
+        coupled |= {(f.group, x) for f in w.system.structure.functions for x in f.src}
 
         def read(n, segment="so"):
             """The segment's read, or in a stage that of its leading outputs another FMU reads (the wiring lays them
             out first; where they do not lead, the whole segment); [] when none is read by another FMU."""
             if not coupled_only:
                 return [_read(n, segment)]
-            names = w.segments[(n, segment)][2]
-            used = [f"{n}.{v}" in coupled for v in names]
+            names = w.layouts[n].vars[segment]
+            used = [(n, v) in coupled for v in names]
             k = used.index(False) if False in used else len(used)
             if not any(used):
                 return []
             return [Op("read", n, segment, n=k) if not any(used[k:]) else _read(n, segment)]
 
-        ops = [op for n in w.readers_state for op in read(n)] + [Op("start"), Op("finish")]
+        ops = [op for n in w.groups_with("so") for op in read(n)] + [Op("start"), Op("finish")]
         ft = set(w.ft_order)
         for n in w.ft_order:
             ops += _feed(w, n) + read(n, "fo")
-        for n in w.writers:
+        for n in w.groups_with("in"):
             if n not in ft:
                 ops += _feed(w, n)
         return ops
@@ -122,34 +124,43 @@ class ModelExchangeRK4(Algorithm):
         # the step's end t + h is the last stage's time, already set
         step += [Op("combine"), Op("clock")] + [Op("states", n, "z") for n in self.stateful]
         step += [Op("completed", n) for n in self.names]
-        communicate = evaluate + [Op("events", segment="due", n=len(evaluate))] + evaluate
+        communicate = evaluate + [Op("events", segment="due", n=len(self._rows(evaluate)))] + evaluate
         # after initialization every instance is in event mode: its first discrete states, at the inputs of t0
         prologue = evaluate + [Op("events", segment="initial")]
         return Plan(prologue=tuple(prologue), communicate=tuple(communicate), step=tuple(step))
 
+    def _rows(self, ops: List[Op]) -> List[None]:
+        """One entry per executed action of ``ops`` (an op on a group is one per member, as both loops run it):
+        what an ``events`` op skips when no event is due."""
+        return [None for op in ops for _ in (range(len(self.w.groups[op.group])) if op.group else (0,))]
+
     # ------------------------------------------------------------ the interpreted loop
-    def _call(self, op: Op, timed: bool = False):
-        if op.kind == "read" and op.n:  # the leading op.n outputs of the segment
-            a, _, names = self.w.segments[(op.inst, op.segment)]
-            f = self.w.system.instances[op.inst].reader(names[:op.n], self.w.bus[a:a + op.n])
-            return (lambda t, h: f()) if timed else f
+    def _call(self, op: Op, timed: bool = False) -> list:
         if op.kind not in ME_KINDS:
             return super()._call(op, timed)
-        insts = self.w.system.instances
+        w = self.w
+        members = w.system.members.get(op.group, [])
         Z, Zs, K, tmp = self.Z, self.Zs, self.K, self._tmp
         if op.kind == "time":
-            set_time = insts[op.inst].timer()
-            if op.segment == "1":
-                return lambda t, h: set_time(t + h)
-            return lambda t, h: set_time(t + 0.5 * h)
-        if op.kind == "states":
-            a, b = self.offsets[op.inst]
-            f = insts[op.inst].states_setter((Z if op.segment == "z" else Zs)[a:b])
-            return lambda t, h: f()
-        if op.kind == "derivs":
-            a, b = self.offsets[op.inst]
-            f = insts[op.inst].derivatives_reader(K[int(op.segment), a:b])
-            return (lambda t, h: f()) if timed else f
+            out = []
+            for inst in members:
+                set_time = inst.timer()
+                if op.segment == "1":
+                    out.append(lambda t, h, f=set_time: f(t + h))
+                else:
+                    out.append(lambda t, h, f=set_time: f(t + 0.5 * h))
+            return out
+        if op.kind in ("states", "derivs"):
+            first, nx = self.offsets[op.group]
+            out = []
+            for k, inst in enumerate(members):
+                a, b = first + k * nx, first + (k + 1) * nx
+                if op.kind == "states":
+                    f = inst.states_setter((Z if op.segment == "z" else Zs)[a:b])
+                else:
+                    f = inst.derivatives_reader(K[int(op.segment), a:b])
+                out.append((lambda t, h, f=f: f()) if timed else f)
+            return out
         if op.kind == "stage":
             s = int(op.segment)
             prev = K[s - 1]
@@ -161,7 +172,7 @@ class ModelExchangeRK4(Algorithm):
                 def stage(t, h):
                     np.multiply(prev, h, out=tmp)
                     np.add(Z, tmp, out=Zs)
-            return stage
+            return [stage]
         if op.kind == "combine":
             def combine(t, h):  # Z + (h / 6) (K1 + 2 K2 + 2 K3 + K4), as rk4_combine
                 acc = K[0] + 2.0 * K[1]
@@ -169,21 +180,22 @@ class ModelExchangeRK4(Algorithm):
                 acc += K[3]
                 acc *= h / 6.0
                 np.add(Z, acc, out=Z)
-            return combine
+            return [combine]
         if op.kind == "clock":
             clock = self.clock
 
             def tick(t, h):
                 clock[0] = t + h
-            return tick
+            return [tick]
         if op.kind == "completed":
-            completed, pending, i = insts[op.inst].completer(), self.pending, self.index[op.inst]
-
-            def complete(t, h):
-                pending[i] = completed()
-            return complete
-        # events
-        handlers = [insts[n].event_handler() for n in self.names]
+            out, pending, off = [], self.pending, w.offset[op.group]
+            for k, inst in enumerate(members):
+                def complete(t, h, completed=inst.completer(), i=off + k):
+                    pending[i] = completed()
+                out.append(complete)
+            return out
+        # events: every instance, in instance order
+        handlers = [inst.event_handler() for g in self.names for inst in w.system.members[g]]
         nxt, pending, clock = self.next_event, self.pending, self.clock
         if op.segment == "initial":
             def initial():
@@ -191,7 +203,7 @@ class ModelExchangeRK4(Algorithm):
                     nxt[i] = handle(initial=True)
                     pending[i] = 0
                 return 0
-            return initial
+            return [initial]
         skip = op.n
 
         def due():
@@ -202,13 +214,14 @@ class ModelExchangeRK4(Algorithm):
                     pending[i] = 0
                     happened = True
             return 0 if happened else skip
-        return due
+        return [due]
 
     def communicate(self) -> None:
+        prologue, ops, _ = self._calls()
         if not self.started:
-            for f in self._prologue:
+            for f in prologue:
                 f()
-        ops, i = self._communicate, 0
+        i = 0
         while i < len(ops):
             skip = ops[i]()
             i += 1 + (skip or 0)

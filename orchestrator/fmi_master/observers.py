@@ -3,14 +3,15 @@
 Every observer has ``observe(k, t)``, called at each communication point t = k h (after the inputs
 are up to date and the bus is checked finite, before the step), the last one (k = steps) included,
 as libcosim's observers are. An observer may end the run by raising
-:class:`~orchestrator.fmi_master.master.RunAborted`; what the others saw up to then is kept.
+:class:`~orchestrator.fmi_master.errors.RunAborted`; what the others saw up to then is kept.
 
 The compiled loop (:mod:`orchestrator.fmi_master.compiled`) hands them blocks of points instead: an observer that
 reads the bus says which slots (``watch()``) at which points (``wants(ks)``, a mask over point indices), and
 ``observe_block(block)`` gets those values at those points (:class:`~orchestrator.fmi_master.compiled.Block`), with the
 same results as one ``observe`` per point.
 
-* :class:`Recorder`: bus values at every ``every``-th point and at the last, into a series buffer.
+* :class:`Recorder`: bus values at every ``every``-th point and at the last, into a sink (:class:`MemorySink` by
+  default; a file writer streams them instead).
 * :class:`StopCheck`: a stop request (a signal, or the ranks' agreement) ends the run there.
 * :class:`ProgressReport`: simulated time to a progress bar.
 """
@@ -21,23 +22,51 @@ from typing import Callable, List, Sequence
 
 import numpy as np
 
-from cdl_fmu.core.evaluation import SeriesBuffer, sample_steps
+__all__ = ["Recorder", "MemorySink", "StopCheck", "ProgressReport", "observers", "record_every"]
 
-__all__ = ["Recorder", "StopCheck", "ProgressReport", "observers", "sample_steps"]
+
+def record_every(h: float, interval: float) -> int:
+    """Record every this many points of step h to sample every ``interval`` (at least every point)."""
+    return max(1, int(round(interval / h)))
+
+
+class MemorySink:
+    """Recorded rows kept in memory, block by block (no preallocation for the whole run): ``series()`` gives
+    ``time`` and one array per column."""
+
+    def __init__(self, columns: Sequence[str]):
+        self.columns = list(columns)
+        self._t: List[np.ndarray] = []
+        self._rows: List[np.ndarray] = []
+
+    def extend(self, t: np.ndarray, rows: np.ndarray) -> None:
+        """Rows (R, columns) at the times t (R,), copied."""
+        if len(t):
+            self._t.append(np.array(t, dtype=float))
+            self._rows.append(np.array(rows, dtype=float).reshape(len(t), len(self.columns)))
+
+    def series(self) -> dict:
+        t = np.concatenate(self._t) if self._t else np.zeros(0)
+        data = np.concatenate(self._rows) if self._rows else np.zeros((0, len(self.columns)))
+        out = {"time": t}
+        for j, c in enumerate(self.columns):
+            out[c] = data[:, j]
+        return out
 
 
 class Recorder:
-    """The bus values at ``idx`` (named ``columns``) at every ``every``-th point and at step ``steps``."""
+    """The bus values at ``idx`` (named ``columns``) at every ``every``-th point and at step ``steps``, into
+    ``sink`` (an object with ``extend(t, rows)``; default a :class:`MemorySink`)."""
 
     def __init__(self, bus: np.ndarray, idx: np.ndarray, columns: Sequence[str], steps: int, h: float,
-                 interval: float):
-        self.bus, self.idx, self.steps, self.h = bus, idx, steps, h
-        self.every, rows = sample_steps(steps, h, interval)
-        self.buffer = SeriesBuffer(columns, rows)
+                 interval: float, sink=None):
+        self.bus, self.idx, self.steps, self.h = bus, np.asarray(idx, dtype=np.int64), steps, h
+        self.every = record_every(h, interval)
+        self.sink = MemorySink(columns) if sink is None else sink
 
     def observe(self, k: int, t: float) -> None:
         if k % self.every == 0 or k == self.steps:
-            self.buffer.append(t, self.bus[self.idx])
+            self.sink.extend(np.array([t]), self.bus[self.idx][None, :])
 
     def watch(self) -> np.ndarray:
         return self.idx
@@ -47,16 +76,17 @@ class Recorder:
 
     def observe_block(self, block) -> None:
         take = Recorder.wants(self, block.ks)
-        self.buffer.extend(block.times(block.ks[take]), block.values(self.idx, take))
+        if take.any():
+            self.sink.extend(block.times(block.ks[take]), block.values(self.idx, take))
 
     def series(self) -> dict:
-        return self.buffer.as_dict()
+        return self.sink.series()
 
 
 class StopCheck:
     """Calls ``check(t)`` at every point but the last; it raises RunAborted to stop the run there. The compiled
     loop calls it once a block, at the block's last point, with ``points=`` the block's length when ``check``
-    takes that keyword (distributed ranks agree on a stop every few steps: :class:`~orchestrator.runner.AgreedStop`)."""
+    takes that keyword (distributed ranks agree on a stop every few steps)."""
 
     def __init__(self, check: Callable[[float], None], steps: int):
         self.check, self.steps = check, steps

@@ -12,20 +12,22 @@ the upstream report. All are harmless for our binary, so the loader applies them
    second extracted copy gets the first copy's module from ``sys.modules``; ``findClass`` then
    re-executes the script into it and releases a borrowed globals dict, and the instantiation
    crashes (NTNU-IHB/PythonFMU#228).
-2. **Free with fmi2FreeInstance, never unload the library** (:func:`free_instance`). fmpy's
-   ``freeInstance()`` also ``dlclose()``s; when the library that started the interpreter is
-   unloaded, it finalizes Python, and NumPy cannot be imported into a re-initialized interpreter
-   (``ImportError: cannot load module more than once per process``).
+2. **Free with fmi2FreeInstance, never unload the library** (:class:`~orchestrator.fmi_master.library.Library`
+   loads a binary once and never closes it). fmpy's ``freeInstance()`` also ``dlclose()``s; when the library
+   that started the interpreter is unloaded, it finalizes Python, and NumPy cannot be imported into a
+   re-initialized interpreter (``ImportError: cannot load module more than once per process``).
 3. **finalizePythonInterpreter() before exit** (:func:`keep_library`). The wrapper's
    ``__attribute__((destructor))`` assigns to its static ``std::shared_ptr<PyState>`` after the C++
    static destructors freed it, which aborts the process at exit (``corrupted double-linked list``)
    depending on the heap layout. Calling the exported ``finalizePythonInterpreter`` first, while
    Python is alive, avoided the abort in every measured run (PythonFMU#184). In a Python host the
    wrapper did not start the interpreter, so this finalizes nothing of the host's.
-4. **A Python error left set is a failure** (in the loader's calls: ``except SystemError`` -> :data:`FATAL`). The wrapper can return to ctypes
+4. **A Python error left set is a failure** (in the instances' calls: ``except SystemError`` -> fatal; the
+   compiled loop checks ``PyErr_Occurred`` after the calls of a library that is PythonFMU's wrapper,
+   ``Library.pythonfmu``). The wrapper can return to ctypes
    with a Python exception still set, which ctypes raises as ``SystemError``; it is read as
    fmi2Fatal.
-5. **Errors that were only logged are failures** (``loader._ERRORS``). A PythonFMU slave cannot
+5. **Errors that were only logged are failures** (``instances._ERRORS``). A PythonFMU slave cannot
    return fmi2Error from ``fmi2ExitInitializationMode`` (an exception there becomes fmi2Fatal and
    corrupts reference counts), so our slaves log the error and return OK; the loader's logger
    records the worst logged status and a call that logged an error fails.
@@ -40,20 +42,13 @@ from __future__ import annotations
 import atexit
 from typing import Dict, List
 
-__all__ = ["EXTRACTED", "free_instance", "keep_library", "FATAL"]
-
-FATAL = 4
+__all__ = ["EXTRACTED", "keep_library"]
 
 #: content hash of an FMU file -> its extracted model (workaround 1)
 EXTRACTED: Dict[str, object] = {}
 
 #: libraries kept loaded for the process, PythonFMU's finalized at exit (workaround 3)
 _LIBRARIES: List[object] = []
-
-
-def free_instance(fmu, component) -> None:
-    """fmi2FreeInstance only: the library stays loaded (workaround 2)."""
-    fmu.fmi2FreeInstance(component)
 
 
 def keep_library(dll) -> None:

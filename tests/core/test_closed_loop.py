@@ -7,7 +7,7 @@ from cdl_fmu.core.closed_loop import ROW_WIDTH, fleet_advance, fleet_field, flee
 from cdl_fmu.core.control import input_actual
 from cdl_fmu.core.evaluation import PhaseEvaluator, evaluation_signals
 from cdl_fmu.core.fleet import FleetSetup, VehicleSetup
-from cdl_fmu.core.graph import adjacency_from_edges
+from cdl_fmu.core.graph import graph_from_edges
 from cdl_fmu.core.integrators import rk4_step
 from cdl_fmu.core.learning import WBarAccumulator, weight_updating_law
 from cdl_fmu.core.observer import observer_rhs, saturate_estimates
@@ -31,7 +31,7 @@ def fleet():
                                 known=VehicleParams(m=2.0 + 0.2 * i),
                                 observer=ObserverParams(eps=0.01 + 0.002 * i, v_max=1.5),
                                 controller=ControllerParams(Kx=1.0 + 0.1 * i, Gamma=10.0 - i, beta=5.0 + i)))
-    return FleetSetup(vehicles=tuple(veh), references=PAPER_REFERENCES, adjacency=adjacency_from_edges(4, [(0, 1), (1, 2), (2, 3)]),
+    return FleetSetup(vehicles=tuple(veh), references=PAPER_REFERENCES, graph=graph_from_edges(4, [(0, 1), (1, 2), (2, 3)]),
                       assignment=(0, 1, 2, 3)).validate()
 
 
@@ -49,7 +49,7 @@ def _field_by_arrays(fleet, t, z, W_const, learning):
     """The closed loop's right-hand side from the array functions of the core, one vehicle at a time."""
     xp, xo, W = (a.copy() for a in state_views(z, 4, N))
     Wuse = W if learning else W_const
-    mu, A = centres(fleet.lattice), fleet.adjacency
+    mu, A = centres(fleet.lattice), fleet.graph.dense()
     dz = np.zeros_like(z)
     dxp, dxo, dW = state_views(dz, 4, N)
     for i, v in enumerate(fleet.vehicles):

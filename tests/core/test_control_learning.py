@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from cdl_fmu.core.control import input_actual, tracking_error, uc, uc_dot
-from cdl_fmu.core.graph import adjacency_from_edges, laplacian, ring
+from cdl_fmu.core.graph import graph_from_edges, laplacian, ring
 from cdl_fmu.core.integrators import rk4_step, rk4_step_linear
 from cdl_fmu.core.learning import WBarAccumulator, weight_law_linear_form, weight_updating_law
 from cdl_fmu.core.params import ControllerParams, LatticeParams, VehicleParams
@@ -80,7 +80,7 @@ def test_input_actual_hand_assembled():
 
 
 def test_weight_law_laplacian_term_equals_L_kron_I():
-    A = adjacency_from_edges(4, ring(4))
+    A = graph_from_edges(4, ring(4)).dense()
     L = laplacian(A)
     W = rng.normal(size=(4, 25, 2))
     S = rng.uniform(size=(4, 25))

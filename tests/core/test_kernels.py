@@ -12,7 +12,7 @@ import pytest
 from cdl_fmu.core import jit, kernels
 from cdl_fmu.core.control import input_actual
 from cdl_fmu.core.evaluation import evaluation_signals
-from cdl_fmu.core.graph import adjacency_from_edges, neighbour_sums, neighbour_terms, ring_with_chords
+from cdl_fmu.core.graph import graph_from_edges, neighbour_sums, neighbour_terms, ring_with_chords
 from cdl_fmu.core.integrators import rk4_step
 from cdl_fmu.core.learning import WBarAccumulator, weight_updating_law
 from cdl_fmu.core.metrics import weight_norm1
@@ -115,11 +115,12 @@ def test_learning_kernel_is_rk4_of_the_weight_law_and_the_window_mean():
 def test_neighbour_sums_are_summed_term_by_term_in_neighbour_order():
     """Bit-identical to the plain loop (the distributed runs depend on it), for any rows."""
     n = 9
-    A = adjacency_from_edges(n, ring_with_chords(n), weights=None)
+    g = graph_from_edges(n, ring_with_chords(n), weights=rng.uniform(0.5, 2.0, size=len(ring_with_chords(n))))
+    A = g.dense()
     W = rng.normal(size=(n, LAT.N, 2))
     for rows in (None, [2, 3, 7]):
-        terms = neighbour_terms(A, rows)
-        got = neighbour_sums(A, W, rows, terms)
+        terms = neighbour_terms(g, rows)
+        got = neighbour_sums(g, W, rows, terms)
         want = np.zeros_like(got)
         for r, i in enumerate(range(n) if rows is None else rows):
             for j in np.flatnonzero(A[i]):

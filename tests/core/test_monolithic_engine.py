@@ -2,7 +2,7 @@
 import numpy as np
 
 from cdl_fmu.core.fleet import FleetSetup, VehicleSetup
-from cdl_fmu.core.graph import adjacency_from_edges, ring
+from cdl_fmu.core.graph import graph_from_edges, ring
 from cdl_fmu.core.metrics import weight_spread
 from cdl_fmu.core.reference import PAPER_REFERENCES
 from cdl_fmu.monolithic import series_columns, simulate_phase
@@ -10,7 +10,7 @@ from cdl_fmu.monolithic import series_columns, simulate_phase
 
 def test_short_learning_run_tracks_and_weights_agree():
     fleet = FleetSetup(vehicles=tuple(VehicleSetup() for _ in range(4)), references=PAPER_REFERENCES,
-                       adjacency=adjacency_from_edges(4, ring(4)), step=2e-3, t_learn=16.0, window=4.0,
+                       graph=graph_from_edges(4, ring(4)), step=2e-3, t_learn=16.0, window=4.0,
                        assignment=(2, 0, 1, 3)).validate()
     r = simulate_phase(fleet, 16.0, fleet.references, learning=True, record_interval=0.1)
     s = r.series

@@ -1,7 +1,15 @@
 import numpy as np
 import pytest
 
-from cdl_fmu.core.graph import GraphError, adjacency_from_edges, check_assumption1, laplacian, ring, ring_with_chords
+from cdl_fmu.core.graph import (
+    GraphError,
+    check_assumption1,
+    graph_from_adjacency,
+    graph_from_edges,
+    laplacian,
+    ring,
+    ring_with_chords,
+)
 from cdl_fmu.core.params import LatticeParams
 from cdl_fmu.core.rbf import centres, rbf_regressor
 
@@ -26,7 +34,7 @@ def test_rbf_at_a_centre_and_at_unit_distance():
 
 
 def test_ring_laplacian_is_the_papers():
-    A = adjacency_from_edges(4, ring(4))
+    A = graph_from_edges(4, ring(4)).dense()
     np.testing.assert_array_equal(laplacian(A), [[2, -1, 0, -1], [-1, 2, -1, 0], [0, -1, 2, -1], [-1, 0, -1, 2]])
     ev = np.linalg.eigvalsh(laplacian(A))
     assert abs(ev[0]) < 1e-12 and ev[1] > 0
@@ -34,21 +42,39 @@ def test_ring_laplacian_is_the_papers():
 
 def test_assumption1_rejections():
     with pytest.raises(GraphError, match="not connected"):
-        check_assumption1(adjacency_from_edges(4, [(0, 1), (2, 3)]))
-    A = adjacency_from_edges(3, [(0, 1), (1, 2)])
+        check_assumption1(graph_from_edges(4, [(0, 1), (2, 3)]))
+    A = graph_from_edges(3, [(0, 1), (1, 2)]).dense()
     A[0, 2] = 1.0
     with pytest.raises(GraphError, match="directed"):
-        check_assumption1(A)
+        graph_from_adjacency(A)
     with pytest.raises(GraphError, match="self-loop"):
-        adjacency_from_edges(3, [(0, 0)])
-    B = np.ones((2, 2))
+        graph_from_edges(3, [(0, 0)])
     with pytest.raises(GraphError, match="self-loop"):
-        check_assumption1(B)
+        graph_from_adjacency(np.ones((2, 2)))
     with pytest.raises(GraphError, match="outside"):
-        adjacency_from_edges(3, [(0, 5)])
+        graph_from_edges(3, [(0, 5)])
+    with pytest.raises(GraphError, match=r"edge \(3, 2\) is given twice"):
+        graph_from_edges(4, [(0, 1), (1, 2), (2, 1)])
+    with pytest.raises(GraphError, match="weight"):
+        graph_from_edges(3, [(0, 1), (1, 2)], weights=[1.0, -2.0])
 
 
 @pytest.mark.parametrize("n", [5, 16, 64])
 def test_ring_with_chords_connected(n):
-    A = check_assumption1(adjacency_from_edges(n, ring_with_chords(n)))
-    assert np.linalg.eigvalsh(laplacian(A))[1] > 1e-9
+    g = check_assumption1(graph_from_edges(n, ring_with_chords(n)))
+    assert np.linalg.eigvalsh(laplacian(g.dense()))[1] > 1e-9
+
+
+def test_a_graph_is_its_edges_in_compressed_rows_both_ways():
+    """Edges and a small adjacency give the same graph: each edge in both rows, the neighbours increasing, the
+    degree summed in neighbour order; O(vertices + edges) arrays, never n x n (but for dense(), on request)."""
+    edges, w = [(0, 3), (2, 1), (1, 0)], [0.5, 2.0, 1.5]
+    g = graph_from_edges(4, edges, w)
+    assert g == graph_from_adjacency(g.dense())
+    assert g.indptr.tolist() == [0, 2, 4, 5, 6] and g.indices.tolist() == [1, 3, 0, 2, 1, 0]
+    assert g.weights.tolist() == [1.5, 0.5, 1.5, 2.0, 2.0, 0.5]
+    np.testing.assert_array_equal(g.degree(), g.dense().sum(axis=1))
+    i, j, a = g.edges()
+    assert list(zip(i.tolist(), j.tolist(), a.tolist())) == [(0, 1, 1.5), (0, 3, 0.5), (1, 2, 2.0)]
+    big = graph_from_edges(100_000, ring(100_000))
+    assert big.indices.nbytes == 2 * 100_000 * 8 and check_assumption1(big) is big

@@ -11,7 +11,9 @@ import numpy as np
 import pytest
 
 from cdl_fmu.build import build_script
-from orchestrator.fmi_master.loader import FmuCallError, Instance, load_model
+from orchestrator.fmi_master.errors import FmuCallError
+from orchestrator.fmi_master.instances import instance
+from orchestrator.fmi_master.loader import load_model
 
 pytestmark = pytest.mark.integration
 H = 1e-3
@@ -93,7 +95,7 @@ def _drive(model, source, name, inputs, outputs, steps, seed=1):
     ``outputs``, step. Returns for each side the outputs read, the step it stopped at and how."""
     rng = np.random.default_rng(seed)
     values = rng.uniform(-0.5, 0.5, size=(steps, len(inputs)))
-    fmu = Instance(model, "subject")
+    fmu = instance(model, "subject")
     fmu.instantiate()
     fmu.setup(0.0)
     fmu.exit_init()
@@ -164,7 +166,7 @@ def test_a_failed_instance_keeps_refusing_steps(built):
     """After a failure on the fast path the instance is failed for good, as do_step makes it: a host that carries
     on gets fmi2Discard or fmi2Error with the first failure's message, never a step."""
     model, source, name = built["plant", "raise"]
-    fmu = Instance(model, "again")
+    fmu = instance(model, "again")
     fmu.instantiate()
     fmu.setup(0.0)
     fmu.exit_init()

@@ -98,7 +98,7 @@ def test_a_block_reports_its_stop_checks_and_progress(fmu_cache):
 
     K, h = 500, rs.fleet.step
     with Execution(structure, models) as ex:
-        rec = Recorder(ex.bus, ex.wiring.recorded_idx, structure.recorded, K, h, 0.02)
+        rec = Recorder(ex.bus, ex.wiring.recorded_idx, structure.references(structure.recorded), K, h, 0.02)
         ex.run(ex.algorithm("feedthrough"), K, h, [rec, StopCheck(check, K), ProgressReport(seen.append)])
     assert sum(counted) == K and max(counted) == round(compiled.BLOCK_SECONDS / h)
     assert len(seen) == len(counted) + 1 and seen[-1] == pytest.approx(0.5)

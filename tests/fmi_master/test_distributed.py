@@ -103,7 +103,8 @@ from orchestrator.scenario import builtin
 from cdl_fmu.slaves.interface import N
 
 rs = builtin("fleet", vehicles=5)
-dist = Distribution(rs.fleet.adjacency, 2 * N)
+g = rs.fleet.graph
+dist = Distribution(g.n, g.indptr, g.indices, 2 * N)
 models = load_models(rs, quiet=True)
 runs = {}
 for halves in ("C", "callback"):
@@ -126,8 +127,9 @@ def test_the_compiled_loops_mpi_halves_in_c_equal_the_python_halves(tmp_path, fm
     script = tmp_path / "halves.py"
     script.write_text(HALVES)
     probe = subprocess.run([MPIEXEC, "-n", "2", sys.executable, "-c",
-                            "import numpy as np; from orchestrator.fmi_master.distributed import Distribution; "
-                            "print(Distribution(np.ones((4, 4)) - np.eye(4), 3).native_halves() is not None)"],
+                            "from cdl_fmu.core.graph import graph_from_edges, ring; "
+                            "from orchestrator.fmi_master.distributed import Distribution; g = graph_from_edges(4, ring(4)); "
+                            "print(Distribution(g.n, g.indptr, g.indices, 3).native_halves() is not None)"],
                            capture_output=True, text=True, timeout=120)
     assert probe.returncode == 0 and probe.stdout.count("True") == 2, (probe.stdout, probe.stderr)
     r = subprocess.run([MPIEXEC, "-n", "2", sys.executable, str(script)], capture_output=True, text=True,

@@ -3,12 +3,11 @@
 import numpy as np
 import pytest
 
-from cdl_fmu.core.graph import adjacency_from_edges, laplacian
+from cdl_fmu.core.graph import graph_from_edges, laplacian
 from cdl_fmu.monolithic import simulate_phase
 from orchestrator.fleet import NSUM_NAMES, W_NAMES, run_cosim_phase
-from orchestrator.fmi_master.loader import Instance
-from orchestrator.fmi_master.master import Exchange, System, Wiring
-from orchestrator.fmi_master.structure import SystemStructure
+from orchestrator.fmi_master.execution import Execution
+from orchestrator.fmi_master.structure import Exchange, Group, SystemStructure
 from orchestrator.scenario import builtin, with_overrides
 
 pytestmark = pytest.mark.integration
@@ -20,51 +19,28 @@ GRAPHS = {
 }
 
 
+@pytest.mark.parametrize("loop", ["interpreted", "compiled"])
 @pytest.mark.parametrize("graph", list(GRAPHS))
-def test_exchange_equals_L_kron_I(models, graph):
+def test_exchange_equals_L_kron_I(models, graph, loop):
     """Controllers learn on different inputs so their W_hat differ; the master's exchange must write
     sum_j a_ij W_hat_j into every controller, i.e. the law's coupling is -beta (L (x) I) W."""
     n, edges = GRAPHS[graph]
-    A = adjacency_from_edges(n, edges, weights=[1.0 + 0.5 * k for k in range(len(edges))])
-    insts = {}
-    for i in range(n):
-        c = Instance(models["controller"], f"controller_{i + 1}")
-        c.instantiate()
-        c.setup(0.0)
-        c.set_values({"degree": float(A[i].sum()), "v_hat": 0.5 + 0.7 * i, "omega_hat": 1.0 + 0.3 * i,
-                      "v_r": 1.0 + 0.2 * i, "x_r": 0.1 * i})
-        insts[c.name] = c
-    names = list(insts)
-    system = System(insts, SystemStructure([], [], [Exchange(names, W_NAMES, NSUM_NAMES, A)]))
-    w = Wiring(system)
-    for c in insts.values():
-        c.exit_init()
-    step = {k: c.stepper() for k, c in insts.items()}
-    readers = list(w.readers_state.values())
-    writers = list(w.writers.values())
-    try:
-        for k in range(20):
-            for r in readers:
-                r()
-            w.exchange()
-            for wr in writers:
-                wr()
-            for s in step.values():
-                s(k * 1e-3, 1e-3)
-        for r in readers:
-            r()
-        w.exchange()
-        for wr in writers:
-            wr()
-        W = np.array([insts[nm].get_values(W_NAMES) for nm in names])  # (n, 50)
-        assert np.ptp(W, axis=0).max() > 1e-4  # the weights really differ
-        nsum = np.array([insts[nm].get_values(NSUM_NAMES) for nm in names])
-        np.testing.assert_allclose(nsum, A @ W, rtol=1e-15, atol=1e-18)
-        # the coupling term of the law: degree_i W_i - nsum_i = (L W)_i
-        np.testing.assert_allclose(A.sum(1)[:, None] * W - nsum, laplacian(A) @ W, atol=1e-15)
-    finally:
-        for c in insts.values():
-            c.terminate_and_free()
+    g = graph_from_edges(n, edges, weights=[1.0 + 0.5 * k for k in range(len(edges))])
+    A = g.dense()
+    k = np.arange(n)
+    controllers = Group("controller", "controller", [f"controller_{i + 1}" for i in k],
+                        {"degree": g.degree(), "v_hat": 0.5 + 0.7 * k, "omega_hat": 1.0 + 0.3 * k, "v_r": 1.0 + 0.2 * k,
+                         "x_r": 0.1 * k})
+    st = SystemStructure([controllers], [], [Exchange("controller", W_NAMES, NSUM_NAMES, n, g.indptr, g.indices,
+                                                      g.weights)])
+    with Execution(st, models) as ex:
+        ex.run(ex.algorithm("jacobi"), 20, 1e-3, [], loop=loop)  # read, exchange, write; step; ... ; read, exchange
+        W = ex.group_values("controller", W_NAMES)  # (n, 50)
+        nsum = ex.group_values("controller", NSUM_NAMES)
+    assert np.ptp(W, axis=0).max() > 1e-4  # the weights really differ
+    np.testing.assert_allclose(nsum, A @ W, rtol=1e-15, atol=1e-18)
+    # the coupling term of the law: degree_i W_i - nsum_i = (L W)_i
+    np.testing.assert_allclose(A.sum(1)[:, None] * W - nsum, laplacian(A) @ W, atol=1e-15)
 
 
 def _two_vehicles(step, stepping="feedthrough"):

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from orchestrator.fleet import W_NAMES, phase_structure
-from orchestrator.fmi_master.master import Connection, RunAborted, run_loop
-from orchestrator.fmi_master.observers import ProgressReport, Recorder, StopCheck, sample_steps
-from orchestrator.fmi_master.structure import SystemStructure
+from orchestrator.fmi_master.errors import RunAborted
+from orchestrator.fmi_master.master import run_loop
+from orchestrator.fmi_master.observers import ProgressReport, Recorder, StopCheck, record_every
+from orchestrator.fmi_master.structure import Component, Connection, Links, SystemStructure
 from orchestrator.scenario import builtin
 
 
@@ -18,45 +19,68 @@ def fleet5():
 
 def test_a_phase_structure_is_every_vehicle_and_the_exchange(fleet5):
     rs, st = fleet5
-    assert [c.name for c in st.components[:4]] == ["plant_1", "observer_1", "controller_1", "reference_1"]
-    assert len(st.components) == 4 * 5
-    assert list(st.exchange.instances) == [f"controller_{i}" for i in range(1, 6)]
-    np.testing.assert_array_equal(st.exchange.adjacency, rs.fleet.adjacency)
-    assert st.component("controller_3").reals["degree"] == rs.fleet.adjacency[2].sum()
+    assert [g.name for g in st.groups] == ["plant", "observer", "controller", "reference"]
+    assert [c.name for c in list(st.components())[:6]] == ["plant_1", "plant_2", "plant_3", "plant_4", "plant_5",
+                                                            "observer_1"]
+    assert st.n_components == 4 * 5 and all(len(g) == 5 for g in st.groups)
+    assert st.exchange.group == "controller" and st.exchange.n == 5
+    g = rs.fleet.graph
+    assert np.array_equal(st.exchange.indptr, g.indptr) and np.array_equal(st.exchange.indices, g.indices)
+    assert st.component("controller_3").reals["degree"] == g.dense()[2].sum()
     assert st.component("controller_3").strings == {"mode": "learning"}
-    assert "plant_5.x" in st.recorded and "controller_2.W_hat[1,1]" in st.observed
+    assert "plant_5.x" in st.references(st.recorded) and "controller_2.W_hat[1,1]" in st.references(st.observed)
+    # a group's values are columns over the vehicles: a handful of objects whatever the fleet's size
+    plants = st.group("plant")
+    assert all(isinstance(a, np.ndarray) and a.shape == (5,) for a in plants.reals.values())
+    assert len(st.links) == 5 and sum(len(lk) for lk in st.links) == len(list(st.connections()))
 
 
 def test_partition_keeps_the_vertices_closed_loops_and_restricts_the_exchange(fleet5):
     _, st = fleet5
     remote = object()
     part = st.partition([1, 2], remote)
-    names = {c.name for c in part.components}
+    names = {c.name for c in part.components()}
     assert names == {f"{r}_{i}" for r in ("plant", "observer", "controller", "reference") for i in (2, 3)}
-    assert list(part.exchange.instances) == ["controller_2", "controller_3"]
-    assert list(part.exchange.rows) == [1, 2] and part.exchange.remote is remote
-    np.testing.assert_array_equal(part.exchange.adjacency, st.exchange.adjacency)  # the whole graph: sums need it
-    inside = lambda ref: ref.split(".")[0] in names  # noqa: E731
-    assert part.connections and all(inside(c.src) and inside(c.dst) for c in part.connections)
-    assert len(part.connections) == 2 * len(st.connections) // 5
-    assert part.recorded == [r for r in st.recorded if inside(r)]
-    assert part.observed == [f"controller_{i}.{v}" for i in (2, 3) for v in W_NAMES]
+    assert part.group("controller").instances == ["controller_2", "controller_3"]
+    assert part.exchange.vertices.tolist() == [1, 2] and part.exchange.remote is remote
+    assert np.array_equal(part.exchange.indptr, st.exchange.indptr)  # the whole graph: sums need the halo's rows
+
+    def inside(ref):
+        return ref.split(".")[0] in names
+
+    cons = list(part.connections())
+    assert cons and all(inside(c.src) and inside(c.dst) for c in cons)
+    assert len(cons) == 2 * len(list(st.connections())) // 5
+    assert part.references(part.recorded) == [r for r in st.references(st.recorded) if inside(r)]
+    assert part.references(part.observed) == [f"controller_{i}.{v}" for i in (2, 3) for v in W_NAMES]
+    assert part.group("plant").reals["m"].shape == (2,)
     # the parts of a partition cover the system once
     parts = [st.partition(v) for v in ([0], [1, 2], [3, 4])]
-    assert sorted(c.name for p in parts for c in p.components) == sorted(c.name for c in st.components)
-    assert sum(len(p.connections) for p in parts) == len(st.connections)
+    assert sorted(c.name for p in parts for c in p.components()) == sorted(c.name for c in st.components())
+    assert sum(len(list(p.connections())) for p in parts) == len(list(st.connections()))
 
 
 def test_partition_refuses_what_only_the_exchange_may_do(fleet5):
     _, st = fleet5
     with pytest.raises(ValueError, match=r"vertices \[7\]"):
         st.partition([1, 7])
-    crossing = SystemStructure(st.components, st.connections + [Connection("plant_1.x", "observer_2.x")],
+    crossing = SystemStructure(st.groups, st.links + [Links("plant", ["x"], "observer", ["x"], [0], [1])],
                                st.functions)
     with pytest.raises(ValueError, match="controller_1 .vertex 0. is connected"):
         crossing.partition([1])
     with pytest.raises(ValueError, match="no graph"):
-        SystemStructure(st.components, st.connections).partition([0])
+        SystemStructure(st.groups, st.links).partition([0])
+
+
+def test_named_components_and_connections_are_groups_and_links_of_one():
+    st = SystemStructure.of([Component("a", "A.fmu", {"p": 1.5}), Component("b", "B.fmu", strings={"m": "x"})],
+                            [Connection("a.y", "b.u")], recorded=["a.y", "a.z", "b.w"])
+    assert [(g.name, g.instances) for g in st.groups] == [("a", ["a"]), ("b", ["b"])]
+    assert st.component("a") == Component("a", "A.fmu", {"p": 1.5})
+    assert list(st.connections()) == [Connection("a.y", "b.u")]
+    assert st.recorded == [("a", ("y", "z")), ("b", ("w",))]
+    with pytest.raises(ValueError, match="no instance 'c'"):
+        SystemStructure.of([Component("a", "A.fmu")], [Connection("c.y", "a.u")])
 
 
 class _Algo:
@@ -65,7 +89,7 @@ class _Algo:
     def __init__(self):
         self.w = type("W", (), {})()
         self.w.bus = np.zeros(1)
-        self.w.slot = {"a.y": 0}
+        self.w.slot_name = lambda s: "a.y"
 
     def communicate(self):
         pass
@@ -77,7 +101,7 @@ class _Algo:
 def test_observers_see_every_point_and_a_stop_keeps_what_they_saw():
     algo, seen = _Algo(), []
     rec = Recorder(algo.w.bus, np.array([0]), ["a.y"], steps=10, h=0.1, interval=0.3)
-    assert sample_steps(10, 0.1, 0.3) == (3, 5)
+    assert record_every(0.1, 0.3) == 3
 
     class Stop:
         def __call__(self, t):
@@ -115,8 +139,8 @@ class _Probe:
 def test_partition_keeps_the_functions_inside_a_part_and_refuses_one_across(fleet5):
     _, st = fleet5
     inner, outer = _Probe("plant_2.x", "controller_3.degree"), _Probe("plant_5.x", "observer_5.x")
-    part = SystemStructure(st.components, st.connections, st.functions + [inner, outer]).partition([1, 2])
+    part = SystemStructure(st.groups, st.links, st.functions + [inner, outer]).partition([1, 2])
     assert part.functions[1:] == [inner] and part.exchange is part.functions[0]
-    across = SystemStructure(st.components, st.connections, st.functions + [_Probe("plant_1.x", "observer_2.x")])
+    across = SystemStructure(st.groups, st.links, st.functions + [_Probe("plant_1.x", "observer_2.x")])
     with pytest.raises(ValueError, match="only the exchange may"):
         across.partition([1])

@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from orchestrator.fmi_master.loader import FmuCallError, Instance, load_model
+from orchestrator.fmi_master.errors import FmuCallError
+from orchestrator.fmi_master.instances import instance
+from orchestrator.fmi_master.loader import load_model
 from orchestrator.fmu_cache import ROLES
 
 from ..helpers import start_instance as _start
@@ -51,7 +53,7 @@ def test_native_outputs_are_the_python_ones_step_for_step(pairs, role):
     worst = 0.0
     for k, (t, h) in enumerate([(i * H, H) for i in range(50)] + [(0.05 + i * 0.01, 0.01) for i in range(5)]):
         for inst in (a, b):
-            inst.fmu.doStep(t, h)
+            inst.do_step(t, h)
         x, y = a.get_values(names), b.get_values(names)
         np.testing.assert_allclose(y, x, rtol=1e-12, atol=1e-300, err_msg=f"{role} step {k}")
         worst = max(worst, float(np.max(np.abs(y - x))))
@@ -71,7 +73,7 @@ def test_native_outputs_are_the_python_ones_step_for_step(pairs, role):
 def test_native_refuses_what_python_refuses_with_the_same_message(pairs, role, params):
     messages = []
     for model in pairs[role]:
-        inst = Instance(model, f"bad_{role}")
+        inst = instance(model, f"bad_{role}")
         inst.instantiate()
         inst.setup(0.0)
         inst.set_values(params)
@@ -86,7 +88,7 @@ def test_native_refuses_what_python_refuses_with_the_same_message(pairs, role, p
 def test_native_refuses_a_bad_mode_and_a_nan_input_like_python(pairs):
     got = []
     for model in pairs["controller"]:
-        inst = Instance(model, "bad_mode")
+        inst = instance(model, "bad_mode")
         inst.instantiate()
         inst.setup(0.0)
         inst.set_strings({"mode": "sleepy"})
@@ -112,22 +114,22 @@ def test_native_state_save_restore_and_serialise(pairs):
     a = _start(nat, "a", PARAMS["controller"], inputs=INPUTS["controller"])
     names = _outputs(nat)
     for k in range(10):
-        a.fmu.doStep(k * H, H)
-    s = a.fmu.getFMUstate()
+        a.do_step(k * H, H)
+    s = a.get_state()
     for k in range(10, 30):
-        a.fmu.doStep(k * H, H)
+        a.do_step(k * H, H)
     first = a.get_values(names)
-    a.fmu.setFMUstate(s)
+    a.set_state(s)
     for k in range(10, 30):
-        a.fmu.doStep(k * H, H)
+        a.do_step(k * H, H)
     assert np.array_equal(a.get_values(names), first)
-    blob = a.fmu.serializeFMUstate(s)
+    blob = a.serialize_state(s)
     b = _start(nat, "b", PARAMS["controller"], inputs=INPUTS["controller"])
-    b.fmu.setFMUstate(b.fmu.deSerializeFMUstate(blob))
+    b.set_state(b.deserialize_state(blob))
     for k in range(10, 30):
-        b.fmu.doStep(k * H, H)
+        b.do_step(k * H, H)
     assert np.array_equal(b.get_values(names), first)
-    a.fmu.freeFMUstate(s)
+    a.free_state(s)
     a.terminate_and_free(), b.terminate_and_free()
 
 
@@ -140,7 +142,7 @@ def test_native_pose_sensor_is_the_python_one_and_keeps_its_generator_in_the_sta
     ints = {"latency": 2, "seed": 5, "stream": 4}
     insts = []
     for k, m in enumerate((py, nat)):
-        i = Instance(m, f"sensor_{k}")
+        i = instance(m, f"sensor_{k}")
         i.instantiate()
         i.setup(0.0)
         i.set_values(reals)
@@ -157,16 +159,16 @@ def test_native_pose_sensor_is_the_python_one_and_keeps_its_generator_in_the_sta
         assert np.array_equal(a, b), k
         seen.append(a.copy())
         if k == 20:
-            saved = insts[1].fmu.getFMUstate()
+            saved = insts[1].get_state()
         for i in insts:
-            i.fmu.doStep(k * H, H)
+            i.do_step(k * H, H)
     assert len({tuple(s) for s in seen}) > 10  # sampled, noisy, moving
-    insts[1].fmu.setFMUstate(saved)  # back to iteration 20: the same draws and holds follow
+    insts[1].set_state(saved)  # back to iteration 20: the same draws and holds follow
     for k in range(20, 60):
         insts[1].set_values({"x": 0.3 + 0.01 * k, "y": 0.1, "theta": 0.2 - 0.001 * k})
         assert np.array_equal(insts[1].get_values(names), seen[k]), k
-        insts[1].fmu.doStep(k * H, H)
-    insts[1].fmu.freeFMUstate(saved)
+        insts[1].do_step(k * H, H)
+    insts[1].free_state(saved)
     for i in insts:
         i.terminate_and_free()
     py.cleanup(), nat.cleanup()

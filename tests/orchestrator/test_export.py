@@ -134,10 +134,11 @@ def test_trained_controller_instantiates_repeatedly(tmp_path, learned):
     out = tmp_path / "T.fmu"
     assert cli("export-controller", "--weights", weights, "--vehicle", "2", "--out", out).returncode == 0
     script = f"""
-from orchestrator.fmi_master.loader import Instance, load_model
+from orchestrator.fmi_master.instances import instance
+from orchestrator.fmi_master.loader import load_model
 m = load_model(r"{out}")
 for k in range(4):
-    i = Instance(m, "t"); i.instantiate(); i.setup(0.0); i.exit_init(); i.stepper()(0.0, 1e-3); i.terminate_and_free()
+    i = instance(m, "t"); i.instantiate(); i.setup(0.0); i.exit_init(); i.stepper()(0.0, 1e-3); i.terminate_and_free()
 print("OK", m.name)
 """
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)

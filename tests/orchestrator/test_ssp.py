@@ -166,7 +166,7 @@ def test_ssp_round_trip_gives_the_same_system_structure(tmp_path, fmu_cache, pha
     want = ssp_structure(rs, phase, W)
     assert back == want
     assert back.step == rs.fleet.step and back.stop_time == (rs.fleet.t_learn if phase == "learning" else rs.fleet.t_exp)
-    assert len(back.components) == (9 if phase == "learning" else 8) + 2 * sensor and len(back.connections) > 20
+    assert back.n_components == (9 if phase == "learning" else 8) + 2 * sensor and len(list(back.connections())) > 20
     if sensor:
         assert back.component("sensor_1").integers == {"latency": 2, "seed": 3, "stream": 0}
     if phase == "experience":  # the learned weights travel bit for bit

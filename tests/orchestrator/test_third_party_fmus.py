@@ -129,10 +129,11 @@ def test_a_pythonfmu_binary_fmu_in_our_master_exits_cleanly(third_party, tmp_pat
     import sys
 
     code = f"""
-from orchestrator.fmi_master.loader import Instance, load_model
+from orchestrator.fmi_master.instances import instance
+from orchestrator.fmi_master.loader import load_model
 m = load_model(r"{third_party['declared']}")
 for k in range(3):
-    i = Instance(m, f"p{{k}}"); i.instantiate(); i.setup(0.0); i.exit_init()
+    i = instance(m, f"p{{k}}"); i.instantiate(); i.setup(0.0); i.exit_init()
     s = i.stepper()
     for n in range(50):
         s(n * 1e-3, 1e-3)

@@ -4,7 +4,7 @@ NN weights and the W_bar accumulator, not only registered variables."""
 import numpy as np
 import pytest
 
-from orchestrator.fmi_master.loader import Instance
+from orchestrator.fmi_master.instances import instance
 
 pytestmark = pytest.mark.integration
 H = 1e-3
@@ -38,28 +38,28 @@ def test_state_restore_and_serialize_are_bit_identical(models, role):
     assert model.model_description.coSimulation.canSerializeFMUstate
     params, drive = CASES[role]
     outs = _outputs(model)
-    a = Instance(model, f"state_{role}_a")
+    a = instance(model, f"state_{role}_a")
     a.instantiate()
     a.setup(0.0)
     a.set_values(params)
     a.exit_init()
     _run(a, drive, 0, 20)
-    saved = a.fmu.getFMUstate()
+    saved = a.get_state()
     _run(a, drive, 20, 40)
     first = a.get_values(outs)
-    a.fmu.setFMUstate(saved)
+    a.set_state(saved)
     _run(a, drive, 20, 40)
     np.testing.assert_array_equal(a.get_values(outs), first)
 
-    blob = a.fmu.serializeFMUstate(saved)
-    b = Instance(model, f"state_{role}_b")
+    blob = a.serialize_state(saved)
+    b = instance(model, f"state_{role}_b")
     b.instantiate()
     b.setup(0.0)
     b.set_values(params)
     b.exit_init()
-    b.fmu.setFMUstate(b.fmu.deSerializeFMUstate(blob))
+    b.set_state(b.deserialize_state(blob))
     _run(b, drive, 20, 40)
     np.testing.assert_array_equal(b.get_values(outs), first)
-    a.fmu.freeFMUstate(saved)
+    a.free_state(saved)
     a.terminate_and_free()
     b.terminate_and_free()

@@ -6,7 +6,9 @@ import pytest
 
 from cdl_fmu.core.params import ParameterError
 from cdl_fmu.core.sensor import PoseSensorModel, SensorParams, quantize
-from orchestrator.fmi_master.loader import FmuCallError, Instance, load_model
+from orchestrator.fmi_master.errors import FmuCallError
+from orchestrator.fmi_master.instances import instance
+from orchestrator.fmi_master.loader import load_model
 
 pytestmark = pytest.mark.integration
 H = 1e-3
@@ -19,7 +21,7 @@ def sensor(fmu_cache):
 
 
 def _start(model, name, params=None, ints=None, pose=(0.0, 0.0, 0.0)):
-    inst = Instance(model, name)
+    inst = instance(model, name)
     inst.instantiate()
     inst.setup(0.0)
     inst.set_values(dict(params or {}, x=pose[0], y=pose[1], theta=pose[2]))
@@ -126,16 +128,16 @@ def test_state_restore_continues_the_same_random_stream(sensor):
 
     inst = _start(sensor, "st", params, ints)
     _run(inst, 100, pose)
-    state = inst.fmu.getFMUstate()
+    state = inst.get_state()
     first = _run(inst, 100, pose, start=100)
-    inst.fmu.setFMUstate(state)
+    inst.set_state(state)
     again = _run(inst, 100, pose, start=100)
     assert np.array_equal(first, again)
-    blob = inst.fmu.serializeFMUstate(state)
+    blob = inst.serialize_state(state)
     fresh = _start(sensor, "fresh", params, ints)
-    fresh.fmu.setFMUstate(fresh.fmu.deSerializeFMUstate(blob))
+    fresh.set_state(fresh.deserialize_state(blob))
     assert np.array_equal(_run(fresh, 100, pose, start=100), first)  # through bytes, into another instance
-    inst.fmu.freeFMUstate(state)
+    inst.free_state(state)
     inst.terminate_and_free()
     fresh.terminate_and_free()
 

@@ -11,7 +11,8 @@ from cdl_fmu.core.params import ControllerParams, FrictionParams, LatticeParams,
 from cdl_fmu.core.rbf import centres
 from cdl_fmu.core.reference import PAPER_REFERENCES, ellipse_signals
 from cdl_fmu.core.unicycle import H_true, body_to_wheel, unicycle_rhs, wheel_to_body
-from orchestrator.fmi_master.loader import FmuCallError, Instance
+from orchestrator.fmi_master.errors import FmuCallError
+from orchestrator.fmi_master.instances import instance
 from orchestrator.fmu_cache import ROLES
 
 from ..helpers import start_instance as _start
@@ -49,7 +50,7 @@ def test_plant_against_core(models):
     tau = np.array([0.02, 0.01])
     for k in range(200):
         p.set_values({"tau_right": tau[0], "tau_left": tau[1]})
-        p.fmu.doStep(k * H, H)
+        p.do_step(k * H, H)
         tb = np.array(wheel_to_body(*tau, vp))
         x = rk4_step(lambda t, s, tb=tb: unicycle_rhs(s, tb, vp, fp), k * H, x, H)
     out = p.get_values(["x", "y", "theta", "v", "omega", "H_v", "H_omega"])
@@ -67,7 +68,7 @@ def test_observer_against_core_and_initialised_from_first_measurement(models):
     for k in range(100):
         pose = np.array([1.0 + 0.001 * k, 2.0, 0.4 + 0.0005 * k])
         o.set_values(dict(zip(("x", "y", "theta"), pose)))
-        o.fmu.doStep(k * H, H)
+        o.do_step(k * H, H)
         xh = rk4_step(lambda t, s, pose=pose: observer_rhs(s, pose, op), k * H, xh, H)
     np.testing.assert_allclose(o.get_values(["theta_hat", "omega_hat", "p_x_hat", "v_hat"]), xh, rtol=1e-12)
     o.terminate_and_free()
@@ -79,7 +80,7 @@ def test_reference_against_core(models):
     names = ["x_r", "y_r", "theta_r", "v_r", "omega_r", "v_r_dot", "omega_r_dot"]
     np.testing.assert_allclose(r.get_values(names), ellipse_signals(0.0, ref), rtol=1e-14)
     for k in range(50):
-        r.fmu.doStep(k * H, H)
+        r.do_step(k * H, H)
     np.testing.assert_allclose(r.get_values(names), ellipse_signals(50 * H, ref), rtol=1e-12)
     r.terminate_and_free()
 
@@ -95,7 +96,7 @@ def test_controller_feedthrough_and_learning_against_core(models):
                        np.zeros((25, 2)), vp, cp, mu, lat.sigma)
     np.testing.assert_allclose(c.get_values(["tau_right", "tau_left"]), body_to_wheel(*out.tau_bar, vp), rtol=1e-13)
     # one learning step: W = H * Gamma S u_tilde^T (exact for W0 = 0 to first order)
-    c.fmu.doStep(0.0, H)
+    c.do_step(0.0, H)
     W = c.get_values([f"W_hat[{i},{j}]" for i in range(1, 26) for j in (1, 2)]).reshape(25, 2)
     expect = H * cp.Gamma * out.S[:, None] * out.u_tilde[None, :]
     np.testing.assert_allclose(W, expect, rtol=2e-3)
@@ -110,7 +111,7 @@ def test_experience_mode_uses_constant_learned_weights(models):
                {"v_hat": 1.0, "omega_hat": 1.0, "v_r": 1.0})
     names = [f"W_hat[{i},{j}]" for i in range(1, 26) for j in (1, 2)]
     for k in range(10):
-        c.fmu.doStep(k * H, H)
+        c.do_step(k * H, H)
     np.testing.assert_array_equal(c.get_values(names).reshape(25, 2), Wl)
     S = np.exp(-((centres(LatticeParams()) - [1.0, 1.0]) ** 2).sum(1) / 0.49)
     np.testing.assert_allclose(c.get_values(["nn_v", "nn_omega"]), Wl.T @ S, rtol=1e-13)
@@ -189,7 +190,7 @@ def test_bundle_is_the_sources_under_the_build_name(fmu_cache, models):
     ("reference", {"a_x": -1.0}, "a_x"),
 ])
 def test_bad_parameter_is_an_fmi_error_with_a_message(models, role, params, match):
-    inst = Instance(models[role], f"bad_{role}")
+    inst = instance(models[role], f"bad_{role}")
     inst.instantiate()
     inst.setup(0.0)
     inst.set_values(params)
@@ -200,7 +201,7 @@ def test_bad_parameter_is_an_fmi_error_with_a_message(models, role, params, matc
 
 
 def test_bad_mode_string(models):
-    inst = Instance(models["controller"], "bad_mode")
+    inst = instance(models["controller"], "bad_mode")
     inst.instantiate()
     inst.setup(0.0)
     inst.set_strings({"mode": "sleepy"})
@@ -232,10 +233,12 @@ def test_many_failures_leave_the_process_healthy(fmu_cache, tmp_path):
 
     script = f"""
 import math
-from orchestrator.fmi_master.loader import load_model, Instance, FmuCallError
+from orchestrator.fmi_master.errors import FmuCallError
+from orchestrator.fmi_master.instances import instance
+from orchestrator.fmi_master.loader import load_model
 m = load_model(r"{fmu_cache / 'UnicyclePlant.fmu'}")
 for k in range(40):
-    i = Instance(m, f"bad{{k}}"); i.instantiate(); i.setup(0.0)
+    i = instance(m, f"bad{{k}}"); i.instantiate(); i.setup(0.0)
     if k % 2:
         i.set_values({{"m": -1.0}})
         try: i.exit_init()
@@ -247,7 +250,7 @@ for k in range(40):
     i.terminate_and_free()
 ok = []
 for k in range(5):
-    i = Instance(m, f"good{{k}}"); i.instantiate(); i.setup(0.0); i.set_values({{"v0": 1.0}}); i.exit_init()
+    i = instance(m, f"good{{k}}"); i.instantiate(); i.setup(0.0); i.set_values({{"v0": 1.0}}); i.exit_init()
     s = i.stepper()
     for n in range(100): s(n * 1e-3, 1e-3)
     ok.append(i.get_values(["x"])[0]); i.terminate_and_free()

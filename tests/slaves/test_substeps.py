@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from orchestrator.fmi_master.loader import FmuCallError, Instance
+from orchestrator.fmi_master.errors import FmuCallError
+from orchestrator.fmi_master.instances import instance
 
 from ..hosts.hostlib import HIDE_CDL_FMU
 
@@ -30,7 +31,7 @@ OUTPUTS = {
 
 
 def _start(model, params=None, inputs=None, name="i"):
-    inst = Instance(model, name)
+    inst = instance(model, name)
     inst.instantiate()
     inst.setup(0.0)
     inst.set_values(params or {})
@@ -45,9 +46,9 @@ def test_one_long_step_is_its_substeps_bit_for_bit(models, role):
     params = {"wbar_start": 0.0, "wbar_end": 1.0} if role == "controller" else {}
     one, ten = _start(models[role], params, INPUTS[role], "one"), _start(models[role], params, INPUTS[role], "ten")
     for k in range(5):
-        one.fmu.doStep(k * 0.01, 0.01)
+        one.do_step(k * 0.01, 0.01)
         for j in range(10):
-            ten.fmu.doStep(k * 0.01 + j * 0.001, 0.001)
+            ten.do_step(k * 0.01 + j * 0.001, 0.001)
     a, b = one.get_values(OUTPUTS[role]), ten.get_values(OUTPUTS[role])
     assert np.array_equal(a, b), (a, b)
     assert np.all(np.isfinite(a)) and np.any(a != 0.0)
@@ -58,10 +59,10 @@ def test_a_step_not_a_multiple_is_split_into_equal_substeps(models):
     """h = 2.5 ms with solver_step = 1 ms: three substeps of h/3 (the inputs held)."""
     a, b = _start(models["plant"], inputs=INPUTS["plant"], name="a"), _start(models["plant"], inputs=INPUTS["plant"],
                                                                                 name="b")
-    a.fmu.doStep(0.0, 0.0025)
+    a.do_step(0.0, 0.0025)
     dt = 0.0025 / 3
     for j in range(3):
-        b.fmu.doStep(j * dt, dt)
+        b.do_step(j * dt, dt)
     assert np.array_equal(a.get_values(OUTPUTS["plant"]), b.get_values(OUTPUTS["plant"]))
     a.terminate_and_free(), b.terminate_and_free()
 
@@ -73,7 +74,7 @@ def test_a_step_equal_to_the_solver_step_is_one_step(models):
     for hs in (0.01, 1.0, 0.001):
         p = _start(models["plant"], {"solver_step": hs}, INPUTS["plant"], name=f"p{hs}")
         for k in range(20):
-            p.fmu.doStep(k * 0.01, 0.01)
+            p.do_step(k * 0.01, 0.01)
         outs.append(p.get_values(OUTPUTS["plant"]))
         p.terminate_and_free()
     assert np.array_equal(outs[0], outs[1])
@@ -81,7 +82,7 @@ def test_a_step_equal_to_the_solver_step_is_one_step(models):
 
 
 def test_the_observer_refuses_a_solver_step_beyond_its_stability_limit(models):
-    inst = Instance(models["observer"], "o")
+    inst = instance(models["observer"], "o")
     inst.instantiate()
     inst.setup(0.0)
     inst.set_values({"eps": 0.01, "solver_step": 0.05})
@@ -89,7 +90,7 @@ def test_the_observer_refuses_a_solver_step_beyond_its_stability_limit(models):
         inst.exit_init()
     assert "stability limit 0.0262 s" in str(e.value) and "solver_step" in str(e.value)
     inst.terminate_and_free()
-    inst = Instance(models["plant"], "p")
+    inst = instance(models["plant"], "p")
     inst.instantiate()
     inst.setup(0.0)
     inst.set_values({"solver_step": 0.0})
