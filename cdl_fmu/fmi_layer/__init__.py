@@ -51,11 +51,14 @@ LAYER = (HERE / "layer.c", HERE / "calls.c", HERE / "fmi2_layer.c")
 LAYER3 = (HERE / "layer.c", HERE / "calls.c", HERE / "fmi3_layer.c")
 #: the slave protocol (tables, refresh, the step's checks and substeps, the failure latch), both backends'
 PROTOCOL = HERE / "slave.c"
-#: the FMI layer and the Python backend (a PythonFMU slave through the CPython stable ABI)
-PYTHON_SOURCES = (*LAYER, PROTOCOL, HERE / "backend_python.c")
-PYTHON_HEADERS = (HERE / "layer.h", HERE / "slave.h")
+#: the FMI layer and the Python backend (a PythonFMU slave through the CPython stable ABI, python_runtime.c)
+PYTHON_SOURCES = (*LAYER, PROTOCOL, HERE / "python_runtime.c", HERE / "backend_python.c")
+PYTHON_HEADERS = (HERE / "layer.h", HERE / "slave.h", HERE / "python_runtime.h")
+#: the native models, one per file, and the table that finds them (cdl_fmu.native)
+MODELS = tuple(NATIVE / f for f in ("models.c", "plant.c", "observer.c", "reference.c", "controller.c", "sensor.c",
+                                    "exchange.c"))
 #: the FMI layer and the native backend over the C equations
-NATIVE_SOURCES = (*LAYER, PROTOCOL, HERE / "backend_native.c", NATIVE / "models.c", NATIVE / "cdl_core.c")
+NATIVE_SOURCES = (*LAYER, PROTOCOL, HERE / "backend_native.c", *MODELS, NATIVE / "cdl_core.c")
 NATIVE_SOURCES3 = (*LAYER3, *NATIVE_SOURCES[len(LAYER):])
 NATIVE_HEADERS = (HERE / "layer.h", HERE / "slave.h", NATIVE / "native_model.h", NATIVE / "cdl_core.h")
 BOOT = HERE / "boot.py"
@@ -65,14 +68,13 @@ BOOT_NAME = "cdlfmu_boot.py"
 
 #: how the Python flavour's binary is compiled and linked (part of what defines it, with its sources: see
 #: :func:`defined_by`)
-CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra", "-Wno-format-truncation")
+CFLAGS = ("-std=c11", "-O2", "-fPIC", "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
 LDFLAGS = ("-ldl", "-lpthread",
            # never unloaded: hosts (ecos) unload and reload an FMU's library while its instances live on,
            # and the instance and state registries must survive that
            "-Wl,-z,nodelete")
 #: the native flavour: the arithmetic of the Python core, in its order (cdl_fmu.toolchain.BIT_IDENTICAL)
-NATIVE_CFLAGS = ("-std=c99", "-O2", *BIT_IDENTICAL, "-shared", "-fvisibility=hidden", "-Wall", "-Wextra",
-                 "-Wno-format-truncation")
+NATIVE_CFLAGS = ("-std=c99", "-O2", *BIT_IDENTICAL, "-shared", "-fvisibility=hidden", "-Wall", "-Wextra")
 #: per platform folder: the compiler to look for, the library suffix, its extra compile and link flags and the
 #: Debian package that brings the compiler. The DLL links libgcc statically, is stripped, and gets no build
 #: timestamp and no image base hashed from its (temporary) path, so it needs only the system's own DLLs and two

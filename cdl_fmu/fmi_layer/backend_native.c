@@ -38,6 +38,84 @@ static int find_var(const Model* m, int type, const char* name, size_t* vr) {
     return 0;
 }
 
+/* What every instance of a model shares, derived once from the declarations (Model.backend_data): where the native
+ * model's variables are, and what the slave protocol needs: the Real variables' names, the inputs, what refresh
+ * computes (every output, or the model's feedthrough block, and the locals). */
+typedef struct {
+    const NativeModel* m;
+    size_t vr[NATIVE_MAX_VARS]; /* the model's variables (first value reference of each block) */
+    size_t der_vr;              /* model exchange: the first derivative variable's value reference */
+    const char** names;         /* by value reference (into the declarations) */
+    intptr_t* inputs;
+    size_t n_inputs;
+    unsigned char* computed;
+} NativeShared;
+
+static void shared_free(void* p) {
+    NativeShared* sh = p;
+    if (!sh) return;
+    free(sh->names);
+    free(sh->inputs);
+    free(sh->computed);
+    free(sh);
+}
+
+/* The model's shared tables, made by its first instance (NULL after logging why). */
+static const NativeShared* shared_of(Instance* c) {
+    Model* m = c->model;
+    if (m->backend_data) return m->backend_data;
+    const NativeModel* model = native_model(m->model);
+    NativeShared* sh = calloc(1, sizeof *sh);
+    size_t nr = m->nvr[T_REAL];
+    if (sh) {
+        sh->m = model;
+        sh->names = calloc(nr ? nr : 1, sizeof(char*));
+        sh->inputs = calloc(nr ? nr : 1, sizeof(intptr_t));
+        sh->computed = calloc(nr ? nr : 1, 1);
+    }
+    if (!sh || !sh->names || !sh->inputs || !sh->computed) {
+        shared_free(sh);
+        layer_log(c, LAYER_ERROR, "logStatusError", "out of memory");
+        return NULL;
+    }
+    char err[MSG_MAX];
+    for (int i = 0; model->vars[i]; i++) {
+        const char* name = model->vars[i];
+        int type = T_REAL;
+        if (strncmp(name, "I:", 2) == 0) { type = T_INTEGER; name += 2; }
+        else if (strncmp(name, "S:", 2) == 0) { type = T_STRING; name += 2; }
+        if (!find_var(m, type, name, &sh->vr[i])) {
+            snprintf(err, sizeof err, "%s: the modelDescription has no variable '%s' that the native model "
+                     "%s needs", c->fn, name, model->name);
+            layer_log(c, LAYER_ERROR, "logStatusError", err);
+            shared_free(sh);
+            return NULL;
+        }
+    }
+    if (model->me && model->me->nz) {
+        const char* der = model->me->der_first;
+        if (!find_var(m, T_REAL, der, &sh->der_vr) || sh->der_vr + model->me->nz > nr) {
+            snprintf(err, sizeof err, "%s: the modelDescription has no derivatives '%s' ... that the native "
+                     "model %s needs", c->fn, der, model->name);
+            layer_log(c, LAYER_ERROR, "logStatusError", err);
+            shared_free(sh);
+            return NULL;
+        }
+    }
+    size_t ft = model->ft_count ? sh->vr[model->ft_var] : 0, ft_end = ft + model->ft_count;
+    for (size_t k = 0; k < nr; k++) {
+        const VarInfo* v = &m->vars[T_REAL][k];
+        if (!v->causality) continue;
+        sh->names[k] = v->name;
+        if (v->causality == C_INPUT) sh->inputs[sh->n_inputs++] = (intptr_t)k;
+        sh->computed[k] = (v->causality == C_OUTPUT && (!model->ft_count || (k >= ft && k < ft_end))) ||
+                          v->causality == C_LOCAL;
+    }
+    m->backend_data = sh;
+    m->backend_data_free = shared_free;
+    return sh;
+}
+
 static void native_free(NativeInst* n) {
     if (!n) return;
     for (size_t i = 0; i < n->ns; i++) free(n->sv[i]);
@@ -47,9 +125,6 @@ static void native_free(NativeInst* n) {
     free(n->x);
     free(n->aux);
     free(n->failure);
-    free(n->names);
-    free(n->inputs);
-    free(n->computed);
     free(n);
 }
 
@@ -60,9 +135,9 @@ static int protocol_step(void* self, double t, double h) {
     Instance* c = self;
     NativeInst* n = NI(c);
     char err[NATIVE_ERR] = "";
-    if (n->m->step(n, t, h, err, sizeof err)) return 1;
+    if (n->m->step(n, t, h, err, sizeof err)) return SLAVE_DONE;
     native_fail(c, err);
-    return 0;
+    return SLAVE_REFUSED;
 }
 
 static int protocol_refresh(void* self) {
@@ -81,50 +156,30 @@ static int protocol_refuse(void* self, int why, double t, double h, const char* 
     } else {
         native_fail(c, message);
     }
-    return 0;
+    return SLAVE_REFUSED;
 }
 
-/* The slave protocol over the instance's tables: the names for its messages, the inputs it checks, what refresh
- * computes (every output, or the model's feedthrough block, and the locals). 0: out of memory. */
-static int protocol_attach(Instance* c, NativeInst* n) {
-    const Model* m = &c->model;
-    size_t k_inputs = 0;
-    n->names = calloc(n->nr ? n->nr : 1, sizeof(char*));
-    n->inputs = calloc(n->nr ? n->nr : 1, sizeof(intptr_t));
-    n->computed = calloc(n->nr ? n->nr : 1, 1);
-    if (!n->names || !n->inputs || !n->computed) return 0;
-    size_t ft = n->m->ft_count ? n->vr[n->m->ft_var] : 0, ft_end = ft + n->m->ft_count;
-    for (size_t k = 0; k < n->nr; k++) {
-        const VarInfo* v = &m->vars[T_REAL][k];
-        if (!v->causality) continue;
-        n->names[k] = v->name;
-        if (v->causality == C_INPUT) n->inputs[k_inputs++] = (intptr_t)k;
-        n->computed[k] = (v->causality == C_OUTPUT && (!n->m->ft_count || (k >= ft && k < ft_end))) ||
-                         v->causality == C_LOCAL;
-    }
-    n->step_limit = INFINITY;
-    n->slave = (Slave){c->name, n->names, n->r, n->nr, n->flags, n->computed, n->inputs, k_inputs, &n->step_limit,
-                       c, protocol_step, protocol_refresh, protocol_refuse};
-    return 1;
-}
-
-/* A fresh slave: the tables at their start values, the model's variables found by name. */
+/* A fresh slave: the tables at their start values, over the model's shared tables. */
 static NativeInst* native_new(Instance* c) {
-    const Model* m = &c->model;
-    const NativeModel* model = native_model(m->model);
+    const Model* m = c->model;
+    const NativeShared* sh = shared_of(c);
+    if (!sh) return NULL;
     NativeInst* n = calloc(1, sizeof *n);
     if (!n) return NULL;
     n->instance_name = c->name;
-    n->model_info = m;
-    n->m = model;
+    n->m = sh->m;
+    n->vr = sh->vr;
+    n->der_vr = sh->der_vr;
+    n->time = &c->time;
+    n->start_time = &c->start_time;
     n->nr = m->nvr[T_REAL];
     n->ni = m->nvr[T_INTEGER];
     n->ns = m->nvr[T_STRING];
     n->r = calloc(n->nr ? n->nr : 1, sizeof(double));
     n->iv = calloc(n->ni ? n->ni : 1, sizeof(int));
     n->sv = calloc(n->ns ? n->ns : 1, sizeof(char*));
-    n->nx = model->nx;
-    n->naux = model->naux;
+    n->nx = sh->m->nx;
+    n->naux = sh->m->naux;
     n->x = calloc(n->nx ? n->nx : 1, sizeof(double));
     n->aux = calloc(n->naux ? n->naux : 1, sizeof(double));
     if (!n->r || !n->iv || !n->sv || !n->x || !n->aux) { native_free(n); return NULL; }
@@ -141,32 +196,10 @@ static NativeInst* native_new(Instance* c) {
         n->sv[k] = layer_strdup(v->causality && v->start ? v->start : "");
         if (!n->sv[k]) { native_free(n); return NULL; }
     }
-    char err[MSG_MAX];
-    for (int i = 0; model->vars[i]; i++) {
-        const char* name = model->vars[i];
-        int type = T_REAL;
-        if (strncmp(name, "I:", 2) == 0) { type = T_INTEGER; name += 2; }
-        else if (strncmp(name, "S:", 2) == 0) { type = T_STRING; name += 2; }
-        if (!find_var(m, type, name, &n->vr[i])) {
-            snprintf(err, sizeof err, "%s: the modelDescription has no variable '%s' that the native model "
-                     "%s needs", c->fn, name, model->name);
-            layer_log(c, LAYER_ERROR, "logStatusError", err);
-            native_free(n);
-            return NULL;
-        }
-    }
-    if (model->me && model->me->nz) {
-        const char* der = model->me->der_first;
-        if (!find_var(m, T_REAL, der, &n->der_vr) || n->der_vr + model->me->nz > n->nr) {
-            snprintf(err, sizeof err, "%s: the modelDescription has no derivatives '%s' ... that the native "
-                     "model %s needs", c->fn, der, model->name);
-            layer_log(c, LAYER_ERROR, "logStatusError", err);
-            native_free(n);
-            return NULL;
-        }
-    }
     n->me = c->me;
-    if (!protocol_attach(c, n)) { native_free(n); return NULL; }
+    n->step_limit = INFINITY;
+    n->slave = (Slave){c->name, sh->names, n->r, n->nr, n->flags, sh->computed, sh->inputs, sh->n_inputs,
+                       &n->step_limit, c, protocol_step, protocol_refresh, protocol_refuse};
     NATIVE_DIRTY(n) = 1;
     return n;
 }
@@ -211,10 +244,8 @@ static void native_fail(Instance* c, const char* msg) {
 /* ------------------------------------------------------------------ lifecycle */
 LayerStatus backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
                                     int stop_defined, double stop) {
-    (void)tolerance_defined; (void)tolerance; (void)stop_defined; (void)stop;
-    NI(c)->start_time = start;
-    NI(c)->time = start;
-    return LAYER_OK;
+    (void)c; (void)tolerance_defined; (void)tolerance; (void)start; (void)stop_defined; (void)stop;
+    return LAYER_OK; /* the start time is the layer's (Instance.start_time), which the models read */
 }
 
 LayerStatus backend_enter_init(Instance* c) { (void)c; return LAYER_OK; }
@@ -226,7 +257,7 @@ static int read_solver_step(Instance* c, char* err, size_t errn) {
     size_t vr;
     n->solver_step = 0.0;
     n->step_limit = INFINITY;
-    if (!find_var(&c->model, T_REAL, "solver_step", &vr)) return 1;
+    if (!find_var(c->model, T_REAL, "solver_step", &vr)) return 1;
     double hs = n->r[vr];
     if (!(isfinite(hs) && hs > 0.0)) {
         char rv[40];
@@ -325,8 +356,7 @@ static int uninitialized(Instance* c, const char* fn) {
 LayerStatus backend_do_step(Instance* c, double t, double h, int* completed) {
     NativeInst* n = NI(c);
     if (uninitialized(c, c->fn)) { *completed = -1; return LAYER_ERROR; }
-    *completed = slave_step(&n->slave, t, h) == 1; /* a refused step stays consistent: LAYER_DISCARD */
-    if (*completed) n->time = t + h;                /* the time a model-exchange instance restored here goes on from */
+    *completed = slave_step(&n->slave, t, h) == SLAVE_DONE; /* a refused step stays consistent: LAYER_DISCARD */
     return LAYER_OK;
 }
 
@@ -338,8 +368,7 @@ size_t backend_nx(Instance* c) { return nz_of(NI(c)); }
 
 LayerStatus backend_set_time(Instance* c, double t) {
     NativeInst* n = NI(c);
-    n->time = t;
-    if (n->m->set_time) n->m->set_time(n, t);
+    if (n->m->set_time) n->m->set_time(n, t); /* the layer keeps the time (Instance.time) */
     NATIVE_DIRTY(n) = 1;
     return LAYER_OK;
 }
@@ -362,7 +391,7 @@ static const char* first_nonfinite(Instance* c, const double* x, int der, char* 
     size_t nz = nz_of(n);
     for (size_t i = 0; i < nz; i++)
         if (!isfinite(x[i])) {
-            const char* d = c->model.vars[T_REAL][n->der_vr + i].name; /* "der(state)" */
+            const char* d = c->model->vars[T_REAL][n->der_vr + i].name; /* "der(state)" */
             if (der) snprintf(name, n_name, "%s = %g", d, x[i]);
             else snprintf(name, n_name, "%.*s = %g", (int)(strlen(d) - 5), d + 4, x[i]);
             return name;
@@ -396,7 +425,7 @@ LayerStatus backend_derivatives(Instance* c, double* dx) {
     n->m->me->derivatives(n, dx);
     if (first_nonfinite(c, dx, 1, name, sizeof name)) {
         layer_logf(c, LAYER_DISCARD, "%s: %s: %s at t=%g is not finite (states or inputs out of range)", c->fn,
-                   c->name, name, n->time);
+                   c->name, name, c->time);
         return LAYER_DISCARD;
     }
     memcpy(&n->r[n->der_vr], dx, nz * sizeof(double)); /* der(...) as read by fmi2GetReal */
@@ -431,6 +460,7 @@ LayerStatus backend_completed_step(Instance* c, int* enter_event) {
 }
 
 /* ------------------------------------------------------------------ FMU states */
+/* the slave's values and state; the time is the layer's (State.time, State.start_time) */
 typedef struct {
     double *r, *x;
     int* iv;
@@ -438,7 +468,6 @@ typedef struct {
     size_t nr, ni, ns, nx;
     int initialized;
     char* failure;
-    double start_time, time;
 } NativeState;
 
 void backend_state_free(void* state) {
@@ -477,8 +506,6 @@ void* backend_state_get(Instance* c, LayerStatus* st) {
         if (!(s->sv[i] = layer_strdup(n->sv[i]))) { backend_state_free(s); return NULL; }
     s->initialized = n->flags[SLAVE_INITIALIZED];
     s->failure = n->failure ? layer_strdup(n->failure) : NULL; /* a rolled-back instance forgets a later failure */
-    s->start_time = n->start_time;
-    s->time = n->time;
     *st = LAYER_OK;
     return s;
 }
@@ -505,8 +532,6 @@ LayerStatus backend_state_set(Instance* c, void* state) {
     n->failure = s->failure ? layer_strdup(s->failure) : NULL;
     n->flags[SLAVE_FAILED] = n->failure != NULL;
     n->flags[SLAVE_INITIALIZED] = (unsigned char)s->initialized;
-    n->start_time = s->start_time;
-    n->time = s->time;
     NATIVE_DIRTY(n) = 1;
     if (n->flags[SLAVE_INITIALIZED] && (!read_solver_step(c, err, sizeof err) || !n->m->init(n, 0, err, sizeof err))) {
         snprintf(msg, sizeof msg, "%s: %s", c->name, err);
@@ -517,12 +542,13 @@ LayerStatus backend_state_set(Instance* c, void* state) {
 }
 
 /* serialised: "CDLNAT2\0" | u64 nr, ni, ns, nx | f64 r[nr] | i32 iv[ni] | f64 x[nx] | u32 initialized |
- * f64 start_time | f64 time | per string u32 length, bytes | u32 failure length (0xffffffff: none), bytes */
+ * f64 start_time | f64 time | per string u32 length, bytes | u32 failure length (0xffffffff: none), bytes. The two
+ * times are the layer's (its own header has them too, and restores them): written for the format's sake. */
 static const char NAT_MAGIC[8] = {'C', 'D', 'L', 'N', 'A', 'T', '2', 0};
 
-LayerStatus backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
+LayerStatus backend_state_to_bytes(Instance* c, const State* state, unsigned char** data, size_t* n) {
     (void)c;
-    NativeState* s = state;
+    const NativeState* s = state->data;
     size_t total = 8 + 32 + 8 * s->nr + 4 * s->ni + 8 * s->nx + 4 + 16 + 4;
     for (size_t i = 0; i < s->ns; i++) total += 4 + strlen(s->sv[i]);
     if (s->failure) total += strlen(s->failure);
@@ -538,8 +564,8 @@ LayerStatus backend_state_to_bytes(Instance* c, void* state, unsigned char** dat
     memcpy(p, s->x, 8 * s->nx); p += 8 * s->nx;
     uint32_t init = (uint32_t)s->initialized;
     memcpy(p, &init, 4); p += 4;
-    memcpy(p, &s->start_time, 8); p += 8;
-    memcpy(p, &s->time, 8); p += 8;
+    memcpy(p, &state->start_time, 8); p += 8;
+    memcpy(p, &state->time, 8); p += 8;
     for (size_t i = 0; i < s->ns; i++) {
         uint32_t len = (uint32_t)strlen(s->sv[i]);
         memcpy(p, &len, 4); p += 4;
@@ -578,8 +604,7 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t si
     uint32_t init;
     memcpy(&init, p, 4); p += 4;
     s->initialized = init != 0;
-    memcpy(&s->start_time, p, 8); p += 8;
-    memcpy(&s->time, p, 8); p += 8;
+    p += 16; /* the times: the layer's header restores them */
     for (size_t i = 0; i < n->ns; i++) {
         uint32_t len;
         if ((size_t)(end - p) < 4) { backend_state_free(s); goto bad; }

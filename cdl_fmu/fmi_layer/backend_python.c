@@ -1,113 +1,42 @@
 /*
  * The Python backend of cdl-fmu's FMI layer (layer.h): the FMU's equations are a PythonFMU slave (an
- * Fmi2Slave subclass), reached through the CPython stable ABI, resolved at run time with dlsym, so that:
- *
- *  - the library links no libpython and loads in any host (no LD_PRELOAD). In a Python host it uses
- *    the host's interpreter; elsewhere it dlopens the libpython recorded at build time
- *    (resources/cdlfmu_layer.txt) or the one of $CDL_FMU_PYTHON, starts it once per process and
- *    never tears it down, so no exit order can crash;
- *  - no Python exception crosses the layer: it becomes LAYER_ERROR and a log line "where: Type: message";
- *  - one Python thread state is kept per host thread, so a call costs one GIL hand-over.
+ * Fmi2Slave subclass), reached through the CPython stable ABI (python_runtime.c: resolved at run time, the
+ * interpreter found or joined, the GIL), so that the library links no libpython and loads in any host. No Python
+ * exception crosses the layer: it becomes LAYER_ERROR and a log line "where: Type: message". The slave's table and
+ * fast path run on the slave protocol (slave.c), as the native backend does.
  *
  * Linux (POSIX) only: Windows FMUs of the Python flavour carry PythonFMU's own binary.
  */
 #define _GNU_SOURCE
-#include <dlfcn.h>
-#include <errno.h>
 #include <limits.h>
 #include <math.h>
-#include <pthread.h>
-#include <spawn.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/stat.h>
-#include <sys/types.h>
-#include <sys/wait.h>
-#include <unistd.h>
-#include <wchar.h>
 
 #include "layer.h"
+#include "python_runtime.h"
 #include "slave.h"
-
-extern char** environ;
 
 #define BOOT_FILE "cdlfmu_boot.py"
 #define xstrdup layer_strdup
 
-static int is_file(const char* p) {
-    struct stat st;
-    return p && stat(p, &st) == 0 && S_ISREG(st.st_mode);
-}
-
-/* ------------------------------------------------------------------ CPython, by dlsym */
-typedef struct _object PyObject;
-typedef ssize_t Py_ssize_t;
-typedef int PyGILState_STATE;
-typedef void PyThreadState;
-
-static struct {
-    int (*Py_IsInitialized)(void);
-    void (*Py_InitializeEx)(int);
-    void (*Py_SetProgramName)(const wchar_t*);
-    void (*Py_SetPythonHome)(const wchar_t*);
-    wchar_t* (*Py_DecodeLocale)(const char*, size_t*);
-    PyThreadState* (*PyEval_SaveThread)(void);
-    PyGILState_STATE (*PyGILState_Ensure)(void);
-    void (*PyGILState_Release)(PyGILState_STATE);
-    PyObject* (*PyImport_ImportModule)(const char*);
-    PyObject* (*PyObject_GetAttrString)(PyObject*, const char*);
-    PyObject* (*PyObject_Call)(PyObject*, PyObject*, PyObject*);
-    PyObject* (*PyObject_CallMethodObjArgs)(PyObject*, PyObject*, ...);
-    PyObject* (*PyTuple_New)(Py_ssize_t);
-    int (*PyTuple_SetItem)(PyObject*, Py_ssize_t, PyObject*);
-    PyObject* (*PyList_New)(Py_ssize_t);
-    int (*PyList_SetItem)(PyObject*, Py_ssize_t, PyObject*);
-    Py_ssize_t (*PySequence_Size)(PyObject*);
-    PyObject* (*PySequence_GetItem)(PyObject*, Py_ssize_t);
-    PyObject* (*PyLong_FromLong)(long);
-    long (*PyLong_AsLong)(PyObject*);
-    void* (*PyLong_AsVoidPtr)(PyObject*);
-    PyObject* (*PyFloat_FromDouble)(double);
-    double (*PyFloat_AsDouble)(PyObject*);
-    PyObject* (*PyUnicode_FromString)(const char*);
-    PyObject* (*PyUnicode_InternFromString)(const char*);
-    PyObject* (*PyUnicode_AsUTF8String)(PyObject*);
-    char* (*PyBytes_AsString)(PyObject*);
-    Py_ssize_t (*PyBytes_Size)(PyObject*);
-    PyObject* (*PyBytes_FromStringAndSize)(const char*, Py_ssize_t);
-    int (*PyObject_IsTrue)(PyObject*);
-    PyObject* (*PyBool_FromLong)(long);
-    void (*Py_IncRef)(PyObject*);
-    void (*Py_DecRef)(PyObject*);
-    PyObject* (*PyErr_Occurred)(void);
-    void (*PyErr_Fetch)(PyObject**, PyObject**, PyObject**);
-    void (*PyErr_NormalizeException)(PyObject**, PyObject**, PyObject**);
-    void (*PyErr_Clear)(void);
-    PyObject* (*PyObject_CallFunctionObjArgs)(PyObject*, ...);
-    PyObject* (*PyObject_Str)(PyObject*);
-    PyObject* (*PyDict_New)(void);
-    int (*PyDict_SetItemString)(PyObject*, const char*, PyObject*);
-    PyObject* None;
-} py;
-
-static pthread_mutex_t g_py_lock = PTHREAD_MUTEX_INITIALIZER;
-static int g_py_ready = 0;         /* 1: symbols resolved and the interpreter running */
-static int g_started_here = 0;     /* this library started the interpreter */
-static PyObject* g_boot = NULL;    /* the bootstrap's load_class function */
-static PyObject *s_get_real, *s_set_real, *s_get_integer, *s_set_integer, *s_get_boolean, *s_set_boolean,
-    *s_get_string, *s_set_string, *s_do_step, *s_setup_experiment, *s_enter_init, *s_exit_init, *s_terminate,
-    *s_get_state, *s_set_state, *s_to_bytes, *s_from_bytes, *s_clear, *s_msg, *s_status, *s_category;
-static __thread int t_thread_ready = 0; /* this host thread keeps one Python thread state */
-
+/* The slave's methods the backend calls (the variable, the name), interned once per process. */
+#define SLAVE_NAMES(X)                                                                                       \
+    X(s_get_real, "get_real") X(s_set_real, "set_real") X(s_get_integer, "get_integer")                      \
+    X(s_set_integer, "set_integer") X(s_get_boolean, "get_boolean") X(s_set_boolean, "set_boolean")          \
+    X(s_get_string, "get_string") X(s_set_string, "set_string") X(s_do_step, "do_step")                      \
+    X(s_setup_experiment, "setup_experiment") X(s_enter_init, "enter_initialization_mode")                   \
+    X(s_exit_init, "exit_initialization_mode") X(s_terminate, "terminate") X(s_get_state, "_get_fmu_state")   \
+    X(s_set_state, "_set_fmu_state") X(s_to_bytes, "_fmu_state_to_bytes")                                    \
+    X(s_from_bytes, "_fmu_state_from_bytes") X(s_clear, "clear") X(s_get, "get")
+#define DECLARE_NAME(var, name) static PyObject* var;
+SLAVE_NAMES(DECLARE_NAME)
+#undef DECLARE_NAME
+static int g_names_ready = 0;
+static PyObject* g_boot = NULL; /* the bootstrap's load_class function */
 
 /* ------------------------------------------------------------------ the slave of an instance */
-typedef struct {
-    size_t n;
-    LayerVr* vr;
-    PyObject* list;
-} VrList;
-
 /* The slave's value table, shared with it (TableSlave._value_table): the Real values by value reference,
  * which of them may be set, which are outputs with direct feedthrough, and its flags: [0] "an input changed since
  * the feedthrough outputs were computed", [1] initialized, [2] failed. A Real get or set that needs no Python (every value reference a
@@ -136,13 +65,11 @@ typedef struct {
     PyObject *step, *refresh, *failed;
 } FastPath;
 
-#define VRCACHE 8
 typedef struct {
     PyObject* cls;
     PyObject* slave;
     PyObject* log_queue;
-    VrList vrcache[VRCACHE];
-    unsigned vrcache_next;
+    VrCache lists; /* the Python lists of the value-reference lists of the last calls (the GIL held to free them) */
     Table table; /* values == NULL: every call goes to the slave */
     FastPath fast;
     Slave protocol;       /* the slave protocol over the table (with the fast path) */
@@ -150,184 +77,6 @@ typedef struct {
 } PySlave;
 
 #define PS(c) ((PySlave*)(c)->slave)
-
-/* ------------------------------------------------------------------ starting Python */
-typedef struct {
-    char executable[PATH_MAX], library[PATH_MAX], home[PATH_MAX], version[32];
-} PythonInfo;
-
-/* Ask a Python executable (from $CDL_FMU_PYTHON) for its libpython, home and version. */
-static int query_python(const char* exe, PythonInfo* info, char* err, size_t errn) {
-    static const char* script =
-        "import sys, sysconfig, os\n"
-        "d = sysconfig.get_config_var('LIBDIR') or ''\n"
-        "names = [sysconfig.get_config_var('INSTSONAME'), sysconfig.get_config_var('LDLIBRARY')]\n"
-        "libs = [os.path.join(d, n) for n in names if n and n.endswith(('.so', '.dylib')) or (n and '.so.' in n)]\n"
-        "libs = [p for p in libs if os.path.isfile(p)]\n"
-        "print(sys.executable); print(libs[0] if libs else ''); print(sys.base_prefix)\n"
-        "print('%d.%d' % sys.version_info[:2])\n";
-    int fd[2];
-    if (pipe(fd) != 0) { snprintf(err, errn, "pipe: %s", strerror(errno)); return 0; }
-    posix_spawn_file_actions_t fa;
-    posix_spawn_file_actions_init(&fa);
-    posix_spawn_file_actions_adddup2(&fa, fd[1], 1);
-    posix_spawn_file_actions_addclose(&fa, fd[0]);
-    char* argv[] = {(char*)exe, "-I", "-c", (char*)script, NULL};
-    pid_t pid;
-    int rc = posix_spawn(&pid, exe, &fa, NULL, argv, environ);
-    posix_spawn_file_actions_destroy(&fa);
-    close(fd[1]);
-    if (rc != 0) {
-        close(fd[0]);
-        snprintf(err, errn, "CDL_FMU_PYTHON=%s cannot be run: %s", exe, strerror(rc));
-        return 0;
-    }
-    char out[4 * PATH_MAX + 64];
-    size_t k = 0;
-    ssize_t r;
-    while (k < sizeof out - 1 && (r = read(fd[0], out + k, sizeof out - 1 - k)) > 0) k += (size_t)r;
-    out[k] = 0;
-    close(fd[0]);
-    int status = 0;
-    waitpid(pid, &status, 0);
-    char* lines[4] = {0};
-    char* save = NULL;
-    int n = 0;
-    for (char* tok = strtok_r(out, "\n", &save); tok && n < 4; tok = strtok_r(NULL, "\n", &save)) lines[n++] = tok;
-    if (!WIFEXITED(status) || WEXITSTATUS(status) != 0 || n < 4) {
-        snprintf(err, errn, "CDL_FMU_PYTHON=%s did not answer as a Python 3 interpreter", exe);
-        return 0;
-    }
-    snprintf(info->executable, sizeof info->executable, "%s", lines[0]);
-    snprintf(info->library, sizeof info->library, "%s", lines[1]);
-    snprintf(info->home, sizeof info->home, "%s", lines[2]);
-    snprintf(info->version, sizeof info->version, "%s", lines[3]);
-    return 1;
-}
-
-#define RESOLVE(h, name)                                                              \
-    do {                                                                              \
-        *(void**)(&py.name) = dlsym(h, #name);                                        \
-        if (!py.name) { snprintf(err, errn, "%s has no %s", where, #name); return 0; } \
-    } while (0)
-
-static int resolve_symbols(void* h, const char* where, char* err, size_t errn) {
-    RESOLVE(h, Py_IsInitialized); RESOLVE(h, Py_InitializeEx); RESOLVE(h, Py_DecodeLocale);
-    RESOLVE(h, PyEval_SaveThread); RESOLVE(h, PyGILState_Ensure); RESOLVE(h, PyGILState_Release);
-    RESOLVE(h, PyImport_ImportModule); RESOLVE(h, PyObject_GetAttrString); RESOLVE(h, PyObject_Call);
-    RESOLVE(h, PyObject_CallMethodObjArgs); RESOLVE(h, PyTuple_New); RESOLVE(h, PyTuple_SetItem);
-    RESOLVE(h, PyList_New); RESOLVE(h, PyList_SetItem); RESOLVE(h, PySequence_Size);
-    RESOLVE(h, PySequence_GetItem); RESOLVE(h, PyLong_FromLong); RESOLVE(h, PyLong_AsLong);
-    RESOLVE(h, PyLong_AsVoidPtr);
-    RESOLVE(h, PyFloat_FromDouble); RESOLVE(h, PyFloat_AsDouble); RESOLVE(h, PyUnicode_FromString);
-    RESOLVE(h, PyUnicode_InternFromString); RESOLVE(h, PyUnicode_AsUTF8String); RESOLVE(h, PyBytes_AsString);
-    RESOLVE(h, PyBytes_Size); RESOLVE(h, PyBytes_FromStringAndSize); RESOLVE(h, PyObject_IsTrue);
-    RESOLVE(h, PyBool_FromLong); RESOLVE(h, Py_IncRef); RESOLVE(h, Py_DecRef); RESOLVE(h, PyErr_Occurred);
-    RESOLVE(h, PyErr_Fetch); RESOLVE(h, PyErr_NormalizeException); RESOLVE(h, PyErr_Clear);
-    RESOLVE(h, PyObject_CallFunctionObjArgs);
-    RESOLVE(h, PyObject_Str); RESOLVE(h, PyDict_New); RESOLVE(h, PyDict_SetItemString);
-    /* deprecated since 3.11 but present; without them the interpreter finds its home from the host */
-    *(void**)(&py.Py_SetProgramName) = dlsym(h, "Py_SetProgramName");
-    *(void**)(&py.Py_SetPythonHome) = dlsym(h, "Py_SetPythonHome");
-    py.None = (PyObject*)dlsym(h, "_Py_NoneStruct");
-    if (!py.None) { snprintf(err, errn, "%s has no _Py_NoneStruct", where); return 0; }
-    return 1;
-}
-
-/* The standard library must be there before Py_Initialize, which aborts the process otherwise. */
-static int stdlib_present(const PythonInfo* info) {
-    char p[PATH_MAX];
-    snprintf(p, sizeof p, "%s/lib/python%s/encodings/__init__.py", info->home, info->version);
-    if (is_file(p)) return 1;
-    snprintf(p, sizeof p, "%s/lib64/python%s/encodings/__init__.py", info->home, info->version);
-    return is_file(p);
-}
-
-static PyObject* intern(const char* s) { return py.PyUnicode_InternFromString(s); }
-
-/* Resolve the API and start (or join) the interpreter; once per process and library. */
-static int python_ready(const Model* m, char* err, size_t errn) {
-    pthread_mutex_lock(&g_py_lock);
-    if (g_py_ready) { pthread_mutex_unlock(&g_py_lock); return 1; }
-    int ok = 0;
-    int (*is_init)(void) = (int (*)(void))dlsym(RTLD_DEFAULT, "Py_IsInitialized");
-    if (is_init && is_init()) {
-        ok = resolve_symbols(RTLD_DEFAULT, "the host's Python", err, errn);
-    } else {
-        PythonInfo info;
-        memset(&info, 0, sizeof info);
-        const char* over = getenv("CDL_FMU_PYTHON");
-        if (over && *over) {
-            if (!query_python(over, &info, err, errn)) goto done;
-        } else {
-            snprintf(info.executable, sizeof info.executable, "%s", m->python_executable ? m->python_executable : "");
-            snprintf(info.library, sizeof info.library, "%s", m->python_library ? m->python_library : "");
-            snprintf(info.home, sizeof info.home, "%s", m->python_home ? m->python_home : "");
-            snprintf(info.version, sizeof info.version, "%s", m->python_version ? m->python_version : "");
-        }
-        if (!info.library[0] || !is_file(info.library)) {
-            snprintf(err, errn, "no usable Python: the shared libpython '%s' %s (set CDL_FMU_PYTHON to a Python 3 "
-                     "executable with NumPy, built with --enable-shared)", info.library,
-                     info.library[0] ? "does not exist" : "is unknown");
-            goto done;
-        }
-        void* h = dlopen(info.library, RTLD_NOW | RTLD_GLOBAL);
-        if (!h) { snprintf(err, errn, "no usable Python: %s", dlerror()); goto done; }
-        if (!resolve_symbols(h, info.library, err, errn)) goto done;
-        if (!py.Py_IsInitialized()) {
-            if (!stdlib_present(&info)) {
-                snprintf(err, errn, "no usable Python: no standard library for Python %s under '%s' "
-                         "(set CDL_FMU_PYTHON)", info.version, info.home);
-                goto done;
-            }
-            /* strings handed to Py_SetProgramName/Py_SetPythonHome must live for the process */
-            if (py.Py_SetProgramName && info.executable[0]) {
-                wchar_t* w = py.Py_DecodeLocale(info.executable, NULL);
-                if (w) py.Py_SetProgramName(w);
-            }
-            if (py.Py_SetPythonHome && info.home[0]) {
-                wchar_t* w = py.Py_DecodeLocale(info.home, NULL);
-                if (w) py.Py_SetPythonHome(w);
-            }
-            py.Py_InitializeEx(0); /* 0: the host keeps its signal handlers */
-            g_started_here = 1;
-            py.PyEval_SaveThread(); /* release the GIL; threads take it with PyGILState_Ensure */
-        }
-        ok = 1;
-    }
-    if (ok) {
-        PyGILState_STATE g = py.PyGILState_Ensure();
-        s_get_real = intern("get_real"); s_set_real = intern("set_real");
-        s_get_integer = intern("get_integer"); s_set_integer = intern("set_integer");
-        s_get_boolean = intern("get_boolean"); s_set_boolean = intern("set_boolean");
-        s_get_string = intern("get_string"); s_set_string = intern("set_string");
-        s_do_step = intern("do_step"); s_setup_experiment = intern("setup_experiment");
-        s_enter_init = intern("enter_initialization_mode"); s_exit_init = intern("exit_initialization_mode");
-        s_terminate = intern("terminate"); s_get_state = intern("_get_fmu_state");
-        s_set_state = intern("_set_fmu_state"); s_to_bytes = intern("_fmu_state_to_bytes");
-        s_from_bytes = intern("_fmu_state_from_bytes"); s_clear = intern("clear");
-        s_msg = intern("msg"); s_status = intern("status"); s_category = intern("category");
-        py.PyGILState_Release(g);
-        g_py_ready = 1;
-    }
-done:
-    pthread_mutex_unlock(&g_py_lock);
-    return ok;
-}
-
-/* Take the GIL. The first call in a host thread keeps that thread's Python thread state for
- * good (one extra PyGILState_Ensure that is never released), so later calls only hand over
- * the GIL instead of creating and destroying a thread state each time. */
-static PyGILState_STATE gil_enter(void) {
-    PyGILState_STATE g = py.PyGILState_Ensure();
-    if (!t_thread_ready) {
-        t_thread_ready = 1;
-        py.PyGILState_Ensure();
-    }
-    return g;
-}
-
-static void gil_leave(PyGILState_STATE g) { py.PyGILState_Release(g); }
 
 /* ------------------------------------------------------------------ Python errors and logs */
 typedef struct {
@@ -460,13 +209,12 @@ static LayerStatus call_end(Call* k) {
     return worst;
 }
 
+static void decref(void* o) { py.Py_DecRef((PyObject*)o); }
+
 /* The Python list of value references for vr[0..n) (cached: masters repeat their lists). GIL held. */
 static PyObject* vr_list(Instance* c, const LayerVr vr[], size_t n) {
-    PySlave* ps = PS(c);
-    for (int i = 0; i < VRCACHE; i++) {
-        VrList* e = &ps->vrcache[i];
-        if (e->list && e->n == n && memcmp(e->vr, vr, n * sizeof *vr) == 0) return e->list;
-    }
+    VrCacheEntry* seen = vrcache_find(&PS(c)->lists, 0, vr, n);
+    if (seen) return seen->value;
     PyObject* list = py.PyList_New((Py_ssize_t)n);
     if (!list) return NULL;
     for (size_t i = 0; i < n; i++) {
@@ -474,25 +222,7 @@ static PyObject* vr_list(Instance* c, const LayerVr vr[], size_t n) {
         if (!v) { py.Py_DecRef(list); return NULL; }
         py.PyList_SetItem(list, (Py_ssize_t)i, v);
     }
-    LayerVr* copy = malloc(n * sizeof *vr);
-    if (!copy) { py.Py_DecRef(list); return NULL; }
-    memcpy(copy, vr, n * sizeof *vr);
-    VrList* e = &ps->vrcache[ps->vrcache_next++ % VRCACHE];
-    if (e->list) py.Py_DecRef(e->list);
-    free(e->vr);
-    e->vr = copy;
-    e->n = n;
-    e->list = list;
-    return list;
-}
-
-static void vrcache_clear(Instance* c) {
-    PySlave* ps = PS(c);
-    for (int i = 0; i < VRCACHE; i++) {
-        if (ps->vrcache[i].list) py.Py_DecRef(ps->vrcache[i].list);
-        free(ps->vrcache[i].vr);
-        memset(&ps->vrcache[i], 0, sizeof ps->vrcache[i]);
-    }
+    return vrcache_put(&PS(c)->lists, 0, vr, n, list) ? list : NULL;
 }
 
 /* ------------------------------------------------------------------ the slave object */
@@ -651,9 +381,7 @@ static PyObject* load_class(Instance* c, Call* k) {
         call_check(k, globals, "running the FMU's bootstrap");
         if (!globals) return NULL;
         PyObject* key = py.PyUnicode_FromString("load_class");
-        PyObject* get = intern("get");
-        PyObject* fn = py.PyObject_CallMethodObjArgs(globals, get, key, NULL);
-        py.Py_DecRef(get);
+        PyObject* fn = py.PyObject_CallMethodObjArgs(globals, s_get, key, NULL);
         py.Py_DecRef(key);
         py.Py_DecRef(globals);
         if (!fn || fn == py.None) {
@@ -668,7 +396,7 @@ static PyObject* load_class(Instance* c, Call* k) {
     snprintf(cfg, sizeof cfg, "%s/%s", c->resources, CONFIG_FILE);
     py.PyTuple_SetItem(args, 0, py.PyUnicode_FromString(c->resources));
     py.PyTuple_SetItem(args, 1, py.PyUnicode_FromString(cfg));
-    py.PyTuple_SetItem(args, 2, py.PyBool_FromLong(g_started_here));
+    py.PyTuple_SetItem(args, 2, py.PyBool_FromLong(python_started_here()));
     PyObject* cls = py.PyObject_Call(g_boot, args, NULL);
     py.Py_DecRef(args);
     call_check(k, cls, "loading the slave class");
@@ -676,7 +404,18 @@ static PyObject* load_class(Instance* c, Call* k) {
 }
 
 /* ------------------------------------------------------------------ the backend */
-int backend_ready(const Model* m, char* err, size_t errn) { return python_ready(m, err, errn); }
+int backend_ready(const Model* m, char* err, size_t errn) {
+    if (!python_ready(m, err, errn)) return 0;
+    if (!g_names_ready) { /* the layer calls this once at a time (layer_backend_ready) */
+        PyGILState_STATE g = gil_enter();
+#define INTERN(var, name) var = py.PyUnicode_InternFromString(name);
+        SLAVE_NAMES(INTERN)
+#undef INTERN
+        gil_leave(g);
+        g_names_ready = 1;
+    }
+    return 1;
+}
 
 /* The slave's optional _free_instance() hook breaks its reference cycles (GIL held; errors ignored). */
 static void release_slave(Instance* c) {
@@ -707,6 +446,7 @@ static void free_slave(Instance* c) {
 LayerStatus backend_create(Instance* c) {
     PySlave* ps = calloc(1, sizeof *ps);
     if (!ps) return LAYER_ERROR;
+    ps->lists.free_value = decref;
     c->slave = ps;
     Call k;
     call_begin(&k, c);
@@ -724,7 +464,7 @@ void backend_destroy(Instance* c) {
     PySlave* ps = PS(c);
     if (!ps) return;
     PyGILState_STATE g = gil_enter();
-    vrcache_clear(c);
+    vrcache_clear(&ps->lists);
     release_slave(c);
     gil_leave(g);
     free_slave(c);
@@ -733,7 +473,7 @@ void backend_destroy(Instance* c) {
 LayerStatus backend_reset(Instance* c) {
     Call k;
     call_begin(&k, c);
-    vrcache_clear(c);
+    vrcache_clear(&PS(c)->lists);
     release_slave(c);
     int ok = make_slave(c, &k);
     LayerStatus st = call_end(&k);
@@ -841,13 +581,11 @@ static int fast_protocol_refresh(void* self) {
     return 0;
 }
 
-/* a step the protocol refuses before it: the entry point do_step takes it, with its message (FAST_DEFER) */
-#define FAST_DEFER 2
-
+/* a step the protocol refuses before it: the entry point do_step takes it, with its message (SLAVE_DEFERRED) */
 static int fast_protocol_refuse(void* self, int why, double t, double h, const char* message) {
     Instance* c = self;
     (void)t; (void)h; (void)message;
-    if (why != SLAVE_NONFINITE_AFTER) return FAST_DEFER;
+    if (why != SLAVE_NONFINITE_AFTER) return SLAVE_DEFERRED;
     FastCall* now = PS(c)->now;
     return fast_failure_done(&now->k, py.PyObject_CallFunctionObjArgs(PS(c)->fast.failed, py.None, now->t, now->h,
                                                                      NULL), "do_step");
@@ -897,7 +635,7 @@ static int fast_step(Instance* c, double t, double h, int* completed, LayerStatu
     if (now.t) py.Py_DecRef(now.t);
     if (now.h) py.Py_DecRef(now.h);
     *st = call_end(&now.k);
-    if (done == FAST_DEFER) return 0;
+    if (done == SLAVE_DEFERRED) return 0;
     *completed = done;
     return 1;
 }
@@ -1020,12 +758,12 @@ void backend_state_free(void* state) {
     gil_leave(g);
 }
 
-LayerStatus backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n) {
+LayerStatus backend_state_to_bytes(Instance* c, const State* s, unsigned char** data, size_t* n) {
     *data = NULL;
     *n = 0;
     Call k;
     call_begin(&k, c);
-    PyObject* b = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_to_bytes, (PyObject*)state, NULL);
+    PyObject* b = py.PyObject_CallMethodObjArgs(PS(c)->slave, s_to_bytes, (PyObject*)s->data, NULL);
     call_check(&k, b, "_fmu_state_to_bytes");
     if (b) {
         char* bytes = py.PyBytes_AsString(b);

@@ -17,12 +17,49 @@
 
 #include "layer.h"
 
+/* ------------------------------------------------------------------ where each call is allowed
+ * One table, as Reference-FMUs keeps its MASK_ table: the states (bit s: FsmState s) in which each call is allowed;
+ * any other is a usage error (logged, the instance in its error state). */
 #define M(s) (1u << (s))
+enum {
+    CALL_SETUP, CALL_ENTER_INIT, CALL_EXIT_INIT, CALL_TERMINATE, CALL_GET, CALL_SET, CALL_DO_STEP, CALL_FMU_STATE,
+    CALL_ENTER_EVENT, CALL_EVENT_UPDATE, CALL_ENTER_CONT, CALL_COMPLETED, CALL_SET_TIME, CALL_SET_STATES,
+    CALL_GET_DERIVATIVES, CALL_GET_STATES, CALL_GET_NOMINALS, CALL_GET_EVENT_INDICATORS, N_CALLS
+};
 /* FMI lists getters from initialization mode on; hosts such as ecos read (start) values right after
  * instantiation, so that is answered too */
-#define GETTABLE (M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_TERMINATED) | M(S_ERROR) | \
-                  M(S_EVENT) | M(S_CONT))
-#define STATEFUL GETTABLE
+#define ANY (M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_TERMINATED) | M(S_ERROR) | \
+             M(S_EVENT) | M(S_CONT))
+static const unsigned ALLOWED[N_CALLS] = {
+    [CALL_SETUP] = M(S_INSTANTIATED),
+    [CALL_ENTER_INIT] = M(S_INSTANTIATED),
+    [CALL_EXIT_INIT] = M(S_INIT),
+    [CALL_TERMINATE] = M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_EVENT) | M(S_CONT),
+    [CALL_GET] = ANY,
+    [CALL_SET] = M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_EVENT) | M(S_CONT),
+    [CALL_DO_STEP] = M(S_STEP_COMPLETE),
+    [CALL_FMU_STATE] = ANY,
+    [CALL_ENTER_EVENT] = M(S_EVENT) | M(S_CONT),
+    [CALL_EVENT_UPDATE] = M(S_EVENT),
+    [CALL_ENTER_CONT] = M(S_EVENT),
+    [CALL_COMPLETED] = M(S_CONT),
+    [CALL_SET_TIME] = M(S_EVENT) | M(S_CONT),
+    [CALL_SET_STATES] = M(S_CONT),
+    [CALL_GET_DERIVATIVES] = M(S_EVENT) | M(S_CONT) | M(S_TERMINATED),
+    [CALL_GET_STATES] = M(S_EVENT) | M(S_CONT) | M(S_TERMINATED),
+    [CALL_GET_NOMINALS] = M(S_INSTANTIATED) | M(S_INIT) | M(S_EVENT) | M(S_CONT) | M(S_TERMINATED),
+    [CALL_GET_EVENT_INDICATORS] = M(S_INIT) | M(S_EVENT) | M(S_CONT) | M(S_TERMINATED),
+};
+#define ALLOWED_IN(c, fn, call) layer_in_state(c, fn, ALLOWED[call])
+
+/* The instance in its error state: the answer of a call that failed after its checks. */
+static LayerStatus to_error(Instance* c) {
+    c->state = S_ERROR;
+    return LAYER_ERROR;
+}
+
+/* A backend's answer: an error puts the instance in its error state. */
+static LayerStatus checked(Instance* c, LayerStatus st) { return st >= LAYER_ERROR ? to_error(c) : st; }
 
 /* ------------------------------------------------------------------ instances */
 /* FMI 3.0's resourcePath: a path as given (no percent-decoding: '%' is a file-name character), its trailing
@@ -65,19 +102,19 @@ Instance* call_instantiate(const char* fn, const char* name, const char* resourc
         resources = beside;
     }
     c->resources = resources;
-    if (!layer_model_read(&c->model, resources, err, sizeof err)) {
+    if (!(c->model = layer_model_acquire(resources, err, sizeof err))) {
         layer_log(c, LAYER_ERROR, "logStatusError", err);
         layer_instance_free(c);
         return NULL;
     }
-    if (!token || strcmp(token, c->model.guid) != 0) {
+    if (!token || strcmp(token, c->model->guid) != 0) {
         snprintf(err, sizeof err, "%s: %s '%s' is not this FMU's (%s)", fn, token_kind, token ? token : "(NULL)",
-                 c->model.guid);
+                 c->model->guid);
         layer_log(c, LAYER_ERROR, "logStatusError", err);
         layer_instance_free(c);
         return NULL;
     }
-    if (me && !c->model.me) {
+    if (me && !c->model->me) {
         snprintf(err, sizeof err, "%s: this FMU supports co-simulation only (its modelDescription declares no "
                  "ModelExchange)", fn);
         layer_log(c, LAYER_ERROR, "logStatusError", err);
@@ -85,7 +122,7 @@ Instance* call_instantiate(const char* fn, const char* name, const char* resourc
         return NULL;
     }
     c->me = me;
-    if (!layer_backend_ready(&c->model, err, sizeof err)) {
+    if (!layer_backend_ready(c->model, err, sizeof err)) {
         char msg[MSG_MAX + 128];
         snprintf(msg, sizeof msg, "%s: %s", fn, err);
         layer_log(c, LAYER_ERROR, "logStatusError", msg);
@@ -112,10 +149,6 @@ void call_free_instance(Instance* c) {
     layer_unregister(c);
     backend_destroy(c);
     free_strings(c);
-    for (int k = 0; k < 4; k++) {
-        free(c->expansions[k].from);
-        free(c->expansions[k].to);
-    }
     layer_instance_free(c);
 }
 
@@ -124,8 +157,8 @@ LayerStatus call_set_debug_logging(Instance* c, const char* fn, int on, size_t n
     unsigned long long mask = 0;
     for (size_t i = 0; i < n; i++) {
         int found = -1;
-        for (int j = 0; j < c->model.n_categories && j < 64; j++)
-            if (categories[i] && strcmp(categories[i], c->model.categories[j]) == 0) found = j;
+        for (int j = 0; j < c->model->n_categories && j < 64; j++)
+            if (categories[i] && strcmp(categories[i], c->model->categories[j]) == 0) found = j;
         if (found < 0) {
             layer_logf(c, LAYER_ERROR, "%s: unknown log category '%s'", fn, categories[i] ? categories[i] : "(NULL)");
             return LAYER_ERROR;
@@ -138,18 +171,13 @@ LayerStatus call_set_debug_logging(Instance* c, const char* fn, int on, size_t n
 }
 
 /* ------------------------------------------------------------------ the life cycle */
-static LayerStatus lifecycle(Instance* c, LayerStatus st) {
-    if (st >= LAYER_ERROR) { c->state = S_ERROR; return LAYER_ERROR; }
-    return st;
-}
-
 LayerStatus call_setup(Instance* c, const char* fn, int tolerance_defined, double tolerance, double start,
                        int stop_defined, double stop) {
-    if (!layer_in_state(c, fn, M(S_INSTANTIATED))) return LAYER_ERROR;
+    if (!ALLOWED_IN(c, fn, CALL_SETUP)) return LAYER_ERROR;
     if (!isfinite(start)) return layer_fail(c, "%s: startTime %g is not finite", fn, start);
     if (stop_defined && !(stop >= start)) return layer_fail(c, "%s: stopTime %g is before startTime %g", fn, stop, start);
     if (tolerance_defined && !(tolerance > 0)) return layer_fail(c, "%s: tolerance %g is not positive", fn, tolerance);
-    LayerStatus st = lifecycle(c, backend_setup_experiment(c, tolerance_defined, tolerance, start, stop_defined, stop));
+    LayerStatus st = checked(c, backend_setup_experiment(c, tolerance_defined, tolerance, start, stop_defined, stop));
     if (st >= LAYER_ERROR) return st;
     c->start_time = start;
     c->time = start;
@@ -158,29 +186,29 @@ LayerStatus call_setup(Instance* c, const char* fn, int tolerance_defined, doubl
 }
 
 LayerStatus call_enter_init(Instance* c, const char* fn) {
-    if (!layer_in_state(c, fn, M(S_INSTANTIATED))) return LAYER_ERROR;
-    LayerStatus st = lifecycle(c, backend_enter_init(c));
+    if (!ALLOWED_IN(c, fn, CALL_ENTER_INIT)) return LAYER_ERROR;
+    LayerStatus st = checked(c, backend_enter_init(c));
     if (st < LAYER_ERROR) c->state = S_INIT;
     return st;
 }
 
 LayerStatus call_exit_init(Instance* c, const char* fn) {
-    if (!layer_in_state(c, fn, M(S_INIT))) return LAYER_ERROR;
-    LayerStatus st = lifecycle(c, backend_exit_init(c));
+    if (!ALLOWED_IN(c, fn, CALL_EXIT_INIT)) return LAYER_ERROR;
+    LayerStatus st = checked(c, backend_exit_init(c));
     if (st < LAYER_ERROR) c->state = c->me ? S_EVENT : S_STEP_COMPLETE; /* model exchange: in event mode */
     return st;
 }
 
 LayerStatus call_terminate(Instance* c, const char* fn) {
-    if (!layer_in_state(c, fn, M(S_STEP_COMPLETE) | M(S_STEP_FAILED) | M(S_EVENT) | M(S_CONT))) return LAYER_ERROR;
-    LayerStatus st = lifecycle(c, backend_terminate(c));
+    if (!ALLOWED_IN(c, fn, CALL_TERMINATE)) return LAYER_ERROR;
+    LayerStatus st = checked(c, backend_terminate(c));
     if (st < LAYER_ERROR) c->state = S_TERMINATED;
     return st;
 }
 
 LayerStatus call_reset(Instance* c) {
     LayerStatus st = backend_reset(c);
-    if (st >= LAYER_ERROR || !c->slave) { c->state = S_ERROR; return LAYER_ERROR; }
+    if (st >= LAYER_ERROR || !c->slave) return to_error(c);
     c->state = S_INSTANTIATED;
     c->time = 0;
     c->time_known = 0;
@@ -201,7 +229,7 @@ static void blank(int type, void* out, size_t nvr) {
 }
 
 LayerStatus call_get(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, void* out) {
-    if (!layer_in_state(c, fn, GETTABLE) || !layer_check_vrs(c, fn, type, vr, nvr, out, 0)) {
+    if (!ALLOWED_IN(c, fn, CALL_GET) || !layer_check_vrs(c, fn, type, vr, nvr, out, 0)) {
         blank(type, out, nvr);
         return LAYER_ERROR;
     }
@@ -217,29 +245,28 @@ LayerStatus call_get(Instance* c, const char* fn, int type, const LayerVr vr[], 
         for (size_t i = 0; i < nvr; i++) free(strings[i]);
         free(strings);
     }
-    if (st >= LAYER_ERROR) { blank(type, out, nvr); c->state = S_ERROR; return LAYER_ERROR; }
+    if (st >= LAYER_ERROR) {
+        blank(type, out, nvr);
+        return to_error(c);
+    }
     if (type == T_REAL)
         for (size_t i = 0; i < nvr; i++)
             if (!isfinite(((double*)out)[i])) {
                 layer_logf(c, LAYER_DISCARD, "%s: '%s' is %g (not finite): an input or parameter is out of range", fn,
-                           c->model.vars[T_REAL][vr[i]].name, ((double*)out)[i]);
+                           c->model->vars[T_REAL][vr[i]].name, ((double*)out)[i]);
                 return LAYER_DISCARD;
             }
     return st;
 }
 
 LayerStatus call_set(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, const void* in) {
-    if (!layer_in_state(c, fn, M(S_INSTANTIATED) | M(S_INIT) | M(S_STEP_COMPLETE) | M(S_EVENT) | M(S_CONT)))
-        return LAYER_ERROR;
-    if (!layer_check_vrs(c, fn, type, vr, nvr, in, 1)) return LAYER_ERROR;
+    if (!ALLOWED_IN(c, fn, CALL_SET) || !layer_check_vrs(c, fn, type, vr, nvr, in, 1)) return LAYER_ERROR;
     if (nvr == 0) return LAYER_OK;
     if (type == T_STRING)
         for (size_t i = 0; i < nvr; i++)
             if (!((const char* const*)in)[i])
-                return layer_fail(c, "%s: NULL string for '%s'", fn, c->model.vars[T_STRING][vr[i]].name);
-    LayerStatus st = backend_set(c, fn, type, vr, nvr, in);
-    if (st >= LAYER_ERROR) { c->state = S_ERROR; return LAYER_ERROR; }
-    return st;
+                return layer_fail(c, "%s: NULL string for '%s'", fn, c->model->vars[T_STRING][vr[i]].name);
+    return checked(c, backend_set(c, fn, type, vr, nvr, in));
 }
 
 /* ------------------------------------------------------------------ co-simulation */
@@ -250,8 +277,7 @@ int call_cs_only(Instance* c, const char* fn) {
 }
 
 LayerStatus call_do_step(Instance* c, const char* fn, double t, double h) {
-    if (!call_cs_only(c, fn)) return LAYER_ERROR;
-    if (!layer_in_state(c, fn, M(S_STEP_COMPLETE))) return LAYER_ERROR;
+    if (!call_cs_only(c, fn) || !ALLOWED_IN(c, fn, CALL_DO_STEP)) return LAYER_ERROR;
     if (!isfinite(t)) return layer_fail(c, "%s: currentCommunicationPoint %g is not finite", fn, t);
     if (!(h > 0) || !isfinite(h)) return layer_fail(c, "%s: communicationStepSize %g must be positive and finite", fn, h);
     if (c->time_known) {
@@ -262,12 +288,12 @@ LayerStatus call_do_step(Instance* c, const char* fn, double t, double h) {
     }
     int completed = 0;
     LayerStatus st = backend_do_step(c, t, h, &completed);
-    if (completed < 0) { c->state = S_ERROR; return LAYER_ERROR; } /* the backend failed, not the step */
+    if (completed < 0) return to_error(c); /* the backend failed, not the step */
     if (!completed) {
         c->state = S_STEP_FAILED;
         return LAYER_DISCARD; /* the backend logged why; it is consistent, a host may roll back */
     }
-    if (st >= LAYER_ERROR) { c->state = S_ERROR; return LAYER_ERROR; }
+    if (st >= LAYER_ERROR) return to_error(c);
     c->time = t + h;
     c->time_known = 1;
     return st;
@@ -293,51 +319,49 @@ int call_me_only(Instance* c, const char* fn) {
     return 0;
 }
 
-/* what every model-exchange call on the continuous states checks: the interface, the state, the count, the array */
-static int me_vector_call(Instance* c, const char* fn, unsigned states, const char* what, const void* x, size_t nx) {
-    return call_me_only(c, fn) && layer_in_state(c, fn, states) && call_check_vector(c, fn, what, x, nx, backend_nx(c));
-}
+/* what every model-exchange call checks: the interface and the state */
+static int me_call(Instance* c, const char* fn, int call) { return call_me_only(c, fn) && ALLOWED_IN(c, fn, call); }
 
-static LayerStatus me_status(Instance* c, LayerStatus st) {
-    if (st >= LAYER_ERROR) { c->state = S_ERROR; return LAYER_ERROR; }
-    return st;
+/* and a call on the continuous states: the count and the array too */
+static int me_vector_call(Instance* c, const char* fn, int call, const char* what, const void* x, size_t nx) {
+    return me_call(c, fn, call) && call_check_vector(c, fn, what, x, nx, backend_nx(c));
 }
 
 LayerStatus call_enter_event_mode(Instance* c, const char* fn) {
-    if (!call_me_only(c, fn) || !layer_in_state(c, fn, M(S_EVENT) | M(S_CONT))) return LAYER_ERROR;
+    if (!me_call(c, fn, CALL_ENTER_EVENT)) return LAYER_ERROR;
     c->state = S_EVENT;
     return LAYER_OK;
 }
 
 LayerStatus call_event_update(Instance* c, const char* fn, const char* missing, double* next) {
     *next = INFINITY;
-    if (!call_me_only(c, fn) || !layer_in_state(c, fn, M(S_EVENT))) return LAYER_ERROR;
+    if (!me_call(c, fn, CALL_EVENT_UPDATE)) return LAYER_ERROR;
     if (missing) return layer_fail(c, "%s: %s", fn, missing);
-    LayerStatus st = me_status(c, backend_event(c, next));
+    LayerStatus st = checked(c, backend_event(c, next));
     if (st >= LAYER_ERROR) *next = INFINITY;
     return st;
 }
 
 LayerStatus call_enter_continuous_time(Instance* c, const char* fn) {
-    if (!call_me_only(c, fn) || !layer_in_state(c, fn, M(S_EVENT))) return LAYER_ERROR;
+    if (!me_call(c, fn, CALL_ENTER_CONT)) return LAYER_ERROR;
     c->state = S_CONT;
     return LAYER_OK;
 }
 
 LayerStatus call_completed_step(Instance* c, const char* fn, const char* missing, int* enter_event) {
     *enter_event = 0;
-    if (!call_me_only(c, fn) || !layer_in_state(c, fn, M(S_CONT))) return LAYER_ERROR;
+    if (!me_call(c, fn, CALL_COMPLETED)) return LAYER_ERROR;
     if (missing) return layer_fail(c, "%s: %s", fn, missing);
     int enter = 0;
-    LayerStatus st = me_status(c, backend_completed_step(c, &enter));
+    LayerStatus st = checked(c, backend_completed_step(c, &enter));
     *enter_event = enter && st < LAYER_ERROR;
     return st;
 }
 
 LayerStatus call_set_time(Instance* c, const char* fn, double t) {
-    if (!call_me_only(c, fn) || !layer_in_state(c, fn, M(S_EVENT) | M(S_CONT))) return LAYER_ERROR;
+    if (!me_call(c, fn, CALL_SET_TIME)) return LAYER_ERROR;
     if (!isfinite(t)) return layer_fail(c, "%s: time %g is not finite", fn, t);
-    LayerStatus st = me_status(c, backend_set_time(c, t));
+    LayerStatus st = checked(c, backend_set_time(c, t));
     if (st < LAYER_ERROR) {
         c->time = t;
         c->time_known = 1;
@@ -346,29 +370,27 @@ LayerStatus call_set_time(Instance* c, const char* fn, double t) {
 }
 
 LayerStatus call_set_states(Instance* c, const char* fn, const char* what, const double x[], size_t nx) {
-    if (!me_vector_call(c, fn, M(S_CONT), what, x, nx)) return LAYER_ERROR;
-    return nx ? me_status(c, backend_set_states(c, x)) : LAYER_OK;
+    if (!me_vector_call(c, fn, CALL_SET_STATES, what, x, nx)) return LAYER_ERROR;
+    return nx ? checked(c, backend_set_states(c, x)) : LAYER_OK;
 }
 
 LayerStatus call_get_derivatives(Instance* c, const char* fn, const char* what, double dx[], size_t nx) {
-    if (!me_vector_call(c, fn, M(S_EVENT) | M(S_CONT) | M(S_TERMINATED), what, dx, nx)) return LAYER_ERROR;
-    return nx ? me_status(c, backend_derivatives(c, dx)) : LAYER_OK;
+    if (!me_vector_call(c, fn, CALL_GET_DERIVATIVES, what, dx, nx)) return LAYER_ERROR;
+    return nx ? checked(c, backend_derivatives(c, dx)) : LAYER_OK;
 }
 
 LayerStatus call_get_states(Instance* c, const char* fn, const char* what, double x[], size_t nx) {
-    if (!me_vector_call(c, fn, M(S_EVENT) | M(S_CONT) | M(S_TERMINATED), what, x, nx)) return LAYER_ERROR;
-    return nx ? me_status(c, backend_get_states(c, x)) : LAYER_OK;
+    if (!me_vector_call(c, fn, CALL_GET_STATES, what, x, nx)) return LAYER_ERROR;
+    return nx ? checked(c, backend_get_states(c, x)) : LAYER_OK;
 }
 
 LayerStatus call_get_nominals(Instance* c, const char* fn, const char* what, double x[], size_t nx) {
-    if (!me_vector_call(c, fn, M(S_INSTANTIATED) | M(S_INIT) | M(S_EVENT) | M(S_CONT) | M(S_TERMINATED), what, x, nx))
-        return LAYER_ERROR;
-    return nx ? me_status(c, backend_nominals(c, x)) : LAYER_OK;
+    if (!me_vector_call(c, fn, CALL_GET_NOMINALS, what, x, nx)) return LAYER_ERROR;
+    return nx ? checked(c, backend_nominals(c, x)) : LAYER_OK;
 }
 
 LayerStatus call_get_event_indicators(Instance* c, const char* fn, const char* what, double z[], size_t nz) {
-    if (!call_me_only(c, fn) || !layer_in_state(c, fn, M(S_INIT) | M(S_EVENT) | M(S_CONT) | M(S_TERMINATED)))
-        return LAYER_ERROR;
+    if (!me_call(c, fn, CALL_GET_EVENT_INDICATORS)) return LAYER_ERROR;
     /* numberOfEventIndicators="0": the samples and the W_bar window are time events, nothing crosses zero */
     return call_check_vector(c, fn, what, z, nz, 0) ? LAYER_OK : LAYER_ERROR;
 }
@@ -376,7 +398,7 @@ LayerStatus call_get_event_indicators(Instance* c, const char* fn, const char* w
 /* ------------------------------------------------------------------ FMU states */
 LayerStatus call_get_fmu_state(Instance* c, const char* fn, void** FMUstate) {
     if (!FMUstate) return layer_fail(c, "%s: NULL FMUstate pointer", fn);
-    if (!layer_in_state(c, fn, STATEFUL)) return LAYER_ERROR;
+    if (!ALLOWED_IN(c, fn, CALL_FMU_STATE)) return LAYER_ERROR;
     State* s = NULL;
     if (*FMUstate) {
         s = layer_own_state(c, fn, *FMUstate); /* a previous state of ours is reused */
@@ -388,7 +410,7 @@ LayerStatus call_get_fmu_state(Instance* c, const char* fn, void** FMUstate) {
         st = layer_state_store(c, s, data, c->state, c->time, c->time_known, c->start_time, FMUstate);
     else if (data)
         backend_state_free(data);
-    if (st >= LAYER_ERROR || !data) { c->state = S_ERROR; return LAYER_ERROR; }
+    if (st >= LAYER_ERROR || !data) return to_error(c);
     return st;
 }
 
@@ -402,12 +424,12 @@ static FsmState restored_state(const Instance* c, FsmState saved) {
 }
 
 LayerStatus call_set_fmu_state(Instance* c, const char* fn, void* FMUstate) {
-    if (!layer_in_state(c, fn, STATEFUL)) return LAYER_ERROR;
+    if (!ALLOWED_IN(c, fn, CALL_FMU_STATE)) return LAYER_ERROR;
     State* s = layer_own_state(c, fn, FMUstate);
     if (!s) return LAYER_ERROR;
     if (!s->data) return layer_fail(c, "%s: the FMU state is empty", fn);
     LayerStatus st = backend_state_set(c, s->data);
-    if (st >= LAYER_ERROR) { c->state = S_ERROR; return LAYER_ERROR; }
+    if (st >= LAYER_ERROR) return to_error(c);
     c->state = restored_state(c, s->fsm);
     c->time = s->time;
     c->time_known = s->time_known;
@@ -426,16 +448,16 @@ LayerStatus call_free_fmu_state(Instance* c, const char* fn, void** FMUstate) {
 
 LayerStatus call_serialized_size(Instance* c, const char* fn, void* FMUstate, size_t* size) {
     if (!size) return layer_fail(c, "%s: NULL size", fn);
-    if (!layer_in_state(c, fn, STATEFUL)) return LAYER_ERROR;
+    if (!ALLOWED_IN(c, fn, CALL_FMU_STATE)) return LAYER_ERROR;
     State* s = layer_own_state(c, fn, FMUstate);
     if (!s) return LAYER_ERROR;
     if (!s->blob) {
         unsigned char* data = NULL;
         size_t n = 0;
-        LayerStatus st = backend_state_to_bytes(c, s->data, &data, &n);
+        LayerStatus st = backend_state_to_bytes(c, s, &data, &n);
         if (st < LAYER_ERROR && data) {
             size_t glen = strlen(s->guid);
-            size_t total = 8 + 4 + glen + 4 + 4 + 8 + 8 + 8 + n + 8;
+            size_t total = layer_blob_head(glen) + n + 8;
             unsigned char* blob = malloc(total);
             if (blob) {
                 unsigned char* p = blob;
@@ -454,7 +476,7 @@ LayerStatus call_serialized_size(Instance* c, const char* fn, void* FMUstate, si
             }
         }
         free(data);
-        if (st >= LAYER_ERROR || !s->blob) { c->state = S_ERROR; return LAYER_ERROR; }
+        if (st >= LAYER_ERROR || !s->blob) return to_error(c);
     }
     *size = s->blob_size;
     return LAYER_OK;
@@ -479,12 +501,12 @@ LayerStatus call_serialize(Instance* c, const char* fn, const char* size_fn, voi
 LayerStatus call_deserialize(Instance* c, const char* fn, const unsigned char* p, size_t size, void** FMUstate) {
     if (!FMUstate) return layer_fail(c, "%s: NULL FMUstate pointer", fn);
     if (!p && size) return layer_fail(c, "%s: NULL buffer", fn);
-    if (!layer_in_state(c, fn, STATEFUL)) return LAYER_ERROR;
-    size_t glen = strlen(c->model.guid);
-    size_t head = 8 + 4 + glen + 4 + 4 + 8 + 8 + 8;
+    if (!ALLOWED_IN(c, fn, CALL_FMU_STATE)) return LAYER_ERROR;
+    size_t glen = strlen(c->model->guid);
+    size_t head = layer_blob_head(glen);
     if (size < head + 8 || memcmp(p, LAYER_BLOB_MAGIC, 8) != 0)
         return layer_fail(c, "%s: %zu bytes are not a serialised state of a cdl-fmu FMU", fn, size);
-    if (layer_get_u32(p + 8) != glen || memcmp(p + 12, c->model.guid, glen) != 0)
+    if (layer_get_u32(p + 8) != glen || memcmp(p + 12, c->model->guid, glen) != 0)
         return layer_fail(c, "%s: the serialised state belongs to another FMU", fn);
     const unsigned char* q = p + 12 + glen;
     uint32_t fsm = layer_get_u32(q), time_known = layer_get_u32(q + 4);
@@ -507,6 +529,6 @@ LayerStatus call_deserialize(Instance* c, const char* fn, const unsigned char* p
         st = layer_state_store(c, s, data, (FsmState)fsm, t, (int)time_known, t0, FMUstate);
     else if (data)
         backend_state_free(data);
-    if (st >= LAYER_ERROR || !data) { c->state = S_ERROR; return LAYER_ERROR; }
+    if (st >= LAYER_ERROR || !data) return to_error(c);
     return st;
 }

@@ -42,13 +42,7 @@ static void instance_log(const Instance* c, LayerStatus status, const char* cate
     host_log((const fmi2CallbackFunctions*)c->host, c->name, (fmi2Status)status, category, text);
 }
 
-#define ENTER(comp, fname)                                                                         \
-    Instance* c = layer_checked(comp);                                                                \
-    if (layer_trace_on()) fprintf(stderr, "cdl-fmu: %s(%p)%s%s\n", fname, (void*)(comp), c ? " " : " unknown instance", \
-                            c ? layer_state_names[c->state] : "");                                     \
-    if (!c) return fmi2Error; /* NULL, freed or foreign: nothing to log to */                   \
-    static const char* const FN = fname;                                                           \
-    c->fn = FN
+#define ENTER(comp, fname) LAYER_ENTER(comp, fname, fmi2Error)
 #define CS_ONLY()                                                                                                 \
     if (!call_cs_only(c, FN)) return fmi2Error
 /* ------------------------------------------------------------------ FMI: common */

@@ -34,13 +34,7 @@ static void instance_log(const Instance* c, LayerStatus status, const char* cate
     if (h && h->log) h->log(h->env, (fmi3Status)status, category ? category : "logAll", text ? text : "");
 }
 
-#define ENTER(inst, fname)                                                                                          \
-    Instance* c = layer_checked(inst);                                                                           \
-    if (layer_trace_on()) fprintf(stderr, "cdl-fmu: %s(%p)%s%s\n", fname, (void*)(inst), c ? " " : " unknown instance", \
-                                  c ? layer_state_names[c->state] : "");                                        \
-    if (!c) return fmi3Error; /* NULL, freed or foreign: nothing to log to */                                     \
-    static const char* const FN = fname;                                                                            \
-    c->fn = FN
+#define ENTER(inst, fname) LAYER_ENTER(inst, fname, fmi3Error)
 #define ME_ONLY()                                                                                                \
     if (!call_me_only(c, FN)) return fmi3Error
 #define UNSUPPORTED(what) return layer_fail(c, "%s: not supported (%s)", FN, what)
@@ -153,16 +147,20 @@ fmi3Status fmi3Reset(fmi3Instance instance) {
 }
 
 /* ------------------------------------------------------------------ get and set */
-static const char* const TYPE3[] = {"Float64", "Int32", "Boolean", "String"};
+/* An expanded list (Instance.expanded): the table's value references of an FMI 3.0 call's list with arrays */
+typedef struct {
+    size_t n;
+    LayerVr to[];
+} Expansion;
 
 /* The table's value references of an FMI 3.0 call (arrays expanded), checked against nValues; NULL after failing
- * the call. A list with arrays is expanded once and remembered (Instance.expansions): the next call with the same
+ * the call. A list with arrays is expanded once and remembered (Instance.expanded): the next call with the same
  * list reuses it. */
 static const LayerVr* expand(Instance* c, const char* fn, int type, const fmi3ValueReference vr[], size_t nvr,
                              const void* values, size_t nvalues, size_t* n) {
     if (nvr && !vr) { layer_fail(c, "%s: NULL valueReferences with nValueReferences = %zu", fn, nvr); return NULL; }
     if (nvalues && !values) { layer_fail(c, "%s: NULL values with nValues = %zu", fn, nvalues); return NULL; }
-    const Model* m = &c->model;
+    const Model* m = c->model;
     const unsigned* span = m->span[type];
     if (!span) { /* no arrays of this type: the references are the table's */
         if (nvr != nvalues) {
@@ -173,18 +171,16 @@ static const LayerVr* expand(Instance* c, const char* fn, int type, const fmi3Va
         *n = nvr;
         return vr;
     }
-    for (int k = 0; k < 4; k++) { /* expanded before */
-        const struct Expansion* e = &c->expansions[k];
-        if (e->type != type || e->nfrom != nvr || e->nto != nvalues || !e->to) continue;
-        size_t i = 0;
-        while (i < nvr && e->from[i] == vr[i]) i++;
-        if (i == nvr) { *n = nvalues; return e->to; }
+    VrCacheEntry* seen = vrcache_find(&c->expanded, (unsigned)type, vr, nvr);
+    if (seen && ((const Expansion*)seen->value)->n == nvalues) { /* expanded before */
+        *n = nvalues;
+        return ((const Expansion*)seen->value)->to;
     }
     size_t total = 0;
     for (size_t i = 0; i < nvr; i++) {
         int known = vr[i] < m->nvr[type] && m->vars[type][vr[i]].causality;
         if (known && span[vr[i]] == 0) { /* an array's later element: not a variable of FMI 3.0 */
-            layer_fail(c, "%s: no %s variable has value reference %u", fn, TYPE3[type], vr[i]);
+            layer_fail(c, "%s: no %s variable has value reference %u", fn, layer_type_name(3, type), vr[i]);
             return NULL;
         }
         total += known ? span[vr[i]] : 1; /* an unknown one is reported by the layer's check */
@@ -196,23 +192,15 @@ static const LayerVr* expand(Instance* c, const char* fn, int type, const fmi3Va
     }
     *n = total;
     if (total == nvr) return vr; /* scalars only */
-    struct Expansion* e = &c->expansions[c->expansions_next++ % 4];
-    if (e->cap_from < nvr || e->cap_to < total) {
-        LayerVr* from = realloc(e->from, nvr * sizeof *from);
-        if (from) { e->from = from; e->cap_from = nvr; }
-        LayerVr* to = from ? realloc(e->to, total * sizeof *to) : NULL;
-        if (to) { e->to = to; e->cap_to = total; }
-        if (!from || !to) { e->nto = 0; layer_fail(c, "%s: out of memory", fn); return NULL; }
-    }
+    Expansion* e = malloc(sizeof *e + total * sizeof(LayerVr));
+    if (!e) { layer_fail(c, "%s: out of memory", fn); return NULL; }
+    e->n = total;
     size_t k = 0;
     for (size_t i = 0; i < nvr; i++) {
         unsigned len = vr[i] < m->nvr[type] && m->vars[type][vr[i]].causality ? span[vr[i]] : 1;
         for (unsigned j = 0; j < len; j++) e->to[k++] = vr[i] + j;
     }
-    memcpy(e->from, vr, nvr * sizeof *vr);
-    e->nfrom = nvr;
-    e->nto = total;
-    e->type = type;
+    if (!vrcache_put(&c->expanded, (unsigned)type, vr, nvr, e)) { layer_fail(c, "%s: out of memory", fn); return NULL; }
     return e->to;
 }
 
@@ -222,11 +210,11 @@ static fmi3Status get3(Instance* c, const char* fn, int type, const fmi3ValueRef
     const LayerVr* all = expand(c, fn, type, vr, nvr, out, nvalues, &n);
     if (!all) return fmi3Error;
     fmi3Status st = call_get(c, fn, type, all, n, out);
-    if (type == T_REAL && c->model.has_time && st < fmi3Error) { /* the independent variable is the instance's time */
+    if (type == T_REAL && c->model->has_time && st < fmi3Error) { /* the independent variable is the instance's time */
         int asked = 0;
-        for (size_t i = 0; i < nvr && !asked; i++) asked = vr[i] == c->model.time_vr;
+        for (size_t i = 0; i < nvr && !asked; i++) asked = vr[i] == c->model->time_vr;
         for (size_t i = 0; asked && i < n; i++)
-            if (all[i] == c->model.time_vr) ((double*)out)[i] = c->time;
+            if (all[i] == c->model->time_vr) ((double*)out)[i] = c->time;
     }
     return st;
 }

@@ -2,8 +2,9 @@
  * cdl-fmu's FMI layer, the part that does not depend on the FMI version (layer.h): the registries of instances
  * and FMU states, the configuration (resources/cdlfmu_layer.txt), resource locations, logging as "%s",
  * the state machine's checks, the value-reference checks against the modelDescription, and the serialised form of
- * an FMU state (GUID, state machine, time and checksum around the backend's bytes). The FMI functions themselves
- * are a front over it: fmi2_layer.c for FMI 2.0.
+ * an FMU state (GUID, state machine, time and checksum around the backend's bytes), the models shared by their
+ * instances, and the caches of value-reference lists. The FMI functions themselves are a front over it and
+ * calls.c: fmi2_layer.c for FMI 2.0, fmi3_layer.c for FMI 3.0.
  *
  * Portable C11 for Linux (and other POSIX systems) and Windows (mingw-w64 or MSVC).
  */
@@ -53,6 +54,12 @@ static void layer_mutex_unlock(layer_mutex* m) { pthread_mutex_unlock(m); }
 
 const char* const layer_state_names[] = {"instantiated", "initialization mode", "step complete", "step failed",
                                     "terminated", "error", "event mode", "continuous-time mode"};
+
+/* the type names, by FMI version: FMI 2.0's (the configuration file's too) and FMI 3.0's */
+static const char* const TYPE_NAMES[2][N_TYPES] = {{"Real", "Integer", "Boolean", "String"},
+                                                   {"Float64", "Int32", "Boolean", "String"}};
+
+const char* layer_type_name(int fmi, int type) { return TYPE_NAMES[fmi == 3][type]; }
 
 #define INSTANCE_MAGIC 0x43444c464d55494eULL /* "CDLFMUIN" */
 #define STATE_MAGIC 0x43444c464d555354ULL    /* "CDLFMUST" */
@@ -166,9 +173,10 @@ const char* layer_status_category(LayerStatus s) {
 }
 
 static int category_enabled(Instance* c, const char* category) {
-    if (!c->model.n_categories || c->category_mask == ~0ULL) return 1;
-    for (int i = 0; i < c->model.n_categories && i < 64; i++)
-        if (strcmp(c->model.categories[i], category) == 0) return (int)((c->category_mask >> i) & 1ULL);
+    const Model* m = c->model;
+    if (!m || !m->n_categories || c->category_mask == ~0ULL) return 1;
+    for (int i = 0; i < m->n_categories && i < 64; i++)
+        if (strcmp(m->categories[i], category) == 0) return (int)((c->category_mask >> i) & 1ULL);
     return 1;
 }
 
@@ -189,11 +197,6 @@ void layer_logf(Instance* c, LayerStatus status, const char* fmt, ...) {
 }
 
 /* A usage error or failure: log it, enter the error state, answer LAYER_ERROR. */
-LayerStatus layer_fail(Instance* c, const char* fmt, ...)
-#if defined(__GNUC__)
-    __attribute__((format(printf, 2, 3)))
-#endif
-    ;
 LayerStatus layer_fail(Instance* c, const char* fmt, ...) {
     char buf[MSG_MAX];
     va_list ap;
@@ -255,13 +258,16 @@ char* layer_uri_to_path(const char* uri) {
     return out;
 }
 
+/* an object of this library, whose address finds the library's file */
+static const char g_anchor = 0;
+
 /* <fmu>/resources, found from this library's own path <fmu>/binaries/<platform>/<model>.so|.dll */
 char* layer_resources_next_to_library(void) {
     char* real = NULL;
 #if defined(_WIN32)
     HMODULE h = NULL;
     if (!GetModuleHandleExA(GET_MODULE_HANDLE_EX_FLAG_FROM_ADDRESS | GET_MODULE_HANDLE_EX_FLAG_UNCHANGED_REFCOUNT,
-                            (LPCSTR)(void*)&layer_uri_to_path, &h))
+                            (LPCSTR)&g_anchor, &h))
         return NULL;
     char buf[PATH_MAX];
     DWORD n = GetModuleFileNameA(h, buf, sizeof buf);
@@ -272,7 +278,7 @@ char* layer_resources_next_to_library(void) {
         if (*q == '\\') *q = '/';
 #else
     Dl_info info;
-    if (!dladdr((void*)&layer_uri_to_path, &info) || !info.dli_fname) return NULL;
+    if (!dladdr(&g_anchor, &info) || !info.dli_fname) return NULL;
     real = realpath(info.dli_fname, NULL);
     if (!real) return NULL;
 #endif
@@ -297,6 +303,8 @@ static int code_of(const char* s, const char* const* names, int n) {
 }
 
 void layer_model_free(Model* m) {
+    if (m->backend_data && m->backend_data_free) m->backend_data_free(m->backend_data);
+    free(m->key);
     free(m->guid); free(m->model); free(m->backend); free(m->python_executable); free(m->python_library);
     free(m->python_home); free(m->python_version);
     for (int i = 0; i < m->n_categories; i++) free(m->categories[i]);
@@ -329,9 +337,8 @@ static int split_tabs(char* line, char** fields, int nmax) {
  * "var<TAB>type<TAB>vr<TAB>causality<TAB>variability<TAB>has_start<TAB>start<TAB>name" (start "-": none). */
 /* "array<TAB>type<TAB>vr<TAB>n": the FMI 3.0 array at vr holds the table's values vr .. vr + n - 1 */
 static int array_line(Model* m, char** fields, int nf) {
-    static const char* const TYPES[] = {"Real", "Integer", "Boolean", "String"};
     if (nf < 4) return 0;
-    int t = code_of(fields[1], TYPES, 4) - 1;
+    int t = code_of(fields[1], TYPE_NAMES[0], N_TYPES) - 1;
     char *e1, *e2;
     unsigned long vr = strtoul(fields[2], &e1, 10), n = strtoul(fields[3], &e2, 10);
     if (t < 0 || *e1 || *e2 || n < 1 || vr + n > m->nvr[t]) return 0;
@@ -346,7 +353,6 @@ static int array_line(Model* m, char** fields, int nf) {
 }
 
 int layer_model_read(Model* m, const char* resources, char* err, size_t errn) {
-    static const char* const TYPES[] = {"Real", "Integer", "Boolean", "String"};
     static const char* const CAUS[] = {"parameter", "calculatedParameter", "input", "output", "local", "independent"};
     static const char* const VARI[] = {"constant", "fixed", "tunable", "discrete", "continuous"};
     char path[PATH_MAX];
@@ -368,7 +374,7 @@ int layer_model_read(Model* m, const char* resources, char* err, size_t errn) {
             if (nf < 2) continue;
             if (strcmp(fields[0], "var") == 0) {
                 if (nf < 8) { ok = 0; snprintf(err, errn, "%s: malformed variable line", path); break; }
-                int t = code_of(fields[1], TYPES, 4) - 1;
+                int t = code_of(fields[1], TYPE_NAMES[0], N_TYPES) - 1;
                 char* end;
                 unsigned long vr = strtoul(fields[2], &end, 10);
                 int ca = code_of(fields[3], CAUS, 6), va = code_of(fields[4], VARI, 5);
@@ -424,6 +430,98 @@ int layer_model_read(Model* m, const char* resources, char* err, size_t errn) {
     return ok;
 }
 
+/* ------------------------------------------------------------------ models, shared by their instances */
+/* the models read so far, by resources folder (a fleet's thousands of instances of one FMU read it once) */
+static Model** g_models;
+static size_t g_n_models;
+static layer_mutex g_models_lock = LAYER_MUTEX_INIT;
+
+Model* layer_model_acquire(const char* resources, char* err, size_t errn) {
+    layer_mutex_lock(&g_models_lock);
+    Model* found = NULL;
+    for (size_t i = 0; i < g_n_models && !found; i++)
+        if (strcmp(g_models[i]->key, resources) == 0) found = g_models[i];
+    if (found) {
+        found->refs++;
+        layer_mutex_unlock(&g_models_lock);
+        return found;
+    }
+    Model* m = calloc(1, sizeof *m);
+    Model** grown = m ? realloc(g_models, (g_n_models + 1) * sizeof *g_models) : NULL;
+    if (!m || !grown) {
+        free(m);
+        layer_mutex_unlock(&g_models_lock);
+        snprintf(err, errn, "out of memory");
+        return NULL;
+    }
+    g_models = grown;
+    if (!layer_model_read(m, resources, err, errn) || !(m->key = layer_strdup(resources))) {
+        layer_model_free(m);
+        free(m);
+        layer_mutex_unlock(&g_models_lock);
+        return NULL;
+    }
+    m->refs = 1;
+    g_models[g_n_models++] = m;
+    layer_mutex_unlock(&g_models_lock);
+    return m;
+}
+
+void layer_model_release(Model* m) {
+    if (!m) return;
+    layer_mutex_lock(&g_models_lock);
+    if (--m->refs == 0) {
+        for (size_t i = 0; i < g_n_models; i++)
+            if (g_models[i] == m) {
+                g_models[i] = g_models[--g_n_models];
+                break;
+            }
+        layer_model_free(m);
+        free(m);
+    }
+    layer_mutex_unlock(&g_models_lock);
+}
+
+/* ------------------------------------------------------------------ value-reference lists seen before */
+VrCacheEntry* vrcache_find(VrCache* cache, unsigned tag, const LayerVr vr[], size_t n) {
+    for (int k = 0; k < VRCACHE_SIZE; k++) {
+        VrCacheEntry* e = &cache->e[k];
+        if (e->used && e->tag == tag && e->n == n && (n == 0 || memcmp(e->key, vr, n * sizeof *vr) == 0)) return e;
+    }
+    return NULL;
+}
+
+VrCacheEntry* vrcache_put(VrCache* cache, unsigned tag, const LayerVr vr[], size_t n, void* value) {
+    VrCacheEntry* e = &cache->e[cache->next++ % VRCACHE_SIZE];
+    if (e->used && e->value && cache->free_value) cache->free_value(e->value);
+    e->used = 0;
+    e->value = NULL;
+    if (e->cap < n) {
+        LayerVr* key = realloc(e->key, n * sizeof *vr);
+        if (!key) {
+            if (value && cache->free_value) cache->free_value(value);
+            return NULL;
+        }
+        e->key = key;
+        e->cap = n;
+    }
+    if (n) memcpy(e->key, vr, n * sizeof *vr);
+    e->n = n;
+    e->tag = tag;
+    e->value = value;
+    e->used = 1;
+    return e;
+}
+
+void vrcache_clear(VrCache* cache) {
+    for (int k = 0; k < VRCACHE_SIZE; k++) {
+        VrCacheEntry* e = &cache->e[k];
+        if (e->used && e->value && cache->free_value) cache->free_value(e->value);
+        free(e->key);
+        memset(e, 0, sizeof *e);
+    }
+}
+
 /* ------------------------------------------------------------------ registry */
 Instance* layer_checked(const void* comp) {
     if (!comp) return NULL;
@@ -462,61 +560,33 @@ int layer_in_state(Instance* c, const char* fn, unsigned mask) {
 }
 
 /* ------------------------------------------------------------------ value references */
-static const char* const TYPE_NAMES2[] = {"Real", "Integer", "Boolean", "String"};
-static const char* const TYPE_NAMES3[] = {"Float64", "Int32", "Boolean", "String"};
-#define TYPE_NAMES (m->fmi == 3 ? TYPE_NAMES3 : TYPE_NAMES2)
-
 static int check_vrs_now(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, int setting);
-
-/* whether this list was found valid last time for the same type, direction and (setting) state */
-static int vrs_checked_before(const Instance* c, int type, const LayerVr vr[], size_t nvr, int setting) {
-    for (int k = 0; k < 4; k++) {
-        const struct CheckedVrs* e = &c->vr_checked[k];
-        if (e->n == nvr && e->type == type && e->setting == setting && (!setting || e->state == c->state) &&
-            memcmp(e->vr, vr, nvr * sizeof *vr) == 0)
-            return 1;
-    }
-    return 0;
-}
-
-static void vrs_remember(Instance* c, int type, const LayerVr vr[], size_t nvr, int setting) {
-    struct CheckedVrs* e = &c->vr_checked[c->vr_checked_next++ % 4];
-    if (e->cap < nvr) {
-        LayerVr* p = realloc(e->vr, nvr * sizeof *vr);
-        if (!p) { e->n = 0; return; }
-        e->vr = p;
-        e->cap = nvr;
-    }
-    memcpy(e->vr, vr, nvr * sizeof *vr);
-    e->n = nvr;
-    e->type = type;
-    e->setting = setting;
-    e->state = c->state;
-}
 
 int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, const void* values,
                     int setting) {
     if (nvr == 0) return 1;
     if (!vr || !values) { layer_fail(c, "%s: NULL %s with nvr = %zu", fn, vr ? "value array" : "vr array", nvr); return 0; }
-    if (vrs_checked_before(c, type, vr, nvr, setting)) return 1;
+    /* a list found valid before for the same type, direction and (setting) state */
+    unsigned tag = (unsigned)type | (setting ? 8u | ((unsigned)c->state << 4) : 0u);
+    if (vrcache_find(&c->checked, tag, vr, nvr)) return 1;
     if (!check_vrs_now(c, fn, type, vr, nvr, setting)) return 0;
-    vrs_remember(c, type, vr, nvr, setting);
+    vrcache_put(&c->checked, tag, vr, nvr, NULL);
     return 1;
 }
 
 /* every value reference of vr[0..nvr) against the declarations (and, setting, the state): 0 after failing */
 static int check_vrs_now(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, int setting) {
-    const Model* m = &c->model;
+    const Model* m = c->model;
     for (size_t i = 0; i < nvr; i++) {
         if (vr[i] >= m->nvr[type] || !m->vars[type][vr[i]].causality) {
             int other = -1;
             for (int t = 0; t < N_TYPES; t++)
                 if (t != type && vr[i] < m->nvr[t] && m->vars[t][vr[i]].causality) other = t;
             if (other >= 0)
-                layer_fail(c, "%s: value reference %u is a %s variable ('%s'), not %s", fn, vr[i], TYPE_NAMES[other],
-                     m->vars[other][vr[i]].name, TYPE_NAMES[type]);
+                layer_fail(c, "%s: value reference %u is a %s variable ('%s'), not %s", fn, vr[i],
+                           layer_type_name(m->fmi, other), m->vars[other][vr[i]].name, layer_type_name(m->fmi, type));
             else
-                layer_fail(c, "%s: no %s variable has value reference %u", fn, TYPE_NAMES[type], vr[i]);
+                layer_fail(c, "%s: no %s variable has value reference %u", fn, layer_type_name(m->fmi, type), vr[i]);
             return 0;
         }
         if (!setting) continue;
@@ -545,11 +615,13 @@ static int check_vrs_now(Instance* c, const char* fn, int type, const LayerVr vr
 }
 
 void layer_instance_free(Instance* c) {
-    layer_model_free(&c->model);
+    layer_model_release(c->model);
+    c->model = NULL;
     free(c->name);
     free(c->resources);
     free(c->host);
-    for (int k = 0; k < 4; k++) free(c->vr_checked[k].vr);
+    vrcache_clear(&c->checked);
+    vrcache_clear(&c->expanded);
     c->magic = 0;
     free(c);
 }
@@ -567,7 +639,7 @@ State* layer_state_new(Instance* c) {
     State* s = calloc(1, sizeof *s);
     if (!s) return NULL;
     s->magic = STATE_MAGIC;
-    s->guid = layer_strdup(c->model.guid);
+    s->guid = layer_strdup(c->model->guid);
     layer_mutex_lock(&g_registry_lock);
     int added = handle_add(&g_states, s);
     layer_mutex_unlock(&g_registry_lock);
@@ -593,7 +665,7 @@ void layer_state_delete(State* s) {
 State* layer_own_state(Instance* c, const char* fn, void* p) {
     State* s = layer_state_checked(p);
     if (!s) { layer_fail(c, "%s: %p is not an FMU state of this FMU (never made, already freed, or another FMU's)", fn, p); return NULL; }
-    if (strcmp(s->guid, c->model.guid) != 0) { layer_fail(c, "%s: the FMU state belongs to another FMU (GUID %s)", fn, s->guid); return NULL; }
+    if (strcmp(s->guid, c->model->guid) != 0) { layer_fail(c, "%s: the FMU state belongs to another FMU (GUID %s)", fn, s->guid); return NULL; }
     return s;
 }
 
@@ -617,6 +689,8 @@ LayerStatus layer_state_store(Instance* c, State* s, void* data, FsmState fsm, d
     return LAYER_OK;
 }
 
+size_t layer_blob_head(size_t guid_length) { return 8 + 4 + guid_length + 4 + 4 + 8 + 8 + 8; }
+
 void layer_put_u32(unsigned char* p, uint32_t v) { memcpy(p, &v, 4); }
 void layer_put_u64(unsigned char* p, uint64_t v) { memcpy(p, &v, 8); }
 uint32_t layer_get_u32(const unsigned char* p) { uint32_t v; memcpy(&v, p, 4); return v; }
@@ -637,6 +711,7 @@ Instance* layer_instance_new(const char* name, char* resources,
     c->logging_on = logging_on;
     c->category_mask = ~0ULL;
     c->visible = visible;
+    c->expanded.free_value = free;
     c->state = S_INSTANTIATED;
     return c;
 }

@@ -23,6 +23,16 @@ enum { LAYER_OK = 0, LAYER_WARNING = 1, LAYER_DISCARD = 2, LAYER_ERROR = 3, LAYE
 typedef unsigned int LayerVr; /* a value reference */
 
 #define CONFIG_FILE "cdlfmu_layer.txt"
+
+/* a function whose arguments from `fmt` on are a printf format and its values (checked by the compiler; mingw-w64
+ * checks C99 formats, which the layer uses, as gnu_printf) */
+#if defined(__MINGW32__)
+#define LAYER_PRINTF(fmt, first) __attribute__((format(gnu_printf, fmt, first)))
+#elif defined(__GNUC__)
+#define LAYER_PRINTF(fmt, first) __attribute__((format(printf, fmt, first)))
+#else
+#define LAYER_PRINTF(fmt, first)
+#endif
 #define MSG_MAX 2048
 
 /* ------------------------------------------------------------------ the model, from the config file */
@@ -36,7 +46,7 @@ typedef struct {
     char* start; /* the start value as written in the modelDescription, or NULL */
 } VarInfo;
 
-typedef struct {
+typedef struct Model {
     char* guid;
     char* model;
     char* backend; /* "python" or "native" */
@@ -55,7 +65,40 @@ typedef struct {
     char** categories;
     unsigned nvr[N_TYPES];  /* size of the table of each type (max vr + 1) */
     VarInfo* vars[N_TYPES]; /* indexed by value reference; causality 0: not a variable of that type */
+    /* shared by every instance of the model in the process (layer_model_acquire): read once, freed with the last
+     * instance; what the backend derives from it once for all of them, and how that is freed */
+    char* key;
+    int refs;
+    void* backend_data;
+    void (*backend_data_free)(void*);
 } Model;
+
+/* the type names by FMI version (2: FMI 2.0's, which the configuration file uses; 3: FMI 3.0's) */
+const char* layer_type_name(int fmi, int type);
+
+/* ------------------------------------------------------------------ value-reference lists seen before
+ * A master repeats a few value-reference lists every step; what the layer or a backend derives from a list (its
+ * check, its expansion into an FMI 3.0 array's elements, a Python list) is kept for the last VRCACHE_SIZE lists,
+ * keyed by a tag and the list. */
+#define VRCACHE_SIZE 8
+typedef struct {
+    LayerVr* key;
+    size_t n, cap;
+    unsigned tag;
+    int used;
+    void* value;
+} VrCacheEntry;
+typedef struct {
+    VrCacheEntry e[VRCACHE_SIZE];
+    unsigned next;
+    void (*free_value)(void*); /* NULL: the values are not owned */
+} VrCache;
+/* the entry of this tag and list, or NULL */
+VrCacheEntry* vrcache_find(VrCache* cache, unsigned tag, const LayerVr vr[], size_t n);
+/* remember this tag and list with a value (the oldest entry's value freed); NULL when out of memory (the value is
+ * then freed) */
+VrCacheEntry* vrcache_put(VrCache* cache, unsigned tag, const LayerVr vr[], size_t n, void* value);
+void vrcache_clear(VrCache* cache);
 
 /* ------------------------------------------------------------------ instances */
 /* co-simulation: step complete and step failed; model exchange: event mode and continuous-time mode */
@@ -71,8 +114,8 @@ typedef struct Instance {
     void* host;
     int logging_on;
     unsigned long long category_mask; /* enabled categories when logging is on (bit i: category i) */
-    Model model;
-    void* slave; /* the backend's */
+    Model* model; /* shared with the other instances of the model (layer_model_acquire) */
+    void* slave;  /* the backend's */
     FsmState state;
     int visible;
     int me;      /* instantiated for model exchange */
@@ -80,16 +123,10 @@ typedef struct Instance {
     int time_known;
     double start_time;
     char** strings; /* the strings of the last fmi2GetString */
-    /* the value-reference lists checked last (a master repeats a few lists every step): what layer_check_vrs
-     * found valid, with the type, whether setting and the state it was checked for */
-    struct CheckedVrs { LayerVr* vr; size_t n, cap; int type, setting; FsmState state; } vr_checked[4];
-    unsigned vr_checked_next;
     size_t n_strings;
     const char* fn;   /* the FMI function being called, for the backend's messages */
-    /* FMI 3.0: the value-reference lists of the last calls with arrays (a master repeats a few every step), each
-     * with the table's references it expands to */
-    struct Expansion { LayerVr *from, *to; size_t nfrom, nto, cap_from, cap_to; int type; } expansions[4];
-    unsigned expansions_next;
+    VrCache checked;  /* the lists layer_check_vrs found valid (tag: type, setting and the state when setting) */
+    VrCache expanded; /* FMI 3.0: the lists with arrays and the table's references each expands to */
 } Instance;
 
 /* An FMU state: the backend's copy of the slave, and the state machine's and the time's */
@@ -110,28 +147,34 @@ typedef struct State {
  * with LAYER_OK are shown only with logging on and their category enabled. */
 void layer_log(Instance* c, LayerStatus status, const char* category, const char* text);
 /* The same, formatted here (the format is ours, never user text). */
-void layer_logf(Instance* c, LayerStatus status, const char* fmt, ...)
-#if defined(__GNUC__)
-    __attribute__((format(printf, 3, 4)))
-#endif
-    ;
+void layer_logf(Instance* c, LayerStatus status, const char* fmt, ...) LAYER_PRINTF(3, 4);
 const char* layer_status_category(LayerStatus s);
 char* layer_strdup(const char* s);
 
 /* ------------------------------------------------------------------ what the layer offers its fronts */
 extern const char* const layer_state_names[]; /* by FsmState */
+/* The start of every FMI function of a front on an instance: the instance checked (NULL, freed or foreign: the
+ * call answers `error` with nothing to log to), the call traced when CDL_FMU_TRACE is set, its name in FN and in
+ * the instance for the backend's messages. */
+#define LAYER_ENTER(comp, fname, error)                                                                        \
+    Instance* c = layer_checked(comp);                                                                         \
+    if (layer_trace_on())                                                                                      \
+        fprintf(stderr, "cdl-fmu: %s(%p)%s%s\n", fname, (void*)(comp), c ? " " : " unknown instance",           \
+                c ? layer_state_names[c->state] : "");                                                         \
+    if (!c) return error;                                                                                      \
+    static const char* const FN = fname;                                                                       \
+    c->fn = FN
 /* A usage error or failure: logged, the instance in its error state, LAYER_ERROR. */
-LayerStatus layer_fail(Instance* c, const char* fmt, ...)
-#if defined(__GNUC__)
-    __attribute__((format(printf, 2, 3)))
-#endif
-    ;
+LayerStatus layer_fail(Instance* c, const char* fmt, ...) LAYER_PRINTF(2, 3);
 int layer_trace_on(void);                      /* CDL_FMU_TRACE=1: every call on stderr */
 int layer_is_dir(const char* p);
 char* layer_uri_to_path(const char* uri);      /* a resource location (file URI or path) as a path (malloc'd) */
 char* layer_resources_next_to_library(void);   /* the FMU's resources folder found from the binary, or NULL */
 int layer_model_read(Model* m, const char* resources, char* err, size_t errn);
 void layer_model_free(Model* m);
+/* the model of a resources folder, read once per process and shared (NULL with err); released by each instance */
+Model* layer_model_acquire(const char* resources, char* err, size_t errn);
+void layer_model_release(Model* m);
 Instance* layer_instance_new(const char* name, char* resources,
                              void (*host_log)(const Instance*, LayerStatus, const char*, const char*), void* host,
                              int visible, int logging_on);
@@ -145,7 +188,7 @@ int layer_in_state(Instance* c, const char* fn, unsigned mask);
 /* value references of a type (and, setting, whether the state admits setting them); logs and fails if not */
 int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, const void* values,
                     int setting);
-/* FMU states: the registry, and the serialised form's checksum and fields */
+/* FMU states: the registry, and the serialised form's checksum, fields and header size */
 State* layer_state_checked(void* s);
 State* layer_state_new(Instance* c);
 void layer_state_release(State* s);
@@ -154,6 +197,7 @@ State* layer_own_state(Instance* c, const char* fn, void* p); /* a state of this
 LayerStatus layer_state_store(Instance* c, State* s, void* data, FsmState fsm, double t, int known, double t0,
                               void** FMUstate);
 extern const char LAYER_BLOB_MAGIC[8];
+size_t layer_blob_head(size_t guid_length); /* the bytes before the backend's, for a GUID of that length */
 uint64_t layer_fnv1a(const unsigned char* p, size_t n);
 void layer_put_u32(unsigned char* p, uint32_t v);
 void layer_put_u64(unsigned char* p, uint64_t v);
@@ -238,7 +282,8 @@ LayerStatus backend_nominals(Instance* c, double* x);
 LayerStatus backend_event(Instance* c, double* next);
 /* an integrator step accepted at the current time; *enter_event: a step event is due */
 LayerStatus backend_completed_step(Instance* c, int* enter_event);
-LayerStatus backend_state_to_bytes(Instance* c, void* state, unsigned char** data, size_t* n); /* malloc'd */
+/* the serialised form of a state (malloc'd); s->data is the backend's, s->time and s->start_time the layer's */
+LayerStatus backend_state_to_bytes(Instance* c, const State* s, unsigned char** data, size_t* n);
 void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t n, LayerStatus* st);
 
 #endif

@@ -66,7 +66,7 @@ int slave_step(Slave* s, double t, double h) {
     size_t steps = slave_substeps(s, h, &dt);
     for (size_t j = 0; j < steps; j++) { /* t = t0 + j dt, not accumulated */
         int done = s->step(s->self, steps == 1 ? t : t + (double)j * dt, dt);
-        if (done != 1) return done;
+        if (done != SLAVE_DONE) return done;
     }
     s->flags[SLAVE_DIRTY] = 1;
     if (nonfinite(s, 0, names, sizeof names)) {
@@ -74,5 +74,5 @@ int slave_step(Slave* s, double t, double h) {
                  "out of range)", s->name, names, t, h);
         return s->refuse(s->self, SLAVE_NONFINITE_AFTER, t, h, msg);
     }
-    return 1;
+    return SLAVE_DONE;
 }

@@ -24,6 +24,11 @@ enum { SLAVE_DIRTY = 0, SLAVE_INITIALIZED = 1, SLAVE_FAILED = 2 };
 /* why slave_step refuses a step before or after it (Slave.refuse) */
 enum { SLAVE_LATCHED = 1, SLAVE_NONFINITE_INPUT = 2, SLAVE_NONFINITE_AFTER = 3 };
 
+/* the protocol's answers (a substep, a refusal, a step): the step was done; it was refused (the backend recorded
+ * why, the slave is consistent); an error (not a refusal); or deferred: refused before it began, and the backend
+ * takes the step its own way (the Python backend's entry point, which words the cause itself) */
+enum { SLAVE_ERROR = -1, SLAVE_REFUSED = 0, SLAVE_DONE = 1, SLAVE_DEFERRED = 2 };
+
 typedef struct Slave {
     const char* name;                 /* the instance's, for messages */
     const char* const* names;         /* the Real variables' names by value reference, for messages (NULL: the
@@ -36,12 +41,13 @@ typedef struct Slave {
     size_t n_inputs;
     const double* limit;              /* the step limit (solver_step; inf: none) */
     void* self;                       /* the backend's */
-    /* one substep from t over h, inputs held: 1 done, 0 refused (the backend recorded why), -1 an error */
+    /* one substep from t over h, inputs held: SLAVE_DONE, SLAVE_REFUSED (the backend recorded why) or SLAVE_ERROR */
     int (*step)(void* self, double t, double h);
     /* every output refresh computes, from the inputs and the state: 1 done, 0 failed (recorded by the backend) */
     int (*refresh)(void* self);
     /* a step this protocol refuses (why, the step, the message naming the cause; NULL for SLAVE_LATCHED, whose
-     * message is the recorded failure's): the backend records or reports it and returns slave_step's answer */
+     * message is the recorded failure's): the backend records or reports it and returns slave_step's answer
+     * (SLAVE_REFUSED, SLAVE_ERROR, or SLAVE_DEFERRED for a refusal before the step) */
     int (*refuse)(void* self, int why, double t, double h, const char* message);
 } Slave;
 
@@ -53,7 +59,7 @@ int slave_prepare_read(Slave* s, const unsigned int vr[], size_t n);
 void slave_write(Slave* s, const unsigned int vr[], size_t n, const double* in);
 /* The fewest equal substeps of h no longer than the step limit, and their length. */
 size_t slave_substeps(const Slave* s, double h, double* dt);
-/* A step from t over h: 1 done, 0 refused, -1 an error (see above). */
+/* A step from t over h: one of the protocol's answers (see above). */
 int slave_step(Slave* s, double t, double h);
 
 #endif

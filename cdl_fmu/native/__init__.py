@@ -13,7 +13,8 @@ __all__ = ["HERE", "CORE_SOURCES", "MODEL_SOURCES", "CFLAGS", "compile_core_libr
 
 HERE = Path(__file__).resolve().parent
 CORE_SOURCES = (HERE / "cdl_core.c",)
-MODEL_SOURCES = (HERE / "models.c",)
+MODEL_SOURCES = tuple(HERE / f for f in ("models.c", "plant.c", "observer.c", "reference.c", "controller.c",
+                                          "sensor.c", "exchange.c"))
 HEADERS = (HERE / "cdl_core.h",)
 #: the arithmetic is the Python core's, in its order (cdl_fmu.toolchain.BIT_IDENTICAL)
 CFLAGS = ("-std=c99", "-O2", *BIT_IDENTICAL, "-Wall", "-Wextra")

@@ -24,20 +24,20 @@ static EllipseParams ellipse(const double a[6]) { EllipseParams e = {a[0], a[1],
 /* ================================================================ unicycle.py */
 
 /* taubar = J^T B tau: (tau_v, tau_omega) = ((tau_R + tau_L)/r, R (tau_R - tau_L)/r)  (`dynamics_v`) */
-void wheel_to_body(double tau_R, double tau_L, const VehicleParams* p, double* tau_v, double* tau_omega) {
+void cdl_wheel_to_body(double tau_R, double tau_L, const VehicleParams* p, double* tau_v, double* tau_omega) {
     *tau_v = (tau_R + tau_L) / p->r;
     *tau_omega = p->R * (tau_R - tau_L) / p->r;
 }
 
 /* tau = (J^T B)^-1 taubar: (tau_R, tau_L) = r/2 (tau_v +- tau_omega / R) */
-void body_to_wheel(double tau_v, double tau_omega, const VehicleParams* p, double* tau_R, double* tau_L) {
+void cdl_body_to_wheel(double tau_v, double tau_omega, const VehicleParams* p, double* tau_R, double* tau_L) {
     *tau_R = 0.5 * p->r * (tau_v + tau_omega / p->R);
     *tau_L = 0.5 * p->r * (tau_v - tau_omega / p->R);
 }
 
 /* H(u) = Cbar(u) u + Fbar(u) (`unknown_dynamics`): Cbar u = (-m d omega^2, m d v omega),
  * Fbar = [c_v1 m v + c_v2 m v^2, c_w1 I omega + c_w2 I omega^2] */
-void H_true(double v, double omega, const VehicleParams* p, const FrictionParams* f, double* Hv, double* Hw) {
+void cdl_H_true(double v, double omega, const VehicleParams* p, const FrictionParams* f, double* Hv, double* Hw) {
     double cv = -p->m * p->d * omega * omega, cw = p->m * p->d * v * omega;
     double fv = f->c_v1 * p->m * v + f->c_v2 * p->m * v * v;
     double fw = f->c_w1 * p->I * omega + f->c_w2 * p->I * omega * omega;
@@ -47,10 +47,10 @@ void H_true(double v, double omega, const VehicleParams* p, const FrictionParams
 
 /* `kinematics` and `dynamics_v`: (x', y', theta') = (v cos theta, v sin theta, omega);
  * Mbar u' = taubar - Cbar(u) u - Fbar(u), Mbar = diag(m, m d^2 + I) */
-void unicycle_field(double theta, double v, double omega, double tau_v, double tau_omega, const VehicleParams* p,
+void cdl_unicycle_field(double theta, double v, double omega, double tau_v, double tau_omega, const VehicleParams* p,
                     const FrictionParams* f, double out[5]) {
     double Hv, Hw;
-    H_true(v, omega, p, f, &Hv, &Hw);
+    cdl_H_true(v, omega, p, f, &Hv, &Hw);
     out[0] = v * cos(theta);
     out[1] = v * sin(theta);
     out[2] = omega;
@@ -61,10 +61,10 @@ void unicycle_field(double theta, double v, double omega, double tau_v, double t
 /* ================================================================ observer.py */
 
 /* an angle wrapped to (-pi, pi] as atan2(sin e, cos e) */
-double wrap(double angle) { return atan2(sin(angle), cos(angle)); }
+double cdl_wrap(double angle) { return atan2(sin(angle), cos(angle)); }
 
 /* (p_x, p_y) = (x cos th + y sin th, y cos th - x sin th)  (`p_rotatry_frame`) */
-void rotating_frame(double x, double y, double theta, double* p_x, double* p_y) {
+void cdl_rotating_frame(double x, double y, double theta, double* p_x, double* p_y) {
     double c = cos(theta), s = sin(theta);
     *p_x = x * c + y * s;
     *p_y = y * c - x * s;
@@ -73,12 +73,12 @@ void rotating_frame(double x, double y, double theta, double* p_x, double* p_y) 
 /* `observer_omega`, `observer_v`:
  * theta_hat' = omega_hat + (l1/eps) e_th,  omega_hat' = (l2/eps^2) e_th,
  * p_x_hat' = v_hat + p_y omega_hat + (l1/eps) e_p,  v_hat' = (l2/eps^2) e_p,
- * e_th = wrap(theta - theta_hat), e_p = p_x - p_x_hat */
-void observer_field(double theta_hat, double omega_hat, double p_x_hat, double v_hat, double x, double y,
+ * e_th = cdl_wrap(theta - theta_hat), e_p = p_x - p_x_hat */
+void cdl_observer_field(double theta_hat, double omega_hat, double p_x_hat, double v_hat, double x, double y,
                     double theta, const ObserverParams* p, double out[4]) {
     double px, py;
-    rotating_frame(x, y, theta, &px, &py);
-    double e_th = wrap(theta - theta_hat);
+    cdl_rotating_frame(x, y, theta, &px, &py);
+    double e_th = cdl_wrap(theta - theta_hat);
     double e_p = px - p_x_hat;
     double k1 = p->l1 / p->eps;
     double k2 = p->l2 / (p->eps * p->eps);
@@ -89,9 +89,9 @@ void observer_field(double theta_hat, double omega_hat, double p_x_hat, double v
 }
 
 /* theta_hat = theta, p_x_hat = p_x, v_hat = omega_hat = 0 (no peaking); x_hat = [theta_hat, omega_hat, p_x_hat, v_hat] */
-void observer_init(double x, double y, double theta, double x_hat[4]) {
+void cdl_observer_init(double x, double y, double theta, double x_hat[4]) {
     double px, py;
-    rotating_frame(x, y, theta, &px, &py);
+    cdl_rotating_frame(x, y, theta, &px, &py);
     x_hat[0] = theta;
     x_hat[1] = 0.0;
     x_hat[2] = px;
@@ -99,7 +99,7 @@ void observer_init(double x, double y, double theta, double x_hat[4]) {
 }
 
 /* clip(value, -bound, bound); a NaN stays NaN, as with NumPy */
-double saturate(double value, double bound) {
+double cdl_saturate(double value, double bound) {
     double v = value < -bound ? -bound : value;
     return v > bound ? bound : v;
 }
@@ -131,7 +131,7 @@ static int rk4_stable(double h, const ObserverParams* p) {
 
 /* The largest step for which classical RK4 is stable on the observer's error dynamics (bisection),
  * about 2.6 eps for l1 = l2 = 1 (observer.rk4_stable_step) */
-double rk4_stable_step(const ObserverParams* p) {
+double cdl_rk4_stable_step(const ObserverParams* p) {
     double lo = 0.0, hi = 10.0 * p->eps;
     while (rk4_stable(hi, p)) { lo = hi; hi = 2.0 * hi; }
     for (int i = 0; i < 60; i++) {
@@ -154,7 +154,7 @@ static double heading(double s, double a, double b, double w) {
  * (reference.ellipse_signals_arrays): s = w t + phase, D(s) = a^2 sin^2 s + b^2 cos^2 s,
  * v_r = |w| sqrt(D), omega_r = a b w / D, v_r_dot = |w| w (a^2 - b^2) sin s cos s / sqrt(D),
  * omega_r_dot = -2 a b w^2 (a^2 - b^2) sin s cos s / D^2 */
-void ellipse_signals(double t, const EllipseParams* e, double out[7]) {
+void cdl_ellipse_signals(double t, const EllipseParams* e, double out[7]) {
     double a = e->a_x, b = e->a_y, w = e->rate;
     double s = w * t + e->phase;
     double sn = sin(s), cs = cos(s);
@@ -175,24 +175,24 @@ void ellipse_signals(double t, const EllipseParams* e, double out[7]) {
 /* ================================================================ control.py, rbf.py */
 
 /* [x_e, y_e, th_e] = [[cos th, sin th, 0], [-sin th, cos th, 0], [0, 0, 1]] (q_r - q), th_e wrapped */
-void body_frame_error(double x, double y, double th, double x_r, double y_r, double theta_r, double* x_e, double* y_e,
+void cdl_body_frame_error(double x, double y, double th, double x_r, double y_r, double theta_r, double* x_e, double* y_e,
                       double* th_e) {
     double dx = x_r - x, dy = y_r - y;
     double c = cos(th), s = sin(th);
     *x_e = c * dx + s * dy;
     *y_e = -s * dx + c * dy;
-    *th_e = wrap(theta_r - th);
+    *th_e = cdl_wrap(theta_r - th);
 }
 
 /* `uc`: v_c = v_r cos th_e + Kx x_e; omega_c = omega_r + v_r Ky y_e + Kth sin th_e */
-void uc(double x_e, double y_e, double th_e, double v_r, double omega_r, const ControllerParams* c, double* v_c,
+void cdl_uc(double x_e, double y_e, double th_e, double v_r, double omega_r, const ControllerParams* c, double* v_c,
         double* w_c) {
     *v_c = v_r * cos(th_e) + c->Kx * x_e;
     *w_c = omega_r + v_r * c->Ky * y_e + c->Kth * sin(th_e);
 }
 
 /* d/dt `uc` along the error dynamics (`error_dynamics_q`), with (v, omega) = the estimates */
-void uc_dot(double x_e, double y_e, double th_e, double v_r, double omega_r, double v_r_dot, double omega_r_dot,
+void cdl_uc_dot(double x_e, double y_e, double th_e, double v_r, double omega_r, double v_r_dot, double omega_r_dot,
             double v, double omega, const ControllerParams* c, double* vc_dot, double* wc_dot) {
     double cs = cos(th_e), sn = sin(th_e);
     double xe_dot = v_r * cs + omega * y_e - v;
@@ -203,7 +203,7 @@ void uc_dot(double x_e, double y_e, double th_e, double v_r, double omega_r, dou
 }
 
 /* `input_actual`: taubar = Mbar u_c' + W^T S(X) + Ku (u_c - u_hat) + [x_e, sin(th_e) / Ky] */
-void torque_law(double vc_dot, double wc_dot, double nn_v, double nn_w, double v_c, double w_c, double v_hat,
+void cdl_torque_law(double vc_dot, double wc_dot, double nn_v, double nn_w, double v_c, double w_c, double v_hat,
                 double omega_hat, double x_e, double th_e, const VehicleParams* p, const ControllerParams* c,
                 double* tau_v, double* tau_w) {
     *tau_v = p->m * vc_dot + nn_v + c->Ku * (v_c - v_hat) + x_e;
@@ -211,7 +211,7 @@ void torque_law(double vc_dot, double wc_dot, double nn_v, double nn_w, double v
 }
 
 /* s_i = exp(-((v - mu_i,v)^2 + (omega - mu_i,omega)^2) / sigma^2) */
-void gaussian(double v, double omega, const double* mu_v, const double* mu_w, size_t n, double sigma, double* S) {
+void cdl_gaussian(double v, double omega, const double* mu_v, const double* mu_w, size_t n, double sigma, double* S) {
     for (size_t i = 0; i < n; i++) {
         double dv = v - mu_v[i];
         double dw = omega - mu_w[i];
@@ -228,7 +228,7 @@ static double linspace_at(double lo, double hi, int n, int k) {
 }
 
 /* lattice centres, the omega index fastest: i = i_v n_omega + i_omega (rbf.centres) */
-void centres(int n_v, int n_omega, double v_min, double v_max, double omega_min, double omega_max, double* mu_v,
+void cdl_centres(int n_v, int n_omega, double v_min, double v_max, double omega_min, double omega_max, double* mu_v,
              double* mu_w) {
     for (int iv = 0; iv < n_v; iv++)
         for (int iw = 0; iw < n_omega; iw++) {
@@ -238,7 +238,7 @@ void centres(int n_v, int n_omega, double v_min, double v_max, double omega_min,
 }
 
 /* W^T S(X), W (n, 2) row-major */
-void nn_output(const double* W, const double* S, size_t n, double nn[2]) {
+void cdl_nn_output(const double* W, const double* S, size_t n, double nn[2]) {
     double a = 0.0, b = 0.0;
     for (size_t i = 0; i < n; i++) {
         a += W[2 * i] * S[i];
@@ -251,14 +251,14 @@ void nn_output(const double* W, const double* S, size_t n, double nn[2]) {
 /* ================================================================ integrators.py, learning.py, metrics.py */
 
 /* RK4 of x' = c - a x with c, a held, in closed form: x + h (c - a x) (1 - z/2 + z^2/6 - z^3/24), z = a h */
-double rk4_step_linear(double x, double c, double a, double h) {
+double cdl_rk4_step_linear(double x, double c, double a, double h) {
     double z = a * h;
     return x + h * (c - a * x) * (1.0 - z / 2.0 + z * z / 6.0 - z * z * z / 24.0);
 }
 
 /* the part of the segment (t0, W0)-(t1, W1) inside [t_a, t_b] added to integral (trapezoidal rule, linear
  * interpolation at a window end); returns the time covered (`W_bar`) */
-double window_segment(double* integral, size_t count, double t_a, double t_b, double t0, const double* W0, double t1,
+double cdl_window_segment(double* integral, size_t count, double t_a, double t_b, double t0, const double* W0, double t1,
                       const double* W1) {
     double lo = t0 >= t_a ? t0 : t_a, hi = t1 <= t_b ? t1 : t_b;
     if (hi <= lo || t1 <= t0) return 0.0;
@@ -272,7 +272,7 @@ double window_segment(double* integral, size_t count, double t_a, double t_b, do
 }
 
 /* the 1-norms of W's two columns, W (n, 2) row-major */
-void weight_norm1(const double* W, size_t n, double norms[2]) {
+void cdl_weight_norm1(const double* W, size_t n, double norms[2]) {
     double a = 0.0, b = 0.0;
     for (size_t i = 0; i < n; i++) {
         a += fabs(W[2 * i]);
@@ -328,7 +328,7 @@ static void pcg64_step(Pcg64* g) {
 /* PCG64(SeedSequence(seed, spawn_key=(stream,))): the pool of 4 words from the entropy [seed, 0, 0, 0, stream]
  * (the run entropy padded to the pool size before the spawn key), 4 64-bit words from it, then PCG's seeding with
  * state = words 0-1 and sequence = words 2-3 */
-void pcg64_seed_sequence(uint32_t seed, uint32_t stream, Pcg64* g) {
+void cdl_pcg64_seed_sequence(uint32_t seed, uint32_t stream, Pcg64* g) {
     uint32_t entropy[5] = {seed, 0, 0, 0, stream}, pool[4], hc = SS_INIT_A;
     for (int i = 0; i < 4; i++) pool[i] = ss_hashmix(entropy[i], &hc);
     for (int src = 0; src < 4; src++)
@@ -358,21 +358,21 @@ void pcg64_seed_sequence(uint32_t seed, uint32_t stream, Pcg64* g) {
 }
 
 /* the next 64 bits: XSL-RR of the advanced state */
-uint64_t pcg64_next(Pcg64* g) {
+uint64_t cdl_pcg64_next(Pcg64* g) {
     pcg64_step(g);
     uint64_t x = g->state_hi ^ g->state_lo;
     unsigned rot = (unsigned)(g->state_hi >> 58);
     return (x >> rot) | (x << ((64u - rot) & 63u));
 }
 
-static double next_double(Pcg64* g) { return (double)(pcg64_next(g) >> 11) * (1.0 / 9007199254740992.0); }
+static double next_double(Pcg64* g) { return (double)(cdl_pcg64_next(g) >> 11) * (1.0 / 9007199254740992.0); }
 
 #define ZIGGURAT_R 3.6541528853610087963519472518
 #define ZIGGURAT_INV_R 0.27366123732975827203338247596
 
 /* k_0 = r / (w_0 2^52) 2^52, k_1 = 0, k_{i+1} = x_i / x_{i+1} 2^52 and f_i = exp(-x_i^2 / 2), x_i = w_i 2^52
  * (f_0 = 1): what NumPy's tables hold, from its widths */
-void ziggurat_init(Ziggurat* z) {
+void cdl_ziggurat_init(Ziggurat* z) {
     const double m1 = 4503599627370496.0; /* 2^52 */
     for (int i = 0; i < 256; i++) z->wi[i] = ZIGGURAT_W[i];
     z->ki[0] = (uint64_t)((ZIGGURAT_R / (z->wi[0] * m1)) * m1);
@@ -386,9 +386,9 @@ void ziggurat_init(Ziggurat* z) {
 }
 
 /* Generator.standard_normal (numpy/random/src/distributions: random_standard_normal), word for word */
-double standard_normal(Pcg64* g, const Ziggurat* z) {
+double cdl_standard_normal(Pcg64* g, const Ziggurat* z) {
     for (;;) {
-        uint64_t r = pcg64_next(g);
+        uint64_t r = cdl_pcg64_next(g);
         int idx = (int)(r & 0xff);
         r >>= 8;
         int sign = (int)(r & 0x1);
@@ -408,86 +408,86 @@ double standard_normal(Pcg64* g, const Ziggurat* z) {
     }
 }
 
-void standard_normal_fill(Pcg64* g, const Ziggurat* z, size_t n, double* out) {
-    for (size_t i = 0; i < n; i++) out[i] = standard_normal(g, z);
+void cdl_standard_normal_fill(Pcg64* g, const Ziggurat* z, size_t n, double* out) {
+    for (size_t i = 0; i < n; i++) out[i] = cdl_standard_normal(g, z);
 }
 
 /* ================================================================ kernels.py */
 
-void plant_outputs(const double s[5], const double vp[5], const double fp[4], double out[7]) {
+void cdl_plant_outputs(const double s[5], const double vp[5], const double fp[4], double out[7]) {
     VehicleParams p = vehicle(vp);
     FrictionParams f = friction(fp);
     double Hv, Hw;
-    H_true(s[3], s[4], &p, &f, &Hv, &Hw);
+    cdl_H_true(s[3], s[4], &p, &f, &Hv, &Hw);
     for (int i = 0; i < 5; i++) out[i] = s[i];
     out[5] = Hv;
     out[6] = Hw;
 }
 
 /* RK4 of `kinematics` and `dynamics_v` over h with the wheel torques held; s in place, then the outputs */
-void plant_step(double s[5], const double tau[2], double out[7], const double vp[5], const double fp[4], double h) {
+void cdl_plant_step(double s[5], const double tau[2], double out[7], const double vp[5], const double fp[4], double h) {
     VehicleParams p = vehicle(vp);
     FrictionParams f = friction(fp);
     double tau_v, tau_w, k1[5], k2[5], k3[5], k4[5], x[5];
-    wheel_to_body(tau[0], tau[1], &p, &tau_v, &tau_w);
-    unicycle_field(s[2], s[3], s[4], tau_v, tau_w, &p, &f, k1);
+    cdl_wheel_to_body(tau[0], tau[1], &p, &tau_v, &tau_w);
+    cdl_unicycle_field(s[2], s[3], s[4], tau_v, tau_w, &p, &f, k1);
     for (int i = 0; i < 5; i++) x[i] = s[i] + 0.5 * h * k1[i];
-    unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k2);
+    cdl_unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k2);
     for (int i = 0; i < 5; i++) x[i] = s[i] + 0.5 * h * k2[i];
-    unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k3);
+    cdl_unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k3);
     for (int i = 0; i < 5; i++) x[i] = s[i] + h * k3[i];
-    unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k4);
+    cdl_unicycle_field(x[2], x[3], x[4], tau_v, tau_w, &p, &f, k4);
     for (int i = 0; i < 5; i++) s[i] = s[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    plant_outputs(s, vp, fp, out);
+    cdl_plant_outputs(s, vp, fp, out);
 }
 
 /* (sat v_hat, sat omega_hat, theta_hat, p_x_hat) of x_hat = [theta_hat, omega_hat, p_x_hat, v_hat] */
-void observer_outputs(const double x_hat[4], const double op[5], double out[4]) {
+void cdl_observer_outputs(const double x_hat[4], const double op[5], double out[4]) {
     ObserverParams p = observer(op);
-    out[0] = saturate(x_hat[3], p.v_max);
-    out[1] = saturate(x_hat[1], p.omega_max);
+    out[0] = cdl_saturate(x_hat[3], p.v_max);
+    out[1] = cdl_saturate(x_hat[1], p.omega_max);
     out[2] = x_hat[0];
     out[3] = x_hat[2];
 }
 
 /* RK4 of `observer_omega`, `observer_v` over h with the measured pose held; x_hat in place */
-void observer_step(double x_hat[4], const double pose[3], double out[4], const double op[5], double h) {
+void cdl_observer_step(double x_hat[4], const double pose[3], double out[4], const double op[5], double h) {
     ObserverParams p = observer(op);
     double k1[4], k2[4], k3[4], k4[4], x[4];
-    observer_field(x_hat[0], x_hat[1], x_hat[2], x_hat[3], pose[0], pose[1], pose[2], &p, k1);
+    cdl_observer_field(x_hat[0], x_hat[1], x_hat[2], x_hat[3], pose[0], pose[1], pose[2], &p, k1);
     for (int i = 0; i < 4; i++) x[i] = x_hat[i] + 0.5 * h * k1[i];
-    observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k2);
+    cdl_observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k2);
     for (int i = 0; i < 4; i++) x[i] = x_hat[i] + 0.5 * h * k2[i];
-    observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k3);
+    cdl_observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k3);
     for (int i = 0; i < 4; i++) x[i] = x_hat[i] + h * k3[i];
-    observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k4);
+    cdl_observer_field(x[0], x[1], x[2], x[3], pose[0], pose[1], pose[2], &p, k4);
     for (int i = 0; i < 4; i++) x_hat[i] = x_hat[i] + (h / 6.0) * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    observer_outputs(x_hat, op, out);
+    cdl_observer_outputs(x_hat, op, out);
 }
 
-void reference_outputs(double t, const double ep[6], double out[7]) {
+void cdl_reference_outputs(double t, const double ep[6], double out[7]) {
     EllipseParams e = ellipse(ep);
-    ellipse_signals(t, &e, out);
+    cdl_ellipse_signals(t, &e, out);
 }
 
 /* `input_actual` (with W = W_bar: `input_exp`) of one vehicle: out = (tau_R, tau_L, x_e, y_e, th_e, nn_v,
  * nn_omega); keeps S(X), X = u_hat, and u_tilde = u_c - u_hat for the weight law */
-void controller_outputs(const double pose[3], const double est[2], const double ref[7], const double* W,
+void cdl_controller_outputs(const double pose[3], const double est[2], const double ref[7], const double* W,
                         const double* mu_v, const double* mu_w, size_t n, double sigma, const double vp[5],
                         const double cp[7], double* S, double u_tilde[2], double out[7]) {
     VehicleParams p = vehicle(vp);
     ControllerParams c = controller(cp);
     double v_hat = est[0], omega_hat = est[1];
     double x_e, y_e, th_e, v_c, w_c, vc_dot, wc_dot, nn[2], tau_v, tau_w, tau_R, tau_L;
-    body_frame_error(pose[0], pose[1], pose[2], ref[0], ref[1], ref[2], &x_e, &y_e, &th_e);
-    uc(x_e, y_e, th_e, ref[3], ref[4], &c, &v_c, &w_c);
-    uc_dot(x_e, y_e, th_e, ref[3], ref[4], ref[5], ref[6], v_hat, omega_hat, &c, &vc_dot, &wc_dot);
-    gaussian(v_hat, omega_hat, mu_v, mu_w, n, sigma, S);
+    cdl_body_frame_error(pose[0], pose[1], pose[2], ref[0], ref[1], ref[2], &x_e, &y_e, &th_e);
+    cdl_uc(x_e, y_e, th_e, ref[3], ref[4], &c, &v_c, &w_c);
+    cdl_uc_dot(x_e, y_e, th_e, ref[3], ref[4], ref[5], ref[6], v_hat, omega_hat, &c, &vc_dot, &wc_dot);
+    cdl_gaussian(v_hat, omega_hat, mu_v, mu_w, n, sigma, S);
     u_tilde[0] = v_c - v_hat;
     u_tilde[1] = w_c - omega_hat;
-    nn_output(W, S, n, nn);
-    torque_law(vc_dot, wc_dot, nn[0], nn[1], v_c, w_c, v_hat, omega_hat, x_e, th_e, &p, &c, &tau_v, &tau_w);
-    body_to_wheel(tau_v, tau_w, &p, &tau_R, &tau_L);
+    cdl_nn_output(W, S, n, nn);
+    cdl_torque_law(vc_dot, wc_dot, nn[0], nn[1], v_c, w_c, v_hat, omega_hat, x_e, th_e, &p, &c, &tau_v, &tau_w);
+    cdl_body_to_wheel(tau_v, tau_w, &p, &tau_R, &tau_L);
     out[0] = tau_R;
     out[1] = tau_L;
     out[2] = x_e;
@@ -501,7 +501,7 @@ void controller_outputs(const double pose[3], const double est[2], const double 
  * W' = c - a W, c = Gamma S u_tilde^T + beta sum_j a_ij W_j, a = gamma + beta degree; W (n, 2) in place.
  * Adds the step to the W_bar window integral and returns the time it covered; norms = W's column 1-norms;
  * work: 2 n doubles of scratch */
-double controller_learn(double* W, const double* S, const double u_tilde[2], const double* nsum, size_t n,
+double cdl_controller_learn(double* W, const double* S, const double u_tilde[2], const double* nsum, size_t n,
                         double degree, const double cp[7], double t, double h, double* integral, double t_a,
                         double t_b, double norms[2], double* work) {
     ControllerParams c = controller(cp);
@@ -509,10 +509,10 @@ double controller_learn(double* W, const double* S, const double u_tilde[2], con
     for (size_t i = 0; i < n; i++)
         for (size_t j = 0; j < 2; j++) {
             double ci = c.Gamma * S[i] * u_tilde[j] + c.beta * nsum[2 * i + j];
-            work[2 * i + j] = rk4_step_linear(W[2 * i + j], ci, a, h);
+            work[2 * i + j] = cdl_rk4_step_linear(W[2 * i + j], ci, a, h);
         }
-    double covered = window_segment(integral, 2 * n, t_a, t_b, t, W, t + h, work);
+    double covered = cdl_window_segment(integral, 2 * n, t_a, t_b, t, W, t + h, work);
     for (size_t i = 0; i < 2 * n; i++) W[i] = work[i];
-    weight_norm1(W, n, norms);
+    cdl_weight_norm1(W, n, norms);
     return covered;
 }

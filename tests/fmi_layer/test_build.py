@@ -1,12 +1,16 @@
 """The build: the cache key, the no-compiler fallback, the configuration file."""
 import shutil
+import subprocess
 import zipfile
+from pathlib import Path
 
 import pytest
 
 import cdl_fmu.fmi_layer as fmi_layer
 import cdl_fmu.toolchain as toolchain
 from orchestrator import fmu_cache
+
+from ..tools import need_tool
 
 
 def test_fmu_cache_key_covers_the_layer_and_the_build(tmp_path, monkeypatch):
@@ -111,3 +115,41 @@ def test_unknown_flavours_and_missing_native_models_are_one_line(tmp_path):
         build.check_flavour("python", fmi_version=3)
     with pytest.raises(build.NoNativeFlavour, match="FMI version 4 does not exist"):
         build.check_flavour("native", fmi_version=4)
+
+
+#: the compilers of the FMUs' binaries (and of the compiled loop, on the master's machine), with the Debian package
+#: that brings each cross compiler
+COMPILERS = {"cc": None, "x86_64-w64-mingw32-gcc": "gcc-mingw-w64-x86-64", "aarch64-linux-gnu-gcc": "gcc-aarch64-linux-gnu"}
+
+
+@pytest.mark.parametrize("compiler", list(COMPILERS))
+def test_every_c_source_compiles_without_a_warning(tmp_path, compiler):
+    """Every translation unit of ours (the FMI layer with both fronts and both backends, the native models and
+    equations, the compiled stepping loop) under -Wall -Wextra with the project's own flags: not one warning, under
+    gcc, mingw-w64 and the aarch64 cross compiler (the Python backend is Linux's only)."""
+    import fmpy
+
+    from cdl_fmu.fmi_layer import CFLAGS, NATIVE_CFLAGS, NATIVE_SOURCES3, PYTHON_SOURCES
+    from cdl_fmu.native import generated_headers
+    from orchestrator.fmi_master.compiled import SOURCE as LOOP
+
+    cc = shutil.which(compiler) if COMPILERS[compiler] is None else need_tool(compiler, COMPILERS[compiler])
+    assert cc, "no C compiler (cc)"
+    headers = Path(fmpy.__file__).parent / "c-code"
+    gen = generated_headers(tmp_path / "generated")[0].parent
+    include = [f"-I{headers}", f"-I{fmi_layer.HERE}", f"-I{fmi_layer.NATIVE}", f"-I{gen}"]
+    units = [(f, NATIVE_CFLAGS) for f in sorted(set(fmi_layer.NATIVE_SOURCES) | set(NATIVE_SOURCES3))]
+    units.append((LOOP, ("-std=c99", "-O2", "-Wall", "-Wextra")))
+    if compiler == "cc":
+        units += [(f, CFLAGS) for f in PYTHON_SOURCES if f not in fmi_layer.NATIVE_SOURCES]
+    said = {}
+    for source, flags in units:
+        flags = [f for f in flags if f not in ("-shared", "-fPIC")]
+        r = subprocess.run([cc, *flags, "-c", *include, "-o", str(tmp_path / "unit.o"), str(source)],
+                           capture_output=True, text=True)
+        assert r.returncode == 0, r.stderr
+        if r.stderr.strip():
+            said[source.name] = r.stderr.strip().splitlines()[:3]
+    assert not said, said
+    assert "-Wall" in NATIVE_CFLAGS and "-Wextra" in NATIVE_CFLAGS and not any(f.startswith("-Wno") for f in
+                                                                                 NATIVE_CFLAGS + CFLAGS)

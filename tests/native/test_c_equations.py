@@ -22,8 +22,8 @@ D = ctypes.POINTER(ctypes.c_double)
 def lib(tmp_path_factory):
     so = compile_core_library(tmp_path_factory.mktemp("core") / "cdl_core.so")
     L = ctypes.CDLL(str(so))
-    L.rk4_stable_step.restype = ctypes.c_double
-    L.controller_learn.restype = ctypes.c_double
+    L.cdl_rk4_stable_step.restype = ctypes.c_double
+    L.cdl_controller_learn.restype = ctypes.c_double
     return L
 
 
@@ -54,7 +54,7 @@ def test_plant_step_and_outputs(lib, trial):
     a, out_a = s0.copy(), np.zeros(7)
     K.plant_step(a, tau, out_a, vp, fp, h)
     b, out_b = s0.copy(), np.zeros(7)
-    lib.plant_step(p(b), p(tau), p(out_b), p(vp), p(fp), ctypes.c_double(h))
+    lib.cdl_plant_step(p(b), p(tau), p(out_b), p(vp), p(fp), ctypes.c_double(h))
     close(b, a)
     close(out_b, out_a)
 
@@ -68,7 +68,7 @@ def test_observer_step_and_outputs(lib, trial):
     a, out_a = x0.copy(), np.zeros(4)
     K.observer_step(a, pose, out_a, op, h)
     b, out_b = x0.copy(), np.zeros(4)
-    lib.observer_step(p(b), p(pose), p(out_b), p(op), ctypes.c_double(h))
+    lib.cdl_observer_step(p(b), p(pose), p(out_b), p(op), ctypes.c_double(h))
     close(b, a)
     close(out_b, out_a)
 
@@ -80,7 +80,7 @@ def test_reference_outputs(lib, trial):
     t = rng.uniform(0, 300)
     a, b = np.zeros(7), np.zeros(7)
     K.reference_outputs(t, ep, a)
-    lib.reference_outputs(ctypes.c_double(t), p(ep), p(b))
+    lib.cdl_reference_outputs(ctypes.c_double(t), p(ep), p(b))
     close(b, a, rtol=1e-11)  # theta_r grows with t: its last bits scale with the turns taken
 
 
@@ -103,7 +103,7 @@ def test_controller_outputs(lib, trial):
     S_a, u_a, out_a = np.zeros(N), np.zeros(2), np.zeros(7)
     K.controller_outputs(pose, est, ref, W, mv, mw, lat.sigma, vp, cp, S_a, u_a, out_a)
     S_b, u_b, out_b = np.zeros(N), np.zeros(2), np.zeros(7)
-    lib.controller_outputs(p(pose), p(est), p(ref), p(W), p(mv), p(mw), ctypes.c_size_t(N), ctypes.c_double(lat.sigma),
+    lib.cdl_controller_outputs(p(pose), p(est), p(ref), p(W), p(mv), p(mw), ctypes.c_size_t(N), ctypes.c_double(lat.sigma),
                            p(vp), p(cp), p(S_b), p(u_b), p(out_b))
     close(S_b, S_a)
     close(u_b, u_a)
@@ -122,7 +122,7 @@ def test_controller_learn(lib, trial):
     Wa, Ia, na = W.copy(), rng.normal(size=(N, 2)), np.zeros(2)
     Wb, Ib, nb = Wa.copy(), Ia.copy(), np.zeros(2)
     ca = K.controller_learn(Wa, S, u, nsum, degree, cp, t, h, Ia, t_a, t_b, na)
-    cb = lib.controller_learn(p(Wb), p(S), p(u), p(nsum), ctypes.c_size_t(N), ctypes.c_double(degree), p(cp),
+    cb = lib.cdl_controller_learn(p(Wb), p(S), p(u), p(nsum), ctypes.c_size_t(N), ctypes.c_double(degree), p(cp),
                               ctypes.c_double(t), ctypes.c_double(h), p(Ib), ctypes.c_double(t_a),
                               ctypes.c_double(t_b), p(nb), p(np.zeros(2 * N)))
     assert cb == ca
@@ -135,7 +135,7 @@ def test_rbf_centres(lib):
     for lat in (LatticeParams(), LatticeParams(3, 4, -1.0, 2.5, 0.1, 3.3, 0.5), LatticeParams(1, 2, 0.3, 0.3, 0.0, 1.0)):
         n = lat.N
         mv, mw = np.zeros(n), np.zeros(n)
-        lib.centres(ctypes.c_int(lat.n_v), ctypes.c_int(lat.n_omega), ctypes.c_double(lat.v_min),
+        lib.cdl_centres(ctypes.c_int(lat.n_v), ctypes.c_int(lat.n_omega), ctypes.c_double(lat.v_min),
                     ctypes.c_double(lat.v_max), ctypes.c_double(lat.omega_min), ctypes.c_double(lat.omega_max),
                     p(mv), p(mw))
         mu = centres(lat)
@@ -148,5 +148,5 @@ def test_observer_stability_limit(lib):
 
     for eps, l1, l2 in ((0.01, 1.0, 1.0), (0.002, 1.0, 1.0), (0.05, 3.0, 0.5), (0.01, 0.4, 2.0)):
         want = rk4_stable_step(ObserverParams(eps, l1, l2))
-        got = lib.rk4_stable_step(ctypes.byref(OP(eps, l1, l2, 6.0, 4.0)))
+        got = lib.cdl_rk4_stable_step(ctypes.byref(OP(eps, l1, l2, 6.0, 4.0)))
         assert math.isclose(got, want, rel_tol=1e-12), (eps, l1, l2, got, want)

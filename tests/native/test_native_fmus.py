@@ -217,5 +217,6 @@ def test_the_native_model_description_is_the_python_one(fmu_cache, native_fmus, 
     assert cs_py.get("needsExecutionTool") == "true" and cs_nat.get("needsExecutionTool") == "false"
     assert {k: v for k, v in cs_py.attrib.items() if k != "needsExecutionTool"} == \
            {k: v for k, v in cs_nat.attrib.items() if k != "needsExecutionTool"}
-    assert [f.get("name") for f in cs_nat.find("SourceFiles")] == ["layer.c", "calls.c", "fmi2_layer.c", "slave.c", "backend_native.c", "models.c",
-                                                                   "cdl_core.c"]
+    assert [f.get("name") for f in cs_nat.find("SourceFiles")] == [
+        "layer.c", "calls.c", "fmi2_layer.c", "slave.c", "backend_native.c", "models.c", "plant.c", "observer.c",
+        "reference.c", "controller.c", "sensor.c", "exchange.c", "cdl_core.c"]

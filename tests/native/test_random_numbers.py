@@ -20,7 +20,7 @@ class Ziggurat(ctypes.Structure):
 @pytest.fixture(scope="module")
 def lib(tmp_path_factory):
     L = ctypes.CDLL(str(compile_core_library(tmp_path_factory.mktemp("rng") / "cdl_core.so")))
-    L.pcg64_next.restype = ctypes.c_uint64
+    L.cdl_pcg64_next.restype = ctypes.c_uint64
     return L
 
 
@@ -31,10 +31,10 @@ def _numpy(seed, stream):
 @pytest.mark.parametrize("seed,stream", [(0, 0), (0, 1), (3, 1), (12345, 7), (2**31 - 1, 1000), (2**32 - 1, 2**32 - 1)])
 def test_seed_sequence_gives_numpys_pcg64_state_and_words(lib, seed, stream):
     g = Pcg64()
-    lib.pcg64_seed_sequence(ctypes.c_uint32(seed), ctypes.c_uint32(stream), ctypes.byref(g))
+    lib.cdl_pcg64_seed_sequence(ctypes.c_uint32(seed), ctypes.c_uint32(stream), ctypes.byref(g))
     st = _numpy(seed, stream).state["state"]
     assert (g.state_hi << 64 | g.state_lo, g.inc_hi << 64 | g.inc_lo) == (st["state"], st["inc"])
-    words = [lib.pcg64_next(ctypes.byref(g)) for _ in range(1000)]
+    words = [lib.cdl_pcg64_next(ctypes.byref(g)) for _ in range(1000)]
     assert words == _numpy(seed, stream).random_raw(1000).tolist()
 
 
@@ -42,11 +42,11 @@ def test_seed_sequence_gives_numpys_pcg64_state_and_words(lib, seed, stream):
 def test_standard_normal_draws_are_numpys_bit_for_bit(lib, seed, stream):
     """10^6 draws per stream: every one of them equal, so the strip, wedge and tail paths are all NumPy's."""
     g, z = Pcg64(), Ziggurat()
-    lib.pcg64_seed_sequence(ctypes.c_uint32(seed), ctypes.c_uint32(stream), ctypes.byref(g))
-    lib.ziggurat_init(ctypes.byref(z))
+    lib.cdl_pcg64_seed_sequence(ctypes.c_uint32(seed), ctypes.c_uint32(stream), ctypes.byref(g))
+    lib.cdl_ziggurat_init(ctypes.byref(z))
     n = 1_000_000
     out = np.zeros(n)
-    lib.standard_normal_fill(ctypes.byref(g), ctypes.byref(z), ctypes.c_size_t(n),
+    lib.cdl_standard_normal_fill(ctypes.byref(g), ctypes.byref(z), ctypes.c_size_t(n),
                              out.ctypes.data_as(ctypes.POINTER(ctypes.c_double)))
     ref = np.random.Generator(_numpy(seed, stream)).standard_normal(n)
     assert np.array_equal(out, ref)
@@ -56,6 +56,6 @@ def test_standard_normal_draws_are_numpys_bit_for_bit(lib, seed, stream):
 def test_strip_widths_come_from_numpy_and_fit_the_ziggurat(lib):
     w = strip_widths()
     z = Ziggurat()
-    lib.ziggurat_init(ctypes.byref(z))
+    lib.cdl_ziggurat_init(ctypes.byref(z))
     assert list(z.wi) == w and z.ki[1] == 0 and z.fi[0] == 1.0
     assert all(w[i] < w[i + 1] for i in range(1, 255)) and w[0] > w[255]  # strip 0 is the base with the tail
