@@ -60,6 +60,19 @@ def _mode(name: str) -> int:
     return 0o755 if name.startswith("binaries/") else 0o644
 
 
+_UMASK: list = []
+
+
+def file_mode() -> int:
+    """The mode a new file gets under this process's umask (0644 under the usual 022): what a file written under a
+    temporary name (mkstemp: 0600) is given before it is renamed into place."""
+    if not _UMASK:
+        mask = os.umask(0o022)
+        os.umask(mask)
+        _UMASK.append(mask)
+    return 0o666 & ~_UMASK[0]
+
+
 def write_archive(dest: Path, members: Mapping[str, bytes]) -> None:
     """Write a zip with the members in name order (modelDescription.xml first), fixed timestamps and
     permissions, deflated; under a temporary name, then renamed."""
@@ -75,6 +88,7 @@ def write_archive(dest: Path, members: Mapping[str, bytes]) -> None:
                 info.create_system = 3  # Unix, so the permissions are read as such everywhere
                 info.compress_type = zipfile.ZIP_DEFLATED
                 zf.writestr(info, members[name])
+        os.chmod(tmp, file_mode())
         os.replace(tmp, dest)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)

@@ -64,6 +64,8 @@ class PhaseResult:
     #: the columns after "time", already formatted as CSV rows (a distributed run's ranks each format their own
     #: vehicles' columns at once), or None: the writer formats the series
     csv_rows: Optional[list] = None
+    #: the co-simulation's stepping loop that ran ("compiled", "interpreted"; None: the monolithic engine)
+    loop: Optional[str] = None
 
     @property
     def exit_code(self) -> int:

@@ -18,7 +18,6 @@ stops early raises :class:`RunIncomplete`.
 from __future__ import annotations
 
 import json
-import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,8 +27,7 @@ import numpy as np
 
 from .scenario import ResolvedScenario, ScenarioError
 
-__all__ = ["Scenario", "Result", "SweepResult", "RunIncomplete", "scenario", "run", "sweep", "check_interface",
-           "check_monolithic", "load_cosim_models"]
+__all__ = ["scenario", "Scenario", "run", "Result", "sweep", "SweepResult", "RunIncomplete"]
 
 
 class RunIncomplete(RuntimeError):
@@ -114,8 +112,9 @@ def scenario(name: Union[str, Path] = "paper", vehicles: Optional[int] = None) -
 @dataclass
 class Result:
     """What a run wrote, read back: ``metrics`` (metrics.json), ``weights`` (weights.npz: W_bar, W_final, ...),
-    ``series`` (each phase's CSV as a NumPy structured array with its columns), and ``out`` (the folder, or None
-    when it was a temporary one)."""
+    ``series`` (each phase's series, CSV or Parquet, as a :class:`~orchestrator.series.Series`: its columns by name
+    as NumPy arrays, ``series["learning"]["plant_1.x"]``; ``.table()`` all of them as one structured array), and
+    ``out`` (the folder, or None when it was a temporary one)."""
 
     metrics: dict
     weights: Dict[str, np.ndarray]
@@ -130,8 +129,9 @@ def _read(out: Path) -> tuple:
         with np.load(f) as z:
             prefix = "" if f.name == "weights.npz" else f.stem[len("weights_"):] + "."
             weights.update({prefix + k: z[k] for k in z.files})
-    series = {f.stem: np.genfromtxt(f, delimiter=",", names=True, deletechars="", dtype=float)
-              for f in sorted(out.glob("*.csv"))}
+    from .series import read_series, series_files
+
+    series = {phase: read_series(f) for phase, f in series_files(out).items()}
     return metrics, weights, series
 
 
@@ -144,31 +144,19 @@ def run(s: Union[Scenario, str] = "paper", *, engine: str = "cosim", flavour: Op
     (``"feedthrough"``, ``"jacobi"``) override the scenario's; ``weights``: experience from a weights.npz;
     ``fmus``: a folder with the FMUs; ``out``: where to write the outputs (None: a temporary folder, removed once
     read); ``figures``: draw the figures there too."""
-    from .runner import run_scenario
+    from .pipeline import RunSettings
+    from .pipeline import run as run_pipeline
     from .scenario import with_overrides
 
     if not isinstance(s, Scenario):
         s = scenario(s)
-    if engine not in ("cosim", "monolithic"):
-        raise ScenarioError(f"engine {engine!r}: one of 'cosim', 'monolithic'")
     rs = with_overrides(s.resolved, flavour=flavour, interface_type=interface, fmi_version=fmi_version,
                         stepping=stepping)
-    check_interface(rs, engine, fmus, stepping)
-    if weights is not None and rs.model.kind == "ablation":
-        raise ScenarioError("the ablation scenario learns both ways itself; it takes no --weights")
-    models = None
-    if engine == "monolithic":
-        check_monolithic(rs, fmus, quiet=not progress)
-    else:
-        models = load_cosim_models(rs, fmus, None, quiet=not progress)
+    settings = RunSettings(engine=engine, weights=weights, fmus=fmus, figures=figures, progress=progress,
+                           quiet=not progress)
     with tempfile.TemporaryDirectory(prefix="cdl_api_") as tmp:
         where = Path(out) if out is not None else Path(tmp)
-        try:
-            outcome = run_scenario(rs, where, engine=engine, weights=weights, figures=figures, progress=progress,
-                                   models=models)
-        finally:
-            for m in (models or {}).values():
-                m.cleanup()
+        outcome = run_pipeline(rs, where, settings)
         if outcome.exit_code:
             kept = f" (recorded series and metrics.json kept in {out})" if out is not None else ""
             raise RunIncomplete(f"run incomplete: {outcome.message}{kept}", outcome.exit_code)
@@ -200,85 +188,3 @@ def sweep(s: Union[Scenario, str], grid: Mapping[str, Sequence[float]], *, out: 
             raise RunIncomplete(f"sweep incomplete (exit {code})", code)
         table = np.genfromtxt(where / "sweep.csv", delimiter=",", names=True, deletechars="", dtype=float)
         return SweepResult(table, Path(out) if out is not None else None)
-
-
-# ------------------------------------------------------------------ what a run checks and loads (the CLI's too)
-def check_interface(rs: ResolvedScenario, engine: str, fmus: Optional[Path], stepping: Optional[str]) -> None:
-    """Model exchange and FMI 3.0 run the native FMUs in the co-simulation engine: any other combination is one
-    line (a ScenarioError), before anything is instantiated."""
-    if rs.model.fmus.fmi_version == 3:
-        if engine != "cosim":
-            raise ScenarioError("--fmi-version 3 runs FMUs: it applies to --engine cosim (the monolithic engine "
-                                "integrates the built-in models itself)")
-        if rs.model.fmus.flavour != "native":
-            raise ScenarioError("--fmi-version 3 needs the native FMUs (--flavour native): PythonFMU builds FMI 2.0")
-    if rs.model.fmus.interface_type != "me":
-        return
-    if engine != "cosim":
-        raise ScenarioError("--interface-type me runs FMUs: it applies to --engine cosim (the monolithic engine "
-                            "integrates the built-in models itself)")
-    from cdl_fmu.slaves import FMU_OF_ROLE
-
-    own = fmus or any(rs.fmu_path(r) is not None for r in FMU_OF_ROLE if r != "sensor")
-    if rs.model.fmus.flavour != "native" and not own:
-        raise ScenarioError("--interface-type me needs the native FMUs (--flavour native): the python flavour is "
-                            "co-simulation only (PythonFMU has no model exchange)")
-    if stepping is not None:
-        raise ScenarioError(f"--stepping {stepping}: a co-simulation algorithm; with --interface-type me the "
-                            "master integrates every FMU with one RK4")
-
-
-def check_monolithic(rs: ResolvedScenario, fmus: Optional[Path], quiet: bool) -> None:
-    """The monolithic engine integrates the built-in models only: a sensor or user FMUs are refused (one line),
-    never ignored. Says so when its closed loop is about to be compiled."""
-    from cdl_fmu.core.jit import first_compile
-    from cdl_fmu.slaves import FMU_OF_ROLE
-    from cdl_fmu.slaves.interface import BY_ROLE, changed_optional
-
-    if rs.sensor is not None:
-        raise ScenarioError(f"{rs.source}: [sensor]: --engine monolithic has no sensor model (it integrates the "
-                            "exact, continuous measurement); run it with --engine cosim")
-    if rs.model.fmus.flavour != "python":
-        raise ScenarioError(f"--engine monolithic integrates the built-in models, not FMUs: the {rs.model.fmus.flavour} "
-                            "flavour applies to --engine cosim")
-    for group in ("plant", "observer", "controller"):
-        changed = sorted({k for t in getattr(rs, group) for k in changed_optional(BY_ROLE[group], t)})
-        if changed:
-            raise ScenarioError(f"{rs.source}: {group}.{changed[0]}: --engine monolithic integrates the closed loop "
-                                "at the communication step and has no internal step of the FMUs to set; run it "
-                                "with --engine cosim")
-    given = [r for r in FMU_OF_ROLE if r != "sensor" and rs.fmu_path(r) is not None]
-    if given or fmus:
-        what = f"--fmus {fmus}" if fmus else "the scenario's [fmus] (" + ", ".join(given) + ")"
-        raise ScenarioError(f"--engine monolithic simulates the built-in models only and cannot use {what}; "
-                            "run it with --engine cosim, or without the FMUs to get the reference")
-    if not quiet and first_compile(module="closed_loop"):
-        print("cdl-cosim: compiling the monolithic engine's closed loop with Numba (once per version, about 30 s)",
-              file=sys.stderr)
-
-
-def load_cosim_models(rs: ResolvedScenario, fmus: Optional[Path], dist, quiet: bool) -> dict:
-    """The FMUs of every role (built into the cache first if needed; on MPI ranks, by rank 0 alone). Says so
-    when their kernels are about to be compiled."""
-    from cdl_fmu.core.jit import first_compile
-    from cdl_fmu.fmi_layer import bundle_package
-
-    from .fmu_cache import load_models
-
-    if dist is not None and not dist.root:
-        dist.comm.barrier()  # rank 0 builds the FMU cache first
-    models = load_models(rs, fmus, quiet=quiet)
-    if dist is not None and dist.root:
-        dist.comm.barrier()
-    if rs.model.fmus.interface_type == "me":
-        lacking = [m for m in models.values() if m.model_description.modelExchange is None]
-        if lacking:
-            for m in models.values():
-                m.cleanup()
-            raise ScenarioError(f"{lacking[0].path}: declares no ModelExchange, which --interface-type me needs "
-                                "(run it with --interface-type cs)")
-    packages = {bundle_package(m.unzipdir) for m in models.values()} - {None}
-    if not quiet and any(first_compile(p) for p in packages):
-        print("cdl-cosim: compiling the slaves' kernels with Numba (once per version, about 15 s)", file=sys.stderr)
-    return models
-

@@ -6,6 +6,7 @@ Exit codes: 0 success, 1 a run failed mid-way (outputs kept, marked incomplete),
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -61,8 +62,9 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog="cdl-cosim", description="Cooperative deterministic learning control of UGV fleets "
-                                              "as FMI 2.0 co-simulation FMUs.")
+    p = _Parser(prog="cdl-cosim", description="Cooperative deterministic learning control of UGV fleets as FMI "
+                                              "components: FMI 2.0 and 3.0 FMUs, co-simulation and model exchange, "
+                                              "run by an fmpy-based master.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     b = sub.add_parser("build", help="build the FMUs")
@@ -115,19 +117,25 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("scenario", nargs="?", default="paper",
                    help="built-in name (paper, ablation, fleet, pair), a TOML file or an SSP archive (default: paper)")
     r.add_argument("--out", type=Path, help="output folder (default: results/<scenario name>)")
-    r.add_argument("--engine", choices=("cosim", "monolithic"), default="cosim")
+    r.add_argument("--engine", choices=("cosim", "monolithic"), default="cosim",
+                   help="cosim (default): the FMUs run by the master; monolithic: the reference simulator, the whole "
+                        "closed loop as one ODE (no FMUs)")
     r.add_argument("--t-learn", type=_nonneg_float, metavar="S", help="learning phase [s]")
     r.add_argument("--t-exp", type=_nonneg_float, metavar="S", help="experience phase [s]")
     r.add_argument("--step", type=_positive_float, metavar="S", help="communication step [s]")
     r.add_argument("--window", type=_positive_float, metavar="S", help="W_bar window, ending with learning [s]")
     r.add_argument("--output-interval", type=_positive_float, metavar="S", help="recording interval [s]")
+    r.add_argument("--series", choices=("auto", "csv", "parquet"),
+                   help="the time series' format: auto (default: CSV up to 64 vehicles, Parquet above), csv or parquet")
     r.add_argument("--stepping", choices=("feedthrough", "jacobi"), help="master algorithm")
     r.add_argument("--loop", choices=LOOPS, type=_loop,
                    help="who steps the FMUs: the compiled loop (default) or the interpreted loop, written in Python "
                         "(same results, slower; 'python' is accepted as its former name)")
     r.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
     r.add_argument("--weights", type=Path, metavar="FILE", help="skip learning: experience from a weights.npz")
-    r.add_argument("--fmus", type=Path, metavar="DIR", help="folder with the four FMUs (default: build cache)")
+    r.add_argument("--fmus", type=Path, metavar="DIR",
+                   help="folder with the FMUs (plant, observer, controller, reference, and the sensor when the scenario "
+                        "has one; default: the build cache)")
     r.add_argument("--flavour", choices=FLAVOURS,
                    help="the built-in FMUs: python (default) or native (overrides the scenario's [fmus] flavour)")
     r.add_argument("--interface-type", choices=("cs", "me"),
@@ -176,19 +184,18 @@ def _cmd_sweep(args) -> int:
         rs = load_scenario(Path(name))
     dist = None
     if args.distributed:
-        from .fmi_master.distributed import DistributedError
+        from .pipeline import mpi_world
 
-        try:
-            from mpi4py import MPI
-        except ImportError:
-            raise DistributedError("--distributed needs mpi4py (pip install -e \".[mpi]\")") from None
-        dist = MPI.COMM_WORLD
+        dist = mpi_world()
     if args.flavour is not None or args.fmi_version is not None:
         from .scenario import with_overrides
 
         rs = with_overrides(rs, flavour=args.flavour, fmi_version=args.fmi_version)
     if rs.model.fmus.fmi_version == 3 and rs.model.fmus.flavour != "native":
-        raise ScenarioError("--fmi-version 3 needs the native FMUs (--flavour native): PythonFMU builds FMI 2.0")
+        from .pipeline import SettingError
+
+        raise SettingError("`fmus.fmi_version` 3 needs the native FMUs (`fmus.flavour` native): PythonFMU builds "
+                           "FMI 2.0")
     progress = not args.quiet and sys.stderr.isatty()
     if study:
         from .sweep import run_noise_study
@@ -206,14 +213,11 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_build(args) -> int:
-    from cdl_fmu.build import NoNativeFlavour, build_all, validate
+    from cdl_fmu.build import validate
 
-    from .fmi_master.errors import BadInput
+    from .pipeline import build_fmus
 
-    try:
-        paths = build_all(args.out, flavour=args.flavour, fmi_version=args.fmi_version)
-    except NoNativeFlavour as exc:
-        raise BadInput(str(exc)) from None
+    paths = build_fmus(args.out, flavour=args.flavour, fmi_version=args.fmi_version)
     bad = 0
     for p in paths:
         problems = validate(p)
@@ -227,17 +231,10 @@ def _cmd_validate(args) -> int:
 
     files = list(args.fmus)
     if not files and (args.flavour or args.fmi_version):
-        from cdl_fmu.build import NoNativeFlavour, check_flavour
-
-        from .fmi_master.errors import BadInput
-        from .fmu_cache import ensure_built
+        from .pipeline import builtin_fmus
 
         flavour = args.flavour or ("native" if args.fmi_version == 3 else "python")
-        try:
-            check_flavour(flavour, fmi_version=args.fmi_version or 2)
-        except NoNativeFlavour as exc:
-            raise BadInput(str(exc)) from None
-        files = sorted(ensure_built(quiet=True, flavour=flavour, fmi_version=args.fmi_version or 2).glob("*.fmu"))
+        files = sorted(builtin_fmus(flavour, args.fmi_version or 2).glob("*.fmu"))
     files = files or sorted(Path("fmus").glob("*.fmu"))
     if not files:
         print("cdl-cosim: error: no FMU given and none in fmus/ (run 'cdl-cosim build' first)", file=sys.stderr)
@@ -261,14 +258,9 @@ def _cmd_export_controller(args) -> int:
         from .scenario import ScenarioError
 
         raise ScenarioError(f"{args.out}: the output must be a .fmu file")
-    from cdl_fmu.build import NoNativeFlavour, check_flavour
+    from .pipeline import builtin_fmus
 
-    from .fmi_master.errors import BadInput
-
-    try:
-        check_flavour(args.flavour, fmi_version=args.fmi_version)
-    except NoNativeFlavour as exc:
-        raise BadInput(str(exc)) from None
+    builtin_fmus(args.flavour, args.fmi_version)  # the flavour and version checked (and the cache built)
     path = export_controller(args.weights, args.vehicle, args.out, flavour=args.flavour, fmi_version=args.fmi_version)
     problems = validate(path)
     print(f"{path}: trained controller of vehicle {args.vehicle}; "
@@ -277,7 +269,7 @@ def _cmd_export_controller(args) -> int:
 
 
 def _cmd_export_ssp(args) -> int:
-    from .fmu_cache import ensure_built
+    from .pipeline import builtin_fmus
     from .scenario import ScenarioError
     from .ssp import export_ssp
     from .weights import load_weights
@@ -291,7 +283,7 @@ def _cmd_export_ssp(args) -> int:
                             "neighbour_sum) have no scalar variables to connect; export the FMI 2.0 FMUs")
     W = load_weights(args.weights, rs.n, rs.fleet.lattice) if args.weights is not None else None
     flavour = rs.model.fmus.flavour
-    fmu_dir = args.fmus or ensure_built(quiet=True, flavour=flavour)
+    fmu_dir = args.fmus or builtin_fmus(flavour)
     path = export_ssp(rs, args.out, fmu_dir, args.phase, W)
     from .ssp import read_ssp_system
 
@@ -304,10 +296,14 @@ def _cmd_compare(args) -> int:
     from .compare import compare_runs
 
     d = compare_runs(args.a, args.b)
-    print(f"{args.a} ({d['engines'][0]}) against {args.b} ({d['engines'][1]}):")
+    print(f"{args.a} ({d['kinds'][0]}) against {args.b} ({d['kinds'][1]}):")
     for k, v in d.items():
-        if isinstance(v, list) and k != "engines":
-            print(f"  {k}: " + ", ".join(f"{x * 100:.2f} %" for x in v) + f"  (max {max(v) * 100:.2f} %)")
+        if not isinstance(v, list) or k in ("engines", "kinds"):
+            continue
+        metres = k.endswith("_m")
+        shown = v if len(v) <= 8 else None  # a large fleet: the largest only (every vehicle's: the returned dict)
+        each = "" if shown is None else ", ".join(f"{x:.3g} m" if metres else f"{x * 100:.2f} %" for x in shown) + "  "
+        print(f"  {k}: {each}(max {max(v):.3g} m)" if metres else f"  {k}: {each}(max {max(v) * 100:.2f} %)")
     return 0
 
 
@@ -332,6 +328,7 @@ def _resolve_scenario(args):
                           interface_type=getattr(args, "interface_type", None),
                           fmi_version=getattr(args, "fmi_version", None), step=args.step, t_learn=args.t_learn,
                           t_exp=args.t_exp, wbar_window=args.window, output_interval=args.output_interval,
+                          series=getattr(args, "series", None),
                           stepping=args.stepping, loop=getattr(args, "loop", None))
 
 
@@ -353,7 +350,7 @@ def _cmd_run_ssp(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .runner import run_scenario
+    from .pipeline import RunSettings, run
     from .scenario import ScenarioError
 
     if args.scenario.endswith(".ssp"):
@@ -362,36 +359,12 @@ def _cmd_run(args) -> int:
                                 "exported from with --interface-type me")
         args.scenario_path = Path(args.scenario)
         return _cmd_run_ssp(args)
-    from .api import check_interface, check_monolithic, load_cosim_models
-
     rs = _resolve_scenario(args)
-    check_interface(rs, args.engine, args.fmus, args.stepping)
-    if args.weights is not None and rs.model.kind == "ablation":
-        raise ScenarioError("the ablation scenario learns both ways itself; it takes no --weights")
     out = args.out or Path("results") / rs.model.name
-    dist = None
-    if args.distributed:
-        from .fmi_master.distributed import Distribution
-
-        if args.engine != "cosim":
-            raise ScenarioError("--distributed runs the co-simulation engine only")
-        from cdl_fmu.slaves.interface import N
-
-        g = rs.fleet.graph
-        dist = Distribution(g.n, g.indptr, g.indices, 2 * N)
-        args.quiet = args.quiet or not dist.root
-    models = None
-    if args.engine == "monolithic":
-        check_monolithic(rs, args.fmus, args.quiet)
-    else:
-        models = load_cosim_models(rs, args.fmus, dist, args.quiet)
-    try:
-        outcome = run_scenario(rs, out, engine=args.engine, weights=args.weights, figures=not args.no_figures,
-                               progress=not args.quiet and sys.stderr.isatty(), models=models, dist=dist)
-    finally:
-        for m in (models or {}).values():
-            m.cleanup()
-    if dist is not None and not dist.root:
+    outcome = run(rs, out, RunSettings(engine=args.engine, weights=args.weights, fmus=args.fmus,
+                                       distributed=args.distributed, figures=not args.no_figures,
+                                       progress=not args.quiet and sys.stderr.isatty(), quiet=args.quiet))
+    if not _is_root():  # a rank other than 0 of a distributed run: rank 0 reports
         return outcome.exit_code
     if outcome.exit_code:
         print(f"cdl-cosim: run incomplete: {outcome.message} (recorded series and metrics.json kept in {out})",
@@ -410,7 +383,9 @@ def _summary(m: dict, out: Path) -> None:
                     f"over {len(xs)} vehicles")
         return "[" + ", ".join(f"{x:.4g}" for x in xs) + "] m"
 
-    print(f"{m['scenario']} ({m['engine']}, step {m['step']:g} s, {m['steps']} steps, {m['wall_time_s']:.1f} s wall)")
+    from .runner import describe
+
+    print(f"{m['scenario']} ({describe(m)}; step {m['step']:g} s, {m['steps']} steps, {m['wall_time_s']:.1f} s wall)")
     for key in ("learning", "learning_noncooperative"):
         if key in m:
             print(f"  {key}: tracking RMS {fmt(m[key]['tracking_rms'])}, weight spread {m[key]['weight_spread']:.3g}")
@@ -422,6 +397,25 @@ def _summary(m: dict, out: Path) -> None:
         print(f"  ablation: no NN / cooperative = {a['no_nn_over_cooperative']:.1f}x, "
               f"non-cooperative / cooperative = {a['noncooperative_over_cooperative']:.1f}x")
     print(f"  outputs in {out}")
+
+
+#: the settings a flag of ``cdl-cosim run`` (and its siblings) sets
+FLAGS = {"engine": "--engine", "weights": "--weights", "fmus": "--fmus", "distributed": "--distributed",
+         "fmus.flavour": "--flavour", "fmus.interface_type": "--interface-type", "fmus.fmi_version": "--fmi-version",
+         "simulation.step": "--step", "simulation.t_learn": "--t-learn", "simulation.t_exp": "--t-exp",
+         "simulation.wbar_window": "--window", "simulation.output_interval": "--output-interval",
+         "simulation.stepping": "--stepping", "simulation.loop": "--loop", "simulation.series": "--series"}
+_KEYS = re.compile(r"\b(simulation\.(?:step|t_learn|t_exp|wbar_window|output_interval|stepping|loop|series))\b(?! \()")
+
+
+def _in_flags(exc: BaseException) -> str:
+    """A bad input's line as the command line says it: a run's settings by their flags (--weights, not weights), and
+    a scenario key a flag also sets with that flag beside it (simulation.wbar_window (--window): ...)."""
+    from .pipeline import SettingError
+
+    if isinstance(exc, SettingError):
+        return exc.render(FLAGS)
+    return _KEYS.sub(lambda m: f"{m.group(1)} ({FLAGS[m.group(1)]})", str(exc))
 
 
 def _is_root() -> bool:
@@ -441,7 +435,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         return args.execute(args)
     except (BadInput, ParameterError) as exc:  # every bad input, and nothing else: one line, exit 2
         if _is_root():  # under mpiexec every rank finds the same problem: one line, from rank 0
-            print(f"cdl-cosim: error: {exc}", file=sys.stderr)
+            print(f"cdl-cosim: error: {_in_flags(exc)}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except KeyboardInterrupt:
         print("cdl-cosim: interrupted", file=sys.stderr)

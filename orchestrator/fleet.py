@@ -107,17 +107,23 @@ def _links(n: int, sensor: bool) -> List[Links]:
 
 
 def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, references: List[Dict[str, float]],
-                    W_learned: Optional[np.ndarray] = None, beta: Optional[float] = None) -> SystemStructure:
+                    W_learned: Optional[np.ndarray] = None, beta: Optional[float] = None,
+                    vehicles: Optional[Sequence[int]] = None, remote=None) -> SystemStructure:
     """The system of one phase of the fleet: every group with the values the master sets (the scenario's
     parameters, the controller's degree, W_bar window, mode and, in experience, its learned weights; the
     observer's and sensor's initial pose), the closed loops and the Laplacian exchange (vertex i:
     ``controller_<i+1>``). Models are named by role: ``plant``, ``observer``, ``controller``, ``reference``,
     ``sensor``. The run records every FMU column of :func:`~cdl_fmu.results.series_columns` and observes the
-    weights W_hat. O(vehicles + edges): every value a column over the vehicles."""
+    weights W_hat. O(vehicles + edges): every value a column over the vehicles.
+
+    ``vehicles`` (0-based, increasing; default all) builds only their part, as a partition of the whole would be
+    (:meth:`~orchestrator.fmi_master.structure.SystemStructure.partition`), with ``remote`` completing the exchange:
+    an MPI rank builds its own vehicles and nothing else."""
     fleet = rs.fleet
     n, g = fleet.n, fleet.graph
     sensor = rs.sensor is not None
-    names = {role: [f"{role}_{i}" for i in range(1, n + 1)] for role in ROLES_IN_ORDER}
+    part = np.arange(n) if vehicles is None else np.asarray(vehicles, dtype=np.int64)
+    names = {role: [f"{role}_{i + 1}" for i in part] for role in ROLES_IN_ORDER}
     plant = columns(rs.plant, n)
     observer = columns(rs.observer, n)
     controller = columns(rs.controller, n)
@@ -134,21 +140,28 @@ def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, re
         W = np.zeros((n, 2 * N)) if W_learned is None else np.asarray(W_learned, dtype=float).reshape(n, 2 * N)
         controller.update({v: W[:, j] for j, v in enumerate(WL_NAMES)})
     keys = list(references[0])
-    ref = np.array([[r[k] for k in keys] for r in references], dtype=float).reshape(n, len(keys))
+    ref = np.array([[references[i][k] for k in keys] for i in part], dtype=float).reshape(len(part), len(keys))
+    if vehicles is not None:  # this part's rows of every column
+        for table in (plant, observer, controller, pose):
+            for k in table:
+                table[k] = table[k][part]
+    m = len(part)
     groups = [Group("plant", "plant", names["plant"], _by_master(PLANT_VARS, plant)),
               Group("observer", "observer", names["observer"], {**_by_master(OBSERVER_VARS, observer), **pose}),
               Group("controller", "controller", names["controller"], _by_master(CONTROLLER_VARS, controller),
-                    strings={"mode": ["learning" if learning else "experience"] * n}),
+                    strings={"mode": ["learning" if learning else "experience"] * m}),
               Group("reference", "reference", names["reference"], {k: ref[:, j] for j, k in enumerate(keys)})]
     if sensor:
-        table = columns([{q: v for q, v in st.items() if q not in SENSOR_INTEGERS} for st in rs.sensor], n)
-        ints = {q: np.array([int(st[q]) for st in rs.sensor], dtype=np.int64) for q in SENSOR_INTEGERS}
+        tables = [rs.sensor[i] for i in part]
+        table = columns([{q: v for q, v in st.items() if q not in SENSOR_INTEGERS} for st in tables], m)
+        ints = {q: np.array([int(st[q]) for st in tables], dtype=np.int64) for q in SENSOR_INTEGERS}
         groups.append(Group("sensor", "sensor", names["sensor"], {**table, **pose}, ints))
     recorded = [("plant", PLANT_OUT)] + ([("sensor", SENSOR_OUT)] if sensor else []) + \
         [("observer", OBSERVER_OUT), ("reference", REFERENCE_OUT), ("controller", CONTROLLER_OUT)]
-    return SystemStructure(groups, _links(n, sensor),
-                           [Exchange("controller", W_NAMES, NSUM_NAMES, g.n, g.indptr, g.indices, g.weights)],
-                           recorded=recorded, observed=[("controller", tuple(W_NAMES))])
+    exchange = Exchange("controller", W_NAMES, NSUM_NAMES, g.n, g.indptr, g.indices, g.weights,
+                        vertices=None if vehicles is None else part, remote=remote)
+    return SystemStructure(groups, _links(m, sensor), [exchange], recorded=recorded,
+                           observed=[("controller", tuple(W_NAMES))])
 
 
 class FleetEvaluation:
@@ -302,10 +315,9 @@ def run_cosim_phase(
     fleet, h, sim = rs.fleet, rs.fleet.step, rs.model.simulation
     local = list(range(fleet.n)) if local is None else list(local)
     K = fleet.steps(duration)
+    part = remote is not None or len(local) < fleet.n  # this process runs only these vehicles (and the halo's sums)
     structure = phase_structure(rs, duration, learning=learning, references=references, W_learned=W_learned,
-                                beta=beta)
-    if remote is not None or len(local) < fleet.n:
-        structure = structure.partition(local, remote)
+                                beta=beta, vehicles=local if part else None, remote=remote)
     sensor = rs.sensor is not None
     keep_at = None if keep is None else np.array([local.index(v) for v in keep], dtype=np.int64)
     kept = local if keep is None else [local[k] for k in keep_at]
@@ -328,5 +340,5 @@ def run_cosim_phase(
             W_bar = ex.group_values("controller", WBAR_NAMES).reshape(len(local), N, 2)
         return PhaseResult(series=memory.series(), W_final=evaluation.W().copy(), W_bar=W_bar,
                            metrics=evaluation.metrics(), steps=k_done, complete=complete, reason=reason,
-                           aborted=aborted)
+                           aborted=aborted, loop=ex.loop)
 

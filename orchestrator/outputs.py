@@ -11,14 +11,18 @@ from typing import List, Optional
 
 import numpy as np
 
+from cdl_fmu.archive import file_mode
+
 from .fmi_master.errors import BadInput
 
-__all__ = ["atomic_path", "csv_rows", "write_csv", "write_json", "write_toml", "read_metrics", "OWN_FILES", "clear_own_outputs"]
+__all__ = ["atomic_path", "csv_rows", "write_csv", "write_parquet", "write_json", "write_toml", "read_metrics",
+           "OWN_FILES", "PHASES", "clear_own_outputs"]
 
+#: the phases whose series a run writes (<phase>.csv or <phase>.parquet)
+PHASES = ("learning", "experience", "learning_noncooperative", "experience_noncooperative", "experience_no_nn")
 #: every file a run writes into its output folder (a re-run replaces these, and only these)
-OWN_FILES = ("metrics.json", "weights.npz", "weights_noncooperative.npz", "scenario.toml", "ssp.csv", "learning.csv",
-             "experience.csv",
-             "learning_noncooperative.csv", "experience_noncooperative.csv", "experience_no_nn.csv")
+OWN_FILES = ("metrics.json", "weights.npz", "weights_noncooperative.npz", "scenario.toml", "ssp.csv",
+             *(f"{p}.{ext}" for p in PHASES for ext in ("csv", "parquet")))
 
 
 def clear_own_outputs(out_dir: Path) -> None:
@@ -28,7 +32,16 @@ def clear_own_outputs(out_dir: Path) -> None:
 
     out_dir = Path(out_dir)
     for name in OWN_FILES:
-        (out_dir / name).unlink(missing_ok=True)
+        p = out_dir / name
+        if p.is_dir() and p.suffix == ".parquet":  # a distributed run's dataset: its ranks' files
+            for part in p.glob("part-*.parquet"):
+                part.unlink()
+            try:
+                p.rmdir()
+            except OSError:
+                pass
+        else:
+            p.unlink(missing_ok=True)
     figures = out_dir / "figures"
     if figures.is_dir():
         for name in FIGURE_FILES:
@@ -41,13 +54,15 @@ def clear_own_outputs(out_dir: Path) -> None:
 
 @contextmanager
 def atomic_path(path: Path):
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds."""
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only if the block succeeds, with the mode a new
+    file gets under the umask."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part" + path.suffix, dir=path.parent)
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, file_mode())  # the umask's mode (mkstemp's is 0600), as any other new file of the user's
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -89,6 +104,22 @@ def write_csv(path: Path, series: dict, rows: Optional[List[str]] = None) -> Non
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(head.getvalue() + "\n")
             f.writelines(line + "\n" for line in lines)
+
+
+def write_parquet(path: Path, series: dict, n: int, sensor: bool) -> None:
+    """A wide series in memory (``time`` and the columns of :func:`cdl_fmu.results.series_columns`) as the Parquet
+    series of :mod:`orchestrator.series` (one row per time and vehicle)."""
+    from cdl_fmu.results import series_columns, vehicle_columns
+
+    from .series import ParquetSeries
+
+    cols = vehicle_columns(sensor)
+    t = series["time"]
+    data = np.column_stack([series[c] for c in series_columns(n, sensor=sensor)]).reshape(len(t), n, len(cols)) \
+        if len(t) else np.zeros((0, n, len(cols)))
+    out = ParquetSeries(path, np.arange(1, n + 1), cols)
+    out.extend(t, data)
+    out.close()
 
 
 def write_json(path: Path, obj) -> None:

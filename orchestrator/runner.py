@@ -15,11 +15,11 @@ from cdl_fmu.monolithic import simulate_phase
 from cdl_fmu.results import PhaseResult
 
 from .fmi_master.errors import BadInput, RunAborted
-from .outputs import clear_own_outputs, write_csv, write_json, write_toml
+from .outputs import clear_own_outputs, write_csv, write_json, write_parquet, write_toml
 from .scenario import ResolvedScenario
 from .weights import load_weights, save_weights
 
-__all__ = ["RunOutcome", "run_scenario", "plan_phases"]
+__all__ = ["RunOutcome", "run_scenario", "plan_phases", "run_kind", "describe"]
 
 
 @dataclass
@@ -62,6 +62,8 @@ class _Progress:
     def __init__(self, total: float, enabled: bool):
         self.bar = None
         self.offset = 0.0
+        self.name = ""
+        self.setup_started = time.perf_counter()
         self.start = time.perf_counter()
         self.last = 0.0
         if enabled:
@@ -72,8 +74,20 @@ class _Progress:
 
     def phase(self, name: str, offset: float):
         self.offset = offset
+        self.name = name
+        self.setup_started = time.perf_counter()
         if self.bar is not None:
             self.bar.set_description(name)
+
+    #: a phase's set-up shows its progress once it has taken this long [s]
+    SETUP_SHOWN_AFTER = 2.0
+
+    def setup(self, done: int, total: int) -> None:
+        """A phase's set-up, ``done`` of ``total`` instances set up and initialised (shown after about 2 s)."""
+        if self.bar is None or time.perf_counter() - self.setup_started < self.SETUP_SHOWN_AFTER:
+            return
+        self.bar.set_description(f"{self.name}: setting up" if done < total else self.name)
+        self.bar.set_postfix_str(f"{done}/{total} instances" if done < total else "")
 
     def __call__(self, t: float):
         if self.bar is None:
@@ -166,7 +180,70 @@ def _phase_inputs(rs: ResolvedScenario, ph: Phase, W_file, W_bars: Dict[str, np.
     return refs, W_file if W_file is not None else W_bars[ph.weights_from]
 
 
-def _run_phase(rs: ResolvedScenario, ph: Phase, refs, W0, engine: str, models, dist, check, bar) -> PhaseResult:
+#: the vehicles a large fleet's figures show (and whose series a Parquet run keeps in memory for them)
+FIGURE_VEHICLES = 16
+
+
+class SeriesPlan:
+    """How a run records its phases' series (:mod:`orchestrator.series`): as CSV, written from memory at a phase's
+    end, or as Parquet, streamed into ``<phase>.parquet`` by every process of the run (one file, or one per rank in
+    a folder), with only the figures' vehicles kept in memory."""
+
+    def __init__(self, rs: ResolvedScenario, out_dir: Path, engine: str, dist=None):
+        from .series import series_format
+
+        self.out_dir, self.dist = Path(out_dir), dist
+        self.format = series_format(rs.model.simulation.series, rs.n)
+        self.stream = self.format == "parquet" and engine == "cosim"
+        self.sensor = rs.sensor is not None
+        n = rs.n
+        self.figure_vehicles = sorted(set(np.linspace(0, n - 1, min(n, FIGURE_VEHICLES)).round().astype(int).tolist()))
+
+    def keep(self, local) -> Optional[list]:
+        """The positions in ``local`` (0-based vehicles of this process) of the vehicles kept in memory (None: all)."""
+        if not self.stream:
+            return None
+        return [k for k, v in enumerate(local) if v in set(self.figure_vehicles)]
+
+    def sink(self, key: str, local):
+        """The Parquet writer of this process's vehicles ``local`` for a phase (None: the series is written from
+        memory)."""
+        if not self.stream:
+            return None
+        from cdl_fmu.results import vehicle_columns
+
+        from .series import ParquetSeries
+
+        path = self.out_dir / f"{key}.parquet"
+        if self.dist is not None:  # a dataset: one file per rank
+            path = path / f"part-{self.dist.rank:05d}.parquet"
+        return ParquetSeries(path, [v + 1 for v in local], vehicle_columns(self.sensor))
+
+
+def _cosim_phase(rs, models, ph, refs, W0, check, bar, plan: SeriesPlan, local=None, remote=None) -> PhaseResult:
+    """One phase of this process's vehicles by co-simulation, its series streamed to the plan's writer (closed
+    whatever the outcome: an interrupted run keeps every row written)."""
+    from .fleet import run_cosim_phase
+
+    local = list(range(rs.n)) if local is None else list(local)
+    sink = plan.sink(ph.key, local)
+    try:
+        return run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
+                               beta=ph.beta, progress=bar, stop=check, setup_progress=bar and bar.setup,
+                               local=local if remote is not None else None, remote=remote, sink=sink,
+                               keep=plan.keep(local))
+    except BaseException:
+        if sink is not None:  # nothing ran (bad input found at set-up): no file
+            sink.discard()
+            sink = None
+        raise
+    finally:
+        if sink is not None:
+            sink.close()
+
+
+def _run_phase(rs: ResolvedScenario, ph: Phase, refs, W0, engine: str, models, dist, check, bar,
+               plan: SeriesPlan) -> PhaseResult:
     """One phase on the chosen engine (rank 0 of a distributed run gets the whole fleet's result); a phase that
     stops early comes back incomplete, with what it recorded."""
     if engine == "monolithic":
@@ -176,11 +253,26 @@ def _run_phase(rs: ResolvedScenario, ph: Phase, refs, W0, engine: str, models, d
                               W0=W0, beta=ph.beta, record_interval=rs.model.simulation.output_interval,
                               progress=bar, stop=check)
     if dist is not None:
-        return _distributed_phase(rs, models, ph, refs, W0, dist, check, bar)
-    from .fleet import run_cosim_phase
+        return _distributed_phase(rs, models, ph, refs, W0, dist, check, bar, plan)
+    return _cosim_phase(rs, models, ph, refs, W0, check, bar, plan)
 
-    return run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
-                           beta=ph.beta, progress=bar, stop=check)
+
+def run_kind(rs: ResolvedScenario, engine: str) -> dict:
+    """What runs a scenario, as metrics.json names it: the engine, and for the co-simulation the FMUs' interface
+    ("cs", "me"), FMI version, flavour, the stepping algorithm and the loop."""
+    if engine != "cosim":
+        return {"engine": engine}
+    fm, sim = rs.model.fmus, rs.model.simulation
+    return {"engine": engine, "interface": fm.interface_type, "fmi_version": fm.fmi_version, "flavour": fm.flavour,
+            "stepping": "rk4" if fm.interface_type == "me" else sim.stepping, "loop": sim.loop}
+
+
+def describe(m: dict) -> str:
+    """A run's kind in a few words, from its metrics.json: "cosim, cs, FMI 2.0, python FMUs, compiled loop"."""
+    if m.get("engine") != "cosim" or "interface" not in m:
+        return str(m.get("engine"))
+    return (f"cosim, {m['interface']}, FMI {m['fmi_version']}.0, {m['flavour']} FMUs, {m['stepping']}, "
+            f"{m['loop']} loop")
 
 
 class _RunRecord:
@@ -188,23 +280,28 @@ class _RunRecord:
     ``metrics.json``. The folder is (re)made only once every input has been checked; a previous run's files
     are replaced, never a user's."""
 
-    def __init__(self, rs: ResolvedScenario, out_dir: Path, engine: str):
-        self.rs, self.out_dir, self.engine = rs, out_dir, engine
+    def __init__(self, rs: ResolvedScenario, out_dir: Path, engine: str, plan: SeriesPlan):
+        self.rs, self.out_dir, self.engine, self.plan = rs, out_dir, engine, plan
         self.created = not out_dir.exists()
         if not self.created:
             clear_own_outputs(out_dir)
         out_dir.mkdir(parents=True, exist_ok=True)
         write_toml(out_dir / "scenario.toml", rs.to_toml_dict())
-        self.metrics: dict = {"scenario": rs.model.name, "engine": engine, "step": rs.fleet.step, "steps": 0,
+        self.metrics: dict = {"scenario": rs.model.name, **run_kind(rs, engine), "step": rs.fleet.step, "steps": 0,
                               "wall_time_s": 0.0, "complete": False, "reason": "running"}
         self.results: Dict[str, PhaseResult] = {}
 
     def phase(self, ph: Phase, res: PhaseResult) -> None:
         """A phase's series and metrics (complete or not); a complete learning phase's weights."""
         self.results[ph.key] = res
+        if res.loop is not None:  # the loop that ran (the interpreted one where the compiled one could not)
+            self.metrics["loop"] = res.loop
         self.metrics["steps"] += res.steps
         self.metrics[ph.key] = _phase_metrics(self.rs, ph, res)
-        write_csv(self.out_dir / f"{ph.key}.csv", res.series, rows=res.csv_rows)
+        if self.plan.format == "csv":
+            write_csv(self.out_dir / f"{ph.key}.csv", res.series, rows=res.csv_rows)
+        elif not self.plan.stream:  # the monolithic engine's Parquet series, from memory
+            write_parquet(self.out_dir / f"{ph.key}.parquet", res.series, self.rs.n, self.plan.sensor)
         if ph.learning and res.complete:
             fleet = self.rs.fleet
             name = "weights.npz" if ph.key == "learning" else f"weights_{ph.key.split('_', 1)[1]}.npz"
@@ -240,14 +337,15 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
     W_file = load_weights(weights, rs.fleet.n, rs.fleet.lattice) if weights is not None else None
     phases = plan_phases(rs, W_file is not None)
     if dist is not None and not dist.root:
-        return _run_worker(rs, phases, W_file, models, dist)
-    record = _RunRecord(rs, Path(out_dir), engine)
+        return _run_worker(rs, phases, W_file, models, dist, SeriesPlan(rs, out_dir, engine, dist))
+    plan = SeriesPlan(rs, out_dir, engine, dist)
+    record = _RunRecord(rs, Path(out_dir), engine, plan)
     bar = _Progress(sum(p.duration for p in phases), progress)
     t_start = time.perf_counter()
     reason, exit_code = "stopped by an unexpected error", 1
     try:
         with StopFlag() as stop:
-            exit_code, reason = _run_phases(rs, phases, W_file, record, engine, models, dist, stop, bar)
+            exit_code, reason = _run_phases(rs, phases, W_file, record, engine, models, dist, stop, bar, plan)
     except BadInput as exc:  # found while instances were set up
         if not record.results:  # nothing was run: exit 2, one line
             reason = None
@@ -285,14 +383,14 @@ def _phase_sequence(rs, phases, W_file, run, shared_W_bar):
     return None, None
 
 
-def _run_phases(rs, phases, W_file, record: _RunRecord, engine, models, dist, stop, bar):
+def _run_phases(rs, phases, W_file, record: _RunRecord, engine, models, dist, stop, bar, plan):
     """Every phase in turn, each recorded as it ends; returns (exit code, reason): (0, "") when all complete."""
     check = stop if dist is None else AgreedStop(stop, dist)
     offsets = dict(zip((ph.key for ph in phases), np.cumsum([0.0] + [ph.duration for ph in phases]).tolist()))
 
     def run(ph, refs, W0):
         bar.phase(ph.key, offsets[ph.key])
-        res = _run_phase(rs, ph, refs, W0, engine, models, dist, check, bar)
+        res = _run_phase(rs, ph, refs, W0, engine, models, dist, check, bar, plan)
         record.phase(ph, res)
         return res
 
@@ -326,64 +424,68 @@ class AgreedStop:
             self.flag(t)
 
 
-def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar):
+def _distributed_phase(rs, models, ph, refs, W0, dist, check, bar, plan):
     """This rank's vehicles of one phase; the whole fleet's result on rank 0, this rank's own elsewhere.
     A failure (not a stop request) on any rank aborts the job with that rank's message."""
-    from .fleet import run_cosim_phase
-
-    local = run_cosim_phase(rs, models, ph.duration, learning=ph.learning, references=refs, W_learned=W0,
-                            beta=ph.beta, progress=bar, stop=check, local=dist.local, remote=dist)
+    local = _cosim_phase(rs, models, ph, refs, W0, check, bar, plan, local=dist.local, remote=dist)
     if local.exit_code not in (0, 130, 143):
         dist.abort(f"{ph.key} phase: {local.reason}")
-    full = _gather_result(dist, local)
+    full = _gather_result(dist, local, csv=plan.format == "csv")
     return full if dist.root else local
 
 
-def _run_worker(rs, phases, W_file, models, dist) -> RunOutcome:
+def _run_worker(rs, phases, W_file, models, dist, plan) -> RunOutcome:
     """A rank other than 0: the same phases on its vehicles, nothing written."""
     check_flag = StopFlag()
     check = AgreedStop(check_flag, dist)
     with check_flag:
         ph, local = _phase_sequence(rs, phases, W_file,
-                                    lambda ph, refs, W0: _distributed_phase(rs, models, ph, refs, W0, dist, check, None),
+                                    lambda ph, refs, W0: _distributed_phase(rs, models, ph, refs, W0, dist, check, None,
+                                                                            plan),
                                     lambda res: dist.comm.bcast(None, root=0))
     if ph is not None:  # a stop request, agreed by every rank (a failure aborted the job)
         return RunOutcome({}, local.exit_code, local.reason)
     return RunOutcome({}, 0, "")
 
 
-def _gather_result(dist, res):
-    """The fleet's PhaseResult on rank 0 (None elsewhere), gathered over a Distribution's communicator. Each rank
-    also formats its own vehicles' columns as CSV rows before the gathering, all ranks at once (the columns of a
-    vehicle block are consecutive in the file): rank 0 then only joins them."""
+def _gather_result(dist, res, csv: bool = True):
+    """The fleet's PhaseResult on rank 0 (None elsewhere), gathered over a Distribution's communicator: the weights
+    and metrics of every vehicle, and the series each rank kept (every vehicle's for a CSV series, the figures' for a
+    Parquet one, which every rank has written itself). For a CSV series each rank also formats its own vehicles'
+    columns as CSV rows before the gathering, all ranks at once (the columns of a vehicle block are consecutive in
+    the file): rank 0 then only joins them."""
     from cdl_fmu.results import series_columns
 
     from .outputs import csv_rows
 
     sensor = any(c.startswith("sensor_") for c in res.series)
-    text = csv_rows([res.series[c] for c in series_columns(dist.n, dist.local, sensor=sensor)])
+    text = csv_rows([res.series[c] for c in series_columns(dist.n, dist.local, sensor=sensor)]) if csv else None
     parts = dist.comm.gather((dist.local, res, text), root=0)
     if not dist.root:
         return None
     n = dist.n
     series = {"time": parts[0][1].series["time"]}
-    for c in series_columns(n, sensor=sensor):
+    kept = sorted({int(c.split(".", 1)[0].rsplit("_", 1)[1]) - 1 for _, p, _ in parts for c in p.series
+                   if c.startswith("plant_")})
+    for c in series_columns(n, kept, sensor=sensor):
         g = int(c.split(".", 1)[0].rsplit("_", 1)[1]) - 1
-        r = int(dist.owner[g])
-        series[c] = parts[r][1].series[c]
+        series[c] = parts[int(dist.owner[g])][1].series[c]
     W_final = np.zeros((n,) + parts[0][1].W_final.shape[1:])
     W_bar = None if parts[0][1].W_bar is None else np.zeros_like(W_final)
-    metrics = {k: [None] * n for k in parts[0][1].metrics}
+    metrics = {k: np.zeros(n) for k in parts[0][1].metrics}
     for local, p, _ in parts:
         W_final[local] = p.W_final
         if W_bar is not None:
             W_bar[local] = p.W_bar
         for k, v in p.metrics.items():
-            for pos, g in enumerate(local):
-                metrics[k][g] = v[pos]
-    texts = [p[2] for p in parts]  # in rank order, which is vehicle order
-    rows = ([",".join(r) for r in zip(*texts)] if all(len(t) == len(series["time"]) for t in texts) else None)
+            metrics[k][local] = v
+    metrics = {k: v.tolist() for k, v in metrics.items()}
+    rows = None
+    if csv:
+        texts = [p[2] for p in parts]  # in rank order, which is vehicle order
+        rows = [",".join(r) for r in zip(*texts)] if all(len(t) == len(series["time"]) for t in texts) else None
     return PhaseResult(series=series, W_final=W_final, W_bar=W_bar, metrics=metrics, csv_rows=rows,
                        steps=min(p.steps for _, p, _ in parts), complete=all(p.complete for _, p, _ in parts),
+                       loop=parts[0][1].loop,
                        reason="; ".join(dict.fromkeys(p.reason for _, p, _ in parts if p.reason)),
                        aborted=next((p.aborted for _, p, _ in parts if p.aborted is not None), None))

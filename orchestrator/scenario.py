@@ -70,6 +70,8 @@ class Simulation(_Strict):
     wbar_window: float = Field(6 * math.pi, gt=0, allow_inf_nan=False,
                                description="W_bar window, ending with learning [s]")
     output_interval: float = Field(0.02, gt=0, allow_inf_nan=False, description="recording interval [s]")
+    series: Literal["auto", "csv", "parquet"] = Field(
+        "auto", description="the series' format: auto (CSV up to 64 vehicles, Parquet above), csv or parquet")
     stepping: Literal["feedthrough", "jacobi"] = "feedthrough"
     loop: Literal["compiled", "interpreted"] = Field(
         "compiled", description="who runs the stepping algorithm: the compiled loop (the interpreted loop where no C "

@@ -115,3 +115,66 @@ def test_the_package_rule_would_see_a_wrong_import(tmp_path):
     init.write_text("from . import calls\nfrom .. import toolchain\nfrom ..native import generated_headers\n")
     found = [n for n, _ in _project_imports(init, "cdl_fmu.fmi_layer")]
     assert found == ["cdl_fmu.fmi_layer.calls", "cdl_fmu.toolchain", "cdl_fmu.native.generated_headers"]
+
+
+def _module_graph():
+    """Every module of ours -> the modules of ours it imports (lazy imports too; ``from package import name`` counts
+    as an import of the submodule when ``name`` is one)."""
+    modules = {}
+    for path in sorted((ROOT / "cdl_fmu").rglob("*.py")) + sorted((ROOT / "orchestrator").rglob("*.py")):
+        modules[".".join(path.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__")] = path
+    graph = {}
+    for module, path in modules.items():
+        targets = set()
+        for name, _ in _project_imports(path, module):
+            while name and name not in modules:  # "pkg.mod.func" -> "pkg.mod"
+                name = name.rpartition(".")[0]
+            if name and name != module:
+                targets.add(name)
+        graph[module] = targets
+    return graph
+
+
+def _cycles(graph, inside):
+    """The import cycles among the modules of one package (``inside(module)``), each as a list of modules."""
+    nodes = [m for m in graph if inside(m)]
+    found, state = [], {}
+
+    def visit(m, stack):
+        state[m] = "open"
+        stack.append(m)
+        for t in sorted(graph[m]):
+            if not inside(t):
+                continue
+            if state.get(t) == "open":
+                found.append(stack[stack.index(t):] + [t])
+            elif t not in state:
+                visit(t, stack)
+        stack.pop()
+        state[m] = "done"
+
+    for m in nodes:
+        if m not in state:
+            visit(m, [])
+    return found
+
+
+def test_no_package_has_an_import_cycle():
+    """Inside each package (the master, the application, the core, the FMI layer, ...) the modules import one another
+    without a cycle, lazy imports included; a package's __init__ (its face) may import its modules."""
+    graph = _module_graph()
+    packages = sorted({m.rpartition(".")[0] for m in graph if "." in m} | {"cdl_fmu", "orchestrator"})
+    wrong = {}
+    for package in packages:
+        def inside(m, p=package):
+            return m.rpartition(".")[0] == p and m != p
+
+        cycles = _cycles(graph, inside)
+        if cycles:
+            wrong[package] = cycles
+    assert not wrong, wrong
+
+
+def test_the_cycle_check_would_see_one():
+    graph = {"p.a": {"p.b"}, "p.b": {"p.c"}, "p.c": {"p.a"}, "p.d": {"p.a"}}
+    assert _cycles(graph, lambda m: m.startswith("p.")) == [["p.a", "p.b", "p.c", "p.a"]]

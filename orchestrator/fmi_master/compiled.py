@@ -454,7 +454,7 @@ class CompiledLoop:
             inst.failed[0] = True
         kind = list(_KIND)[int(self._op_kind[L.fail_op])]
         exc = FmuCallError(inst.name, inst.POINTERS[_ROLE.get(kind, "events")], status, inst.log)
-        raise RunAborted(f"{exc} at t={t:g} s", t) from None
+        raise RunAborted.of(exc, t) from None
 
     def _instance(self, i: int):
         """The instance of global index i (instances are numbered group by group)."""

@@ -61,3 +61,9 @@ class RunAborted(RuntimeError):
 
     def __reduce__(self):  # picklable (a distributed rank's incomplete result carries it to rank 0)
         return RunAborted, (str(self), self.time, self.exit_code)
+
+    @classmethod
+    def of(cls, exc: BaseException, t: float) -> "RunAborted":
+        """A failed FMI call as a run's end: its message with the time, unless the FMU's message names it."""
+        text = str(exc)
+        return cls(text if f"t={t:g}" in text else f"{text} at t={t:g} s", t)

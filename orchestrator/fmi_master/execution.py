@@ -69,6 +69,8 @@ class Execution:
         self.members: Dict[str, List[Instance]] = {}
         self.wiring: Optional[Wiring] = None
         self.progress = progress
+        #: the loop the last run stepped in (the compiled loop, or the interpreted one where it could not run)
+        self.loop: Optional[str] = None
 
     @property
     def instances(self) -> Dict[str, Instance]:
@@ -185,8 +187,10 @@ class Execution:
 
             why = supports(algorithm, observers)
             if why is None:
+                self.loop = "compiled"
                 return CompiledLoop(algorithm, observers).run(steps, h)
             _fallback_note(why)
+        self.loop = "interpreted"
         return run_loop(algorithm, steps, h, observers)
 
     @property

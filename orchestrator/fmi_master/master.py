@@ -582,5 +582,5 @@ def run_loop(algo, steps: int, h: float, observers: Sequence) -> int:
             if k < steps:
                 algo.step(t, h)
     except FmuCallError as exc:
-        raise RunAborted(f"{exc} at t={t:g} s", t) from None
+        raise RunAborted.of(exc, t) from None
     return steps

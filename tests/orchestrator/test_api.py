@@ -75,12 +75,17 @@ def test_any_key_of_the_scenario_file_by_its_dotted_path():
 
 
 def test_impossible_combinations_are_one_line_before_anything_runs():
+    """The same checks as the CLI's, their messages naming the settings (the scenario's keys, the run's keywords),
+    never a command-line flag."""
     s = api.scenario("paper")
-    for kw, needle in (({"interface": "me"}, "--flavour native"), ({"fmi_version": 3}, "--flavour native"),
+    for kw, needle in (({"interface": "me"}, "fmus.flavour native"), ({"fmi_version": 3}, "fmus.flavour native"),
                        ({"engine": "warp"}, "engine 'warp'"),
-                       ({"engine": "monolithic", "flavour": "native"}, "--engine monolithic")):
-        with pytest.raises(BadInput, match=needle):
-            api.run(s, **kw)
+                       ({"engine": "monolithic", "flavour": "native"}, "engine monolithic"),
+                       ({"weights": "w.npz", "s": api.scenario("ablation")}, "takes no weights")):
+        kw = dict(kw)
+        with pytest.raises(BadInput, match=needle) as info:
+            api.run(kw.pop("s", s), **kw)
+        assert "--" not in str(info.value), info.value
     with pytest.raises(BadInput, match="no such scenario file"):
         api.scenario("no/such/file.toml")
 

@@ -11,13 +11,19 @@ pytestmark = pytest.mark.integration
 SHORT = ["--t-learn", "3", "--window", "1.5", "--t-exp", "1", "--quiet", "--no-figures"]
 
 
+#: what metrics.json says produced a run (which differs between the runs compared here; the numbers do not)
+KIND = ("fmi_version", "loop")
+
+
 def _same(a, b):
     files = sorted(a.glob("*.csv")) + sorted(a.glob("*.npz"))
     assert files
     for f in files:
         assert filecmp.cmp(f, b / f.name, shallow=False), f.name
     ma, mb = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
-    assert {k: v for k, v in ma.items() if "time" not in k} == {k: v for k, v in mb.items() if "time" not in k}
+    assert all(k in ma and k in mb for k in KIND)
+    assert {k: v for k, v in ma.items() if "time" not in k and k not in KIND} == \
+        {k: v for k, v in mb.items() if "time" not in k and k not in KIND}
 
 
 @pytest.mark.parametrize("interface", ["cs", "me"])
