@@ -35,7 +35,8 @@ def scenario(name="paper", vehicles=None, **sim):
 def time_cosim(rs, duration, models=None, stepping=None, warm_up=True, loop=None):
     """Wall time per communication step of the stepping loop of a learning phase of the given duration
     (instantiation and initialisation excluded: timed from the end of the first step to the end of the
-    last; the compiled loop reports once a block). A short untimed run comes first: the first run in a process loads the compiled kernels."""
+    last; the compiled loop reports once a block). A short untimed run comes first: the first run in a process
+    loads the compiled kernels."""
     models = models or load_models(rs, quiet=True)
     if warm_up:
         run_cosim_phase(rs, models, 0.1, learning=True, references=rs.reference, algorithm=stepping, loop=loop)

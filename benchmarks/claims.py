@@ -11,8 +11,9 @@ the native FMUs (``--flavour native``), each in its own process with the built-i
 * co-simulation within 10 % of the monolithic engine (tracking RMS of both phases, W_bar);
 * ablation: experience without the NN >= 10x, with non-cooperative weights >= 5x the cooperative RMS;
 * the compiled stepping loop: the paper run with the native FMUs takes at most 2x the monolithic engine's wall
-  time, and with the Python FMUs at most 0.6x the interpreted loop's (``--loop interpreted``); the compiled loop's series
-  and weights are the interpreted loop's bit for bit (every run's own ``wall_time_s``, measured in this invocation);
+  time, and with the Python FMUs at most 0.6x the interpreted loop's (``--loop interpreted``); the compiled
+  loop's series and weights are the interpreted loop's bit for bit (every run's own ``wall_time_s``, measured
+  in this invocation);
 * the native flavour gives the Python flavour's results: tracking RMS and W_bar within 1e-9 relative on the
   paper run and the ablation, the ablation ratios equal to three digits;
 * model exchange (``--flavour native --interface-type me``: the master integrates the FMUs with one RK4) is the
@@ -42,7 +43,8 @@ def run(*args) -> dict:
     r = subprocess.run([sys.executable, "-m", "orchestrator", "run", *map(str, args), "--quiet", "--no-figures"],
                        capture_output=True, text=True, cwd=REPO)
     if r.returncode != 0:
-        raise SystemExit(f"claims: cdl-cosim run {' '.join(map(str, args))} failed ({r.returncode}): {r.stderr[-2000:]}")
+        raise SystemExit(f"claims: cdl-cosim run {' '.join(map(str, args))} failed ({r.returncode}): "
+                         f"{r.stderr[-2000:]}")
     out = Path(args[args.index("--out") + 1])
     print(f"  ran {' '.join(map(str, args))} in {time.perf_counter() - t0:.0f} s", flush=True)
     return json.loads((out / "metrics.json").read_text())
@@ -140,8 +142,8 @@ def main() -> int:
             ("FMI 3.0 vs FMI 2.0, paper run by co-simulation and by model exchange, bit for bit", float(same_fmi3),
              ">=", 1.0),
         ]
-        print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} and {mc2['wall_time_s']:.1f} s (interpreted loop "
-              f"{mcp['wall_time_s']:.1f} and {mcp2['wall_time_s']:.1f} s), "
+        print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} and {mc2['wall_time_s']:.1f} s "
+              f"(interpreted loop {mcp['wall_time_s']:.1f} and {mcp2['wall_time_s']:.1f} s), "
               f"native {mcn['wall_time_s']:.1f} s, monolithic engine {mm['wall_time_s']:.1f} s; model exchange "
               f"{mme['wall_time_s']:.1f} s ({mme['wall_time_s'] / mm['wall_time_s']:.2f}x the monolithic engine)")
         failed = 0
@@ -149,7 +151,8 @@ def main() -> int:
             ok = value < limit if op == "<" else value <= limit if op == "<=" else value >= limit
             failed += not ok
             print(f"{'PASS' if ok else 'FAIL'}  {name}: {value:.4g} (claim {op} {limit:g})")
-        print(f"claims: {'all %d hold' % len(claims) if not failed else '%d of %d do not hold' % (failed, len(claims))}")
+        verdict = f"all {len(claims)} hold" if not failed else f"{failed} of {len(claims)} do not hold"
+        print(f"claims: {verdict}")
         return 1 if failed else 0
 
 

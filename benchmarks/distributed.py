@@ -80,7 +80,8 @@ def _marginal(a, one, dist):
     d2 = min(dist[s2]) - min(dist[s1])
     print(f"twice the time ({s2 * 1.5:g} s simulated): 1 process {min(one[s2]):.2f} s, {a.ranks} ranks "
           f"{min(dist[s2]):.2f} s, speedup {min(one[s2]) / min(dist[s2]):.2f}x")
-    print(f"  the extra {s1 * 1.5:g} s alone: 1 process {d1:.2f} s, {a.ranks} ranks {d2:.2f} s, speedup {d1 / d2:.2f}x; "
+    print(f"  the extra {s1 * 1.5:g} s alone: 1 process {d1:.2f} s, {a.ranks} ranks {d2:.2f} s, "
+          f"speedup {d1 / d2:.2f}x; "
           f"what a run pays once: 1 process {min(one[s1]) - d1:.2f} s, {a.ranks} ranks {min(dist[s1]) - d2:.2f} s")
 
 

@@ -62,9 +62,9 @@ def main():
     best, mono = per_step(a.seconds, a.rounds)
     print("per step: " + ", ".join(f"{fl} FMUs {loop} loop {best[(fl, loop)] * 1e6:.1f} us" for fl, loop in SIDES)
           + f"; monolithic engine {mono * 1e6:.1f} us")
-    print(f"  native compiled / monolithic {best[('native', 'compiled')] / mono:.2f}x; python FMUs compiled / interpreted "
-          f"loop {best[('python', 'compiled')] / best[('python', 'interpreted')]:.2f}x; native FMUs compiled / interpreted loop "
-          f"{best[('native', 'compiled')] / best[('native', 'interpreted')]:.2f}x")
+    print(f"  native compiled / monolithic {best[('native', 'compiled')] / mono:.2f}x; python FMUs compiled / "
+          f"interpreted loop {best[('python', 'compiled')] / best[('python', 'interpreted')]:.2f}x; native FMUs "
+          f"compiled / interpreted loop {best[('native', 'compiled')] / best[('native', 'interpreted')]:.2f}x")
     with tempfile.TemporaryDirectory(prefix="cdl_flavours_") as tmp:
         runs = {side: Path(tmp) / f"{side[0]}-{side[1]}" for side in SIDES}
         m = {side: run("paper", "--flavour", side[0], "--loop", side[1], "--out", out) for side, out in runs.items()}
@@ -76,10 +76,11 @@ def main():
                                                    for fl, loop in SIDES)
           + f"; monolithic engine {mm['wall_time_s']:.1f} s")
     print(f"  native compiled / monolithic {w[('native', 'compiled')] / mm['wall_time_s']:.2f}x (claim <= 2); python "
-          f"FMUs compiled / interpreted loop {w[('python', 'compiled')] / w[('python', 'interpreted')]:.2f}x (claim <= 0.6); "
+          f"FMUs compiled / interpreted loop {w[('python', 'compiled')] / w[('python', 'interpreted')]:.2f}x "
+          f"(claim <= 0.6); "
           f"native FMUs compiled / interpreted loop {w[('native', 'compiled')] / w[('native', 'interpreted')]:.2f}x")
-    print(f"  tracking RMS and W_bar of every run apart from the python FMUs' interpreted-loop run by {gap:.1e} relative "
-          f"at most")
+    print(f"  tracking RMS and W_bar of every run apart from the python FMUs' interpreted-loop run by {gap:.1e} "
+          f"relative at most")
 
 
 if __name__ == "__main__":

@@ -152,7 +152,8 @@ def main():
         for label, *_ in fmus:
             c, p = best.get((label, "C host")), best.get((label, "fmpy"))
             ratio = f"{c / p:.2f}" if c and p else "-"
-            print(f"| {label}{' (with LD_PRELOAD, PYTHONHOME, PYTHONPATH in the C host)' if 'PythonFMU' in label else ''} "
+            env = " (with LD_PRELOAD, PYTHONHOME, PYTHONPATH in the C host)" if "PythonFMU" in label else ""
+            print(f"| {label}{env} "
                   f"| {fmt(c)} | {fmt(p)} | {ratio} | {exits[(label, 'C host')]}; {exits[(label, 'fmpy')]} |")
 
 

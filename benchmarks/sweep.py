@@ -19,7 +19,8 @@ REPO = Path(__file__).resolve().parents[1]
 def sweep(out: Path, jobs: int, t_learn: float) -> float:
     args = [sys.executable, "-m", "orchestrator", "sweep", "pair", "--set", "observer.eps=0.005,0.01,0.02,0.04",
             "--set", "controller.Ku=1,2", "--set", f"simulation.t_learn={t_learn}",
-            "--set", f"simulation.wbar_window={min(1.0, t_learn / 2)}", "--set", "simulation.t_exp=1", "--jobs", str(jobs),
+            "--set", f"simulation.wbar_window={min(1.0, t_learn / 2)}", "--set", "simulation.t_exp=1",
+            "--jobs", str(jobs),
             "--out", str(out), "--quiet"]
     t0 = time.perf_counter()
     r = subprocess.run(args, capture_output=True, text=True, cwd=REPO)

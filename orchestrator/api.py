@@ -12,8 +12,8 @@ time series as arrays.
 A run is the CLI's ``cdl-cosim run``: the same checks, the same engine and the same numbers, bit for bit; with
 ``out=None`` its files go to a temporary folder that is removed once they are read. Bad input (an unknown key, a
 value of the wrong type, an impossible combination) raises the CLI's one-line error, a
-:class:`orchestrator.fmi_master.errors.BadInput` (:class:`~orchestrator.scenario.ScenarioError` and its like); a run that
-stops early raises :class:`RunIncomplete`.
+:class:`orchestrator.fmi_master.errors.BadInput` (:class:`~orchestrator.scenario.ScenarioError` and its like); a run
+that stops early raises :class:`RunIncomplete`.
 """
 from __future__ import annotations
 

@@ -13,8 +13,8 @@ from typing import List, Optional
 
 from cdl_fmu.slaves import FLAVOURS
 
-from .fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
 from .fmi_master.errors import RunAborted
+from .fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
 
 __all__ = ["main"]
 
@@ -134,8 +134,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--vehicles", type=_positive_int, metavar="N", help="fleet size (fleet scenario)")
     r.add_argument("--weights", type=Path, metavar="FILE", help="skip learning: experience from a weights.npz")
     r.add_argument("--fmus", type=Path, metavar="DIR",
-                   help="folder with the FMUs (plant, observer, controller, reference, and the sensor when the scenario "
-                        "has one; default: the build cache)")
+                   help="folder with the FMUs (plant, observer, controller, reference, and the sensor when the "
+                        "scenario has one; default: the build cache)")
     r.add_argument("--flavour", choices=FLAVOURS,
                    help="the built-in FMUs: python (default) or native (overrides the scenario's [fmus] flavour)")
     r.add_argument("--interface-type", choices=("cs", "me"),

@@ -163,7 +163,8 @@ def make_figures(rs, results: dict, out: Path) -> list:
         s = results[key].series
         ids = ids_of(s)
         phase = "learning (controller with weight law)" if key == "learning" else "experience (constant W_bar)"
-        save(f"{prefix}_observer_error", _pair, s, ids, n, ("vehicle_{}.observer_error_v", "vehicle_{}.observer_error_omega"),
+        save(f"{prefix}_observer_error", _pair, s, ids, n,
+             ("vehicle_{}.observer_error_v", "vehicle_{}.observer_error_omega"),
              ("$v - \\hat v$ [m/s]", "$\\omega - \\hat\\omega$ [rad/s]"), f"Observer errors, {phase}")
         save(f"{prefix}_tracking_error", _pair, s, ids, n, ("controller_{}.x_e", "controller_{}.y_e"),
              ("$\\tilde x$ [m]", "$\\tilde y$ [m]"), f"Tracking errors, {phase}")

@@ -66,18 +66,25 @@ class _Progress:
         self.setup_started = time.perf_counter()
         self.start = time.perf_counter()
         self.last = 0.0
+        self.total = round(total, 3)
         if enabled:
             from tqdm import tqdm
 
-            self.bar = tqdm(total=round(total, 3), unit="s sim", dynamic_ncols=True, file=sys.stderr,
-                            bar_format="{l_bar}{bar}| {n:.1f}/{total:.0f} s sim [{elapsed}<{remaining}{postfix}]")
+            self.bar = tqdm(total=self.total, unit="s sim", dynamic_ncols=True, file=sys.stderr,
+                            bar_format="{l_bar}{bar}| {n:.1f}/{total:g} s sim [{elapsed}<{remaining}{postfix}]")
 
     def phase(self, name: str, offset: float):
         self.offset = offset
         self.name = name
         self.setup_started = time.perf_counter()
         if self.bar is not None:
+            self._advance(offset)  # the phases before it are done
             self.bar.set_description(name)
+
+    def _advance(self, now: float) -> None:
+        if now > self.last:
+            self.bar.update(now - self.last)
+            self.last = now
 
     #: a phase's set-up shows its progress once it has taken this long [s]
     SETUP_SHOWN_AFTER = 2.0
@@ -94,13 +101,15 @@ class _Progress:
             return
         now = self.offset + t
         if now - self.last >= 0.25:
-            self.bar.update(now - self.last)
-            self.last = now
+            self._advance(now)
             elapsed = time.perf_counter() - self.start
             self.bar.set_postfix_str(f"RTF {now / elapsed:.2f}" if elapsed > 0 else "")
 
-    def close(self):
+    def close(self, complete: bool = False):
+        """Close the bar, full when the run completed (the last quarter second is shown too)."""
         if self.bar is not None:
+            if complete:
+                self._advance(self.total)
             self.bar.close()
 
 
@@ -200,10 +209,11 @@ class SeriesPlan:
         self.figure_vehicles = sorted(set(np.linspace(0, n - 1, min(n, FIGURE_VEHICLES)).round().astype(int).tolist()))
 
     def keep(self, local) -> Optional[list]:
-        """The positions in ``local`` (0-based vehicles of this process) of the vehicles kept in memory (None: all)."""
+        """The vehicles of ``local`` (0-based, this process's) whose series are kept in memory (None: all)."""
         if not self.stream:
             return None
-        return [k for k, v in enumerate(local) if v in set(self.figure_vehicles)]
+        figures = set(self.figure_vehicles)
+        return [v for v in local if v in figures]
 
     def sink(self, key: str, local):
         """The Parquet writer of this process's vehicles ``local`` for a phase (None: the series is written from
@@ -353,7 +363,7 @@ def run_scenario(rs: ResolvedScenario, out_dir: Path, *, engine: str = "cosim", 
             raise
         exit_code, reason = 1, f"{_failed_phase(phases, record)} phase: {exc}"
     finally:
-        bar.close()
+        bar.close(complete=exit_code == 0)
         if reason is not None:
             record.end(time.perf_counter() - t_start, reason)
     if figures and record.results:

@@ -17,7 +17,14 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
 
 from cdl_fmu.core.fleet import FleetSetup, InitialState, VehicleSetup, whole_steps
-from cdl_fmu.core.graph import Graph, GraphError, check_assumption1, graph_from_adjacency, graph_from_edges, ring_with_chords
+from cdl_fmu.core.graph import (
+    Graph,
+    GraphError,
+    check_assumption1,
+    graph_from_adjacency,
+    graph_from_edges,
+    ring_with_chords,
+)
 from cdl_fmu.core.params import (
     ControllerParams,
     FrictionParams,

@@ -244,7 +244,8 @@ def _ssp_step_and_stop(path: Path):
 
 
 def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", loop: str = "compiled",
-            step: Optional[float] = None, t_stop: Optional[float] = None, output_interval: float = 0.02, progress=None, stop=None):
+            step: Optional[float] = None, t_stop: Optional[float] = None, output_interval: float = 0.02,
+            progress=None, stop=None):
     """Run an SSP archive with our master; write ``ssp.csv`` (every output but the exchange's) and
     ``metrics.json`` into out_dir.
 

@@ -11,7 +11,8 @@ from pathlib import Path
 
 import pytest
 
-__all__ = ["SHORT", "QUICK", "GOOD", "FAULTY", "faulty_scenario", "cli", "assert_bad", "assert_cli_error", "MPIEXEC", "needs_mpi", "mpirun", "start_instance"]
+__all__ = ["SHORT", "QUICK", "GOOD", "FAULTY", "faulty_scenario", "cli", "assert_bad", "assert_cli_error", "MPIEXEC",
+           "needs_mpi", "mpirun", "start_instance"]
 
 #: a short paper-like run: 1 s of learning, a 0.5 s W_bar window, 0.5 s of experience, 2 ms steps
 SHORT = ["--t-learn", "1", "--window", "0.5", "--t-exp", "0.5", "--step", "0.002", "--quiet"]

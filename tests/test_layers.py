@@ -43,7 +43,8 @@ def test_the_master_never_imports_the_application():
 def test_the_rule_would_see_a_lazy_import(tmp_path):
     """The check reads imports inside functions too (the master's lazy imports are where a violation hides)."""
     f = tmp_path / "m.py"
-    f.write_text("def f():\n    from ..scenario import builtin\n    import orchestrator.fleet\n    from .loader import x\n")
+    f.write_text("def f():\n    from ..scenario import builtin\n    import orchestrator.fleet\n"
+                 "    from .loader import x\n")
     assert [n for n, _ in _imports(f)] == ["scenario", "fleet", "fmi_master"]
 
 
@@ -59,8 +60,9 @@ MAY_IMPORT = {
     "cdl_fmu.results": {"cdl_fmu.core", "cdl_fmu.slaves"},
     "cdl_fmu.monolithic": {"cdl_fmu.core", "cdl_fmu.results"},
     "cdl_fmu.build": {"cdl_fmu.slaves", "cdl_fmu.fmi_layer", "cdl_fmu.archive"},
+    "cdl_fmu.variable_tables": {"cdl_fmu.slaves"},
     "cdl_fmu": set(),  # the package's __init__, and any module of cdl_fmu not listed here
-    "orchestrator.fmi_master": {"cdl_fmu.core", "cdl_fmu.toolchain", "cdl_fmu.fmi_layer"},
+    "orchestrator.fmi_master": {"cdl_fmu.toolchain"},
 }
 PACKAGES = sorted(MAY_IMPORT, key=len, reverse=True)
 

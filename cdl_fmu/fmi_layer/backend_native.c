@@ -21,7 +21,7 @@
 #include "layer.h"
 #include "native_model.h"
 
-#define NI(c) ((NativeInst*)(c)->slave)
+#define NI(c) ((NativeInst*)(c)->backend)
 
 int backend_ready(const Model* m, char* err, size_t errn) {
     if (!native_model(m->model)) {
@@ -92,9 +92,9 @@ static const NativeShared* shared_of(Instance* c) {
             return NULL;
         }
     }
-    if (model->me && model->me->nz) {
+    if (model->me && model->me->nx) {
         const char* der = model->me->der_first;
-        if (!find_var(m, T_REAL, der, &sh->der_vr) || sh->der_vr + model->me->nz > nr) {
+        if (!find_var(m, T_REAL, der, &sh->der_vr) || sh->der_vr + model->me->nx > nr) {
             snprintf(err, sizeof err, "%s: the modelDescription has no derivatives '%s' ... that the native "
                      "model %s needs", c->fn, der, model->name);
             layer_log(c, LAYER_ERROR, "logStatusError", err);
@@ -122,7 +122,7 @@ static void native_free(NativeInst* n) {
     free(n->sv);
     free(n->r);
     free(n->iv);
-    free(n->x);
+    free(n->state);
     free(n->aux);
     free(n->failure);
     free(n);
@@ -178,11 +178,11 @@ static NativeInst* native_new(Instance* c) {
     n->r = calloc(n->nr ? n->nr : 1, sizeof(double));
     n->iv = calloc(n->ni ? n->ni : 1, sizeof(int));
     n->sv = calloc(n->ns ? n->ns : 1, sizeof(char*));
-    n->nx = sh->m->nx;
+    n->n_state = sh->m->n_state;
     n->naux = sh->m->naux;
-    n->x = calloc(n->nx ? n->nx : 1, sizeof(double));
+    n->state = calloc(n->n_state ? n->n_state : 1, sizeof(double));
     n->aux = calloc(n->naux ? n->naux : 1, sizeof(double));
-    if (!n->r || !n->iv || !n->sv || !n->x || !n->aux) { native_free(n); return NULL; }
+    if (!n->r || !n->iv || !n->sv || !n->state || !n->aux) { native_free(n); return NULL; }
     for (size_t k = 0; k < n->nr; k++) {
         const VarInfo* v = &m->vars[T_REAL][k];
         if (v->causality && v->start) n->r[k] = strtod(v->start, NULL);
@@ -198,37 +198,37 @@ static NativeInst* native_new(Instance* c) {
     }
     n->me = c->me;
     n->step_limit = INFINITY;
-    n->slave = (Slave){c->name, sh->names, n->r, n->nr, n->flags, sh->computed, sh->inputs, sh->n_inputs,
+    n->protocol = (SlaveProtocol){c->name, sh->names, n->r, n->nr, n->flags, sh->computed, sh->inputs, sh->n_inputs,
                        &n->step_limit, c, protocol_step, protocol_refresh, protocol_refuse};
     NATIVE_DIRTY(n) = 1;
     return n;
 }
 
 LayerStatus backend_create(Instance* c) {
-    c->slave = native_new(c);
-    return c->slave ? LAYER_OK : LAYER_ERROR;
+    c->backend = native_new(c);
+    return c->backend ? LAYER_OK : LAYER_ERROR;
 }
 
 void backend_destroy(Instance* c) {
     native_free(NI(c));
-    c->slave = NULL;
+    c->backend = NULL;
 }
 
 LayerStatus backend_reset(Instance* c) {
     NativeInst* fresh = native_new(c);
     if (!fresh) return LAYER_ERROR;
     native_free(NI(c));
-    c->slave = fresh;
+    c->backend = fresh;
     return LAYER_OK;
 }
 
-int native_resize_state(NativeInst* n, size_t nx) {
-    if (nx == n->nx) return 1;
-    double* x = realloc(n->x, (nx ? nx : 1) * sizeof(double));
-    if (!x) return 0;
-    for (size_t i = n->nx; i < nx; i++) x[i] = 0.0;
-    n->x = x;
-    n->nx = nx;
+int native_resize_state(NativeInst* n, size_t n_state) {
+    if (n_state == n->n_state) return 1;
+    double* state = realloc(n->state, (n_state ? n_state : 1) * sizeof(double));
+    if (!state) return 0;
+    for (size_t i = n->n_state; i < n_state; i++) state[i] = 0.0;
+    n->state = state;
+    n->n_state = n_state;
     return 1;
 }
 
@@ -291,11 +291,11 @@ LayerStatus backend_get(Instance* c, const char* fn, int type, const LayerVr vr[
     NativeInst* n = NI(c);
     switch (type) {
         case T_REAL: {
-            slave_prepare_read(&n->slave, vr, nvr); /* outputs with direct feedthrough follow the inputs */
-            size_t nz = n->m->me ? n->m->me->nz : 0;
-            if (nz && n->flags[SLAVE_INITIALIZED])
+            slave_prepare_read(&n->protocol, vr, nvr); /* outputs with direct feedthrough follow the inputs */
+            size_t nx = n->m->me ? n->m->me->nx : 0;
+            if (nx && n->flags[SLAVE_INITIALIZED])
                 for (size_t i = 0; i < nvr; i++)
-                    if (vr[i] >= n->der_vr && vr[i] < n->der_vr + nz) { /* der(...) at the current values */
+                    if (vr[i] >= n->der_vr && vr[i] < n->der_vr + nx) { /* der(...) at the current values */
                         n->m->me->derivatives(n, &n->r[n->der_vr]);
                         break;
                     }
@@ -323,7 +323,7 @@ LayerStatus backend_set(Instance* c, const char* fn, int type, const LayerVr vr[
     NativeInst* n = NI(c);
     switch (type) {
         case T_REAL:
-            slave_write(&n->slave, vr, nvr, in);
+            slave_write(&n->protocol, vr, nvr, in);
             break;
         case T_INTEGER:
             for (size_t i = 0; i < nvr; i++) n->iv[vr[i]] = ((const int*)in)[i];
@@ -356,15 +356,15 @@ static int uninitialized(Instance* c, const char* fn) {
 LayerStatus backend_do_step(Instance* c, double t, double h, int* completed) {
     NativeInst* n = NI(c);
     if (uninitialized(c, c->fn)) { *completed = -1; return LAYER_ERROR; }
-    *completed = slave_step(&n->slave, t, h) == SLAVE_DONE; /* a refused step stays consistent: LAYER_DISCARD */
+    *completed = slave_step(&n->protocol, t, h) == SLAVE_DONE; /* a refused step stays consistent: LAYER_DISCARD */
     return LAYER_OK;
 }
 
 /* ------------------------------------------------------------------ model exchange */
-static size_t nz_of(const NativeInst* n) { return n->m->me ? n->m->me->nz : 0; }
+static size_t nx_of(const NativeInst* n) { return n->m->me ? n->m->me->nx : 0; }
 static const char* first_nonfinite(Instance* c, const double* x, int der, char* name, size_t n_name);
 
-size_t backend_nx(Instance* c) { return nz_of(NI(c)); }
+size_t backend_nx(Instance* c) { return nx_of(NI(c)); }
 
 LayerStatus backend_set_time(Instance* c, double t) {
     NativeInst* n = NI(c);
@@ -377,7 +377,7 @@ LayerStatus backend_get_states(Instance* c, double* x) {
     NativeInst* n = NI(c);
     char name[300];
     if (uninitialized(c, c->fn)) return LAYER_ERROR;
-    if (nz_of(n)) n->m->me->get_states(n, x);
+    if (nx_of(n)) n->m->me->get_states(n, x);
     if (first_nonfinite(c, x, 0, name, sizeof name)) { /* never a NaN with OK */
         layer_logf(c, LAYER_DISCARD, "%s: %s: the state %s is not finite", c->fn, c->name, name);
         return LAYER_DISCARD;
@@ -385,11 +385,11 @@ LayerStatus backend_get_states(Instance* c, double* x) {
     return LAYER_OK;
 }
 
-/* the name of the first non-finite of x[0..nz) (a state, or with der: its derivative), or NULL */
+/* the name of the first non-finite of x[0..nx) (a state, or with der: its derivative), or NULL */
 static const char* first_nonfinite(Instance* c, const double* x, int der, char* name, size_t n_name) {
     NativeInst* n = NI(c);
-    size_t nz = nz_of(n);
-    for (size_t i = 0; i < nz; i++)
+    size_t nx = nx_of(n);
+    for (size_t i = 0; i < nx; i++)
         if (!isfinite(x[i])) {
             const char* d = c->model->vars[T_REAL][n->der_vr + i].name; /* "der(state)" */
             if (der) snprintf(name, n_name, "%s = %g", d, x[i]);
@@ -407,16 +407,16 @@ LayerStatus backend_set_states(Instance* c, const double* x) {
                    c->name, name);
         return LAYER_DISCARD;
     }
-    if (nz_of(n)) n->m->me->set_states(n, x);
+    if (nx_of(n)) n->m->me->set_states(n, x);
     NATIVE_DIRTY(n) = 1;
     return LAYER_OK;
 }
 
 LayerStatus backend_derivatives(Instance* c, double* dx) {
     NativeInst* n = NI(c);
-    size_t nz = nz_of(n);
+    size_t nx = nx_of(n);
     char name[300];
-    if (!nz) return LAYER_OK;
+    if (!nx) return LAYER_OK;
     if (uninitialized(c, c->fn)) return LAYER_ERROR;
     if (n->m->me->refreshed && NATIVE_DIRTY(n)) {
         n->m->refresh(n);
@@ -428,12 +428,12 @@ LayerStatus backend_derivatives(Instance* c, double* dx) {
                    c->name, name, c->time);
         return LAYER_DISCARD;
     }
-    memcpy(&n->r[n->der_vr], dx, nz * sizeof(double)); /* der(...) as read by fmi2GetReal */
+    memcpy(&n->r[n->der_vr], dx, nx * sizeof(double)); /* der(...) as read by fmi2GetReal */
     return LAYER_OK;
 }
 
 LayerStatus backend_nominals(Instance* c, double* x) {
-    for (size_t i = 0; i < nz_of(NI(c)); i++) x[i] = 1.0;
+    for (size_t i = 0; i < nx_of(NI(c)); i++) x[i] = 1.0;
     return LAYER_OK;
 }
 
@@ -462,10 +462,10 @@ LayerStatus backend_completed_step(Instance* c, int* enter_event) {
 /* ------------------------------------------------------------------ FMU states */
 /* the slave's values and state; the time is the layer's (State.time, State.start_time) */
 typedef struct {
-    double *r, *x;
+    double *r, *state;
     int* iv;
     char** sv;
-    size_t nr, ni, ns, nx;
+    size_t nr, ni, ns, n_state;
     int initialized;
     char* failure;
 } NativeState;
@@ -476,31 +476,31 @@ void backend_state_free(void* state) {
     for (size_t i = 0; i < s->ns; i++) free(s->sv[i]);
     free(s->sv);
     free(s->r);
-    free(s->x);
+    free(s->state);
     free(s->iv);
     free(s->failure);
     free(s);
 }
 
-static NativeState* state_alloc(size_t nr, size_t ni, size_t ns, size_t nx) {
+static NativeState* state_alloc(size_t nr, size_t ni, size_t ns, size_t n_state) {
     NativeState* s = calloc(1, sizeof *s);
     if (!s) return NULL;
-    s->nr = nr; s->ni = ni; s->ns = ns; s->nx = nx;
+    s->nr = nr; s->ni = ni; s->ns = ns; s->n_state = n_state;
     s->r = calloc(nr ? nr : 1, sizeof(double));
-    s->x = calloc(nx ? nx : 1, sizeof(double));
+    s->state = calloc(n_state ? n_state : 1, sizeof(double));
     s->iv = calloc(ni ? ni : 1, sizeof(int));
     s->sv = calloc(ns ? ns : 1, sizeof(char*));
-    if (!s->r || !s->x || !s->iv || !s->sv) { backend_state_free(s); return NULL; }
+    if (!s->r || !s->state || !s->iv || !s->sv) { backend_state_free(s); return NULL; }
     return s;
 }
 
 void* backend_state_get(Instance* c, LayerStatus* st) {
     NativeInst* n = NI(c);
-    NativeState* s = state_alloc(n->nr, n->ni, n->ns, n->nx);
+    NativeState* s = state_alloc(n->nr, n->ni, n->ns, n->n_state);
     *st = LAYER_ERROR;
     if (!s) return NULL;
     memcpy(s->r, n->r, n->nr * sizeof(double));
-    memcpy(s->x, n->x, n->nx * sizeof(double));
+    memcpy(s->state, n->state, n->n_state * sizeof(double));
     memcpy(s->iv, n->iv, n->ni * sizeof(int));
     for (size_t i = 0; i < n->ns; i++)
         if (!(s->sv[i] = layer_strdup(n->sv[i]))) { backend_state_free(s); return NULL; }
@@ -514,7 +514,7 @@ LayerStatus backend_state_set(Instance* c, void* state) {
     NativeInst* n = NI(c);
     NativeState* s = state;
     char msg[MSG_MAX], err[NATIVE_ERR] = "";
-    if (s->nr != n->nr || s->ni != n->ni || s->ns != n->ns || !native_resize_state(n, s->nx)) {
+    if (s->nr != n->nr || s->ni != n->ni || s->ns != n->ns || !native_resize_state(n, s->n_state)) {
         snprintf(msg, sizeof msg, "%s: the FMU state holds %zu values, not %zu", c->name, s->nr, n->nr);
         native_fail(c, msg);
         return LAYER_ERROR;
@@ -526,7 +526,7 @@ LayerStatus backend_state_set(Instance* c, void* state) {
         n->sv[i] = v;
     }
     memcpy(n->r, s->r, n->nr * sizeof(double));
-    memcpy(n->x, s->x, n->nx * sizeof(double));
+    memcpy(n->state, s->state, n->n_state * sizeof(double));
     memcpy(n->iv, s->iv, n->ni * sizeof(int));
     free(n->failure);
     n->failure = s->failure ? layer_strdup(s->failure) : NULL;
@@ -541,7 +541,7 @@ LayerStatus backend_state_set(Instance* c, void* state) {
     return LAYER_OK;
 }
 
-/* serialised: "CDLNAT2\0" | u64 nr, ni, ns, nx | f64 r[nr] | i32 iv[ni] | f64 x[nx] | u32 initialized |
+/* serialised: "CDLNAT2\0" | u64 nr, ni, ns, n_state | f64 r[nr] | i32 iv[ni] | f64 state[n_state] | u32 initialized |
  * f64 start_time | f64 time | per string u32 length, bytes | u32 failure length (0xffffffff: none), bytes. The two
  * times are the layer's (its own header has them too, and restores them): written for the format's sake. */
 static const char NAT_MAGIC[8] = {'C', 'D', 'L', 'N', 'A', 'T', '2', 0};
@@ -549,19 +549,19 @@ static const char NAT_MAGIC[8] = {'C', 'D', 'L', 'N', 'A', 'T', '2', 0};
 LayerStatus backend_state_to_bytes(Instance* c, const State* state, unsigned char** data, size_t* n) {
     (void)c;
     const NativeState* s = state->data;
-    size_t total = 8 + 32 + 8 * s->nr + 4 * s->ni + 8 * s->nx + 4 + 16 + 4;
+    size_t total = 8 + 32 + 8 * s->nr + 4 * s->ni + 8 * s->n_state + 4 + 16 + 4;
     for (size_t i = 0; i < s->ns; i++) total += 4 + strlen(s->sv[i]);
     if (s->failure) total += strlen(s->failure);
     unsigned char* p = malloc(total);
     *data = p;
     *n = 0;
     if (!p) return LAYER_ERROR;
-    uint64_t counts[4] = {s->nr, s->ni, s->ns, s->nx};
+    uint64_t counts[4] = {s->nr, s->ni, s->ns, s->n_state};
     memcpy(p, NAT_MAGIC, 8); p += 8;
     memcpy(p, counts, 32); p += 32;
     memcpy(p, s->r, 8 * s->nr); p += 8 * s->nr;
     for (size_t i = 0; i < s->ni; i++) { int32_t v = s->iv[i]; memcpy(p, &v, 4); p += 4; }
-    memcpy(p, s->x, 8 * s->nx); p += 8 * s->nx;
+    memcpy(p, s->state, 8 * s->n_state); p += 8 * s->n_state;
     uint32_t init = (uint32_t)s->initialized;
     memcpy(p, &init, 4); p += 4;
     memcpy(p, &state->start_time, 8); p += 8;
@@ -594,13 +594,13 @@ void* backend_state_from_bytes(Instance* c, const unsigned char* data, size_t si
         layer_log(c, LAYER_ERROR, "logStatusError", msg);
         return NULL;
     }
-    size_t nx = (size_t)counts[3];
-    if ((size_t)(end - p) < 8 * n->nr + 4 * n->ni + 8 * nx + 20) goto bad;
-    NativeState* s = state_alloc(n->nr, n->ni, n->ns, nx);
+    size_t n_state = (size_t)counts[3];
+    if ((size_t)(end - p) < 8 * n->nr + 4 * n->ni + 8 * n_state + 20) goto bad;
+    NativeState* s = state_alloc(n->nr, n->ni, n->ns, n_state);
     if (!s) return NULL;
     memcpy(s->r, p, 8 * n->nr); p += 8 * n->nr;
     for (size_t i = 0; i < n->ni; i++) { int32_t v; memcpy(&v, p, 4); s->iv[i] = v; p += 4; }
-    memcpy(s->x, p, 8 * nx); p += 8 * nx;
+    memcpy(s->state, p, 8 * n_state); p += 8 * n_state;
     uint32_t init;
     memcpy(&init, p, 4); p += 4;
     s->initialized = init != 0;

@@ -72,11 +72,11 @@ typedef struct {
     VrCache lists; /* the Python lists of the value-reference lists of the last calls (the GIL held to free them) */
     Table table; /* values == NULL: every call goes to the slave */
     FastPath fast;
-    Slave protocol;       /* the slave protocol over the table (with the fast path) */
+    SlaveProtocol protocol;       /* the slave protocol over the table (with the fast path) */
     struct FastCall* now; /* the fast-path call in progress (the protocol's callbacks need it) */
-} PySlave;
+} PyInst;
 
-#define PS(c) ((PySlave*)(c)->slave)
+#define PS(c) ((PyInst*)(c)->backend)
 
 /* ------------------------------------------------------------------ Python errors and logs */
 typedef struct {
@@ -137,7 +137,7 @@ static void take_exception(LogBuf* b, const char* where) {
 
 /* Move the slave's queued log messages into the buffer (GIL held). */
 static void drain_queue(Instance* c, LogBuf* b) {
-    PySlave* ps = PS(c);
+    PyInst* ps = PS(c);
     if (!ps || !ps->log_queue) return;
     Py_ssize_t n = py.PySequence_Size(ps->log_queue);
     if (n <= 0) { if (n < 0) py.PyErr_Clear(); return; }
@@ -433,21 +433,21 @@ static void release_slave(Instance* c) {
 
 /* The slave's Python objects and its record, released (GIL taken here). */
 static void free_slave(Instance* c) {
-    PySlave* ps = PS(c);
+    PyInst* ps = PS(c);
     PyGILState_STATE g = gil_enter();
     if (ps->log_queue) py.Py_DecRef(ps->log_queue);
     if (ps->slave) py.Py_DecRef(ps->slave);
     if (ps->cls) py.Py_DecRef(ps->cls);
     gil_leave(g);
     free(ps);
-    c->slave = NULL;
+    c->backend = NULL;
 }
 
 LayerStatus backend_create(Instance* c) {
-    PySlave* ps = calloc(1, sizeof *ps);
+    PyInst* ps = calloc(1, sizeof *ps);
     if (!ps) return LAYER_ERROR;
     ps->lists.free_value = decref;
-    c->slave = ps;
+    c->backend = ps;
     Call k;
     call_begin(&k, c);
     ps->cls = load_class(c, &k);
@@ -461,7 +461,7 @@ LayerStatus backend_create(Instance* c) {
 }
 
 void backend_destroy(Instance* c) {
-    PySlave* ps = PS(c);
+    PyInst* ps = PS(c);
     if (!ps) return;
     PyGILState_STATE g = gil_enter();
     vrcache_clear(&ps->lists);
@@ -593,10 +593,10 @@ static int fast_protocol_refuse(void* self, int why, double t, double h, const c
 
 /* The slave protocol over the slave's table and fast path (GIL held). */
 static void protocol_attach(Instance* c) {
-    PySlave* ps = PS(c);
+    PyInst* ps = PS(c);
     Table* t = &ps->table;
     FastPath* f = &ps->fast;
-    ps->protocol = (Slave){c->name, NULL, t->values, t->n, t->flags, t->feedthrough, f->inputs, f->n_inputs,
+    ps->protocol = (SlaveProtocol){c->name, NULL, t->values, t->n, t->flags, t->feedthrough, f->inputs, f->n_inputs,
                            f->limit, c, fast_protocol_step, fast_protocol_refresh, fast_protocol_refuse};
 }
 

@@ -129,7 +129,7 @@ Instance* call_instantiate(const char* fn, const char* name, const char* resourc
         layer_instance_free(c);
         return NULL;
     }
-    if (backend_create(c) >= LAYER_ERROR || !c->slave || !layer_register(c)) {
+    if (backend_create(c) >= LAYER_ERROR || !c->backend || !layer_register(c)) {
         backend_destroy(c);
         layer_instance_free(c);
         return NULL;
@@ -208,7 +208,7 @@ LayerStatus call_terminate(Instance* c, const char* fn) {
 
 LayerStatus call_reset(Instance* c) {
     LayerStatus st = backend_reset(c);
-    if (st >= LAYER_ERROR || !c->slave) return to_error(c);
+    if (st >= LAYER_ERROR || !c->backend) return to_error(c);
     c->state = S_INSTANTIATED;
     c->time = 0;
     c->time_known = 0;

@@ -136,7 +136,8 @@ def model_description(md2: bytes) -> Tuple[bytes, List[Array], int]:
     index_vr = {k + 1: int(sv.get("valueReference")) for k, sv in enumerate(variables)}
     array_of_vr = {int(sv.get("valueReference")): a.vr for a in arrays for sv in a.members}
     time_vr = max(int(sv.get("valueReference")) for sv in variables) + 1
-    declared = [int(sv.get("valueReference")) for sv in variables if sv not in {m for a in arrays for m in a.members[1:]}]
+    folded = {m for a in arrays for m in a.members[1:]}  # an array's later elements: declared by its first
+    declared = [int(sv.get("valueReference")) for sv in variables if sv not in folded]
     if len(set(declared)) != len(declared):  # FMI 3.0: unique across all types (FMI 2.0: per type)
         raise ValueError("value references repeat across types; FMI 3.0 needs them unique")
 

@@ -115,7 +115,7 @@ typedef struct Instance {
     int logging_on;
     unsigned long long category_mask; /* enabled categories when logging is on (bit i: category i) */
     Model* model; /* shared with the other instances of the model (layer_model_acquire) */
-    void* slave;  /* the backend's */
+    void* backend; /* the backend's record of the instance (NativeInst, PyInst) */
     FsmState state;
     int visible;
     int me;      /* instantiated for model exchange */
@@ -251,9 +251,9 @@ LayerStatus call_deserialize(Instance* c, const char* fn, const unsigned char* p
  * Each returns the worst status it logged; LAYER_ERROR means the call failed (the layer then puts the
  * instance in its error state). The layer has checked the state machine and the arguments before. */
 int backend_ready(const Model* m, char* err, size_t errn);  /* once per process; 0 with err: unusable */
-LayerStatus backend_create(Instance* c);                      /* c->slave, a fresh slave */
-void backend_destroy(Instance* c);                           /* frees c->slave */
-LayerStatus backend_reset(Instance* c);                       /* a fresh slave in place of c->slave */
+LayerStatus backend_create(Instance* c);                      /* c->backend, a fresh slave */
+void backend_destroy(Instance* c);                           /* frees c->backend */
+LayerStatus backend_reset(Instance* c);                       /* a fresh slave in place of c->backend */
 LayerStatus backend_setup_experiment(Instance* c, int tolerance_defined, double tolerance, double start,
                                     int stop_defined, double stop);
 LayerStatus backend_enter_init(Instance* c);

@@ -8,31 +8,32 @@
 #include "slave.h"
 
 #include <math.h>
+#include <stdint.h>
 #include <stdio.h>
 #include <string.h>
 
 #define MESSAGE_MAX 2048
 
-int slave_needs_refresh(const Slave* s, const unsigned int vr[], size_t n) {
+int slave_needs_refresh(const SlaveProtocol* s, const unsigned int vr[], size_t n) {
     if (!s->flags[SLAVE_DIRTY] || !s->flags[SLAVE_INITIALIZED]) return 0;
     for (size_t i = 0; i < n; i++)
         if (vr[i] < s->nr && s->feedthrough[vr[i]]) return 1;
     return 0;
 }
 
-int slave_prepare_read(Slave* s, const unsigned int vr[], size_t n) {
+int slave_prepare_read(SlaveProtocol* s, const unsigned int vr[], size_t n) {
     if (!slave_needs_refresh(s, vr, n)) return 1;
     if (!s->refresh(s->self)) return 0;
     s->flags[SLAVE_DIRTY] = 0;
     return 1;
 }
 
-void slave_write(Slave* s, const unsigned int vr[], size_t n, const double* in) {
+void slave_write(SlaveProtocol* s, const unsigned int vr[], size_t n, const double* in) {
     for (size_t i = 0; i < n; i++) s->r[vr[i]] = in[i];
     s->flags[SLAVE_DIRTY] = 1;
 }
 
-size_t slave_substeps(const Slave* s, double h, double* dt) {
+size_t slave_substeps(const SlaveProtocol* s, double h, double* dt) {
     double limit = *s->limit;
     *dt = h;
     if (!(h > limit)) return 1;
@@ -41,11 +42,24 @@ size_t slave_substeps(const Slave* s, double h, double* dt) {
     return steps;
 }
 
+/* Whether every one of x[0..n) is finite: its exponent bits are not all ones (an integer test the compiler
+ * vectorises; the values are never read as floats, so the check cannot trap or round). */
+static int all_finite(const double* x, size_t n) {
+    uint64_t bad = 0;
+    for (size_t i = 0; i < n; i++) {
+        uint64_t bits;
+        memcpy(&bits, &x[i], sizeof bits);
+        bad |= (~bits & 0x7ff0000000000000ULL) == 0;
+    }
+    return !bad;
+}
+
 /* "name, name, ..." of the first five of the Real values (or of the inputs) that are not finite; their count */
-static int nonfinite(const Slave* s, int inputs_only, char* out, size_t n) {
+static int nonfinite(const SlaveProtocol* s, int inputs_only, char* out, size_t n) {
+    out[0] = 0;
+    if (!inputs_only && all_finite(s->r, s->nr)) return 0; /* the usual answer, without a name looked at */
     int count = 0;
     size_t m = inputs_only ? s->n_inputs : s->nr;
-    out[0] = 0;
     for (size_t i = 0; i < m && count < 5; i++) {
         size_t k = inputs_only ? (size_t)s->inputs[i] : i;
         if (isfinite(s->r[k]) || (s->names && !s->names[k])) continue;
@@ -55,7 +69,7 @@ static int nonfinite(const Slave* s, int inputs_only, char* out, size_t n) {
     return count;
 }
 
-int slave_step(Slave* s, double t, double h) {
+int slave_step(SlaveProtocol* s, double t, double h) {
     char names[512], msg[MESSAGE_MAX];
     if (s->flags[SLAVE_FAILED]) return s->refuse(s->self, SLAVE_LATCHED, t, h, NULL);
     if (nonfinite(s, 1, names, sizeof names)) {

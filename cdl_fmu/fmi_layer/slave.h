@@ -21,7 +21,7 @@
 /* the flags of a slave's table (one byte each, shared with the Python slave's table) */
 enum { SLAVE_DIRTY = 0, SLAVE_INITIALIZED = 1, SLAVE_FAILED = 2 };
 
-/* why slave_step refuses a step before or after it (Slave.refuse) */
+/* why slave_step refuses a step before or after it (SlaveProtocol.refuse) */
 enum { SLAVE_LATCHED = 1, SLAVE_NONFINITE_INPUT = 2, SLAVE_NONFINITE_AFTER = 3 };
 
 /* the protocol's answers (a substep, a refusal, a step): the step was done; it was refused (the backend recorded
@@ -29,7 +29,7 @@ enum { SLAVE_LATCHED = 1, SLAVE_NONFINITE_INPUT = 2, SLAVE_NONFINITE_AFTER = 3 }
  * takes the step its own way (the Python backend's entry point, which words the cause itself) */
 enum { SLAVE_ERROR = -1, SLAVE_REFUSED = 0, SLAVE_DONE = 1, SLAVE_DEFERRED = 2 };
 
-typedef struct Slave {
+typedef struct SlaveProtocol {
     const char* name;                 /* the instance's, for messages */
     const char* const* names;         /* the Real variables' names by value reference, for messages (NULL: the
                                        * backend words its own) */
@@ -49,17 +49,17 @@ typedef struct Slave {
      * message is the recorded failure's): the backend records or reports it and returns slave_step's answer
      * (SLAVE_REFUSED, SLAVE_ERROR, or SLAVE_DEFERRED for a refusal before the step) */
     int (*refuse)(void* self, int why, double t, double h, const char* message);
-} Slave;
+} SlaveProtocol;
 
 /* Whether reading these value references needs a refresh first (a feedthrough output after an input changed). */
-int slave_needs_refresh(const Slave* s, const unsigned int vr[], size_t n);
+int slave_needs_refresh(const SlaveProtocol* s, const unsigned int vr[], size_t n);
 /* The refresh, if a read of these needs one: 1 done (or none needed), 0 it failed. */
-int slave_prepare_read(Slave* s, const unsigned int vr[], size_t n);
+int slave_prepare_read(SlaveProtocol* s, const unsigned int vr[], size_t n);
 /* Values into the table (an input changed: the feedthrough outputs are computed again when read). */
-void slave_write(Slave* s, const unsigned int vr[], size_t n, const double* in);
+void slave_write(SlaveProtocol* s, const unsigned int vr[], size_t n, const double* in);
 /* The fewest equal substeps of h no longer than the step limit, and their length. */
-size_t slave_substeps(const Slave* s, double h, double* dt);
+size_t slave_substeps(const SlaveProtocol* s, double h, double* dt);
 /* A step from t over h: one of the protocol's answers (see above). */
-int slave_step(Slave* s, double t, double h);
+int slave_step(SlaveProtocol* s, double t, double h);
 
 #endif

@@ -31,10 +31,10 @@
 #define RP(n, k) (&(n)->r[(n)->vr[k]])
 
 /* Each model keeps its internal state and its derived data as a typed struct (Reference-FMUs' ModelData) over the
- * backend's buffers n->x and n->aux (whole doubles). FMU states copy and serialise n->x as it lies in memory, so a
- * state struct fills whole doubles without padding (STATE_IS_DOUBLES) and its serialised form is its fields in
+ * backend's buffers n->state and n->aux (whole doubles). FMU states copy and serialise n->state as it lies in memory, so
+ * a state struct fills whole doubles without padding (STATE_IS_DOUBLES) and its serialised form is its fields in
  * order; the derived data is never copied. */
-#define STATE(T, n) ((T*)(n)->x)
+#define STATE(T, n) ((T*)(n)->state)
 #define AUX(T, n) ((T*)(n)->aux)
 #define DOUBLES(T) ((sizeof(T) + sizeof(double) - 1) / sizeof(double))
 #define STATE_IS_DOUBLES(T) typedef char T##_is_doubles[sizeof(T) % sizeof(double) == 0 ? 1 : -1]
@@ -48,8 +48,8 @@ struct NativeInst;
  * derivatives are the very functions the co-simulation step integrates (cdl_core.c); a host's solver integrates
  * them instead. */
 typedef struct NativeMe {
-    size_t nz;             /* continuous states */
-    const char* der_first; /* the first of the nz derivative variables der(...) (consecutive value references) */
+    size_t nx;             /* continuous states */
+    const char* der_first; /* the first of the nx derivative variables der(...) (consecutive value references) */
     void (*get_states)(const struct NativeInst* n, double* z);
     void (*set_states)(struct NativeInst* n, const double* z);
     /* dz at the current time, states and inputs (after a refresh where refreshed is set) */
@@ -69,8 +69,8 @@ typedef struct NativeInst {
     int* iv;                 /* Integer values, by value reference */
     char** sv;               /* String values, by value reference */
     size_t nr, ni, ns;
-    double* x;               /* the internal state (part of an FMU state) */
-    size_t nx;
+    double* state;           /* the internal state (part of an FMU state) */
+    size_t n_state;
     double* aux;             /* derived from the parameters at initialization (not part of an FMU state) */
     size_t naux;
     unsigned char flags[3];  /* the slave protocol's [SLAVE_DIRTY, SLAVE_INITIALIZED, SLAVE_FAILED] (slave.h) */
@@ -82,13 +82,13 @@ typedef struct NativeInst {
     const struct NativeModel* m;
     const size_t* vr;        /* the model's variables (first value reference of each block), shared by its instances */
     size_t der_vr;           /* model exchange: the first derivative variable's value reference */
-    Slave slave;             /* the slave protocol over the tables (backend_native.c) */
+    SlaveProtocol protocol;  /* the slave protocol over the tables (backend_native.c) */
     double step_limit;       /* solver_step, or inf for a model without one */
 } NativeInst;
 
 typedef struct NativeModel {
     const char* name;  /* the modelName it implements */
-    size_t nx, naux;   /* doubles of internal state and of derived data */
+    size_t n_state, naux; /* doubles of internal state and of derived data */
     /* names of the model's variables, in the order of vr[] (NULL-terminated): see NATIVE_NAME */
     const char* const* vars;
     /* exit of initialization (fresh = 1) or a restored state (fresh = 0: keep x and the outputs): validate
@@ -113,8 +113,8 @@ extern const NativeModel NATIVE_UNICYCLE_PLANT, NATIVE_HIGH_GAIN_OBSERVER, NATIV
 
 /* the models by modelName (NULL: none) */
 const NativeModel* native_model(const char* model_name);
-/* the model's internal state resized to nx doubles (its length may follow a parameter); 0: out of memory */
-int native_resize_state(NativeInst* n, size_t nx);
+/* the model's internal state resized to n_state doubles (its length may follow a parameter); 0: out of memory */
+int native_resize_state(NativeInst* n, size_t n_state);
 /* Python's repr() of a float, for messages that read as the Python flavour's */
 void native_repr(double v, char* out, size_t n);
 /* The Python flavour's checks of a parameter (cdl_fmu/core/params.py), word for word: 1 when it holds, else 0 with

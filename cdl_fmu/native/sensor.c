@@ -117,7 +117,7 @@ static int sensor_init(NativeInst* n, int fresh, char* err, size_t errn) {
     aux->period = R(n, SEN_PERIOD);
     aux->L = (size_t)L;
     if (fresh) {
-        memset(n->x, 0, n->nx * sizeof(double));
+        memset(n->state, 0, n->n_state * sizeof(double));
         cdl_pcg64_seed_sequence((uint32_t)n->iv[n->vr[SEN_SEED]], (uint32_t)n->iv[n->vr[SEN_STREAM]], &x->rng);
         x->t = *n->start_time;
     } else {

@@ -193,8 +193,9 @@ class TableSlave(_PythonFmuSlave):
         The layer steps with ``_step(t, h)`` directly (once per substep no longer than the step limit, t = t0 +
         j dt, as :meth:`do_step` does) when the instance has not failed and every input is finite; it then marks
         the table dirty and checks every value is finite, as :meth:`do_step` does, and calls :meth:`do_step`
-        itself when a check before the step fails (which then reports the cause). A read of a feedthrough output after an input changed calls ``_refresh()`` and clears the
-        dirty flag, as :meth:`get_real` does. An exception from either goes to :meth:`_fast_failed`.
+        itself when a check before the step fails (which then reports the cause). A read of a feedthrough output
+        after an input changed calls ``_refresh()`` and clears the dirty flag, as :meth:`get_real` does. An
+        exception from either goes to :meth:`_fast_failed`.
 
         None (every call goes through the Python entry points) for a slave class that overrides ``do_step``,
         ``get_real``, ``_substeps`` or ``_check_values``: the layer must not step around what it adds."""
@@ -411,7 +412,8 @@ class TableSlave(_PythonFmuSlave):
     def _set_fmu_state(self, state):
         values = np.asarray(state["values"], dtype=float)
         if values.shape != self._values.shape:
-            raise FmuInputError(f"{self.instance_name}: the FMU state holds {values.size} values, not {self._values.size}")
+            raise FmuInputError(f"{self.instance_name}: the FMU state holds {values.size} values, "
+                                f"not {self._values.size}")
         self._values[:] = values  # in place: the slaves' views into the table stay valid
         self._strings = dict(state["strings"])
         self._initialized = bool(state["initialized"])
@@ -450,7 +452,8 @@ class TableSlave(_PythonFmuSlave):
             ud = SubElement(root, "UnitDefinitions")
             for u in units:
                 if u not in UNITS:
-                    raise ValueError(f"{self.modelName}: unit {u!r} has no base units in cdl_fmu.slaves.interface.UNITS")
+                    raise ValueError(f"{self.modelName}: unit {u!r} has no base units in "
+                                     "cdl_fmu.slaves.interface.UNITS")
                 unit = SubElement(ud, "Unit", {"name": u})
                 SubElement(unit, "BaseUnit", {k: str(UNITS[u][k]) for k in BASE_UNITS if UNITS[u].get(k)})
         cats = SubElement(root, "LogCategories")

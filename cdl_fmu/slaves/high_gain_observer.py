@@ -32,8 +32,8 @@ class HighGainObserver(Fmi2Slave):
     def _step(self, t, h):
         if h > self.h_max:
             raise FmuInputError(f"{self.instance_name}: the step h = {h:g} s is beyond the observer's RK4 stability "
-                                f"limit {self.h_max:.3g} s (about 2.6 eps, eps = {self.p.eps:g} s): its estimates would "
-                                "diverge; use a shorter communication step or a larger eps")
+                                f"limit {self.h_max:.3g} s (about 2.6 eps, eps = {self.p.eps:g} s): its estimates "
+                                "would diverge; use a shorter communication step or a larger eps")
         observer_step(self.x_hat, self._pose, self._out, self._op, h)
 
     def _internal_state(self):

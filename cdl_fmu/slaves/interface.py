@@ -11,7 +11,8 @@ import math
 from dataclasses import dataclass
 from typing import Optional, Sequence
 
-__all__ = ["Var", "States", "me_states", "array_vars", "solver_step", "set_by_master", "changed_optional", "UNITS", "BASE_UNITS", "DEFAULT_STEP", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
+__all__ = ["Var", "States", "me_states", "array_vars", "solver_step", "set_by_master", "changed_optional", "UNITS",
+           "BASE_UNITS", "DEFAULT_STEP", "PLANT", "OBSERVER", "CONTROLLER", "REFERENCE", "SENSOR", "BY_ROLE", "N_V",
            "N_OMEGA", "N", "MODES"]
 
 

@@ -16,7 +16,8 @@ _REALS = tuple(v.name for v in VARIABLES if v.causality == "parameter" and v.nam
 class PoseSensor(Fmi2Slave):
     """Pose sensor with Gaussian noise, sample-and-hold, quantization and latency (FMI 2.0 co-simulation)."""
 
-    description = "Pose sensor: Gaussian noise, sampling with hold, quantization and latency, a seeded noise stream per vehicle (CDL)"
+    description = ("Pose sensor: Gaussian noise, sampling with hold, quantization and latency, a seeded noise stream "
+                   "per vehicle (CDL)")
     VARIABLES = VARIABLES
 
     def _initialize(self):

@@ -16,13 +16,14 @@ series and the weights are the same bit for bit:
   (MPI_Start, MPI_Wait), or, where there is none, calls back into Python for them every step.
 
 An FMI status above warning, a non-finite value or an observer's stop raise
-:class:`~orchestrator.fmi_master.master.RunAborted` as in the interpreted loop, after the observers have seen every point
-done. The library is compiled on first use into the cache (``$CDL_FMU_CACHE`` or ``~/.cache/cdl-fmu``);
+:class:`~orchestrator.fmi_master.errors.RunAborted` as in the interpreted loop, after the observers have seen every
+point done. The library is compiled on first use into the cache (``$CDL_FMU_CACHE`` or ``~/.cache/cdl-fmu``);
 :func:`library` is None where no C compiler exists, and the interpreted loop runs instead.
 """
 from __future__ import annotations
 
 import ctypes
+import gc
 import hashlib
 import os
 import subprocess
@@ -83,14 +84,15 @@ class _Exchange(ctypes.Structure):
 class _Me(ctypes.Structure):
     _fields_ = [(f, _P) for f in ("set_time", "set_states", "get_derivs", "completed", "enter_event", "new_discrete",
                                   "enter_cont", "Z", "Zs", "K", "tmp")] + \
-               [("nz", _I64), ("next_event", _P), ("pending", _P), ("clock", _P)]
+               [("nx", _I64), ("next_event", _P), ("pending", _P), ("clock", _P)]
 
 
 class _Loop(ctypes.Structure):
     _fields_ = [("n_instances", _I64), ("components", _P), ("get_real", _P), ("set_real", _P), ("do_step", _P),
                 ("ops", _P), ("program", (_I64 * 2) * 3), ("vr", _P), ("copy_src", _P), ("copy_dst", _P),
                 ("bus", _P), ("bus_len", _I64), ("exchanges", _P), ("n_exchanges", _I64), ("remote", REMOTE_FN),
-                ("py_error", _P), ("py_clear", _P), ("py_check", _P), ("watched", _P), ("n_watched", _I64), ("started", _I64),
+                ("py_error", _P), ("py_clear", _P), ("py_check", _P), ("watched", _P), ("n_watched", _I64),
+                ("started", _I64),
                 ("fail_kind", _I64), ("fail_op", _I64), ("fail_who", _I64), ("fail_status", _I64),
                 ("fail_slot", _I64), ("fail_k", _I64), ("me", _P), ("fmi3", _P)]
 
@@ -194,11 +196,16 @@ class Block:
 
     def values(self, slots, where: Optional[np.ndarray] = None) -> np.ndarray:
         """The bus values at ``slots`` (any shape) at every captured point (or those ``where`` is true):
-        shape (points, *slots.shape)."""
-        cols = self.col[np.asarray(slots)]
+        shape (points, *slots.shape). Slots an observer watches together, in its order, come back as a view of the
+        block's rows (no copy); others are gathered."""
+        slots = np.asarray(slots)
+        cols = self.col[slots]
         if cols.size and cols.min() < 0:  # an observer reads a slot it did not declare in watch()
             raise ValueError("a bus slot that no observer watches was read from a block")
-        rows = self.rows if where is None else self.rows[where]
+        rows = self.rows if where is None or where.all() else self.rows[where]
+        flat = cols.ravel()
+        if flat.size and flat[-1] - flat[0] == flat.size - 1 and (np.diff(flat) == 1).all():
+            return rows[:, flat[0]:flat[-1] + 1].reshape((len(rows),) + slots.shape)
         return rows[:, cols]
 
 
@@ -338,9 +345,15 @@ class CompiledLoop:
         return programs
 
     def _compile_watch(self) -> None:
-        """The bus slots any observer reads, and each slot's column in a block's rows."""
+        """The bus slots any observer reads, in the order the observers give them (each slot once, where first
+        named), and each slot's column in a block's rows."""
         watched = [np.asarray(o.watch(), dtype=np.int64).ravel() for o in self.observers if hasattr(o, "watch")]
-        self.watched = np.unique(np.concatenate(watched)) if watched else np.zeros(0, dtype=np.int64)
+        if watched:
+            every = np.concatenate(watched)
+            _, first = np.unique(every, return_index=True)
+            self.watched = np.ascontiguousarray(every[np.sort(first)])
+        else:
+            self.watched = np.zeros(0, dtype=np.int64)
         self.col = np.full(len(self.w.bus), -1, dtype=np.intp)
         self.col[self.watched] = np.arange(len(self.watched))
 
@@ -373,7 +386,8 @@ class CompiledLoop:
         keep = []
         for e, f in zip(arr, functions):
             width = f.src.shape[1]
-            parts = dict(src=np.ascontiguousarray(f.src, dtype=np.int64), dst=np.ascontiguousarray(f.dst, dtype=np.int64),
+            parts = dict(src=np.ascontiguousarray(f.src, dtype=np.int64),
+                         dst=np.ascontiguousarray(f.dst, dtype=np.int64),
                          indptr=np.ascontiguousarray(f.indptr, dtype=np.int64),
                          indices=np.ascontiguousarray(f.indices, dtype=np.int64),
                          weights=np.ascontiguousarray(f.weights, dtype=np.float64),
@@ -415,6 +429,8 @@ class CompiledLoop:
         wanting = [o for o in self.observers if hasattr(o, "wants")]
         self.L.started = int(self.algo.started)
         k0 = 0
+        collecting = gc.isenabled()
+        gc.disable()  # stepping makes no reference cycles: the collector has nothing to do until the run ends
         try:
             while k0 <= steps:
                 k1 = min(k0 + B, steps + 1)
@@ -435,6 +451,8 @@ class CompiledLoop:
                 k0 = k1
         finally:
             self.algo.started = bool(self.L.started)
+            if collecting:
+                gc.enable()
         return steps
 
     def _raise(self, h: float) -> None:

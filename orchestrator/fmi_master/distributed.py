@@ -4,7 +4,7 @@
 
 * vehicles are split in contiguous blocks, one per rank;
 * a distributed-graph communicator is built from the fleet graph (rank r and s are neighbours when
-  one of r's vehicles is adjacent to one of s's), and each step only the weights of boundary
+  one of r's vehicles is adjacent to one of s's), and each step only the weights of halo
   vehicles travel, by a persistent ``Neighbor_alltoallv`` (MPI 4; the non-blocking call otherwise)
   on buffers allocated once, started as soon as the controllers have stepped and completed when the
   next step needs the sums, so the messages travel while the other instances step; the compiled loop
@@ -34,14 +34,15 @@ class Distribution:
 
     Each rank holds only its part: its vertices' rows and the halo it receives (the rows of the other ranks'
     vertices adjacent to its own), in ``W_full`` (local rows first, in vertex order, then the halo by rank), and
-    sends only its boundary rows. ``row_of(vertices)`` gives the rows of ``W_full`` that hold them.
+    sends only its halo rows. ``row_of(vertices)`` gives the rows of ``W_full`` that hold them.
     """
 
     def __init__(self, n: int, indptr: np.ndarray, indices: np.ndarray, width: int):
         try:
             from mpi4py import MPI
         except ImportError:
-            raise DistributedError("--distributed needs mpi4py and an MPI runtime: pip install 'cdl-fmu[mpi]'") from None
+            raise DistributedError("--distributed needs mpi4py and an MPI runtime: "
+                                   "pip install 'cdl-fmu[mpi]'") from None
         self.MPI = MPI
         comm = MPI.COMM_WORLD
         self.rank, self.size = comm.Get_rank(), comm.Get_size()
@@ -57,7 +58,7 @@ class Distribution:
         lo, hi = int(self.starts[self.rank]), int(bounds[self.rank])
         self.blocks = [list(range(int(a), int(b))) for a, b in zip(self.starts, bounds)]
         self.local: List[int] = list(range(lo, hi))
-        # what each neighbouring rank needs from me, and what I need from it (boundary vertices only)
+        # what each neighbouring rank needs from me, and what I need from it (halo vertices only)
         indptr, indices = np.asarray(indptr, dtype=np.int64), np.asarray(indices, dtype=np.int64)
         rows = np.repeat(np.arange(lo, hi, dtype=np.int64), np.diff(indptr[lo:hi + 1]))
         cols = indices[indptr[lo]:indptr[hi]]
@@ -147,7 +148,7 @@ class Distribution:
 
     # ------------------------------------------------------------------- per step
     def start(self, W_local: np.ndarray) -> None:
-        """Send this rank's boundary weights to the neighbouring ranks and post the receives (returns at
+        """Send this rank's halo weights to the neighbouring ranks and post the receives (returns at
         once: the master steps its other instances meanwhile). Pairs with :meth:`finish`."""
         if self._pending:
             self.finish()

@@ -57,8 +57,15 @@ def _fallback_note(why: str) -> None:
         NOTES.warning("the interpreted stepping loop runs (%s); results are the same, only slower", why)
 
 
+#: instances between two progress reports of a group's set-up
+_TICK = 256
+
+
 class Execution:
     """The instances of one :class:`SystemStructure`, wired to one signal bus."""
+
+    #: the least time between two reports of the set-up's progress [s]
+    PROGRESS_EVERY = 0.25
 
     def __init__(self, structure: SystemStructure, models: Dict[str, FmuModel], interface: str = "cs",
                  progress: Optional[Callable[[int, int], None]] = None):
@@ -97,7 +104,7 @@ class Execution:
             nonlocal done, last
             done += count
             now = time.perf_counter()
-            if self.progress is not None and (now - last > 0.25 or done == total):
+            if self.progress is not None and (now - last > self.PROGRESS_EVERY or done == total):
                 self.progress(done, total)
                 last = now
 
@@ -108,18 +115,22 @@ class Execution:
                 except KeyError:
                     raise InterfaceError(f"{g.name}: no FMU '{g.model}' was loaded for it") from None
                 insts = self.members[g.name] = []
-                for name in g.instances:
+                for k, name in enumerate(g.instances, 1):
                     inst = instance(model, name, self.interface)
                     insts.append(inst)
                     inst.instantiate()
                     inst.setup(0.0)
+                    if k % _TICK == 0:  # values are set below, per group: counted there
+                        tick(_TICK - 1)
                 self._set_values(g, model, insts)
-                tick(len(g))
+                tick(len(g) - (len(g) // _TICK) * (_TICK - 1))
             self.wiring = Wiring(System(s, self.members))
             for g in s.groups:
-                for inst in self.members[g.name]:
+                for k, inst in enumerate(self.members[g.name], 1):
                     inst.exit_init()
-                tick(len(g))
+                    if k % _TICK == 0:
+                        tick(_TICK)
+                tick(len(g) % _TICK)
         except FmuCallError as exc:
             raise InitializationError(str(exc)) from None
         except BadInput:
@@ -178,8 +189,9 @@ class Execution:
         (:mod:`orchestrator.fmi_master.observers`) sees every communication point. Raises RunAborted (the observers
         keep what they saw).
 
-        ``loop``: ``"compiled"`` runs the algorithm's plan in the compiled loop (:mod:`orchestrator.fmi_master.compiled`)
-        where it can (a C compiler, observers that take blocks), else, after one note, in the interpreted loop;
+        ``loop``: ``"compiled"`` runs the algorithm's plan in the compiled loop
+        (:mod:`orchestrator.fmi_master.compiled`) where it can (a C compiler, observers that take blocks), else,
+        after one note, in the interpreted loop;
         ``"interpreted"`` (formerly ``"python"``) always runs the interpreted loop, written in Python
         (:func:`~orchestrator.fmi_master.master.run_loop`). Both give the same results bit for bit."""
         if loop_name(loop) == "compiled":

@@ -46,8 +46,12 @@ def _callbacks2():
     """The FMI 2.0 callbacks every instance shares (fmpy's logger proxy formats the variadic message)."""
     if "fmi2" not in _CALLBACKS:
         from fmpy import calloc, free
-        from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
-                               fmi2CallbackLoggerTYPE)
+        from fmpy.fmi2 import (
+            fmi2CallbackAllocateMemoryTYPE,
+            fmi2CallbackFreeMemoryTYPE,
+            fmi2CallbackFunctions,
+            fmi2CallbackLoggerTYPE,
+        )
 
         def logger(env, instance, status, category, message):
             _record(instance.decode("utf-8", "replace") if instance else "", status,

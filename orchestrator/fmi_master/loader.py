@@ -96,7 +96,8 @@ class FmuModel:
             md = self.model_description
             kind = md.modelExchange if interface == "me" else md.coSimulation
             if kind is None:
-                raise FmuLoadError(f"{self.path}: declares no {'ModelExchange' if interface == 'me' else 'CoSimulation'}")
+                kind_name = "ModelExchange" if interface == "me" else "CoSimulation"
+                raise FmuLoadError(f"{self.path}: declares no {kind_name}")
             folder = fmpy.platform if self.fmi_version == 2 else fmpy.platform_tuple
             binary = self.unzipdir / "binaries" / folder / (kind.modelIdentifier + fmpy.sharedLibraryExtension)
             lib = self._libraries[interface] = library(binary, self.fmi_version)

@@ -93,7 +93,7 @@ typedef struct {
     const int64_t* local_idx;     /* the W_full row of each W_local row */
     int64_t* pending;             /* a started exchange not yet waited for */
     int64_t error;                /* the MPI error code of the call that failed */
-    int64_t waits, wait_ns;       /* MPI_Wait calls and the time spent in them (benchmarks/exchange_wait.py) */
+    int64_t waits, wait_ns;       /* MPI_Wait calls and the time spent in them (benchmarks/neighbour_wait.py) */
 } Mpi;
 
 typedef struct {
@@ -119,8 +119,8 @@ typedef struct {
     const mode_fn* enter_event;
     const new_discrete_fn* new_discrete;
     const mode_fn* enter_cont;
-    double *Z, *Zs, *K, *tmp;     /* the fleet's states, the stage states, the four slopes (4 x nz), scratch */
-    int64_t nz;
+    double *Z, *Zs, *K, *tmp;     /* the fleet's states, the stage states, the four slopes (4 x nx), scratch */
+    int64_t nx;
     double* next_event;           /* per instance: its next time event (inf: none) */
     int64_t* pending;             /* per instance: a step event is due */
     double* clock;                /* the time of the last step's end */
@@ -231,7 +231,7 @@ static int mpi_finish(Exchange* e) {
     return 0;
 }
 
-/* Distribution.start: finish one still pending, then send this process's boundary rows (0, or the MPI error) */
+/* Distribution.start: finish one still pending, then send this process's halo rows (the vehicles a neighbouring rank reads) (0, or the MPI error) */
 static int mpi_start(Exchange* e) {
     Mpi* m = e->mpi;
     int rc = mpi_finish(e);
@@ -333,14 +333,14 @@ static int run_program(Loop* L, int which, double t, double h) {
                                                     (size_t)op->n);
                 break;
             case OP_DERIVS:
-                status = L->me->get_derivs[op->who](L->components[op->who], L->me->K + op->b * L->me->nz + op->a,
+                status = L->me->get_derivs[op->who](L->components[op->who], L->me->K + op->b * L->me->nx + op->a,
                                                     (size_t)op->n);
                 break;
             case OP_STAGE: { /* Zs = Z + c K[s - 1], c = h/2, h/2, h: (c K) first, as rk4_step */
                 Me* me = L->me;
                 const double c = op->a == 3 ? h : 0.5 * h;
-                const double* Kp = me->K + (op->a - 1) * me->nz;
-                for (int64_t i = 0; i < me->nz; i++) {
+                const double* Kp = me->K + (op->a - 1) * me->nx;
+                for (int64_t i = 0; i < me->nx; i++) {
                     me->tmp[i] = Kp[i] * c;
                     me->Zs[i] = me->Z[i] + me->tmp[i];
                 }
@@ -348,12 +348,12 @@ static int run_program(Loop* L, int which, double t, double h) {
             }
             case OP_COMBINE: { /* Z + (h / 6) (K1 + 2 K2 + 2 K3 + K4), in rk4_combine's order */
                 Me* me = L->me;
-                const int64_t nz = me->nz;
+                const int64_t nx = me->nx;
                 const double* K = me->K;
-                for (int64_t i = 0; i < nz; i++) {
-                    double acc = K[i] + 2.0 * K[nz + i];
-                    acc = acc + 2.0 * K[2 * nz + i];
-                    acc = acc + K[3 * nz + i];
+                for (int64_t i = 0; i < nx; i++) {
+                    double acc = K[i] + 2.0 * K[nx + i];
+                    acc = acc + 2.0 * K[2 * nx + i];
+                    acc = acc + K[3 * nx + i];
                     acc = acc * (h / 6.0);
                     me->Z[i] = me->Z[i] + acc;
                 }

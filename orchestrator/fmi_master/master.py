@@ -283,7 +283,7 @@ class Wiring:
     def slot_of(self, ref: str) -> int:
         """The bus slot of one ``"instance.variable"`` (a lookup over the groups: for messages and tests)."""
         inst, _, var = ref.partition(".")
-        for name, lay in self.layouts.items():
+        for lay in self.layouts.values():
             if inst in lay.group.instances and var in lay.pos:
                 return int(lay.slots(var)[lay.group.instances.index(inst)])
         raise KeyError(ref)

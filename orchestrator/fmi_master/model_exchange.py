@@ -15,7 +15,7 @@ fmi2SetContinuousStates on every instance, the outputs read and the inputs set a
 the other inputs), and fmi2GetDerivatives. The step ends at the last stage's time t + h with
 fmi2SetContinuousStates(Z) and fmi2CompletedIntegratorStep on every instance (where the controllers add
 the step to their W_bar window). Time events (the W_bar window's ends, the
-sensor's samples) and step events are handled at the step boundaries: after the communication at t + h,
+sensor's samples) and step events are handled at the communication points: after the communication at t + h,
 each instance with an event due enters event mode, updates its discrete states and returns to
 continuous time, and the communication is done again, so that what changed reaches the other inputs.
 
@@ -46,7 +46,7 @@ STAGE_TIME = {1: 0.5, 2: 0.5, 3: 1.0}
 
 
 def event_due(t: float, next_event: float) -> bool:
-    """Whether a time event at ``next_event`` is due at a step boundary t (reached, up to rounding)."""
+    """Whether a time event at ``next_event`` is due at a communication point t (reached, up to rounding)."""
     return t >= next_event - 1e-9 * max(1.0, abs(next_event))
 
 
@@ -190,7 +190,9 @@ class ModelExchangeRK4(Algorithm):
         if op.kind == "completed":
             out, pending, off = [], self.pending, w.offset[op.group]
             for k, inst in enumerate(members):
-                def complete(t, h, completed=inst.completer(), i=off + k):
+                completer = inst.completer()
+
+                def complete(t, h, completed=completer, i=off + k):
                     pending[i] = completed()
                 out.append(complete)
             return out

@@ -19,6 +19,7 @@ from cdl_fmu.monolithic import fleet_arrays
 from cdl_fmu.results import series_columns
 
 N = 25
+REFERENCE_FIELDS = ("c_x", "c_y", "a_x", "a_y", "phase", "rate")  # ellipse_signals_arrays' order
 
 
 @pytest.fixture(scope="module")
@@ -31,8 +32,8 @@ def fleet():
                                 known=VehicleParams(m=2.0 + 0.2 * i),
                                 observer=ObserverParams(eps=0.01 + 0.002 * i, v_max=1.5),
                                 controller=ControllerParams(Kx=1.0 + 0.1 * i, Gamma=10.0 - i, beta=5.0 + i)))
-    return FleetSetup(vehicles=tuple(veh), references=PAPER_REFERENCES, graph=graph_from_edges(4, [(0, 1), (1, 2), (2, 3)]),
-                      assignment=(0, 1, 2, 3)).validate()
+    return FleetSetup(vehicles=tuple(veh), references=PAPER_REFERENCES,
+                      graph=graph_from_edges(4, [(0, 1), (1, 2), (2, 3)]), assignment=(0, 1, 2, 3)).validate()
 
 
 def _state(seed):
@@ -53,7 +54,7 @@ def _field_by_arrays(fleet, t, z, W_const, learning):
     dz = np.zeros_like(z)
     dxp, dxo, dW = state_views(dz, 4, N)
     for i, v in enumerate(fleet.vehicles):
-        ref = ellipse_signals_arrays(t, *(getattr(fleet.references[i], k) for k in ("c_x", "c_y", "a_x", "a_y", "phase", "rate")))
+        ref = ellipse_signals_arrays(t, *(getattr(fleet.references[i], k) for k in REFERENCE_FIELDS))
         v_hat, w_hat = saturate_estimates(xo[i], v.observer)
         out = input_actual(xp[i, :3], v_hat, w_hat, ref, Wuse[i], v.known, v.controller, mu, fleet.lattice.sigma)
         taus = body_to_wheel(out.tau_bar[0], out.tau_bar[1], v.known)
@@ -61,7 +62,8 @@ def _field_by_arrays(fleet, t, z, W_const, learning):
         dxp[i] = unicycle_rhs(xp[i], tau_bar, v.plant, v.friction)
         dxo[i] = observer_rhs(xo[i], xp[i, :3], v.observer)
         if learning:
-            dW[i] = weight_updating_law(W[i], out.S, out.u_tilde, np.einsum("j,jkl->kl", A[i], W), A[i].sum(), v.controller)
+            dW[i] = weight_updating_law(W[i], out.S, out.u_tilde, np.einsum("j,jkl->kl", A[i], W), A[i].sum(),
+                                        v.controller)
     return dz
 
 
@@ -107,23 +109,26 @@ def test_sample_row_holds_the_recorded_columns(fleet):
     x_e, y_e = np.empty(4), np.empty(4)
     for i, v in enumerate(fleet.vehicles):
         k = i + 1
-        ref = ellipse_signals_arrays(t, *(getattr(fleet.references[i], a) for a in ("c_x", "c_y", "a_x", "a_y", "phase", "rate")))
+        ref = ellipse_signals_arrays(t, *(getattr(fleet.references[i], a) for a in REFERENCE_FIELDS))
         v_hat, w_hat = saturate_estimates(xo[i], v.observer)
         out = input_actual(xp[i, :3], v_hat, w_hat, ref, W[i], v.known, v.controller, mu, fleet.lattice.sigma)
         taus = body_to_wheel(out.tau_bar[0], out.tau_bar[1], v.known)
         H = H_true(xp[i, 3], xp[i, 4], v.plant, v.friction)
-        expected = {f"plant_{k}.x": xp[i, 0], f"plant_{k}.omega": xp[i, 4], f"plant_{k}.H_v": H[0], f"plant_{k}.H_omega": H[1],
-                    f"observer_{k}.v_hat": v_hat, f"observer_{k}.omega_hat": w_hat, f"observer_{k}.theta_hat": xo[i, 0],
-                    f"observer_{k}.p_x_hat": xo[i, 2], f"reference_{k}.x_r": ref[0], f"reference_{k}.omega_r_dot": ref[6],
-                    f"controller_{k}.tau_right": taus[0], f"controller_{k}.tau_left": taus[1], f"controller_{k}.x_e": out.x_e,
-                    f"controller_{k}.theta_e": out.th_e, f"controller_{k}.nn_omega": out.nn[1],
-                    f"controller_{k}.W_hat_norm1_v": np.abs(W[i, :, 0]).sum()}
+        expected = {f"plant_{k}.x": xp[i, 0], f"plant_{k}.omega": xp[i, 4], f"plant_{k}.H_v": H[0],
+                    f"plant_{k}.H_omega": H[1], f"observer_{k}.v_hat": v_hat, f"observer_{k}.omega_hat": w_hat,
+                    f"observer_{k}.theta_hat": xo[i, 0], f"observer_{k}.p_x_hat": xo[i, 2],
+                    f"reference_{k}.x_r": ref[0], f"reference_{k}.omega_r_dot": ref[6],
+                    f"controller_{k}.tau_right": taus[0], f"controller_{k}.tau_left": taus[1],
+                    f"controller_{k}.x_e": out.x_e, f"controller_{k}.theta_e": out.th_e,
+                    f"controller_{k}.nn_omega": out.nn[1], f"controller_{k}.W_hat_norm1_v": np.abs(W[i, :, 0]).sum()}
         for name, value in expected.items():
             assert got[name] == pytest.approx(value, rel=1e-12, abs=1e-13), name
         x_e[i], y_e[i] = out.x_e, out.y_e
     est = saturate_estimates(xo, fleet.vehicles[0].observer)  # v_max and omega_max are the same for all
-    Hs = H_true(xp[:, 3], xp[:, 4], VehicleParams(m=P.vehicle[:, 0], I=P.vehicle[:, 1]), FrictionParams(c_v1=P.friction[:, 0]))
-    sig = evaluation_signals(x_e, y_e, xp[:, 3].copy(), xp[:, 4].copy(), est[0], est[1], Hs[0], Hs[1], W.copy(), mu, fleet.lattice.sigma)
+    Hs = H_true(xp[:, 3], xp[:, 4], VehicleParams(m=P.vehicle[:, 0], I=P.vehicle[:, 1]),
+                FrictionParams(c_v1=P.friction[:, 0]))
+    sig = evaluation_signals(x_e, y_e, xp[:, 3].copy(), xp[:, 4].copy(), est[0], est[1], Hs[0], Hs[1], W.copy(), mu,
+                             fleet.lattice.sigma)
     np.testing.assert_allclose(row[:, ROW_WIDTH - 5:].T, sig, rtol=1e-12, atol=1e-13)
 
 
@@ -135,7 +140,8 @@ def test_advance_accumulates_the_window_and_the_metrics_as_the_python_objects_do
     wbar, ev = WBarAccumulator((4, N, 2), 0.05, 0.25), PhaseEvaluator(4, 0.3)
     ev.t_start = 0.1  # metrics over the last 0.2 s of the 0.3 s
     z = z0.copy()
-    done, covered, added = fleet_advance(z, 0, 300, h, P, W_const, True, wbar.integral, 0.05, 0.25, ev.sumsq, 0.1 - 1e-9)
+    done, covered, added = fleet_advance(z, 0, 300, h, P, W_const, True, wbar.integral, 0.05, 0.25, ev.sumsq,
+                                         0.1 - 1e-9)
     assert done == 300 and covered == pytest.approx(0.2) and added == 201
     # the same by hand: step, window segment, sample
     ref_w, ref_ev, x = WBarAccumulator((4, N, 2), 0.05, 0.25), PhaseEvaluator(4, 0.3), z0.copy()

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-import cdl_fmu.fmi_layer as fmi_layer
+import cdl_fmu.fmi_layer.build as fmi_layer
 import cdl_fmu.toolchain as toolchain
 from orchestrator import fmu_cache
 
@@ -19,8 +19,8 @@ def test_fmu_cache_key_covers_the_layer_and_the_build(tmp_path, monkeypatch):
     shutil.copytree(fmu_cache.PACKAGE_DIR, src, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(fmu_cache, "PACKAGE_DIR", src)
     keys = [fmu_cache._source_hash()]
-    for f in ("fmi_layer/fmi2_layer.c", "fmi_layer/layer.c", "fmi_layer/calls.c", "fmi_layer/slave.c", "fmi_layer/backend_python.c",
-              "fmi_layer/layer.h", "native/cdl_core.c",
+    for f in ("fmi_layer/fmi2_layer.c", "fmi_layer/layer.c", "fmi_layer/calls.c", "fmi_layer/slave.c",
+              "fmi_layer/backend_python.c", "fmi_layer/layer.h", "native/cdl_core.c",
               "fmi_layer/boot.py", "build.py", "archive.py", "core/observer.py", "slaves/base.py"):
         (src / f).write_text((src / f).read_text() + "\n/* edited */\n" if f.endswith((".c", ".h")) else
                              (src / f).read_text() + "\n# edited\n")
@@ -84,7 +84,8 @@ def test_a_native_build_without_mingw_builds_linux64_and_says_win64_was_skipped(
 
 
 @pytest.mark.parametrize("missing, says", [(("aarch64-linux",), "aarch64-linux skipped"),
-                                           (("x86_64-windows", "aarch64-linux"), "x86_64-windows, aarch64-linux skipped")],
+                                           (("x86_64-windows", "aarch64-linux"),
+                                            "x86_64-windows, aarch64-linux skipped")],
                          ids=["aarch64", "aarch64-and-mingw"])
 def test_an_fmi3_build_without_cross_compilers_says_so_in_one_line(tmp_path, monkeypatch, capsys, missing, says):
     """One line, whichever cross compilers are missing (a bare machine has neither mingw-w64 nor aarch64's), naming
@@ -119,7 +120,8 @@ def test_unknown_flavours_and_missing_native_models_are_one_line(tmp_path):
 
 #: the compilers of the FMUs' binaries (and of the compiled loop, on the master's machine), with the Debian package
 #: that brings each cross compiler
-COMPILERS = {"cc": None, "x86_64-w64-mingw32-gcc": "gcc-mingw-w64-x86-64", "aarch64-linux-gnu-gcc": "gcc-aarch64-linux-gnu"}
+COMPILERS = {"cc": None, "x86_64-w64-mingw32-gcc": "gcc-mingw-w64-x86-64",
+             "aarch64-linux-gnu-gcc": "gcc-aarch64-linux-gnu"}
 
 
 @pytest.mark.parametrize("compiler", list(COMPILERS))
@@ -129,7 +131,7 @@ def test_every_c_source_compiles_without_a_warning(tmp_path, compiler):
     gcc, mingw-w64 and the aarch64 cross compiler (the Python backend is Linux's only)."""
     import fmpy
 
-    from cdl_fmu.fmi_layer import CFLAGS, NATIVE_CFLAGS, NATIVE_SOURCES3, PYTHON_SOURCES
+    from cdl_fmu.fmi_layer.build import CFLAGS, NATIVE_CFLAGS, NATIVE_SOURCES3, PYTHON_SOURCES
     from cdl_fmu.native import generated_headers
     from orchestrator.fmi_master.compiled import SOURCE as LOOP
 

@@ -181,8 +181,8 @@ def test_a_wrong_token_or_resource_path_is_refused_with_a_line(fmus3, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     lines = r.stdout.strip().splitlines()
     assert lines[:2] == ["Exception", "Exception"], lines
-    assert lines[2].startswith("fmi3InstantiateCoSimulation: instantiationToken '{00000000-0000-0000-0000-000000000000}' "
-                               "is not this FMU's"), lines
+    assert lines[2].startswith("fmi3InstantiateCoSimulation: instantiationToken "
+                               "'{00000000-0000-0000-0000-000000000000}' is not this FMU's"), lines
     assert lines[3].startswith("fmi3InstantiateCoSimulation: the resource location '/") and \
         lines[3].endswith("/resources/' is not a folder"), lines
 

@@ -1,5 +1,5 @@
-"""The compiled stepping loop (orchestrator/fmi_master/compiled.py, loop.c) against the interpreted loop, the readable reference:
-the same series, weights and metrics bit for bit for both flavours and both stepping algorithms, the same
+"""The compiled stepping loop (orchestrator/fmi_master/compiled.py, loop.c) against the interpreted loop, the readable
+reference: the same series, weights and metrics bit for bit for both flavours and both stepping algorithms, the same
 aborts, a stop within a block, and the interpreted loop where no compiler exists."""
 import numpy as np
 import pytest
@@ -112,8 +112,8 @@ def test_without_a_compiler_the_python_loop_runs_after_one_line(fmu_cache, monke
     monkeypatch.setattr(compiled, "_load", lambda: (None, "no C compiler found (set CC)"))
     slow = run_cosim_phase(rs, models, 0.2, learning=True, references=rs.reference)
     err = capsys.readouterr().err.strip().splitlines()
-    assert err == ["cdl-cosim: the interpreted stepping loop runs (no C compiler found (set CC)); results are the same, "
-                   "only slower"]
+    assert err == ["cdl-cosim: the interpreted stepping loop runs (no C compiler found (set CC)); results are the "
+                   "same, only slower"]
     _assert_same(slow, fast)
 
 

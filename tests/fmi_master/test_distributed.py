@@ -128,7 +128,8 @@ def test_the_compiled_loops_mpi_halves_in_c_equal_the_python_halves(tmp_path, fm
     script.write_text(HALVES)
     probe = subprocess.run([MPIEXEC, "-n", "2", sys.executable, "-c",
                             "from cdl_fmu.core.graph import graph_from_edges, ring; "
-                            "from orchestrator.fmi_master.distributed import Distribution; g = graph_from_edges(4, ring(4)); "
+                            "from orchestrator.fmi_master.distributed import Distribution; "
+                            "g = graph_from_edges(4, ring(4)); "
                             "print(Distribution(g.n, g.indptr, g.indices, 3).native_halves() is not None)"],
                            capture_output=True, text=True, timeout=120)
     assert probe.returncode == 0 and probe.stdout.count("True") == 2, (probe.stdout, probe.stderr)

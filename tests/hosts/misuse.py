@@ -421,7 +421,8 @@ def case_guid_and_type(d, w):
         p.free(c)
     c = p.f["fmi2Instantiate"](b"me", 7, p.md.guid.encode(), p.uri().encode(), ctypes.byref(CALLBACKS), 0, 1)
     assert not c  # neither interface
-    c = p.f["fmi2Instantiate"](b"", fmi2CoSimulation, p.md.guid.encode(), p.uri().encode(), ctypes.byref(CALLBACKS), 0, 1)
+    c = p.f["fmi2Instantiate"](b"", fmi2CoSimulation, p.md.guid.encode(), p.uri().encode(), ctypes.byref(CALLBACKS),
+                               0, 1)
     assert not c  # an empty instance name
     p.works()
 

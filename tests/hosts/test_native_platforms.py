@@ -1,6 +1,6 @@
 """The native FMUs on every platform a user has: win64 (cross-compiled with mingw-w64, run here under wine by a
-win64 build of the C test host), and sources/ that a tool compiles itself (fmpy's own build support), judged by the processes'
-exits and their numbers against the linux64 binary."""
+win64 build of the C test host), and sources/ that a tool compiles itself (fmpy's own build support), judged by the
+processes' exits and their numbers against the linux64 binary."""
 import re
 import shutil
 import subprocess

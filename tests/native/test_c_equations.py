@@ -103,8 +103,8 @@ def test_controller_outputs(lib, trial):
     S_a, u_a, out_a = np.zeros(N), np.zeros(2), np.zeros(7)
     K.controller_outputs(pose, est, ref, W, mv, mw, lat.sigma, vp, cp, S_a, u_a, out_a)
     S_b, u_b, out_b = np.zeros(N), np.zeros(2), np.zeros(7)
-    lib.cdl_controller_outputs(p(pose), p(est), p(ref), p(W), p(mv), p(mw), ctypes.c_size_t(N), ctypes.c_double(lat.sigma),
-                           p(vp), p(cp), p(S_b), p(u_b), p(out_b))
+    lib.cdl_controller_outputs(p(pose), p(est), p(ref), p(W), p(mv), p(mw), ctypes.c_size_t(N),
+                               ctypes.c_double(lat.sigma), p(vp), p(cp), p(S_b), p(u_b), p(out_b))
     close(S_b, S_a)
     close(u_b, u_a)
     close(out_b, out_a, rtol=1e-11, atol=1e-13)  # sums of terms of opposite sign: relative to the terms
@@ -132,7 +132,8 @@ def test_controller_learn(lib, trial):
 
 
 def test_rbf_centres(lib):
-    for lat in (LatticeParams(), LatticeParams(3, 4, -1.0, 2.5, 0.1, 3.3, 0.5), LatticeParams(1, 2, 0.3, 0.3, 0.0, 1.0)):
+    lattices = (LatticeParams(), LatticeParams(3, 4, -1.0, 2.5, 0.1, 3.3, 0.5), LatticeParams(1, 2, 0.3, 0.3, 0.0, 1.0))
+    for lat in lattices:
         n = lat.N
         mv, mw = np.zeros(n), np.zeros(n)
         lib.cdl_centres(ctypes.c_int(lat.n_v), ctypes.c_int(lat.n_omega), ctypes.c_double(lat.v_min),

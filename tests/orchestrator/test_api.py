@@ -96,3 +96,20 @@ def test_a_sweep_from_python(tmp_path, native_fmus):
     assert r.out is None and len(r.table) == 2
     assert list(r.table["controller.Kx"]) == [1.0, 2.0]
     assert np.isfinite(r.table["learning_tracking_rms_max"]).all()
+
+
+def test_a_long_set_up_shows_its_progress(native_fmus, monkeypatch, capsys):
+    """A phase whose set-up takes long (here: any, the thresholds set to 0 s) shows "setting up" with the instances
+    set up and initialised so far on the progress bar, then the bar runs on over simulated time, to its end."""
+    from orchestrator import runner
+    from orchestrator.fmi_master.execution import Execution
+
+    monkeypatch.setattr(runner._Progress, "SETUP_SHOWN_AFTER", 0.0)
+    monkeypatch.setattr(Execution, "PROGRESS_EVERY", -1.0)
+    s = api.scenario("fleet").set({"simulation.t_learn": 0.2, "simulation.wbar_window": 0.1,
+                                   "simulation.t_exp": 0.1})
+    api.run(s, flavour="native", progress=True)
+    err = capsys.readouterr().err
+    assert "learning: setting up" in err and "/128 instances" in err, err[-2000:]  # 16 vehicles, 4 FMUs, 2 passes
+    assert "experience: setting up" in err
+    assert "experience: 100%" in err and "0.3/0.3 s sim" in err, err[-500:]

@@ -255,3 +255,41 @@ sys.exit(rc)
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     assert json.loads((tmp_path / "m" / "metrics.json").read_text())["complete"] is True
+
+
+def test_a_scenario_error_from_a_flag_names_the_flag(tmp_path):
+    """A scenario key a flag set is named with the flag beside it: `--t-learn 10` makes the paper's window too long,
+    and the line names `simulation.wbar_window` and `--window`; a learning phase off the step names `--t-learn`."""
+    r = cli("run", "paper", "--t-learn", "10", "--out", tmp_path / "o")
+    assert_cli_error(r, "simulation.wbar_window (--window)", "longer than the learning phase (10 s)")
+    r = cli("run", "pair", "--step", "0.003", "--out", tmp_path / "o")
+    assert_cli_error(r, "simulation.t_learn (--t-learn)", "not a multiple of the step 0.003 s")
+    assert not (tmp_path / "o").exists()
+
+
+def test_every_run_names_what_produced_it(tmp_path, native_fmus, native3_fmus):
+    """The printed summary's first line, metrics.json and compare name the engine, the interface, the FMI version,
+    the flavour, the stepping and the loop: a model-exchange run never calls itself co-simulation."""
+    quick = ("--t-learn", "0.2", "--window", "0.1", "--t-exp", "0.1", "--quiet", "--no-figures")
+    runs = {
+        "me3": (("--flavour", "native", "--interface-type", "me", "--fmi-version", "3", "--loop", "interpreted"),
+                "pair (cosim, me, FMI 3.0, native FMUs, rk4, interpreted loop; step 0.001 s, 300 steps",
+                dict(engine="cosim", interface="me", fmi_version=3, flavour="native", stepping="rk4",
+                     loop="interpreted")),
+        "cs2": (("--stepping", "jacobi"),
+                "pair (cosim, cs, FMI 2.0, python FMUs, jacobi, compiled loop; step 0.001 s, 300 steps",
+                dict(engine="cosim", interface="cs", fmi_version=2, flavour="python", stepping="jacobi",
+                     loop="compiled")),
+        "mono": (("--engine", "monolithic"), "pair (monolithic; step 0.001 s, 300 steps", dict(engine="monolithic")),
+    }
+    for name, (args, summary, kind) in runs.items():
+        r = cli("run", "pair", "--out", tmp_path / name, *quick, *args)
+        assert r.returncode == 0, r.stderr
+        assert r.stdout.splitlines()[0].startswith(summary), r.stdout
+        m = json.loads((tmp_path / name / "metrics.json").read_text())
+        assert m["scenario"] == "pair" and {k: m.get(k) for k in kind} == kind, m
+        assert not {"interface", "fmi_version", "flavour", "stepping", "loop"} - set(m) or name == "mono"
+    r = cli("compare", tmp_path / "me3", tmp_path / "mono")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.splitlines()[0] == (f"{tmp_path / 'me3'} (cosim, me, FMI 3.0, native FMUs, rk4, interpreted loop) "
+                                        f"against {tmp_path / 'mono'} (monolithic):"), r.stdout

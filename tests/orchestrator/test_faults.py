@@ -1,5 +1,6 @@
 """Faults mid-run and FMU files that are wrong: real faulty FMUs, real subprocesses, real signals."""
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -50,6 +51,7 @@ def test_faulty_plant_stops_the_run_within_a_step(tmp_path, faulty, fault, needl
     m, rows = _assert_incomplete(out, r, "plant_1", needle)
     assert rows[-1, 0] <= 0.05 + 0.002 + 1e-9  # stopped within one step of the fault
     assert "t=0.05" in m["reason"] or "t=0.052" in m["reason"]
+    assert len(re.findall(r"\bt=", m["reason"])) == 1, m["reason"]  # the time named once
 
 
 def test_both_loops_abort_with_the_same_message(tmp_path, faulty):

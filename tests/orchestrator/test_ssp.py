@@ -70,8 +70,8 @@ def test_libcosim_runs_the_exported_ssp(ssp, tmp_path):
     ``python benchmarks/peer.py`` measures 0.6 mm and 2.0 % (relative L2 of W_hat) after 10 s; the
     test allows C h with C = 2.5 m/s, and 5 %.
     """
-    libcosim = pytest.importorskip("libcosimpy.CosimExecution",
-                                   reason="needs libcosimpy (pip install 'cdl-fmu[interop]'; binary wheels: Linux x86_64)")
+    libcosim = pytest.importorskip("libcosimpy.CosimExecution", reason="needs libcosimpy "
+                                   "(pip install 'cdl-fmu[interop]'; binary wheels: Linux x86_64)")
     from libcosimpy.CosimObserver import CosimObserver
 
     ex = libcosim.CosimExecution.from_ssp_file(str(ssp), step_size=int(1e6))
@@ -113,7 +113,8 @@ def test_bad_ssp_files(tmp_path, ssp):
         return p
 
     cases = {
-        "schema": (variant("schema.ssp", **{"SystemStructure.ssd": ssd.replace("<ssd:Elements>", "<ssd:Bogus/><ssd:Elements>", 1)}),
+        "schema": (variant("schema.ssp", **{"SystemStructure.ssd": ssd.replace("<ssd:Elements>",
+                                                                               "<ssd:Bogus/><ssd:Elements>", 1)}),
                    "SystemStructure.ssd"),
         "missing_fmu": (variant("missing.ssp", **{"resources/HighGainObserver.fmu": None}), "missing FMU"),
         "unconnected": (variant("unconn.ssp", **{"SystemStructure.ssd": ssd.replace(
@@ -165,7 +166,8 @@ def test_ssp_round_trip_gives_the_same_system_structure(tmp_path, fmu_cache, pha
     back = read_ssp_structure(out)
     want = ssp_structure(rs, phase, W)
     assert back == want
-    assert back.step == rs.fleet.step and back.stop_time == (rs.fleet.t_learn if phase == "learning" else rs.fleet.t_exp)
+    assert back.step == rs.fleet.step
+    assert back.stop_time == (rs.fleet.t_learn if phase == "learning" else rs.fleet.t_exp)
     assert back.n_components == (9 if phase == "learning" else 8) + 2 * sensor and len(list(back.connections())) > 20
     if sensor:
         assert back.component("sensor_1").integers == {"latency": 2, "seed": 3, "stream": 0}

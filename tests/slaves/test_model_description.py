@@ -112,12 +112,13 @@ def _guid(path) -> str:
 def test_a_changed_source_changes_the_guid(tmp_path, monkeypatch):
     """Each edit below (the core, the slave layer, the C layer, the bootstrap) must give another GUID;
     a build whose sources changed but whose GUID did not fails here."""
-    from cdl_fmu import fmi_layer
+    from cdl_fmu.fmi_layer import build as fmi_layer
 
     src = tmp_path / "cdl_fmu"
     shutil.copytree(build.PACKAGE_DIR, src, ignore=shutil.ignore_patterns("__pycache__"))
     monkeypatch.setattr(build, "PACKAGE_DIR", src)
-    monkeypatch.setattr(fmi_layer, "LAYER", tuple(src / "fmi_layer" / f for f in ("layer.c", "calls.c", "fmi2_layer.c")))
+    monkeypatch.setattr(fmi_layer, "LAYER", tuple(src / "fmi_layer" / f
+                                                  for f in ("layer.c", "calls.c", "fmi2_layer.c")))
     monkeypatch.setattr(fmi_layer, "PYTHON_SOURCES", tuple(src / "fmi_layer" / f for f in
                                                           ("layer.c", "calls.c", "fmi2_layer.c", "slave.c",
                                                            "backend_python.c")))
@@ -125,8 +126,8 @@ def test_a_changed_source_changes_the_guid(tmp_path, monkeypatch):
     monkeypatch.setattr(fmi_layer, "BOOT", src / "fmi_layer" / "boot.py")
     guids = [_guid(build.build_fmu("HighGainObserver", tmp_path / "0", quiet=True))]
     assert guids[0] == _guid(build.build_fmu("HighGainObserver", tmp_path / "again", quiet=True))
-    edits = ["core/observer.py", "slaves/interface.py", "fmi_layer/fmi2_layer.c", "fmi_layer/layer.c", "fmi_layer/calls.c",
-             "fmi_layer/slave.c", "fmi_layer/layer.h", "fmi_layer/boot.py"]
+    edits = ["core/observer.py", "slaves/interface.py", "fmi_layer/fmi2_layer.c", "fmi_layer/layer.c",
+             "fmi_layer/calls.c", "fmi_layer/slave.c", "fmi_layer/layer.h", "fmi_layer/boot.py"]
     for k, f in enumerate(edits, 1):
         p = src / f
         p.write_text(p.read_text() + ("\n/* edited */\n" if f.endswith((".c", ".h")) else "\n# edited\n"))

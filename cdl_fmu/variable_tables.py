@@ -1,13 +1,14 @@
 """Generate the variable tables of ``docs/variables.md`` from the slaves' declarations.
 
-``python -m cdl_fmu.slaves.docs`` prints them; a test keeps the README in step.
+``python -m cdl_fmu.variable_tables`` prints them; a test (tests/docs/test_docs.py) keeps the page in step. Not part
+of the slaves: it is not bundled into an FMU.
 """
 from __future__ import annotations
 
 import re
 
-from . import SLAVES
-from .interface import me_states
+from .slaves import SLAVES
+from .slaves.interface import me_states
 
 __all__ = ["tables"]
 
@@ -28,7 +29,10 @@ def _compress(variables):
                          f"{desc}; 25 x 2, i = neuron 1..25 (omega index fastest), j = 1 for v, 2 for omega",
                          "" if v.causality == "local" else "0"))
         else:
-            start = "" if v.causality in ("output", "local") else (f"{v.start:g}" if v.type == "Real" else f'"{v.start}"')
+            if v.causality in ("output", "local"):
+                start = ""
+            else:
+                start = f"{v.start:g}" if v.type == "Real" else f'"{v.start}"'
             rows.append((v.name, v.causality, v.unit or "-", v.description, start))
     return rows
 

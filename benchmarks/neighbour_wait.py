@@ -1,10 +1,11 @@
-"""Exchange wait: how long each rank waits for its neighbours' weights per step under --distributed.
+"""Neighbour wait: how long each rank waits for its neighbouring ranks' weights per step under --distributed.
 
 Runs the fleet under ``mpiexec -n 2`` and prints, per rank, the mean time per step spent waiting in the half of
 the exchange that completes it: MPI_Wait in the compiled loop's C halves (their own count, ``loop.c``), or
-:meth:`orchestrator.fmi_master.distributed.Distribution.finish`, timed, where the halves are Python's (``--loop interpreted``).
+:meth:`orchestrator.fmi_master.distributed.Distribution.finish`, timed, where the halves are Python's
+(``--loop interpreted``).
 
-    python benchmarks/exchange_wait.py [--vehicles 16] [--seconds 8] [--loop L]
+    python benchmarks/neighbour_wait.py [--vehicles 16] [--seconds 8] [--loop L]
 """
 import argparse
 import os
@@ -65,7 +66,8 @@ def main():
     mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
     with tempfile.TemporaryDirectory() as tmp:
         args = ["run", "fleet", "--vehicles", str(a.vehicles), "--t-learn", str(a.seconds), "--window",
-                str(a.seconds / 2), "--t-exp", str(a.seconds / 2), "--quiet", "--no-figures", "--distributed", "--loop", a.loop,
+                str(a.seconds / 2), "--t-exp", str(a.seconds / 2), "--quiet", "--no-figures", "--distributed",
+                "--loop", a.loop,
                 "--out", str(Path(tmp) / "o")]
         r = subprocess.run([mpiexec, "-n", "2", sys.executable, os.path.abspath(__file__), "--inner"] + args,
                            capture_output=True, text=True, check=True)
