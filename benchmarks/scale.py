@@ -1,55 +1,160 @@
-"""Scale: wall time per vehicle-step of the fleet scenario at 4, 16, 64 and 256 vehicles.
+"""Scale: what a vehicle costs in a fleet of 16 to 16,384, whole processes as a user runs them.
 
-The sizes are timed in interleaved rounds (the same four FMUs, loaded once), and the fastest
-round of each size is kept; RSS is read after each size's first round.
+For each fleet size N, ``cdl-cosim run fleet --vehicles N --flavour native`` (the compiled loop, the default series
+format: CSV up to 64 vehicles, Parquet above) is run twice, a learning phase of ``--short`` steps and one of
+``--work`` / N steps (at least ``--short`` + 500: about the same stepping work at every size), no experience, no
+figures, each a process of its own:
 
-    python benchmarks/scale.py [--seconds S] [--sizes 4 16 64 256] [--rounds 3] [--flavour F] [--loop L] [--no-gc]
+* set-up: the short run's whole-process wall time less its steps (so: the interpreter, imports, the scenario, the
+  FMUs loaded and every instance set up and initialised, the outputs written), in total and per vehicle;
+* cost per vehicle-step: the two runs' wall times subtracted, over the extra steps and the vehicles (set-up drops
+  out);
+* peak memory: the short run's peak resident set (``ru_maxrss`` of the child), and per vehicle its growth from
+  the next smaller size;
 
-``--no-gc`` disables Python's garbage collector after the FMUs are loaded (whether its passes over many Python
-slaves are what grows with the fleet).
+and at ``--mpi N`` vehicles the whole-run time of the long run on 2 MPI ranks (``mpiexec -n 2 ... --distributed``)
+against a single process's: the speed-up. Rounds are interleaved; the fastest of each is kept.
+
+    python benchmarks/scale.py [--sizes 16 512 4096 16384] [--short 5] [--work 2000000] [--rounds 2] [--mpi 1024]
+                               [--mpi-steps 10005] [--plot docs/figures/scale.png] [--json FILE]
 """
+from __future__ import annotations
+
 import argparse
-import gc
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
 
-from _common import rss_mib, scenario, time_cosim
+HERE = Path(__file__).resolve().parent
+STEP = 1e-3
 
-from orchestrator.fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
-from orchestrator.fmu_cache import load_models
-from orchestrator.scenario import with_overrides
+
+def cli_command(n: int, steps: int, out: Path, flavour: str, distributed: bool = False) -> list:
+    seconds = steps * STEP
+    cmd = [sys.executable, "-m", "orchestrator", "run", "fleet", "--vehicles", str(n), "--flavour", flavour,
+           "--t-learn", f"{seconds:g}", "--window", f"{seconds:g}", "--t-exp", "0", "--no-figures", "--quiet",
+           "--out", str(out)]
+    if distributed:
+        mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
+        cmd = [mpiexec, "-n", "2", *cmd, "--distributed"]
+    return cmd
+
+
+def run_process(cmd: list) -> tuple:
+    """(wall time [s], peak resident set of the child and its children [MiB]) of one process."""
+    t0 = time.perf_counter()
+    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                         env={**os.environ, "PYTHONPATH": str(HERE.parent)})
+    _, status, usage = os.wait4(p.pid, 0)
+    wall = time.perf_counter() - t0
+    err = p.stderr.read()
+    p.returncode = os.waitstatus_to_exitcode(status)
+    if p.returncode != 0:
+        raise SystemExit(f"scale: {' '.join(cmd)} failed ({p.returncode}): {err[-1500:]}")
+    return wall, usage.ru_maxrss / 1024.0
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--seconds", type=float, default=1.0)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[4, 16, 64, 256])
-    ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--flavour", choices=("python", "native"), default="python")
-    ap.add_argument("--loop", choices=LOOPS, type=lambda s: FORMER_LOOP_NAMES.get(s, s), default="compiled",
-                    help="compiled (default) or interpreted (formerly python)")
-    ap.add_argument("--no-gc", action="store_true", help="disable the garbage collector for the timed runs")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[16, 512, 4096, 16384])
+    ap.add_argument("--short", type=int, default=5, help="steps of the short run")
+    ap.add_argument("--work", type=float, default=2e6, help="vehicle-steps of the long run (its steps: WORK / N)")
+    ap.add_argument("--rounds", type=int, default=2)
+    ap.add_argument("--flavour", choices=("python", "native"), default="native")
+    ap.add_argument("--mpi", type=int, default=1024, help="fleet size of the 2-rank speed-up (0: none)")
+    ap.add_argument("--mpi-steps", type=int, default=10005, help="steps of the MPI comparison's runs")
+    ap.add_argument("--plot", type=Path, help="write the log-log figure of cost per vehicle against fleet size")
+    ap.add_argument("--json", type=Path, help="write the figures as JSON")
     a = ap.parse_args()
-    scenarios = {n: with_overrides(scenario("fleet", n, t_learn=20.0, wbar_window=10.0), flavour=a.flavour)
-                 for n in a.sizes}
-    models = load_models(scenarios[a.sizes[0]], quiet=True)
-    if a.no_gc:
-        gc.disable()
-    best, rss, rounds = {}, {}, {n: [] for n in a.sizes}
-    for k in range(a.rounds):  # interleaved, so a slow spell of the machine hits every size
-        for n in a.sizes:
-            per_step = time_cosim(scenarios[n], a.seconds, models, warm_up=(k == 0), loop=a.loop)[0]
-            rounds[n].append(per_step / n)
-            best[n] = min(best.get(n, per_step), per_step)
-            rss.setdefault(n, rss_mib())
-    base = best[a.sizes[0]] / a.sizes[0]
-    print(f"{'vehicles':>8} {'us/step':>10} {'us/vehicle-step':>16} {'ratio to 4':>10} {'RSS MiB':>8}  rounds "
-          f"(us/vehicle-step)")
+    best: dict = {}
+
+    def long_steps(n: int) -> int:
+        return max(a.short + 500, int(round(a.work / n / 1000)) * 1000 + a.short)
+
+    with tempfile.TemporaryDirectory(prefix="cdl_scale_") as tmp:
+        tmp = Path(tmp)
+        run_process(cli_command(16, a.short, tmp / "warm", a.flavour))  # the FMU and kernel caches built first
+        for r in range(a.rounds):
+            for n in a.sizes:
+                for steps in (a.short, long_steps(n)):
+                    wall, rss = run_process(cli_command(n, steps, tmp / f"{n}-{steps}", a.flavour))
+                    key = (n, steps)
+                    w0, r0 = best.get(key, (wall, rss))
+                    best[key] = (min(w0, wall), min(r0, rss))
+                    print(f"round {r + 1}: {n:>6} vehicles, {steps:>4} steps: {wall:7.2f} s, {rss:7.0f} MiB",
+                          flush=True)
+            if a.mpi:
+                for ranks in (1, 2):
+                    wall, rss = run_process(cli_command(a.mpi, a.mpi_steps, tmp / f"mpi{ranks}", a.flavour, ranks == 2))
+                    key = ("mpi", ranks)
+                    best[key] = (min(best.get(key, (wall, rss))[0], wall), rss)
+                    print(f"round {r + 1}: {a.mpi} vehicles on {ranks} rank(s), {a.mpi_steps} steps: {wall:7.2f} s",
+                          flush=True)
+    rows = []
+    previous = None
     for n in a.sizes:
-        pv = best[n] / n
-        print(f"{n:>8} {best[n] * 1e6:>10.1f} {pv * 1e6:>16.1f} {pv / base:>10.2f} {rss[n]:>8.0f}  "
-              f"{', '.join(f'{x * 1e6:.1f}' for x in rounds[n])}")
-    print(f"({a.flavour} FMUs, {a.loop} loop{', no garbage collector' if a.no_gc else ''}; fastest of {a.rounds} rounds per size, {a.seconds:g} s simulated "
-          f"each)")
+        (ws, rss), (wl, _) = best[(n, a.short)], best[(n, long_steps(n))]
+        per_step = (wl - ws) / (long_steps(n) - a.short)
+        setup = ws - a.short * per_step
+        rows.append({"vehicles": n, "steps": long_steps(n), "setup_s": setup, "setup_ms_per_vehicle": 1e3 * setup / n,
+                     "us_per_vehicle_step": 1e6 * per_step / n, "peak_mib": rss,
+                     "kib_per_vehicle": (rss - previous[1]) * 1024 / (n - previous[0]) if previous else None})
+        previous = (n, rss)
+    print()
+    print("| vehicles | set-up [s] | set-up per vehicle [ms] | cost per vehicle-step [us] | peak memory [MiB] | "
+          "memory per vehicle [KiB] |")
+    print("|---|---|---|---|---|---|")
+    for row in rows:
+        kib = f"{row['kib_per_vehicle']:.0f}" if row["kib_per_vehicle"] is not None else "-"
+        print(f"| {row['vehicles']:,} | {row['setup_s']:.2f} | {row['setup_ms_per_vehicle']:.3f} | "
+              f"{row['us_per_vehicle_step']:.1f} | {row['peak_mib']:.0f} | {kib} |")
+    first, last = rows[0], rows[-1]
+    print(f"cost per vehicle-step at {last['vehicles']:,} / at {first['vehicles']:,}: "
+          f"{last['us_per_vehicle_step'] / first['us_per_vehicle_step']:.2f}x")
+    by_n = {row["vehicles"]: row for row in rows}
+    if 512 in by_n and 4096 in by_n:
+        print(f"set-up per vehicle at 4,096 / at 512: "
+              f"{by_n[4096]['setup_ms_per_vehicle'] / by_n[512]['setup_ms_per_vehicle']:.2f}x")
+    result = {"rows": rows, "short": a.short, "work": a.work, "flavour": a.flavour, "rounds": a.rounds}
+    if a.mpi:
+        one, two = best[("mpi", 1)][0], best[("mpi", 2)][0]
+        result["mpi"] = {"vehicles": a.mpi, "steps": a.mpi_steps, "one_process_s": one, "two_ranks_s": two,
+                         "speedup": one / two}
+        print(f"{a.mpi:,} vehicles, {a.mpi_steps} steps: 1 process {one:.2f} s, 2 ranks {two:.2f} s, speed-up "
+              f"{one / two:.2f}x")
+    print(f"({a.flavour} FMUs, compiled loop, whole processes; fastest of {a.rounds} rounds; cost per vehicle-step "
+          f"from runs of {a.short} steps and of about {a.work:g} vehicle-steps)")
+    if a.json:
+        a.json.write_text(json.dumps(result, indent=2) + "\n")
+    if a.plot:
+        plot(rows, a.plot)
+
+
+def plot(rows, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = [r["vehicles"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5.2, 3.6), layout="constrained")
+    ax.loglog(n, [r["us_per_vehicle_step"] for r in rows], "o-", label="stepping [us per vehicle-step]")
+    ax.loglog(n, [1e3 * r["setup_ms_per_vehicle"] for r in rows], "s-", label="set-up [us per vehicle]")
+    ax.set_xlabel("vehicles")
+    ax.set_ylabel("cost per vehicle")
+    ax.set_title("What a vehicle costs (native FMUs, compiled loop)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=150)
 
 
 if __name__ == "__main__":
+    resource.setrlimit(resource.RLIMIT_CORE, (0, 0))
     main()

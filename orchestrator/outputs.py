@@ -31,6 +31,9 @@ def clear_own_outputs(out_dir: Path) -> None:
     from .figures import FIGURE_FILES
 
     out_dir = Path(out_dir)
+    for name in OWN_FILES:  # and what a killed run left under a temporary name (atomic_path's, ParquetSeries')
+        for stale in [*out_dir.glob(f".{name}.*.part*"), *out_dir.glob(f"{name}/.part-*.part")]:
+            stale.unlink(missing_ok=True)
     for name in OWN_FILES:
         p = out_dir / name
         if p.is_dir() and p.suffix == ".parquet":  # a distributed run's dataset: its ranks' files

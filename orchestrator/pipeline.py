@@ -201,6 +201,13 @@ def run(rs: ResolvedScenario, out: Path, s: RunSettings):
     try:
         return run_scenario(rs, Path(out), engine=s.engine, weights=s.weights, figures=s.figures,
                             progress=s.progress and (dist is None or dist.root), models=models, dist=dist)
+    except (BadInput, KeyboardInterrupt):
+        raise
+    except Exception as exc:  # a rank that fails unexpectedly ends the whole job (the others would wait for it)
+        if dist is None:
+            raise
+        dist.abort(f"{type(exc).__name__}: {exc}")
+        raise
     finally:
         for m in (models or {}).values():
             m.cleanup()

@@ -66,12 +66,34 @@ const char* layer_type_name(int fmi, int type) { return TYPE_NAMES[fmi == 3][typ
 static layer_mutex g_registry_lock = LAYER_MUTEX_INIT;
 
 /* A set of live handles (open addressing, linear probing, tombstones): a handle is checked in constant time,
- * with one instance or thousands (a fleet of 256 vehicles has 256 instances of each FMU). */
+ * with one instance or thousands (a fleet of 16,384 vehicles has 16,384 instances of each FMU).
+ *
+ * The sets are read on every FMI call and written only when an instance or a state is made or freed, so a reader
+ * takes no lock: a writer (under g_registry_lock) makes g_registry_seq odd while it changes a set and even again
+ * after; a reader that sees the sequence change under it asks again under the lock. A set's table (its capacity
+ * and slots, one allocation) is replaced by a larger one when it grows and the old one is kept, never freed, so a
+ * reader racing with a writer reads a consistent, if stale, table. */
 typedef struct {
-    const void** slot;
-    size_t cap, used, live; /* used: live entries and tombstones */
+    size_t cap;
+    const void* slot[];
+} HandleTable;
+typedef struct {
+    HandleTable* table; /* NULL: empty */
+    size_t used, live;  /* used: live entries and tombstones */
 } HandleSet;
 #define TOMBSTONE ((const void*)1)
+
+#if defined(__GNUC__)
+#define LOAD_ACQUIRE(p) __atomic_load_n(p, __ATOMIC_ACQUIRE)
+#define STORE_RELEASE(p, v) __atomic_store_n(p, v, __ATOMIC_RELEASE)
+#define FENCE_ACQUIRE() __atomic_thread_fence(__ATOMIC_ACQUIRE)
+#else /* MSVC: aligned loads and stores are atomic on x86 and x64; the barriers keep the compiler's order */
+#include <intrin.h>
+#define LOAD_ACQUIRE(p) (_ReadWriteBarrier(), *(p))
+#define STORE_RELEASE(p, v) (_ReadWriteBarrier(), *(p) = (v))
+#define FENCE_ACQUIRE() _ReadWriteBarrier()
+#endif
+static unsigned long g_registry_seq; /* odd while a set changes */
 
 static size_t handle_hash(const void* p, size_t cap) {
     uint64_t x = (uint64_t)(uintptr_t)p;
@@ -81,46 +103,79 @@ static size_t handle_hash(const void* p, size_t cap) {
     return (size_t)(x & (cap - 1));
 }
 
-static size_t handle_find(const HandleSet* s, const void* p) { /* its slot, or cap */
-    if (!s->cap) return 0;
-    for (size_t i = handle_hash(p, s->cap);; i = (i + 1) & (s->cap - 1)) {
-        if (s->slot[i] == p) return i;
-        if (!s->slot[i]) return s->cap;
+static int table_has(const HandleTable* t, const void* p) {
+    if (!t) return 0;
+    for (size_t i = handle_hash(p, t->cap);; i = (i + 1) & (t->cap - 1)) {
+        const void* e = t->slot[i];
+        if (e == p) return 1;
+        if (!e) return 0;
     }
 }
 
 static int handle_add(HandleSet* s, const void* p) {
-    if ((s->used + 1) * 2 > s->cap) { /* rehash without the tombstones, at most a quarter full */
+    HandleTable* t = s->table;
+    if (!t || (s->used + 1) * 2 > t->cap) { /* a larger table without the tombstones, at most a quarter full */
         size_t cap = 64;
         while (cap < 4 * (s->live + 1)) cap *= 2;
-        const void** slot = calloc(cap, sizeof *slot);
-        if (!slot) return 0;
-        for (size_t i = 0; i < s->cap; i++) {
-            if (s->slot[i] && s->slot[i] != TOMBSTONE) {
-                size_t j = handle_hash(s->slot[i], cap);
-                while (slot[j]) j = (j + 1) & (cap - 1);
-                slot[j] = s->slot[i];
+        HandleTable* grown = calloc(1, sizeof *grown + cap * sizeof(const void*));
+        if (!grown) return 0;
+        grown->cap = cap;
+        for (size_t i = 0; t && i < t->cap; i++) {
+            const void* e = t->slot[i];
+            if (e && e != TOMBSTONE) {
+                size_t j = handle_hash(e, cap);
+                while (grown->slot[j]) j = (j + 1) & (cap - 1);
+                grown->slot[j] = e;
             }
         }
-        free((void*)s->slot);
-        s->slot = slot;
-        s->cap = cap;
+        STORE_RELEASE(&s->table, grown); /* the old table stays allocated: a reader may still be in it */
         s->used = s->live;
+        t = grown;
     }
-    size_t i = handle_hash(p, s->cap);
-    while (s->slot[i] && s->slot[i] != TOMBSTONE) i = (i + 1) & (s->cap - 1);
-    if (!s->slot[i]) s->used++;
-    s->slot[i] = p;
+    size_t i = handle_hash(p, t->cap);
+    while (t->slot[i] && t->slot[i] != TOMBSTONE) i = (i + 1) & (t->cap - 1);
+    if (!t->slot[i]) s->used++;
+    t->slot[i] = p;
     s->live++;
     return 1;
 }
 
 static void handle_remove(HandleSet* s, const void* p) {
-    size_t i = handle_find(s, p);
-    if (i < s->cap) {
-        s->slot[i] = TOMBSTONE;
-        s->live--;
+    HandleTable* t = s->table;
+    if (!t) return;
+    for (size_t i = handle_hash(p, t->cap);; i = (i + 1) & (t->cap - 1)) {
+        if (t->slot[i] == p) {
+            t->slot[i] = TOMBSTONE;
+            s->live--;
+            return;
+        }
+        if (!t->slot[i]) return;
     }
+}
+
+/* A change of a set: under the lock, the sequence odd meanwhile. */
+static void registry_begin(void) {
+    layer_mutex_lock(&g_registry_lock);
+    STORE_RELEASE(&g_registry_seq, g_registry_seq + 1);
+}
+
+static void registry_end(void) {
+    STORE_RELEASE(&g_registry_seq, g_registry_seq + 1);
+    layer_mutex_unlock(&g_registry_lock);
+}
+
+/* Whether p is in the set: without a lock when no writer intervenes, else under it. */
+static int registered(HandleSet* s, const void* p) {
+    unsigned long seq = LOAD_ACQUIRE(&g_registry_seq);
+    if (!(seq & 1)) {
+        int found = table_has(LOAD_ACQUIRE(&s->table), p);
+        FENCE_ACQUIRE();
+        if (LOAD_ACQUIRE(&g_registry_seq) == seq) return found;
+    }
+    layer_mutex_lock(&g_registry_lock);
+    int found = table_has(s->table, p);
+    layer_mutex_unlock(&g_registry_lock);
+    return found;
 }
 
 static HandleSet g_instances, g_states;
@@ -524,19 +579,15 @@ void vrcache_clear(VrCache* cache) {
 
 /* ------------------------------------------------------------------ registry */
 Instance* layer_checked(const void* comp) {
-    if (!comp) return NULL;
-    layer_mutex_lock(&g_registry_lock);
-    Instance* found = handle_find(&g_instances, comp) < g_instances.cap ? (Instance*)comp : NULL;
-    layer_mutex_unlock(&g_registry_lock);
-    return (found && found->magic == INSTANCE_MAGIC) ? found : NULL;
+    if (!comp || !registered(&g_instances, comp)) return NULL;
+    Instance* found = (Instance*)comp;
+    return found->magic == INSTANCE_MAGIC ? found : NULL;
 }
 
 State* layer_state_checked(void* s) {
-    if (!s) return NULL;
-    layer_mutex_lock(&g_registry_lock);
-    State* found = handle_find(&g_states, s) < g_states.cap ? (State*)s : NULL;
-    layer_mutex_unlock(&g_registry_lock);
-    return (found && found->magic == STATE_MAGIC) ? found : NULL;
+    if (!s || !registered(&g_states, s)) return NULL;
+    State* found = (State*)s;
+    return found->magic == STATE_MAGIC ? found : NULL;
 }
 
 /* CDL_FMU_TRACE=1: every call on stderr (for debugging a host's call sequence) */
@@ -640,9 +691,9 @@ State* layer_state_new(Instance* c) {
     if (!s) return NULL;
     s->magic = STATE_MAGIC;
     s->guid = layer_strdup(c->model->guid);
-    layer_mutex_lock(&g_registry_lock);
+    registry_begin();
     int added = handle_add(&g_states, s);
-    layer_mutex_unlock(&g_registry_lock);
+    registry_end();
     if (!added) {
         free(s->guid);
         free(s);
@@ -652,9 +703,9 @@ State* layer_state_new(Instance* c) {
 }
 
 void layer_state_delete(State* s) {
-    layer_mutex_lock(&g_registry_lock);
+    registry_begin();
     handle_remove(&g_states, s);
-    layer_mutex_unlock(&g_registry_lock);
+    registry_end();
     layer_state_release(s);
     free(s->guid);
     s->magic = 0;
@@ -724,14 +775,14 @@ int layer_backend_ready(const Model* m, char* err, size_t errn) {
 }
 
 int layer_register(Instance* c) {
-    layer_mutex_lock(&g_registry_lock);
+    registry_begin();
     int added = handle_add(&g_instances, c);
-    layer_mutex_unlock(&g_registry_lock);
+    registry_end();
     return added;
 }
 
 void layer_unregister(Instance* c) {
-    layer_mutex_lock(&g_registry_lock);
+    registry_begin();
     handle_remove(&g_instances, c);
-    layer_mutex_unlock(&g_registry_lock);
+    registry_end();
 }
