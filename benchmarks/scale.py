@@ -2,8 +2,9 @@
 
 For each fleet size N, ``cdl-cosim run fleet --vehicles N --flavour native`` (the compiled loop, the default series
 format: CSV up to 64 vehicles, Parquet above) is run twice, a learning phase of ``--short`` steps and one of
-``--work`` / N steps (at least ``--short`` + 500: about the same stepping work at every size), no experience, no
-figures, each a process of its own:
+``--work`` / N steps (at least ``--short`` + 500, at most 20 s: about the same stepping work at every size, every
+step inside the metrics' window of the last 20 s, so evaluated alike), no experience, no figures, each a process
+of its own:
 
 * set-up: the short run's whole-process wall time less its steps (so: the interpreter, imports, the scenario, the
   FMUs loaded and every instance set up and initialised, the outputs written), in total and per vehicle;
@@ -33,6 +34,8 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 STEP = 1e-3
+#: the metrics' window (the last 20 s of a phase: METRIC_WINDOW), in steps
+WINDOW_STEPS = 20000
 
 
 def cli_command(n: int, steps: int, out: Path, flavour: str, distributed: bool = False) -> list:
@@ -75,7 +78,9 @@ def main():
     best: dict = {}
 
     def long_steps(n: int) -> int:
-        return max(a.short + 500, int(round(a.work / n / 1000)) * 1000 + a.short)
+        """The long run's steps: about WORK / N, at least 500 more than the short run's, and no more than 20 s
+        (METRIC_WINDOW), so that every step of every size is evaluated alike (inside the metric window)."""
+        return min(max(a.short + 500, int(round(a.work / n / 1000)) * 1000 + a.short), WINDOW_STEPS + a.short)
 
     with tempfile.TemporaryDirectory(prefix="cdl_scale_") as tmp:
         tmp = Path(tmp)

@@ -52,18 +52,20 @@ class Scenario:
     def set(self, values: Mapping[str, object]) -> "Scenario":
         """The scenario with keys changed. ``simulation.<step|t_learn|t_exp|wbar_window|output_interval>``,
         ``plant.<p>``, ``observer.<p>``, ``controller.<p>`` (for every vehicle) and ``sensor.<s>`` (every
-        vehicle's sensor, enabling it) are the keys of ``cdl-cosim sweep --set``, checked the same way; any other
-        key is a dotted path into the scenario file's tables (``fmus.flavour``, ``graph.edges``,
-        ``experience.assignment``, ``vehicles.0.parameters.plant.m``: a number indexes a list). The result is
-        checked as a scenario file is."""
+        vehicle's sensor, enabling it) are the keys of ``cdl-cosim sweep --set``, checked the same way; the other
+        ``simulation`` settings (``series``, ``stepping``, ``loop``) and any other key are a dotted path into the
+        scenario file's tables (``fmus.flavour``, ``graph.edges``, ``experience.assignment``,
+        ``vehicles.0.parameters.plant.m``: a number indexes a list). The result is checked as a scenario file is."""
         from .scenario import PARAMETERS, parse
-        from .sweep import apply_values, check_key
+        from .sweep import SIMULATION_KEYS, apply_values, check_key
 
         data = self.resolved.to_toml_dict()
         swept = {}
         for key, v in values.items():
-            group = key.partition(".")[0]
-            if group in ("simulation", "sensor", *PARAMETERS):
+            group, _, name = key.partition(".")
+            if group == "simulation" and name in data.get("simulation", {}) and name not in SIMULATION_KEYS:
+                _set_path(data, key, v)  # a setting of the run (series, stepping, loop): checked as the file is
+            elif group in ("simulation", "sensor", *PARAMETERS):
                 check_key(key, f"set({key!r})")
                 swept[key] = v
             else:
@@ -143,7 +145,8 @@ def run(s: Union[Scenario, str] = "paper", *, engine: str = "cosim", flavour: Op
     (``"python"``, ``"native"``), ``interface`` (``"cs"``, ``"me"``), ``fmi_version`` (2, 3) and ``stepping``
     (``"feedthrough"``, ``"jacobi"``) override the scenario's; ``weights``: experience from a weights.npz;
     ``fmus``: a folder with the FMUs; ``out``: where to write the outputs (None: a temporary folder, removed once
-    read); ``figures``: draw the figures there too."""
+    read, the series read whole into memory; with a folder, a Parquet series is read a column at a time, when
+    asked for); ``figures``: draw the figures there too."""
     from .pipeline import RunSettings
     from .pipeline import run as run_pipeline
     from .scenario import with_overrides
@@ -160,7 +163,10 @@ def run(s: Union[Scenario, str] = "paper", *, engine: str = "cosim", flavour: Op
         if outcome.exit_code:
             kept = f" (recorded series and metrics.json kept in {out})" if out is not None else ""
             raise RunIncomplete(f"run incomplete: {outcome.message}{kept}", outcome.exit_code)
-        return Result(*_read(where), Path(out) if out is not None else None)
+        metrics, weights, series = _read(where)
+        if out is None:  # the folder goes: every series read whole now
+            series = {phase: s.load() for phase, s in series.items()}
+        return Result(metrics, weights, series, Path(out) if out is not None else None)
 
 
 @dataclass

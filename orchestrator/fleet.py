@@ -6,6 +6,7 @@ five links and one exchange, every value a column over the vehicles.
 """
 from __future__ import annotations
 
+import functools
 from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -194,6 +195,8 @@ class FleetEvaluation:
         self.evaluator = PhaseEvaluator(self.n, duration)
         self.t_from = self.evaluator.t_from
         self.sinks = list(sinks)
+        self._sig = np.empty((0, 5, self.n))
+        _prime_kernels()
 
     def W(self) -> np.ndarray:
         """The weights W_hat of every vehicle now, (n, N, 2)."""
@@ -229,8 +232,10 @@ class FleetEvaluation:
         else:
             x_e, y_e = val("x_e"), val("y_e")
         W = block.values(self.weights, want).reshape(len(ks), self.n, -1, 2)
+        if len(self._sig) < len(ks):  # the signals' buffer, as long as the longest block
+            self._sig = np.empty((len(ks), 5, self.n))
         sig = evaluation_rows(x_e, y_e, val("v"), val("omega"), val("v_hat"), val("omega_hat"), val("H_v"),
-                              val("H_omega"), W, self.mu, self.sigma)
+                              val("H_omega"), W, self.mu, self.sigma, self._sig[:len(ks)])
         t = block.times(ks)
         self.evaluator.add_rows(t, sig)
         record = self.records(ks)
@@ -244,6 +249,21 @@ class FleetEvaluation:
 
     def metrics(self) -> dict:
         return self.evaluator.result()
+
+
+@functools.lru_cache(maxsize=None)
+def _prime_kernels() -> None:
+    """The evaluation's compiled kernels for both layouts of a block's weights, loaded (or compiled) before the
+    first step rather than in the middle of stepping: a block of several points hands them a strided view of its
+    rows, a block of one point (the phase's last, often) a contiguous array, and Numba compiles each layout
+    apart."""
+    mu = np.zeros((N, 2))
+    for points in (1, 2):
+        rows = np.zeros((points, 3 + 2 * N))
+        W = rows[:, 3:].reshape(points, 1, N, 2)  # contiguous for one point, a strided view for two
+        one = [np.zeros((points, 1)) for _ in range(8)]
+        evaluation_rows(*one, W, mu, 1.0, np.empty((points, 5, 1)))
+        body_errors_rows(*[np.zeros((points, 1)) for _ in range(8)])
 
 
 class _Now:

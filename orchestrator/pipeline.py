@@ -185,10 +185,14 @@ def run(rs: ResolvedScenario, out: Path, s: RunSettings):
     """Check, set up MPI, load the FMUs (or check the monolithic engine's case), run every phase into ``out`` and
     clean up: a :class:`~orchestrator.runner.RunOutcome` (exit code 0 when complete; the outputs of an incomplete
     run are kept). Bad input raises before anything is instantiated."""
+    from .memory import check_memory
     from .runner import run_scenario
+    from .series import series_format
 
     check(rs, s)
     dist = distribution(rs) if s.distributed else None
+    check_memory(rs, s.engine, series_format(rs.model.simulation.series, rs.n) == "parquet" and s.engine == "cosim",
+                 dist)
     models = None
     if s.engine == "monolithic":
         from cdl_fmu.core.jit import first_compile

@@ -161,6 +161,25 @@ class Series:
     def __len__(self) -> int:
         return len(self.columns)
 
+    def load(self) -> "Series":
+        """Every column read into memory now (a Parquet file read once, whole): the series no longer needs its file."""
+        if self._table is not None and len(self._cache) < len(self.columns):
+            t = self._table.to_table()
+            time, vehicle = t.column("time").to_numpy(), t.column("vehicle").to_numpy()
+            order = np.lexsort((time, vehicle))  # by vehicle, then by time
+            bounds = np.searchsorted(vehicle[order], self.vehicles)
+            ends = np.append(bounds[1:], len(order))
+            for name in t.schema.names:
+                if name == "vehicle":
+                    continue
+                values = t.column(name).to_numpy()[order]
+                for v, a, b in zip(self.vehicles, bounds, ends):
+                    key = "time" if name == "time" else _wide(int(v), name)
+                    if key not in self._cache:
+                        self._cache[key] = values[a:b]
+            self._table = None
+        return self
+
     def field(self, field: str) -> np.ndarray:
         """One variable of every vehicle as a (times, vehicles) matrix, vehicles in increasing order: ``plant.x``,
         ``tracking_error`` (the long names of :func:`cdl_fmu.results.vehicle_columns`). One column read at once."""

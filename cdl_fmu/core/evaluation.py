@@ -44,13 +44,31 @@ def _add_squares(sumsq, sig):
 
 
 @jit
-def evaluation_rows(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, sigma):
-    """:func:`evaluation_signals` at R points at once: arrays (R, n), W (R, n, N, 2); returns (R, 5, n), each
-    point by the same compiled arithmetic as one call of :func:`evaluation_signals` (compiled)."""
-    out = np.empty((x_e.shape[0], 5, x_e.shape[1]))
+def evaluation_rows(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, sigma, out):
+    """:func:`evaluation_signals` at R points at once into ``out`` (R, 5, n): arrays (R, n), W (R, n, N, 2) (compiled).
+
+    Vehicle by vehicle, with no array made: S(X) of :func:`~cdl_fmu.core.rbf.gaussian` and W^T S of
+    :func:`~cdl_fmu.core.control.nn_output` are formed one neuron at a time in the same operations and order as the
+    array form (each product added to a sum that starts at 0, neuron by neuron), so every value is
+    :func:`evaluation_signals`' bit for bit (tested), without its (n, N) temporaries: a large fleet's evaluation stays
+    in the cache and allocates nothing."""
+    s2 = sigma * sigma
     for r in range(x_e.shape[0]):
-        out[r] = evaluation_signals(x_e[r], y_e[r], v[r], omega[r], v_hat[r], omega_hat[r], H_v[r], H_omega[r], W[r],
-                                    mu, sigma)
+        for i in range(x_e.shape[1]):
+            vi, wi = v[r, i], omega[r, i]
+            nn_v = 0.0
+            nn_w = 0.0
+            for j in range(mu.shape[0]):
+                dv = vi - mu[j, 0]
+                dw = wi - mu[j, 1]
+                S = np.exp(-(dv * dv + dw * dw) / s2)
+                nn_v += W[r, i, j, 0] * S
+                nn_w += W[r, i, j, 1] * S
+            out[r, 0, i] = np.hypot(x_e[r, i], y_e[r, i])
+            out[r, 1, i] = vi - v_hat[r, i]
+            out[r, 2, i] = wi - omega_hat[r, i]
+            out[r, 3, i] = H_v[r, i] - nn_v
+            out[r, 4, i] = H_omega[r, i] - nn_w
     return out
 
 

@@ -65,10 +65,10 @@ const char* layer_type_name(int fmi, int type) { return TYPE_NAMES[fmi == 3][typ
 #define STATE_MAGIC 0x43444c464d555354ULL    /* "CDLFMUST" */
 static layer_mutex g_registry_lock = LAYER_MUTEX_INIT;
 
-/* A set of live handles (open addressing, linear probing, tombstones): a handle is checked in constant time,
- * with one instance or thousands (a fleet of 16,384 vehicles has 16,384 instances of each FMU).
+/* The set of live FMU states (open addressing, linear probing, tombstones): a handle is checked in constant time,
+ * however many there are (the instances have a pool of their own, below).
  *
- * The sets are read on every FMI call and written only when an instance or a state is made or freed, so a reader
+ * The set is read on every FMU-state call and written only when a state is made or freed, so a reader
  * takes no lock: a writer (under g_registry_lock) makes g_registry_seq odd while it changes a set and even again
  * after; a reader that sees the sequence change under it asks again under the lock. A set's table (its capacity
  * and slots, one allocation) is replaced by a larger one when it grows and the old one is kept, never freed, so a
@@ -178,8 +178,61 @@ static int registered(HandleSet* s, const void* p) {
     return found;
 }
 
-static HandleSet g_instances, g_states;
+static HandleSet g_states;
 static layer_mutex g_ready_lock = LAYER_MUTEX_INIT;
+
+/* The instances: a pool of slabs the layer never frees (slab k holds 64 << k of them), so that a handle is checked
+ * by its address (inside a slab, on an instance's boundary) and its own `live` flag, read in the instance's own
+ * memory, which the call reads next anyway: no table is looked up, however many instances exist (a hash set of
+ * 80,000 handles is a cache miss on every call). A freed instance's slot stays readable, its flag cleared, and is
+ * reused by the next instantiation (as malloc would reuse its address). The slabs and their count are written under
+ * g_registry_lock and read without it: a slab is published (its count stored with release) after it is written. */
+#define POOL_SLABS 40
+static Instance* g_slab[POOL_SLABS];
+static size_t g_slab_n[POOL_SLABS];
+static size_t g_n_slabs;
+static Instance* g_free_instances;
+
+static Instance* pool_take(void) {
+    layer_mutex_lock(&g_registry_lock);
+    Instance* c = g_free_instances;
+    if (!c && g_n_slabs < POOL_SLABS) {
+        size_t n = (size_t)64 << g_n_slabs;
+        Instance* slab = calloc(n, sizeof *slab);
+        if (slab) {
+            for (size_t i = n; i-- > 0;) {
+                slab[i].next_free = g_free_instances;
+                g_free_instances = &slab[i];
+            }
+            g_slab[g_n_slabs] = slab;
+            g_slab_n[g_n_slabs] = n;
+            STORE_RELEASE(&g_n_slabs, g_n_slabs + 1);
+            c = g_free_instances;
+        }
+    }
+    if (c) g_free_instances = c->next_free;
+    layer_mutex_unlock(&g_registry_lock);
+    if (c) memset(c, 0, sizeof *c);
+    return c;
+}
+
+static void pool_give(Instance* c) {
+    memset(c, 0, sizeof *c); /* live and magic 0: a later call with this handle is refused */
+    layer_mutex_lock(&g_registry_lock);
+    c->next_free = g_free_instances;
+    g_free_instances = c;
+    layer_mutex_unlock(&g_registry_lock);
+}
+
+/* whether p is an instance's place in the pool (any instance, live or not) */
+static int pooled(const void* p) {
+    uintptr_t a = (uintptr_t)p;
+    for (size_t k = LOAD_ACQUIRE(&g_n_slabs); k-- > 0;) {
+        uintptr_t base = (uintptr_t)g_slab[k];
+        if (a >= base && a < base + g_slab_n[k] * sizeof(Instance)) return (a - base) % sizeof(Instance) == 0;
+    }
+    return 0;
+}
 
 
 /* serialised layout: "CDLFMUS1" | u32 guid length | guid | u32 fsm | u32 time_known | f64 time |
@@ -359,6 +412,7 @@ static int code_of(const char* s, const char* const* names, int n) {
 
 void layer_model_free(Model* m) {
     if (m->backend_data && m->backend_data_free) m->backend_data_free(m->backend_data);
+    for (size_t i = 0; i < m->n_checked; i++) free(m->checked[i].key);
     free(m->key);
     free(m->guid); free(m->model); free(m->backend); free(m->python_executable); free(m->python_library);
     free(m->python_home); free(m->python_version);
@@ -579,9 +633,9 @@ void vrcache_clear(VrCache* cache) {
 
 /* ------------------------------------------------------------------ registry */
 Instance* layer_checked(const void* comp) {
-    if (!comp || !registered(&g_instances, comp)) return NULL;
+    if (!comp || !pooled(comp)) return NULL;
     Instance* found = (Instance*)comp;
-    return found->magic == INSTANCE_MAGIC ? found : NULL;
+    return LOAD_ACQUIRE(&found->live) && found->magic == INSTANCE_MAGIC ? found : NULL;
 }
 
 State* layer_state_checked(void* s) {
@@ -612,6 +666,8 @@ int layer_in_state(Instance* c, const char* fn, unsigned mask) {
 
 /* ------------------------------------------------------------------ value references */
 static int check_vrs_now(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, int setting);
+static int checked_before(Model* m, unsigned tag, const LayerVr vr[], size_t n);
+static void remember_checked(Model* m, unsigned tag, const LayerVr vr[], size_t n);
 
 int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, const void* values,
                     int setting) {
@@ -619,10 +675,34 @@ int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], s
     if (!vr || !values) { layer_fail(c, "%s: NULL %s with nvr = %zu", fn, vr ? "value array" : "vr array", nvr); return 0; }
     /* a list found valid before for the same type, direction and (setting) state */
     unsigned tag = (unsigned)type | (setting ? 8u | ((unsigned)c->state << 4) : 0u);
-    if (vrcache_find(&c->checked, tag, vr, nvr)) return 1;
+    if (checked_before(c->model, tag, vr, nvr)) return 1;
     if (!check_vrs_now(c, fn, type, vr, nvr, setting)) return 0;
-    vrcache_put(&c->checked, tag, vr, nvr, NULL);
+    remember_checked(c->model, tag, vr, nvr);
     return 1;
+}
+
+/* whether the model's instances found this list valid before (every published entry is complete and never changes) */
+static int checked_before(Model* m, unsigned tag, const LayerVr vr[], size_t n) {
+    size_t count = LOAD_ACQUIRE(&m->n_checked);
+    for (size_t i = 0; i < count; i++) {
+        const CheckedList* e = &m->checked[i];
+        if (e->tag == tag && e->n == n && memcmp(e->key, vr, n * sizeof *vr) == 0) return 1;
+    }
+    return 0;
+}
+
+static void remember_checked(Model* m, unsigned tag, const LayerVr vr[], size_t n) {
+    layer_mutex_lock(&g_models_lock);
+    size_t count = m->n_checked;
+    if (count < CHECKED_MAX && !checked_before(m, tag, vr, n)) {
+        LayerVr* key = malloc(n * sizeof *vr);
+        if (key) {
+            memcpy(key, vr, n * sizeof *vr);
+            m->checked[count] = (CheckedList){key, n, tag};
+            STORE_RELEASE(&m->n_checked, count + 1);
+        }
+    }
+    layer_mutex_unlock(&g_models_lock);
 }
 
 /* every value reference of vr[0..nvr) against the declarations (and, setting, the state): 0 after failing */
@@ -671,10 +751,8 @@ void layer_instance_free(Instance* c) {
     free(c->name);
     free(c->resources);
     free(c->host);
-    vrcache_clear(&c->checked);
     vrcache_clear(&c->expanded);
-    c->magic = 0;
-    free(c);
+    pool_give(c);
 }
 
 /* ------------------------------------------------------------------ FMI: FMU states */
@@ -752,7 +830,7 @@ uint64_t layer_get_u64(const unsigned char* p) { uint64_t v; memcpy(&v, p, 8); r
 Instance* layer_instance_new(const char* name, char* resources,
                              void (*host_log)(const Instance*, LayerStatus, const char*, const char*), void* host,
                              int visible, int logging_on) {
-    Instance* c = calloc(1, sizeof *c);
+    Instance* c = pool_take();
     if (!c) return NULL;
     c->magic = INSTANCE_MAGIC;
     c->host_log = host_log;
@@ -775,14 +853,8 @@ int layer_backend_ready(const Model* m, char* err, size_t errn) {
 }
 
 int layer_register(Instance* c) {
-    registry_begin();
-    int added = handle_add(&g_instances, c);
-    registry_end();
-    return added;
+    STORE_RELEASE(&c->live, 1);
+    return 1;
 }
 
-void layer_unregister(Instance* c) {
-    registry_begin();
-    handle_remove(&g_instances, c);
-    registry_end();
-}
+void layer_unregister(Instance* c) { STORE_RELEASE(&c->live, 0); }

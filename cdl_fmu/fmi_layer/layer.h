@@ -46,6 +46,14 @@ typedef struct {
     char* start; /* the start value as written in the modelDescription, or NULL */
 } VarInfo;
 
+/* a value-reference list found valid for a model (layer_check_vrs), with its tag (type, direction, state) */
+typedef struct {
+    LayerVr* key;
+    size_t n;
+    unsigned tag;
+} CheckedList;
+#define CHECKED_MAX 32
+
 typedef struct Model {
     char* guid;
     char* model;
@@ -69,6 +77,11 @@ typedef struct Model {
      * instance; what the backend derives from it once for all of them, and how that is freed */
     char* key;
     int refs;
+    /* the lists layer_check_vrs found valid, shared by the model's instances (a list is valid or not for the model,
+     * its type, direction and state alike): appended under a lock, n_checked stored with release, read without a
+     * lock; once CHECKED_MAX are kept, further lists are checked at every call */
+    CheckedList checked[CHECKED_MAX];
+    size_t n_checked;
     void* backend_data;
     void (*backend_data_free)(void*);
 } Model;
@@ -106,6 +119,8 @@ typedef enum { S_INSTANTIATED, S_INIT, S_STEP_COMPLETE, S_STEP_FAILED, S_TERMINA
 
 typedef struct Instance {
     uint64_t magic;
+    int live;                      /* instantiated and not freed (layer_register); read without a lock */
+    struct Instance* next_free;    /* in the pool's free list (a freed instance's place) */
     char* name;
     char* resources;
     /* the front's: how a message reaches the host (user text as "%s"), and what it needs for that (freed with the
@@ -125,7 +140,6 @@ typedef struct Instance {
     char** strings; /* the strings of the last fmi2GetString */
     size_t n_strings;
     const char* fn;   /* the FMI function being called, for the backend's messages */
-    VrCache checked;  /* the lists layer_check_vrs found valid (tag: type, setting and the state when setting) */
     VrCache expanded; /* FMI 3.0: the lists with arrays and the table's references each expands to */
 } Instance;
 

@@ -45,9 +45,10 @@ SOURCE = Path(__file__).resolve().with_name("loop.c")
 CFLAGS = ("-std=c99", "-O2", *BIT_IDENTICAL, "-fPIC", "-shared", "-Wall", "-Wextra")
 #: the longest stretch of simulated time run without returning to the master [s]
 BLOCK_SECONDS = 0.1
-#: the most memory a block's captured rows may take: a large fleet's rows stay in the cache the C loop wrote
-#: them to when the observers read them (shorter blocks, rather than rows fetched back from main memory)
-BLOCK_BYTES = 1 << 18
+#: the most memory a block's captured rows may take [bytes]: a large fleet's blocks still hold tens of points
+#: (4,096 vehicles: 11), so that the observers' work per block, and what it allocates, is shared by many steps
+#: (benchmarks/scale.py: 32 MiB ran 4,096 vehicles 9 % faster per step than 256 KiB, 512 vehicles 5 %)
+BLOCK_BYTES = 1 << 25
 
 _KIND = {"read": 1, "write": 2, "copy": 3, "step": 4, "start": 5, "finish": 6, "time": 7, "states": 8, "derivs": 9,
          "stage": 10, "combine": 11, "clock": 12, "completed": 13, "events": 14}

@@ -13,6 +13,7 @@ import shutil
 import tempfile
 import zipfile
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Dict, List, Optional, Sequence
 
@@ -65,7 +66,7 @@ class FmuModel:
     def name(self) -> str:
         return self.model_description.modelName
 
-    @property
+    @cached_property
     def guid(self) -> str:
         return self.model_description.guid
 
@@ -74,12 +75,12 @@ class FmuModel:
         """The number of continuous states (model exchange)."""
         return len(self.model_description.derivatives)
 
-    @property
+    @cached_property
     def resource_uri(self) -> str:
         """FMI 2.0's resource location: the file URI of the extracted ``resources`` folder."""
         return (self.unzipdir / "resources").as_uri()
 
-    @property
+    @cached_property
     def resource_path(self) -> str:
         """FMI 3.0's resource path: the extracted ``resources`` folder, with a trailing separator."""
         return str(self.unzipdir / "resources") + "/"

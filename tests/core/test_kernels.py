@@ -174,3 +174,25 @@ def test_compiled_kernels_are_cached_under_the_core_hash():
     kernels.all_finite(np.zeros(3))
     d = jit.cache_dir()
     assert d.name.startswith("core-") and any(d.glob("kernels.all_finite-*.nbi"))
+
+
+@pytest.mark.parametrize("strided", [False, True])
+def test_the_fleets_evaluation_by_rows_is_the_array_form_bit_for_bit(strided):
+    """evaluation_rows (vehicle by vehicle, no array made) gives evaluation_signals' values (the array form, the
+    paper's equations on whole arrays) bit for bit, point by point, with the weights contiguous or a strided view
+    (a block's rows)."""
+    from cdl_fmu.core.evaluation import evaluation_rows, evaluation_signals
+    from cdl_fmu.core.params import LatticeParams
+    from cdl_fmu.core.rbf import centres
+
+    rng = np.random.default_rng(7)
+    R, n, lat = 3, 37, LatticeParams()
+    mu = centres(lat)
+    a = [rng.normal(size=(R, n)) for _ in range(8)]
+    rows = rng.normal(size=(R, 2 * 25 * n + (5 if strided else 0)))
+    W = rows[:, 5:].reshape(R, n, 25, 2) if strided else rows.reshape(R, n, 25, 2)
+    out = np.full((R, 5, n), np.nan)
+    evaluation_rows(*a, W, mu, lat.sigma, out)
+    for r in range(R):
+        want = evaluation_signals(*[x[r] for x in a], np.ascontiguousarray(W[r]), mu, lat.sigma)
+        assert np.array_equal(out[r], want), r

@@ -137,3 +137,34 @@ def test_the_compiled_loops_mpi_halves_in_c_equal_the_python_halves(tmp_path, fm
                        timeout=300, env=dict(os.environ))
     assert r.returncode == 0, (r.stdout, r.stderr)
     assert r.stdout.count("same True") == 2, r.stdout
+
+
+@needs_mpi
+def test_a_distributed_parquet_run_reads_as_one_process(tmp_path, native_fmus):
+    """The series of a distributed run as Parquet: each rank writes its own vehicles' rows into one file of a Parquet
+    dataset (learning.parquet/part-<rank>.parquet; rank 0 holds no one else's series), and the folder reads as one
+    process's file, bit for bit, by our reader and by pandas; the weights are one process's too."""
+    import pandas as pd
+
+    from orchestrator.series import read_series
+
+    args = ["fleet", "--vehicles", "6", *SHORT, "--series", "parquet", "--flavour", "native"]
+    r = cli("run", *args, "--out", tmp_path / "serial")
+    assert r.returncode == 0, r.stderr
+    r = mpirun(2, "run", *args, "--out", tmp_path / "dist", "--distributed")
+    assert r.returncode == 0, r.stderr
+    for phase in ("learning", "experience"):
+        folder = tmp_path / "dist" / f"{phase}.parquet"
+        assert sorted(p.name for p in folder.iterdir()) == ["part-00000.parquet", "part-00001.parquet"]
+        parts = [set(pd.read_parquet(f, columns=["vehicle"])["vehicle"]) for f in sorted(folder.iterdir())]
+        assert parts == [{1, 2, 3}, {4, 5, 6}]  # each rank its own vehicles
+        a, b = read_series(tmp_path / "serial" / f"{phase}.parquet"), read_series(folder)
+        assert a.columns == b.columns
+        for c in a.columns:
+            assert np.array_equal(a[c], b[c]), (phase, c)
+        cols = ["time", "vehicle", "controller.W_hat_norm1_v"]
+        x = pd.read_parquet(tmp_path / "serial" / f"{phase}.parquet", columns=cols).sort_values(["time", "vehicle"])
+        y = pd.read_parquet(folder, columns=cols).sort_values(["time", "vehicle"])
+        assert np.array_equal(x.to_numpy(), y.to_numpy())
+    with np.load(tmp_path / "serial" / "weights.npz") as a, np.load(tmp_path / "dist" / "weights.npz") as b:
+        np.testing.assert_array_equal(a["W_bar"], b["W_bar"])
