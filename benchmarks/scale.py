@@ -18,6 +18,7 @@ against a single process's: the speed-up. Rounds are interleaved; the fastest of
 
     python benchmarks/scale.py [--sizes 16 512 4096 16384] [--short 5] [--work 2000000] [--rounds 2] [--mpi 1024]
                                [--mpi-steps 10005] [--plot docs/figures/scale.png] [--json FILE]
+    python benchmarks/scale.py --replot FILE.json --plot docs/figures/scale.png
 """
 from __future__ import annotations
 
@@ -74,7 +75,12 @@ def main():
     ap.add_argument("--mpi-steps", type=int, default=10005, help="steps of the MPI comparison's runs")
     ap.add_argument("--plot", type=Path, help="write the log-log figure of cost per vehicle against fleet size")
     ap.add_argument("--json", type=Path, help="write the figures as JSON")
+    ap.add_argument("--replot", type=Path, metavar="JSON", help="only draw --plot from an earlier run's --json")
     a = ap.parse_args()
+    if a.replot:
+        data = json.loads(a.replot.read_text())
+        plot(data["rows"], a.plot or Path("scale.png"), data.get("flavour", "native"))
+        return
     best: dict = {}
 
     def long_steps(n: int) -> int:
@@ -119,10 +125,14 @@ def main():
         kib = f"{row['kib_per_vehicle']:.0f}" if row["kib_per_vehicle"] is not None else "-"
         print(f"| {row['vehicles']:,} | {row['setup_s']:.2f} | {row['setup_ms_per_vehicle']:.3f} | "
               f"{row['us_per_vehicle_step']:.1f} | {row['peak_mib']:.0f} | {kib} |")
-    first, last = rows[0], rows[-1]
-    print(f"cost per vehicle-step at {last['vehicles']:,} / at {first['vehicles']:,}: "
-          f"{last['us_per_vehicle_step'] / first['us_per_vehicle_step']:.2f}x")
+    first = rows[0]
     by_n = {row["vehicles"]: row for row in rows}
+    for row in rows[1:]:
+        print(f"cost per vehicle-step at {row['vehicles']:,} / at {first['vehicles']:,}: "
+              f"{row['us_per_vehicle_step'] / first['us_per_vehicle_step']:.2f}x")
+    if 512 in by_n and 4096 in by_n:
+        print(f"cost per vehicle-step at 4,096 / at 512: "
+              f"{by_n[4096]['us_per_vehicle_step'] / by_n[512]['us_per_vehicle_step']:.2f}x")
     if 512 in by_n and 4096 in by_n:
         print(f"set-up per vehicle at 4,096 / at 512: "
               f"{by_n[4096]['setup_ms_per_vehicle'] / by_n[512]['setup_ms_per_vehicle']:.2f}x")
@@ -138,24 +148,40 @@ def main():
     if a.json:
         a.json.write_text(json.dumps(result, indent=2) + "\n")
     if a.plot:
-        plot(rows, a.plot)
+        plot(rows, a.plot, a.flavour)
 
 
-def plot(rows, path: Path) -> None:
+def plot(rows, path: Path, flavour: str = "native") -> None:
+    """Log-log: per vehicle, the cost of a step and of the set-up (beyond the smallest fleet's: the process's own
+    start-up excluded), against fleet size; beside it, the resident memory per added vehicle."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     n = [r["vehicles"] for r in rows]
-    fig, ax = plt.subplots(figsize=(5.2, 3.6), layout="constrained")
-    ax.loglog(n, [r["us_per_vehicle_step"] for r in rows], "o-", label="stepping [us per vehicle-step]")
-    ax.loglog(n, [1e3 * r["setup_ms_per_vehicle"] for r in rows], "s-", label="set-up [us per vehicle]")
+    first = rows[0]
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(9.0, 3.6), layout="constrained")
+    ax.loglog(n, [r["us_per_vehicle_step"] for r in rows], "o-", label="a step [us per vehicle-step]")
+    added = [(r["vehicles"], 1e6 * (r["setup_s"] - first["setup_s"]) / (r["vehicles"] - first["vehicles"]))
+             for r in rows[1:]]
+    ax.loglog([a for a, _ in added], [b for _, b in added], "s-",
+              label=f"set-up [us per vehicle beyond {first['vehicles']}]")
     ax.set_xlabel("vehicles")
-    ax.set_ylabel("cost per vehicle")
-    ax.set_title("What a vehicle costs (native FMUs, compiled loop)")
+    ax.set_ylabel("cost per vehicle [us]")
+    ax.set_title("What a vehicle costs")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
+    kib = [(r["vehicles"], r["kib_per_vehicle"]) for r in rows if r["kib_per_vehicle"] is not None]
+    bx.semilogx([a for a, _ in kib], [b for _, b in kib], "o-", label="peak resident memory per added vehicle")
+    bx.axhline(64, color="0.5", ls="--", lw=1, label="64 KiB")
+    bx.set_xlabel("vehicles")
+    bx.set_ylabel("KiB per vehicle (from the next smaller fleet)")
+    bx.set_title("What a vehicle holds")
+    bx.set_ylim(0, max(200, max(b for _, b in kib) * 1.1))
+    bx.grid(True, which="both", alpha=0.3)
+    bx.legend()
+    fig.suptitle(f"{flavour} FMUs, compiled loop, whole processes (benchmarks/scale.py)", fontsize=9)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=150)
 

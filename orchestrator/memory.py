@@ -25,8 +25,9 @@ MiB = 1 << 20
 #: a process's resident memory before its vehicles: the interpreter, NumPy, fmpy, the FMUs loaded [bytes]
 BASE = 200 * MiB
 #: the resident memory of one vehicle's instances, wiring and evaluation by FMU flavour (and the monolithic engine's
-#: state), from benchmarks/scale.py's slopes with a margin of about 1.3x [bytes]
-PER_VEHICLE = {"native": 48 * 1024, "python": 160 * 1024, "monolithic": 16 * 1024}
+#: state), from the slopes benchmarks/scale.py measured (native 31 to 40 KiB, python 400 KiB, docs/benchmarks.md;
+#: the monolithic engine 18 KiB) with a margin of about 1.2x [bytes]
+PER_VEHICLE = {"native": 48 * 1024, "python": 480 * 1024, "monolithic": 24 * 1024}
 #: the vehicles whose series a Parquet run keeps in memory for the figures (runner.FIGURE_VEHICLES)
 FIGURE_VEHICLES = 16
 

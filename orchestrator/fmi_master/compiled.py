@@ -425,7 +425,7 @@ class CompiledLoop:
     # ------------------------------------------------------------------ running
     def run(self, steps: int, h: float) -> int:
         """Step ``steps`` times by h (t = k h), every observer seeing every block; see the module docstring."""
-        B = max(1, min(int(BLOCK_SECONDS / h + 1e-9), BLOCK_BYTES // (8 * max(1, len(self.watched)))))
+        B = max(1, min(int(BLOCK_SECONDS / h + 1e-9), BLOCK_BYTES // (8 * max(1, len(self.watched))), steps + 1))
         rows = np.empty((B, max(1, len(self.watched))))
         wanting = [o for o in self.observers if hasattr(o, "wants")]
         self.L.started = int(self.algo.started)
