@@ -75,9 +75,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--fmi-version", type=int, choices=(2, 3), default=2,
                    help="2 (default): FMI 2.0; 3: FMI 3.0, with arrays and an aarch64-linux binary (native only)")
 
-    v = sub.add_parser("validate", help="check FMUs with fmpy (zero problems expected)")
+    v = sub.add_parser("validate", help="check FMUs with fmpy, and SSP archives against the standard's schemas "
+                       "(zero problems expected)")
     v.set_defaults(execute=_cmd_validate)
-    v.add_argument("fmus", nargs="*", type=Path, help="FMU files (default: fmus/*.fmu)")
+    v.add_argument("fmus", nargs="*", type=Path,
+                   help="FMU or .ssp files (default: fmus/*.fmu); an SSP 2.0 file's arrays checked against its FMUs")
     v.add_argument("--flavour", choices=FLAVOURS,
                    help="with no FMU given: validate the built-in FMUs of this flavour (built if needed)")
     v.add_argument("--fmi-version", type=int, choices=(2, 3),
@@ -91,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--flavour", choices=FLAVOURS, default="python", help="python (default) or native")
     e.add_argument("--fmi-version", type=int, choices=(2, 3), default=2, help="2 (default) or 3 (native only)")
 
-    x = sub.add_parser("export-ssp", help="export a phase of a scenario as an SSP 1.0 archive")
+    x = sub.add_parser("export-ssp", help="export a phase of a scenario as an SSP archive (1.0 for FMI 2.0 FMUs, "
+                       "2.0 for FMI 3.0)")
     x.set_defaults(execute=_cmd_export_ssp)
     x.add_argument("scenario", nargs="?", default="paper", help="built-in name or TOML file (default: paper)")
     x.add_argument("--out", type=Path, required=True, metavar="FILE.ssp")
@@ -105,7 +108,11 @@ def build_parser() -> argparse.ArgumentParser:
     x.add_argument("--fmus", type=Path, metavar="DIR")
     x.add_argument("--flavour", choices=FLAVOURS, help="the FMUs in the archive: python (default) or native")
     x.add_argument("--fmi-version", type=int, choices=(2, 3),
-                   help="2 (default); 3 is refused: SSP 1.0 connectors are scalars, FMI 3.0 arrays are not")
+                   help="the FMUs in the archive: 2 (default) or 3 (native; written as SSP 2.0, arrays in connectors)")
+    x.add_argument("--ssp-version", type=int, choices=(1, 2),
+                   help="1 (the default for FMI 2.0: what libcosim and ecos run) or 2 (the default for FMI 3.0)")
+    x.add_argument("--element-connections", action="store_true",
+                   help="FMI 3.0 (SSP 2.0): connect arrays element by element (startIndices/endIndices), not whole")
 
     c = sub.add_parser("compare", help="how two runs of one scenario differ (tracking RMS, W_bar)")
     c.set_defaults(execute=_cmd_compare)
@@ -241,7 +248,12 @@ def _cmd_validate(args) -> int:
         return EXIT_BAD_INPUT
     total = 0
     for f in files:
-        problems = validate_fmu_file(f)
+        if f.suffix == ".ssp":
+            from .ssp import ssp_problems
+
+            problems = ssp_problems(f)
+        else:
+            problems = validate_fmu_file(f)
         total += len(problems)
         print(f"{f}: {'ok' if not problems else f'{len(problems)} problem(s)'}")
         for prob in problems:
@@ -278,17 +290,24 @@ def _cmd_export_ssp(args) -> int:
         raise ScenarioError(f"{args.out}: the output must be a .ssp file")
     args.output_interval = args.stepping = None
     rs = _resolve_scenario(args)
-    if rs.model.fmus.fmi_version == 3:
-        raise ScenarioError("--fmi-version 3: an SSP 1.0 connector is a scalar, and an FMI 3.0 FMU's arrays (W_hat, "
-                            "neighbour_sum) have no scalar variables to connect; export the FMI 2.0 FMUs")
+    fmi_version = rs.model.fmus.fmi_version
+    ssp_version = args.ssp_version or (2 if fmi_version == 3 else 1)
+    if fmi_version == 3 and ssp_version == 1:
+        raise ScenarioError("--fmi-version 3 with --ssp-version 1: an SSP 1.0 connector is a scalar, and an FMI 3.0 "
+                            "FMU's arrays (W_hat, neighbour_sum) have no scalar variables to connect; write SSP 2.0 "
+                            "(the default for FMI 3.0), or export the FMI 2.0 FMUs")
+    if args.element_connections and fmi_version != 3:
+        raise ScenarioError("--element-connections: only the FMI 3.0 FMUs have arrays to connect element by element "
+                            "(give --fmi-version 3)")
     W = load_weights(args.weights, rs.n, rs.fleet.lattice) if args.weights is not None else None
     flavour = rs.model.fmus.flavour
-    fmu_dir = args.fmus or builtin_fmus(flavour)
-    path = export_ssp(rs, args.out, fmu_dir, args.phase, W)
-    from .ssp import read_ssp_system
+    fmu_dir = args.fmus or builtin_fmus(flavour, fmi_version)
+    path = export_ssp(rs, args.out, fmu_dir, args.phase, W, ssp_version, args.element_connections)
+    if ssp_version == 1:
+        from .ssp import read_ssp_system
 
-    read_ssp_system(path)  # validates against the SSP 1.0 schema
-    print(f"{path}: {args.phase} phase of '{rs.model.name}', {rs.n} vehicles; valid SSP 1.0")
+        read_ssp_system(path)  # validates against the SSP 1.0 schema (SSP 2.0: export_ssp checked it)
+    print(f"{path}: {args.phase} phase of '{rs.model.name}', {rs.n} vehicles; valid SSP {ssp_version}.0")
     return 0
 
 

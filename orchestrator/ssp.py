@@ -1,10 +1,14 @@
-"""SSP 1.0: export a fleet phase as a standard system, and run an SSP file with our master.
+"""SSP: export a fleet phase as a standard system, and run an SSP file with our master.
 
 The archive holds ``SystemStructure.ssd``, the FMUs under ``resources/`` and every parameter value
 as an inline SSV parameter set per component, with the instance names the master uses. The graph
 travels as a ``LaplacianExchange`` FMU built for the fleet size and parameterised by the adjacency,
 wired to the controllers by plain connections. The fixed step is given in the OSP annotation
 that libcosim reads.
+
+The FMI 2.0 FMUs are written as SSP 1.0 (scalar connectors, what third-party masters run) unless SSP 2.0 is
+asked for; the FMI 3.0 FMUs as SSP 2.0, whose connectors, connections and values carry arrays
+(:mod:`orchestrator.ssp2`). Both are read and run.
 """
 from __future__ import annotations
 
@@ -24,14 +28,24 @@ from cdl_fmu.slaves import FMU_OF_ROLE
 from cdl_fmu.slaves.interface import N
 
 from .fleet import NSUM_NAMES, ROLES_IN_ORDER, W_NAMES, fleet_connections, phase_structure
-from .fmi_master.errors import BadInput, InitializationError, InterfaceError, RunAborted
+from .fmi_master.errors import InitializationError, InterfaceError, RunAborted
 from .fmi_master.execution import Execution
 from .fmi_master.observers import ProgressReport, Recorder, StopCheck, observers
 from .fmi_master.structure import Component, Connection, SystemStructure
 from .outputs import write_csv, write_json
 from .scenario import ResolvedScenario
+from .ssp2 import (
+    SspError,
+    check_against_models,
+    declared_models,
+    fixed_step,
+    parse_ssd,
+    ssd2_document,
+    structure_of,
+    version_of,
+)
 
-__all__ = ["export_ssp", "SspError", "read_ssp_system"]
+__all__ = ["export_ssp", "SspError", "read_ssp_system", "ssp_problems"]
 
 NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -40,10 +54,6 @@ NS = {
 }
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 EXCHANGE = "exchange"
-
-
-class SspError(BadInput):
-    """An SSP file is invalid or cannot be run (a bad input: exit 2)."""
 
 
 def exchange_names(i: int):
@@ -106,7 +116,10 @@ def ssp_structure(rs: ResolvedScenario, phase: str, W_bar=None) -> SystemStructu
 
 def read_ssp_structure(path: Path) -> SystemStructure:
     """An SSP's system (components with their parameter values, connections, the default experiment),
-    checked against the SSP 1.0 schema; the FMUs are not loaded."""
+    checked against the schema of its version (SSP 2.0: arrays element by element, as declared); the FMUs are
+    not loaded."""
+    if _version(path) == "2.0":
+        return structure_of(parse_ssd(path), path)
     ssd = read_ssp_system(path)
     step, stop_time = _ssp_step_and_stop(path)
     comps = []
@@ -128,14 +141,28 @@ def read_ssp_structure(path: Path) -> SystemStructure:
 
 
 def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "learning",
-               W_bar: Optional[np.ndarray] = None) -> Path:
-    """Write the SSP archive of one phase of the scenario (experience needs W_bar)."""
+               W_bar: Optional[np.ndarray] = None, ssp_version: Optional[int] = None,
+               element_connections: bool = False) -> Path:
+    """Write the SSP archive of one phase of the scenario (experience needs W_bar): SSP 1.0 for FMI 2.0 FMUs,
+    2.0 for FMI 3.0 (``ssp_version`` 2 asks for 2.0 with FMI 2.0 FMUs; ``element_connections``: an SSP 2.0
+    file's array connections element by element). An SSP 2.0 archive is checked as it is read: the schemas,
+    then its dimensions, value counts and indices against the FMUs."""
     from fmpy import read_model_description
 
     if phase not in ("learning", "experience"):
         raise SspError(f"phase must be 'learning' or 'experience' (got {phase!r})")
     if phase == "experience" and W_bar is None:
         raise SspError("the experience phase needs learned weights (--weights FILE)")
+    fmi_version = rs.model.fmus.fmi_version
+    ssp_version = ssp_version or (2 if fmi_version == 3 else 1)
+    if ssp_version not in (1, 2):
+        raise SspError(f"SSP version {ssp_version}: 1 or 2")
+    if element_connections and fmi_version != 3:
+        raise SspError("element connections: the FMI 2.0 FMUs have no arrays (their connectors are scalars)")
+    if fmi_version == 3 and ssp_version == 1:
+        raise SspError("FMI 3.0 FMUs in SSP 1.0: an SSP 1.0 connector is a scalar, and an FMI 3.0 FMU's arrays "
+                       "(W_hat, neighbour_sum) have no scalar variables to connect; write SSP 2.0, or export the "
+                       "FMI 2.0 FMUs")
     n = rs.n
     st = ssp_structure(rs, phase, W_bar)
     if st.stop_time <= 0:
@@ -149,15 +176,22 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
         for source in sorted({c.model for c in components if c.name != EXCHANGE}):
             shutil.copy(Path(fmu_dir) / Path(source).name, tmp / source)
         if phase == "learning":
-            build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu", rs.model.fmus.flavour)
+            build_exchange_fmu(n, res / f"LaplacianExchange{n}.fmu", rs.model.fmus.flavour, fmi_version)
         mds = {src: read_model_description(str(tmp / src)) for src in {c.model for c in components}}
         description = f"cdl-fmu fleet of {n} vehicles, {phase} phase ({st.stop_time:g} s)"
-        (tmp / "SystemStructure.ssd").write_bytes(ssd_document(st, mds, rs.model.name, phase, description))
+        if ssp_version == 1:
+            ssd = ssd_document(st, mds, rs.model.name, phase, description)
+        else:
+            ssd = ssd2_document(st, mds, rs.model.name, phase, description, EXCHANGE, element_connections)
+        (tmp / "SystemStructure.ssd").write_bytes(ssd)
         part = tmp / "archive.ssp"
         with zipfile.ZipFile(part, "w", zipfile.ZIP_DEFLATED) as zf:
             zf.write(tmp / "SystemStructure.ssd", "SystemStructure.ssd")
             for f in sorted(res.iterdir()):
                 zf.write(f, f"resources/{f.name}")
+        if ssp_version == 2:  # what a reader checks, the FMUs' dimensions included
+            doc = parse_ssd(part)
+            structure_of(doc, part, check_against_models(doc, part, declared_models(mds)))
         out.parent.mkdir(parents=True, exist_ok=True)
         shutil.move(str(part), out)
     return out
@@ -211,6 +245,47 @@ def ssd_document(st: SystemStructure, mds: dict, name: str, parameter_set: str, 
     return etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="UTF-8")
 
 
+def _version(path: Path) -> str:
+    """The SSD's version ("1.0" or "2.0"), the archive checked first."""
+    from .fmi_master.loader import archive_problem
+
+    path = Path(path)
+    problem = archive_problem(path, "SSP", "SystemStructure.ssd")
+    if problem:
+        raise SspError(f"{path}: {problem}")
+    return version_of(path)
+
+
+def ssp_problems(path: Path) -> list:
+    """``cdl-cosim validate FILE.ssp``: why an SSP archive is not valid (an empty list when it is). SSP 1.0 against
+    its schema; SSP 2.0 against the standard's 2.0 schemas (the SSD and every parameter set), then its
+    dimensions, value counts and indices against the model descriptions of the FMUs it holds."""
+    from fmpy import read_model_description
+
+    try:
+        if _version(path) == "1.0":
+            read_ssp_system(path)
+            return []
+        doc = parse_ssd(path)
+        with tempfile.TemporaryDirectory(prefix="cdl_ssp_check_") as tmp, zipfile.ZipFile(path) as zf:
+            mds = {}
+            for e in doc.elements:
+                if e.source not in mds:
+                    if e.source not in zf.namelist():
+                        raise SspError(f"{path}: component '{e.name}' refers to a missing FMU '{e.source}'")
+                    f = Path(tmp) / f"{len(mds)}.fmu"
+                    f.write_bytes(zf.read(e.source))
+                    try:
+                        mds[e.source] = read_model_description(str(f), validate=False)
+                    except Exception as exc:  # fmpy raises plain Exceptions for unreadable FMUs
+                        raise SspError(f"{path}: component '{e.name}': '{e.source}' has no readable model "
+                                       f"description ({' '.join(str(exc).split())})") from None
+        structure_of(doc, path, check_against_models(doc, path, declared_models(mds)))
+    except SspError as exc:
+        return [str(exc).removeprefix(f"{path}: ")]
+    return []
+
+
 def read_ssp_system(path: Path):
     """Validate an SSP against the SSP 1.0 schema and return (ssd, extracted folder)."""
     from fmpy.ssp.ssd import read_ssd
@@ -237,10 +312,8 @@ def _ssp_step_and_stop(path: Path):
     with zipfile.ZipFile(path) as zf:
         root = etree.fromstring(zf.read("SystemStructure.ssd"))
     de = root.find("ssd:DefaultExperiment", namespaces=NS)
-    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
-    alg = root.find(f".//{{{OSP_NS}}}FixedStepAlgorithm")
-    step = float(alg.get("baseStepSize")) if alg is not None and alg.get("baseStepSize") else None
-    return step, stop
+    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None  # the schema checked it
+    return fixed_step(root, path), stop
 
 
 def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", loop: str = "compiled",
@@ -255,7 +328,10 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", loop: s
     from .fmi_master.loader import safe_extract
 
     path = Path(path)
-    st = read_ssp_structure(path)  # the archive and the schema checked first
+    doc = parse_ssd(path) if _version(path) == "2.0" else None
+    # the archive and the schema checked first (SSP 2.0: the arrays once the FMUs are read)
+    st = read_ssp_structure(path) if doc is None else SystemStructure.of(
+        [Component(e.name, e.source) for e in doc.elements], [], step=doc.step, stop_time=doc.stop_time)
     h = step or st.step
     T = t_stop if t_stop is not None else st.stop_time
     if h is None or not h > 0:
@@ -270,6 +346,8 @@ def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", loop: s
     try:
         safe_extract(path, tmp)
         _load_models(path, st, tmp, models)
+        if doc is not None:  # connectors and values against the FMUs, then element by element
+            st = structure_of(doc, path, check_against_models(doc, path, models))
         _check_bindings(path, st, models)
         components = list(st.components())
         recorded = [f"{c.name}.{v.name}" for c in components

@@ -7,13 +7,15 @@ that brings it; ``.ci/run`` sets ``CDL_FMU_REQUIRE_ALL_TESTS=1``, which turns ev
 from __future__ import annotations
 
 import shutil
+import stat
+import subprocess
 from importlib import metadata
 from pathlib import Path
 from typing import Optional
 
 import pytest
 
-__all__ = ["need_tool", "tbb_lib_dir", "ecos_env"]
+__all__ = ["need_tool", "tbb_lib_dir", "ecos_env", "ecos_executable"]
 
 
 def need_tool(command: str, debian_package: str) -> str:
@@ -45,3 +47,22 @@ def ecos_env(base: dict) -> dict:
     env = dict(base)
     env["LD_LIBRARY_PATH"] = str(lib)
     return env
+
+
+def ecos_executable(tmp_path: Path, base: dict):
+    """ecos's executable from the ecospy wheel (copied into tmp_path with its executable bit, which the wheel
+    does not install), and the environment it runs in: ``base`` plus the tbb wheel's library folder (ecos links
+    libtbb.so.12, which a fresh machine does not have)."""
+    from importlib.util import find_spec
+
+    spec = find_spec("ecospy")  # found, not imported: importing it in this process needs libtbb on the path
+    if spec is None:
+        pytest.fail("ecospy is not installed (it is in the test extra)")
+    env = ecos_env(base)
+    exe = Path(tmp_path) / "ecos"
+    shutil.copy2(Path(spec.origin).parent / "binaries" / "ecos", exe)
+    exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
+    ldd = subprocess.run(["ldd", str(exe)], capture_output=True, text=True, env=env).stdout
+    missing = [x.split()[0] for x in ldd.splitlines() if "not found" in x]
+    assert not missing, f"ecos needs {missing} beyond the tbb wheel"
+    return exe, env

@@ -13,20 +13,22 @@ from typing import Dict, List, Sequence, Tuple
 
 import attr
 
-__all__ = ["scalar_view", "blocks", "Element"]
+__all__ = ["scalar_view", "blocks", "Element", "indices", "element_name"]
 
 #: an element: the array's value reference, the element's flat (row-major) index and the array's size
 Element = Tuple[int, int, int]
 
 
-def _indices(shape: Sequence[int]) -> List[Tuple[int, ...]]:
+def indices(shape: Sequence[int]) -> List[Tuple[int, ...]]:
+    """Every index of an array of ``shape``, 1-based, in row-major order."""
     idx = [()]
     for d in shape:
         idx = [i + (k,) for i in idx for k in range(1, d + 1)]
     return idx
 
 
-def _element_name(name: str, index: Tuple[int, ...]) -> str:
+def element_name(name: str, index: Tuple[int, ...]) -> str:
+    """The master's name of an array's element: ``W_hat[3,2]`` (1-based)."""
     where = ",".join(map(str, index))
     if name.startswith("der(") and name.endswith(")"):  # der(W_hat) -> der(W_hat[1,1])
         return f"der({name[4:-1]}[{where}])"
@@ -49,13 +51,13 @@ def scalar_view(md) -> Tuple[object, Dict[str, Element]]:
             raise ValueError(f"{v.name}: an array sized by a structural parameter (Dimension valueReference) is not "
                              "supported: the master wires fixed sizes")
         shape = [int(d.start) for d in v.dimensions]
-        idx = _indices(shape)
+        idx = indices(shape)
         starts = v.start.split() if v.start is not None else [None] * len(idx)
         if len(starts) != len(idx):
             raise ValueError(f"{v.name}: {len(starts)} start values for {len(idx)} elements")
         elems = []
         for k, (i, s) in enumerate(zip(idx, starts)):
-            e = attr.evolve(v, name=_element_name(v.name, i), start=s, dimensions=[], shape=None)
+            e = attr.evolve(v, name=element_name(v.name, i), start=s, dimensions=[], shape=None)
             elements[e.name] = (v.valueReference, k, len(idx))
             elems.append(e)
         expanded[id(v)] = elems

@@ -60,6 +60,8 @@ class FmuModel:
     #: FMI 3.0: each array element's (array value reference, flat index, size) (orchestrator.fmi_master.arrays)
     elements: Dict[str, tuple] = field(default_factory=dict)
     fmi_version: int = 2
+    #: FMI 3.0: each array variable's shape (its Dimension elements), by the array's name
+    shapes: Dict[str, tuple] = field(default_factory=dict)
     _libraries: Dict[str, object] = field(default_factory=dict, repr=False)
 
     @property
@@ -173,11 +175,13 @@ def _load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
         md = read_model_description(str(path), validate=False)
     except Exception as exc:  # fmpy raises plain Exceptions for unreadable XML
         raise FmuLoadError(f"{path}: unreadable modelDescription.xml: {' '.join(str(exc).split())}") from None
-    elements = {}
+    elements, shapes = {}, {}
     if version == "3.0":
         from .arrays import scalar_view
 
         try:
+            shapes = {v.name: tuple(int(d.start) for d in v.dimensions) for v in md.modelVariables
+                      if v.dimensions and all(d.start is not None for d in v.dimensions)}
             md, elements = scalar_view(md)
         except ValueError as exc:
             raise FmuLoadError(f"{path}: {exc}") from None
@@ -193,7 +197,7 @@ def _load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
         raise
     variables = {v.name: v for v in md.modelVariables}
     return FmuModel(path, md, Path(tmp), {n: v.valueReference for n, v in variables.items()}, variables, tmp,
-                    elements, 3 if version == "3.0" else 2)
+                    elements, 3 if version == "3.0" else 2, shapes=shapes)
 
 
 def _remove_extractions() -> None:

@@ -10,7 +10,6 @@
 * resident memory over instantiate/free cycles.
 """
 import shutil
-import stat
 import subprocess
 import sys
 import zipfile
@@ -20,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ..tools import ecos_env
+from ..tools import ecos_executable
 from . import hostlib
 from .hostlib import ALL, CLEAN_ENV, HIDE_CDL_FMU, step_each
 
@@ -286,22 +285,8 @@ print(xs)
 
 # ------------------------------------------------------------------ ecos
 def _ecos(tmp_path):
-    """ecos's executable from the ecospy wheel, and the environment it runs in: the clean one plus the
-    tbb wheel's library folder (ecos links libtbb.so.12, which a fresh machine does not have)."""
-    from importlib.util import find_spec
-
-    spec = find_spec("ecospy")  # found, not imported: importing it in this process needs libtbb on the path
-    if spec is None:
-        pytest.fail("ecospy is not installed (it is in the test extra)")
-    env = ecos_env(CLEAN_ENV)
-    src = Path(spec.origin).parent / "binaries" / "ecos"
-    exe = tmp_path / "ecos"
-    shutil.copy2(src, exe)  # the wheel installs it without the executable bit
-    exe.chmod(exe.stat().st_mode | stat.S_IXUSR)
-    ldd = subprocess.run(["ldd", str(exe)], capture_output=True, text=True, env=env).stdout
-    missing = [x.split()[0] for x in ldd.splitlines() if "not found" in x]
-    assert not missing, f"ecos needs {missing} beyond the tbb wheel"
-    return exe, env
+    """ecos's executable from the ecospy wheel, and the clean environment plus the tbb wheel's libraries."""
+    return ecos_executable(tmp_path, CLEAN_ENV)
 
 
 @pytest.fixture(scope="module", params=["python", "native"])

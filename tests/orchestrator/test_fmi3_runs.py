@@ -66,9 +66,3 @@ def test_fmi3_combinations_that_cannot_run_are_one_line(tmp_path):
     assert_bad(cli("run", "paper", "--fmi-version", "3", "--flavour", "native", "--engine", "monolithic",
                     "--out", tmp_path / "b", *SHORT), "--engine cosim")
     assert_bad(cli("run", "paper", "--fmi-version", "4", "--out", tmp_path / "c", *SHORT), "--fmi-version")
-
-
-def test_an_fmi3_ssp_export_is_refused_in_one_line(tmp_path):
-    """SSP 1.0 connectors are scalars; an FMI 3.0 array has no scalar variables for them to name."""
-    assert_bad(cli("export-ssp", "paper", "--flavour", "native", "--fmi-version", "3", "--out", tmp_path / "x.ssp"),
-                "SSP 1.0 connector is a scalar")
