@@ -38,14 +38,40 @@ def tbb_lib_dir() -> Optional[Path]:
     return None
 
 
+def tbb_without_tcm(lib: Path) -> Path:
+    """A folder holding links to the tbb wheel's ``libtbb.so.12`` and ``libtbbmalloc.so.2`` only.
+
+    Beside them the wheel installs oneTBB's Thread Composability Manager (``libtcm.so.1``, with ``libhwloc``),
+    which TBB loads from its own folder when its thread pool starts and unloads again when it is not enabled.
+    About one ecos process in a hundred on a busy machine then ends in SIGSEGV after its results are out: an exit
+    handler of the unloaded libtcm is called at exit (a core dump's crashing address lies in the gap where
+    libtcm and libhwloc were mapped, called from ``__run_exit_handlers``; oneTBB issue #977 describes the
+    race). Measured with ecos's Python API on our pair SSP, two hogs busy: 8 crashes in about 900 runs with
+    libtcm beside libtbb, none in 430 without it. Our FMUs are not involved; ecos runs without TCM here."""
+    import hashlib
+    import tempfile
+
+    folder = Path(tempfile.gettempdir()) / f"cdl_fmu_tbb_{hashlib.sha256(str(lib).encode()).hexdigest()[:12]}"
+    folder.mkdir(exist_ok=True)
+    for name in ("libtbb.so.12", "libtbbmalloc.so.2"):
+        link = folder / name
+        if (lib / name).exists() and not link.exists():
+            try:
+                link.symlink_to(lib / name)
+            except FileExistsError:  # another test process made it first
+                pass
+    return folder
+
+
 def ecos_env(base: dict) -> dict:
-    """``base`` with the tbb wheel's library folder on ``LD_LIBRARY_PATH``, as ecos needs it; skips
-    (naming the package) when the wheel is not installed."""
+    """``base`` with the tbb wheel's libtbb on ``LD_LIBRARY_PATH``, as ecos needs it (without the wheel's Thread
+    Composability Manager: :func:`tbb_without_tcm`); skips (naming the package) when the wheel is not
+    installed."""
     lib = tbb_lib_dir()
     if lib is None:
         pytest.skip("ecos needs libtbb.so.12 (pip install tbb; it is in the project's test extra)")
     env = dict(base)
-    env["LD_LIBRARY_PATH"] = str(lib)
+    env["LD_LIBRARY_PATH"] = str(tbb_without_tcm(lib))
     return env
 
 
