@@ -17,6 +17,7 @@ and at ``--mpi N`` vehicles the whole-run time of the long run on 2 MPI ranks (`
 against a single process's: the speed-up. Rounds are interleaved; the fastest of each is kept.
 
     python benchmarks/scale.py [--sizes 16 512 4096 16384] [--short 5] [--work 2000000] [--rounds 2] [--mpi 1024]
+                               [--engine cosim|monolithic]
                                [--mpi-steps 10005] [--plot docs/figures/scale.png] [--json FILE]
     python benchmarks/scale.py --replot FILE.json --plot docs/figures/scale.png
 """
@@ -34,33 +35,38 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+from cdl_fmu.core.metrics import METRIC_WINDOW  # noqa: E402
+
 STEP = 1e-3
-#: the metrics' window (the last 20 s of a phase: METRIC_WINDOW), in steps
-WINDOW_STEPS = 20000
+#: the metrics' window (the last METRIC_WINDOW seconds of a phase), in steps
+WINDOW_STEPS = int(round(METRIC_WINDOW / STEP))
+MPIEXEC = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
 
 
-def cli_command(n: int, steps: int, out: Path, flavour: str, distributed: bool = False) -> list:
+def cli_command(n: int, steps: int, out: Path, flavour: str, distributed: bool = False, engine: str = "cosim") -> list:
     seconds = steps * STEP
-    cmd = [sys.executable, "-m", "orchestrator", "run", "fleet", "--vehicles", str(n), "--flavour", flavour,
+    which = ["--engine", "monolithic"] if engine == "monolithic" else ["--flavour", flavour]
+    cmd = [sys.executable, "-m", "orchestrator", "run", "fleet", "--vehicles", str(n), *which,
            "--t-learn", f"{seconds:g}", "--window", f"{seconds:g}", "--t-exp", "0", "--no-figures", "--quiet",
            "--out", str(out)]
     if distributed:
-        mpiexec = shutil.which("mpiexec", path=str(Path(sys.executable).parent)) or shutil.which("mpiexec")
-        cmd = [mpiexec, "-n", "2", *cmd, "--distributed"]
+        cmd = [MPIEXEC, "-n", "2", *cmd, "--distributed"]
     return cmd
 
 
 def run_process(cmd: list) -> tuple:
     """(wall time [s], peak resident set of the child and its children [MiB]) of one process."""
-    t0 = time.perf_counter()
-    p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                         env={**os.environ, "PYTHONPATH": str(HERE.parent)})
-    _, status, usage = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    err = p.stderr.read()
-    p.returncode = os.waitstatus_to_exitcode(status)
-    if p.returncode != 0:
-        raise SystemExit(f"scale: {' '.join(cmd)} failed ({p.returncode}): {err[-1500:]}")
+    with tempfile.TemporaryFile(mode="w+") as err:  # a file, not a pipe: a long stderr cannot block the child
+        t0 = time.perf_counter()
+        p = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, text=True,
+                             env={**os.environ, "PYTHONPATH": str(HERE.parent)})
+        _, status, usage = os.wait4(p.pid, 0)
+        wall = time.perf_counter() - t0
+        p.returncode = os.waitstatus_to_exitcode(status)
+        if p.returncode != 0:
+            err.seek(0)
+            raise SystemExit(f"scale: {' '.join(cmd)} failed ({p.returncode}): {err.read()[-1500:]}")
     return wall, usage.ru_maxrss / 1024.0
 
 
@@ -71,12 +77,18 @@ def main():
     ap.add_argument("--work", type=float, default=2e6, help="vehicle-steps of the long run (its steps: WORK / N)")
     ap.add_argument("--rounds", type=int, default=2)
     ap.add_argument("--flavour", choices=("python", "native"), default="native")
+    ap.add_argument("--engine", choices=("cosim", "monolithic"), default="cosim",
+                    help="monolithic: the reference simulator instead of the FMUs (no MPI comparison)")
     ap.add_argument("--mpi", type=int, default=1024, help="fleet size of the 2-rank speed-up (0: none)")
     ap.add_argument("--mpi-steps", type=int, default=10005, help="steps of the MPI comparison's runs")
     ap.add_argument("--plot", type=Path, help="write the log-log figure of cost per vehicle against fleet size")
     ap.add_argument("--json", type=Path, help="write the figures as JSON")
     ap.add_argument("--replot", type=Path, metavar="JSON", help="only draw --plot from an earlier run's --json")
     a = ap.parse_args()
+    if a.engine == "monolithic":
+        a.mpi = 0
+    if a.mpi and MPIEXEC is None:
+        raise SystemExit("scale: --mpi needs mpiexec (pip install 'cdl-fmu[mpi]'), or give --mpi 0")
     if a.replot:
         data = json.loads(a.replot.read_text())
         plot(data["rows"], a.plot or Path("scale.png"), data.get("flavour", "native"))
@@ -90,11 +102,11 @@ def main():
 
     with tempfile.TemporaryDirectory(prefix="cdl_scale_") as tmp:
         tmp = Path(tmp)
-        run_process(cli_command(16, a.short, tmp / "warm", a.flavour))  # the FMU and kernel caches built first
+        run_process(cli_command(16, a.short, tmp / "warm", a.flavour, engine=a.engine))  # caches built first
         for r in range(a.rounds):
             for n in a.sizes:
                 for steps in (a.short, long_steps(n)):
-                    wall, rss = run_process(cli_command(n, steps, tmp / f"{n}-{steps}", a.flavour))
+                    wall, rss = run_process(cli_command(n, steps, tmp / f"{n}-{steps}", a.flavour, engine=a.engine))
                     key = (n, steps)
                     w0, r0 = best.get(key, (wall, rss))
                     best[key] = (min(w0, wall), min(r0, rss))
@@ -102,9 +114,8 @@ def main():
                           flush=True)
             if a.mpi:
                 for ranks in (1, 2):
-                    wall, rss = run_process(cli_command(a.mpi, a.mpi_steps, tmp / f"mpi{ranks}", a.flavour, ranks == 2))
-                    key = ("mpi", ranks)
-                    best[key] = (min(best.get(key, (wall, rss))[0], wall), rss)
+                    wall, _ = run_process(cli_command(a.mpi, a.mpi_steps, tmp / f"mpi{ranks}", a.flavour, ranks == 2))
+                    best[("mpi", ranks)] = min(best.get(("mpi", ranks), wall), wall)
                     print(f"round {r + 1}: {a.mpi} vehicles on {ranks} rank(s), {a.mpi_steps} steps: {wall:7.2f} s",
                           flush=True)
     rows = []
@@ -133,17 +144,19 @@ def main():
     if 512 in by_n and 4096 in by_n:
         print(f"cost per vehicle-step at 4,096 / at 512: "
               f"{by_n[4096]['us_per_vehicle_step'] / by_n[512]['us_per_vehicle_step']:.2f}x")
-    if 512 in by_n and 4096 in by_n:
         print(f"set-up per vehicle at 4,096 / at 512: "
               f"{by_n[4096]['setup_ms_per_vehicle'] / by_n[512]['setup_ms_per_vehicle']:.2f}x")
     result = {"rows": rows, "short": a.short, "work": a.work, "flavour": a.flavour, "rounds": a.rounds}
+    if a.engine != "cosim":
+        result["engine"] = a.engine
     if a.mpi:
-        one, two = best[("mpi", 1)][0], best[("mpi", 2)][0]
+        one, two = best[("mpi", 1)], best[("mpi", 2)]
         result["mpi"] = {"vehicles": a.mpi, "steps": a.mpi_steps, "one_process_s": one, "two_ranks_s": two,
                          "speedup": one / two}
         print(f"{a.mpi:,} vehicles, {a.mpi_steps} steps: 1 process {one:.2f} s, 2 ranks {two:.2f} s, speed-up "
               f"{one / two:.2f}x")
-    print(f"({a.flavour} FMUs, compiled loop, whole processes; fastest of {a.rounds} rounds; cost per vehicle-step "
+    what = "the monolithic engine" if a.engine == "monolithic" else f"{a.flavour} FMUs, compiled loop"
+    print(f"({what}, whole processes; fastest of {a.rounds} rounds; cost per vehicle-step "
           f"from runs of {a.short} steps and of about {a.work:g} vehicle-steps)")
     if a.json:
         a.json.write_text(json.dumps(result, indent=2) + "\n")

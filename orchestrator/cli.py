@@ -15,6 +15,7 @@ from cdl_fmu.slaves import FLAVOURS
 
 from .fmi_master.errors import RunAborted
 from .fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
+from .series import FORMATS as SERIES_FORMATS
 
 __all__ = ["main"]
 
@@ -132,7 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--step", type=_positive_float, metavar="S", help="communication step [s]")
     r.add_argument("--window", type=_positive_float, metavar="S", help="W_bar window, ending with learning [s]")
     r.add_argument("--output-interval", type=_positive_float, metavar="S", help="recording interval [s]")
-    r.add_argument("--series", choices=("auto", "csv", "parquet"),
+    r.add_argument("--series", choices=SERIES_FORMATS,
                    help="the time series' format: auto (default: CSV up to 64 vehicles, Parquet above), csv or parquet")
     r.add_argument("--stepping", choices=("feedthrough", "jacobi"), help="master algorithm")
     r.add_argument("--loop", choices=LOOPS, type=_loop,
@@ -270,9 +271,9 @@ def _cmd_export_controller(args) -> int:
         from .scenario import ScenarioError
 
         raise ScenarioError(f"{args.out}: the output must be a .fmu file")
-    from .pipeline import builtin_fmus
+    from .pipeline import checked_flavour
 
-    builtin_fmus(args.flavour, args.fmi_version)  # the flavour and version checked (and the cache built)
+    checked_flavour(args.flavour, args.fmi_version)  # the controller is built on its own: no cache needed
     path = export_controller(args.weights, args.vehicle, args.out, flavour=args.flavour, fmi_version=args.fmi_version)
     problems = validate(path)
     print(f"{path}: trained controller of vehicle {args.vehicle}; "

@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .outputs import read_metrics
+from .outputs import PHASES, read_metrics
 from .scenario import ScenarioError
 from .series import read_series, series_files
 from .weights import read_npz
@@ -22,8 +22,7 @@ def compare_runs(a: Path, b: Path) -> dict:
 
     out = {"a": str(a), "b": str(b), "engines": [ma.get("engine"), mb.get("engine")],
            "kinds": [describe(ma), describe(mb)]}
-    for phase in ("learning", "experience", "learning_noncooperative", "experience_noncooperative",
-                  "experience_no_nn"):
+    for phase in PHASES:
         if phase in ma and phase in mb:
             ra, rb = np.array(ma[phase]["tracking_rms"]), np.array(mb[phase]["tracking_rms"])
             out[f"{phase}.tracking_rms_rel_diff"] = (np.abs(ra - rb) / rb).tolist()

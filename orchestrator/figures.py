@@ -149,8 +149,9 @@ def make_figures(rs, results: dict, out: Path) -> list:
     made = []
 
     def ids_of(series) -> list:  # the vehicles a phase's series holds (1-based): all, or some of a large fleet
-        return sorted(int(c.split(".", 1)[0].rsplit("_", 1)[1]) for c in series if c.startswith("plant_")
-                      and c.endswith(".x"))
+        from .series import vehicle_of
+
+        return sorted(vehicle_of(c) for c in series if c.startswith("plant_") and c.endswith(".x"))
 
     def save(name, fn, *args):
         p = out / f"{name}.png"

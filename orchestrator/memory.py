@@ -26,10 +26,9 @@ MiB = 1 << 20
 BASE = 200 * MiB
 #: the resident memory of one vehicle's instances, wiring and evaluation by FMU flavour (and the monolithic engine's
 #: state), from the slopes benchmarks/scale.py measured (native 31 to 40 KiB, python 400 KiB, docs/benchmarks.md;
-#: the monolithic engine 18 KiB) with a margin of about 1.2x [bytes]
+#: the monolithic engine 17 KiB: `python benchmarks/scale.py --engine monolithic --sizes 1024 2048 --rounds 1
+#: --work 200000`) with a margin of about 1.2x [bytes]
 PER_VEHICLE = {"native": 48 * 1024, "python": 480 * 1024, "monolithic": 24 * 1024}
-#: the vehicles whose series a Parquet run keeps in memory for the figures (runner.FIGURE_VEHICLES)
-FIGURE_VEHICLES = 16
 
 
 class MemoryTooSmall(BadInput):
@@ -84,7 +83,7 @@ def estimate(rs: ResolvedScenario, engine: str, vehicles: int, stream: bool) -> 
     series it holds (every vehicle's, or with ``stream`` (a Parquet cosim run) the figures' only)."""
     from cdl_fmu.results import vehicle_columns
 
-    from .runner import plan_phases
+    from .runner import FIGURE_VEHICLES, plan_phases
 
     sim = rs.model.simulation
     kind = "monolithic" if engine == "monolithic" else rs.model.fmus.flavour

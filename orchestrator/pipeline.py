@@ -18,7 +18,7 @@ from .fmi_master.errors import BadInput
 from .scenario import ResolvedScenario, ScenarioError
 
 __all__ = ["SettingError", "RunSettings", "run", "check", "distribution", "mpi_world", "build_fmus", "builtin_fmus",
-           "ENGINES"]
+           "checked_flavour", "ENGINES"]
 
 #: the engines of a run
 ENGINES = ("cosim", "monolithic")
@@ -144,16 +144,21 @@ def build_fmus(out: Path, flavour: str = "python", fmi_version: int = 2) -> list
         raise BadInput(str(exc)) from None
 
 
-def builtin_fmus(flavour: str = "python", fmi_version: int = 2, quiet: bool = True) -> Path:
-    """The build cache's folder of the built-in FMUs of a flavour and FMI version (built first if needed)."""
+def checked_flavour(flavour: str = "python", fmi_version: int = 2) -> None:
+    """A flavour and FMI version of the built-in FMUs that does not exist is bad input."""
     from cdl_fmu.build import NoNativeFlavour, check_flavour
-
-    from .fmu_cache import ensure_built
 
     try:
         check_flavour(flavour, fmi_version=fmi_version)
     except NoNativeFlavour as exc:
         raise BadInput(str(exc)) from None
+
+
+def builtin_fmus(flavour: str = "python", fmi_version: int = 2, quiet: bool = True) -> Path:
+    """The build cache's folder of the built-in FMUs of a flavour and FMI version (built first if needed)."""
+    from .fmu_cache import ensure_built
+
+    checked_flavour(flavour, fmi_version)
     return ensure_built(quiet=quiet, flavour=flavour, fmi_version=fmi_version)
 
 

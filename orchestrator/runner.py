@@ -467,6 +467,7 @@ def _gather_result(dist, res, csv: bool = True):
     from cdl_fmu.results import series_columns
 
     from .outputs import csv_rows
+    from .series import vehicles_in
 
     sensor = any(c.startswith("sensor_") for c in res.series)
     text = csv_rows([res.series[c] for c in series_columns(dist.n, dist.local, sensor=sensor)]) if csv else None
@@ -475,11 +476,10 @@ def _gather_result(dist, res, csv: bool = True):
         return None
     n = dist.n
     series = {"time": parts[0][1].series["time"]}
-    kept = sorted({int(c.split(".", 1)[0].rsplit("_", 1)[1]) - 1 for _, p, _ in parts for c in p.series
-                   if c.startswith("plant_")})
-    for c in series_columns(n, kept, sensor=sensor):
-        g = int(c.split(".", 1)[0].rsplit("_", 1)[1]) - 1
-        series[c] = parts[int(dist.owner[g])][1].series[c]
+    kept = sorted({g - 1 for _, p, _ in parts for g in vehicles_in(p.series)})
+    for g in kept:
+        for c in series_columns(n, [g], sensor=sensor):
+            series[c] = parts[int(dist.owner[g])][1].series[c]
     W_final = np.zeros((n,) + parts[0][1].W_final.shape[1:])
     W_bar = None if parts[0][1].W_bar is None else np.zeros_like(W_final)
     metrics = {k: np.zeros(n) for k in parts[0][1].metrics}

@@ -20,7 +20,7 @@ from __future__ import annotations
 import os
 import tempfile
 from pathlib import Path
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, List, Sequence
 
 import numpy as np
 
@@ -244,6 +244,11 @@ def read_series(path: Path) -> Series:
         raise BadInput(f"{path}: cannot be read as a series ({' '.join(str(exc).split())})") from None
 
 
-def vehicles_in(columns: Sequence[str]) -> Optional[np.ndarray]:
+def vehicle_of(column: str) -> int:
+    """The vehicle (1-based) of a wide series' column: ``controller_12.W_hat[1,2]`` -> 12."""
+    return int(column.split(".", 1)[0].rsplit("_", 1)[1])
+
+
+def vehicles_in(columns: Sequence[str]) -> np.ndarray:
     """The vehicles (1-based) whose plant columns a wide series has."""
-    return np.array(sorted({int(c.split(".", 1)[0].rsplit("_", 1)[1]) for c in columns if c.startswith("plant_")}))
+    return np.array(sorted({vehicle_of(c) for c in columns if c.startswith("plant_")}))

@@ -38,21 +38,18 @@ from .ssp2 import (
     SspError,
     check_against_models,
     declared_models,
-    fixed_step,
+    experiment_of,
+    finish_ssd,
     parse_ssd,
     ssd2_document,
+    ssd_root,
     structure_of,
+    sub,
     version_of,
 )
 
 __all__ = ["export_ssp", "SspError", "read_ssp_system", "ssp_problems"]
 
-NS = {
-    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
-    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
-    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-}
-OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 EXCHANGE = "exchange"
 
 
@@ -203,15 +200,8 @@ def ssd_document(st: SystemStructure, mds: dict, name: str, parameter_set: str, 
     set named ``parameter_set`` (the same name for every component: ecos applies parameter sets by name), the
     connections, and the default experiment with the OSP fixed-step annotation. ``mds``: the model
     description of each component's source."""
-    from lxml import etree
-
-    def S(parent, ns, tag, **a):
-        return etree.SubElement(parent, f"{{{NS[ns]}}}{tag}", {k: str(v) for k, v in a.items()})
-
-    # every namespace declared on the root: libcosim's parser (a boost property tree) takes an
-    # xmlns attribute on osp:Algorithm for an algorithm named "<xmlattr>"
-    root = etree.Element(f"{{{NS['ssd']}}}SystemStructureDescription", nsmap={**NS, "osp": OSP_NS},
-                         version="1.0", name=f"{name}-{parameter_set}")
+    S = sub
+    root = ssd_root("1.0", f"{name}-{parameter_set}")
     system = S(root, "ssd", "System", name=name, description=description)
     components, connections = list(st.components()), list(st.connections())
     used: Dict[str, set] = {c.name: set() for c in components}
@@ -238,11 +228,7 @@ def ssd_document(st: SystemStructure, mds: dict, name: str, parameter_set: str, 
     for con in connections:
         (ea, ca), (eb, cb) = con.src.split(".", 1), con.dst.split(".", 1)
         S(cs, "ssd", "Connection", startElement=ea, startConnector=ca, endElement=eb, endConnector=cb)
-    de = S(root, "ssd", "DefaultExperiment", startTime="0", stopTime=repr(float(st.stop_time)))
-    ann = S(S(de, "ssd", "Annotations"), "ssc", "Annotation", type="com.opensimulationplatform")
-    etree.SubElement(etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm"), f"{{{OSP_NS}}}FixedStepAlgorithm",
-                     baseStepSize=repr(float(st.step)))
-    return etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="UTF-8")
+    return finish_ssd(root, st)
 
 
 def _version(path: Path) -> str:
@@ -311,9 +297,7 @@ def _ssp_step_and_stop(path: Path):
 
     with zipfile.ZipFile(path) as zf:
         root = etree.fromstring(zf.read("SystemStructure.ssd"))
-    de = root.find("ssd:DefaultExperiment", namespaces=NS)
-    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None  # the schema checked it
-    return fixed_step(root, path), stop
+    return experiment_of(root, path)
 
 
 def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", loop: str = "compiled",

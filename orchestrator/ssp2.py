@@ -30,15 +30,12 @@ from typing import Callable, Dict, List, Optional, Tuple
 from .fmi_master.arrays import element_name, indices
 from .fmi_master.errors import BadInput
 from .fmi_master.structure import Component, Connection, SystemStructure
+from .ssp_schema import NS
 
 __all__ = ["SspError", "Document", "parse_ssd", "structure_of", "check_against_models", "declared_models",
-           "ssd2_document", "version_of", "fixed_step", "VERSIONS"]
+           "ssd2_document", "version_of", "experiment_of", "sub", "ssd_root", "finish_ssd", "NS", "OSP_NS",
+           "VERSIONS"]
 
-NS = {
-    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
-    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
-    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
-}
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 VERSIONS = ("1.0", "2.0")
 #: SSV and SSC type elements by the kind of value the master sets
@@ -147,16 +144,14 @@ def _dimensions(node, where: str, sized: bool) -> Tuple[Optional[int], ...]:
 
 def _type_element(node, ns: str):
     """The type element of a connector (``ssc:``) or parameter (``ssv:``) and its local name, or (None, None)."""
+    from lxml import etree
+
     for child in node:
         if isinstance(child.tag, str) and child.tag.startswith(f"{{{NS[ns]}}}"):
-            tag = _localname(child)
+            tag = etree.QName(child).localname
             if tag not in ("Dimension", "Annotations"):
                 return tag, child
     return None, None
-
-
-def _localname(node) -> str:
-    return node.tag.split("}", 1)[1]
 
 
 def _parameters(ps, where: str) -> List[Parameter]:
@@ -187,6 +182,8 @@ def parse_ssd(path: Path) -> Document:
     Dimension with both size and sizeConnector, a value count that does not fill its array, indices of the wrong
     count. The FMUs are not read (:func:`check_against_models` compares them)."""
 
+    from lxml import etree
+
     from .ssp_schema import ssd_problem, ssv_problem
 
     path = Path(path)
@@ -203,8 +200,9 @@ def parse_ssd(path: Path) -> Document:
         elements = []
         for node in system.iterfind("ssd:Elements/*", NS):
             if node.tag != _q("ssd", "Component"):
-                raise SspError(f"{path}: element '{node.get('name')}' is a {_localname(node)}; the master runs "
-                               "a system of components (no nested systems)")
+                kind = etree.QName(node).localname
+                raise SspError(f"{path}: element '{node.get('name')}' is a {kind}; the master runs a system of "
+                               "components (no nested systems)")
             e = Element(node.get("name"), node.get("source"))
             for c in node.iterfind("ssd:Connectors/ssd:Connector", NS):
                 where = f"{path}: connector '{e.name}.{c.get('name')}'"
@@ -236,22 +234,50 @@ def parse_ssd(path: Path) -> Document:
         links.append(Link((c.get("startElement"), c.get("startConnector")),
                           (c.get("endElement"), c.get("endConnector")),
                           _index_list(c.get("startIndices")), _index_list(c.get("endIndices")), c.sourceline))
+    return Document(root.get("version"), elements, links, *experiment_of(root, path))
+
+
+def experiment_of(root, path) -> Tuple[Optional[float], Optional[float]]:
+    """(the OSP fixed-step annotation's baseStepSize, DefaultExperiment's stopTime) of an SSD, each None when not
+    given; the step, which no schema checks, a number or an SspError."""
     de = root.find("ssd:DefaultExperiment", NS)
-    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None
-    step = fixed_step(root, path)
-    return Document(root.get("version"), elements, links, step, stop)
-
-
-def fixed_step(root, path) -> Optional[float]:
-    """baseStepSize of the OSP fixed-step annotation (which no schema checks), or None."""
+    stop = float(de.get("stopTime")) if de is not None and de.get("stopTime") else None  # the schema checked it
     alg = root.find(f".//{{{OSP_NS}}}FixedStepAlgorithm")
     text = alg.get("baseStepSize") if alg is not None else None
     if not text:
-        return None
+        return None, stop
     try:
-        return float(text)
+        return float(text), stop
     except ValueError:
         raise SspError(f"{path}: the OSP FixedStepAlgorithm's baseStepSize {text!r} is not a number") from None
+
+
+def sub(parent, ns: str, tag: str, **attributes):
+    """A child element ``ns:tag`` of ``parent`` with these attributes (as text)."""
+    from lxml import etree
+
+    return etree.SubElement(parent, _q(ns, tag), {k: str(v) for k, v in attributes.items()})
+
+
+def ssd_root(version: str, name: str):
+    """An SSD's root element, every namespace declared on it: libcosim's parser (a boost property tree) takes an
+    xmlns attribute on osp:Algorithm for an algorithm named "<xmlattr>"."""
+    from lxml import etree
+
+    return etree.Element(_q("ssd", "SystemStructureDescription"), nsmap={**NS, "osp": OSP_NS}, version=version,
+                         name=name)
+
+
+def finish_ssd(root, st: SystemStructure) -> bytes:
+    """The default experiment (from 0 to the structure's stop time) with the OSP fixed-step annotation libcosim
+    reads, appended to the SSD ``root``, and the document's bytes."""
+    from lxml import etree
+
+    de = sub(root, "ssd", "DefaultExperiment", startTime="0", stopTime=repr(float(st.stop_time)))
+    ann = sub(sub(de, "ssd", "Annotations"), "ssc", "Annotation", type="com.opensimulationplatform")
+    etree.SubElement(etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm"), f"{{{OSP_NS}}}FixedStepAlgorithm",
+                     baseStepSize=repr(float(st.step)))
+    return etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="UTF-8")
 
 
 def _index_list(text: Optional[str]) -> Optional[Tuple[int, ...]]:
@@ -349,7 +375,7 @@ def check_against_models(doc: Document, path: Path, models: Dict[str, object]) -
     shapes: Dict[Tuple[str, str], Shape] = {}
     for e in doc.elements:
         m = models[e.source]
-        fmu_shapes = getattr(m, "shapes", {}) or {}
+        fmu_shapes = m.shapes
 
         def fmu_shape(name, e=e, m=m, fmu_shapes=fmu_shapes, what="connector"):
             if name in fmu_shapes:
@@ -421,11 +447,7 @@ def ssd2_document(st: SystemStructure, mds: dict, name: str, parameter_set: str,
     one by its elements with ``element_connections``), element by element with 1-based indices otherwise; each
     component's values as one inline parameter set, an array as one value list (row-major; elements not set
     keep the FMU's start values). An FMI 2.0 component keeps SSP 1.0's types (``ssc:Real``)."""
-    from lxml import etree
-
-    def S(parent, ns, tag, **a):
-        return etree.SubElement(parent, _q(ns, tag), {k: str(v) for k, v in a.items()})
-
+    S = sub
     components, connections = list(st.components()), list(st.connections())
     owners = {src: _owners(md) for src, md in mds.items()}
     model_of = {c.name: c.model for c in components}
@@ -445,8 +467,7 @@ def ssd2_document(st: SystemStructure, mds: dict, name: str, parameter_set: str,
         used[di].add(dv.name)
         pairs.setdefault((si, sv.name, di, dv.name), []).append((sx, dx))
 
-    root = etree.Element(_q("ssd", "SystemStructureDescription"), nsmap={**NS, "osp": OSP_NS}, version="2.0",
-                         name=f"{name}-{parameter_set}")
+    root = ssd_root("2.0", f"{name}-{parameter_set}")
     system = S(root, "ssd", "System", name=name, description=description)
     elements = S(system, "ssd", "Elements")
     for c in components:
@@ -503,11 +524,7 @@ def ssd2_document(st: SystemStructure, mds: dict, name: str, parameter_set: str,
             if dx:
                 a["endIndices"] = " ".join(map(str, dx))
             S(cs, "ssd", "Connection", **a)
-    de = S(root, "ssd", "DefaultExperiment", startTime="0", stopTime=repr(float(st.stop_time)))
-    ann = S(S(de, "ssd", "Annotations"), "ssc", "Annotation", type="com.opensimulationplatform")
-    etree.SubElement(etree.SubElement(ann, f"{{{OSP_NS}}}Algorithm"), f"{{{OSP_NS}}}FixedStepAlgorithm",
-                     baseStepSize=repr(float(st.step)))
-    return etree.tostring(root, pretty_print=True, xml_declaration=True, encoding="UTF-8")
+    return finish_ssd(root, st)
 
 
 def _first(var: str, index: Tuple[int, ...]) -> str:

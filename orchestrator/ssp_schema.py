@@ -9,10 +9,16 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-__all__ = ["SCHEMAS", "ssd_problem", "ssv_problem"]
+__all__ = ["NS", "SCHEMAS", "ssd_problem", "ssv_problem"]
 
+#: SSP's namespaces (1.0's, which 2.0 keeps), by their usual prefixes
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+}
 SCHEMAS = Path(__file__).resolve().with_name("schemas") / "ssp2"
-_SSV = "{http://ssp-standard.org/SSP1/SystemStructureParameterValues}ParameterSet"
+_SSV = f"{{{NS['ssv']}}}ParameterSet"
 
 
 @lru_cache(maxsize=None)
@@ -22,9 +28,7 @@ def _schema(name: str):
     return etree.XMLSchema(etree.parse(str(SCHEMAS / name)))
 
 
-_PREFIXES = {"{http://ssp-standard.org/SSP1/SystemStructureCommon}": "ssc:",
-             "{http://ssp-standard.org/SSP1/SystemStructureDescription}": "ssd:",
-             "{http://ssp-standard.org/SSP1/SystemStructureParameterValues}": "ssv:"}
+_PREFIXES = {f"{{{uri}}}": f"{prefix}:" for prefix, uri in NS.items()}
 
 
 def _first_error(schema) -> str:

@@ -6,9 +6,11 @@ that brings it; ``.ci/run`` sets ``CDL_FMU_REQUIRE_ALL_TESTS=1``, which turns ev
 """
 from __future__ import annotations
 
+import hashlib
 import shutil
 import stat
 import subprocess
+import tempfile
 from importlib import metadata
 from pathlib import Path
 from typing import Optional
@@ -46,11 +48,9 @@ def tbb_without_tcm(lib: Path) -> Path:
     About one ecos process in a hundred on a busy machine then ends in SIGSEGV after its results are out: an exit
     handler of the unloaded libtcm is called at exit (a core dump's crashing address lies in the gap where
     libtcm and libhwloc were mapped, called from ``__run_exit_handlers``; oneTBB issue #977 describes the
-    race). Measured with ecos's Python API on our pair SSP, two hogs busy: 8 crashes in about 900 runs with
-    libtcm beside libtbb, none in 430 without it. Our FMUs are not involved; ecos runs without TCM here."""
-    import hashlib
-    import tempfile
-
+    race). Measured by hand, not by a script of the repository: ``ECOS_API`` of tests/hosts/test_hosts.py run in a
+    loop on the pair SSP with two busy loops beside it, 8 crashes in about 900 runs with libtcm beside libtbb, none
+    in 430 without it. Our FMUs are not involved; ecos runs without TCM here."""
     folder = Path(tempfile.gettempdir()) / f"cdl_fmu_tbb_{hashlib.sha256(str(lib).encode()).hexdigest()[:12]}"
     folder.mkdir(exist_ok=True)
     for name in ("libtbb.so.12", "libtbbmalloc.so.2"):

@@ -35,11 +35,13 @@ def element_name(name: str, index: Tuple[int, ...]) -> str:
     return f"{name}[{where}]"
 
 
-def scalar_view(md) -> Tuple[object, Dict[str, Element]]:
+def scalar_view(md) -> Tuple[object, Dict[str, Element], Dict[str, Tuple[int, ...]]]:
     """An FMI 3.0 modelDescription (fmpy's) with every array variable replaced by its elements (start values
     split, the rest of the variable's attributes kept), outputs, derivatives and dependencies element by element;
-    and each element's (array value reference, flat index, size). A variable without dimensions is itself."""
+    each element's (array value reference, flat index, size); and each array's shape, by its name. A variable
+    without dimensions is itself."""
     elements: Dict[str, Element] = {}
+    shapes: Dict[str, Tuple[int, ...]] = {}
     expanded: Dict[int, List[object]] = {}  # id of an array variable -> its elements
     variables = []
     for v in md.modelVariables:
@@ -51,6 +53,7 @@ def scalar_view(md) -> Tuple[object, Dict[str, Element]]:
             raise ValueError(f"{v.name}: an array sized by a structural parameter (Dimension valueReference) is not "
                              "supported: the master wires fixed sizes")
         shape = [int(d.start) for d in v.dimensions]
+        shapes[v.name] = tuple(shape)
         idx = indices(shape)
         starts = v.start.split() if v.start is not None else [None] * len(idx)
         if len(starts) != len(idx):
@@ -79,7 +82,7 @@ def scalar_view(md) -> Tuple[object, Dict[str, Element]]:
 
     view = attr.evolve(md, modelVariables=variables, outputs=unknowns(md.outputs),
                        derivatives=unknowns(md.derivatives), initialUnknowns=unknowns(md.initialUnknowns))
-    return view, elements
+    return view, elements, shapes
 
 
 def blocks(elements: Dict[str, Element], vr: Dict[str, int], names: Sequence[str]) -> List[int]:

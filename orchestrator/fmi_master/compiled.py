@@ -47,7 +47,8 @@ CFLAGS = ("-std=c99", "-O2", *BIT_IDENTICAL, "-fPIC", "-shared", "-Wall", "-Wext
 BLOCK_SECONDS = 0.1
 #: the most memory a block's captured rows may take [bytes]: a large fleet's blocks still hold tens of points
 #: (4,096 vehicles: 11), so that the observers' work per block, and what it allocates, is shared by many steps
-#: (benchmarks/scale.py: 32 MiB ran 4,096 vehicles 9 % faster per step than 256 KiB, 512 vehicles 5 %)
+#: (`python benchmarks/scale.py --sizes 512 4096` with this set to 1 << 18 and as it is: 32 MiB ran 4,096
+#: vehicles 9 % faster per step than 256 KiB, 512 vehicles 5 %)
 BLOCK_BYTES = 1 << 25
 
 _KIND = {"read": 1, "write": 2, "copy": 3, "step": 4, "start": 5, "finish": 6, "time": 7, "states": 8, "derivs": 9,

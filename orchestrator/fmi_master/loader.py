@@ -180,9 +180,7 @@ def _load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
         from .arrays import scalar_view
 
         try:
-            shapes = {v.name: tuple(int(d.start) for d in v.dimensions) for v in md.modelVariables
-                      if v.dimensions and all(d.start is not None for d in v.dimensions)}
-            md, elements = scalar_view(md)
+            md, elements, shapes = scalar_view(md)
         except ValueError as exc:
             raise FmuLoadError(f"{path}: {exc}") from None
     if md.coSimulation is None:

@@ -211,17 +211,22 @@ def test_an_archive_mixing_fmi2_and_fmi3_components_runs_as_either(tmp_path, exp
 DIMS_25_2 = '<ssc:Float64/>\n            <ssc:Dimension size="25"/>\n            <ssc:Dimension size="2"/>'
 
 
-def _variant(tmp_path, src, name, edit):
+def _rezip(src, dst, changes):
+    """The archive ``src`` written to ``dst`` with its members replaced (or added) by ``changes``."""
     with zipfile.ZipFile(src) as zf:
         members = {n: zf.read(n) for n in zf.namelist()}
-    text = members["SystemStructure.ssd"].decode()
+    with zipfile.ZipFile(dst, "w") as zf:
+        for n, data in {**members, **changes}.items():
+            zf.writestr(n, data)
+    return dst
+
+
+def _variant(tmp_path, src, name, edit):
+    """The archive ``src`` with its SSD edited by ``edit`` (which must change it)."""
+    text = _ssd(src).decode()
     new = edit(text)
     assert new != text, name
-    p = tmp_path / f"{name}.ssp"
-    with zipfile.ZipFile(p, "w") as zf:
-        for n, data in {**members, "SystemStructure.ssd": new.encode()}.items():
-            zf.writestr(n, data)
-    return p
+    return _rezip(src, tmp_path / f"{name}.ssp", {"SystemStructure.ssd": new.encode()})
 
 
 def _in_component(name, old, new):
@@ -333,12 +338,7 @@ def test_cdl_cosim_validate_checks_ssp_archives_of_either_version(exports, tmp_p
     r = cli("validate", unsized)
     assert r.returncode == 0 and ": ok" in r.stdout, r.stdout
     # an FMU of the archive that is not one: its problem, in one line, no traceback
-    with zipfile.ZipFile(exports["fmi3"][0]) as zf:
-        members = {n: zf.read(n) for n in zf.namelist()}
-    broken = tmp_path / "broken.ssp"
-    with zipfile.ZipFile(broken, "w") as zf:
-        for n, data in {**members, "resources/UnicyclePlant.fmu": b"not a zip"}.items():
-            zf.writestr(n, data)
+    broken = _rezip(exports["fmi3"][0], tmp_path / "broken.ssp", {"resources/UnicyclePlant.fmu": b"not a zip"})
     r = cli("validate", broken)
     assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
     assert "'resources/UnicyclePlant.fmu' has no readable model description" in r.stdout
@@ -383,9 +383,7 @@ def test_array_values_from_an_ssv_file_of_the_archive(exports, tmp_path):
     """The exchange's adjacency moved from the SSD into resources/exchange.ssv (a ParameterBinding source): valid
     against the SSV schema and run as the inline set; the file broken, one line and exit 2."""
     src = exports["fmi3"][0]
-    with zipfile.ZipFile(src) as zf:
-        members = {n: zf.read(n) for n in zf.namelist()}
-    ssd = members["SystemStructure.ssd"].decode()
+    ssd = _ssd(src).decode()
     i = ssd.index('<ssd:Component name="exchange"')
     j = ssd.index("<ssd:ParameterBinding>", i)
     k = ssd.index("</ssd:ParameterBinding>", j) + len("</ssd:ParameterBinding>")
@@ -394,11 +392,8 @@ def test_array_values_from_an_ssv_file_of_the_archive(exports, tmp_path):
     ps = ps.replace("<ssv:ParameterSet", f'<ssv:ParameterSet xmlns:ssv="{NS["ssv"]}" xmlns:ssc="{NS["ssc"]}"', 1)
     moved = ssd[:j] + '<ssd:ParameterBinding source="resources/exchange.ssv"/>' + ssd[k:]
     for name, ssv in (("file", ps), ("broken", ps[:-10])):
-        p = tmp_path / f"{name}.ssp"
-        with zipfile.ZipFile(p, "w") as zf:
-            for n, data in {**members, "SystemStructure.ssd": moved.encode(), "resources/exchange.ssv": ssv.encode()
-                            }.items():
-                zf.writestr(n, data)
+        p = _rezip(src, tmp_path / f"{name}.ssp", {"SystemStructure.ssd": moved.encode(),
+                                                    "resources/exchange.ssv": ssv.encode()})
         r = cli("run", p, "--out", tmp_path / f"o_{name}", "--quiet", "--output-interval", "0.001")
         if name == "file":
             assert r.returncode == 0, r.stderr
