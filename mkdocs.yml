@@ -5,6 +5,9 @@ site_dir: site
 strict: true
 theme:
   name: readthedocs
+# tables wrap their cells to fit the content column (the theme keeps each cell on one line)
+extra_css:
+  - css/tables.css
 nav:
   - Home: index.md
   - Getting started: getting-started.md

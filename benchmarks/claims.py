@@ -21,7 +21,9 @@ the native FMUs (``--flavour native``), each in its own process with the built-i
   the paper run and the ablation, the ablation ratios equal to three digits. Its wall time against the
   monolithic engine's is printed, not asserted (README, *Speed*);
 * FMI 3.0 (``--fmi-version 3``) gives the FMI 2.0 FMUs' paper run, series and weights bit for bit, by co-simulation
-  and by model exchange.
+  and by model exchange;
+* checkpointing changes nothing: the native paper run and ablation with ``--checkpoint-every 20`` (13 checkpoints
+  in the paper, one at every phase's end) give the same series and weights bit for bit as without.
 
 Prints one line per claim with its value and exits 1 if any fails (``.ci/run`` runs it after the
 tests). About 4 minutes on this project's 2-core machine.
@@ -75,6 +77,23 @@ def same_run(a: Path, b: Path) -> bool:
         return all(np.array_equal(x[k], y[k]) for k in ("W_bar", "W_final"))
 
 
+def same_files(a: Path, b: Path) -> bool:
+    """Whether two runs wrote the same series (every CSV, bytes) and weights (every weights file, bit for bit)."""
+    import numpy as np
+
+    names = sorted(p.name for p in a.iterdir() if p.suffix in (".csv", ".npz"))
+    if names != sorted(p.name for p in b.iterdir() if p.suffix in (".csv", ".npz")):
+        return False
+    for name in names:
+        if name.endswith(".csv") and (a / name).read_bytes() != (b / name).read_bytes():
+            return False
+        if name.endswith(".npz"):
+            with np.load(a / name) as x, np.load(b / name) as y:
+                if not all(np.array_equal(x[k], y[k]) for k in x.files):
+                    return False
+    return True
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", type=Path, default=None, help="keep the runs here (default: a temporary folder)")
@@ -105,6 +124,11 @@ def main() -> int:
         run("paper", *me, "--fmi-version", "3", "--out", base / "paper-me-fmi3")
         same_fmi3 = same_run(base / "paper-native", base / "paper-fmi3") and \
             same_run(base / "paper-me", base / "paper-me-fmi3")
+        every = ("--flavour", "native", "--checkpoint-every", "20")
+        run("paper", *every, "--out", base / "paper-checkpointed")
+        run("ablation", *every, "--out", base / "ablation-checkpointed")
+        same_checkpointed = same_files(base / "paper-native", base / "paper-checkpointed") and \
+            same_files(base / "ablation-native", base / "ablation-checkpointed")
         me_gap = max(rel_gap(mme, mm, base / "paper-me", mono), rel_gap(mame, mamo, base / "ablation-me",
                                                                            base / "ablation-mono"))
         me_digits = all(f"{mame['ablation'][k]:.3g}" == f"{mamo['ablation'][k]:.3g}" for k in mamo["ablation"]
@@ -141,6 +165,8 @@ def main() -> int:
             ("model exchange vs monolithic, ablation ratios equal to three digits", float(me_digits), ">=", 1.0),
             ("FMI 3.0 vs FMI 2.0, paper run by co-simulation and by model exchange, bit for bit", float(same_fmi3),
              ">=", 1.0),
+            ("checkpointing on vs off, native paper run and ablation, series and weights bit for bit",
+             float(same_checkpointed), ">=", 1.0),
         ]
         print(f"  paper wall time: python FMUs {mc['wall_time_s']:.1f} and {mc2['wall_time_s']:.1f} s "
               f"(interpreted loop {mcp['wall_time_s']:.1f} and {mcp2['wall_time_s']:.1f} s), "

@@ -14,7 +14,8 @@ from pathlib import Path
 from _common import scenario
 
 from orchestrator.fmu_cache import ensure_built
-from orchestrator.ssp import export_ssp, run_ssp
+from orchestrator.pipeline import SspSettings, run_ssp
+from orchestrator.ssp import export_ssp
 
 
 def agreement(ex, obs, csv_path, n):
@@ -58,7 +59,7 @@ def main():
         ssp = export_ssp(rs, Path(tmp) / "paper.ssp", ensure_built(quiet=True), "learning")
         steps = int(round(a.seconds / 1e-3))
         t0 = time.perf_counter()
-        run_ssp(ssp, Path(tmp) / "ours", stepping="jacobi")
+        run_ssp(ssp, Path(tmp) / "ours", ssp=SspSettings(stepping="jacobi"))
         ours_j = (time.perf_counter() - t0) / steps
         t0 = time.perf_counter()
         run_ssp(ssp, Path(tmp) / "ours_ft")

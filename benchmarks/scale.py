@@ -9,7 +9,8 @@ of its own:
 * set-up: the short run's whole-process wall time less its steps (so: the interpreter, imports, the scenario, the
   FMUs loaded and every instance set up and initialised, the outputs written), in total and per vehicle;
 * cost per vehicle-step: the two runs' wall times subtracted, over the extra steps and the vehicles (set-up drops
-  out);
+  out); where that difference is not above the rounds' spread of the two runs (or is not positive), the size's
+  cost is "too short to measure", printed with the vehicle-steps (``--work``) that would make it measurable;
 * peak memory: the short run's peak resident set (``ru_maxrss`` of the child), and per vehicle its growth from
   the next smaller size;
 
@@ -94,6 +95,7 @@ def main():
         plot(data["rows"], a.plot or Path("scale.png"), data.get("flavour", "native"))
         return
     best: dict = {}
+    walls: dict = {}  # every round's wall time of each run: their spread is the noise a difference must exceed
 
     def long_steps(n: int) -> int:
         """The long run's steps: about WORK / N, at least 500 more than the short run's, and no more than 20 s
@@ -110,6 +112,7 @@ def main():
                     key = (n, steps)
                     w0, r0 = best.get(key, (wall, rss))
                     best[key] = (min(w0, wall), min(r0, rss))
+                    walls.setdefault(key, []).append(wall)
                     print(f"round {r + 1}: {n:>6} vehicles, {steps:>4} steps: {wall:7.2f} s, {rss:7.0f} MiB",
                           flush=True)
             if a.mpi:
@@ -122,11 +125,14 @@ def main():
     previous = None
     for n in a.sizes:
         (ws, rss), (wl, _) = best[(n, a.short)], best[(n, long_steps(n))]
-        per_step = (wl - ws) / (long_steps(n) - a.short)
-        setup = ws - a.short * per_step
+        difference, noise = wl - ws, spread(walls[(n, a.short)]) + spread(walls[(n, long_steps(n))])
+        measured = difference > noise  # and so > 0
+        per_step = difference / (long_steps(n) - a.short) if measured else None
+        setup = ws - a.short * per_step if measured else ws  # unmeasured: the short run's few steps left in
         rows.append({"vehicles": n, "steps": long_steps(n), "setup_s": setup, "setup_ms_per_vehicle": 1e3 * setup / n,
-                     "us_per_vehicle_step": 1e6 * per_step / n, "peak_mib": rss,
-                     "kib_per_vehicle": (rss - previous[1]) * 1024 / (n - previous[0]) if previous else None})
+                     "us_per_vehicle_step": 1e6 * per_step / n if measured else None, "peak_mib": rss,
+                     "kib_per_vehicle": (rss - previous[1]) * 1024 / (n - previous[0]) if previous else None,
+                     "difference_s": difference, "spread_s": noise})
         previous = (n, rss)
     print()
     print("| vehicles | set-up [s] | set-up per vehicle [ms] | cost per vehicle-step [us] | peak memory [MiB] | "
@@ -134,14 +140,24 @@ def main():
     print("|---|---|---|---|---|---|")
     for row in rows:
         kib = f"{row['kib_per_vehicle']:.0f}" if row["kib_per_vehicle"] is not None else "-"
+        cost = f"{row['us_per_vehicle_step']:.1f}" if row["us_per_vehicle_step"] is not None else "too short to measure"
         print(f"| {row['vehicles']:,} | {row['setup_s']:.2f} | {row['setup_ms_per_vehicle']:.3f} | "
-              f"{row['us_per_vehicle_step']:.1f} | {row['peak_mib']:.0f} | {kib} |")
+              f"{cost} | {row['peak_mib']:.0f} | {kib} |")
+    for row in rows:
+        if row["us_per_vehicle_step"] is None:
+            print(too_short(row, rows, a.short, a.rounds))
+        elif row["difference_s"] < MARGIN * row["spread_s"]:
+            print(f"{row['vehicles']:,} vehicles: cost per vehicle-step {row['us_per_vehicle_step']:.1f} us, uncertain "
+                  f"by up to {100 * row['spread_s'] / row['difference_s']:.0f} % (the runs differ by "
+                  f"{row['difference_s']:.3f} s, the rounds' spread is {row['spread_s']:.3f} s)")
     first = rows[0]
     by_n = {row["vehicles"]: row for row in rows}
     for row in rows[1:]:
-        print(f"cost per vehicle-step at {row['vehicles']:,} / at {first['vehicles']:,}: "
-              f"{row['us_per_vehicle_step'] / first['us_per_vehicle_step']:.2f}x")
-    if 512 in by_n and 4096 in by_n:
+        if first["us_per_vehicle_step"] is not None and row["us_per_vehicle_step"] is not None:
+            print(f"cost per vehicle-step at {row['vehicles']:,} / at {first['vehicles']:,}: "
+                  f"{row['us_per_vehicle_step'] / first['us_per_vehicle_step']:.2f}x")
+    if 512 in by_n and 4096 in by_n and None not in (by_n[512]["us_per_vehicle_step"],
+                                                     by_n[4096]["us_per_vehicle_step"]):
         print(f"cost per vehicle-step at 4,096 / at 512: "
               f"{by_n[4096]['us_per_vehicle_step'] / by_n[512]['us_per_vehicle_step']:.2f}x")
         print(f"set-up per vehicle at 4,096 / at 512: "
@@ -157,11 +173,50 @@ def main():
               f"{one / two:.2f}x")
     what = "the monolithic engine" if a.engine == "monolithic" else f"{a.flavour} FMUs, compiled loop"
     print(f"({what}, whole processes; fastest of {a.rounds} rounds; cost per vehicle-step "
-          f"from runs of {a.short} steps and of about {a.work:g} vehicle-steps)")
+          f"from runs of {a.short} steps and of about {a.work:g} vehicle-steps"
+          f"{'; one round: no spread to hold a difference against' if a.rounds == 1 else ''})")
     if a.json:
         a.json.write_text(json.dumps(result, indent=2) + "\n")
     if a.plot:
         plot(rows, a.plot, a.flavour)
+
+
+def spread(walls: list) -> float:
+    """The rounds' spread of one run's wall times (0 for a single round, whose noise is not known)."""
+    return max(walls) - min(walls)
+
+
+#: how many times the rounds' spread a difference of wall times should be, for a figure within about 10 %
+MARGIN = 10
+
+
+def too_short(row: dict, rows: list, short: int, rounds: int) -> str:
+    """Why a size's cost per vehicle-step was not measured, and what would make it measurable: extra steps that
+    take MARGIN times the noise, as vehicle-steps (``--work``) at the cost measured at the run's other sizes."""
+    n, extra = row["vehicles"], row["steps"] - short
+    difference, noise = row["difference_s"], row["spread_s"]
+    if difference <= 0:
+        why = f"{difference:+.3f} s, not positive"
+    else:
+        why = f"{difference:+.3f} s, within the {rounds} rounds' spread of {noise:.3f} s"
+    floor = max(noise, abs(difference), 1e-3)  # one round has no spread: its difference is the noise's size then
+    text = (f"{n:,} vehicle{'s' if n != 1 else ''}: cost per vehicle-step too short to measure: the long run "
+            f"({row['steps']:,} steps) and the short one ({short} steps) differ by {why}. Measurable when the extra "
+            f"steps take {MARGIN}x that noise, {MARGIN * floor:.2f} s")
+    known = sorted(r["us_per_vehicle_step"] for r in rows if r["us_per_vehicle_step"] is not None)
+    if known:
+        cost = known[len(known) // 2] * 1e-6  # the median of the measured sizes
+        need = MARGIN * floor / cost
+        text += f": about {need:,.0f} vehicle-steps at {cost * 1e6:.1f} us each (--work {need:.2g})"
+        if need / n > WINDOW_STEPS:
+            text += (f", more than the {WINDOW_STEPS:,} steps a long run may have at this size: measure "
+                     f"{need / WINDOW_STEPS:,.0f} vehicles or more")
+    else:
+        text += (f" (no size of this run was measured to turn that into --work; {extra:,} extra steps took less "
+                 "than that)")
+    if rounds == 1:
+        text += "; one round has no spread to compare with: give --rounds 2 or more"
+    return text
 
 
 def plot(rows, path: Path, flavour: str = "native") -> None:
@@ -172,10 +227,11 @@ def plot(rows, path: Path, flavour: str = "native") -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    n = [r["vehicles"] for r in rows]
+    measured = [r for r in rows if r.get("us_per_vehicle_step") is not None]  # too short to measure: left out
     first = rows[0]
     fig, (ax, bx) = plt.subplots(1, 2, figsize=(9.0, 3.6), layout="constrained")
-    ax.loglog(n, [r["us_per_vehicle_step"] for r in rows], "o-", label="a step [us per vehicle-step]")
+    ax.loglog([r["vehicles"] for r in measured], [r["us_per_vehicle_step"] for r in measured], "o-",
+              label="a step [us per vehicle-step]")
     added = [(r["vehicles"], 1e6 * (r["setup_s"] - first["setup_s"]) / (r["vehicles"] - first["vehicles"]))
              for r in rows[1:]]
     ax.loglog([a for a, _ in added], [b for _, b in added], "s-",

@@ -12,15 +12,16 @@ version-5-style UUID made from the SHA-256 of those, in braces as FMI tools writ
 from __future__ import annotations
 
 import hashlib
-import os
 import re
-import tempfile
 import uuid
 import zipfile
 from pathlib import Path
 from typing import Callable, Dict, Iterable, Mapping, Optional
 
-__all__ = ["FIXED_TIME", "read_members", "content_guid", "with_guid", "write_archive", "finalize", "source_digest"]
+from .files import atomic_path, file_mode
+
+__all__ = ["FIXED_TIME", "read_members", "content_guid", "with_guid", "write_archive", "finalize", "source_digest",
+           "file_mode"]
 
 #: every entry's timestamp (the earliest a zip can hold)
 FIXED_TIME = (1980, 1, 1, 0, 0, 0)
@@ -60,27 +61,11 @@ def _mode(name: str) -> int:
     return 0o755 if name.startswith("binaries/") else 0o644
 
 
-_UMASK: list = []
-
-
-def file_mode() -> int:
-    """The mode a new file gets under this process's umask (0644 under the usual 022): what a file written under a
-    temporary name (mkstemp: 0600) is given before it is renamed into place."""
-    if not _UMASK:
-        mask = os.umask(0o022)
-        os.umask(mask)
-        _UMASK.append(mask)
-    return 0o666 & ~_UMASK[0]
-
-
 def write_archive(dest: Path, members: Mapping[str, bytes]) -> None:
     """Write a zip with the members in name order (modelDescription.xml first), fixed timestamps and
     permissions, deflated; under a temporary name, then renamed."""
-    dest = Path(dest)
     order = sorted(members, key=lambda n: (n != "modelDescription.xml", n))
-    fd, tmp = tempfile.mkstemp(prefix=dest.name + ".", suffix=".part", dir=dest.parent)
-    os.close(fd)
-    try:
+    with atomic_path(Path(dest)) as tmp:
         with zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as zf:
             for name in order:
                 info = zipfile.ZipInfo(name, date_time=FIXED_TIME)
@@ -88,11 +73,6 @@ def write_archive(dest: Path, members: Mapping[str, bytes]) -> None:
                 info.create_system = 3  # Unix, so the permissions are read as such everywhere
                 info.compress_type = zipfile.ZIP_DEFLATED
                 zf.writestr(info, members[name])
-        os.chmod(tmp, file_mode())
-        os.replace(tmp, dest)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def finalize(fmu: Path, members: Dict[str, bytes], defined_by: Optional[Mapping[str, bytes]] = None,

@@ -18,6 +18,7 @@ import tempfile
 from pathlib import Path
 from typing import Iterable, Optional
 
+from .files import atomic_path
 from .slaves import SLAVES
 
 __all__ = ["build_all", "build_fmu", "build_script", "build_templated", "validate", "PACKAGE_DIR", "bundle_name",
@@ -165,7 +166,8 @@ def build_script(script: Path, dest: Path, bundle: Optional[Path] = None, binary
             from .fmi_layer.fmi3 import add_reference
 
             add_reference(part)
-        shutil.move(str(part), dest)
+        with atomic_path(Path(dest)) as final:  # into dest's own folder, never across file systems
+            shutil.copyfile(part, final)
     return dest
 
 

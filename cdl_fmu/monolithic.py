@@ -61,6 +61,10 @@ def _initial_state(fleet: FleetSetup, N: int, W0) -> tuple:
     return z, W_const
 
 
+#: the rows a phase holds before it hands them to its sink
+_SINK_ROWS = 256
+
+
 def simulate_phase(
     fleet: FleetSetup,
     duration: float,
@@ -72,6 +76,7 @@ def simulate_phase(
     record_interval: float = 0.02,
     progress: Optional[Callable[[float], None]] = None,
     stop: Optional[Callable[[float], None]] = None,
+    sink=None,
 ) -> PhaseResult:
     """Integrate one phase of the whole fleet.
 
@@ -95,19 +100,29 @@ def simulate_phase(
     stop : callable, optional
         Called with the time before each recording interval; an exception it raises ends the phase
         there (the result is then marked incomplete and carries the exception).
+    sink : object with ``extend(t, rows)``, optional
+        Gets the recorded rows (times, vehicles, columns) a few hundred at a time as they are made (a file writer),
+        instead of their being kept in the result's series: the memory held does not grow with the phase.
     """
     n, h, N = fleet.n, fleet.step, fleet.lattice.N
     K = fleet.steps(duration)
     P = fleet_arrays(fleet, references, beta)
     z, W_const = _initial_state(fleet, N, W0)
     every, rows = sample_steps(K, h, record_interval)
-    buf = SeriesBuffer(series_columns(n), rows)
+    buf = SeriesBuffer(series_columns(n), rows if sink is None else min(rows, _SINK_ROWS))
     evaluator = PhaseEvaluator(n, duration)
     wbar = WBarAccumulator((n, N, 2), duration - fleet.window, duration)
     row = np.empty((n, ROW_WIDTH))
 
+    def flush():
+        if buf.rows:
+            sink.extend(buf.time[:buf.rows], buf.data[:buf.rows].reshape(buf.rows, n, ROW_WIDTH))
+            buf.rows = 0
+
     def record(t):
         fleet_sample(t, z, P, W_const, learning, row)
+        if sink is not None and buf.rows == len(buf.time):
+            flush()
         buf.append(t, row.ravel())
         return row[:, SIGNALS_AT:].T
 
@@ -133,8 +148,10 @@ def simulate_phase(
         if progress is not None:
             progress(k * h)
     W_final = state_views(z, n, N)[2] if learning else W_const
+    if sink is not None:
+        flush()
     return PhaseResult(
-        series=buf.as_dict(),
+        series=buf.as_dict() if sink is None else {"time": np.zeros(0)},
         W_final=W_final.copy(),
         W_bar=wbar.mean if learning else None,
         metrics=evaluator.result(),

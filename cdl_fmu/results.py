@@ -66,6 +66,8 @@ class PhaseResult:
     csv_rows: Optional[list] = None
     #: the co-simulation's stepping loop that ran ("compiled", "interpreted"; None: the monolithic engine)
     loop: Optional[str] = None
+    #: model exchange's integrator and its work (steps, right-hand sides, restarts, ...), or None
+    work: Optional[dict] = None
 
     @property
     def exit_code(self) -> int:

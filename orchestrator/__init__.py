@@ -15,3 +15,7 @@ class _Notes(_logging.Handler):
 _master_notes = _logging.getLogger("orchestrator.fmi_master")
 _master_notes.addHandler(_Notes())
 _master_notes.propagate = False
+
+from .fmi_master import crash as _crash  # noqa: E402
+
+_crash.PREFIX = "cdl-cosim: error: "  # a crash inside an FMU, one line of the application's own

@@ -13,7 +13,7 @@ from typing import List, Optional
 
 from cdl_fmu.slaves import FLAVOURS
 
-from .fmi_master.errors import RunAborted
+from . import checks
 from .fmi_master.execution import FORMER_LOOP_NAMES, LOOPS
 from .series import FORMATS as SERIES_FORMATS
 
@@ -22,34 +22,20 @@ __all__ = ["main"]
 EXIT_BAD_INPUT = 2
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not (value > 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number > 0 (got {text})")
-    return value
+def _flag(check, parse=checks.from_text):
+    """An argparse type: the shared check of a flag's text (orchestrator.checks), its words after the flag's name."""
+    def convert(text: str):
+        try:
+            return parse(check, text)
+        except checks.BadValue as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+    convert.__name__ = check.__name__
+    return convert
 
 
-def _nonneg_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number") from None
-    if not (value >= 0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a finite number >= 0 (got {text})")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1 (got {text})")
-    return value
+_positive_float = _flag(checks.positive)
+_nonneg_float = _flag(checks.nonnegative)
+_positive_int = _flag(checks.count, checks.integer_from_text)
 
 
 def _loop(text: str) -> str:
@@ -151,8 +137,25 @@ def build_parser() -> argparse.ArgumentParser:
                         "integrates every FMU with one RK4 (native FMUs; overrides [fmus] interface_type)")
     r.add_argument("--fmi-version", type=int, choices=(2, 3),
                    help="the built-in FMUs' FMI version: 2 (default) or 3 (native; overrides [fmus] fmi_version)")
+    r.add_argument("--integrator", choices=("rk4", "cvode"),
+                   help="model exchange's integrator: rk4, fixed step at the communication step (default), or cvode, "
+                        "variable step with error control (--rtol, --atol); overrides [simulation] integrator")
+    r.add_argument("--rtol", type=_positive_float, metavar="R", help="cvode's relative tolerance (default 1e-8)")
+    r.add_argument("--atol", type=_positive_float, metavar="A", help="cvode's absolute tolerance (default 1e-10)")
+    r.add_argument("--cvode-method", choices=("adams", "bdf"),
+                   help="cvode's method: adams, fixed-point iteration (default), or bdf, Newton with SPGMR")
     r.add_argument("--distributed", action="store_true",
                    help="split the vehicles over MPI ranks (run under mpiexec -n P; needs the mpi extra)")
+    r.add_argument("--checkpoint-every", type=_positive_float, metavar="S",
+                   help="write a checkpoint every S simulated seconds of each phase (and where SIGINT, SIGTERM or "
+                        "SIGUSR1 stops the run), to continue it with --resume after a kill, a time limit or a power "
+                        "loss (overrides [simulation] checkpoint_every)")
+    r.add_argument("--resume", action="store_true",
+                   help="continue the run in --out from its newest checkpoint (the same arguments as the run that "
+                        "wrote it); with none, start the run")
+    r.add_argument("--replace", action="store_true",
+                   help="let this run replace a complete run of another kind in --out (an SSP archive's run and a "
+                        "scenario's)")
     r.add_argument("--no-figures", action="store_true", help="do not draw the figures")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -170,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="spread the points over MPI ranks (run under mpiexec -n P; needs the mpi extra)")
     s.add_argument("--flavour", choices=FLAVOURS, help="the built-in FMUs of every point: python or native")
     s.add_argument("--fmi-version", type=int, choices=(2, 3), help="the built-in FMUs' FMI version: 2 or 3 (native)")
+    s.add_argument("--checkpoint-every", type=_positive_float, metavar="S",
+                   help="each point checkpoints every S simulated seconds; run the same sweep again to continue the "
+                        "points a stop left incomplete from their last checkpoints")
     s.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
 
@@ -185,6 +191,10 @@ def _cmd_sweep(args) -> int:
             raise ScenarioError("noise-study is a fixed sweep; it takes no --set (sweep 'pair' with your own --set)")
         rs = builtin("pair")
     elif name in BUILTINS:
+        if args.vehicles is not None and name == "fleet":
+            from .memory import check_building
+
+            check_building(args.vehicles)
         rs = builtin(name, args.vehicles)
     elif args.vehicles is not None:
         raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
@@ -209,12 +219,19 @@ def _cmd_sweep(args) -> int:
         from .sweep import run_noise_study
 
         out = args.out or Path("results") / "noise-study"
+        from .run_folder import check_output_folder
+
+        check_output_folder(out)
         code = run_noise_study(rs, out, jobs=args.jobs, progress=progress, dist=dist)
         if dist is None or dist.Get_rank() == 0:
             print((out / "noise-study.md").read_text())
         return code
     out = args.out or Path("results") / f"sweep-{rs.model.name}"
-    code = run_sweep(rs, args.sets, out, jobs=args.jobs, metric=args.metric, progress=progress, dist=dist)
+    from .run_folder import check_output_folder
+
+    check_output_folder(out)
+    code = run_sweep(rs, args.sets, out, jobs=args.jobs, metric=args.metric, progress=progress, dist=dist,
+                     checkpoint_every=args.checkpoint_every)
     if dist is None or dist.Get_rank() == 0:
         print(f"sweep of '{rs.model.name}': {out / 'sweep.csv'}")
     return code
@@ -224,7 +241,9 @@ def _cmd_build(args) -> int:
     from cdl_fmu.build import validate
 
     from .pipeline import build_fmus
+    from .run_folder import check_output_folder
 
+    check_output_folder(args.out)
     paths = build_fmus(args.out, flavour=args.flavour, fmi_version=args.fmi_version)
     bad = 0
     for p in paths:
@@ -272,8 +291,10 @@ def _cmd_export_controller(args) -> int:
 
         raise ScenarioError(f"{args.out}: the output must be a .fmu file")
     from .pipeline import checked_flavour
+    from .run_folder import check_output_file
 
     checked_flavour(args.flavour, args.fmi_version)  # the controller is built on its own: no cache needed
+    check_output_file(args.out)
     path = export_controller(args.weights, args.vehicle, args.out, flavour=args.flavour, fmi_version=args.fmi_version)
     problems = validate(path)
     print(f"{path}: trained controller of vehicle {args.vehicle}; "
@@ -289,6 +310,9 @@ def _cmd_export_ssp(args) -> int:
 
     if args.out.suffix != ".ssp":
         raise ScenarioError(f"{args.out}: the output must be a .ssp file")
+    from .run_folder import check_output_file
+
+    check_output_file(args.out)
     args.output_interval = args.stepping = None
     rs = _resolve_scenario(args)
     fmi_version = rs.model.fmus.fmi_version
@@ -327,9 +351,17 @@ def _cmd_compare(args) -> int:
     return 0
 
 
-def _resolve_scenario(args):
+def _resolve_scenario(args, settings=None):
+    """The scenario of ``args`` with its flags applied; the built-in fleet checked from its size first (for the run of
+    ``settings``, or for building it), before anything of it is built."""
     from .scenario import BUILTINS, ScenarioError, builtin, load_scenario, with_overrides
 
+    overrides = dict(flavour=getattr(args, "flavour", None), interface_type=getattr(args, "interface_type", None),
+                     fmi_version=getattr(args, "fmi_version", None), step=args.step, t_learn=args.t_learn,
+                     t_exp=args.t_exp, wbar_window=args.window, output_interval=args.output_interval,
+                     series=getattr(args, "series", None), stepping=args.stepping, loop=getattr(args, "loop", None),
+                     integrator=getattr(args, "integrator", None), rtol=getattr(args, "rtol", None),
+                     atol=getattr(args, "atol", None), cvode_method=getattr(args, "cvode_method", None))
     name = args.scenario
     # a bare built-in name is always the built-in (even beside a folder or file of that name, such as an
     # earlier run's --out pair); anything else is a scenario file: write ./pair for a file named pair
@@ -343,52 +375,89 @@ def _resolve_scenario(args):
     else:
         if args.vehicles is not None and name != "fleet":
             raise ScenarioError("--vehicles applies to the built-in 'fleet' scenario only")
+        if args.vehicles is not None:
+            from .memory import check_building
+            from .pipeline import check_fleet
+
+            if settings is not None:
+                check_fleet(args.vehicles, settings, **overrides)
+            else:
+                check_building(args.vehicles)
         rs = builtin(name, args.vehicles)
-    return with_overrides(rs, flavour=getattr(args, "flavour", None),
-                          interface_type=getattr(args, "interface_type", None),
-                          fmi_version=getattr(args, "fmi_version", None), step=args.step, t_learn=args.t_learn,
-                          t_exp=args.t_exp, wbar_window=args.window, output_interval=args.output_interval,
-                          series=getattr(args, "series", None),
-                          stepping=args.stepping, loop=getattr(args, "loop", None))
+    return with_overrides(rs, **overrides)
+
+
+#: what ``cdl-cosim run X.ssp`` cannot honour (the archive is the system: its FMUs, their values and its experiment)
+_NOT_FOR_SSP = {"engine": ("--engine", "cosim"), "flavour": ("--flavour", None), "vehicles": ("--vehicles", None),
+                "series": ("--series", None), "weights": ("--weights", None), "fmus": ("--fmus", None),
+                "fmi_version": ("--fmi-version", None), "window": ("--window", None), "t_exp": ("--t-exp", None),
+                "distributed": ("--distributed", False)}
 
 
 def _cmd_run_ssp(args) -> int:
-    from .runner import StopFlag
-    from .ssp import run_ssp
+    from .pipeline import RunSettings, SspSettings, run_ssp
+    from .scenario import ScenarioError
 
-    out = args.out or Path("results") / args.scenario_path.stem
-    with StopFlag() as stop:
-        try:
-            m = run_ssp(args.scenario_path, out, stepping=args.stepping or "feedthrough", loop=args.loop or "compiled",
-                        step=args.step, t_stop=args.t_learn, output_interval=args.output_interval or 0.02, stop=stop)
-        except RunAborted as exc:
-            print(f"cdl-cosim: run incomplete: {exc} (recorded series and metrics.json kept in {out})",
-                  file=sys.stderr)
-            return exc.exit_code
-    print(f"{args.scenario_path}: {m['steps']} steps of {m['step']:g} s in {m['wall_time_s']:.1f} s; outputs in {out}")
+    for key, (flag, default) in _NOT_FOR_SSP.items():
+        value = getattr(args, key)
+        if value != default and not (key == "series" and value == "csv"):
+            why = {"--engine": "an SSP archive runs its own FMUs (the monolithic engine has none)",
+                   "--series": "an SSP run writes its series as CSV (ssp.csv)",
+                   "--t-exp": "an SSP archive is one phase: its stop time is --t-learn (or the archive's)",
+                   "--window": "the W_bar window is a parameter of the archive's controllers",
+                   "--distributed": "an SSP archive runs in one process"}.get(
+                flag, "the archive says which FMUs run and with what values; export another with cdl-cosim "
+                      "export-ssp")
+            raise ScenarioError(f"{flag}: {args.scenario} is an SSP archive: {why}")
+    if args.interface_type == "me" and args.stepping:
+        raise ScenarioError("--stepping: a model-exchange run is integrated by the master (--integrator rk4 or "
+                            "cvode), not stepped")
+    path = Path(args.scenario)
+    out = args.out or Path("results") / f"{path.stem}-ssp"
+    outcome = run_ssp(path, out, RunSettings(figures=False, progress=not args.quiet and sys.stderr.isatty(),
+                                             quiet=args.quiet, checkpoint_every=args.checkpoint_every,
+                                             resume=args.resume, replace=args.replace),
+                      SspSettings(stepping=args.stepping or "feedthrough", loop=args.loop or "compiled",
+                                  step=args.step, t_stop=args.t_learn, output_interval=args.output_interval or 0.02,
+                                  interface=args.interface_type or "cs", integrator=args.integrator or "rk4",
+                                  rtol=args.rtol, atol=args.atol, cvode_method=args.cvode_method))
+    if outcome.exit_code:
+        from .runner import incomplete_message
+
+        print(f"cdl-cosim: {incomplete_message(outcome, out)}", file=sys.stderr)
+        return outcome.exit_code
+    m = outcome.metrics
+    from .runner import describe
+
+    print(f"{path}: {m['steps']} steps of {m['step']:g} s in {m['wall_time_s']:.1f} s ({describe(m)}); outputs in "
+          f"{out}")
     return 0
 
 
 def _cmd_run(args) -> int:
     from .pipeline import RunSettings, run
-    from .scenario import ScenarioError
 
     if args.scenario.endswith(".ssp"):
-        if args.interface_type == "me":
-            raise ScenarioError("--interface-type me: an SSP archive runs by co-simulation; run the scenario it was "
-                                "exported from with --interface-type me")
-        args.scenario_path = Path(args.scenario)
         return _cmd_run_ssp(args)
-    rs = _resolve_scenario(args)
+    settings = RunSettings(engine=args.engine, weights=args.weights, fmus=args.fmus, distributed=args.distributed,
+                           figures=not args.no_figures, progress=not args.quiet and sys.stderr.isatty(),
+                           quiet=args.quiet, checkpoint_every=args.checkpoint_every, resume=args.resume,
+                           replace=args.replace)
+    rs = _resolve_scenario(args, settings)
+    given = [f for f, k in (("--rtol", "rtol"), ("--atol", "atol"), ("--cvode-method", "cvode_method"))
+             if getattr(args, k, None) is not None]
+    if given and not (rs.model.fmus.interface_type == "me" and rs.model.simulation.integrator == "cvode"):
+        from .scenario import ScenarioError
+
+        raise ScenarioError(f"{', '.join(given)}: cvode's settings; add --integrator cvode (with --interface-type me)")
     out = args.out or Path("results") / rs.model.name
-    outcome = run(rs, out, RunSettings(engine=args.engine, weights=args.weights, fmus=args.fmus,
-                                       distributed=args.distributed, figures=not args.no_figures,
-                                       progress=not args.quiet and sys.stderr.isatty(), quiet=args.quiet))
+    outcome = run(rs, out, settings)
     if not _is_root():  # a rank other than 0 of a distributed run: rank 0 reports
         return outcome.exit_code
     if outcome.exit_code:
-        print(f"cdl-cosim: run incomplete: {outcome.message} (recorded series and metrics.json kept in {out})",
-              file=sys.stderr)
+        from .runner import incomplete_message
+
+        print(f"cdl-cosim: {incomplete_message(outcome, out)}", file=sys.stderr)
         return outcome.exit_code
     _summary(outcome.metrics, out)
     return 0
@@ -412,6 +481,11 @@ def _summary(m: dict, out: Path) -> None:
     for key in ("experience", "experience_noncooperative", "experience_no_nn"):
         if key in m:
             print(f"  {key}: tracking RMS {fmt(m[key]['tracking_rms'])}")
+    if m.get("integrator") == "cvode":  # model exchange's integrator and its work, phase by phase
+        from .runner import work_line
+
+        for key in [k for k in m if isinstance(m[k], dict) and "work" in m[k]]:
+            print(f"  {key}: {work_line(m[key]['work'])}")
     if "ablation" in m and "no_nn_over_cooperative" in m["ablation"]:
         a = m["ablation"]
         print(f"  ablation: no NN / cooperative = {a['no_nn_over_cooperative']:.1f}x, "
@@ -421,11 +495,16 @@ def _summary(m: dict, out: Path) -> None:
 
 #: the settings a flag of ``cdl-cosim run`` (and its siblings) sets
 FLAGS = {"engine": "--engine", "weights": "--weights", "fmus": "--fmus", "distributed": "--distributed",
+         "simulation.checkpoint_every": "--checkpoint-every", "resume": "--resume", "replace": "--replace",
+         "vehicles": "--vehicles",
          "fmus.flavour": "--flavour", "fmus.interface_type": "--interface-type", "fmus.fmi_version": "--fmi-version",
          "simulation.step": "--step", "simulation.t_learn": "--t-learn", "simulation.t_exp": "--t-exp",
          "simulation.wbar_window": "--window", "simulation.output_interval": "--output-interval",
-         "simulation.stepping": "--stepping", "simulation.loop": "--loop", "simulation.series": "--series"}
-_KEYS = re.compile(r"\b(simulation\.(?:step|t_learn|t_exp|wbar_window|output_interval|stepping|loop|series))\b(?! \()")
+         "simulation.stepping": "--stepping", "simulation.loop": "--loop", "simulation.series": "--series",
+         "simulation.integrator": "--integrator", "simulation.rtol": "--rtol", "simulation.atol": "--atol",
+         "simulation.cvode_method": "--cvode-method"}
+_KEYS = re.compile(r"\b(simulation\.(?:step|t_learn|t_exp|wbar_window|output_interval|stepping|loop|series|integrator|"
+                   r"rtol|atol|cvode_method|checkpoint_every))\b(?! \()")
 
 
 def _in_flags(exc: BaseException) -> str:
@@ -460,6 +539,14 @@ def main(argv: Optional[List[str]] = None) -> int:
     except KeyboardInterrupt:
         print("cdl-cosim: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # a disk that cannot take a file (full, read-only, no permission): one line, exit 1
+        from cdl_fmu.files import DISK_ERRNOS, describe_os_error
+
+        if exc.errno not in DISK_ERRNOS:
+            raise
+        if _is_root():
+            print(f"cdl-cosim: error: writing {describe_os_error(exc)}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

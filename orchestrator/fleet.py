@@ -7,6 +7,7 @@ five links and one exchange, every value a column over the vehicles.
 from __future__ import annotations
 
 import functools
+from dataclasses import dataclass
 from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
@@ -29,10 +30,10 @@ from cdl_fmu.slaves.interface import OBSERVER as OBSERVER_VARS
 from cdl_fmu.slaves.interface import PLANT as PLANT_VARS
 from cdl_fmu.slaves.interface import SENSOR_INTEGERS, N
 
-from .fmi_master.errors import RunAborted
+from .fmi_master.errors import InitializationError, RunAborted
 from .fmi_master.execution import Execution
 from .fmi_master.loader import FmuModel
-from .fmi_master.observers import ProgressReport, StopCheck, observers, record_every
+from .fmi_master.observers import Pause, ProgressReport, StopCheck, observers, record_every
 from .fmi_master.structure import Connection, Exchange, Group, Links, SystemStructure
 from .scenario import ResolvedScenario
 
@@ -47,6 +48,8 @@ POSE = ("x", "y", "theta")
 TORQUES = ("tau_right", "tau_left")
 #: a vehicle's components, in the order of its columns (and of an exported SSP's elements)
 ROLES_IN_ORDER = ("plant", "observer", "controller", "reference", "sensor")
+#: distributed ranks agree on a stop request every this many points (orchestrator.runner.AGREE_EVERY)
+_AGREE_EVERY = 10
 
 
 def columns(tables: Sequence[dict], n: int) -> Dict[str, np.ndarray]:
@@ -119,43 +122,49 @@ def phase_structure(rs: ResolvedScenario, duration: float, *, learning: bool, re
 
     ``vehicles`` (0-based, increasing; default all) builds only their part, as a partition of the whole would be
     (:meth:`~orchestrator.fmi_master.structure.SystemStructure.partition`), with ``remote`` completing the exchange:
-    an MPI rank builds its own vehicles and nothing else."""
+    an MPI rank builds its own vehicles and nothing else: every column, name and table O(its vehicles), the graph
+    whole (the exchange's sums read the halo's rows)."""
     fleet = rs.fleet
     n, g = fleet.n, fleet.graph
     sensor = rs.sensor is not None
     part = np.arange(n) if vehicles is None else np.asarray(vehicles, dtype=np.int64)
-    names = {role: [f"{role}_{i + 1}" for i in part] for role in ROLES_IN_ORDER}
-    plant = columns(rs.plant, n)
-    observer = columns(rs.observer, n)
-    controller = columns(rs.controller, n)
+    m = len(part)
+    own = range(n) if vehicles is None else part.tolist()  # the vehicles built, 0-based
+
+    def tables(per_vehicle):
+        return per_vehicle if vehicles is None else [per_vehicle[i] for i in own]
+
+    names = {role: [f"{role}_{i + 1}" for i in own] for role in ROLES_IN_ORDER}
+    plant = columns(tables(rs.plant), m)
+    observer = columns(tables(rs.observer), m)
+    controller = columns(tables(rs.controller), m)
     # the observer (and the sensor) start from the first measurement: the plant's initial pose
     pose = {"x": plant["x0"], "y": plant["y0"], "theta": plant["theta0"]} \
         if any(plant[q].any() for q in ("x0", "y0", "theta0")) else {}
     if beta is not None:
-        controller["beta"] = np.full(n, float(beta))
-    controller["degree"] = g.degree()
+        controller["beta"] = np.full(m, float(beta))
+    controller["degree"] = g.degree(None if vehicles is None else part)
     if learning:
-        controller["wbar_start"], controller["wbar_end"] = np.full(n, duration - fleet.window), np.full(n, duration)
+        controller["wbar_start"], controller["wbar_end"] = np.full(m, duration - fleet.window), np.full(m, duration)
     else:
-        controller["wbar_start"], controller["wbar_end"] = np.zeros(n), np.full(n, max(duration, fleet.step))
-        W = np.zeros((n, 2 * N)) if W_learned is None else np.asarray(W_learned, dtype=float).reshape(n, 2 * N)
+        controller["wbar_start"], controller["wbar_end"] = np.zeros(m), np.full(m, max(duration, fleet.step))
+        if W_learned is None:
+            W = np.zeros((m, 2 * N))
+        else:
+            W = np.asarray(W_learned, dtype=float).reshape(n, 2 * N)
+            W = W if vehicles is None else W[part]
         controller.update({v: W[:, j] for j, v in enumerate(WL_NAMES)})
     keys = list(references[0])
-    ref = np.array([[references[i][k] for k in keys] for i in part], dtype=float).reshape(len(part), len(keys))
-    if vehicles is not None:  # this part's rows of every column
-        for table in (plant, observer, controller, pose):
-            for k in table:
-                table[k] = table[k][part]
-    m = len(part)
+    ref = np.array([[references[i][k] for k in keys] for i in own], dtype=float).reshape(m, len(keys))
     groups = [Group("plant", "plant", names["plant"], _by_master(PLANT_VARS, plant)),
               Group("observer", "observer", names["observer"], {**_by_master(OBSERVER_VARS, observer), **pose}),
               Group("controller", "controller", names["controller"], _by_master(CONTROLLER_VARS, controller),
                     strings={"mode": ["learning" if learning else "experience"] * m}),
               Group("reference", "reference", names["reference"], {k: ref[:, j] for j, k in enumerate(keys)})]
     if sensor:
-        tables = [rs.sensor[i] for i in part]
-        table = columns([{q: v for q, v in st.items() if q not in SENSOR_INTEGERS} for st in tables], m)
-        ints = {q: np.array([int(st[q]) for st in tables], dtype=np.int64) for q in SENSOR_INTEGERS}
+        sensors = tables(rs.sensor)
+        table = columns([{q: v for q, v in st.items() if q not in SENSOR_INTEGERS} for st in sensors], m)
+        ints = {q: np.array([int(st[q]) for st in sensors], dtype=np.int64) for q in SENSOR_INTEGERS}
         groups.append(Group("sensor", "sensor", names["sensor"], {**table, **pose}, ints))
     recorded = [("plant", PLANT_OUT)] + ([("sensor", SENSOR_OUT)] if sensor else []) + \
         [("observer", OBSERVER_OUT), ("reference", REFERENCE_OUT), ("controller", CONTROLLER_OUT)]
@@ -190,6 +199,8 @@ class FleetEvaluation:
         self.n = len(self.ix["x"])
         self.weights = np.stack([wiring.slots("controller", v) for v in W_NAMES], axis=1)  # (n, 2N) slots of W_hat
         self.rec = np.stack([wiring.slots(g, v) for g, names in recorded for v in names], axis=1)  # (n, FMU cols)
+        for slots in (*self.ix.values(), self.weights, self.rec):
+            slots.setflags(write=False)  # the same slots every block: a block looks them up once (compiled.Block)
         self.bus = wiring.bus
         self.mu, self.sigma, self.sensor = mu, sigma, sensor
         self.evaluator = PhaseEvaluator(self.n, duration)
@@ -197,6 +208,11 @@ class FleetEvaluation:
         self.sinks = list(sinks)
         self._sig = np.empty((0, 5, self.n))
         _prime_kernels()
+
+    def restore(self, sumsq: np.ndarray, count: int) -> None:
+        """The running sums as a checkpoint saved them (added in the same order, so the metrics are the same)."""
+        self.evaluator.sumsq[...] = sumsq
+        self.evaluator.count = int(count)
 
     def W(self) -> np.ndarray:
         """The weights W_hat of every vehicle now, (n, N, 2)."""
@@ -221,6 +237,10 @@ class FleetEvaluation:
         want = self.wants(block.ks)
         if not want.any():
             return
+        if not want.all() and hasattr(block, "rows"):  # the wanted rows taken once, not by every read below
+            block = type(block)(block.k0, block.k1, block.h, block.steps, block.ks[want], block.rows[want],
+                                block.col)
+            want = np.ones(len(block.ks), dtype=bool)
         ks = block.ks[want]
 
         def val(name):
@@ -266,6 +286,23 @@ def _prime_kernels() -> None:
         body_errors_rows(*[np.zeros((points, 1)) for _ in range(8)])
 
 
+class DensePoints:
+    """An observer that wants every point from ``t_from`` on and reads nothing: where a variable-step integrator
+    communicates at every point (the W_bar window's trapezoid on the communication points)."""
+
+    def __init__(self, t_from: float, h: float):
+        self.t_from, self.h = t_from - 1e-9, h
+
+    def wants(self, ks: np.ndarray) -> np.ndarray:
+        return ks * self.h >= self.t_from
+
+    def observe(self, k: int, t: float) -> None:
+        pass
+
+    def observe_block(self, block) -> None:
+        pass
+
+
 class _Now:
     """The bus at one point k, seen as a block of that point (so that one evaluation serves both loops)."""
 
@@ -303,6 +340,17 @@ class WideSeries:
         return out
 
 
+@dataclass
+class PhaseResume:
+    """Where a phase continues from a checkpoint: the point ``k`` it was at rest at, the execution's state there
+    and the evaluation's running sums."""
+
+    k: int
+    state: object  # orchestrator.fmi_master.snapshot.ExecutionState
+    sumsq: np.ndarray
+    count: int
+
+
 def run_cosim_phase(
     rs: ResolvedScenario,
     models: Dict[str, FmuModel],
@@ -321,6 +369,8 @@ def run_cosim_phase(
     sink=None,
     keep: Optional[Sequence[int]] = None,
     setup_progress: Optional[Callable[[int, int], None]] = None,
+    checkpoint=None,
+    resume: Optional[PhaseResume] = None,
 ) -> PhaseResult:
     """Run one phase of the fleet with the FMUs ``models`` (by role), through one :class:`Execution`
     watched by a :class:`FleetEvaluation` (and a stop check and progress report).
@@ -341,24 +391,53 @@ def run_cosim_phase(
     sensor = rs.sensor is not None
     keep_at = None if keep is None else np.array([local.index(v) for v in keep], dtype=np.int64)
     kept = local if keep is None else [local[k] for k in keep_at]
-    memory = WideSeries(series_columns(fleet.n, kept, sensor=sensor), keep_at)
+    memory = WideSeries(series_columns(fleet.n, kept, sensor=sensor), keep_at) if kept else None
+    me = rs.model.fmus.interface_type == "me"
     with Execution(structure, models, rs.model.fmus.interface_type, progress=setup_progress) as ex:
-        algo = ex.algorithm(algorithm or sim.stepping)
+        cvode = me and sim.integrator == "cvode"
+        algo = ex.algorithm("cvode", rtol=sim.rtol, atol=sim.atol, method=sim.cvode_method, units="member") \
+            if cvode else ex.algorithm(algorithm or sim.stepping)
         evaluation = FleetEvaluation(ex.wiring, structure.recorded, K, h, sim.output_interval, duration,
                                      centres(fleet.lattice), fleet.lattice.sigma, sensor,
-                                     sinks=[memory] + ([sink] if sink is not None else []))
+                                     sinks=[x for x in (memory, sink) if x is not None])
+        start = 0
+        pause = None
+        at = checkpoint.points(K, h) if checkpoint is not None else None
+        if cvode and at is not None:  # CVODE restarts at every checkpoint's point, in every run: a resume is exact
+            algo.restart_points(at(1, K + 1))
+        if resume is not None:  # every instance, the bus and the algorithm as the checkpoint has them
+            wrong = ex.restore(resume.state, algo)
+            if wrong:
+                raise InitializationError(f"restoring the checkpoint at t={resume.k * h:g} s: {wrong[0]} does not "
+                                          "give back its saved value (the FMU restores its state badly)")
+            evaluation.restore(resume.sumsq, resume.count)
+            start = resume.k + 1
+        if at is not None:
+            pause = Pause(at, lambda k: checkpoint.save(k, h, ex, evaluation))
+        check = stop and StopCheck(stop, K, flag=getattr(stop, "flag", None), agree=getattr(stop, "agree", None),
+                                   every=_AGREE_EVERY)
+        # a variable-step run communicates where an observer wants a point: the W_bar window's points too, where it
+        # starts before the metric window
+        dense = DensePoints(duration - fleet.window, h) if cvode and learning else None
         complete, reason, aborted = True, "", None
         try:
-            k_done = ex.run(algo, K, h, observers(evaluation, stop and StopCheck(stop, K),
-                                                  progress and ProgressReport(progress)),
-                            loop=loop or sim.loop)
+            k_done = ex.run(algo, K, h, observers(evaluation, dense, check, progress and ProgressReport(progress),
+                                                  pause),
+                            loop=loop or sim.loop, start=start)
         except RunAborted as exc:
             complete, reason, aborted = False, str(exc), exc
             k_done = int(round(exc.time / h))
+            if checkpoint is not None and exc.exit_code in (130, 143):  # a stop request: at rest there
+                try:
+                    checkpoint.save(k_done, h, ex, evaluation)
+                except RunAborted as failed:  # the checkpoint could not be written (a full disk)
+                    reason = f"{reason}; {failed}"
         W_bar = None
         if learning and complete:
             W_bar = ex.group_values("controller", WBAR_NAMES).reshape(len(local), N, 2)
-        return PhaseResult(series=memory.series(), W_final=evaluation.W().copy(), W_bar=W_bar,
+        series = memory.series() if memory is not None else {"time": np.zeros(0)}
+        work = algo.work_summary() if cvode else ({"integrator": "rk4", "steps": k_done, "rhs": 4 * k_done}
+                                                  if me else None)
+        return PhaseResult(series=series, W_final=evaluation.W().copy(), W_bar=W_bar,
                            metrics=evaluation.metrics(), steps=k_done, complete=complete, reason=reason,
-                           aborted=aborted, loop=ex.loop)
-
+                           aborted=aborted, loop=ex.loop, work=work)

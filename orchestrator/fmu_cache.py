@@ -5,13 +5,14 @@ import hashlib
 import os
 import sys
 from pathlib import Path
-from typing import Dict, Optional
+from typing import Callable, Dict, Optional
 
 from cdl_fmu.build import PACKAGE_DIR, build_all
 from cdl_fmu.slaves import FMU_OF_ROLE, SLAVES
 from cdl_fmu.toolchain import cache_root
 
-from .fmi_master.loader import FmuLoadError, FmuModel, load_model
+from .fmi_master.loader import FmuLoadError, FmuModel, load_model, release
+from .fmi_master.pythonfmu_compat import EXTRACTED
 
 __all__ = ["ROLES", "default_fmu_dir", "ensure_built", "load_models"]
 
@@ -69,8 +70,11 @@ def ensure_built(directory: Optional[Path] = None, quiet: bool = False, flavour:
     return d
 
 
-def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict[str, FmuModel]:
-    """Load the four FMUs: per-role paths of the scenario, else fmu_dir, else the build cache."""
+def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False,
+                check: Optional[Callable[[Dict[str, FmuModel]], None]] = None) -> Dict[str, FmuModel]:
+    """Load the four FMUs: per-role paths of the scenario, else fmu_dir, else the build cache; ``check`` (the
+    models by role) may refuse them. When anything fails, the FMUs this call extracted are removed again (none has
+    been instantiated), so a refused set of FMUs leaves nothing behind."""
     flavour, version = rs.model.fmus.flavour, rs.model.fmus.fmi_version
     paths = {role: rs.fmu_path(role) for role in ROLES}
     if any(p is None for p in paths.values()):
@@ -79,6 +83,7 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
             paths[role] = paths[role] or d / f"{name}.fmu"
     models = {}
     guids = rs.model.fmus.guids or {}
+    before = set(map(id, EXTRACTED.values()))
     try:
         for role, p in paths.items():
             models[role] = load_model(p)
@@ -90,9 +95,12 @@ def load_models(rs, fmu_dir: Optional[Path] = None, quiet: bool = False) -> Dict
             d = Path(fmu_dir) if fmu_dir else ensure_built(quiet=quiet, flavour=flavour, fmi_version=version)
             models["sensor"] = load_model(d / f"{FMU_OF_ROLE['sensor']}.fmu")
         _check_interface(models)
+        if check is not None:
+            check(models)
     except Exception:
         for m in models.values():
-            m.cleanup()
+            if id(m) not in before:
+                release(m)
         raise
     return models
 

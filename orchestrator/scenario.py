@@ -7,11 +7,12 @@ resolved into per-vehicle FMU parameter tables and a :class:`~cdl_fmu.core.fleet
 from __future__ import annotations
 
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from dataclasses import fields as dataclass_fields
 from pathlib import Path
-from typing import Dict, List, Literal, Optional, Tuple
+from typing import Dict, List, Literal, Mapping, Optional, Tuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator, model_validator
@@ -43,7 +44,8 @@ from cdl_fmu.slaves.interface import PLANT as PLANT_VARS
 from .fmi_master.errors import BadInput
 from .fmi_master.execution import FORMER_LOOP_NAMES
 
-__all__ = ["ScenarioError", "Scenario", "ResolvedScenario", "load_scenario", "builtin", "BUILTINS"]
+__all__ = ["ScenarioError", "SettingError", "Scenario", "ResolvedScenario", "load_scenario", "builtin", "BUILTINS",
+           "fleet_simulation", "FLEET_VEHICLES"]
 
 #: Controller parameters the master sets itself (from the graph, the phases and the weights).
 MASTER_OWNED = {"degree", "wbar_start", "wbar_end", "mode"} | {
@@ -62,8 +64,27 @@ PARAMETERS = {
 }
 
 
+#: the simulation keys of model exchange's integrator, written into a resolved scenario only for a cvode run
+CVODE_KEYS = ("integrator", "rtol", "atol", "cvode_method")
+
+
 class ScenarioError(BadInput):
     """A scenario is malformed; the message names the source, the key and the problem."""
+
+
+_MARK = re.compile(r"`([\w.]+)`")
+
+
+class SettingError(ScenarioError):
+    """Settings of a run that do not go together. The message names each setting (written `name` in the
+    template); :meth:`render` names them otherwise (the CLI: by its flags)."""
+
+    def __init__(self, template: str):
+        self.template = template
+        super().__init__(_MARK.sub(r"\1", template))
+
+    def render(self, names: Mapping[str, str]) -> str:
+        return _MARK.sub(lambda m: names.get(m.group(1), m.group(1)), self.template)
 
 
 class _Strict(BaseModel):
@@ -80,10 +101,24 @@ class Simulation(_Strict):
     series: Literal["auto", "csv", "parquet"] = Field(
         "auto", description="the series' format: auto (CSV up to 64 vehicles, Parquet above), csv or parquet")
     stepping: Literal["feedthrough", "jacobi"] = "feedthrough"
+    checkpoint_every: Optional[float] = Field(
+        None, gt=0, allow_inf_nan=False,
+        description="a checkpoint every this many simulated seconds of each phase (none by default), to continue "
+                    "the run with --resume after it was killed")
     loop: Literal["compiled", "interpreted"] = Field(
         "compiled", description="who runs the stepping algorithm: the compiled loop (the interpreted loop where no C "
                                 "compiler exists) or the interpreted loop, written in Python ('python' is accepted "
                                 "as its former name); the results are the same bit for bit")
+
+    #: model exchange's integrator (orchestrator.fmi_master.cvode): "rk4", fixed-step at the communication step (the
+    #: default), or "cvode", variable-step with error control (rtol, atol; cvode_method)
+    integrator: Literal["rk4", "cvode"] = Field(
+        "rk4", description="model exchange's integrator: rk4 (fixed step, the communication step) or cvode "
+                           "(variable step, error control)")
+    rtol: float = Field(1e-8, gt=0, allow_inf_nan=False, description="cvode's relative tolerance")
+    atol: float = Field(1e-10, gt=0, allow_inf_nan=False, description="cvode's absolute tolerance")
+    cvode_method: Literal["adams", "bdf"] = Field(
+        "adams", description="cvode's method: adams (fixed-point iteration) or bdf (Newton, SPGMR)")
 
     @field_validator("loop", mode="before")
     @classmethod
@@ -258,6 +293,10 @@ class ResolvedScenario:
             table = {f: getattr(SensorParams(), f) for f in SensorParams.__dataclass_fields__ if f != "stream"}
             d["sensor"] = self.model.sensor.apply(table)
         d["graph"] = graph_table(self.fleet.graph)
+        sim = d.get("simulation", {})
+        if sim.get("integrator", "rk4") == "rk4":  # cvode's keys only where it runs: rk4 runs' files stay as they were
+            for k in CVODE_KEYS:
+                sim.pop(k, None)
         # FMU paths made absolute: the resolved file lives elsewhere (in the output folder)
         fm = {}
         for k, v in d.get("fmus", {}).items():
@@ -470,6 +509,28 @@ def _paper_dict(name="paper", kind="standard") -> dict:
 FLEET_AXES = ((1.0, 2.0), (2.0, 1.0), (2.0, 3.0), (3.0, 2.0), (1.5, 2.5), (2.5, 1.5))
 
 
+#: the fleet scenario's size when none is given
+FLEET_VEHICLES = 16
+#: the fleet scenario's [simulation]
+_FLEET_SIMULATION = {"step": 1e-3, "t_learn": 200.0, "t_exp": 60.0, "wbar_window": 6 * math.pi}
+
+
+def fleet_simulation(**overrides) -> Optional[Simulation]:
+    """The built-in fleet's [simulation] with these settings replaced (those that are not None), without its
+    vehicles: what a run's estimate needs before the fleet is built. None where a setting is not valid (the
+    scenario's own resolution then says why, as it does for every scenario)."""
+    try:
+        return Simulation.model_validate({**_FLEET_SIMULATION,
+                                          **{k: v for k, v in overrides.items() if v is not None}})
+    except ValidationError:
+        return None
+
+
+def fleet_name(n: int) -> str:
+    """The name of the fleet scenario of ``n`` vehicles."""
+    return f"fleet-{n}"
+
+
 def _fleet_dict(n: int) -> dict:
     vehicles = []
     for i in range(n):
@@ -478,10 +539,10 @@ def _fleet_dict(n: int) -> dict:
     edges = [[i + 1, j + 1] for i, j in ring_with_chords(n)] if n > 1 else None
     graph = {"edges": edges} if edges else {"adjacency": [[0.0]]}
     return {
-        "name": f"fleet-{n}",
+        "name": fleet_name(n),
         "description": f"{n} vehicles on ellipses inside the RBF lattice, ring-with-chords graph; "
                        "in experience every vehicle follows the next vehicle's reference.",
-        "simulation": {"step": 1e-3, "t_learn": 200.0, "t_exp": 60.0, "wbar_window": 6 * math.pi},
+        "simulation": dict(_FLEET_SIMULATION),
         "graph": graph,
         "vehicles": vehicles,
         "experience": {"assignment": [(i + 1) % n + 1 for i in range(n)]},
@@ -503,8 +564,23 @@ def _pair_dict() -> dict:
 BUILTINS = ("paper", "ablation", "fleet", "pair")
 
 
+def fleet_size(vehicles) -> int:
+    """The fleet scenario's ``vehicles``, checked as the CLI's ``--vehicles`` is (:func:`orchestrator.checks.count`):
+    a SettingError ``vehicles: must be >= 1 (got 0)`` (the CLI: ``--vehicles``)."""
+    from .checks import BadValue, count
+
+    try:
+        return count(vehicles)
+    except BadValue as exc:
+        raise SettingError(f"`vehicles`: {exc}") from None
+
+
 def builtin(name: str, vehicles: Optional[int] = None) -> ResolvedScenario:
-    """A built-in scenario by name."""
+    """A built-in scenario by name (``vehicles``: the fleet's size, the fleet scenario only)."""
+    if vehicles is not None:
+        if name != "fleet":
+            raise SettingError("`vehicles` applies to the built-in 'fleet' scenario only")
+        vehicles = fleet_size(vehicles)
     if name == "paper":
         data = _paper_dict()
     elif name == "ablation":
@@ -513,7 +589,7 @@ def builtin(name: str, vehicles: Optional[int] = None) -> ResolvedScenario:
                                "swapped references with the cooperative W_bar, the non-cooperative W_bar "
                                "and no NN.")
     elif name == "fleet":
-        data = _fleet_dict(vehicles or 16)
+        data = _fleet_dict(FLEET_VEHICLES if vehicles is None else vehicles)
     elif name == "pair":
         data = _pair_dict()
     else:
@@ -524,7 +600,9 @@ def builtin(name: str, vehicles: Optional[int] = None) -> ResolvedScenario:
 def with_overrides(rs: ResolvedScenario, flavour: Optional[str] = None, interface_type: Optional[str] = None,
                    fmi_version: Optional[int] = None, **sim) -> ResolvedScenario:
     """The same scenario with simulation settings (and the FMUs' flavour and interface type) replaced (from CLI
-    flags)."""
+    flags). Nothing to replace: the scenario itself (not resolved again)."""
+    if flavour is None and interface_type is None and fmi_version is None and all(v is None for v in sim.values()):
+        return rs
     data = rs.model.model_dump(mode="python", exclude_none=True)
     data["simulation"].update({k: v for k, v in sim.items() if v is not None})
     if flavour is not None:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import shutil
 import tempfile
 import textwrap
-import time
 import zipfile
 from pathlib import Path
 from typing import Dict, Optional
@@ -24,6 +23,7 @@ import numpy as np
 
 from cdl_fmu.build import build_templated
 from cdl_fmu.core.fleet import whole_steps
+from cdl_fmu.files import atomic_path
 from cdl_fmu.slaves import FMU_OF_ROLE
 from cdl_fmu.slaves.interface import N
 
@@ -32,7 +32,6 @@ from .fmi_master.errors import InitializationError, InterfaceError, RunAborted
 from .fmi_master.execution import Execution
 from .fmi_master.observers import ProgressReport, Recorder, StopCheck, observers
 from .fmi_master.structure import Component, Connection, SystemStructure
-from .outputs import write_csv, write_json
 from .scenario import ResolvedScenario
 from .ssp2 import (
     SspError,
@@ -189,8 +188,8 @@ def export_ssp(rs: ResolvedScenario, out: Path, fmu_dir: Path, phase: str = "lea
         if ssp_version == 2:  # what a reader checks, the FMUs' dimensions included
             doc = parse_ssd(part)
             structure_of(doc, part, check_against_models(doc, part, declared_models(mds)))
-        out.parent.mkdir(parents=True, exist_ok=True)
-        shutil.move(str(part), out)
+        with atomic_path(out) as final:  # into the archive's own folder, never across file systems
+            shutil.copyfile(part, final)
     return out
 
 
@@ -300,53 +299,124 @@ def _ssp_step_and_stop(path: Path):
     return experiment_of(root, path)
 
 
-def run_ssp(path: Path, out_dir: Path, *, stepping: str = "feedthrough", loop: str = "compiled",
-            step: Optional[float] = None, t_stop: Optional[float] = None, output_interval: float = 0.02,
-            progress=None, stop=None):
-    """Run an SSP archive with our master; write ``ssp.csv`` (every output but the exchange's) and
-    ``metrics.json`` into out_dir.
+class SspSystem:
+    """An SSP archive opened to run: its FMUs extracted into a temporary folder and loaded (``models``, by source) with
+    the ``interface`` ("cs", or "me": model exchange, integrated by the master), its system structure
+    (``structure``: every output but the exchange's recorded), the step ``h`` and the number of steps ``K``. Bad
+    files are SspErrors before anything is instantiated; :meth:`close` removes the folder."""
 
-    Returns the metrics. Raises :class:`SspError` for a bad file (before anything runs) and
-    :class:`~orchestrator.fmi_master.master.RunAborted` (after writing what was recorded) for a failed run.
-    """
-    from .fmi_master.loader import safe_extract
+    def __init__(self, path: Path, step: Optional[float] = None, t_stop: Optional[float] = None,
+                 interface: str = "cs"):
+        from .fmi_master.loader import safe_extract
 
-    path = Path(path)
-    doc = parse_ssd(path) if _version(path) == "2.0" else None
-    # the archive and the schema checked first (SSP 2.0: the arrays once the FMUs are read)
-    st = read_ssp_structure(path) if doc is None else SystemStructure.of(
-        [Component(e.name, e.source) for e in doc.elements], [], step=doc.step, stop_time=doc.stop_time)
-    h = step or st.step
-    T = t_stop if t_stop is not None else st.stop_time
-    if h is None or not h > 0:
-        raise SspError(f"{path}: no fixed step (give --step, or the OSP FixedStepAlgorithm annotation)")
-    if T is None or not T > 0:
-        raise SspError(f"{path}: no stop time (DefaultExperiment stopTime)")
-    K = whole_steps(T, h)
-    if K is None:
-        raise SspError(f"{path}: stop time {T:g} s is not a multiple of the step {h:g} s")
-    tmp = Path(tempfile.mkdtemp(prefix="cdl_ssp_run_"))
-    models = {}
-    try:
-        safe_extract(path, tmp)
-        _load_models(path, st, tmp, models)
-        if doc is not None:  # connectors and values against the FMUs, then element by element
-            st = structure_of(doc, path, check_against_models(doc, path, models))
-        _check_bindings(path, st, models)
-        components = list(st.components())
-        recorded = [f"{c.name}.{v.name}" for c in components
-                    for v in models[c.model].model_description.modelVariables
-                    if v.causality == "output" and not models[c.model].name.startswith("LaplacianExchange")]
-        structure = SystemStructure.of(components, list(st.connections()), recorded=recorded)
-        return _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop,
-                              loop)
-    finally:
-        for m in models.values():
+        self.path = path = Path(path)
+        doc = parse_ssd(path) if _version(path) == "2.0" else None
+        # the archive and the schema checked first (SSP 2.0: the arrays once the FMUs are read)
+        st = read_ssp_structure(path) if doc is None else SystemStructure.of(
+            [Component(e.name, e.source) for e in doc.elements], [], step=doc.step, stop_time=doc.stop_time)
+        h = step or st.step
+        T = t_stop if t_stop is not None else st.stop_time
+        if h is None or not h > 0:
+            raise SspError(f"{path}: no fixed step (give --step, or the OSP FixedStepAlgorithm annotation)")
+        if T is None or not T > 0:
+            raise SspError(f"{path}: no stop time (DefaultExperiment stopTime)")
+        K = whole_steps(T, h)
+        if K is None:
+            raise SspError(f"{path}: stop time {T:g} s is not a multiple of the step {h:g} s")
+        self.h, self.K, self.T, self.interface = h, K, T, interface
+        #: the integrator's work in the last run (model exchange; None: co-simulation)
+        self.work: Optional[dict] = None
+        self.tmp = Path(tempfile.mkdtemp(prefix="cdl_ssp_run_"))
+        self.models: Dict[str, object] = {}
+        try:
+            safe_extract(path, self.tmp)
+            _load_models(path, st, self.tmp, self.models, interface)
+            if doc is not None:  # connectors and values against the FMUs, then element by element
+                st = structure_of(doc, path, check_against_models(doc, path, self.models))
+            _check_bindings(path, st, self.models)
+            components = list(st.components())
+            recorded = [f"{c.name}.{v.name}" for c in components
+                        for v in self.models[c.model].model_description.modelVariables
+                        if v.causality == "output" and not self.models[c.model].name.startswith("LaplacianExchange")]
+            self.structure = SystemStructure.of(components, list(st.connections()), recorded=recorded)
+        except BaseException:
+            self.close()
+            raise
+
+    @property
+    def n_components(self) -> int:
+        return self.structure.n_components
+
+    def fmi_versions(self) -> list:
+        return sorted({m.fmi_version for m in self.models.values()})
+
+    def columns(self) -> list:
+        """The recorded columns (after ``time``), ``instance.variable``."""
+        return self.structure.references(self.structure.recorded)
+
+    def close(self) -> None:
+        for m in self.models.values():
             m.cleanup()
-        shutil.rmtree(tmp, ignore_errors=True)
+        self.models = {}
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+    def __enter__(self) -> "SspSystem":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
 
-def _load_models(path: Path, st: SystemStructure, folder: Path, models: dict) -> None:
+def run_ssp_phase(system: SspSystem, *, stepping: str, loop: str, output_interval: float, sink, progress=None,
+                  stop=None, checkpoint=None, resume=None, integrator: str = "rk4",
+                  integrator_options: Optional[dict] = None) -> int:
+    """Run the archive's system with a Recorder streaming into ``sink`` (a CsvSeries); returns the steps done, or
+    raises RunAborted (after the sink has every row recorded up to there). ``checkpoint`` (``points(K, h)``,
+    ``save(k, h, ex)``) takes checkpoints, ``resume`` ((k, ExecutionState)) continues from one; bad input (a set-up
+    failure) is raised before anything is stepped. A model-exchange system is integrated by ``integrator`` ("rk4"
+    at the step, or "cvode" with ``integrator_options``: rtol, atol, method; a row before and after every event);
+    its work is left in ``system.work``."""
+    from .fmi_master.observers import Pause
+
+    K, h, structure, path = system.K, system.h, system.structure, system.path
+    me = system.interface == "me"
+    cvode = me and integrator == "cvode"
+    try:
+        with Execution(structure, system.models, system.interface) as ex:
+            algo = ex.algorithm(integrator, **dict(integrator_options or {})) if me else ex.algorithm(stepping)
+            recorder = Recorder(ex.bus, ex.wiring.recorded_idx, system.columns(), K, h, output_interval, sink=sink,
+                                events=cvode)
+            at = checkpoint.points(K, h) if checkpoint is not None else None
+            if cvode and at is not None:  # CVODE restarts at every checkpoint's point, in every run: a resume is exact
+                algo.restart_points(at(1, K + 1))
+            start = 0
+            if resume is not None:
+                k, state = resume
+                wrong = ex.restore(state, algo)
+                if wrong:
+                    raise InitializationError(f"restoring the checkpoint at t={k * h:g} s: {wrong[0]} does not give "
+                                              "back its saved value (the FMU restores its state badly)")
+                start = k + 1
+            pause = Pause(at, lambda k: checkpoint.save(k, h, ex)) if at is not None else None
+            check = stop and StopCheck(stop, K, flag=getattr(stop, "flag", None))
+            try:
+                return ex.run(algo, K, h, observers(recorder, check, progress and ProgressReport(progress), pause),
+                              loop=loop, start=start)
+            except RunAborted as exc:
+                if checkpoint is not None and exc.exit_code in (130, 143):  # a stop request: at rest there
+                    try:
+                        checkpoint.save(int(round(exc.time / h)), h, ex)
+                    except RunAborted as failed:
+                        raise RunAborted(f"{exc}; {failed}", exc.time, exc.exit_code) from None
+                raise
+            finally:
+                system.work = algo.work_summary() if hasattr(algo, "work_summary") else (
+                    {"integrator": "rk4"} if me else None)
+    except (InitializationError, InterfaceError) as exc:  # bad input: exit 2, before anything is written
+        raise type(exc)(f"{path}: {exc}") from None
+
+
+def _load_models(path: Path, st: SystemStructure, folder: Path, models: dict, interface: str = "cs") -> None:
     """Every FMU the SSP's components name, loaded from the extracted archive into ``models`` (by source; the
     caller cleans them up, whatever happens); a bad one is an SspError."""
     from .fmi_master.loader import FmuLoadError, load_model
@@ -357,7 +427,7 @@ def _load_models(path: Path, st: SystemStructure, folder: Path, models: dict) ->
             if not f.exists():
                 raise SspError(f"{path}: component '{c.name}' refers to a missing FMU '{c.model}'")
             try:
-                models[c.model] = load_model(f)
+                models[c.model] = load_model(f, interface=interface)
             except FmuLoadError as exc:
                 raise SspError(f"{path}: component '{c.name}': {exc}") from None
 
@@ -373,39 +443,3 @@ def _check_bindings(path: Path, st: SystemStructure, models: dict) -> None:
         for v in m.model_description.modelVariables:
             if v.causality == "input" and f"{c.name}.{v.name}" not in fed and v.name not in c.reals:
                 raise SspError(f"{path}: input '{c.name}.{v.name}' is neither connected nor given a value")
-
-
-def _run_structure(path, structure, models, out_dir, stepping, K, h, output_interval, progress, stop,
-                   loop="compiled") -> dict:
-    """One Execution of the SSP's structure (a set-up failure is bad input: nothing written)."""
-    try:
-        with Execution(structure, models) as ex:
-            return _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, progress, stop, loop)
-    except (InitializationError, InterfaceError) as exc:  # bad input: exit 2, before anything is written
-        raise type(exc)(f"{path}: {exc}") from None
-
-
-def _record_run(path, ex, structure, out_dir, stepping, K, h, output_interval, progress, stop,
-                loop="compiled") -> dict:
-    """Step the execution with a Recorder; the series and metrics are written whatever the outcome."""
-    algo = ex.algorithm(stepping)
-    recorder = Recorder(ex.bus, ex.wiring.recorded_idx, structure.references(structure.recorded), K, h,
-                        output_interval)
-    metrics = {"source": str(path), "engine": "cosim", "stepping": stepping, "step": h, "steps": 0,
-               "wall_time_s": 0.0, "complete": False, "reason": ""}
-    t0 = time.perf_counter()
-    out_dir = Path(out_dir)
-    try:
-        metrics["steps"] = ex.run(algo, K, h, observers(recorder, stop and StopCheck(stop, K),
-                                                        progress and ProgressReport(progress)), loop=loop)
-        metrics["complete"] = True
-    except RunAborted as exc:
-        metrics["reason"] = str(exc)
-        metrics["steps"] = int(round(exc.time / h))
-        raise
-    finally:
-        metrics["wall_time_s"] = time.perf_counter() - t0
-        out_dir.mkdir(parents=True, exist_ok=True)
-        write_csv(out_dir / "ssp.csv", recorder.series())
-        write_json(out_dir / "metrics.json", metrics)
-    return metrics

@@ -22,6 +22,7 @@ whole-array connection (or stay element connections, when asked), and an array's
 from __future__ import annotations
 
 import math
+import re
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -111,7 +112,20 @@ def _xml(data: bytes, where: str):
     try:
         return etree.fromstring(data)
     except etree.XMLSyntaxError as exc:
-        raise SspError(f"{where} is not well-formed XML ({exc})") from None
+        raise SspError(f"{where} is not well-formed XML: {_syntax_error_text(exc)}") from None
+
+
+def _syntax_error_text(exc) -> str:
+    """An lxml ``XMLSyntaxError`` as one phrase naming its line once: "line L, column C: what".
+
+    lxml's own text appends the position to the parser's message and the line again after it (``... in tag a
+    line 831, line 831, column 24 (<string>, line 831)``); the parser's message may name a tag's line too (the
+    line where the unclosed tag opened), which is kept only where it is another line."""
+    line, column = exc.position
+    what = re.sub(r", line \d+, column \d+$", "", exc.msg)
+    what = re.sub(r" line (\d+)\b", lambda m: "" if int(m.group(1)) == line else f" (opened on line {m.group(1)})",
+                  what)
+    return f"line {line}, column {column}: {what}"
 
 
 def version_of(path: Path) -> str:

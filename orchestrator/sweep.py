@@ -39,6 +39,7 @@ import numpy as np
 
 from cdl_fmu.slaves.interface import SENSOR_INTEGERS
 
+from . import checks
 from .fmi_master.errors import BadInput
 from .outputs import read_metrics
 from .scenario import MASTER_OWNED, PARAMETERS, SENSOR_KEYS, ResolvedScenario, parse
@@ -64,14 +65,12 @@ class SweepError(BadInput):
 _RANGE = re.compile(r"^(linspace|logspace)\(\s*([^,]+),\s*([^,]+),\s*([^,)]+)\)$")
 
 
-def _number(text: str, spec: str) -> float:
+def _number(text: str, spec: str, check=checks.finite):
+    """A value of ``--set`` (text) by the shared check (:mod:`orchestrator.checks`) of its key."""
     try:
-        v = float(text)
-    except ValueError:
-        raise SweepError(f"--set {spec}: '{text.strip()}' is not a number") from None
-    if not np.isfinite(v):
-        raise SweepError(f"--set {spec}: '{text.strip()}' is not finite")
-    return v
+        return checks.from_text(check, text)
+    except checks.BadValue as exc:
+        raise SweepError(f"--set {spec}: {exc}") from None
 
 
 def check_key(key: str, where: str) -> None:
@@ -94,7 +93,8 @@ def check_key(key: str, where: str) -> None:
 
 
 def parse_set(spec: str) -> Tuple[str, List[float]]:
-    """``KEY=VALUES`` -> (KEY, values); checks the key's name and the values' syntax."""
+    """``KEY=VALUES`` -> (KEY, values, as floats); checks the key's name, the values' syntax and each value's domain
+    (:func:`orchestrator.checks.key_check`: the flags' and the API's checks)."""
     key, eq, values = spec.partition("=")
     key, values = key.strip(), values.strip()
     if not eq or not key or not values:
@@ -107,10 +107,11 @@ def parse_set(spec: str) -> Tuple[str, List[float]]:
         if nf != int(nf) or nf < 1:
             raise SweepError(f"--set {spec}: the number of values must be a whole number >= 1 (got {n.strip()})")
         vals = (np.linspace if kind == "linspace" else np.logspace)(a, b, int(nf)).tolist()
+        vals = [float(_number(f"{v!r}", spec, checks.key_check(key))) for v in vals]
     elif "(" in values:
         raise SweepError(f"--set {spec}: unknown range '{values}' (use a,b,c or linspace(a,b,n) or logspace(a,b,n))")
     else:
-        vals = [_number(v, spec) for v in values.split(",")]
+        vals = [float(_number(v, spec, checks.key_check(key))) for v in values.split(",")]
     if len(set(vals)) != len(vals):
         raise SweepError(f"--set {spec}: a value is repeated")
     return key, vals
@@ -186,8 +187,10 @@ def _complete(folder: Path, text: str) -> bool:
 
 def _row(point: Point, keys: List[str], folder: Path) -> dict:
     row = {"point": point.index, **{k: point.values[k] for k in keys}}
-    try:
-        m = read_metrics(folder)
+    from .run_folder import STAGING
+
+    try:  # the point's last attempt: an incomplete run's staging folder, else the run committed in the folder
+        m = read_metrics(folder / STAGING) if (folder / STAGING / "metrics.json").exists() else read_metrics(folder)
     except BadInput:  # the point failed before writing its metrics: an empty row, marked incomplete
         m = {}
     for col, phase, metric, reduce in METRICS:
@@ -197,11 +200,23 @@ def _row(point: Point, keys: List[str], folder: Path) -> dict:
     return row
 
 
+#: the variables by which MPI launchers (Open MPI, MPICH's Hydra, PMIx, SLURM's PMI) tell a process it is one rank
+#: of several: a point is one process of its own, even when the sweep's ranks run under mpiexec
+_MPI_PREFIXES = ("OMPI_", "PMI_", "PMIX_", "HYDI_", "HYDRA_", "MPI_LOCAL")
+
+
+def _point_env() -> dict:
+    return {k: v for k, v in os.environ.items() if not k.startswith(_MPI_PREFIXES)}
+
+
 class _Runner:
     """Runs points as ``cdl-cosim run`` processes, ``jobs`` at a time; stoppable from the main thread."""
 
-    def __init__(self, out: Path, jobs: int, progress: bool, total: int):
+    def __init__(self, out: Path, jobs: int, progress: bool, total: int, checkpoint_every: Optional[float] = None):
         self.out, self.jobs = out, max(1, jobs)
+        #: each point checkpoints every this many simulated seconds, and continues from its last checkpoint
+        self.checkpoint = [] if checkpoint_every is None else ["--checkpoint-every", repr(float(checkpoint_every)),
+                                                                "--resume"]
         self.procs: Dict[int, subprocess.Popen] = {}
         self.lock = threading.Lock()
         self.stopping = False
@@ -217,8 +232,8 @@ class _Runner:
             folder.mkdir(parents=True, exist_ok=True)
             (folder / POINT_FILE).write_text(_toml_text(point.data))
             p = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", str(folder / POINT_FILE), "--out",
-                                  str(folder), "--quiet", "--no-figures"], stdout=subprocess.DEVNULL,
-                                 stderr=open(folder / "run.log", "w"))
+                                  str(folder), "--quiet", "--no-figures", *self.checkpoint], stdout=subprocess.DEVNULL,
+                                 stderr=open(folder / "run.log", "a" if self.checkpoint else "w"), env=_point_env())
             self.procs[point.index] = p
         code = p.wait()
         with self.lock:
@@ -236,8 +251,11 @@ class _Runner:
 
 
 def run_sweep(rs: ResolvedScenario, sets: Sequence[str], out: Path, *, jobs: Optional[int] = None,
-              metric: str = "learning_tracking_rms_max", progress: bool = False, dist=None) -> int:
-    """Plan, run the missing points, write sweep.csv and the figures; returns the exit code."""
+              metric: str = "learning_tracking_rms_max", progress: bool = False, dist=None,
+              checkpoint_every: Optional[float] = None) -> int:
+    """Plan, run the missing points, write sweep.csv and the figures; returns the exit code. With
+    ``checkpoint_every`` each point checkpoints as it runs, and a point a stopped sweep left incomplete continues
+    from its last checkpoint when the sweep is run again."""
     keys, points = plan_sweep(rs, sets)
     cols = [c for c, *_ in METRICS]
     if metric not in cols:
@@ -247,7 +265,7 @@ def run_sweep(rs: ResolvedScenario, sets: Sequence[str], out: Path, *, jobs: Opt
     mine = [p for p in points if p.index % size == rank]
     todo = [p for p in mine if not _complete(out / p.folder, _toml_text(p.data))]
     out.mkdir(parents=True, exist_ok=True)
-    runner = _Runner(out, jobs or os.cpu_count() or 1, progress and rank == 0, len(todo))
+    runner = _Runner(out, jobs or os.cpu_count() or 1, progress and rank == 0, len(todo), checkpoint_every)
     code = 0
     stop_sig = {}
 
@@ -255,7 +273,7 @@ def run_sweep(rs: ResolvedScenario, sets: Sequence[str], out: Path, *, jobs: Opt
         stop_sig["sig"] = sig
         raise KeyboardInterrupt
 
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1)}
     try:
         with ThreadPoolExecutor(runner.jobs) as pool:
             futures = [pool.submit(runner.one, p) for p in todo]

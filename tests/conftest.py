@@ -1,3 +1,5 @@
+import contextlib
+import fcntl
 import os
 
 import pytest
@@ -11,32 +13,53 @@ BARE_MACHINE = "CDL_FMU_BARE_MACHINE"
 INSTALL_HINTS = ("apt-get install", "pip install")
 
 
+@contextlib.contextmanager
+def _locked(path):
+    """One process of the session at a time (the xdist workers share the FMU cache: one builds, the others wait)."""
+    with open(path, "a") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(f, fcntl.LOCK_UN)
+
+
 @pytest.fixture(scope="session")
-def fmu_cache(tmp_path_factory):
-    """Build the four FMUs once per session into a private cache; subprocess CLI runs reuse it."""
-    base = tmp_path_factory.mktemp("fmu_cache")
-    os.environ["CDL_FMU_CACHE"] = str(base)
+def _shared(tmp_path_factory, worker_id):
+    """The session's folder shared by its xdist workers (each worker's own basetemp is inside it)."""
+    root = tmp_path_factory.getbasetemp()
+    return root.parent if worker_id != "master" else root
+
+
+def _built(shared, **kw):
     from orchestrator.fmu_cache import ensure_built
 
-    return ensure_built(quiet=True)
+    with _locked(shared / "fmu_cache.lock"):
+        return ensure_built(quiet=True, **kw)
 
 
 @pytest.fixture(scope="session")
-def native_fmus(fmu_cache):
+def fmu_cache(_shared):
+    """Build the FMUs once per session into a private cache, shared by the session's workers (content-addressed:
+    what one built, the others use); subprocess CLI runs reuse it."""
+    base = _shared / "fmu_cache"
+    base.mkdir(exist_ok=True)
+    os.environ["CDL_FMU_CACHE"] = str(base)
+    return _built(_shared)
+
+
+@pytest.fixture(scope="session")
+def native_fmus(fmu_cache, _shared):
     """The native flavour's FMUs in the same cache (linux64, and win64 where mingw-w64 is installed), built once
     per session; subprocess CLI runs with the native flavour reuse them."""
-    from orchestrator.fmu_cache import ensure_built
-
-    return ensure_built(quiet=True, flavour="native")
+    return _built(_shared, flavour="native")
 
 
 @pytest.fixture(scope="session")
-def native3_fmus(fmu_cache):
+def native3_fmus(fmu_cache, _shared):
     """The native FMUs as FMI 3.0 (x86_64-linux, and x86_64-windows and aarch64-linux where their cross compilers
     are installed), built once per session."""
-    from orchestrator.fmu_cache import ensure_built
-
-    return ensure_built(quiet=True, flavour="native", fmi_version=3)
+    return _built(_shared, flavour="native", fmi_version=3)
 
 
 @pytest.fixture(scope="session")

@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 
 __all__ = ["SHORT", "QUICK", "GOOD", "FAULTY", "faulty_scenario", "cli", "assert_bad", "assert_cli_error", "MPIEXEC",
+           "unserialisable_fmu",
            "needs_mpi", "mpirun", "start_instance"]
 
 #: a short paper-like run: 1 s of learning, a 0.5 s W_bar window, 0.5 s of experience, 2 ms steps
@@ -119,3 +120,17 @@ def start_instance(model, name, params=None, strings=None, inputs=None):
     inst.set_values(inputs or {})
     inst.exit_init()
     return inst
+
+
+def unserialisable_fmu(fmu: Path, out: Path) -> Path:
+    """A copy of an FMU whose modelDescription says it cannot serialise its state (a third-party FMU's way)."""
+    import re
+    import zipfile
+
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            data = src.read(info)
+            if info.filename == "modelDescription.xml":
+                data = re.sub(rb'canSerializeFMU[sS]tate="true"', b'canSerializeFMUstate="false"', data)
+            dst.writestr(info, data)
+    return out

@@ -53,13 +53,14 @@ ROOT = HERE.parent
 MAY_IMPORT = {
     "cdl_fmu.core": set(),
     "cdl_fmu.toolchain": set(),
-    "cdl_fmu.archive": set(),
+    "cdl_fmu.files": set(),
+    "cdl_fmu.archive": {"cdl_fmu.files"},
     "cdl_fmu.slaves": {"cdl_fmu.core"},
     "cdl_fmu.native": {"cdl_fmu.toolchain"},
     "cdl_fmu.fmi_layer": {"cdl_fmu.toolchain", "cdl_fmu.archive", "cdl_fmu.native", "cdl_fmu.slaves"},
     "cdl_fmu.results": {"cdl_fmu.core", "cdl_fmu.slaves"},
     "cdl_fmu.monolithic": {"cdl_fmu.core", "cdl_fmu.results"},
-    "cdl_fmu.build": {"cdl_fmu.slaves", "cdl_fmu.fmi_layer", "cdl_fmu.archive"},
+    "cdl_fmu.build": {"cdl_fmu.slaves", "cdl_fmu.fmi_layer", "cdl_fmu.archive", "cdl_fmu.files"},
     "cdl_fmu.variable_tables": {"cdl_fmu.slaves"},
     "cdl_fmu": set(),  # the package's __init__, and any module of cdl_fmu not listed here
     "orchestrator.fmi_master": {"cdl_fmu.toolchain"},

@@ -3,8 +3,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .jit import jit
+from .jit import ENABLED, jit
 from .metrics import METRIC_WINDOW, estimation_error, tracking_error_norm
+from .rbf import gaussian
 
 __all__ = ["EVAL_SIGNALS", "evaluation_signals", "evaluation_rows", "PhaseEvaluator", "SeriesBuffer", "sample_steps"]
 
@@ -33,7 +34,7 @@ def evaluation_signals(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu
 
 
 @jit
-def _add_squares(sumsq, sig):
+def _add_squares_compiled(sumsq, sig):
     """sumsq += the squared metric signals of one sample: tracking, observer v, observer omega and
     estimation error (its two components summed)."""
     for i in range(sig.shape[1]):
@@ -43,25 +44,32 @@ def _add_squares(sumsq, sig):
         sumsq[3, i] += sig[3, i] * sig[3, i] + sig[4, i] * sig[4, i]
 
 
-@jit
-def evaluation_rows(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, sigma, out):
-    """:func:`evaluation_signals` at R points at once into ``out`` (R, 5, n): arrays (R, n), W (R, n, N, 2) (compiled).
+def _add_squares_arrays(sumsq, sig):
+    """:func:`_add_squares_compiled` without Numba, over every vehicle at once (the same operations on each vehicle's
+    values, so the same sums)."""
+    sumsq[0] += sig[0] * sig[0]
+    sumsq[1] += sig[1] * sig[1]
+    sumsq[2] += sig[2] * sig[2]
+    sumsq[3] += sig[3] * sig[3] + sig[4] * sig[4]
 
-    Vehicle by vehicle, with no array made: S(X) of :func:`~cdl_fmu.core.rbf.gaussian` and W^T S of
-    :func:`~cdl_fmu.core.control.nn_output` are formed one neuron at a time in the same operations and order as the
-    array form (each product added to a sum that starts at 0, neuron by neuron), so every value is
-    :func:`evaluation_signals`' bit for bit (tested), without its (n, N) temporaries: a large fleet's evaluation stays
-    in the cache and allocates nothing."""
-    s2 = sigma * sigma
+
+_add_squares = _add_squares_compiled if ENABLED else _add_squares_arrays
+
+
+@jit
+def _evaluation_rows_compiled(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, sigma, out):
+    """:func:`evaluation_rows` compiled: vehicle by vehicle, with no array made. S(X) is :func:`~cdl_fmu.core.rbf.
+    gaussian` itself on one neuron's floats, and W^T S of :func:`~cdl_fmu.core.control.nn_output` is formed one neuron
+    at a time in the same operations and order as the array form (each product added to a sum that starts at 0, neuron
+    by neuron), so every value is :func:`evaluation_signals`' bit for bit (tested), without its (n, N) temporaries: a
+    large fleet's evaluation stays in the cache and allocates nothing."""
     for r in range(x_e.shape[0]):
         for i in range(x_e.shape[1]):
             vi, wi = v[r, i], omega[r, i]
             nn_v = 0.0
             nn_w = 0.0
             for j in range(mu.shape[0]):
-                dv = vi - mu[j, 0]
-                dw = wi - mu[j, 1]
-                S = np.exp(-(dv * dv + dw * dw) / s2)
+                S = gaussian(vi, wi, mu[j, 0], mu[j, 1], sigma)
                 nn_v += W[r, i, j, 0] * S
                 nn_w += W[r, i, j, 1] * S
             out[r, 0, i] = np.hypot(x_e[r, i], y_e[r, i])
@@ -70,6 +78,21 @@ def evaluation_rows(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, s
             out[r, 3, i] = H_v[r, i] - nn_v
             out[r, 4, i] = H_omega[r, i] - nn_w
     return out
+
+
+def _evaluation_rows_arrays(x_e, y_e, v, omega, v_hat, omega_hat, H_v, H_omega, W, mu, sigma, out):
+    """:func:`evaluation_rows` without Numba: :func:`evaluation_signals` (the array form) point by point, each over
+    the whole fleet at once."""
+    for r in range(x_e.shape[0]):
+        out[r] = evaluation_signals(x_e[r], y_e[r], v[r], omega[r], v_hat[r], omega_hat[r], H_v[r], H_omega[r], W[r],
+                                    mu, sigma)
+    return out
+
+
+#: :func:`evaluation_signals` at R points at once into ``out`` (R, 5, n): arrays (R, n), W (R, n, N, 2); compiled
+#: (:func:`_evaluation_rows_compiled`: vehicle by vehicle, no array made) or, without Numba (``CDL_FMU_JIT=0``), the
+#: array form point by point (:func:`_evaluation_rows_arrays`); the same values either way as evaluation_signals'
+evaluation_rows = _evaluation_rows_compiled if ENABLED else _evaluation_rows_arrays
 
 
 @jit

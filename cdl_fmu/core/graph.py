@@ -45,10 +45,13 @@ class Graph(NamedTuple):
     def n_edges(self) -> int:
         return len(self.indices) // 2
 
-    def degree(self) -> np.ndarray:
+    def degree(self, rows: Optional[Sequence[int]] = None) -> np.ndarray:
         """d_i = sum_j a_ij, summed over the neighbours in increasing order (as the weight law's coupling
-        term is formed)."""
-        return _row_sums(self.indptr, self.weights)
+        term is formed), of the vertices ``rows`` (default all): O(those rows and their edges)."""
+        if rows is None:
+            return _row_sums(self.indptr, self.weights)
+        t = self.terms(rows)
+        return _row_sums(t.indptr, t.weights)
 
     def terms(self, rows: Optional[Sequence[int]] = None) -> NeighbourTerms:
         """The neighbour lists of ``rows`` (default all), for a loop that forms :func:`neighbour_sums` every step."""

@@ -61,39 +61,29 @@ static const char* const TYPE_NAMES[2][N_TYPES] = {{"Real", "Integer", "Boolean"
 
 const char* layer_type_name(int fmi, int type) { return TYPE_NAMES[fmi == 3][type]; }
 
-#define INSTANCE_MAGIC 0x43444c464d55494eULL /* "CDLFMUIN" */
-#define STATE_MAGIC 0x43444c464d555354ULL    /* "CDLFMUST" */
 static layer_mutex g_registry_lock = LAYER_MUTEX_INIT;
 
 /* The set of live FMU states (open addressing, linear probing, tombstones): a handle is checked in constant time,
- * however many there are (the instances have a pool of their own, below).
- *
- * The set is read on every FMU-state call and written only when a state is made or freed, so a reader
- * takes no lock: a writer (under g_registry_lock) makes g_registry_seq odd while it changes a set and even again
- * after; a reader that sees the sequence change under it asks again under the lock. A set's table (its capacity
- * and slots, one allocation) is replaced by a larger one when it grows and the old one is kept, never freed, so a
- * reader racing with a writer reads a consistent, if stale, table. */
+ * however many there are (the instances have a pool of their own, below). Every look-up and change takes
+ * g_registry_lock: the set is used only by the FMU-state calls (get, set, free, serialise), which copy a whole
+ * slave's state and are never in a master's stepping loop, so an uncontended mutex costs nothing there; the
+ * per-step calls check their instance in the pool without any lock. A grown table replaces the old one, which is
+ * freed at once (no reader is ever inside it without the lock). */
 typedef struct {
-    size_t cap;
-    const void* slot[];
-} HandleTable;
-typedef struct {
-    HandleTable* table; /* NULL: empty */
-    size_t used, live;  /* used: live entries and tombstones */
+    const void** slot; /* cap slots; NULL: empty */
+    size_t cap;        /* a power of two */
+    size_t used, live; /* used: live entries and tombstones */
 } HandleSet;
 #define TOMBSTONE ((const void*)1)
 
 #if defined(__GNUC__)
 #define LOAD_ACQUIRE(p) __atomic_load_n(p, __ATOMIC_ACQUIRE)
 #define STORE_RELEASE(p, v) __atomic_store_n(p, v, __ATOMIC_RELEASE)
-#define FENCE_ACQUIRE() __atomic_thread_fence(__ATOMIC_ACQUIRE)
 #else /* MSVC: aligned loads and stores are atomic on x86 and x64; the barriers keep the compiler's order */
 #include <intrin.h>
 #define LOAD_ACQUIRE(p) (_ReadWriteBarrier(), *(p))
 #define STORE_RELEASE(p, v) (_ReadWriteBarrier(), *(p) = (v))
-#define FENCE_ACQUIRE() _ReadWriteBarrier()
 #endif
-static unsigned long g_registry_seq; /* odd while a set changes */
 
 static size_t handle_hash(const void* p, size_t cap) {
     uint64_t x = (uint64_t)(uintptr_t)p;
@@ -103,79 +93,53 @@ static size_t handle_hash(const void* p, size_t cap) {
     return (size_t)(x & (cap - 1));
 }
 
-static int table_has(const HandleTable* t, const void* p) {
-    if (!t) return 0;
-    for (size_t i = handle_hash(p, t->cap);; i = (i + 1) & (t->cap - 1)) {
-        const void* e = t->slot[i];
+/* the following three under g_registry_lock */
+static int handle_has(const HandleSet* s, const void* p) {
+    if (!s->slot || !p || p == TOMBSTONE) return 0;
+    for (size_t i = handle_hash(p, s->cap);; i = (i + 1) & (s->cap - 1)) {
+        const void* e = s->slot[i];
         if (e == p) return 1;
         if (!e) return 0;
     }
 }
 
 static int handle_add(HandleSet* s, const void* p) {
-    HandleTable* t = s->table;
-    if (!t || (s->used + 1) * 2 > t->cap) { /* a larger table without the tombstones, at most a quarter full */
+    if (!s->slot || (s->used + 1) * 2 > s->cap) { /* a larger table without the tombstones, at most a quarter full */
         size_t cap = 64;
         while (cap < 4 * (s->live + 1)) cap *= 2;
-        HandleTable* grown = calloc(1, sizeof *grown + cap * sizeof(const void*));
+        const void** grown = calloc(cap, sizeof *grown);
         if (!grown) return 0;
-        grown->cap = cap;
-        for (size_t i = 0; t && i < t->cap; i++) {
-            const void* e = t->slot[i];
+        for (size_t i = 0; i < s->cap; i++) {
+            const void* e = s->slot[i];
             if (e && e != TOMBSTONE) {
                 size_t j = handle_hash(e, cap);
-                while (grown->slot[j]) j = (j + 1) & (cap - 1);
-                grown->slot[j] = e;
+                while (grown[j]) j = (j + 1) & (cap - 1);
+                grown[j] = e;
             }
         }
-        STORE_RELEASE(&s->table, grown); /* the old table stays allocated: a reader may still be in it */
+        free((void*)s->slot);
+        s->slot = grown;
+        s->cap = cap;
         s->used = s->live;
-        t = grown;
     }
-    size_t i = handle_hash(p, t->cap);
-    while (t->slot[i] && t->slot[i] != TOMBSTONE) i = (i + 1) & (t->cap - 1);
-    if (!t->slot[i]) s->used++;
-    t->slot[i] = p;
+    size_t i = handle_hash(p, s->cap);
+    while (s->slot[i] && s->slot[i] != TOMBSTONE) i = (i + 1) & (s->cap - 1);
+    if (!s->slot[i]) s->used++;
+    s->slot[i] = p;
     s->live++;
     return 1;
 }
 
 static void handle_remove(HandleSet* s, const void* p) {
-    HandleTable* t = s->table;
-    if (!t) return;
-    for (size_t i = handle_hash(p, t->cap);; i = (i + 1) & (t->cap - 1)) {
-        if (t->slot[i] == p) {
-            t->slot[i] = TOMBSTONE;
+    if (!s->slot) return;
+    for (size_t i = handle_hash(p, s->cap);; i = (i + 1) & (s->cap - 1)) {
+        if (s->slot[i] == p) {
+            s->slot[i] = TOMBSTONE;
             s->live--;
             return;
         }
-        if (!t->slot[i]) return;
+        if (!s->slot[i]) return;
     }
-}
-
-/* A change of a set: under the lock, the sequence odd meanwhile. */
-static void registry_begin(void) {
-    layer_mutex_lock(&g_registry_lock);
-    STORE_RELEASE(&g_registry_seq, g_registry_seq + 1);
-}
-
-static void registry_end(void) {
-    STORE_RELEASE(&g_registry_seq, g_registry_seq + 1);
-    layer_mutex_unlock(&g_registry_lock);
-}
-
-/* Whether p is in the set: without a lock when no writer intervenes, else under it. */
-static int registered(HandleSet* s, const void* p) {
-    unsigned long seq = LOAD_ACQUIRE(&g_registry_seq);
-    if (!(seq & 1)) {
-        int found = table_has(LOAD_ACQUIRE(&s->table), p);
-        FENCE_ACQUIRE();
-        if (LOAD_ACQUIRE(&g_registry_seq) == seq) return found;
-    }
-    layer_mutex_lock(&g_registry_lock);
-    int found = table_has(s->table, p);
-    layer_mutex_unlock(&g_registry_lock);
-    return found;
 }
 
 static HandleSet g_states;
@@ -217,7 +181,7 @@ static Instance* pool_take(void) {
 }
 
 static void pool_give(Instance* c) {
-    memset(c, 0, sizeof *c); /* live and magic 0: a later call with this handle is refused */
+    memset(c, 0, sizeof *c); /* live 0: a later call with this handle is refused */
     layer_mutex_lock(&g_registry_lock);
     c->next_free = g_free_instances;
     g_free_instances = c;
@@ -592,10 +556,17 @@ void layer_model_release(Model* m) {
 }
 
 /* ------------------------------------------------------------------ value-reference lists seen before */
+/* Whether a kept list (tag, key of n) is this one (tag, vr of nvr): the one comparison of the lists the layer keeps
+ * (VrCache's and a model's checked lists). Tags and lengths first; two empty lists are equal without reading either
+ * (an empty list's key is never allocated, a host's empty list may be NULL). */
+static int same_list(unsigned tag, const LayerVr* key, size_t n, unsigned vr_tag, const LayerVr* vr, size_t nvr) {
+    return tag == vr_tag && n == nvr && (n == 0 || memcmp(key, vr, n * sizeof *vr) == 0);
+}
+
 VrCacheEntry* vrcache_find(VrCache* cache, unsigned tag, const LayerVr vr[], size_t n) {
     for (int k = 0; k < VRCACHE_SIZE; k++) {
         VrCacheEntry* e = &cache->e[k];
-        if (e->used && e->tag == tag && e->n == n && (n == 0 || memcmp(e->key, vr, n * sizeof *vr) == 0)) return e;
+        if (e->used && same_list(e->tag, e->key, e->n, tag, vr, n)) return e;
     }
     return NULL;
 }
@@ -614,7 +585,7 @@ VrCacheEntry* vrcache_put(VrCache* cache, unsigned tag, const LayerVr vr[], size
         e->key = key;
         e->cap = n;
     }
-    if (n) memcpy(e->key, vr, n * sizeof *vr);
+    if (n) memcpy(e->key, vr, n * sizeof *vr); /* an empty list keeps whatever key it has, unread */
     e->n = n;
     e->tag = tag;
     e->value = value;
@@ -635,13 +606,16 @@ void vrcache_clear(VrCache* cache) {
 Instance* layer_checked(const void* comp) {
     if (!comp || !pooled(comp)) return NULL;
     Instance* found = (Instance*)comp;
-    return LOAD_ACQUIRE(&found->live) && found->magic == INSTANCE_MAGIC ? found : NULL;
+    return LOAD_ACQUIRE(&found->live) ? found : NULL;
 }
 
+/* a live FMU state of this binary, or NULL: the registry alone says so (a state is in it from layer_state_new to
+ * layer_state_delete) */
 State* layer_state_checked(void* s) {
-    if (!s || !registered(&g_states, s)) return NULL;
-    State* found = (State*)s;
-    return found->magic == STATE_MAGIC ? found : NULL;
+    layer_mutex_lock(&g_registry_lock);
+    int found = handle_has(&g_states, s);
+    layer_mutex_unlock(&g_registry_lock);
+    return found ? (State*)s : NULL;
 }
 
 /* CDL_FMU_TRACE=1: every call on stderr (for debugging a host's call sequence) */
@@ -666,8 +640,8 @@ int layer_in_state(Instance* c, const char* fn, unsigned mask) {
 
 /* ------------------------------------------------------------------ value references */
 static int check_vrs_now(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, int setting);
-static int checked_before(Model* m, unsigned tag, const LayerVr vr[], size_t n);
-static void remember_checked(Model* m, unsigned tag, const LayerVr vr[], size_t n);
+static int checked_among(const Model* m, size_t from, size_t to, unsigned tag, const LayerVr vr[], size_t n);
+static void remember_checked(Model* m, size_t seen, unsigned tag, const LayerVr vr[], size_t n);
 
 int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], size_t nvr, const void* values,
                     int setting) {
@@ -675,26 +649,30 @@ int layer_check_vrs(Instance* c, const char* fn, int type, const LayerVr vr[], s
     if (!vr || !values) { layer_fail(c, "%s: NULL %s with nvr = %zu", fn, vr ? "value array" : "vr array", nvr); return 0; }
     /* a list found valid before for the same type, direction and (setting) state */
     unsigned tag = (unsigned)type | (setting ? 8u | ((unsigned)c->state << 4) : 0u);
-    if (checked_before(c->model, tag, vr, nvr)) return 1;
+    size_t seen = LOAD_ACQUIRE(&c->model->n_checked);
+    if (checked_among(c->model, 0, seen, tag, vr, nvr)) return 1;
     if (!check_vrs_now(c, fn, type, vr, nvr, setting)) return 0;
-    remember_checked(c->model, tag, vr, nvr);
+    remember_checked(c->model, seen, tag, vr, nvr);
     return 1;
 }
 
-/* whether the model's instances found this list valid before (every published entry is complete and never changes) */
-static int checked_before(Model* m, unsigned tag, const LayerVr vr[], size_t n) {
-    size_t count = LOAD_ACQUIRE(&m->n_checked);
-    for (size_t i = 0; i < count; i++) {
+/* whether the model's checked lists from .. to - 1 hold this one (every published entry is complete and never
+ * changes) */
+static int checked_among(const Model* m, size_t from, size_t to, unsigned tag, const LayerVr vr[], size_t n) {
+    for (size_t i = from; i < to; i++) {
         const CheckedList* e = &m->checked[i];
-        if (e->tag == tag && e->n == n && memcmp(e->key, vr, n * sizeof *vr) == 0) return 1;
+        if (same_list(e->tag, e->key, e->n, tag, vr, n)) return 1;
     }
     return 0;
 }
 
-static void remember_checked(Model* m, unsigned tag, const LayerVr vr[], size_t n) {
+/* keep a list found valid, unless another instance kept it since the first `seen` lists were looked at (only those
+ * are compared again); an empty list is never kept (layer_check_vrs answers it first) */
+static void remember_checked(Model* m, size_t seen, unsigned tag, const LayerVr vr[], size_t n) {
+    if (n == 0) return;
     layer_mutex_lock(&g_models_lock);
     size_t count = m->n_checked;
-    if (count < CHECKED_MAX && !checked_before(m, tag, vr, n)) {
+    if (count < CHECKED_MAX && !checked_among(m, seen, count, tag, vr, n)) {
         LayerVr* key = malloc(n * sizeof *vr);
         if (key) {
             memcpy(key, vr, n * sizeof *vr);
@@ -767,11 +745,10 @@ void layer_state_release(State* s) {
 State* layer_state_new(Instance* c) {
     State* s = calloc(1, sizeof *s);
     if (!s) return NULL;
-    s->magic = STATE_MAGIC;
     s->guid = layer_strdup(c->model->guid);
-    registry_begin();
+    layer_mutex_lock(&g_registry_lock);
     int added = handle_add(&g_states, s);
-    registry_end();
+    layer_mutex_unlock(&g_registry_lock);
     if (!added) {
         free(s->guid);
         free(s);
@@ -781,12 +758,11 @@ State* layer_state_new(Instance* c) {
 }
 
 void layer_state_delete(State* s) {
-    registry_begin();
+    layer_mutex_lock(&g_registry_lock);
     handle_remove(&g_states, s);
-    registry_end();
+    layer_mutex_unlock(&g_registry_lock);
     layer_state_release(s);
     free(s->guid);
-    s->magic = 0;
     free(s);
 }
 
@@ -832,7 +808,6 @@ Instance* layer_instance_new(const char* name, char* resources,
                              int visible, int logging_on) {
     Instance* c = pool_take();
     if (!c) return NULL;
-    c->magic = INSTANCE_MAGIC;
     c->host_log = host_log;
     c->host = host;
     c->name = layer_strdup(name);

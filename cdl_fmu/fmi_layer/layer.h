@@ -118,8 +118,10 @@ void vrcache_clear(VrCache* cache);
 typedef enum { S_INSTANTIATED, S_INIT, S_STEP_COMPLETE, S_STEP_FAILED, S_TERMINATED, S_ERROR, S_EVENT, S_CONT } FsmState;
 
 typedef struct Instance {
-    uint64_t magic;
-    int live;                      /* instantiated and not freed (layer_register); read without a lock */
+    /* the one field that says whether a handle is a live instance: set once it is instantiated (layer_register),
+     * cleared when it is freed; a handle is checked by its place in the layer's pool and this flag, read without a
+     * lock */
+    int live;
     struct Instance* next_free;    /* in the pool's free list (a freed instance's place) */
     char* name;
     char* resources;
@@ -144,8 +146,7 @@ typedef struct Instance {
 } Instance;
 
 /* An FMU state: the backend's copy of the slave, and the state machine's and the time's */
-typedef struct State {
-    uint64_t magic;
+typedef struct State { /* live while it is in the layer's registry of states (layer_state_checked) */
     char* guid;
     void* data; /* the backend's */
     FsmState fsm;

@@ -27,21 +27,27 @@ import gc
 import hashlib
 import os
 import subprocess
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Optional, Sequence
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 
 from cdl_fmu.toolchain import BIT_IDENTICAL, cache_root, find_compiler
 
+from . import crash
 from .errors import FmuCallError, RunAborted
 from .master import BoundExchange
 
 __all__ = ["BLOCK_SECONDS", "Block", "CompiledLoop", "compiled_reason", "library", "supports"]
 
 SOURCE = Path(__file__).resolve().with_name("loop.c")
+#: compiled with it into the same library: every instance's FMU state at once (checkpoints,
+#: orchestrator.fmi_master.snapshot), and the handler that names a crash inside an FMU (crash.py)
+SOURCES = (SOURCE, SOURCE.with_name("states.c"), SOURCE.with_name("crash.c"))
+#: the headers they include (in the cache key too)
+HEADERS = (SOURCE.with_name("crash.h"),)
 CFLAGS = ("-std=c99", "-O2", *BIT_IDENTICAL, "-fPIC", "-shared", "-Wall", "-Wextra")
 #: the longest stretch of simulated time run without returning to the master [s]
 BLOCK_SECONDS = 0.1
@@ -60,7 +66,7 @@ _ROLE = {"read": "get", "write": "set", "step": "step", "time": "time", "states"
          "completed": "completed", "events": "events"}
 #: the model-exchange functions of every instance, by role, in the order of loop.c's Me
 _ME_ROLES = ("time", "states", "derivs", "completed", "enter_event", "events", "enter_cont")
-_NOT_FINITE, _FMI_FAILED, _REMOTE_FAILED = 2, 1, 3
+_NOT_FINITE, _FMI_FAILED, _REMOTE_FAILED, _STOPPED, _PY_RAISED = 2, 1, 3, 4, 5
 
 
 class _Op(ctypes.Structure):
@@ -70,6 +76,7 @@ class _Op(ctypes.Structure):
 _P = ctypes.c_void_p
 _I64 = ctypes.c_int64
 REMOTE_FN = ctypes.CFUNCTYPE(ctypes.c_int, ctypes.c_int64, ctypes.c_int64)
+AGREE_FN = ctypes.CFUNCTYPE(ctypes.c_int64, ctypes.c_int64)
 
 
 class _Mpi(ctypes.Structure):
@@ -96,7 +103,9 @@ class _Loop(ctypes.Structure):
                 ("py_error", _P), ("py_clear", _P), ("py_check", _P), ("watched", _P), ("n_watched", _I64),
                 ("started", _I64),
                 ("fail_kind", _I64), ("fail_op", _I64), ("fail_who", _I64), ("fail_status", _I64),
-                ("fail_slot", _I64), ("fail_k", _I64), ("me", _P), ("fmi3", _P)]
+                ("fail_slot", _I64), ("fail_k", _I64), ("me", _P), ("fmi3", _P),
+                ("stop", _P), ("py_signals", _P), ("agree", AGREE_FN), ("agree_every", _I64), ("steps", _I64),
+                ("crumb", _P)]
 
 
 def _abi() -> int:
@@ -118,12 +127,13 @@ def _load() -> tuple:
     cc = _compiler()
     if cc is None:
         return None, "no C compiler found (set CC)"
-    if not SOURCE.is_file():
-        return None, f"{SOURCE} is not installed"
+    missing = [p for p in SOURCES if not p.is_file()]
+    if missing:
+        return None, f"{missing[0]} is not installed"
     import fmpy
 
     headers = Path(fmpy.__file__).resolve().parent / "c-code"  # the FMI 2.0 and 3.0 function types loop.c uses
-    h = hashlib.sha256(SOURCE.read_bytes())
+    h = hashlib.sha256(b"".join(p.read_bytes() for p in (*SOURCES, *HEADERS)))
     h.update(" ".join((cc, *CFLAGS)).encode())
     for header in sorted(headers.glob("fmi[23]*.h")):
         h.update(header.read_bytes())
@@ -131,8 +141,8 @@ def _load() -> tuple:
     if not out.exists():
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = out.with_name(f"cdl_loop.{os.getpid()}.so")  # concurrent builds (MPI ranks) each rename their own
-        r = subprocess.run([cc, *CFLAGS, f"-I{headers}", "-o", str(tmp), str(SOURCE), "-lm"], capture_output=True,
-                           text=True)
+        r = subprocess.run([cc, *CFLAGS, f"-I{headers}", "-o", str(tmp), *map(str, SOURCES), "-lm"],
+                           capture_output=True, text=True)
         if r.returncode != 0:
             last = (r.stderr.strip().splitlines() or ["no message"])[-1]
             return None, f"compiling {SOURCE.name} with {cc} failed: {last}"
@@ -178,7 +188,9 @@ def supports(algo, observers: Sequence) -> Optional[str]:
 class Block:
     """Points ``k0`` .. ``k1 - 1`` of a run of step ``h``, as one compiled block left them: ``ks`` are the
     points some observer wanted, ``rows`` the watched bus slots at each of them (``col``: bus slot -> column,
-    -1 for a slot nobody watches)."""
+    -1 for a slot nobody watches). ``lookups`` (shared by a run's blocks) keeps what depends only on an observer's
+    slots: their columns and whether they are one run of the rows, found once per read-only slot array (an
+    observer that passes the same arrays every block makes them read-only: FleetEvaluation, Recorder)."""
 
     k0: int
     k1: int
@@ -187,6 +199,10 @@ class Block:
     ks: np.ndarray
     rows: np.ndarray
     col: np.ndarray
+    lookups: Dict[int, tuple] = field(default_factory=dict, repr=False)
+    #: the loop ended the block at a stop request (agreed by every process of a distributed run)
+    stopped: bool = False
+    _masked: Optional[tuple] = field(default=None, repr=False)
 
     @property
     def last(self) -> int:
@@ -200,15 +216,42 @@ class Block:
         """The bus values at ``slots`` (any shape) at every captured point (or those ``where`` is true):
         shape (points, *slots.shape). Slots an observer watches together, in its order, come back as a view of the
         block's rows (no copy); others are gathered."""
+        cols, span, shape = self._lookup(slots)
+        rows = self._points(where)
+        if span is not None:
+            return rows[:, span[0]:span[1]].reshape((len(rows),) + shape)
+        return rows[:, cols]
+
+    def _lookup(self, slots) -> tuple:
+        """(the slots' columns, (first, end) when they are consecutive columns in order, else None, their shape);
+        kept in ``lookups`` for a read-only slot array (it cannot change; the entry holds it, so its id stays its)."""
+        fixed = isinstance(slots, np.ndarray) and not slots.flags.writeable
+        if fixed:
+            hit = self.lookups.get(id(slots))
+            if hit is not None and hit[0] is slots:
+                return hit[1:]
         slots = np.asarray(slots)
         cols = self.col[slots]
         if cols.size and cols.min() < 0:  # an observer reads a slot it did not declare in watch()
             raise ValueError("a bus slot that no observer watches was read from a block")
-        rows = self.rows if where is None or where.all() else self.rows[where]
         flat = cols.ravel()
+        span = None
         if flat.size and flat[-1] - flat[0] == flat.size - 1 and (np.diff(flat) == 1).all():
-            return rows[:, flat[0]:flat[-1] + 1].reshape((len(rows),) + slots.shape)
-        return rows[:, cols]
+            span = (int(flat[0]), int(flat[-1]) + 1)
+        if fixed:
+            self.lookups[id(slots)] = (slots, cols, span, slots.shape)
+        return cols, span, slots.shape
+
+    def _points(self, where: Optional[np.ndarray]) -> np.ndarray:
+        """The rows of the points ``where`` is true (all: the rows themselves); the rows of a mask made once per
+        block (an observer reads many slot arrays at the same points)."""
+        if where is None or where.all():
+            return self.rows
+        if self._masked is not None and np.array_equal(self._masked[0], where):
+            return self._masked[1]
+        rows = self.rows[where]
+        self._masked = (where.copy(), rows)
+        return rows
 
 
 def _native_halves(remote):
@@ -234,6 +277,8 @@ class CompiledLoop:
         self.lib = library()
         self.algo, self.w = algo, algo.w
         self.observers = list(observers)
+        self._pauses = [o for o in self.observers if hasattr(o, "next_point")]
+        self._wanting = [o for o in self.observers if hasattr(o, "wants")]
         self.groups = [g for g in self.w.groups if len(self.w.groups[g])]
         self._compile_instances()
         programs = self._compile_programs()
@@ -242,6 +287,8 @@ class CompiledLoop:
         self._remote = REMOTE_FN(self._remote_half)
         self._compile_watch()
         self.L = self._loop(programs)
+        self._crash = crash.Plan(self._ops, self._op_kind, list(_KIND), _ROLE,
+                                 [i for g in self.groups for i in self.w.system.members[g]], self._fmi3, programs[2])
 
     def _compile_instances(self) -> None:
         """Each instance's component and the FMI functions of its group's binary, as arrays by instance."""
@@ -292,7 +339,8 @@ class CompiledLoop:
                 vr.extend(refs)
             return vr_at[key]
 
-        for program in (self.algo.plan.prologue, self.algo.plan.communicate, self.algo.plan.step):
+        plan = self.algo.plan
+        for program in (plan.prologue, plan.communicate, plan.step, *getattr(plan, "extra", ())):
             start = count
             for op in program:
                 if not op.group:  # one row: the system's (start, finish, stage, combine, clock, events)
@@ -342,6 +390,8 @@ class CompiledLoop:
         self._op_kind = np.concatenate([np.full(len(who), list(_KIND).index(k)) for k, who in kinds]) \
             if kinds else np.zeros(1, dtype=np.int64)
         self._vr = np.array(vr or [0], dtype=np.uint32)
+        #: every program's (first op, number of ops): the plan's three, then its extra ones
+        self.programs = programs
         self._csrc = np.ascontiguousarray(w.copy_src if len(w.copy_src) else np.zeros(1, dtype=np.int64))
         self._cdst = np.ascontiguousarray(w.copy_dst if len(w.copy_dst) else np.zeros(1, dtype=np.int64))
         return programs
@@ -366,7 +416,7 @@ class CompiledLoop:
         L.components = self._components.ctypes.data
         L.get_real, L.set_real, L.do_step = (x.ctypes.data for x in (self._get, self._set, self._step))
         L.ops = self._ops.ctypes.data
-        for i, (first, count) in enumerate(programs):
+        for i, (first, count) in enumerate(programs[:3]):
             L.program[i][0], L.program[i][1] = first, count
         L.vr, L.copy_src, L.copy_dst = self._vr.ctypes.data, self._csrc.ctypes.data, self._cdst.ctypes.data
         L.bus, L.bus_len = self.w.bus.ctypes.data, len(self.w.bus)
@@ -379,6 +429,7 @@ class CompiledLoop:
         L.watched, L.n_watched = self.watched.ctypes.data, len(self.watched)
         L.me = ctypes.cast(ctypes.pointer(self._me), _P) if self._me is not None else None
         L.fmi3 = self._fmi3.ctypes.data if self._fmi3.any() else None
+        L.crumb = crash.ADDRESS
         return L
 
     def _compile_exchanges(self, functions):
@@ -424,44 +475,97 @@ class CompiledLoop:
             return 1
 
     # ------------------------------------------------------------------ running
-    def run(self, steps: int, h: float) -> int:
-        """Step ``steps`` times by h (t = k h), every observer seeing every block; see the module docstring."""
-        B = max(1, min(int(BLOCK_SECONDS / h + 1e-9), BLOCK_BYTES // (8 * max(1, len(self.watched))), steps + 1))
-        rows = np.empty((B, max(1, len(self.watched))))
-        wanting = [o for o in self.observers if hasattr(o, "wants")]
+    def run(self, steps: int, h: float, start: int = 0) -> int:
+        """Step ``steps`` times by h (t = k h), every observer seeing every block; see the module docstring.
+        ``start`` > 0 continues a run at rest at point start - 1 (restored from a checkpoint): the first block steps
+        from there. A :class:`~orchestrator.fmi_master.observers.Pause` observer's points end blocks."""
+        rows = self._rows(steps, h)
+        self._watch_stops(steps)
+        lookups: Dict[int, tuple] = {}  # the observers' slot look-ups, once for the run (Block)
         self.L.started = int(self.algo.started)
-        k0 = 0
+        k0 = start
         collecting = gc.isenabled()
         gc.disable()  # stepping makes no reference cycles: the collector has nothing to do until the run ends
+        self._crash.running(h)
         try:
             while k0 <= steps:
-                k1 = min(k0 + B, steps + 1)
-                ks = np.arange(k0, k1)
-                mask = np.zeros(k1 - k0, dtype=bool)
-                for o in wanting:
-                    mask |= o.wants(ks)
+                ks, mask = self._block(k0, len(rows), steps)
+                k1 = int(ks[-1]) + 1
                 mask8 = mask.view(np.uint8)
                 done = int(self.lib.cdl_loop_block(ctypes.byref(self.L), k0, k1, h, mask8.ctypes.data,
                                                    rows.ctypes.data))
+                self._crash.between()
+                stopped = self.L.fail_kind == _STOPPED
                 got = ks[:done][mask[:done]]
                 if done:
-                    block = Block(k0, k0 + done, h, steps, got, rows[:len(got)], self.col)
+                    block = Block(k0, k0 + done, h, steps, got, rows[:len(got)], self.col, lookups, stopped)
                     for o in self.observers:
                         o.observe_block(block)
-                if done < k1 - k0:
+                if done < k1 - k0 and not stopped or self.L.fail_kind in (_REMOTE_FAILED, _PY_RAISED):
                     self._raise(h)
-                k0 = k1
+                k0 += done
         finally:
+            self._crash.stopped()
             self.algo.started = bool(self.L.started)
             if collecting:
                 gc.enable()
         return steps
+
+    def _rows(self, steps: int, h: float) -> np.ndarray:
+        """The rows a block records into: at most BLOCK_SECONDS of points and BLOCK_BYTES of values."""
+        B = max(1, min(int(BLOCK_SECONDS / h + 1e-9), BLOCK_BYTES // (8 * max(1, len(self.watched))), steps + 1))
+        return np.empty((B, max(1, len(self.watched))))
+
+    def _block(self, k0: int, B: int, steps: int):
+        """The next block's points from k0 (at most B; a Pause observer's point is the last of its block) and
+        where the observers want rows (``wants``)."""
+        k1 = min(k0 + B, steps + 1)
+        for o in self._pauses:
+            at = o.next_point(k0, k1)
+            if at is not None:
+                k1 = at + 1
+        ks = np.arange(k0, k1)
+        mask = np.zeros(k1 - k0, dtype=bool)
+        for o in self._wanting:
+            mask |= o.wants(ks)
+        return ks, mask
+
+    def _watch_stops(self, steps: int) -> None:
+        """The stop request the C loop looks at between points: a StopCheck's flag (and its processes'
+        agreement), else none (blocks end where they would)."""
+        check = next((o for o in self.observers if getattr(o, "flag", None) is not None), None)
+        self.L.steps = steps
+        if check is None:
+            self.L.stop = None
+            return
+        self._stop_flag = np.ascontiguousarray(check.flag, dtype=np.int64)
+        if self._stop_flag is not check.flag:  # the C loop writes the flag the observer reads
+            check.flag = self._stop_flag
+        self.L.stop = self._stop_flag.ctypes.data
+        self.L.py_signals = ctypes.cast(ctypes.pythonapi.PyErr_CheckSignals, _P).value
+        if check.agree is not None:
+            agree = check.agree
+
+            def agreed(local: int) -> int:
+                try:
+                    return int(agree(int(local)))
+                except BaseException as exc:  # raised again by run(), once the C loop has returned
+                    self._remote_error = exc
+                    return -1
+
+            self._agree = AGREE_FN(agreed)
+            self.L.agree = self._agree
+            self.L.agree_every = check.every
+        else:
+            self.L.agree = AGREE_FN()
 
     def _raise(self, h: float) -> None:
         L = self.L
         t = L.fail_k * h
         if L.fail_kind == _NOT_FINITE:
             raise RunAborted(f"{self.w.slot_name(int(L.fail_slot))} is not finite at t={t:g} s", t)
+        if L.fail_kind == _PY_RAISED:  # a signal handler raised (ctypes raises its exception first, as a rule)
+            raise KeyboardInterrupt
         if L.fail_kind == _REMOTE_FAILED:
             exc, self._remote_error = self._remote_error, None
             if exc is None:  # a half that ran in C: its MPI error code

@@ -37,6 +37,21 @@ class Distribution:
     sends only its halo rows. ``row_of(vertices)`` gives the rows of ``W_full`` that hold them.
     """
 
+    @staticmethod
+    def check_ranks(size: int, n: int) -> None:
+        """DistributedError unless ``size`` ranks can share ``n`` vertices (2 or more ranks, each with a vertex)."""
+        if size < 2:
+            raise DistributedError("--distributed must run under mpiexec with 2 or more ranks "
+                                   "(e.g. mpiexec -n 2 cdl-cosim run paper --distributed)")
+        if size > n:
+            raise DistributedError(f"{size} ranks for {n} vehicles: a rank would have no vehicle")
+
+    @staticmethod
+    def block(n: int, size: int, rank: int) -> int:
+        """How many of ``n`` vertices rank ``rank`` of ``size`` holds (contiguous blocks, the first ones a vertex
+        larger: numpy's array_split), without making the partition."""
+        return n // size + (1 if rank < n % size else 0)
+
     def __init__(self, n: int, indptr: np.ndarray, indices: np.ndarray, width: int):
         try:
             from mpi4py import MPI
@@ -46,13 +61,9 @@ class Distribution:
         self.MPI = MPI
         comm = MPI.COMM_WORLD
         self.rank, self.size = comm.Get_rank(), comm.Get_size()
-        if self.size < 2:
-            raise DistributedError("--distributed must run under mpiexec with 2 or more ranks "
-                                   "(e.g. mpiexec -n 2 cdl-cosim run paper --distributed)")
-        if self.size > n:
-            raise DistributedError(f"{self.size} ranks for {n} vehicles: a rank would have no vehicle")
+        self.check_ranks(self.size, n)
         self.n, self.width = n, width
-        bounds = np.array([len(b) for b in np.array_split(np.arange(n), self.size)]).cumsum()
+        bounds = np.array([self.block(n, self.size, r) for r in range(self.size)]).cumsum()
         self.starts = np.concatenate([[0], bounds[:-1]])
         self.owner = np.repeat(np.arange(self.size), np.diff(np.concatenate([[0], bounds])))
         lo, hi = int(self.starts[self.rank]), int(bounds[self.rank])

@@ -12,7 +12,8 @@ stepped; a failure while stepping is :class:`~orchestrator.fmi_master.errors.Run
 
 Set-up is group by group: the value references of a group's values are resolved once and every member gets its
 row of values in one call per type, so it costs O(instances + values), whatever the fleet's size. A set-up that
-takes long reports its progress to ``progress(done, total)``.
+takes long reports its progress to ``progress(done, total)``. Before the first instance is made, the handler that
+names a crash inside an FMU is installed (:mod:`orchestrator.fmi_master.crash`, once per process).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ from typing import Callable, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from . import crash
 from .errors import BadInput, FmuCallError, InitializationError, InterfaceError
 from .instances import Instance, instance
 from .loader import FmuModel
@@ -78,6 +80,10 @@ class Execution:
         self.progress = progress
         #: the loop the last run stepped in (the compiled loop, or the interpreted one where it could not run)
         self.loop: Optional[str] = None
+        #: the stepping algorithm of the run under way (or of the last one)
+        self.current = None
+        #: algorithms holding more than the wiring (a solver), closed before the instances are freed
+        self._algorithms: list = []
 
     @property
     def instances(self) -> Dict[str, Instance]:
@@ -96,6 +102,10 @@ class Execution:
         self.close()
 
     def _set_up(self) -> None:
+        from .compiled import library
+
+        crash.install(library())  # before any instance: a crash inside an FMU is named in one line
+        crash.setting_up()
         s = self.structure
         total, done = 2 * s.n_components, 0
         last = time.perf_counter()
@@ -164,17 +174,31 @@ class Execution:
 
     def close(self) -> None:
         """Terminate and free every instance (safe to call more than once, never raises)."""
+        for algo in self._algorithms:
+            try:
+                algo.close()
+            except Exception:  # never raises
+                pass
         for insts in self.members.values():
             for inst in insts:
                 inst.terminate_and_free()
 
     # ---------------------------------------------------------------- running
-    def algorithm(self, name: str):
+    def algorithm(self, name: str, **options):
         """The stepping algorithm ``name`` over this execution's wiring (an evaluation order is asked for only
-        by the algorithms that need one). With model exchange there is one: RK4 across every instance's states
-        (:class:`~orchestrator.fmi_master.model_exchange.ModelExchangeRK4`)."""
+        by the algorithms that need one). With model exchange there are two: RK4 across every instance's states
+        (:class:`~orchestrator.fmi_master.model_exchange.ModelExchangeRK4`, whatever ``name`` other than
+        ``"cvode"``), and ``"cvode"``, one variable-step CVODE across them
+        (:class:`~orchestrator.fmi_master.cvode.ModelExchangeCVODE`, with ``options``: rtol, atol, method, units,
+        max_steps)."""
         try:
             if self.interface == "me":
+                if name == "cvode":
+                    from .cvode import ModelExchangeCVODE
+
+                    algo = ModelExchangeCVODE(self.wiring, **options)
+                    self._algorithms.append(algo)  # its solver freed with the instances
+                    return algo
                 from .model_exchange import ModelExchangeRK4
 
                 return ModelExchangeRK4(self.wiring)
@@ -184,7 +208,8 @@ class Execution:
         except ValueError as exc:
             raise InterfaceError(str(exc)) from None
 
-    def run(self, algorithm, steps: int, h: float, observers: Sequence, loop: str = "compiled") -> int:
+    def run(self, algorithm, steps: int, h: float, observers: Sequence, loop: str = "compiled",
+            start: int = 0) -> int:
         """Step ``steps`` times by h (t = k h) with an algorithm of :meth:`algorithm`; every observer
         (:mod:`orchestrator.fmi_master.observers`) sees every communication point. Raises RunAborted (the observers
         keep what they saw).
@@ -193,17 +218,53 @@ class Execution:
         (:mod:`orchestrator.fmi_master.compiled`) where it can (a C compiler, observers that take blocks), else,
         after one note, in the interpreted loop;
         ``"interpreted"`` (formerly ``"python"``) always runs the interpreted loop, written in Python
-        (:func:`~orchestrator.fmi_master.master.run_loop`). Both give the same results bit for bit."""
+        (:func:`~orchestrator.fmi_master.master.run_loop`). Both give the same results bit for bit.
+
+        ``start`` > 0 continues a run restored (:meth:`restore`) at point start - 1: the first action is the step
+        from there."""
+        self.current = algorithm
+        own = getattr(algorithm, "compiled_loop", None)
+        if own is not None:  # an algorithm with an executor of its own (cvode: compiled only)
+            executor = own(observers, loop_name(loop))
+            self.loop = "compiled"
+            return executor.run(steps, h, start)
         if loop_name(loop) == "compiled":
             from .compiled import CompiledLoop, supports
 
             why = supports(algorithm, observers)
             if why is None:
                 self.loop = "compiled"
-                return CompiledLoop(algorithm, observers).run(steps, h)
+                return CompiledLoop(algorithm, observers).run(steps, h, start)
             _fallback_note(why)
         self.loop = "interpreted"
-        return run_loop(algorithm, steps, h, observers)
+        return run_loop(algorithm, steps, h, observers, start)
+
+    # ---------------------------------------------------------------- at rest (checkpoints)
+    def snapshot(self):
+        """The execution at rest now, as data (:class:`~orchestrator.fmi_master.snapshot.ExecutionState`): every
+        instance's serialised FMU state, the bus, the running algorithm's arrays."""
+        from .snapshot import take
+
+        return take(self)
+
+    def algorithm_state(self) -> dict:
+        return self.current.snapshot() if self.current is not None else {}
+
+    def restore(self, state, algorithm) -> List[str]:
+        """Every instance, the bus and ``algorithm`` (of :meth:`algorithm`, the run's) as ``state`` has them; then
+        the restored instances' state outputs read back and compared with the saved ones: the
+        ``instance.variable`` of each that differs (empty: restored exactly)."""
+        from .snapshot import restore, verify
+
+        self.current = algorithm
+        try:
+            restore(self, state)
+        except FmuCallError as exc:
+            raise InitializationError(f"restoring a checkpoint: {exc}") from None
+        return verify(self, state)
+
+    def restore_algorithm(self, arrays: dict) -> None:
+        self.current.restore(arrays)
 
     @property
     def bus(self) -> np.ndarray:

@@ -9,7 +9,9 @@ for both versions; a call passes the arrays' value references with nValues the n
 
 Every call's status is checked: above warning, or an error the FMU only logged (PythonFMU slaves cannot return
 an error status from every function), it is an :class:`~orchestrator.fmi_master.errors.FmuCallError`, and after
-an error or fatal status only freeing is allowed.
+an error or fatal status only freeing is allowed. Every call stores its breadcrumb before it and clears it after
+(:mod:`orchestrator.fmi_master.crash`), so that a crash inside the FMU names the instance, the function and the
+time.
 """
 from __future__ import annotations
 
@@ -19,7 +21,9 @@ from typing import Dict, List, Sequence
 
 import numpy as np
 
+from . import crash
 from .errors import FATAL, FmuCallError
+from .library import FMI2, FMI3
 
 __all__ = ["Instance", "Instance2", "Instance3", "instance", "INTERFACES"]
 
@@ -34,6 +38,12 @@ _LOGS: Dict[str, List[str]] = {}
 _ERRORS: Dict[str, int] = {}
 _NAMES3: List[str] = []
 _CALLBACKS = {}
+#: the breadcrumb: CALL[0] holds the code of the call under way (crash.site), 0 between calls
+_CRUMB = crash.CALL
+#: every FMI function the master calls has its code (crash.CODES) before any instance exists
+for _name in (*FMI2, *FMI3):
+    crash.function(_name)
+_CODES, _F = crash.CODES, crash.FUNCTIONS
 
 
 def _record(name: str, status: int, text: str) -> None:
@@ -88,7 +98,7 @@ class Instance:
     memory with NumPy (no per-step allocation). What FMI 2.0 and 3.0 share; see :class:`Instance2`,
     :class:`Instance3`."""
 
-    __slots__ = ("model", "name", "interface", "lib", "component", "state", "failed", "log", "nx", "env")
+    __slots__ = ("model", "name", "interface", "lib", "component", "state", "failed", "log", "nx", "env", "cid")
 
     #: the FMI version of the functions behind :meth:`pointer` (the compiled loop calls each version's way)
     FMI_VERSION = 0
@@ -96,6 +106,8 @@ class Instance:
     POINTERS: Dict[str, str] = {}
     #: the life cycle's FMI functions, for messages
     INSTANTIATE = EXIT_INIT = TERMINATE = FREE = ""
+    #: the function that instantiates, by interface
+    INSTANTIATES: Dict[str, str] = {}
     #: set_values, set_integers, set_strings: the FMI function of each kind
     SETTERS: Dict[str, str] = {}
 
@@ -110,6 +122,8 @@ class Instance:
         self.state = "loaded"
         self.failed = [False]  # set when a call returned error/fatal: then only freeing is allowed
         self.env = 0
+        #: the instance's id for the crash handler (its name and FMU file, given to it now)
+        self.cid = crash.instance(name, model.path)
 
     # ----------------------------------------------------------- calls
     def _fail(self, function: str, status: int):
@@ -117,12 +131,20 @@ class Instance:
             self.failed[0] = True
         raise FmuCallError(self.name, function, int(status), self.log)
 
+    def _site(self, function: str) -> int:
+        """The breadcrumb's code of a call of ``function`` on this instance (:func:`crash.site`)."""
+        return self.cid * _F + _CODES[function]
+
     def _call(self, function: str, *args) -> int:
         """Call an FMI function by name; fail on a status above warning, and on an error the FMU only logged."""
+        f = self.lib[function]
+        _CRUMB[0] = self.cid * _F + _CODES[function]  # (no call: set-up makes a few per instance)
         try:
-            status = self.lib[function](*args)
+            status = f(*args)
         except SystemError:  # a Python error left set (pythonfmu_compat, workaround 4)
             status = FATAL
+        finally:
+            _CRUMB[0] = 0
         if status is not None and status > 1:
             self._fail(function, status)
         logged = _ERRORS.get(self.name, 0)
@@ -136,10 +158,13 @@ class Instance:
 
     # ----------------------------------------------------------- life cycle
     def instantiate(self) -> None:
+        _CRUMB[0] = self.cid * _F + _CODES[self.INSTANTIATES[self.interface]]
         try:
             comp = self._instantiate()
         except Exception:
             comp = None
+        finally:
+            _CRUMB[0] = 0
         if not comp:
             raise FmuCallError(self.name, self.INSTANTIATE, FATAL, self.log)
         self.component = comp
@@ -166,13 +191,16 @@ class Instance:
             return
         try:
             if self.state in ("running", "initializing") and not self.failed[0]:
+                _CRUMB[0] = self.cid * _F + _CODES[self.TERMINATE]
                 self.lib[self.TERMINATE](self.component)
         except Exception:
             pass
         try:
+            _CRUMB[0] = self.cid * _F + _CODES[self.FREE]
             self.lib[self.FREE](self.component)
         except Exception:
             pass
+        _CRUMB[0] = 0
         self.component = None
         self.state = "freed"
 
@@ -238,9 +266,13 @@ class Instance:
     def timer(self):
         """A callable setting the time t (fmi2SetTime, fmi3SetTime) with the status checked."""
         func, comp, check, fname = self._fn("time"), self.component, self._checked, self.POINTERS["time"]
+        crumb, here = _CRUMB, self._site(fname)
 
         def set_time(t: float):
-            check(fname, func(comp, t))
+            crumb[0] = here
+            status = func(comp, t)
+            crumb[0] = 0
+            check(fname, status)
 
         return set_time
 
@@ -261,9 +293,13 @@ class Instance:
             raise ValueError("state buffers must be contiguous float64 of nx values")
         func, comp, check, n, fname = self._fn(role), self.component, self._checked, self.nx, self.POINTERS[role]
         ptr = buf.ctypes.data_as(_D)
+        crumb, here = _CRUMB, self._site(fname)
 
         def call():
-            check(fname, func(comp, ptr, n))
+            crumb[0] = here
+            status = func(comp, ptr, n)
+            crumb[0] = 0
+            check(fname, status)
 
         call.keep = buf
         return call
@@ -306,9 +342,10 @@ class Instance2(Instance):
                 "states": "fmi2SetContinuousStates", "derivs": "fmi2GetDerivatives",
                 "completed": "fmi2CompletedIntegratorStep", "enter_event": "fmi2EnterEventMode",
                 "events": "fmi2NewDiscreteStates", "enter_cont": "fmi2EnterContinuousTimeMode",
-                "get_states": "fmi2GetContinuousStates"}
+                "get_states": "fmi2GetContinuousStates", "indicators": "fmi2GetEventIndicators"}
     INSTANTIATE, EXIT_INIT, TERMINATE, FREE = ("fmi2Instantiate", "fmi2ExitInitializationMode", "fmi2Terminate",
                                                "fmi2FreeInstance")
+    INSTANTIATES = {"cs": "fmi2Instantiate", "me": "fmi2Instantiate"}
     SETTERS = {"real": "fmi2SetReal", "integer": "fmi2SetInteger", "string": "fmi2SetString"}
     _TYPES = {"real": (c_double, float), "integer": (c_int, int), "string": (c_char_p, lambda s: s.encode("utf-8"))}
     STATE_FUNCTIONS = ("fmi2GetFMUstate", "fmi2SetFMUstate", "fmi2FreeFMUstate", "fmi2SerializedFMUstateSize",
@@ -337,12 +374,15 @@ class Instance2(Instance):
         n = len(names)
         vr = (c_uint * max(1, n))(*vrs)
         func, comp, name, log, failed = self.lib[fname], self.component, self.name, self.log, self.failed
+        crumb, here = _CRUMB, self._site(fname)
 
         def call():
+            crumb[0] = here
             try:  # a Python error left set is fatal (pythonfmu_compat, workaround 4)
                 status = func(comp, vr, n, ptr)
             except SystemError:
                 status = FATAL
+            crumb[0] = 0
             if status > 1:
                 failed[0] = status >= 3
                 raise FmuCallError(name, fname, int(status), log)
@@ -355,12 +395,15 @@ class Instance2(Instance):
         if self.component is None:
             raise RuntimeError(f"{self.name}: a stepper needs an instantiated FMU")
         func, comp, name, log, failed = self.lib["fmi2DoStep"], self.component, self.name, self.log, self.failed
+        crumb, here = _CRUMB, self._site("fmi2DoStep")
 
         def step(t: float, h: float):
+            crumb[0] = here
             try:  # a Python error left set is fatal (pythonfmu_compat, workaround 4)
                 status = func(comp, t, h, 1)
             except SystemError:
                 status = FATAL
+            crumb[0] = 0
             if status > 1:  # discard, error, fatal
                 failed[0] = status >= 3
                 raise FmuCallError(name, "fmi2DoStep", int(status), log)
@@ -372,9 +415,13 @@ class Instance2(Instance):
         event)."""
         func, comp, check = self.lib["fmi2CompletedIntegratorStep"], self.component, self._checked
         enter, terminate = c_int(), c_int()
+        crumb, here = _CRUMB, self._site("fmi2CompletedIntegratorStep")
 
         def completed() -> bool:
-            check("fmi2CompletedIntegratorStep", func(comp, 1, byref(enter), byref(terminate)))
+            crumb[0] = here
+            status = func(comp, 1, byref(enter), byref(terminate))
+            crumb[0] = 0
+            check("fmi2CompletedIntegratorStep", status)
             if terminate.value:  # as the compiled loop: the run ends there
                 check("fmi2CompletedIntegratorStep (terminateSimulation)", 2)
             return bool(enter.value)
@@ -390,16 +437,25 @@ class Instance2(Instance):
         lib, comp, check = self.lib, self.component, self._checked
         enter, new, cont = lib["fmi2EnterEventMode"], lib["fmi2NewDiscreteStates"], lib["fmi2EnterContinuousTimeMode"]
         info = fmi2EventInfo()
+        crumb = _CRUMB
+        at = [self._site(f) for f in ("fmi2EnterEventMode", "fmi2NewDiscreteStates", "fmi2EnterContinuousTimeMode")]
+
+        def called(status):
+            crumb[0] = 0
+            return status
 
         def event(initial: bool = False) -> float:
             if not initial:
-                check("fmi2EnterEventMode", enter(comp))
+                crumb[0] = at[0]
+                check("fmi2EnterEventMode", called(enter(comp)))
             info.newDiscreteStatesNeeded = 1
             while info.newDiscreteStatesNeeded:
-                check("fmi2NewDiscreteStates", new(comp, byref(info)))
+                crumb[0] = at[1]
+                check("fmi2NewDiscreteStates", called(new(comp, byref(info))))
                 if info.terminateSimulation:
                     raise FmuCallError(self.name, "fmi2NewDiscreteStates (terminateSimulation)", 2, self.log)
-            check("fmi2EnterContinuousTimeMode", cont(comp))
+            crumb[0] = at[2]
+            check("fmi2EnterContinuousTimeMode", called(cont(comp)))
             return info.nextEventTime if info.nextEventTimeDefined else float("inf")
 
         return event
@@ -414,9 +470,10 @@ class Instance3(Instance):
                 "states": "fmi3SetContinuousStates", "derivs": "fmi3GetContinuousStateDerivatives",
                 "completed": "fmi3CompletedIntegratorStep", "enter_event": "fmi3EnterEventMode",
                 "events": "fmi3UpdateDiscreteStates", "enter_cont": "fmi3EnterContinuousTimeMode",
-                "get_states": "fmi3GetContinuousStates"}
+                "get_states": "fmi3GetContinuousStates", "indicators": "fmi3GetEventIndicators"}
     INSTANTIATE, EXIT_INIT, TERMINATE, FREE = ("fmi3Instantiate", "fmi3ExitInitializationMode", "fmi3Terminate",
                                                "fmi3FreeInstance")
+    INSTANTIATES = {"cs": "fmi3InstantiateCoSimulation", "me": "fmi3InstantiateModelExchange"}
     SETTERS = {"real": "fmi3SetFloat64", "integer": "fmi3SetInt32", "string": "fmi3SetString"}
     _TYPES = Instance2._TYPES
     STATE_FUNCTIONS = ("fmi3GetFMUState", "fmi3SetFMUState", "fmi3FreeFMUState", "fmi3SerializedFMUStateSize",
@@ -449,9 +506,12 @@ class Instance3(Instance):
         vr = (c_uint32 * max(1, len(vrs)))(*vrs)
         nvr, n = len(vrs), len(names)
         func, comp, name, log, failed = self.lib[fname], self.component, self.name, self.log, self.failed
+        crumb, here = _CRUMB, self._site(fname)
 
         def call():
+            crumb[0] = here
             status = func(comp, vr, nvr, ptr, n)
+            crumb[0] = 0
             if status > 1:
                 failed[0] = status >= 3
                 raise FmuCallError(name, fname, int(status), log)
@@ -465,9 +525,12 @@ class Instance3(Instance):
         func, comp, name, log, failed = self.lib["fmi3DoStep"], self.component, self.name, self.log, self.failed
         event, terminate, early, last = c_bool(), c_bool(), c_bool(), c_double()
         refs = [byref(x) for x in (event, terminate, early, last)]
+        crumb, here = _CRUMB, self._site("fmi3DoStep")
 
         def step(t: float, h: float):
+            crumb[0] = here
             status = func(comp, t, h, True, *refs)
+            crumb[0] = 0
             if status <= 1 and (terminate.value or event.value):  # the run cannot go on as planned: a discard
                 status = 2
             if status > 1:
@@ -479,9 +542,13 @@ class Instance3(Instance):
     def completer(self):
         func, comp, check = self.lib["fmi3CompletedIntegratorStep"], self.component, self._checked
         enter, terminate = c_bool(), c_bool()
+        crumb, here = _CRUMB, self._site("fmi3CompletedIntegratorStep")
 
         def completed() -> bool:
-            check("fmi3CompletedIntegratorStep", func(comp, True, byref(enter), byref(terminate)))
+            crumb[0] = here
+            status = func(comp, True, byref(enter), byref(terminate))
+            crumb[0] = 0
+            check("fmi3CompletedIntegratorStep", status)
             if terminate.value:
                 check("fmi3CompletedIntegratorStep (terminateSimulation)", 2)
             return bool(enter.value)
@@ -493,16 +560,25 @@ class Instance3(Instance):
         need, terminate, nominals, values, defined = (c_bool() for _ in range(5))
         nxt = c_double()
         refs = [byref(x) for x in (need, terminate, nominals, values, defined, nxt)]
+        crumb = _CRUMB
+        at = [self._site(f) for f in ("fmi3EnterEventMode", "fmi3UpdateDiscreteStates", "fmi3EnterContinuousTimeMode")]
+
+        def called(status):
+            crumb[0] = 0
+            return status
 
         def event(initial: bool = False) -> float:
             if not initial:
-                check("fmi3EnterEventMode", lib["fmi3EnterEventMode"](comp))
+                crumb[0] = at[0]
+                check("fmi3EnterEventMode", called(lib["fmi3EnterEventMode"](comp)))
             need.value = True
             while need.value:
-                check("fmi3UpdateDiscreteStates", lib["fmi3UpdateDiscreteStates"](comp, *refs))
+                crumb[0] = at[1]
+                check("fmi3UpdateDiscreteStates", called(lib["fmi3UpdateDiscreteStates"](comp, *refs)))
                 if terminate.value:
                     raise FmuCallError(self.name, "fmi3UpdateDiscreteStates (terminateSimulation)", 2, self.log)
-            check("fmi3EnterContinuousTimeMode", lib["fmi3EnterContinuousTimeMode"](comp))
+            crumb[0] = at[2]
+            check("fmi3EnterContinuousTimeMode", called(lib["fmi3EnterContinuousTimeMode"](comp)))
             return nxt.value if defined.value else float("inf")
 
         return event

@@ -55,6 +55,7 @@ FMI2 = {
     "fmi2EnterEventMode": (c_int, [c_void_p]),
     "fmi2NewDiscreteStates": (c_int, [c_void_p, c_void_p]),
     "fmi2EnterContinuousTimeMode": (c_int, [c_void_p]),
+    "fmi2GetEventIndicators": (c_int, [c_void_p, _D, c_size_t]),
 }
 
 #: FMI 3.0: the same (fmi3Instance first)
@@ -90,6 +91,7 @@ FMI3 = {
     "fmi3EnterEventMode": (c_int, [c_void_p]),
     "fmi3UpdateDiscreteStates": (c_int, [c_void_p, _B, _B, _B, _B, _B, _D]),
     "fmi3EnterContinuousTimeMode": (c_int, [c_void_p]),
+    "fmi3GetEventIndicators": (c_int, [c_void_p, _D, c_size_t]),
 }
 
 

@@ -20,7 +20,7 @@ from typing import Dict, List, Optional, Sequence
 from .errors import FmuLoadError
 from .pythonfmu_compat import EXTRACTED
 
-__all__ = ["FmuModel", "load_model", "safe_extract", "archive_problem"]
+__all__ = ["FmuModel", "load_model", "release", "safe_extract", "archive_problem"]
 
 
 def archive_problem(path: Path, kind: str, member: str) -> Optional[str]:
@@ -140,8 +140,21 @@ class FmuModel:
 _MODELS: Dict[str, "FmuModel"] = EXTRACTED
 
 
-def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
-    """Read, check and extract an FMI 2.0 or 3.0 co-simulation FMU (once per content per process)."""
+def release(model: FmuModel) -> None:
+    """Forget an extraction whose binary was never loaded (no instance was made of it): its folder is removed and the
+    next :func:`load_model` of its file extracts it again. A model whose library is loaded stays for the process
+    (:mod:`~orchestrator.fmi_master.pythonfmu_compat`, workaround 1)."""
+    if model._libraries:
+        return
+    for key, m in list(_MODELS.items()):
+        if m is model:
+            del _MODELS[key]
+    model._remove()
+
+
+def load_model(path: Path, expected_name: Optional[str] = None, interface: str = "cs") -> FmuModel:
+    """Read, check and extract an FMI 2.0 or 3.0 FMU (once per content per process) that has the ``interface``
+    (``"cs"``: co-simulation, ``"me"``: model exchange)."""
     path = Path(path)
     digest = None
     if path.is_file():
@@ -150,13 +163,22 @@ def load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
         if cached is not None:
             if expected_name is not None and cached.name != expected_name:
                 raise FmuLoadError(f"{path}: FMU is '{cached.name}', expected '{expected_name}'")
+            _check_interface(path, cached.model_description, interface)
             return cached
-    model = _load_model(path, expected_name)
+    model = _load_model(path, expected_name, interface)
     _MODELS[digest] = model
     return model
 
 
-def _load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
+def _check_interface(path: Path, md, interface: str) -> None:
+    if interface == "me":
+        if md.modelExchange is None:
+            raise FmuLoadError(f"{path}: not a model-exchange FMU (co-simulation only)")
+    elif md.coSimulation is None:
+        raise FmuLoadError(f"{path}: not a co-simulation FMU (model exchange only)")
+
+
+def _load_model(path: Path, expected_name: Optional[str] = None, interface: str = "cs") -> FmuModel:
     from fmpy import read_model_description
 
     problem = archive_problem(path, "FMU", "modelDescription.xml")
@@ -183,8 +205,7 @@ def _load_model(path: Path, expected_name: Optional[str] = None) -> FmuModel:
             md, elements, shapes = scalar_view(md)
         except ValueError as exc:
             raise FmuLoadError(f"{path}: {exc}") from None
-    if md.coSimulation is None:
-        raise FmuLoadError(f"{path}: not a co-simulation FMU (model exchange only)")
+    _check_interface(path, md, interface)
     if expected_name is not None and md.modelName != expected_name:
         raise FmuLoadError(f"{path}: FMU is '{md.modelName}', expected '{expected_name}'")
     tmp = tempfile.mkdtemp(prefix=f"cdl_fmu_{md.modelName}_")

@@ -28,6 +28,8 @@
 #include "fmi2FunctionTypes.h" /* the FMI headers fmpy ships (compiled.py puts them on the include path) */
 #include "fmi3FunctionTypes.h"
 
+#include "crash.h" /* the breadcrumb a crash inside an FMU is named from (crash.c) */
+
 #if defined(_WIN32)
 #define CDL_EXPORT __declspec(dllexport)
 #else
@@ -67,8 +69,11 @@ enum { OP_READ = 1, OP_WRITE = 2, OP_COPY = 3, OP_STEP = 4, OP_START = 5, OP_FIN
        /* the same actions on an FMI 3.0 instance, chosen when the plan is compiled (its functions' own signatures) */
        OP_READ3 = 15, OP_WRITE3 = 16, OP_STEP3 = 17, OP_COMPLETED3 = 18 };
 enum { PROLOGUE = 0, COMMUNICATE = 1, STEP = 2 };
-/* what stopped a block (Loop.fail_kind) */
-enum { DONE = 0, FMI_FAILED = 1, NOT_FINITE = 2, REMOTE_FAILED = 3 };
+/* what stopped a block (Loop.fail_kind): a failure, or a stop request (STOPPED; PY_RAISED: a signal handler of the
+ * interpreter raised, its exception set) */
+enum { DONE = 0, FMI_FAILED = 1, NOT_FINITE = 2, REMOTE_FAILED = 3, STOPPED = 4, PY_RAISED = 5 };
+/* the processes' largest stop request (distributed runs: an all-reduce in the master), or -1 when it failed */
+typedef int64_t (*agree_fn)(int64_t local);
 
 /* one action of a program: kind, instance (or exchange), count, and two offsets (value references and bus, or
  * copy pairs) */
@@ -156,6 +161,19 @@ typedef struct {
     /* per instance: its functions are FMI 3.0's (NULL: none is), for its events; its reads, writes, steps and
      * completed steps are the FMI 3.0 kinds of op (OP_READ3 ...), chosen when the plan is compiled */
     const uint8_t* fmi3;
+    /* A stop request, looked at after every point: `stop` is the master's flag (a signal's number, 0: none; NULL:
+     * blocks end only where the master asked), which its signal handlers set when `py_signals` (CPython's
+     * PyErr_CheckSignals, the GIL held) runs them. With `agree` (a distributed run) the processes agree on it at
+     * every point k that is a multiple of `agree_every`, so that all stop at the same point. No stop at the run's
+     * last point, `steps`. */
+    int64_t* stop;
+    int (*py_signals)(void);
+    agree_fn agree;
+    int64_t agree_every;
+    int64_t steps;
+    /* the breadcrumb (crash.h): the op under way and its point, stored before each FMI call, so that a crash inside
+     * an FMU is named (crash.c) */
+    CdlCrumb* crumb;
 } Loop;
 
 #define FMI3(L, i) ((L)->fmi3 && (L)->fmi3[i])
@@ -171,8 +189,11 @@ static int handle_event(Loop* L, int64_t i, int initial) {
     void* c = L->components[i];
     EventInfo info = {0, 0, 0, 0, 0, 0.0}; /* what an FMU leaves unwritten reads as false */
     int status;
+    L->crumb->event_who = i;
+    L->crumb->event_fn = 0;
     if (!initial && FAILED(status = me->enter_event[i](c))) return status;
     info.newDiscreteStatesNeeded = 1;
+    L->crumb->event_fn = 1;
     while (info.newDiscreteStatesNeeded) {
         if (FMI3(L, i)) {
             bool need = false, terminate = false, nominals = false, values = false, defined = false;
@@ -187,6 +208,7 @@ static int handle_event(Loop* L, int64_t i, int initial) {
         if (FAILED(status)) return status;
         if (info.terminateSimulation) return fmi2Discard;
     }
+    L->crumb->event_fn = 2;
     if (FAILED(status = me->enter_cont[i](c))) return status;
     me->next_event[i] = info.nextEventTimeDefined ? info.nextEventTime : INFINITY;
     me->pending[i] = 0;
@@ -270,6 +292,7 @@ static int run_program(Loop* L, int which, double t, double h) {
     double* bus = L->bus;
     for (; op < end; op++) {
         int status = 0;
+        L->crumb->op = op;
         switch (op->kind) {
             case OP_READ:
                 status = L->get_real[op->who](L->components[op->who], L->vr + op->a, (size_t)op->n, bus + op->b);
@@ -417,6 +440,49 @@ static int run_program(Loop* L, int which, double t, double h) {
     return DONE;
 }
 
+/* The bus after point k's communication: a value that is not finite ends the block (NOT_FINITE, its slot). */
+static int bus_not_finite(Loop* L, int64_t k) {
+    for (int64_t s = 0; s < L->bus_len; s++) {
+        if (!isfinite(L->bus[s])) {
+            L->fail_kind = NOT_FINITE;
+            L->fail_slot = s;
+            L->fail_k = k;
+            return 1;
+        }
+    }
+    return 0;
+}
+
+/* The watched slots of the bus into a row. */
+static void capture(Loop* L, double* row) {
+    for (int64_t j = 0; j < L->n_watched; j++) row[j] = L->bus[L->watched[j]];
+}
+
+/* A stop request, looked at once point k is done (L->stop set, k before the run's last point): 1 when the block
+ * ends after k (Loop.fail_kind says why: STOPPED, PY_RAISED: a signal handler raised, REMOTE_FAILED: the agreement
+ * failed), 0 to go on. With an agreement, every process looks at the same points (k a multiple of agree_every). */
+static int stop_after(Loop* L, int64_t k) {
+    if (L->py_signals && L->py_signals() < 0) {
+        L->fail_kind = PY_RAISED;
+        L->fail_k = k;
+        return 1;
+    }
+    if (L->agree) {
+        if (k % L->agree_every) return 0;
+        int64_t agreed = L->agree(*L->stop);
+        if (agreed < 0) {
+            L->fail_kind = REMOTE_FAILED;
+            L->fail_k = k;
+            return 1;
+        }
+        *L->stop = agreed;
+    }
+    if (!*L->stop) return 0;
+    L->fail_kind = STOPPED;
+    L->fail_k = k;
+    return 1;
+}
+
 /* Points k0 .. k1-1 of a run of communication step h: the step from t_{k-1} (for k > 0), the communication
  * at t_k = k h, the finiteness check of the whole bus, and, where mask[k - k0], the watched slots into the
  * next row of `rows`. Returns the number of points done; Loop.fail_kind tells whether the block ended early
@@ -425,6 +491,7 @@ CDL_EXPORT int64_t cdl_loop_block(Loop* L, int64_t k0, int64_t k1, double h, con
     L->fail_kind = DONE;
     double* row = rows;
     for (int64_t k = k0; k < k1; k++) {
+        L->crumb->k = k;
         if (k > 0) {
             if (run_program(L, STEP, (double)(k - 1) * h, h) != DONE) {
                 L->fail_k = k - 1;
@@ -441,18 +508,12 @@ CDL_EXPORT int64_t cdl_loop_block(Loop* L, int64_t k0, int64_t k1, double h, con
             return k - k0;
         }
         L->started = 0;
-        for (int64_t s = 0; s < L->bus_len; s++) {
-            if (!isfinite(L->bus[s])) {
-                L->fail_kind = NOT_FINITE;
-                L->fail_slot = s;
-                L->fail_k = k;
-                return k - k0;
-            }
-        }
+        if (bus_not_finite(L, k)) return k - k0;
         if (mask[k - k0]) {
-            for (int64_t j = 0; j < L->n_watched; j++) row[j] = L->bus[L->watched[j]];
+            capture(L, row);
             row += L->n_watched;
         }
+        if (L->stop && k < L->steps && stop_after(L, k)) return k - k0 + 1;
     }
     return k1 - k0;
 }

@@ -27,6 +27,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from . import crash
 from .errors import FmuCallError, RunAborted
 from .instances import Instance
 from .structure import Exchange, Group, SystemStructure
@@ -447,6 +448,9 @@ class Plan:
     prologue: Tuple[Op, ...]
     communicate: Tuple[Op, ...]
     step: Tuple[Op, ...]
+    #: more programs an algorithm's own executor runs (model exchange with CVODE: orchestrator.fmi_master.cvode),
+    #: compiled after the three
+    extra: Tuple[Tuple[Op, ...], ...] = ()
 
 
 class Algorithm:
@@ -466,6 +470,17 @@ class Algorithm:
 
     def make_plan(self, w: Wiring) -> Plan:
         raise NotImplementedError
+
+    def snapshot(self) -> Dict[str, np.ndarray]:
+        """What the algorithm keeps beyond the FMUs' states and the bus, at a point where the run is at rest (after
+        a communication, before the step: its last action was a communication): as arrays, for a checkpoint. The
+        co-simulation algorithms keep nothing else."""
+        return {}
+
+    def restore(self, state: Dict[str, np.ndarray]) -> None:
+        """The algorithm as :meth:`snapshot` saw it (the FMUs' states and the bus restored before): at rest, the
+        next action a step."""
+        self.started = False
 
     def _calls(self):
         if self._bound is None:
@@ -558,20 +573,27 @@ class Jacobi(Algorithm):
 ALGORITHMS = {"feedthrough": FeedthroughFirst, "jacobi": Jacobi}
 
 
-def run_loop(algo, steps: int, h: float, observers: Sequence) -> int:
+def run_loop(algo, steps: int, h: float, observers: Sequence, start: int = 0) -> int:
     """The fixed-step loop: t = k h; communicate, check every bus value is finite, let every observer
     (:mod:`orchestrator.fmi_master.observers`) see the point, step.
 
-    Returns the number of steps done. Raises :class:`~orchestrator.fmi_master.errors.RunAborted` (naming the
-    instance or variable and the time) on an FMI failure, a non-finite value or an observer's stop; the observers
-    keep what they saw.
+    ``start`` > 0 continues a run that was at rest at point start - 1 (restored from a checkpoint): it steps from
+    there first. Returns the number of steps done. Raises :class:`~orchestrator.fmi_master.errors.RunAborted`
+    (naming the instance or variable and the time) on an FMI failure, a non-finite value or an observer's stop; the
+    observers keep what they saw.
     """
     bus = algo.w.bus
     finite = np.zeros(bus.shape, dtype=bool)
-    t = 0.0
+    t = (start - 1) * h if start else 0.0
+    point = crash.CALL  # [1]: the point under way, for a crash inside an FMU (its time: k h)
+    crash.run_step(h)
     try:
-        for k in range(steps + 1):
+        if start:
+            point[1] = start - 1
+            algo.step(t, h)
+        for k in range(start, steps + 1):
             t = k * h
+            point[1] = k
             algo.communicate()
             np.isfinite(bus, out=finite)
             if not finite.all():

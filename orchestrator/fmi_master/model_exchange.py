@@ -57,7 +57,7 @@ class ModelExchangeRK4(Algorithm):
     name = "rk4"
 
     def __init__(self, wiring: Wiring):
-        w = wiring
+        w = self._wiring = wiring
         self.names = [g for g, lay in w.layouts.items() if lay.m]  # every group, in the wiring's order
         self.stateful = [g for g in self.names if w.system.members[g][0].nx > 0]
         offsets, pos = {}, 0
@@ -76,11 +76,40 @@ class ModelExchangeRK4(Algorithm):
         self.clock = np.zeros(1)
         self.next_event = np.full(w.n_instances, math.inf)
         self.pending = np.zeros(w.n_instances, dtype=np.int64)
+        self._check_events()
         super().__init__(wiring)
         for g in self.stateful:  # Z from the instances (their initial states)
             first, nx = offsets[g]
             for k, inst in enumerate(w.system.members[g]):
                 inst.states_getter(self.Z[first + k * nx:first + (k + 1) * nx])()
+
+    def _check_events(self) -> None:
+        """RK4 handles time and step events at the communication points; it locates no state event: an FMU that
+        declares event indicators is refused (ModelExchangeCVODE watches them)."""
+        for first in (m[0] for m in self._wiring.system.members.values() if m):
+            count = int(getattr(first.model.model_description, "numberOfEventIndicators", 0) or 0)
+            if count:
+                raise ValueError(f"{first.name} ({first.model.name}): declares {count} event indicator"
+                                 f"{'s' * (count > 1)} (state events), which the fixed-step rk4 does not locate: "
+                                 "run it with the integrator cvode (--integrator cvode)")
+
+    # ------------------------------------------------------------ checkpoints
+    def snapshot(self) -> dict:
+        """What the algorithm keeps beyond the FMUs' states and the bus, at a quiet point (after the communication
+        of a point, before the step from it): Z, the next time events, the pending step events, the clock and the
+        started flag (copies)."""
+        return {"Z": self.Z.copy(), "next_event": self.next_event.copy(), "pending": self.pending.copy(),
+                "clock": self.clock.copy(), "started": np.array([int(self.started)], dtype=np.int64)}
+
+    def restore(self, d: dict) -> None:
+        """A snapshot back, in place (the compiled loop shares these arrays), after the FMUs' states and the bus:
+        the run continues from its point as the uninterrupted one, bit for bit."""
+        for key in ("Z", "next_event", "pending", "clock"):
+            target, value = getattr(self, key), np.asarray(d[key])
+            if value.shape != target.shape:
+                raise ValueError(f"snapshot's {key} has shape {value.shape}, this run's {target.shape}")
+            target[...] = value
+        self.started = bool(int(np.asarray(d["started"]).ravel()[0]))
 
     # ------------------------------------------------------------ the plan
     def evaluation(self, w: Wiring, coupled_only: bool = False) -> List[Op]:

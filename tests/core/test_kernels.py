@@ -196,3 +196,49 @@ def test_the_fleets_evaluation_by_rows_is_the_array_form_bit_for_bit(strided):
     for r in range(R):
         want = evaluation_signals(*[x[r] for x in a], np.ascontiguousarray(W[r]), mu, lat.sigma)
         assert np.array_equal(out[r], want), r
+
+
+_EVALUATION = r"""
+import json, sys
+import numpy as np
+from cdl_fmu.core import jit
+from cdl_fmu.core.evaluation import PhaseEvaluator, evaluation_rows, evaluation_signals
+from cdl_fmu.core.params import LatticeParams
+from cdl_fmu.core.rbf import centres
+rng = np.random.default_rng(11)
+R, n, lat = 3, 37, LatticeParams()
+mu = centres(lat)
+a = [rng.normal(size=(R, n)) for _ in range(8)]
+W = rng.normal(size=(R, n, 25, 2))
+calls = {"gaussian": 0, "python": 0}
+def count(frame, event, arg):
+    if event == "call":
+        calls["python"] += 1
+        calls["gaussian"] += frame.f_code.co_name == "gaussian"
+out = np.full((R, 5, n), np.nan)
+sys.setprofile(count)
+evaluation_rows(*a, W, mu, lat.sigma, out)
+ev = PhaseEvaluator(n, 20.0)
+ev.add_rows(np.full(R, 10.0), out)
+sys.setprofile(None)
+same = all(np.array_equal(out[r], evaluation_signals(*[x[r] for x in a], W[r], mu, lat.sigma)) for r in range(R))
+print(json.dumps({"enabled": jit.ENABLED, "calls": calls, "same": same, "out": out.ravel().tolist(),
+                  "sumsq": ev.sumsq.ravel().tolist()}))
+"""
+
+
+def test_without_numba_the_fleets_evaluation_is_the_array_form_not_a_loop():
+    """With CDL_FMU_JIT=0, evaluation_rows is evaluation_signals' array form point by point (bit for bit), calling the
+    core's one Gaussian once a point (not once per point, vehicle and neuron: a triple loop in Python would make 2,775
+    calls here), and the metrics' sums are vectorised too; its values are the compiled ones' up to rounding."""
+    runs = {}
+    for setting in ("0", "1"):
+        r = subprocess.run([sys.executable, "-c", _EVALUATION], capture_output=True, text=True, timeout=600,
+                           env=dict(os.environ, CDL_FMU_JIT=setting))
+        assert r.returncode == 0, r.stderr
+        runs[setting] = json.loads(r.stdout)
+    plain, compiled = runs["0"], runs["1"]
+    assert plain["enabled"] is False and plain["same"] and compiled["same"]
+    assert plain["calls"]["gaussian"] == 3 and plain["calls"]["python"] < 100, plain["calls"]
+    np.testing.assert_allclose(plain["out"], compiled["out"], rtol=1e-13, atol=1e-15)
+    np.testing.assert_allclose(plain["sumsq"], compiled["sumsq"], rtol=1e-13, atol=1e-15)

@@ -87,6 +87,7 @@ def test_a_native_build_without_mingw_builds_linux64_and_says_win64_was_skipped(
                                            (("x86_64-windows", "aarch64-linux"),
                                             "x86_64-windows, aarch64-linux skipped")],
                          ids=["aarch64", "aarch64-and-mingw"])
+@pytest.mark.long
 def test_an_fmi3_build_without_cross_compilers_says_so_in_one_line(tmp_path, monkeypatch, capsys, missing, says):
     """One line, whichever cross compilers are missing (a bare machine has neither mingw-w64 nor aarch64's), naming
     every skipped binary and every package that would bring it."""
@@ -124,16 +125,18 @@ COMPILERS = {"cc": None, "x86_64-w64-mingw32-gcc": "gcc-mingw-w64-x86-64",
              "aarch64-linux-gnu-gcc": "gcc-aarch64-linux-gnu"}
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("compiler", list(COMPILERS))
 def test_every_c_source_compiles_without_a_warning(tmp_path, compiler):
     """Every translation unit of ours (the FMI layer with both fronts and both backends, the native models and
-    equations, the compiled stepping loop) under -Wall -Wextra with the project's own flags: not one warning, under
-    gcc, mingw-w64 and the aarch64 cross compiler (the Python backend is Linux's only)."""
+    equations, the compiled stepping loop, its FMU-state pass and its crash handler) under -Wall -Wextra with the
+    project's own flags: not one warning, under gcc, mingw-w64 and the aarch64 cross compiler (the Python backend is
+    Linux's only)."""
     import fmpy
 
     from cdl_fmu.fmi_layer.build import CFLAGS, NATIVE_CFLAGS, NATIVE_SOURCES3, PYTHON_SOURCES
     from cdl_fmu.native import generated_headers
-    from orchestrator.fmi_master.compiled import SOURCE as LOOP
+    from orchestrator.fmi_master.compiled import SOURCES as LOOP_SOURCES
 
     cc = shutil.which(compiler) if COMPILERS[compiler] is None else need_tool(compiler, COMPILERS[compiler])
     assert cc, "no C compiler (cc)"
@@ -141,7 +144,7 @@ def test_every_c_source_compiles_without_a_warning(tmp_path, compiler):
     gen = generated_headers(tmp_path / "generated")[0].parent
     include = [f"-I{headers}", f"-I{fmi_layer.HERE}", f"-I{fmi_layer.NATIVE}", f"-I{gen}"]
     units = [(f, NATIVE_CFLAGS) for f in sorted(set(fmi_layer.NATIVE_SOURCES) | set(NATIVE_SOURCES3))]
-    units.append((LOOP, ("-std=c99", "-O2", "-Wall", "-Wextra")))
+    units += [(f, ("-std=c99", "-O2", "-Wall", "-Wextra")) for f in LOOP_SOURCES]
     if compiler == "cc":
         units += [(f, CFLAGS) for f in PYTHON_SOURCES if f not in fmi_layer.NATIVE_SOURCES]
     said = {}

@@ -187,6 +187,7 @@ def test_a_wrong_token_or_resource_path_is_refused_with_a_line(fmus3, tmp_path):
         lines[3].endswith("/resources/' is not a folder"), lines
 
 
+@pytest.mark.long
 def test_the_fmi3_archive_is_reproducible(fmus3, tmp_path):
     again = build.build_fmu("HighGainObserver", tmp_path, flavour="native", fmi_version=3, quiet=True)
     assert again.read_bytes() == (fmus3 / "HighGainObserver.fmu").read_bytes()
@@ -218,6 +219,7 @@ def test_every_fmi3_fmu_carries_its_reference_results_and_reproduces_them(fmus3,
     assert reference_csv(str(path)) == stored
 
 
+@pytest.mark.long
 def test_the_exchange_builds_as_fmi3(tmp_path):
     from fmpy import read_model_description
 

@@ -125,6 +125,7 @@ def test_an_unknown_loop_is_bad_input(fmu_cache):
         run_cosim_phase(rs, load_models(rs, quiet=True), 0.1, learning=True, references=rs.reference, loop="rust")
 
 
+@pytest.mark.long
 def test_the_command_line_and_the_scenario_choose_the_loop(tmp_path, fmu_cache):
     """``--loop interpreted`` and ``[simulation] loop = "interpreted"`` run the interpreted loop: the same files as the
     default compiled loop, byte for byte; its former name ``python`` still runs it, on the command line and in a

@@ -14,6 +14,7 @@ pytestmark = pytest.mark.integration
 SHORT = ["--t-learn", "1", "--window", "0.5", "--t-exp", "0.5", "--step", "0.002", "--quiet", "--no-figures"]
 
 
+@pytest.mark.long
 @needs_mpi
 @pytest.mark.parametrize("scenario", [["pair"], ["fleet", "--vehicles", "5"]])
 def test_distributed_equals_single_process(tmp_path, fmu_cache, scenario):
@@ -27,6 +28,7 @@ def test_distributed_equals_single_process(tmp_path, fmu_cache, scenario):
         np.testing.assert_array_equal(a["W_bar"], b["W_bar"])
 
 
+@pytest.mark.long
 @needs_mpi
 def test_distributed_model_exchange_equals_single_process(tmp_path, native_fmus):
     """Model exchange (the master's RK4 across the FMUs' states) split over two ranks: the neighbour sums are
@@ -68,6 +70,10 @@ def test_a_failing_rank_ends_the_job_with_its_message(tmp_path, fmu_cache):
     r = mpirun(2, "run", f, "--out", tmp_path / "o", "--quiet", "--distributed", timeout=120)
     assert r.returncode != 0
     assert "deliberate failure" in r.stderr and "rank" in r.stderr
+    import json  # the failing rank wrote why into the run's metrics.json, as a single process does
+
+    m = json.loads((tmp_path / "o" / "incomplete" / "metrics.json").read_text())
+    assert m["complete"] is False and "deliberate failure" in m["reason"] and "plant_" in m["reason"]
 
 
 @needs_mpi
@@ -81,15 +87,16 @@ def test_sigint_stops_every_rank_and_keeps_the_record(tmp_path, fmu_cache):
                           "--out", str(out), "--quiet", "--distributed"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
-    while not (out / "scenario.toml").exists() and time.time() < deadline:
+    part = out / "incomplete" / ".learning.csv.rank-00001"
+    while not (part.exists() and part.read_bytes().count(b"\n") > 3) and time.time() < deadline:
         time.sleep(0.05)
-    time.sleep(2.0)
+    time.sleep(0.5)
     p.send_signal(signal.SIGINT)
     p.communicate(timeout=60)
     assert p.returncode != 0
-    m = json.loads((out / "metrics.json").read_text())
+    m = json.loads((out / "incomplete" / "metrics.json").read_text())
     assert m["complete"] is False and "interrupted by SIGINT" in m["reason"]
-    rows = np.loadtxt(out / "learning.csv", delimiter=",", skiprows=1, ndmin=2)
+    rows = np.loadtxt(out / "incomplete" / "learning.csv", delimiter=",", skiprows=1, ndmin=2)
     assert 0 < rows[-1, 0] < 200.0 and len(m["learning"]["tracking_rms"]) == 2  # gathered from both ranks
 
 
@@ -139,11 +146,12 @@ def test_the_compiled_loops_mpi_halves_in_c_equal_the_python_halves(tmp_path, fm
     assert r.stdout.count("same True") == 2, r.stdout
 
 
+@pytest.mark.long
 @needs_mpi
 def test_a_distributed_parquet_run_reads_as_one_process(tmp_path, native_fmus):
-    """The series of a distributed run as Parquet: each rank writes its own vehicles' rows into one file of a Parquet
-    dataset (learning.parquet/part-<rank>.parquet; rank 0 holds no one else's series), and the folder reads as one
-    process's file, bit for bit, by our reader and by pandas; the weights are one process's too."""
+    """The series of a distributed run as Parquet: each rank writes its own vehicles' rows into its files of a Parquet
+    dataset (learning.parquet/part-<rank>-<segment>.parquet; rank 0 holds no one else's series), and the folder reads
+    as one process's, bit for bit, by our reader and by pandas; the weights are one process's too."""
     import pandas as pd
 
     from orchestrator.series import read_series
@@ -155,7 +163,7 @@ def test_a_distributed_parquet_run_reads_as_one_process(tmp_path, native_fmus):
     assert r.returncode == 0, r.stderr
     for phase in ("learning", "experience"):
         folder = tmp_path / "dist" / f"{phase}.parquet"
-        assert sorted(p.name for p in folder.iterdir()) == ["part-00000.parquet", "part-00001.parquet"]
+        assert sorted(p.name for p in folder.iterdir()) == ["part-00000-00000.parquet", "part-00001-00000.parquet"]
         parts = [set(pd.read_parquet(f, columns=["vehicle"])["vehicle"]) for f in sorted(folder.iterdir())]
         assert parts == [{1, 2, 3}, {4, 5, 6}]  # each rank its own vehicles
         a, b = read_series(tmp_path / "serial" / f"{phase}.parquet"), read_series(folder)

@@ -2,6 +2,9 @@
 the monolithic engine and across both loops; the combinations that cannot run as model exchange; and fmpy
 integrating each native FMU alone as model exchange, against its co-simulation interface."""
 import json
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -88,6 +91,32 @@ def test_a_stand_in_fmu_without_model_exchange_is_one_line(tmp_path, fmu_cache):
     assert r.returncode == 2, r.stderr
     assert "declares no ModelExchange" in r.stderr and "Traceback" not in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
+
+
+_REFUSED = r"""
+import os, sys, tempfile
+from orchestrator import api
+from orchestrator.fmi_master.errors import BadInput
+try:
+    api.run("paper", interface="me", fmus=sys.argv[1])
+except BadInput as exc:
+    print(exc)
+print(sorted(p for p in os.listdir(tempfile.gettempdir()) if p.startswith("cdl_")))
+"""
+
+
+def test_fmus_refused_for_model_exchange_leave_nothing_extracted(tmp_path, fmu_cache):
+    """The check runs inside the loading's clean-up: the FMUs extracted before the one that lacks ModelExchange was
+    found are removed with it, while the process goes on (an API user's), not at its exit."""
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    r = subprocess.run([sys.executable, "-c", _REFUSED, str(fmu_cache)], capture_output=True, text=True,
+                       timeout=300, env={**os.environ, "TMPDIR": str(tmp)})
+    assert r.returncode == 0, r.stderr
+    message, left = r.stdout.strip().splitlines()
+    assert "declares no ModelExchange, which fmus.interface_type me needs" in message
+    assert left == "[]", left
+    assert not list(tmp.iterdir())
 
 
 def test_the_scenario_key_chooses_model_exchange(tmp_path, native_fmus):

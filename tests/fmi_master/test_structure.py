@@ -144,3 +144,78 @@ def test_partition_keeps_the_functions_inside_a_part_and_refuses_one_across(flee
     across = SystemStructure(st.groups, st.links, st.functions + [_Probe("plant_1.x", "observer_2.x")])
     with pytest.raises(ValueError, match="only the exchange may"):
         across.partition([1])
+
+
+def _rank_structure(n, learning):
+    from orchestrator.scenario import with_overrides
+
+    rs = with_overrides(builtin("fleet", vehicles=n), t_learn=2.0, wbar_window=1.0, t_exp=1.0)
+    W = None if learning else np.random.default_rng(n).normal(size=(n, 25, 2))
+    return rs, W
+
+
+@pytest.mark.parametrize("learning", [True, False])
+def test_a_ranks_structure_is_its_vehicles_and_the_graph(learning):
+    """phase_structure(vehicles=...) builds only that part, O(its vehicles) plus the graph: the arrays a part of 64
+    vehicles makes (the peak of the traced memory, NumPy's arrays included) is as large in a fleet of 2,000 as in one
+    of 500, where building every column of the fleet and slicing it peaked 0.5 MB higher; and the part is the whole
+    structure's partition, value for value."""
+    import tracemalloc
+
+    part = list(range(100, 164))
+    rs, W = _rank_structure(200, learning)
+    phase_structure(rs, 2.0, learning=learning, references=rs.reference, W_learned=W, vehicles=part)  # compiled
+    made = {}
+    for n in (500, 2000):
+        rs, W = _rank_structure(n, learning)
+        tracemalloc.start()
+        try:
+            tracemalloc.reset_peak()
+            st = phase_structure(rs, 2.0, learning=learning, references=rs.reference, W_learned=W, vehicles=part)
+            made[n] = tracemalloc.get_traced_memory()[1]
+        finally:
+            tracemalloc.stop()
+        whole = phase_structure(rs, 2.0, learning=learning, references=rs.reference, W_learned=W).partition(part)
+        for a, b in zip(st.groups, whole.groups):
+            assert a.instances == b.instances and a.reals.keys() == b.reals.keys() and a.strings == b.strings
+            assert all(np.array_equal(a.reals[k], b.reals[k]) for k in a.reals), a.name
+        assert st.exchange.vertices.tolist() == part and st.exchange.indptr is rs.fleet.graph.indptr
+    assert made[2000] - made[500] < 16 * 1024, made  # the part's arrays: about 60 KB at either size
+
+
+def test_a_block_looks_up_an_observers_slots_once_per_run():
+    """compiled.Block: the columns of a read-only slot array (an observer's, the same every block) are found once for
+    the run's blocks (counted: indexing of the slot-to-column map), a writable one's every time; the values are the
+    rows' gathered columns either way, at every point or those a mask picks (its rows taken once per block)."""
+    from orchestrator.fmi_master.compiled import Block
+
+    class Counted(np.ndarray):
+        lookups = 0
+
+        def __getitem__(self, key):
+            if isinstance(key, np.ndarray):
+                Counted.lookups += 1
+            return np.asarray(super().__getitem__(key))
+
+    rng = np.random.default_rng(3)
+    watched = np.array([7, 3, 4, 5, 9, 1])
+    col = np.full(12, -1, dtype=np.intp).view(Counted)
+    col[watched] = np.arange(len(watched))
+    fixed_run = np.array([3, 4, 5])  # consecutive columns: a view of the rows
+    fixed_gather = np.array([[9, 7], [1, 3]])
+    for a in (fixed_run, fixed_gather):
+        a.setflags(write=False)
+    writable = np.array([5, 7])
+    lookups, mask = {}, np.array([True, False, True, True])
+    for k in range(5):
+        rows = rng.normal(size=(4, len(watched)))
+        block = Block(4 * k, 4 * k + 4, 0.001, 100, np.arange(4 * k, 4 * k + 4), rows, col, lookups)
+        before = Counted.lookups
+        for slots in (fixed_run, fixed_gather, writable):
+            for where in (None, mask, mask.copy()):
+                want = rows if where is None else rows[where]
+                assert np.array_equal(block.values(slots, where), want[:, np.asarray(col)[slots]])
+        assert Counted.lookups - before == (2 if k == 0 else 0) + 3, k  # the fixed two once, the writable each time
+    assert np.shares_memory(block.values(fixed_run), rows)
+    with pytest.raises(ValueError, match="no observer watches"):
+        block.values(np.array([0]))

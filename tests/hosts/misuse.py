@@ -609,6 +609,107 @@ def case_state_saved_before_initialization(d, w):
     p.works()
 
 
+def case_empty_value_reference_lists(d, w):
+    """A list of no value references, NULL or not, is OK for every get and set of every type, in every state that
+    allows the call, and reads or writes nothing: before and after the same calls with lists the layer keeps (a kept
+    list is compared length first, and an empty one is never compared to a key). The empty list never stands in for
+    a kept one, nor a kept one for it."""
+    ctl = Fmu(d, "CdlController")
+    kinds = {"Real": (fmi2Real, 7.5), "Integer": (fmi2Integer, 7), "Boolean": (fmi2Boolean, 1),
+             "String": (fmi2String, b"kept")}
+
+    def empty_calls(c, getting=True):
+        for kind, (ctype, sentinel) in kinds.items():
+            for vrs, values in ((None, None), ((fmi2ValueReference * 1)(987654), (ctype * 1)(sentinel))):
+                fns = (("fmi2Get" + kind,) if getting else ()) + ("fmi2Set" + kind,)
+                for fname in fns:
+                    assert ctl.call(fname, c, vrs, 0, values) == OK, (fname, vrs, LOG[-2:])
+                    if values is not None:
+                        assert values[0] == sentinel, (fname, values[0])  # nothing written
+
+    c = ctl.instantiate()
+    empty_calls(c, getting=False)  # instantiated: only setting is allowed
+    assert ctl.call("fmi2SetupExperiment", c, 0, 0.0, 0.0, 0, 0.0) == OK
+    assert ctl.call("fmi2EnterInitializationMode", c) == OK
+    empty_calls(c)
+    assert ctl.set_real(c, {"Kx": 2.0}) == OK  # a list the layer keeps for setting in initialization mode
+    empty_calls(c)
+    assert ctl.call("fmi2ExitInitializationMode", c) == OK
+    names = ["Kx", "tau_right", "tau_left"]
+    st, first = ctl.get_real(c, names)  # a list kept for getting
+    assert st == OK and first[0] == 2.0, (st, first)
+    empty_calls(c)
+    assert ctl.get_real(c, names) == (OK, first)
+    assert ctl.get_real(c, names[:1]) == (OK, first[:1])  # a prefix of a kept list is a list of its own
+    bad = (fmi2ValueReference * 2)(ctl.vr["Kx"], 987654)
+    assert ctl.call("fmi2GetReal", c, bad, 1, (fmi2Real * 2)()) == OK  # n = 1: the unknown second is not read
+    assert ctl.call("fmi2GetReal", c, bad, 2, (fmi2Real * 2)()) == ERROR  # n = 2: it is
+    ctl.free(c)
+    ctl.works()
+
+
+def case_many_fmu_states(d, w):
+    """Hundreds of FMU states of one instance, made, freed every other one and made again (the registry of states
+    grows past its first table and reuses its freed slots): each live one sets back its own time's pose, each freed
+    one is refused; then four threads, each with an instance of its own, make, set and free states at once."""
+    import threading
+
+    p = Fmu(d, "UnicyclePlant")
+    c, _ = p.start()
+    p.set_real(c, {"tau_right": 0.02, "tau_left": 0.01}, expect=OK)
+    states, poses = [], []
+    for k in range(300):
+        assert p.step(c, k * 1e-3, 1e-3) == OK
+        s = fmi2FMUstate()
+        assert p.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
+        states.append(s)
+        poses.append(p.get_real(c, ["x", "y", "theta"])[1])
+    assert len({s.value for s in states}) == 300
+    freed = [fmi2FMUstate(s.value) for s in states[1::2]]
+    for s in states[1::2]:
+        assert p.call("fmi2FreeFMUstate", c, ctypes.byref(s)) == OK
+    for s in freed[:20]:
+        assert p.call("fmi2SetFMUstate", c, s) == ERROR  # a freed state: refused
+        p.free(c)
+        c, _ = p.start()
+    live = list(zip(states[::2], poses[::2]))
+    p.set_real(c, {"tau_right": -0.01, "tau_left": 0.03}, expect=OK)
+    for k in range(300):  # into the freed slots, and past them
+        assert p.step(c, k * 1e-3, 1e-3) == OK
+        s = fmi2FMUstate()
+        assert p.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
+        live.append((s, p.get_real(c, ["x", "y", "theta"])[1]))
+    for s, pose in live:
+        assert p.call("fmi2SetFMUstate", c, s) == OK, LOG[-2:]
+        assert p.get_real(c, ["x", "y", "theta"]) == (OK, pose)
+    for s, _ in live:
+        assert p.call("fmi2FreeFMUstate", c, ctypes.byref(s)) == OK
+    p.free(c)
+    failures = []
+
+    def churn(name):
+        try:
+            c, st = p.start(name)
+            assert st == OK
+            for k in range(150):
+                assert p.step(c, k * 1e-3, 1e-3) == OK
+                s = fmi2FMUstate()
+                assert p.call("fmi2GetFMUstate", c, ctypes.byref(s)) == OK
+                assert p.call("fmi2SetFMUstate", c, s) == OK
+                assert p.call("fmi2FreeFMUstate", c, ctypes.byref(s)) == OK
+            p.free(c)
+        except BaseException as exc:  # reported by the main thread
+            failures.append((name, repr(exc)))
+
+    threads = [threading.Thread(target=churn, args=(f"t{i}",)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert not failures, failures
+    p.works()
+
+
 CASES = {k[5:]: v for k, v in globals().items() if k.startswith("case_")}
 
 if __name__ == "__main__":

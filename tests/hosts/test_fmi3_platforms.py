@@ -69,6 +69,7 @@ def test_aarch64_linux_under_qemu_agrees_with_x86_64(native3_fmus, plans, linux_
     assert gap < 1e-9, gap
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("command", ["loop", "me-loop"])
 def test_x86_64_windows_under_wine_agrees_with_x86_64_linux(native3_fmus, plans, linux_runs, command, tmp_path):
     need_tool(MINGW, "gcc-mingw-w64-x86-64")

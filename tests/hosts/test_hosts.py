@@ -92,6 +92,7 @@ def test_native_fmus_hold_no_python_and_link_only_the_system(native_fmus, tmp_pa
         assert set(needed) <= {"libc.so.6", "libm.so.6"}, needed
 
 
+@pytest.mark.long
 def test_c_host_closed_loop_is_bit_identical_to_fmpy_every_run(c_host, plan, fmpy_text, flavoured):
     """20 runs (the native flavour, which starts no interpreter: 10) with no environment hints, exiting without
     freeing anything: exit 0, the same bits."""
@@ -137,6 +138,7 @@ def test_model_exchange_loop_in_a_c_host_is_fmpys_and_our_masters(c_host, plan, 
                                    ["--open-close-first", "--free", "--dlclose"], ["--threads"],
                                    ["--threads", "--free", "--dlclose"]],
                          ids=lambda f: "".join(f) or "plain")
+@pytest.mark.long
 def test_c_host_any_free_and_unload_order(c_host, plan, fmpy_text, flags):
     """Freed or not, unloaded or not, opened and closed first (as FMU-inspecting tools do), stepped from
     four threads (as thread-pool masters do): exit 0 and the same bits, 3 runs each."""
@@ -146,6 +148,7 @@ def test_c_host_any_free_and_unload_order(c_host, plan, fmpy_text, flags):
         assert r.stdout == fmpy_text
 
 
+@pytest.mark.long
 def test_each_fmu_alone_in_sequence_in_a_c_host(c_host, plan, flavoured):
     roles = flavoured[2]
     for role in roles:
@@ -155,6 +158,7 @@ def test_each_fmu_alone_in_sequence_in_a_c_host(c_host, plan, flavoured):
             assert r.stdout.strip() == f"{roles[role]} stepped 200"
 
 
+@pytest.mark.long
 def test_instantiate_free_cycles_keep_memory_flat(c_host, plan, flavoured):
     """200 instantiate/step/free cycles of each FMU: resident memory grows by less than 2 MiB."""
     for role in flavoured[2]:
@@ -204,6 +208,7 @@ def test_misuse_is_answered_not_crashed(flavoured, tmp_path, case):
 # ------------------------------------------------------------------ plain fmpy scripts
 
 
+@pytest.mark.long
 def test_plain_fmpy_script_exits_cleanly_without_freeing_10_runs(flavoured, tmp_path):
     """10 fmpy processes that exit with every instance alive, in the default run (the soak test below does 100)."""
     _exit_without_freeing(flavoured, tmp_path, 10)
@@ -245,6 +250,7 @@ print("OK")
     assert r.returncode == 0 and r.stdout.strip() == "OK", r.stderr[-3000:]
 
 
+@pytest.mark.long
 def test_two_builds_side_by_side_each_run_their_own_code(fmu_cache, tmp_path):
     """A second build from changed sources (the plant's x moves 1 m further each step) is loaded in one
     process with the first; each runs its own code, whichever is loaded first."""
@@ -315,6 +321,7 @@ def _ours(csv_path):
     return col
 
 
+@pytest.mark.long
 def test_ecos_command_line_runs_the_exported_ssp(pair_ssp, tmp_path):
     """ecos's own executable (a C++ master with a thread pool), no environment hints: exit 0, and its CSV
     (6 decimals) holds our positions."""

@@ -87,6 +87,7 @@ def _linux_against_wine(plans, wine_env, tmp_path, command: str, wine_runs: int)
     return float(np.max(np.abs(theirs - ours)))
 
 
+@pytest.mark.long
 def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_path):
     """One vehicle's closed loop for 5 s in a win64 host under wine with the win64 DLLs, against the same host
     and loop on linux64: within 1e-9 (the two C runtimes' exp, sin and cos may differ in the last bit). Two
@@ -96,6 +97,7 @@ def test_win64_closed_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_p
     assert gap < 1e-9, gap
 
 
+@pytest.mark.long
 def test_win64_model_exchange_loop_under_wine_agrees_with_linux64(plans, wine_env, tmp_path):
     """The same closed loop as model exchange (the host integrates the FMUs with RK4 at 1 ms through
     fmi2GetDerivatives) with the win64 DLLs under wine, against linux64: within 1e-9."""
@@ -104,6 +106,7 @@ def test_win64_model_exchange_loop_under_wine_agrees_with_linux64(plans, wine_en
     assert gap < 1e-9, gap
 
 
+@pytest.mark.long
 def test_win64_misuse_is_an_error_under_wine(plans, wine_env, tmp_path):
     """A subset of the misuse catalogue on the win64 DLL: wrong state, unknown value reference, NULL pointers,
     garbage and invented states, a NULL instance: fmi2Error each, and the FMU still works after them."""
@@ -119,6 +122,7 @@ def test_win64_misuse_is_an_error_under_wine(plans, wine_env, tmp_path):
     assert "no Real variable has value reference 987654" in r.stderr  # logged as "%s", as on Linux
 
 
+@pytest.mark.long
 def test_sources_compile_with_fmpys_build_support_and_run(native_fmus, tmp_path):
     """A tool that compiles FMUs itself: sources/ and buildDescription.xml, built by fmpy's own CMake support
     into binaries/linux64 of the extracted archive, run by fmpy.simulate_fmu, agree with the shipped binary."""

@@ -66,6 +66,72 @@ def test_bad_keys_and_values_are_the_clis_one_line_errors(values, needle):
     assert needle in str(e.value) and "\n" not in str(e.value)
 
 
+@pytest.mark.parametrize("vehicles, needle", [
+    (0, "vehicles: must be >= 1 (got 0)"), (-3, "vehicles: must be >= 1 (got -3)"),
+    (2.5, "vehicles: 2.5 is not an integer"), ("3", "vehicles: '3' is not an integer"),
+    (True, "vehicles: True is not an integer"),
+])
+def test_a_fleet_size_is_checked_as_the_clis_vehicles(vehicles, needle):
+    """The CLI's check of --vehicles (orchestrator.checks.count) and its words; a Python value must be an int."""
+    with pytest.raises(BadInput) as e:
+        api.scenario("fleet", vehicles=vehicles)
+    assert str(e.value) == needle
+    with pytest.raises(BadInput, match="vehicles applies to the built-in 'fleet' scenario only"):
+        api.scenario("paper", vehicles=3)
+
+
+@pytest.mark.parametrize("key, value, needle", [
+    ("simulation.step", 0, "must be a finite number > 0 (got 0)"),
+    ("simulation.t_learn", -3, "must be a finite number >= 0 (got -3)"),
+    ("simulation.t_learn", "3", "'3' is not a number"),
+    ("simulation.wbar_window", True, "True is not a number"),
+    ("simulation.output_interval", float("inf"), "must be a finite number > 0 (got inf)"),
+    ("plant.m", "3", "'3' is not a number"),
+    ("controller.Kx", True, "True is not a number"),
+    ("observer.eps", float("nan"), "must be a finite number (got nan)"),
+    ("sensor.latency", 2.5, "must be a whole number >= 0 (got 2.5)"),
+    ("sensor.noise_std", -3, "must be a finite number >= 0 (got -3)"),
+    ("simulation.series", "xlsx", "invalid choice: 'xlsx' (choose from 'auto', 'csv', 'parquet')"),
+    ("simulation.stepping", True, "invalid choice: True (choose from 'feedthrough', 'jacobi')"),
+    ("fmus.fmi_version", "3", "invalid choice: '3' (choose from 2, 3)"),
+])
+def test_a_keys_value_is_checked_as_the_flag_that_sets_it(key, value, needle):
+    with pytest.raises(BadInput) as e:
+        api.scenario("paper").set({key: value})
+    assert str(e.value) == f"set({key!r}): {needle}"
+
+
+def test_the_api_and_the_cli_say_the_same_after_the_name(tmp_path):
+    """One check, two ways of naming the value: the CLI's flag (argparse's "argument --vehicles: ...") and the API's
+    keyword or key; a run's keywords and a sweep's values are checked alike."""
+    for args, call, name in ((["run", "fleet", "--vehicles", "0"], lambda: api.scenario("fleet", vehicles=0),
+                              "vehicles: "),
+                             (["run", "pair", "--step", "0"], lambda: api.scenario("pair").set({"simulation.step": 0}),
+                              "set('simulation.step'): ")):
+        r = cli(*args, "--out", tmp_path / "o")
+        with pytest.raises(BadInput) as e:
+            call()
+        assert r.stderr.strip().endswith(str(e.value)[len(name):]), (r.stderr, str(e.value))
+    with pytest.raises(BadInput, match=r"^interface: invalid choice: 'xx' \(choose from 'cs', 'me'\)$"):
+        api.run("pair", interface="xx")
+    with pytest.raises(BadInput, match=r"^sweep\('observer.eps'\): 'abc' is not a number$"):
+        api.sweep("pair", {"observer.eps": ["abc"]})
+
+
+def test_the_checks_domains_are_the_scenario_files():
+    """orchestrator.checks.SIMULATION (the flags', the sweep's and the API's checks) and the scenario file's schema
+    (pydantic) agree on every number of [simulation]: > 0 where the file says gt=0, >= 0 where it says ge=0."""
+    from annotated_types import Ge, Gt
+
+    from orchestrator import checks
+    from orchestrator.scenario import Simulation
+
+    for name, check in checks.SIMULATION.items():
+        bounds = {type(m): m for m in Simulation.model_fields[name].metadata}
+        assert (check is checks.positive) == (Gt in bounds and bounds[Gt].gt == 0), name
+        assert (check is checks.nonnegative) == (Ge in bounds and bounds[Ge].ge == 0), name
+
+
 def test_any_key_of_the_scenario_file_by_its_dotted_path():
     s = api.scenario("paper").set({"vehicles.1.parameters.plant.m": 2.5, "fmus.flavour": "native",
                                    "experience.assignment": [2, 3, 1, 4]})

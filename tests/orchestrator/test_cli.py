@@ -13,6 +13,7 @@ from ..helpers import GOOD, QUICK, SHORT, assert_bad, assert_cli_error, cli
 pytestmark = pytest.mark.integration
 
 
+@pytest.mark.long
 def test_build_and_validate(tmp_path, fmu_cache):
     out = tmp_path / "fmus"
     r = cli("build", "--out", out)
@@ -181,6 +182,7 @@ def test_bad_cli_input(tmp_path, args, needle):
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.long
 def test_bad_weights_files(tmp_path, paper_run):
     out, _ = paper_run
     trunc = tmp_path / "trunc.npz"
@@ -227,6 +229,51 @@ def test_compare_two_runs(paper_run, tmp_path):
     assert_bad(r, "metrics.json: no such file")
 
 
+@pytest.mark.long
+def test_compare_refuses_runs_it_cannot_compare(paper_run, tmp_path, native_fmus):
+    """Fleets of different sizes (the paper's 4 vehicles against 70, whose series is Parquet), a folder with no series
+    but metrics.json, and one whose only series is not a phase's (an SSP run's ssp.csv): one line, exit 2, naming
+    why; a fleet against itself still compares."""
+    out, _ = paper_run
+    r = cli("run", "fleet", "--vehicles", "70", "--flavour", "native", *QUICK, "--out", tmp_path / "f70")
+    assert r.returncode == 0, r.stderr
+    assert_cli_error(cli("compare", out, tmp_path / "f70"), "is a run of 4 vehicles", "of 70", "one fleet")
+    only = tmp_path / "metrics_only"
+    only.mkdir()
+    shutil.copy(out / "metrics.json", only)
+    assert_cli_error(cli("compare", out, only), f"{only}: no series of a phase to compare", "no series at all")
+    ssp = tmp_path / "ssp_run"
+    ssp.mkdir()
+    shutil.copy(out / "metrics.json", ssp)
+    shutil.copy(out / "learning.csv", ssp / "ssp.csv")
+    assert_cli_error(cli("compare", ssp, out), f"{ssp}: no series of a phase", "only ssp.csv")
+    r = cli("compare", tmp_path / "f70", tmp_path / "f70")
+    assert r.returncode == 0, r.stderr
+    assert "learning.tracking_error_max_gap_m" in r.stdout and "(max 0 m)" in r.stdout
+
+
+def test_a_missing_mpi_names_the_flag_in_the_cli_and_the_setting_in_the_api(tmp_path, monkeypatch):
+    """pipeline.mpi_world's error is a SettingError: the CLI renders it with --distributed, the API says
+    distributed (a DistributedError all the same)."""
+    code = f"""
+import sys
+sys.modules["mpi4py"] = None
+from orchestrator.cli import main
+sys.exit(main(["sweep", "pair", "--set", "plant.m=2", "--distributed", "--out", r"{tmp_path / 'sw'}"]))
+"""
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert_cli_error(r, "--distributed needs mpi4py and an MPI runtime: pip install 'cdl-fmu[mpi]'")
+    assert "`" not in r.stderr
+    from orchestrator import pipeline
+    from orchestrator.fmi_master.errors import DistributedError
+
+    monkeypatch.setitem(sys.modules, "mpi4py", None)
+    with pytest.raises(DistributedError) as e:
+        pipeline.mpi_world()
+    assert str(e.value) == "distributed needs mpi4py and an MPI runtime: pip install 'cdl-fmu[mpi]'"
+
+
+@pytest.mark.long
 def test_builtin_names_resolve_beside_folders_of_that_name(tmp_path, fmu_cache):
     (tmp_path / "pair").mkdir()
     r = cli("run", "pair", *QUICK, "--out", "pair", cwd=tmp_path)  # also an earlier run's --out pair
@@ -267,6 +314,7 @@ def test_a_scenario_error_from_a_flag_names_the_flag(tmp_path):
     assert not (tmp_path / "o").exists()
 
 
+@pytest.mark.long
 def test_every_run_names_what_produced_it(tmp_path, native_fmus, native3_fmus):
     """The printed summary's first line, metrics.json and compare name the engine, the interface, the FMI version,
     the flavour, the stepping and the loop: a model-exchange run never calls itself co-simulation."""

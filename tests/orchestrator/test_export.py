@@ -90,6 +90,7 @@ def test_trained_controller_closes_the_loop_like_the_master(tmp_path, learned, f
     np.testing.assert_allclose(loop[:, 2], master["plant_1.y"], atol=1e-9)
 
 
+@pytest.mark.long
 def test_trained_controller_as_fmi3_carries_w_bar_as_one_array(tmp_path, learned):
     from fmpy import read_model_description
 
@@ -126,6 +127,7 @@ def test_export_controller_bad_input(tmp_path, learned):
     assert not (tmp_path / "y.fmu").exists()
 
 
+@pytest.mark.long
 def test_trained_controller_instantiates_repeatedly(tmp_path, learned):
     import subprocess
     import sys

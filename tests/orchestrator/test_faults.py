@@ -29,8 +29,13 @@ def faulty(tmp_path_factory, fmu_cache):
 
 
 def _assert_incomplete(out, r, *needles, code=1):
+    """An incomplete run's one line and its files: in the output folder's staging folder (the folder itself holds
+    no half run)."""
     assert r.returncode == code, (r.returncode, r.stdout, r.stderr)
     assert "Traceback" not in r.stderr
+    assert f"are in {out / 'incomplete'}" in r.stderr, r.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["incomplete"]
+    out = out / "incomplete"
     m = json.loads((out / "metrics.json").read_text())
     assert m["complete"] is False
     for n in needles:
@@ -109,9 +114,10 @@ def test_signals_stop_the_run_and_keep_what_was_recorded(tmp_path, fmu_cache, si
     p = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", str(f), "--out", str(out), "--quiet"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
-    while not (out / "scenario.toml").exists() and time.time() < deadline:
-        time.sleep(0.05)
-    time.sleep(1.5)
+    series = out / "incomplete" / "learning.csv"
+    while not (series.exists() and series.read_bytes().count(b"\n") > 3) and time.time() < deadline:
+        time.sleep(0.05)  # the run is stepping: its series has rows on disk
+    time.sleep(0.5)
     p.send_signal(sig)
     stdout, stderr = p.communicate(timeout=60)
     r = subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
@@ -126,6 +132,7 @@ def _zip(path, members):
     return path
 
 
+@pytest.mark.long
 def test_bad_fmu_files(tmp_path, fmu_cache):
     plant = fmu_cache / "UnicyclePlant.fmu"
     with zipfile.ZipFile(plant) as zf:

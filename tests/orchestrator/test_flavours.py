@@ -78,6 +78,7 @@ def test_a_noisy_sensor_draws_the_same_numbers_in_both_flavours(tmp_path, native
     assert np.any(data["sensor_1.x_meas"] != data["plant_1.x"])  # the noise is there
 
 
+@pytest.mark.long
 def test_build_validate_and_export_a_native_controller(tmp_path, both):
     out = tmp_path / "fmus"
     r = cli("build", "--flavour", "native", "--out", out)
@@ -107,6 +108,7 @@ def test_build_validate_and_export_a_native_controller(tmp_path, both):
     np.testing.assert_allclose(me["tau_right"][-1], cs["tau_right"][-1], rtol=1e-12)
 
 
+@pytest.mark.long
 def test_export_ssp_in_the_native_flavour_runs_in_our_master(tmp_path, native_fmus):
     """The exported archive carries native FMUs only (the exchange FMU too) and runs in our master as the
     Python flavour's archive does."""

@@ -11,8 +11,9 @@ pytestmark = pytest.mark.integration
 SHORT = ["--t-learn", "3", "--window", "1.5", "--t-exp", "1", "--quiet", "--no-figures"]
 
 
-#: what metrics.json says produced a run (which differs between the runs compared here; the numbers do not)
-KIND = ("fmi_version", "loop")
+#: what metrics.json says produced a run (which differs between the runs compared here; the numbers do not): the
+#: identity is a digest over the FMUs' files among others, so that a checkpoint never resumes with other FMUs
+KIND = ("fmi_version", "loop", "identity")
 
 
 def _same(a, b):
@@ -26,6 +27,7 @@ def _same(a, b):
         {k: v for k, v in mb.items() if "time" not in k and k not in KIND}
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("interface", ["cs", "me"])
 def test_the_paper_run_with_fmi3_gives_the_fmi2_bits(tmp_path, interface, native_fmus, native3_fmus):
     outs = {}
@@ -47,6 +49,7 @@ def test_the_ablation_with_fmi3_gives_the_fmi2_bits(tmp_path, native_fmus, nativ
     _same(tmp_path / "2", tmp_path / "3")
 
 
+@pytest.mark.long
 def test_a_scenario_asks_for_fmi3_in_its_fmus_table(tmp_path, native3_fmus):
     """The resolved scenario of an FMI 3.0 run says fmi_version = 3 in [fmus]; rerun from it, it runs the same;
     fmi_version = 4 is one line."""

@@ -10,7 +10,7 @@ import textwrap
 import numpy as np
 import pytest
 
-from ..helpers import assert_bad, cli
+from ..helpers import assert_bad, cli, mpirun, needs_mpi
 
 pytestmark = pytest.mark.integration
 
@@ -148,6 +148,7 @@ def test_a_vehicle_costs_at_most_64_kib_of_resident_memory(probes):
     assert per_vehicle <= 64 * 1024, (rss, per_vehicle / 1024)
 
 
+@pytest.mark.long
 def test_no_n_by_n_array_on_the_way_from_the_scenario_to_the_results(tmp_path, native_fmus):
     """A fleet of 3,000 vehicles on a sparse graph: the Python-traced memory (NumPy's arrays included) never reaches
     one dense n x n float64 matrix (72 MB) from the scenario to the end of the phase; the weights file and the
@@ -194,30 +195,90 @@ def test_metrics_hold_arrays_by_vehicle(tmp_path, native_fmus):
                 assert all(isinstance(v, (int, float)) for v in value), key
 
 
-def test_a_fleet_too_large_for_the_memory_is_one_line(tmp_path):
-    """The estimate (the measured figure per vehicle) against the memory available, before anything is loaded or
-    instantiated: one line, exit 2, nothing written; the figure and its source named."""
-    env = {**os.environ, "CDL_FMU_MEMORY_AVAILABLE": "2G"}
-    r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "fleet", "--vehicles", "100000", "--flavour",
-                        "native", "--out", str(tmp_path / "o")], capture_output=True, text=True, env=env, timeout=120)
-    assert_bad(r, "100,000 vehicles", "KiB per vehicle", "benchmarks/scale.py", "2.0 GiB is available",
-               "CDL_FMU_MEMORY_AVAILABLE", "--distributed")
-    assert not (tmp_path / "o").exists()
-    env["CDL_FMU_MEMORY_AVAILABLE"] = "plenty"
+def test_a_memory_figure_that_is_not_a_size_is_one_line(tmp_path):
+    env = {**os.environ, "CDL_FMU_MEMORY_AVAILABLE": "plenty"}
     r = subprocess.run([sys.executable, "-m", "orchestrator", "run", "pair", "--out", str(tmp_path / "o")],
                        capture_output=True, text=True, env=env, timeout=120)
     assert_bad(r, "CDL_FMU_MEMORY_AVAILABLE='plenty'", "not a size")
 
 
+def _cli_in(address_space_kib, *args, env=None):
+    """``cdl-cosim ARGS`` in a fresh process limited to this address space (``ulimit -v``): (result, its CPU
+    seconds)."""
+    import resource
+
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    r = subprocess.run(["bash", "-c", f'ulimit -v {address_space_kib} && exec "$@"', "-", sys.executable, "-m",
+                        "orchestrator", *map(str, args)], capture_output=True, text=True, timeout=300,
+                       env={**os.environ, **(env or {})})
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
+
+
+def test_a_fleet_too_large_is_refused_before_it_is_built(tmp_path):
+    """The fleet's size and memory are checked from the vehicle count before a vehicle of it is resolved: in a 1 GB
+    address space (resolving a million vehicles takes about 8 GB, ten million 80) the one line, exit 2, in no more
+    CPU time than another bad input of `run` takes (a second's margin: both are mostly the imports), nothing
+    written; by the per-vehicle figure of the flavour, against the memory CDL_FMU_MEMORY_AVAILABLE gives."""
+    limit = 1_000_000  # KiB: about three times a bad input's address space (numpy, numba and pydantic loaded)
+    base, base_cpu = _cli_in(limit, "run", "pair", "--engine", "monolithic", "--flavour", "native")
+    assert_bad(base, "--engine monolithic")
+    native_csv = ["--flavour", "native", "--series", "csv", "--t-learn", "20", "--window", "10"]
+    for args, env, needles in (
+            (["--vehicles", "10000000"], {}, ["a fleet of 10,000,000 vehicles", "480 KiB per vehicle with the python"]),
+            (["--vehicles", "1000000", *native_csv], {"CDL_FMU_MEMORY_AVAILABLE": "2G"},
+             ["a fleet of 1,000,000 vehicles", "48 KiB per vehicle with the native", "benchmarks/scale.py",
+              "2.0 GiB is available (CDL_FMU_MEMORY_AVAILABLE)", "writers"])):
+        r, cpu = _cli_in(limit, "run", "fleet", *args, "--out", tmp_path / "o", env=env)
+        assert_bad(r, *needles, "to fit", "--distributed")
+        assert cpu < base_cpu + 1.0, (args, cpu, base_cpu)
+        assert not (tmp_path / "o").exists()
+
+
+@needs_mpi
+def test_a_rank_is_refused_its_part_before_the_fleet_is_built(tmp_path, monkeypatch):
+    """Under mpiexec -n 2 --distributed each rank checks its own half against its share of the machine's memory
+    before the fleet is built: one line, from rank 0."""
+    monkeypatch.setenv("CDL_FMU_MEMORY_AVAILABLE", "2G")
+    r = mpirun(2, "run", "fleet", "--vehicles", "1000000", "--flavour", "native", "--distributed",
+               "--out", tmp_path / "o", timeout=120)
+    assert_bad(r, "500,000 of the fleet's 1,000,000 vehicles on this rank", "1.0 GiB is available",
+               "shared by 2 ranks")
+    assert not (tmp_path / "o").exists()
+
+
+def test_the_api_checks_the_fleet_before_it_is_built(monkeypatch):
+    """api.run of api.scenario("fleet", vehicles=...) checks the run's memory from the count, as the CLI does, and
+    building the fleet (any use of ``resolved``) checks what building needs: nothing of the fleet is made before
+    (the fleet's table of vehicles would fail here); the settings named by the API's words."""
+    from orchestrator import api, scenario
+    from orchestrator.memory import MemoryTooSmall
+
+    def no_fleet(n):
+        raise AssertionError(f"the fleet of {n} vehicles was built before the check")
+
+    monkeypatch.setattr(scenario, "_fleet_dict", no_fleet)
+    monkeypatch.setenv("CDL_FMU_MEMORY_AVAILABLE", "2G")
+    s = api.scenario("fleet", vehicles=10_000_000)
+    assert s.name == "fleet-10000000"
+    with pytest.raises(MemoryTooSmall) as e:
+        api.run(s, flavour="native")
+    assert "a fleet of 10,000,000 vehicles" in str(e.value) and "48 KiB per vehicle" in str(e.value)
+    assert "(distributed)" in str(e.value) and "--" not in str(e.value)
+    with pytest.raises(MemoryTooSmall, match="10,000,000 vehicles needs about 95.6 GiB of memory to be built"):
+        s.set({"simulation.t_learn": 1.0})
+    monkeypatch.undo()
+    assert api.scenario("fleet", vehicles=3).resolved.n == 3  # a fleet that fits is built when needed
+
+
 def test_the_memory_estimate_is_the_measured_figure_per_vehicle():
     from orchestrator.memory import BASE, PER_VEHICLE, _bytes, estimate
 
-    a, b = estimate(_rs(1000, series="parquet"), "cosim", 1000, True), estimate(_rs(2000), "cosim", 2000, True)
+    a, b = estimate(_rs(1000, series="parquet"), "cosim", 1000), estimate(_rs(2000), "cosim", 2000)
     assert b - a == 1000 * PER_VEHICLE["native"] and a > BASE
-    # a CSV series held in memory counts: every vehicle's columns at every recorded time
-    csv = estimate(_rs(10, t_learn=100.0, t_exp=100.0, output_interval=0.01), "cosim", 10, False)
-    assert csv - estimate(_rs(10, t_learn=100.0, t_exp=100.0, output_interval=0.01), "cosim", 10, True) == 0
-    assert csv > BASE + 10 * 32 * 20000 * 8
+    # every series streams: what a run holds does not grow with its length (the figures' rows stop at FIGURE_ROWS)
+    long, longer = (estimate(_rs(10, t_learn=t, t_exp=0.0, output_interval=0.01), "cosim", 10) for t in (500.0, 2000.0))
+    assert long == longer and long < BASE + 10 * PER_VEHICLE["native"] + 400 * 2**20
     assert [_bytes(x) for x in ("1024", "2K", "1.5G", "3 MiB", "x")] == [1024, 2048, 3 << 29, 3 << 20, None]
 
 

@@ -40,6 +40,7 @@ def plain(tmp_path_factory, fmu_cache):
     return d / "out"
 
 
+@pytest.mark.long
 def test_an_ideal_sensor_is_transparent_bit_for_bit(tmp_path, plain):
     """Zero noise, the communication step as the period, no latency: every output of the run without a
     sensor, to the last bit, plus the measured pose (equal to the true one)."""
@@ -102,6 +103,7 @@ def test_where_the_sensor_is_not_supported_it_is_refused_in_one_line(tmp_path, f
     assert r.returncode == 2 and "no sensor model" in r.stderr and not (tmp_path / "m").exists(), r.stderr
 
 
+@pytest.mark.long
 def test_the_ssp_export_carries_the_sensor(tmp_path, fmu_cache):
     """A noisy, held, delayed sensor exported to SSP (its Integer parameters as ssv:Integer) and run from the
     archive gives the scenario's learning phase: same noise draws, same closed loop."""

@@ -34,6 +34,7 @@ def both(tmp_path_factory, native_fmus):
     return root / "csv", root / "pq"
 
 
+@pytest.mark.long
 def test_parquet_and_csv_hold_the_same_numbers(both):
     csv, pq = both
     assert not list(csv.glob("*.parquet")) and not list(pq.glob("*.csv"))
@@ -53,10 +54,13 @@ def test_parquet_and_csv_hold_the_same_numbers(both):
 
 def test_every_file_of_a_parquet_run_gets_the_umasks_mode(both):
     _, pq = both
-    modes = {p.name: p.stat().st_mode & 0o777 for p in pq.iterdir() if p.is_file()}
-    assert {"learning.parquet", "experience.parquet", "metrics.json", "weights.npz", "scenario.toml"} <= set(modes)
+    files = [p for p in pq.rglob("*") if p.is_file()]
+    modes = {str(p.relative_to(pq)): p.stat().st_mode & 0o777 for p in files}
+    assert {"learning.parquet/part-00000-00000.parquet", "experience.parquet/part-00000-00000.parquet",
+            "metrics.json", "weights.npz", "scenario.toml"} <= set(modes), sorted(modes)
     assert set(modes.values()) == {0o640}, modes
-    assert not [p for p in pq.iterdir() if p.name.startswith(".")]  # no temporary file left
+    assert {p.stat().st_mode & 0o777 for p in pq.rglob("*") if p.is_dir()} == {0o750}
+    assert not [p for p in pq.rglob(".*")]  # no temporary file left, no staging folder, no lock
 
 
 def test_pandas_polars_and_xarray_read_one_column(both):
@@ -72,17 +76,19 @@ def test_pandas_polars_and_xarray_read_one_column(both):
     df = pd.read_parquet(f, columns=["time", "vehicle", "plant.x"], filters=[("vehicle", "==", 3)])
     assert list(df.columns) == ["time", "vehicle", "plant.x"]
     assert np.array_equal(df.sort_values("time")["plant.x"].to_numpy(), want)
-    lf = pl.scan_parquet(f).select(["time", "vehicle", "plant.x"]).filter(pl.col("vehicle") == 3).sort("time")
-    assert np.array_equal(lf.collect()["plant.x"].to_numpy(), want)
+    for where in (f, f"{f}/*.parquet"):  # the folder, or its files (as docs/scenarios.md writes it)
+        lf = pl.scan_parquet(where).select(["time", "vehicle", "plant.x"]).filter(pl.col("vehicle") == 3).sort("time")
+        assert np.array_equal(lf.collect()["plant.x"].to_numpy(), want)
     ds = xr.Dataset.from_dataframe(pd.read_parquet(f, columns=["time", "vehicle", "plant.x"])
                                    .set_index(["time", "vehicle"]))
     assert ds["plant.x"].shape == (len(want), 6)
     assert np.array_equal(ds["plant.x"].sel(vehicle=3).to_numpy(), want)
     # columnar: one variable's chunks are a small part of the file
-    meta = papq.ParquetFile(f).metadata
+    segment = f / "part-00000-00000.parquet"
+    meta = papq.ParquetFile(segment).metadata
     col = meta.schema.names.index("plant.x")
     size = sum(meta.row_group(g).column(col).total_compressed_size for g in range(meta.num_row_groups))
-    assert size < f.stat().st_size / 10
+    assert size < segment.stat().st_size / 10
 
 
 def test_compare_and_the_api_read_both_formats(both):
@@ -102,6 +108,7 @@ def test_compare_and_the_api_read_both_formats(both):
     assert np.array_equal(res.weights["W_bar"], np.load(csv / "weights.npz")["W_bar"])
 
 
+@pytest.mark.long
 def test_the_series_format_follows_the_fleet_size_the_flag_and_the_scenario(tmp_path, native_fmus):
     few = ["--t-learn", "0.02", "--window", "0.01", "--t-exp", "0.01", "--quiet", "--no-figures", "--flavour",
            "native", "--output-interval", "0.01"]
@@ -125,26 +132,29 @@ def test_the_series_format_follows_the_fleet_size_the_flag_and_the_scenario(tmp_
 
 
 def test_an_interrupted_parquet_run_keeps_every_row_it_wrote(tmp_path, native_fmus):
-    """SIGINT in the middle of a long run of a large fleet: exit 130, the Parquet file in place and readable, its rows
-    every recorded time up to the stop for every vehicle, the run marked incomplete."""
+    """SIGINT in the middle of a long run of a large fleet: exit 130, the Parquet series readable in the staging
+    folder (the run did not complete), its rows every recorded time up to the stop for every vehicle, the run marked
+    incomplete."""
     out = tmp_path / "o"
     p = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", "fleet", "--vehicles", "80", "--flavour",
                           "native", "--t-learn", "200", "--window", "10", "--t-exp", "10", "--quiet", "--no-figures",
                           "--output-interval", "0.001", "--out", str(out)], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
-    while not any(out.glob(".learning.parquet.*")) and time.time() < deadline:
+    while not any(out.glob("incomplete/learning.parquet/.part-*")) and time.time() < deadline:
         time.sleep(0.05)
     time.sleep(3.0)  # several row groups (409 recorded times of 80 vehicles each)
     p.send_signal(signal.SIGINT)
     _, stderr = p.communicate(timeout=120)
     assert p.returncode == 130, stderr
-    m = json.loads((out / "metrics.json").read_text())
+    assert f"are in {out / 'incomplete'}" in stderr, stderr
+    assert sorted(p.name for p in out.iterdir()) == ["incomplete"]  # nothing half done in the folder itself
+    m = json.loads((out / "incomplete" / "metrics.json").read_text())
     assert m["complete"] is False and "SIGINT" in m["reason"]
-    s = read_series(out / "learning.parquet")
+    s = read_series(out / "incomplete" / "learning.parquet")
     t = s["time"]
     assert len(t) > 409 and 0 < t[-1] < 200.0
     assert np.array_equal(t, np.arange(len(t)) * 0.001)  # every recorded time, none missing
     x = s.field("plant.x")
     assert x.shape == (len(t), 80) and np.isfinite(x).all()
-    assert not list(out.glob(".learning.parquet.*"))
+    assert not list(out.glob("incomplete/learning.parquet/.*"))

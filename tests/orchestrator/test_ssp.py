@@ -61,6 +61,7 @@ def test_ssp_round_trip_equals_the_master(ssp, tmp_path, models):
     np.testing.assert_allclose(W, ref.W_final[1].ravel(), rtol=1e-12, atol=1e-15)
 
 
+@pytest.mark.long
 def test_libcosim_runs_the_exported_ssp(ssp, tmp_path):
     """libcosim (OSP) loads and runs the SSP for 10 s of learning.
 
@@ -138,9 +139,9 @@ def test_generated_fmus_survive_repeated_instantiation(ssp, tmp_path):
 
     script = f"""
 from pathlib import Path
-from orchestrator.ssp import run_ssp
+from orchestrator.pipeline import SspSettings, run_ssp
 for k in range(2):
-    m = run_ssp(Path(r"{ssp}"), Path(r"{tmp_path}") / f"r{{k}}", t_stop=0.05)
+    m = run_ssp(Path(r"{ssp}"), Path(r"{tmp_path}") / f"r{{k}}", ssp=SspSettings(t_stop=0.05)).metrics
 print("OK", m["steps"])
 """
     r = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
@@ -194,3 +195,34 @@ def test_an_initialisation_failure_in_an_ssp_is_one_line_and_exit_2(tmp_path, fm
     r = cli("run", bad, "--t-learn", "0.1", "--out", out)
     assert_cli_error(r, "observer_1", "eps must be")
     assert not out.exists()
+
+
+#: an SSD's first two lines, of either version
+SSD_HEAD = ('<?xml version="1.0" encoding="UTF-8"?>\n'
+            '<ssd:SystemStructureDescription xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" '
+            'version="{version}" name="t">\n')
+
+
+@pytest.mark.parametrize("version", ["1.0", "2.0"])
+def test_an_ssd_that_is_not_well_formed_is_one_line_naming_its_line_once(tmp_path, version):
+    """A truncated SSD (the parser's own message names the unclosed tag's line, here the line it ends on) and one
+    with crossed tags: `run` and `validate` say the line and column once, then what is wrong; the line of the tag
+    opened elsewhere, once, as such."""
+    import re
+
+    cases = {"truncated": (SSD_HEAD + '  <ssd:System name="t"><ssd:Elements>',
+                           "line 3, column 38: Premature end of data in tag Elements"),
+             "crossed": (SSD_HEAD + '  <ssd:System name="t">\n  </ssd:Elements>\n</ssd:SystemStructureDescription>',
+                         "line 4, column 18: Opening and ending tag mismatch: System (opened on line 3) and Elements")}
+    for name, (ssd, want) in cases.items():
+        ssp = tmp_path / f"{name}.ssp"
+        with zipfile.ZipFile(ssp, "w") as zf:
+            zf.writestr("SystemStructure.ssd", ssd.format(version=version))
+        r = cli("run", ssp, "--out", tmp_path / f"o_{name}", "--quiet")
+        assert_cli_error(r, f"SystemStructure.ssd is not well-formed XML: {want}")
+        assert not (tmp_path / f"o_{name}").exists()
+        r = cli("validate", ssp)
+        assert r.returncode == 1 and f"SystemStructure.ssd is not well-formed XML: {want}" in r.stdout, r.stdout
+        for text in (r.stdout, r.stderr):
+            for line in re.findall(r"line (\d+)", text):
+                assert text.count(f"line {line}") == 1, text

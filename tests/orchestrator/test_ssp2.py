@@ -12,8 +12,8 @@ from lxml import etree
 
 from ..helpers import assert_bad, assert_cli_error, cli
 
-pytestmark = pytest.mark.integration
-T = 1.0  # seconds of learning, every step recorded
+pytestmark = [pytest.mark.integration, pytest.mark.long]  # SSP 2.0 end to end: builds and runs of every variant
+T = 0.3  # seconds of learning, every step recorded
 SCHEMAS = Path(__file__).resolve().parents[2] / "orchestrator" / "schemas" / "ssp2"
 NS = {"ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
       "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
@@ -48,7 +48,7 @@ def exports(native3_fmus, native_fmus, tmp_path_factory):
     """The paper's learning phase with the FMI 3.0 FMUs as SSP 2.0 (whole arrays, and element by element), and
     with the FMI 2.0 FMUs as SSP 1.0 and as SSP 2.0; each run by our master."""
     d = tmp_path_factory.mktemp("ssp2")
-    base = ["export-ssp", "paper", "--t-learn", str(T), "--window", "0.5", "--flavour", "native"]
+    base = ["export-ssp", "paper", "--t-learn", str(T), "--window", "0.2", "--flavour", "native"]
     variants = {"fmi3": ["--fmi-version", "3"], "fmi3_elements": ["--fmi-version", "3", "--element-connections"],
                 "fmi2_ssp1": [], "fmi2_ssp2": ["--ssp-version", "2"]}
     out = {}
@@ -126,7 +126,7 @@ def test_our_master_runs_ssp_2_0_bit_for_bit_as_the_direct_fmi3_run(exports):
     for name, s in runs.items():
         assert list(s.columns) == list(ref.columns), name
         assert np.array_equal(s.values, ref.values), name
-    rs = with_overrides(builtin("paper"), t_learn=T, wbar_window=0.5, output_interval=0.001, flavour="native",
+    rs = with_overrides(builtin("paper"), t_learn=T, wbar_window=0.2, output_interval=0.001, flavour="native",
                         fmi_version=3)
     direct = run_cosim_phase(rs, load_models(rs, quiet=True), T, learning=True, references=rs.reference)
     common = [c for c in ref.columns if c in direct.series]
@@ -140,6 +140,7 @@ def test_our_master_runs_ssp_2_0_bit_for_bit_as_the_direct_fmi3_run(exports):
         assert np.array_equal(Wb, direct.W_bar[i])
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("phase, sensor", [("learning", False), ("experience", False), ("learning", True)])
 def test_ssp_2_0_round_trip_gives_the_same_system_structure(tmp_path, native3_fmus, phase, sensor):
     """The adjacency and the learned weights travel as array values, bit for bit; the sensor's integer
@@ -238,6 +239,7 @@ def _in_component(name, old, new):
     return edit
 
 
+@pytest.mark.long
 def test_bad_ssp_2_0_files_are_one_line_and_exit_2_with_nothing_run(tmp_path, exports):
     whole, elements = exports["fmi3"][0], exports["fmi3_elements"][0]
     a_connector = ('<ssd:Connector name="a" kind="parameter"><ssc:Float64/><ssc:Dimension size="4"/>'

@@ -22,6 +22,7 @@ def _rows(path):
         return list(csv.DictReader(f))
 
 
+@pytest.mark.long
 def test_a_2x2_grid_end_to_end_and_resume(tmp_path, fmu_cache):
     out = tmp_path / "sw"
     r = cli("sweep", "pair", *GRID, *TINY, "--jobs", "2", "--out", out, "--quiet")
@@ -72,10 +73,16 @@ def test_a_bad_set_is_one_line_and_exit_2_before_anything_runs(tmp_path, sets, n
 def test_parse_set_ranges():
     assert parse_set("observer.eps=logspace(-3,-1,3)") == ("observer.eps", [0.001, 0.01, 0.1])
     assert parse_set("plant.m=linspace(1, 2, 3)") == ("plant.m", [1.0, 1.5, 2.0])
+    with pytest.raises(SweepError, match=r"simulation.step=0,0.001: must be a finite number > 0 \(got 0\)"):
+        parse_set("simulation.step=0,0.001")  # the domain of --step, the same words
+    with pytest.raises(SweepError, match=r"must be a whole number >= 0 \(got 1.5\)"):
+        parse_set("sensor.latency=1,1.5")
+    assert parse_set("sensor.latency=1,2") == ("sensor.latency", [1.0, 2.0])
     with pytest.raises(SweepError, match="repeated"):
         parse_set("plant.m=1,1")
 
 
+@pytest.mark.long
 def test_sigint_keeps_the_finished_points_and_a_rerun_completes(tmp_path, fmu_cache):
     out = tmp_path / "sw"
     args = [sys.executable, "-m", "orchestrator", "sweep", "pair", "--set", "controller.Ku=1,2,3",
@@ -101,6 +108,7 @@ def test_sigint_keeps_the_finished_points_and_a_rerun_completes(tmp_path, fmu_ca
     assert (out / "p000" / "metrics.json").stat().st_mtime_ns == stamp  # not run again
 
 
+@pytest.mark.long
 @needs_mpi
 def test_distributed_sweep_gives_the_same_rows(tmp_path, fmu_cache):
     r = cli("sweep", "pair", *GRID, *TINY, "--jobs", "1", "--out", tmp_path / "local", "--quiet")

@@ -53,6 +53,7 @@ def _positions(run: Path, phase: str) -> np.ndarray:
     return np.array([[float(r[i]) for i in cols] for r in rows[1:]])
 
 
+@pytest.mark.long
 def test_an_initialisation_failure_in_a_scenario_leaves_nothing(tmp_path, third_party):
     """A plant FMU whose parameters are refused at initialization: exit 2, one line, and no output folder
     (nor any file of the run in an existing one)."""

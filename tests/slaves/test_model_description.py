@@ -89,6 +89,7 @@ def test_fmpy_validates_every_fmu_clean(all_fmus):
         assert build.validate(path) == [], path.name
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("flavour", ["python", "native"])
 def test_two_builds_of_the_same_sources_are_byte_identical(tmp_path, flavour):
     models = ("UnicyclePlant", "CdlController", "PoseSensor")  # every archive is written by the same code
@@ -109,6 +110,7 @@ def _guid(path) -> str:
     return _md(path).get("guid")
 
 
+@pytest.mark.long
 def test_a_changed_source_changes_the_guid(tmp_path, monkeypatch):
     """Each edit below (the core, the slave layer, the C layer, the bootstrap) must give another GUID;
     a build whose sources changed but whose GUID did not fails here."""

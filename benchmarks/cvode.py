@@ -1,0 +1,314 @@
+"""Model exchange with error control: CVODE (``--integrator cvode``) against RK4 at the communication step, whole
+runs of the CLI interleaved in one invocation.
+
+    python benchmarks/cvode.py paper [--rounds R] [--json FILE]
+    python benchmarks/cvode.py fleet [--vehicles 1024] [--t-learn 5] [--rounds R] [--rtol 1e-8] [--json FILE]
+    python benchmarks/cvode.py precision [--vehicles 1024] [--t-learn 5] [--plot FILE] [--json FILE]
+    python benchmarks/cvode.py norm [--vehicles 256] [--t-learn 5] [--rounds R]
+    python benchmarks/cvode.py replot --json FILE --plot FILE
+
+``paper``: ``cdl-cosim run paper --flavour native --interface-type me`` with ``--integrator rk4`` (the default),
+``--integrator cvode`` (Adams, fixed-point iteration) and ``--integrator cvode --cvode-method bdf`` (BDF, Newton with
+SPGMR), R rounds interleaved (default 3), each in its own process, and ``--engine monolithic`` once, the reference
+of the issue's accuracy target. Prints every round, the fastest ``wall_time_s`` of each, the ratios to RK4 of the
+wall time and of the right-hand sides (CVODE's own and its linear solver's difference quotients), and each vehicle's
+tracking RMS (both phases) and W_bar against the monolithic engine, relative; the targets: at most 0.12x RK4's
+right-hand sides, 0.35x its wall time, within 1e-5 relative.
+
+``fleet``: ``cdl-cosim run fleet --vehicles N --t-learn T --window T/2 --t-exp 0`` the same way (RK4 and CVODE at
+``--rtol``), and the accuracy of both against a reference, the monolithic engine at a quarter of the step (RK4's
+error there is 256 times RK4's at the step; the largest relative error over vehicles of the final weights, W_final:
+states at one time, whatever the grid); the target at 1,024 vehicles: at most 0.5x RK4's wall time at the same
+accuracy. ``--refs DIR`` keeps the references and reuses them in later invocations (``precision`` too).
+
+``precision``: the work-precision figure: error (W_final against the reference, as ``fleet``: the monolithic engine at
+1/8 ms for the paper, 1/4 ms for the fleet) against wall time, for RK4 at steps of 4, 2, 1 and 0.5 ms (the fleet: 2,
+1, 0.5) and CVODE (Adams; BDF at every other tolerance) at rtol 1e-5 to 1e-10 (the fleet: 1e-6 to 1e-9), atol rtol /
+100, on the paper's learning phase (200 s) and on the fleet's (``--vehicles``, ``--t-learn``); one run each, in its own
+process (``--only paper|fleet``: one of the two).
+
+``norm``: the integration alone, and what the error norm per vehicle costs: the fleet's learning phase integrated in
+this process (no observer, through the master's API) by RK4, by CVODE (Adams) with its norm per vehicle
+(``units="member"``, what ``--integrator cvode`` runs) and with CVODE's own norm, an RMS over every state
+(``units="all"``: one vehicle's error diluted by the fleet's size), and by CVODE's BDF with the norm per vehicle, R
+rounds interleaved, CPU and wall time, steps and right-hand sides (BDF's: with GMRES' difference quotients).
+
+Every run's own ``wall_time_s`` (set-up and stepping, not Python's start) is the time; the machine's load (uptime) is
+printed with the figures: a shared machine's slow spells otherwise decide a ratio.
+"""
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+ME = ("--flavour", "native", "--interface-type", "me")
+
+
+def uptime() -> str:
+    try:
+        return "load average " + ", ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "load unknown"
+
+
+def run(*args) -> dict:
+    """One ``cdl-cosim run`` in its own process: its metrics.json, with the process's CPU time (``cpu_s``, Python's
+    start included), which other processes on a shared machine distort less than its wall time."""
+    t0 = time.perf_counter()
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    r = subprocess.run([sys.executable, "-m", "orchestrator", "run", *map(str, args), "--quiet", "--no-figures"],
+                       capture_output=True, text=True, cwd=REPO)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if r.returncode != 0:
+        raise SystemExit(f"cvode benchmark: cdl-cosim run {' '.join(map(str, args))} failed ({r.returncode}): "
+                         f"{r.stderr[-2000:]}")
+    out = Path(args[args.index("--out") + 1])
+    m = json.loads((out / "metrics.json").read_text())
+    m["cpu_s"] = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    print(f"  {' '.join(map(str, args))}: {m['wall_time_s']:.2f} s wall, {m['cpu_s']:.2f} s CPU "
+          f"({time.perf_counter() - t0:.0f} s process; {uptime()})", flush=True)
+    return m
+
+
+def reference(a, base, step: float, out: Path):
+    """The monolithic engine at ``step`` (the reference of the accuracy), in ``out``; kept in ``--refs DIR`` and
+    reused from there when it holds the same run."""
+    args = (*base, "--engine", "monolithic", "--step", step, "--output-interval", 0.02)
+    if a.refs is None:
+        return run(*args, "--out", out), out
+    key = "-".join(str(x).replace("--", "") for x in args).replace(" ", "")
+    kept = a.refs / key
+    if not (kept / "metrics.json").exists():
+        run(*args, "--out", kept)
+    else:
+        print(f"  reference {key}: reused from {kept}", flush=True)
+    return json.loads((kept / "metrics.json").read_text()), kept
+
+
+def rhs(m: dict) -> int:
+    """Right-hand sides of a run (every phase): RK4's four per step; CVODE's own and its linear solver's."""
+    return sum(m[p]["work"]["rhs"] + m[p]["work"].get("rhs_linear_solver", 0) for p in m
+               if isinstance(m[p], dict) and "work" in m[p])
+
+
+def gaps(m: dict, ref: dict, a: Path, b: Path) -> dict:
+    """Each vehicle's tracking RMS (every phase) and W_bar (max over its weights, relative to its largest one)
+    against the reference run, relative: the largest over vehicles."""
+    out = {}
+    for phase in [k for k in m if isinstance(m[k], dict) and "tracking_rms" in m[k]]:
+        x, y = np.array(m[phase]["tracking_rms"]), np.array(ref[phase]["tracking_rms"])
+        out[f"{phase}_tracking_rms"] = float(np.max(np.abs(x - y) / np.abs(y)))
+    with np.load(a / "weights.npz") as wa, np.load(b / "weights.npz") as wb:
+        for k in ("W_bar", "W_final"):
+            x, y = wa[k], wb[k]
+            scale = np.abs(y).reshape(len(y), -1).max(axis=1)
+            out[k] = float(np.max(np.abs(x - y).reshape(len(y), -1).max(axis=1) / scale))
+    return out
+
+
+def best(results, key, what="wall_time_s"):
+    return min(r[key][what] for r in results)
+
+
+def paper(a) -> dict:
+    sides = {"rk4": ME, "cvode adams": (*ME, "--integrator", "cvode"),
+             "cvode bdf": (*ME, "--integrator", "cvode", "--cvode-method", "bdf")}
+    with tempfile.TemporaryDirectory(prefix="cdl_cvode_") as tmp:
+        out = {k: Path(tmp) / k.replace(" ", "-") for k in sides}
+        mono = Path(tmp) / "mono"
+        ref = run("paper", "--engine", "monolithic", "--out", mono)
+        rounds = []
+        for r in range(a.rounds):
+            got = {}
+            for k, args in sides.items():
+                got[k] = run("paper", *args, "--out", out[k])
+            rounds.append(got)
+            print(f"  round {r + 1}: " + ", ".join(f"{k} {got[k]['wall_time_s']:.2f} s" for k in sides) + "; cvode / "
+                  f"rk4 {got['cvode adams']['wall_time_s'] / got['rk4']['wall_time_s']:.2f}x", flush=True)
+        last = rounds[-1]
+        acc = {k: gaps(last[k], ref, out[k], mono) for k in sides}
+    walls = {k: best(rounds, k) for k in sides}
+    cpus = {k: best(rounds, k, "cpu_s") for k in sides}
+    res = {"load": uptime(), "wall_s": walls, "cpu_s": cpus,
+           "rounds": [{k: (r[k]["wall_time_s"], r[k]["cpu_s"]) for k in sides} for r in rounds],
+           "rhs": {k: rhs(last[k]) for k in sides}, "accuracy": acc,
+           "work": {k: {p: last[k][p]["work"] for p in ("learning", "experience")} for k in sides}}
+    print(f"\npaper, whole runs, fastest of {a.rounds} ({res['load']}):")
+    for k in sides:
+        print(f"  {k:12s} {walls[k]:6.2f} s ({walls[k] / walls['rk4']:.2f}x rk4; process CPU {cpus[k]:.2f} s, "
+              f"{cpus[k] / cpus['rk4']:.2f}x), right-hand sides {res['rhs'][k]:,} "
+              f"({res['rhs'][k] / res['rhs']['rk4']:.3f}x), against the monolithic engine: "
+              + ", ".join(f"{n} {v:.1e}" for n, v in acc[k].items()))
+    c = "cvode adams"
+    print(f"targets: right-hand sides {res['rhs'][c] / res['rhs']['rk4']:.3f}x (<= 0.12), wall "
+          f"{walls[c] / walls['rk4']:.2f}x (<= 0.35), tracking RMS and W_bar "
+          f"{max(v for n, v in acc[c].items() if n != 'W_final'):.1e} relative (<= 1e-5)")
+    return res
+
+
+def fleet(a) -> dict:
+    base = ("fleet", "--vehicles", a.vehicles, "--t-learn", a.t_learn, "--window", a.t_learn / 2, "--t-exp", 0)
+    sides = {"rk4": ME, "cvode": (*ME, "--integrator", "cvode", "--rtol", a.rtol)}
+    with tempfile.TemporaryDirectory(prefix="cdl_cvode_fleet_") as tmp:
+        out = {k: Path(tmp) / k for k in sides}
+        ref, ref_dir = reference(a, base, 1e-3 / 4, Path(tmp) / "ref")
+        rounds = []
+        for r in range(a.rounds):
+            got = {k: run(*base, *args, "--out", out[k]) for k, args in sides.items()}
+            rounds.append(got)
+            print(f"  round {r + 1}: cvode / rk4 {got['cvode']['wall_time_s'] / got['rk4']['wall_time_s']:.2f}x",
+                  flush=True)
+        acc = {k: gaps(rounds[-1][k], ref, out[k], ref_dir)["W_final"] for k in sides}
+    walls = {k: best(rounds, k) for k in sides}
+    cpus = {k: best(rounds, k, "cpu_s") for k in sides}
+    res = {"load": uptime(), "vehicles": a.vehicles, "t_learn": a.t_learn, "rtol": a.rtol, "wall_s": walls,
+           "cpu_s": cpus, "rounds": [{k: (r[k]["wall_time_s"], r[k]["cpu_s"]) for k in sides} for r in rounds],
+           "rhs": {k: rhs(rounds[-1][k]) for k in sides}, "W_final_error": acc,
+           "work": rounds[-1]["cvode"]["learning"]["work"]}
+    print(f"\n{a.vehicles} vehicles, {a.t_learn:g} s of learning, fastest of {a.rounds} ({res['load']}):")
+    for k in sides:
+        print(f"  {k:6s} {walls[k]:7.2f} s ({walls[k] / walls['rk4']:.2f}x rk4; process CPU {cpus[k]:.2f} s, "
+              f"{cpus[k] / cpus['rk4']:.2f}x), right-hand sides {res['rhs'][k]:,} "
+              f"({res['rhs'][k] / res['rhs']['rk4']:.3f}x), W_final {acc[k]:.1e} relative from the monolithic engine "
+              f"at 1/8 ms")
+    print(f"target: {walls['cvode'] / walls['rk4']:.2f}x rk4's wall time (<= 0.5) at {acc['cvode']:.1e} against "
+          f"rk4's {acc['rk4']:.1e}")
+    return res
+
+
+def precision(a) -> dict:
+    cases = {"paper": (("paper", "--t-exp", 0), (4e-3, 2e-3, 1e-3, 5e-4), (1e-5, 1e-6, 1e-7, 1e-8, 1e-9, 1e-10)),
+             f"fleet {a.vehicles}": (("fleet", "--vehicles", a.vehicles, "--t-learn", a.t_learn, "--window",
+                                      a.t_learn / 2, "--t-exp", 0), (2e-3, 1e-3, 5e-4), (1e-6, 1e-7, 1e-8, 1e-9))}
+    if a.only:
+        cases = {k: v for k, v in cases.items() if k.split()[0] == a.only}
+    res = {"load_start": uptime(), "cases": {}}
+    with tempfile.TemporaryDirectory(prefix="cdl_cvode_wp_") as tmp:
+        for name, (base, steps, rtols) in cases.items():
+            d = Path(tmp) / name.replace(" ", "-")
+            _, ref = reference(a, base, 1e-3 / 8 if name == "paper" else 1e-3 / 4, d / "ref")
+            points = []
+            for h in steps:
+                o = d / f"rk4-{h:g}"
+                m = run(*base, *ME, "--step", h, "--output-interval", 0.02, "--out", o)
+                points.append({"method": "rk4", "param": h, "wall_s": m["wall_time_s"], "cpu_s": m["cpu_s"],
+                               "rhs": rhs(m),
+                               "error": gaps(m, m, o, ref)["W_final"]})
+            for method in ("adams", "bdf"):
+                for rtol in rtols if method == "adams" else rtols[::2]:
+                    o = d / f"{method}-{rtol:g}"
+                    m = run(*base, *ME, "--integrator", "cvode", "--cvode-method", method, "--rtol", rtol,
+                            "--atol", rtol * 1e-2, "--out", o)
+                    points.append({"method": f"cvode {method}", "param": rtol, "wall_s": m["wall_time_s"],
+                                   "cpu_s": m["cpu_s"], "rhs": rhs(m), "error": gaps(m, m, o, ref)["W_final"]})
+            res["cases"][name] = points
+            for p in points:
+                print(f"  {name}: {p['method']} {p['param']:g}: error {p['error']:.2e}, {p['wall_s']:.2f} s, "
+                      f"{p['rhs']:,} right-hand sides", flush=True)
+    res["load_end"] = uptime()
+    return res
+
+
+def norm(a) -> dict:
+    from orchestrator.fleet import phase_structure
+    from orchestrator.fmi_master.execution import Execution
+    from orchestrator.fmu_cache import load_models
+    from orchestrator.scenario import builtin, with_overrides
+
+    rs = with_overrides(builtin("fleet", a.vehicles), flavour="native", interface_type="me", t_learn=a.t_learn,
+                        wbar_window=a.t_learn / 2, t_exp=0.0)
+    models = load_models(rs, quiet=True)
+    st = phase_structure(rs, a.t_learn, learning=True, references=rs.reference)
+    h = rs.fleet.step
+    K = int(round(a.t_learn / h))
+    sides = {"rk4": None, "cvode, norm per vehicle": ("adams", "member"),
+             "cvode, RMS over the fleet": ("adams", "all"), "cvode bdf, norm per vehicle": ("bdf", "member")}
+    got = {k: [] for k in sides}
+    for r in range(a.rounds):
+        for k, units in sides.items():
+            with Execution(st, models, "me") as ex:
+                algo = ex.algorithm("rk4") if units is None else \
+                    ex.algorithm("cvode", rtol=a.rtol, method=units[0], units=units[1])
+                c0, w0 = time.process_time(), time.perf_counter()
+                ex.run(algo, K, h, [])
+                c, w = time.process_time() - c0, time.perf_counter() - w0
+                work = {"steps": K, "rhs": 4 * K} if units is None else algo.work_summary()
+                work["rhs"] += work.get("rhs_linear_solver", 0)
+                got[k].append({"cpu_s": c, "wall_s": w, "steps": work["steps"], "rhs": work["rhs"]})
+                print(f"  round {r + 1}: {k}: {c:.2f} s CPU, {w:.2f} s wall, {work['steps']:,} steps, "
+                      f"{work['rhs']:,} right-hand sides ({uptime()})", flush=True)
+    res = {"load": uptime(), "vehicles": a.vehicles, "t_learn": a.t_learn, "rtol": a.rtol,
+           "best": {k: {"cpu_s": min(x["cpu_s"] for x in v), "wall_s": min(x["wall_s"] for x in v),
+                        "steps": v[0]["steps"], "rhs": v[0]["rhs"]} for k, v in got.items()}}
+    b = res["best"]
+    print(f"\n{a.vehicles} vehicles, {a.t_learn:g} s of learning, integration alone, fastest of {a.rounds} "
+          f"({res['load']}):")
+    for k in sides:
+        print(f"  {k:26s} {b[k]['cpu_s']:7.2f} s CPU ({b[k]['cpu_s'] / b['rk4']['cpu_s']:.2f}x rk4), "
+              f"{b[k]['steps']:,} steps, {b[k]['rhs']:,} right-hand sides")
+    return res
+
+
+def plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cases = res["cases"]
+    fig, axes = plt.subplots(1, len(cases), figsize=(6 * len(cases), 4.5))
+    for ax, (name, points) in zip(np.atleast_1d(axes), cases.items()):
+        for method, marker in (("rk4", "s-"), ("cvode adams", "o-"), ("cvode bdf", "^-")):
+            p = [q for q in points if q["method"] == method]
+            if not p:
+                continue
+            ax.loglog([q["wall_s"] for q in p], [q["error"] for q in p], marker, label=method)
+            for q in p:
+                label = f"{q['param'] * 1e3:g} ms" if method == "rk4" else f"{q['param']:.0e}"
+                ax.annotate(label, (q["wall_s"], q["error"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        ax.set_xlabel("wall time [s] (cdl-cosim run, wall_time_s)")
+        ax.set_ylabel("final weights' error, relative (max over vehicles)")
+        ax.set_title(f"{name}: RK4 at its step, CVODE at its rtol")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    print(f"figure: {path}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("what", choices=("paper", "fleet", "precision", "norm", "replot"))
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--vehicles", type=int, default=1024)
+    ap.add_argument("--t-learn", type=float, default=5.0)
+    ap.add_argument("--rtol", type=float, default=1e-8)
+    ap.add_argument("--json", type=Path)
+    ap.add_argument("--plot", type=Path)
+    ap.add_argument("--only", choices=("paper", "fleet"), help="precision: one of its two cases")
+    ap.add_argument("--refs", type=Path, help="keep the monolithic references here, and reuse them")
+    a = ap.parse_args()
+    if a.what == "replot":
+        plot(json.loads(a.json.read_text()), a.plot)
+        return 0
+    print(f"cvode benchmark {a.what} on {os.cpu_count()} cores ({uptime()})", flush=True)
+    res = {"paper": paper, "fleet": fleet, "precision": precision, "norm": norm}[a.what](a)
+    if a.json:
+        a.json.write_text(json.dumps(res, indent=1))
+    if a.what == "precision" and a.plot:
+        plot(res, a.plot)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
