@@ -83,7 +83,9 @@ def test_sigint_stops_every_rank_and_keeps_the_record(tmp_path, fmu_cache):
     import time
 
     out = tmp_path / "o"
-    p = subprocess.Popen([MPIEXEC, "-n", "2", sys.executable, "-m", "orchestrator", "run", "pair", "--t-learn", "200",
+    # 2,000 s of learning, about 50 s of stepping: 200 s (5 s of stepping) ended once before the signal came, on a
+    # loaded machine
+    p = subprocess.Popen([MPIEXEC, "-n", "2", sys.executable, "-m", "orchestrator", "run", "pair", "--t-learn", "2000",
                           "--out", str(out), "--quiet", "--distributed"], stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
@@ -97,7 +99,7 @@ def test_sigint_stops_every_rank_and_keeps_the_record(tmp_path, fmu_cache):
     m = json.loads((out / "incomplete" / "metrics.json").read_text())
     assert m["complete"] is False and "interrupted by SIGINT" in m["reason"]
     rows = np.loadtxt(out / "incomplete" / "learning.csv", delimiter=",", skiprows=1, ndmin=2)
-    assert 0 < rows[-1, 0] < 200.0 and len(m["learning"]["tracking_rms"]) == 2  # gathered from both ranks
+    assert 0 < rows[-1, 0] < 2000.0 and len(m["learning"]["tracking_rms"]) == 2  # gathered from both ranks
 
 
 HALVES = '''

@@ -109,7 +109,9 @@ def test_diverging_closed_loop_is_caught(tmp_path):
 
 @pytest.mark.parametrize("sig,code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signals_stop_the_run_and_keep_what_was_recorded(tmp_path, fmu_cache, sig, code):
-    f = _scenario(tmp_path, t_learn=200.0)
+    # long enough (about 25 s of stepping) that a loaded machine cannot finish it before the signal comes: 200 s, about
+    # 2.5 s of stepping, could end while this process waited for its turn
+    f = _scenario(tmp_path, t_learn=2000.0)
     out = tmp_path / "out"
     p = subprocess.Popen([sys.executable, "-m", "orchestrator", "run", str(f), "--out", str(out), "--quiet"],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -122,7 +124,7 @@ def test_signals_stop_the_run_and_keep_what_was_recorded(tmp_path, fmu_cache, si
     stdout, stderr = p.communicate(timeout=60)
     r = subprocess.CompletedProcess(p.args, p.returncode, stdout, stderr)
     m, rows = _assert_incomplete(out, r, "interrupted by " + signal.Signals(sig).name, code=code)
-    assert 0 < rows[-1, 0] < 200.0
+    assert 0 < rows[-1, 0] < 2000.0
 
 
 def _zip(path, members):
