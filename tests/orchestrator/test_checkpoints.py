@@ -158,7 +158,9 @@ def test_sensors_the_ablation_and_a_parquet_fleet_resume_bit_for_bit(tmp_path, n
 def test_a_stop_signal_ends_within_seconds_at_a_resumable_checkpoint(tmp_path, native_fmus, sig, code):
     """A batch system's SIGTERM (or its earlier SIGUSR1 warning), or a Ctrl-C: the run stops at the next point,
     commits a checkpoint there and exits; resumed, it is the uninterrupted run."""
-    args = ["--t-learn", "12", "--window", "0.5", "--t-exp", "0.5", "--quiet", "--no-figures", "--flavour", "native",
+    # 60 s of learning, about 2 s of stepping after the first checkpoint: 12 s (0.35 s) once ended its learning phase
+    # before the signal came
+    args = ["--t-learn", "60", "--window", "0.5", "--t-exp", "0.5", "--quiet", "--no-figures", "--flavour", "native",
             "--checkpoint-every", "1"]
     out = tmp_path / "stopped"
     p = _start("run", *args, "--out", out)
@@ -185,8 +187,9 @@ def test_a_stop_signal_ends_within_seconds_at_a_resumable_checkpoint(tmp_path, n
 def stopped(tmp_path_factory, native_fmus):
     """A run stopped by SIGTERM with a few checkpoints, and its uninterrupted reference."""
     root = tmp_path_factory.mktemp("stopped")
-    # long enough that the third checkpoint (at 0.75 s) is far from the end, however fast the machine
-    args = ["--t-learn", "8", "--window", "0.5", "--t-exp", "0.5", "--quiet", "--no-figures", *EVERY, "--flavour",
+    # long enough that the third checkpoint (at 0.75 s) is far from the end, however fast the machine (40 s: more
+    # than a second of stepping after it; 8 s was 0.2 s)
+    args = ["--t-learn", "40", "--window", "0.5", "--t-exp", "0.5", "--quiet", "--no-figures", *EVERY, "--flavour",
             "native"]
     out = root / "run"
     p = _start("run", *args, "--out", out)

@@ -20,7 +20,9 @@ pytestmark = [pytest.mark.integration, needs_mpi]
 #: what a distributed run's metrics.json has of its own beside a single process's: its identity names its ranks
 SINGLE = ("wall_time_s", "identity")
 
-ARGS = ["fleet", "--vehicles", "6", "--flavour", "native", "--t-learn", "1.5", "--window", "0.5", "--t-exp", "0.5",
+# 4 s of learning: more than a second of stepping after the second checkpoint, which the tests wait for before they
+# stop or kill the run (1.5 s left 0.4 s)
+ARGS = ["fleet", "--vehicles", "6", "--flavour", "native", "--t-learn", "4", "--window", "0.5", "--t-exp", "0.5",
         "--quiet", "--no-figures", "--checkpoint-every", "0.25"]
 
 

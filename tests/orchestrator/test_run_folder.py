@@ -55,7 +55,8 @@ def test_a_rerun_stopped_at_any_moment_keeps_the_previous_run_byte_for_byte(good
     rng = random.Random(37)
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGINT):
         started = time.time()
-        p = _start("run", "--t-learn", "30", "--window", "1", "--t-exp", "5", "--quiet", "--flavour", "native",
+        # 300 s, about 9 s of stepping: 30 s (1 s) could end within the random wait below
+        p = _start("run", "--t-learn", "300", "--window", "1", "--t-exp", "5", "--quiet", "--flavour", "native",
                    "--out", good)
         series = good / "incomplete" / "learning.csv"
         deadline = time.time() + 120
@@ -86,7 +87,8 @@ def test_a_rerun_stopped_at_any_moment_keeps_the_previous_run_byte_for_byte(good
 
 def test_a_second_run_into_a_busy_folder_is_refused_and_the_first_is_unharmed(tmp_path, native_fmus):
     out = tmp_path / "busy"
-    first = _start("run", "--t-learn", "40", "--window", "1", "--t-exp", "0", "--quiet", "--no-figures", "--flavour",
+    # 240 s, about 7 s of stepping: the second process's start and imports must fall well inside the first run
+    first = _start("run", "--t-learn", "240", "--window", "1", "--t-exp", "0", "--quiet", "--no-figures", "--flavour",
                    "native", "--out", out)
     deadline = time.time() + 120
     while not (out / "incomplete" / "learning.csv").exists() and time.time() < deadline:
