@@ -3,7 +3,7 @@ runs of the CLI interleaved in one invocation.
 
     python benchmarks/cvode.py paper [--rounds R] [--json FILE]
     python benchmarks/cvode.py fleet [--vehicles 1024] [--t-learn 5] [--rounds R] [--rtol 1e-8] [--json FILE]
-    python benchmarks/cvode.py precision [--vehicles 1024] [--t-learn 5] [--plot FILE] [--json FILE]
+    python benchmarks/cvode.py precision [--vehicles 1024] [--t-learn 5] [--rounds R] [--plot FILE] [--json FILE]
     python benchmarks/cvode.py norm [--vehicles 256] [--t-learn 5] [--rounds R]
     python benchmarks/cvode.py replot --json FILE --plot FILE
 
@@ -24,8 +24,9 @@ accuracy. ``--refs DIR`` keeps the references and reuses them in later invocatio
 ``precision``: the work-precision figure: error (W_final against the reference, as ``fleet``: the monolithic engine at
 1/8 ms for the paper, 1/4 ms for the fleet) against wall time, for RK4 at steps of 4, 2, 1 and 0.5 ms (the fleet: 2,
 1, 0.5) and CVODE (Adams; BDF at every other tolerance) at rtol 1e-5 to 1e-10 (the fleet: 1e-6 to 1e-9), atol rtol /
-100, on the paper's learning phase (200 s) and on the fleet's (``--vehicles``, ``--t-learn``); one run each, in its own
-process (``--only paper|fleet``: one of the two).
+100, on the paper's learning phase (200 s) and on the fleet's (``--vehicles``, ``--t-learn``); each run in its own
+process, R rounds interleaved (``--rounds``), the fastest of each point its time (``--only paper|fleet``: one
+of the two).
 
 ``norm``: the integration alone, and what the error norm per vehicle costs: the fleet's learning phase integrated in
 this process (no observer, through the master's API) by RK4, by CVODE (Adams) with its norm per vehicle
@@ -180,7 +181,7 @@ def fleet(a) -> dict:
         print(f"  {k:6s} {walls[k]:7.2f} s ({walls[k] / walls['rk4']:.2f}x rk4; process CPU {cpus[k]:.2f} s, "
               f"{cpus[k] / cpus['rk4']:.2f}x), right-hand sides {res['rhs'][k]:,} "
               f"({res['rhs'][k] / res['rhs']['rk4']:.3f}x), W_final {acc[k]:.1e} relative from the monolithic engine "
-              f"at 1/8 ms")
+              f"at 1/4 ms")
     print(f"target: {walls['cvode'] / walls['rk4']:.2f}x rk4's wall time (<= 0.5) at {acc['cvode']:.1e} against "
           f"rk4's {acc['rk4']:.1e}")
     return res
@@ -197,20 +198,23 @@ def precision(a) -> dict:
         for name, (base, steps, rtols) in cases.items():
             d = Path(tmp) / name.replace(" ", "-")
             _, ref = reference(a, base, 1e-3 / 8 if name == "paper" else 1e-3 / 4, d / "ref")
-            points = []
-            for h in steps:
-                o = d / f"rk4-{h:g}"
-                m = run(*base, *ME, "--step", h, "--output-interval", 0.02, "--out", o)
-                points.append({"method": "rk4", "param": h, "wall_s": m["wall_time_s"], "cpu_s": m["cpu_s"],
-                               "rhs": rhs(m),
-                               "error": gaps(m, m, o, ref)["W_final"]})
-            for method in ("adams", "bdf"):
-                for rtol in rtols if method == "adams" else rtols[::2]:
-                    o = d / f"{method}-{rtol:g}"
-                    m = run(*base, *ME, "--integrator", "cvode", "--cvode-method", method, "--rtol", rtol,
-                            "--atol", rtol * 1e-2, "--out", o)
-                    points.append({"method": f"cvode {method}", "param": rtol, "wall_s": m["wall_time_s"],
-                                   "cpu_s": m["cpu_s"], "rhs": rhs(m), "error": gaps(m, m, o, ref)["W_final"]})
+            sides = [("rk4", h, ("--step", h, "--output-interval", 0.02)) for h in steps]
+            sides += [(f"cvode {method}", rtol, ("--integrator", "cvode", "--cvode-method", method, "--rtol", rtol,
+                                                 "--atol", rtol * 1e-2))
+                      for method in ("adams", "bdf") for rtol in (rtols if method == "adams" else rtols[::2])]
+            points = {}
+            for _ in range(a.rounds):  # the rounds interleaved: a slow spell of the machine costs one run, not a curve
+                for method, param, args in sides:
+                    o = d / f"{method.split()[-1]}-{param:g}"
+                    m = run(*base, *ME, *args, "--out", o)
+                    p = points.setdefault((method, param), {"method": method, "param": param, "walls": [],
+                                                            "cpus": [], "rhs": rhs(m),
+                                                            "error": gaps(m, m, o, ref)["W_final"]})
+                    p["walls"].append(m["wall_time_s"])
+                    p["cpus"].append(m["cpu_s"])
+            points = list(points.values())
+            for p in points:
+                p["wall_s"], p["cpu_s"] = min(p["walls"]), min(p["cpus"])
             res["cases"][name] = points
             for p in points:
                 print(f"  {name}: {p['method']} {p['param']:g}: error {p['error']:.2e}, {p['wall_s']:.2f} s, "
@@ -264,6 +268,7 @@ def plot(res: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     cases = res["cases"]
     fig, axes = plt.subplots(1, len(cases), figsize=(6 * len(cases), 4.5))
@@ -276,6 +281,10 @@ def plot(res: dict, path: Path) -> None:
             for q in p:
                 label = f"{q['param'] * 1e3:g} ms" if method == "rk4" else f"{q['param']:.0e}"
                 ax.annotate(label, (q["wall_s"], q["error"]), fontsize=7, xytext=(3, 3), textcoords="offset points")
+        seconds = FuncFormatter(lambda x, _: f"{x:g}")  # 2, 3, 40 s, not 2 x 10^0
+        ax.xaxis.set_major_formatter(seconds)
+        ax.xaxis.set_minor_formatter(seconds)
+        ax.tick_params(axis="x", which="minor", labelsize=7)
         ax.set_xlabel("wall time [s] (cdl-cosim run, wall_time_s)")
         ax.set_ylabel("final weights' error, relative (max over vehicles)")
         ax.set_title(f"{name}: RK4 at its step, CVODE at its rtol")
