@@ -427,11 +427,9 @@ def run_cosim_phase(
         except RunAborted as exc:
             complete, reason, aborted = False, str(exc), exc
             k_done = int(round(exc.time / h))
-            if checkpoint is not None and exc.exit_code in (130, 143):  # a stop request: at rest there
-                try:
-                    checkpoint.save(k_done, h, ex, evaluation)
-                except RunAborted as failed:  # the checkpoint could not be written (a full disk)
-                    reason = f"{reason}; {failed}"
+            failed = checkpoint and checkpoint.at_stop(exc, h, ex, evaluation)
+            if failed:  # the checkpoint could not be written (a full disk)
+                reason = f"{reason}; {failed}"
         W_bar = None
         if learning and complete:
             W_bar = ex.group_values("controller", WBAR_NAMES).reshape(len(local), N, 2)

@@ -418,33 +418,13 @@ class SspSettings:
         return {k: v for k, v in given.items() if v is not None}
 
 
-class _SspCheckpoint:
-    """The checkpoints of an SSP run: the series cut and synced, the execution's state, the metrics so far."""
+def _ssp_run_state(metrics: dict, started: float):
+    """An SSP run's record for its checkpoints: its metrics so far and its wall time."""
+    import time
 
-    def __init__(self, checkpoints, sink, metrics: dict, started: float):
-        self.checkpoints, self.sink, self.metrics, self.started = checkpoints, sink, metrics, started
-
-    def points(self, K: int, h: float):
-        return self.checkpoints.points(K, h)
-
-    def save(self, k: int, h: float, ex) -> None:
-        from .series import WriteFailed
-
-        try:
-            self._save(k, h, ex)
-        except WriteFailed as exc:  # this one's, or the one before's (written in the background): the run is at k
-            raise WriteFailed(str(exc), k * h) from None
-
-    def _save(self, k: int, h: float, ex) -> None:
-        import time
-
-        sync = self.sink.at_checkpoint()
-        meta = {"phase": "ssp", "phase_index": 0, "k": int(k), "t": k * h, "writer": int(self.sink.position()),
-                "rows": int(self.sink.rows_written)}
-        run = {"record": {"metrics": self.metrics, "done": {},
-                          "wall": self.metrics.get("wall_before", 0.0) + time.perf_counter() - self.started},
-               "arrays": {}}
-        self.checkpoints.commit(meta, ex.snapshot().arrays("state."), run, sync=sync)
+    return lambda: {"record": {"metrics": metrics, "done": {},
+                               "wall": metrics.get("wall_before", 0.0) + time.perf_counter() - started},
+                    "arrays": {}}
 
 
 def run_ssp(path: Path, out: Path, s: Optional[RunSettings] = None, ssp: Optional[SspSettings] = None):
@@ -461,7 +441,7 @@ def run_ssp(path: Path, out: Path, s: Optional[RunSettings] = None, ssp: Optiona
     from .memory import check_components
     from .outputs import write_json
     from .run_folder import RunFolder
-    from .runner import RunOutcome, _Progress, _settle
+    from .runner import PhaseCheckpoint, RunOutcome, _Progress, _settle
     from .series import CsvSeries
     from .ssp import SspSystem, run_ssp_phase
 
@@ -520,7 +500,8 @@ def run_ssp(path: Path, out: Path, s: Optional[RunSettings] = None, ssp: Optiona
             started = time.perf_counter()
             sink = CsvSeries(stage / "ssp.csv", system.columns(),
                              resume_at=resumed.meta["writer"] if resumed is not None else None)
-            hook = _SspCheckpoint(checkpoints, sink, metrics, started) if checkpoints.enabled else None
+            hook = PhaseCheckpoint(checkpoints, 0, "ssp", sink, _ssp_run_state(metrics, started)) \
+                if checkpoints.enabled else None
             resume = None
             if resumed is not None:
                 from .fmi_master.snapshot import ExecutionState

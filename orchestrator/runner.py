@@ -297,9 +297,10 @@ class SeriesPlan:
         return read_series(self.path(key)).vehicles_of([v + 1 for v in self.figure_vehicles], max_rows=FIGURE_ROWS)
 
 
-class _PhaseCheckpoint:
-    """The checkpoints of one phase in one process: at its checkpoint points and where a stop request ends it, the
-    series cut and synced, then everything committed with every other process."""
+class PhaseCheckpoint:
+    """The checkpoints of one phase in one process, a scenario's phase or an SSP run: at its checkpoint points and
+    where a stop request ends it, the series cut and synced, then everything committed with every other process.
+    ``run_state``: the run's record at that moment (its finished phases, its metrics so far)."""
 
     def __init__(self, checkpoints, index: int, key: str, sink, run_state: Callable[[], Optional[dict]]):
         self.checkpoints, self.index, self.key, self.sink, self.run_state = checkpoints, index, key, sink, run_state
@@ -307,20 +308,32 @@ class _PhaseCheckpoint:
     def points(self, K: int, h: float):
         return self.checkpoints.points(K, h)
 
-    def save(self, k: int, h: float, ex, evaluation) -> None:
+    def save(self, k: int, h: float, ex, evaluation=None) -> None:
+        """A checkpoint at step ``k``: the execution's state and, in a scenario's phase, the evaluation's sums."""
         from .series import WriteFailed
 
         try:
             sync = self.sink.at_checkpoint()
-            state = ex.snapshot()
-            arrays = state.arrays("state.")
-            arrays["eval.sumsq"] = evaluation.evaluator.sumsq
+            arrays = ex.snapshot().arrays("state.")
             meta = {"phase": self.key, "phase_index": self.index, "k": int(k), "t": k * h,
-                    "writer": int(self.sink.position()), "eval_count": int(evaluation.evaluator.count),
-                    "rows": int(self.sink.rows_written)}
+                    "writer": int(self.sink.position()), "rows": int(self.sink.rows_written)}
+            if evaluation is not None:
+                arrays["eval.sumsq"] = evaluation.evaluator.sumsq
+                meta["eval_count"] = int(evaluation.evaluator.count)
             self.checkpoints.commit(meta, arrays, self.run_state(), sync=sync)
         except WriteFailed as exc:  # this one's, or the one before's (written in the background): the run is at k
             raise WriteFailed(str(exc), k * h) from None
+
+    def at_stop(self, stopped: RunAborted, h: float, ex, evaluation=None) -> Optional[str]:
+        """Where a stop request (SIGINT, SIGTERM, SIGUSR1) ended the run, at rest: a checkpoint there. Another end
+        (a failure) takes none. Why it could not be written (a full disk), or None."""
+        if stopped.exit_code not in (130, 143):
+            return None
+        try:
+            self.save(int(round(stopped.time / h)), h, ex, evaluation)
+        except RunAborted as failed:
+            return str(failed)
+        return None
 
 
 def _resume_point(resumed, index: int):
@@ -339,7 +352,7 @@ def _cosim_phase(rs, models, ph, index, refs, W0, stop, bar, plan: SeriesPlan, c
     local = list(range(rs.n)) if local is None else list(local)
     at = _resume_point(resumed, index)
     sink = plan.writer(ph.key, local, at.meta["writer"] if at is not None else None)
-    hook = _PhaseCheckpoint(checkpoints, index, ph.key, sink, run_state) if checkpoints is not None and \
+    hook = PhaseCheckpoint(checkpoints, index, ph.key, sink, run_state) if checkpoints is not None and \
         checkpoints.enabled else None
     resume = None
     if at is not None:

@@ -403,11 +403,9 @@ def run_ssp_phase(system: SspSystem, *, stepping: str, loop: str, output_interva
                 return ex.run(algo, K, h, observers(recorder, check, progress and ProgressReport(progress), pause),
                               loop=loop, start=start)
             except RunAborted as exc:
-                if checkpoint is not None and exc.exit_code in (130, 143):  # a stop request: at rest there
-                    try:
-                        checkpoint.save(int(round(exc.time / h)), h, ex)
-                    except RunAborted as failed:
-                        raise RunAborted(f"{exc}; {failed}", exc.time, exc.exit_code) from None
+                failed = checkpoint and checkpoint.at_stop(exc, h, ex)
+                if failed:  # the checkpoint could not be written (a full disk)
+                    raise RunAborted(f"{exc}; {failed}", exc.time, exc.exit_code) from None
                 raise
             finally:
                 system.work = algo.work_summary() if hasattr(algo, "work_summary") else (
