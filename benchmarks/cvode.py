@@ -13,7 +13,10 @@ SPGMR), R rounds interleaved (default 3), each in its own process, and ``--engin
 of the issue's accuracy target. Prints every round, the fastest ``wall_time_s`` of each, the ratios to RK4 of the
 wall time and of the right-hand sides (CVODE's own and its linear solver's difference quotients), and each vehicle's
 tracking RMS (both phases) and W_bar against the monolithic engine, relative; the targets: at most 0.12x RK4's
-right-hand sides, 0.35x its wall time, within 1e-5 relative.
+right-hand sides, 0.35x its wall time, within 1e-5 relative. Then the split of the fastest CVODE run's wall time
+(metrics.json's ``work.time_s``: the FMUs' right-hand sides, CVODE's own work, the points visited; the rest is set-up,
+observers and writers) and its *floor*: the run's time outside CVODE's steps against RK4's wall time, the ratio that
+an integration costing nothing would reach (``fleet`` prints the same).
 
 ``fleet``: ``cdl-cosim run fleet --vehicles N --t-learn T --window T/2 --t-exp 0`` the same way (RK4 and CVODE at
 ``--rtol``), and the accuracy of both against a reference, the monolithic engine at a quarter of the step (RK4's
@@ -117,6 +120,31 @@ def gaps(m: dict, ref: dict, a: Path, b: Path) -> dict:
     return out
 
 
+def split(m: dict) -> dict:
+    """A CVODE run's time in the compiled loop (every phase's ``work.time_s``: model, solver, points), and the rest
+    of its wall time (``other``: set-up, observers, writers)."""
+    t = {k: sum(m[p]["work"]["time_s"][k] for p in m if isinstance(m[p], dict) and "time_s" in m[p].get("work", {}))
+         for k in ("model", "solver", "points")}
+    t["other"] = m["wall_time_s"] - sum(t.values())
+    return t
+
+
+def print_split(m: dict, rk4_wall: float) -> dict:
+    """The split of a CVODE run's wall time, and its floor: the run's time outside CVODE's steps (its points, set-up,
+    observers, writers) against RK4's wall time: the ratio an integration that cost nothing would reach."""
+    t = split(m)
+    floor = (t["points"] + t["other"]) / rk4_wall
+    print(f"  cvode's {m['wall_time_s']:.2f} s: {t['model']:.2f} s in the FMUs' right-hand sides, {t['solver']:.2f} s "
+          f"in CVODE's own work, {t['points']:.2f} s at the points visited, {t['other']:.2f} s set-up, observers and "
+          f"writers; without its steps' {t['model'] + t['solver']:.2f} s it would take {floor:.2f}x rk4's wall time")
+    return {**t, "floor": floor}
+
+
+def fastest(results, key):
+    """The fastest round's metrics of one side."""
+    return min((r[key] for r in results), key=lambda m: m["wall_time_s"])
+
+
 def best(results, key, what="wall_time_s"):
     return min(r[key][what] for r in results)
 
@@ -151,6 +179,7 @@ def paper(a) -> dict:
               f"({res['rhs'][k] / res['rhs']['rk4']:.3f}x), against the monolithic engine: "
               + ", ".join(f"{n} {v:.1e}" for n, v in acc[k].items()))
     c = "cvode adams"
+    res["split"] = print_split(fastest(rounds, c), walls["rk4"])
     print(f"targets: right-hand sides {res['rhs'][c] / res['rhs']['rk4']:.3f}x (<= 0.12), wall "
           f"{walls[c] / walls['rk4']:.2f}x (<= 0.35), tracking RMS and W_bar "
           f"{max(v for n, v in acc[c].items() if n != 'W_final'):.1e} relative (<= 1e-5)")
@@ -182,6 +211,7 @@ def fleet(a) -> dict:
               f"{cpus[k] / cpus['rk4']:.2f}x), right-hand sides {res['rhs'][k]:,} "
               f"({res['rhs'][k] / res['rhs']['rk4']:.3f}x), W_final {acc[k]:.1e} relative from the monolithic engine "
               f"at 1/4 ms")
+    res["split"] = print_split(fastest(rounds, "cvode"), walls["rk4"])
     print(f"target: {walls['cvode'] / walls['rk4']:.2f}x rk4's wall time (<= 0.5) at {acc['cvode']:.1e} against "
           f"rk4's {acc['rk4']:.1e}")
     return res

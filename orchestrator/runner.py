@@ -432,9 +432,14 @@ def integrator_kind(sim) -> dict:
 def work_line(w: dict) -> str:
     """CVODE's work in a phase in a few words, from its metrics.json."""
     rhs = w["rhs"] + w.get("rhs_linear_solver", 0)
-    return (f"cvode {w['steps']:,} steps ({w['error_test_failures']:,} rejected by the error test, "
+    line = (f"cvode {w['steps']:,} steps ({w['error_test_failures']:,} rejected by the error test, "
             f"{w['convergence_failures']:,} by the corrector), {rhs:,} right-hand sides, {w['restarts']:,} restarts, "
             f"{w['events']:,} events")
+    t = w.get("time_s")
+    if t:
+        line += (f"; {t['model']:.2f} s in the FMUs' right-hand sides, {t['solver']:.2f} s in CVODE's own work, "
+                 f"{t['points']:.2f} s at the {w['points']:,} points visited")
+    return line
 
 
 def describe(m: dict) -> str:

@@ -96,7 +96,11 @@ typedef struct {
 
 /* the work counted over the whole run (CVodeReInit sets CVODE's own counters back to zero) */
 enum { ST_STEPS, ST_RHS, ST_RHS_LS, ST_ERR_FAILS, ST_CONV_FAILS, ST_NL_ITERS, ST_LIN_ITERS, ST_G_EVALS,
-       ST_RESTARTS, ST_STATE_EVENTS, ST_EVENTS, ST_STEP_EVENTS, ST_POINTS, ST_COUNT };
+       ST_RESTARTS, ST_STATE_EVENTS, ST_EVENTS, ST_STEP_EVENTS, ST_POINTS,
+       /* where the time went, in nanoseconds: the FMUs asked for right-hand sides and event indicators (inside
+        * CVODE's steps), CVODE's own work in its steps (the rest of them), the visited points (the interpolation,
+        * the FMUs settled there and the plan's communication, events included) */
+       ST_MODEL_NS, ST_SOLVER_NS, ST_POINTS_NS, ST_COUNT };
 
 /* what stopped a block beyond loop.c's reasons (Loop.fail_kind) */
 enum { SOLVER_FAILED = 20, DERIVS_NOT_FINITE = 21, EVENT_ROWS = 22 };
@@ -179,7 +183,10 @@ static int cv_rhs(sunrealtype t, N_Vector y, N_Vector ydot, void* data) {
     Me* me = L->me;
     me->Zs = c->sun->N_VGetArrayPointer(y);
     me->K = c->sun->N_VGetArrayPointer(ydot);
-    if (run_extra(L, c->rhs, t) != DONE) {
+    const int64_t t0 = now_ns();
+    const int rc = run_extra(L, c->rhs, t);
+    c->stats[ST_MODEL_NS] += now_ns() - t0;
+    if (rc != DONE) {
         c->fail_t = t;
         return -1; /* unrecoverable: the FMU's failure is in Loop.fail_* */
     }
@@ -199,6 +206,7 @@ static int cv_roots(sunrealtype t, N_Vector y, sunrealtype* gout, void* data) {
     Cv* c = (Cv*)data;
     Loop* L = c->L;
     L->me->Zs = c->sun->N_VGetArrayPointer(y);
+    const int64_t t0 = now_ns();
     if (run_extra(L, c->roots, t) != DONE) {
         c->fail_t = t;
         return -1;
@@ -215,6 +223,7 @@ static int cv_roots(sunrealtype t, N_Vector y, sunrealtype* gout, void* data) {
             return -1;
         }
     }
+    c->stats[ST_MODEL_NS] += now_ns() - t0;
     return 0;
 }
 
@@ -512,7 +521,9 @@ static int advance(Cv* c, Loop* L, double tk, int* stopped) {
         if (c->nan_steps >= NAN_STEPS) return solver_failed(c, L, -10, c->tn);
         double tret = c->tn;
         c->nan_seen = 0;
+        const int64_t t0 = now_ns(), model0 = c->stats[ST_MODEL_NS];
         int flag = s->CVode(c->mem, c->tstop, c->y, &tret, CV_ONE_STEP);
+        c->stats[ST_SOLVER_NS] += now_ns() - t0 - (c->stats[ST_MODEL_NS] - model0);
         if (flag < 0) return solver_failed(c, L, flag, tret);
         if (flag == CV_ROOT_RETURN) { /* found inside the step just taken: the step's end stays where it is */
             if (s->CVodeGetRootInfo(c->mem, c->root_info) != 0 || s->CVodeGetCurrentTime(c->mem, &c->tn) != 0)
@@ -530,9 +541,8 @@ static int advance(Cv* c, Loop* L, double tk, int* stopped) {
  * where mask[k - k0], the watched slots into the next row of `rows`. Returns the number of points done; Loop.fail_kind
  * tells why a block ended early (EVENT_ROWS: an event's two rows are in event_rows, call again from the point
  * returned). */
-CDL_EXPORT int64_t cdl_cvode_block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uint8_t* visit,
-                                   const uint8_t* mask, double* rows) {
-    CURRENT = c;
+static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uint8_t* visit, const uint8_t* mask,
+                     double* rows) {
     c->L = L;
     c->h = h;
     L->fail_kind = DONE;
@@ -592,6 +602,16 @@ CDL_EXPORT int64_t cdl_cvode_block(Loop* L, Cv* c, int64_t k0, int64_t k1, doubl
         if (L->stop && k < L->steps && stop_after(L, k)) return k - k0 + 1;
     }
     return k1 - k0;
+}
+
+CDL_EXPORT int64_t cdl_cvode_block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uint8_t* visit,
+                                   const uint8_t* mask, double* rows) {
+    CURRENT = c;
+    const int64_t t0 = now_ns(), inside0 = c->stats[ST_MODEL_NS] + c->stats[ST_SOLVER_NS];
+    const int64_t done = block(L, c, k0, k1, h, visit, mask, rows);
+    /* the block's time outside CVODE's steps: its points' */
+    c->stats[ST_POINTS_NS] += now_ns() - t0 - (c->stats[ST_MODEL_NS] + c->stats[ST_SOLVER_NS] - inside0);
+    return done;
 }
 
 /* The layout version of `Cv` and `Sun`, checked by the master before the first block (with loop.c's). */

@@ -66,10 +66,15 @@ DEFAULT_MAX_STEPS = 20000
 #: the work counted over a run, in the order of cvode.c's ST_*: steps, right-hand sides (CVODE's own, then the
 #: linear solver's difference quotients), error test failures, nonlinear convergence failures, nonlinear and linear
 #: iterations, event indicator evaluations, restarts, state events, event communications, step events requested,
-#: points visited
+#: points visited; then where the time went (nanoseconds, :data:`TIMES`)
 WORK = ("steps", "rhs", "rhs_linear_solver", "error_test_failures", "convergence_failures", "nonlinear_iterations",
         "linear_iterations", "indicator_evaluations", "restarts", "state_events", "events", "step_events",
-        "points")
+        "points", "model_ns", "solver_ns", "points_ns")
+#: the run's time in the compiled loop, split (the work summary's ``time_s``, seconds): ``model``, the FMUs asked
+#: for right-hand sides and event indicators inside CVODE's steps; ``solver``, the rest of CVODE's steps (its
+#: vectors, norms, error tests); ``points``, the visited points (CVODE's interpolation there, the FMUs settled at the
+#: point, the plan's communication with its events, the rows captured)
+TIMES = ("model", "solver", "points")
 
 #: cvode.c's Loop.fail_kind beyond loop.c's
 _SOLVER_FAILED, _DERIVS_NOT_FINITE, _EVENT_ROWS = 20, 21, 22
@@ -331,10 +336,12 @@ class ModelExchangeCVODE(ModelExchangeRK4):
             self._loop.apply_restore()
 
     def work_summary(self) -> dict:
-        """The run's work by name (WORK), with the method and tolerances."""
+        """The run's work by name (WORK), with the method and tolerances, and where its time went (``time_s``:
+        :data:`TIMES`, seconds; a resumed run's includes the time before its checkpoint)."""
         w = dict(zip(WORK, (int(x) for x in self._work_now())))
+        times = {name: w.pop(f"{name}_ns") * 1e-9 for name in TIMES}
         return {"integrator": "cvode", "method": self.method, "rtol": self.rtol, "atol": self.atol,
-                "units": self.units, **w}
+                "units": self.units, **w, "time_s": times}
 
     def compiled_loop(self, observers: Sequence, loop: str = "compiled") -> "CvodeLoop":
         """The executor of this algorithm: its own compiled loop (cvode.c)."""

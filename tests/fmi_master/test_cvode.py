@@ -63,6 +63,22 @@ def test_cvode_is_the_monolithic_engine_within_its_tolerance(runs):
     assert me["integrator"] == "cvode" and me["rtol"] == 1e-8 and me["atol"] == 1e-10
 
 
+def test_the_work_says_where_the_time_went(runs):
+    """Each phase's work splits its time in the compiled loop: the FMUs' right-hand sides, CVODE's own work and the
+    points visited, each measured (positive), together within the run's wall time; the summary line names them."""
+    m = _metrics(runs["cvode"])
+    total = 0.0
+    for phase in ("learning", "experience"):
+        t = m[phase]["work"]["time_s"]
+        assert sorted(t) == ["model", "points", "solver"] and all(v > 0 for v in t.values()), t
+        total += sum(t.values())
+    assert total < m["wall_time_s"]
+    from orchestrator.runner import work_line
+
+    line = work_line(m["learning"]["work"])  # the run's summary line
+    assert "s in the FMUs' right-hand sides" in line and "s at the 2,001 points visited" in line, line
+
+
 def test_runs_are_deterministic_and_fmi3_is_fmi2(runs):
     for other in ("again", "fmi3"):
         for f in ("learning.csv", "experience.csv", "weights.npz"):

@@ -66,9 +66,17 @@ def kill_and_resume(out: Path, args, kills: int, rng: random.Random, during: boo
         return err
 
 
+def _without_times(d):
+    """A metrics.json's dict without CVODE's time split (``work.time_s``: measured times, as its wall time is)."""
+    if isinstance(d, dict):
+        return {k: _without_times(v) for k, v in d.items() if k != "time_s"}
+    return d
+
+
 def assert_same_run(ref: Path, out: Path, ignore=("wall_time_s",)) -> None:
     """The files of two runs as the issue says: CSV byte for byte, Parquet the same values in the same order,
-    weights.npz bit for bit, metrics.json the same but its wall time (and what ``ignore`` names)."""
+    weights.npz bit for bit, metrics.json the same but its wall time and CVODE's time split (and what ``ignore``
+    names)."""
     import pyarrow.dataset as ds
 
     names = sorted(p.name for p in ref.iterdir())
@@ -76,7 +84,7 @@ def assert_same_run(ref: Path, out: Path, ignore=("wall_time_s",)) -> None:
     for name in names:
         a, b = ref / name, out / name
         if name == "metrics.json":
-            ma, mb = json.loads(a.read_text()), json.loads(b.read_text())
+            ma, mb = _without_times(json.loads(a.read_text())), _without_times(json.loads(b.read_text()))
             for key in ignore:
                 ma.pop(key, None)
                 mb.pop(key, None)
