@@ -2,7 +2,8 @@
 runs of the CLI interleaved in one invocation.
 
     python benchmarks/cvode.py paper [--rounds R] [--json FILE]
-    python benchmarks/cvode.py fleet [--vehicles 1024] [--t-learn 5] [--rounds R] [--rtol 1e-8] [--json FILE]
+    python benchmarks/cvode.py fleet [--vehicles 1024] [--t-learn 5] [--rounds R] [--rtol 1e-8] [--atol A]
+                                     [--json FILE]
     python benchmarks/cvode.py precision [--vehicles 1024] [--t-learn 5] [--rounds R] [--plot FILE] [--json FILE]
     python benchmarks/cvode.py norm [--vehicles 256] [--t-learn 5] [--rounds R]
     python benchmarks/cvode.py replot --json FILE --plot FILE
@@ -19,10 +20,11 @@ observers and writers) and its *floor*: the run's time outside CVODE's steps aga
 an integration costing nothing would reach (``fleet`` prints the same).
 
 ``fleet``: ``cdl-cosim run fleet --vehicles N --t-learn T --window T/2 --t-exp 0`` the same way (RK4 and CVODE at
-``--rtol``), and the accuracy of both against a reference, the monolithic engine at a quarter of the step (RK4's
-error there is 256 times RK4's at the step; the largest relative error over vehicles of the final weights, W_final:
-states at one time, whatever the grid); the target at 1,024 vehicles: at most 0.5x RK4's wall time at the same
-accuracy. ``--refs DIR`` keeps the references and reuses them in later invocations (``precision`` too).
+``--rtol`` and ``--atol``, by default rtol / 100 as in ``precision``), and the accuracy of both against a reference,
+the monolithic engine at a quarter of the step (RK4's error there is 256 times RK4's at the step; the largest relative
+error over vehicles of the final weights, W_final: states at one time, whatever the grid); the target at 1,024
+vehicles: at most 0.5x RK4's wall time at the same accuracy. ``--refs DIR`` keeps the references and reuses them in
+later invocations (``precision`` too).
 
 ``precision``: the work-precision figure: error (W_final against the reference, as ``fleet``: the monolithic engine at
 1/8 ms for the paper, 1/4 ms for the fleet) against wall time, for RK4 at steps of 4, 2, 1 and 0.5 ms (the fleet: 2,
@@ -188,7 +190,8 @@ def paper(a) -> dict:
 
 def fleet(a) -> dict:
     base = ("fleet", "--vehicles", a.vehicles, "--t-learn", a.t_learn, "--window", a.t_learn / 2, "--t-exp", 0)
-    sides = {"rk4": ME, "cvode": (*ME, "--integrator", "cvode", "--rtol", a.rtol)}
+    atol = a.atol if a.atol is not None else a.rtol / 100  # as the work-precision figure's
+    sides = {"rk4": ME, "cvode": (*ME, "--integrator", "cvode", "--rtol", a.rtol, "--atol", atol)}
     with tempfile.TemporaryDirectory(prefix="cdl_cvode_fleet_") as tmp:
         out = {k: Path(tmp) / k for k in sides}
         ref, ref_dir = reference(a, base, 1e-3 / 4, Path(tmp) / "ref")
@@ -201,7 +204,8 @@ def fleet(a) -> dict:
         acc = {k: gaps(rounds[-1][k], ref, out[k], ref_dir)["W_final"] for k in sides}
     walls = {k: best(rounds, k) for k in sides}
     cpus = {k: best(rounds, k, "cpu_s") for k in sides}
-    res = {"load": uptime(), "vehicles": a.vehicles, "t_learn": a.t_learn, "rtol": a.rtol, "wall_s": walls,
+    res = {"load": uptime(), "vehicles": a.vehicles, "t_learn": a.t_learn, "rtol": a.rtol, "atol": atol,
+           "wall_s": walls,
            "cpu_s": cpus, "rounds": [{k: (r[k]["wall_time_s"], r[k]["cpu_s"]) for k in sides} for r in rounds],
            "rhs": {k: rhs(rounds[-1][k]) for k in sides}, "W_final_error": acc,
            "work": rounds[-1]["cvode"]["learning"]["work"]}
@@ -332,6 +336,7 @@ def main() -> int:
     ap.add_argument("--vehicles", type=int, default=1024)
     ap.add_argument("--t-learn", type=float, default=5.0)
     ap.add_argument("--rtol", type=float, default=1e-8)
+    ap.add_argument("--atol", type=float, help="fleet: CVODE's atol (default rtol / 100, as precision's)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path)
     ap.add_argument("--only", choices=("paper", "fleet"), help="precision: one of its two cases")
