@@ -118,6 +118,8 @@ typedef struct {
     int64_t rhs[2], settle[2], evaluate[2], roots[2]; /* programs: (first op, number of ops) in Loop.ops */
     const get_derivs_fn* get_states;     /* per instance: fmi2GetContinuousStates (after an event) */
     const get_derivs_fn* get_indicators; /* per instance: fmi2GetEventIndicators */
+    const int64_t* states_site;          /* per instance: the breadcrumb's code of each (crash.h's CdlCrumb.call): */
+    const int64_t* indicators_site;      /* CVODE calls them directly, not as an op of the plan */
     const int64_t* x_first;              /* per instance: its first state in Z, and how many */
     const int64_t* x_count;
     const int64_t* g_first;              /* per instance: its first event indicator, and how many */
@@ -213,7 +215,10 @@ static int cv_roots(sunrealtype t, N_Vector y, sunrealtype* gout, void* data) {
     }
     for (int64_t i = 0; i < L->n_instances; i++) {
         if (!c->g_count[i]) continue;
+        L->crumb->op = NULL; /* a crash in the call below is named by its code */
+        L->crumb->call = c->indicators_site[i];
         int status = c->get_indicators[i](L->components[i], gout + c->g_first[i], (size_t)c->g_count[i]);
+        L->crumb->call = 0;
         if (FAILED(status)) {
             L->fail_kind = FMI_FAILED;
             L->fail_op = -1; /* fmi2GetEventIndicators: named by the master */
@@ -404,7 +409,10 @@ static int cv_init(Cv* c, Loop* L) {
 static int read_states(Cv* c, Loop* L) {
     for (int64_t i = 0; i < L->n_instances; i++) {
         if (!c->x_count[i]) continue;
+        L->crumb->op = NULL;
+        L->crumb->call = c->states_site[i];
         int status = c->get_states[i](L->components[i], c->Z + c->x_first[i], (size_t)c->x_count[i]);
+        L->crumb->call = 0;
         if (FAILED(status)) {
             L->fail_kind = FMI_FAILED;
             L->fail_op = -2; /* fmi2GetContinuousStates */

@@ -43,7 +43,7 @@ import numpy as np
 
 from cdl_fmu.toolchain import cache_root, find_compiler
 
-from . import compiled
+from . import compiled, crash
 from .compiled import _PY_RAISED, _REMOTE_FAILED, _STOPPED, Block, CompiledLoop
 from .errors import BadInput, FmuCallError, RunAborted
 from .master import Op, Plan, Wiring
@@ -120,7 +120,8 @@ class _Cv(ctypes.Structure):
     _fields_ = [("sun", _P), ("lmm", _I64), ("rtol", _D), ("atol", _D), ("max_steps", _I64), ("max_order", _I64),
                 ("fused", _I64), ("t_end", _D),
                 ("nx", _I64), ("Z", _P), ("rhs", _I64 * 2), ("settle", _I64 * 2), ("evaluate", _I64 * 2),
-                ("roots", _I64 * 2), ("get_states", _P), ("get_indicators", _P), ("x_first", _P), ("x_count", _P),
+                ("roots", _I64 * 2), ("get_states", _P), ("get_indicators", _P), ("states_site", _P),
+                ("indicators_site", _P), ("x_first", _P), ("x_count", _P),
                 ("g_first", _P), ("g_count", _P), ("ng", _I64), ("seg_first", _P), ("seg_nx", _P), ("seg_m", _P),
                 ("seg_u0", _P), ("n_segments", _I64), ("n_units", _I64), ("unit_inv", _P), ("unit_acc", _P),
                 ("restart_k", _P), ("n_restart", _I64), ("capture_events", _I64), ("ctx", _P), ("mem", _P),
@@ -419,6 +420,11 @@ class CvodeLoop(CompiledLoop):
             return np.repeat(np.array(ptrs, dtype=np.uint64), sizes) if n else np.zeros(1, dtype=np.uint64)
 
         self._get_states, self._get_indicators = table("get_states"), table("indicators")
+        # the breadcrumb's code of those two calls on each instance (crash.py), for a crash inside one of them
+        insts = [i for g in self.groups for i in members[g]]
+        self._states_site, self._indicators_site = (
+            np.array([crash.site(i.cid, i.POINTERS[role]) if i.POINTERS.get(role) else 0 for i in insts] or [0],
+                     dtype=np.int64) for role in ("get_states", "indicators"))
         if self._ng and not self._get_indicators[a.indicators > 0].all():
             raise BadInput("an FMU declares event indicators but exports no GetEventIndicators")
         if not self._get_states[self._x_count[:n] > 0].all():
@@ -433,6 +439,7 @@ class CvodeLoop(CompiledLoop):
         for name, (start, count) in zip(("rhs", "settle", "evaluate", "roots"), self.programs[2:6]):
             getattr(c, name)[0], getattr(c, name)[1] = start, count
         c.get_states, c.get_indicators = self._get_states.ctypes.data, self._get_indicators.ctypes.data
+        c.states_site, c.indicators_site = self._states_site.ctypes.data, self._indicators_site.ctypes.data
         c.x_first, c.x_count = x_first.ctypes.data, x_count.ctypes.data
         c.g_first, c.g_count, c.ng = self._g_first.ctypes.data, g_count.ctypes.data, self._ng
         c.seg_first, c.seg_nx, c.seg_m, c.seg_u0 = (s.ctypes.data for s in self._seg)

@@ -3,7 +3,8 @@
  * tests/orchestrator/test_crash.py: compiled with the FMI layer in place of plant.c. Without CDL_TEST_CRASH it is the
  * plant; with CDL_TEST_CRASH=KIND[:INSTANCE][@T|@init] its instances (or only INSTANCE) crash in their step
  * (co-simulation) or their derivatives (model exchange) from t = T s on (0.05 s when not given), or, with @init,
- * when they leave initialization. KIND:
+ * when they leave initialization; with /states after T, in fmi2GetContinuousStates (model exchange: what CVODE calls
+ * at its first point and at every restart) instead. KIND:
  *
  *   segv   a write through a NULL pointer (SIGSEGV)
  *   bus    a write into a file mapping that was truncated under it (SIGBUS)
@@ -61,10 +62,12 @@ static void crash_now(const char* kind) {
     }
 }
 
-/* whether this instance crashes now (at_init: it leaves initialization; else it steps or is integrated at time t) */
-static const char* crashing(const NativeInst* n, int at_init, double t) {
+/* whether this instance crashes now (at_init: it leaves initialization; else it steps or is integrated at time t,
+ * or with states, its states are read) */
+static const char* crashing(const NativeInst* n, int at_init, double t, int states) {
     const char* spec = getenv("CDL_TEST_CRASH");
     if (!spec || !*spec) return NULL;
+    if ((strstr(spec, "/states") != NULL) != states) return NULL;
     const char* at = strchr(spec, '@');
     int init = at != NULL && strcmp(at, "@init") == 0;
     if (init != at_init) return NULL;
@@ -78,24 +81,30 @@ static const char* crashing(const NativeInst* n, int at_init, double t) {
 }
 
 static int crash_init(NativeInst* n, int fresh, char* err, size_t errn) {
-    const char* kind = fresh ? crashing(n, 1, 0.0) : NULL;
+    const char* kind = fresh ? crashing(n, 1, 0.0, 0) : NULL;
     if (kind) crash_now(kind);
     return plant_init(n, fresh, err, errn);
 }
 
 static int crash_step(NativeInst* n, double t, double h, char* err, size_t errn) {
-    const char* kind = crashing(n, 0, t);
+    const char* kind = crashing(n, 0, t, 0);
     if (kind) crash_now(kind);
     return plant_step(n, t, h, err, errn);
 }
 
 static void crash_derivatives(NativeInst* n, double* dz) {
-    const char* kind = crashing(n, 0, *n->time);
+    const char* kind = crashing(n, 0, *n->time, 0);
     if (kind) crash_now(kind);
     plant_derivatives(n, dz);
 }
 
-static const NativeMe CRASH_ME = {5, "der(x)", plant_get_states, plant_set_states, crash_derivatives, 0, NULL, NULL,
+static void crash_get_states(const NativeInst* n, double* z) {
+    const char* kind = crashing(n, 0, *n->time, 1);
+    if (kind) crash_now(kind);
+    plant_get_states(n, z);
+}
+
+static const NativeMe CRASH_ME = {5, "der(x)", crash_get_states, plant_set_states, crash_derivatives, 0, NULL, NULL,
                                   NULL};
 
 const NativeModel NATIVE_UNICYCLE_PLANT = {"UnicyclePlant", DOUBLES(PlantState), DOUBLES(PlantAux), PLANT_VARS,

@@ -127,6 +127,17 @@ def test_every_loop_fmi_version_and_interface_name_the_call(tmp_path, crash_fmus
     _assert_nothing_half_written(out)
 
 
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_cvode_names_the_calls_it_makes_itself(tmp_path, crash_fmus, fmi):
+    """CVODE reads the FMUs' states itself (not through an op of the plan) where it restarts: at the W_bar window's
+    start, a time event (0.5 s). A crash there names that call, not the op before it."""
+    fmus = f'flavour = "native"\nfmi_version = {fmi}\ninterface_type = "me"\n'
+    r, out = _run(tmp_path, crash_fmus[fmi], "segv:plant_2@0.1/states", "--integrator", "cvode", fmus=fmus)
+    function = {2: "fmi2GetContinuousStates", 3: "fmi3GetContinuousStates"}[fmi]
+    _assert_crashed(r, _the_line(crash_fmus[fmi], signal.SIGSEGV, function, "plant_2", "0.5"), signal.SIGSEGV)
+    _assert_nothing_half_written(out)
+
+
 def test_a_crash_while_the_instances_are_set_up_names_that_call(tmp_path, crash_fmus):
     r, out = _run(tmp_path, crash_fmus[2], "abort@init")
     line = _the_line(crash_fmus[2], signal.SIGABRT, "fmi2ExitInitializationMode", "plant_1", "0")
