@@ -3,7 +3,7 @@ runs of the CLI interleaved in one invocation.
 
     python benchmarks/cvode.py paper [--rounds R] [--json FILE]
     python benchmarks/cvode.py fleet [--vehicles 1024] [--t-learn 5] [--rounds R] [--rtol 1e-8] [--atol A]
-                                     [--json FILE]
+                                     [--window W] [--no-reference] [--json FILE]
     python benchmarks/cvode.py precision [--vehicles 1024] [--t-learn 5] [--rounds R] [--plot FILE] [--json FILE]
     python benchmarks/cvode.py norm [--vehicles 256] [--t-learn 5] [--rounds R]
     python benchmarks/cvode.py replot --json FILE --plot FILE
@@ -24,7 +24,9 @@ an integration costing nothing would reach (``fleet`` prints the same).
 the monolithic engine at a quarter of the step (RK4's error there is 256 times RK4's at the step; the largest relative
 error over vehicles of the final weights, W_final: states at one time, whatever the grid); the target at 1,024
 vehicles: at most 0.5x RK4's wall time at the same accuracy. ``--refs DIR`` keeps the references and reuses them in
-later invocations (``precision`` too).
+later invocations (``precision`` too); ``--no-reference`` measures the times only (a long phase, whose reference
+would take hours); ``--window`` sets the W_bar window (default T/2; the tracking RMS is over a phase's last 20 s
+whatever it is).
 
 ``precision``: the work-precision figure: error (W_final against the reference, as ``fleet``: the monolithic engine at
 1/8 ms for the paper, 1/4 ms for the fleet) against wall time, for RK4 at steps of 4, 2, 1 and 0.5 ms (the fleet: 2,
@@ -44,6 +46,7 @@ printed with the figures: a shared machine's slow spells otherwise decide a rati
 """
 import argparse
 import json
+import math
 import os
 import resource
 import subprocess
@@ -189,27 +192,30 @@ def paper(a) -> dict:
 
 
 def fleet(a) -> dict:
-    base = ("fleet", "--vehicles", a.vehicles, "--t-learn", a.t_learn, "--window", a.t_learn / 2, "--t-exp", 0)
+    window = a.window if a.window is not None else a.t_learn / 2
+    base = ("fleet", "--vehicles", a.vehicles, "--t-learn", a.t_learn, "--window", window, "--t-exp", 0)
     atol = a.atol if a.atol is not None else a.rtol / 100  # as the work-precision figure's
     sides = {"rk4": ME, "cvode": (*ME, "--integrator", "cvode", "--rtol", a.rtol, "--atol", atol)}
     with tempfile.TemporaryDirectory(prefix="cdl_cvode_fleet_") as tmp:
         out = {k: Path(tmp) / k for k in sides}
-        ref, ref_dir = reference(a, base, 1e-3 / 4, Path(tmp) / "ref")
+        ref, ref_dir = reference(a, base, 1e-3 / 4, Path(tmp) / "ref") if a.reference else (None, None)
         rounds = []
         for r in range(a.rounds):
             got = {k: run(*base, *args, "--out", out[k]) for k, args in sides.items()}
             rounds.append(got)
             print(f"  round {r + 1}: cvode / rk4 {got['cvode']['wall_time_s'] / got['rk4']['wall_time_s']:.2f}x",
                   flush=True)
-        acc = {k: gaps(rounds[-1][k], ref, out[k], ref_dir)["W_final"] for k in sides}
+        acc = {k: gaps(rounds[-1][k], ref, out[k], ref_dir)["W_final"] if ref else math.nan for k in sides}
     walls = {k: best(rounds, k) for k in sides}
     cpus = {k: best(rounds, k, "cpu_s") for k in sides}
-    res = {"load": uptime(), "vehicles": a.vehicles, "t_learn": a.t_learn, "rtol": a.rtol, "atol": atol,
+    res = {"load": uptime(), "vehicles": a.vehicles, "t_learn": a.t_learn, "window": window, "rtol": a.rtol,
+           "atol": atol,
            "wall_s": walls,
            "cpu_s": cpus, "rounds": [{k: (r[k]["wall_time_s"], r[k]["cpu_s"]) for k in sides} for r in rounds],
            "rhs": {k: rhs(rounds[-1][k]) for k in sides}, "W_final_error": acc,
            "work": rounds[-1]["cvode"]["learning"]["work"]}
-    print(f"\n{a.vehicles} vehicles, {a.t_learn:g} s of learning, fastest of {a.rounds} ({res['load']}):")
+    print(f"\n{a.vehicles} vehicles, {a.t_learn:g} s of learning (W_bar window {window:g} s), fastest of {a.rounds} "
+          f"({res['load']}):")
     for k in sides:
         print(f"  {k:6s} {walls[k]:7.2f} s ({walls[k] / walls['rk4']:.2f}x rk4; process CPU {cpus[k]:.2f} s, "
               f"{cpus[k] / cpus['rk4']:.2f}x), right-hand sides {res['rhs'][k]:,} "
@@ -337,6 +343,9 @@ def main() -> int:
     ap.add_argument("--t-learn", type=float, default=5.0)
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--atol", type=float, help="fleet: CVODE's atol (default rtol / 100, as precision's)")
+    ap.add_argument("--window", type=float, help="fleet: the W_bar window (default half the learning phase)")
+    ap.add_argument("--no-reference", dest="reference", action="store_false",
+                    help="fleet: the times only, no monolithic reference (long phases: its 1/4 ms takes hours)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path)
     ap.add_argument("--only", choices=("paper", "fleet"), help="precision: one of its two cases")
