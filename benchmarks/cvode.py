@@ -219,11 +219,12 @@ def fleet(a) -> dict:
     for k in sides:
         print(f"  {k:6s} {walls[k]:7.2f} s ({walls[k] / walls['rk4']:.2f}x rk4; process CPU {cpus[k]:.2f} s, "
               f"{cpus[k] / cpus['rk4']:.2f}x), right-hand sides {res['rhs'][k]:,} "
-              f"({res['rhs'][k] / res['rhs']['rk4']:.3f}x), W_final {acc[k]:.1e} relative from the monolithic engine "
-              f"at 1/4 ms")
+              f"({res['rhs'][k] / res['rhs']['rk4']:.3f}x), "
+              + (f"W_final {acc[k]:.1e} relative from the monolithic engine at 1/4 ms" if ref else
+                 "accuracy not measured (--no-reference)"))
     res["split"] = print_split(fastest(rounds, "cvode"), walls["rk4"])
-    print(f"target: {walls['cvode'] / walls['rk4']:.2f}x rk4's wall time (<= 0.5) at {acc['cvode']:.1e} against "
-          f"rk4's {acc['rk4']:.1e}")
+    print(f"target: {walls['cvode'] / walls['rk4']:.2f}x rk4's wall time (<= 0.5)"
+          + (f" at {acc['cvode']:.1e} against rk4's {acc['rk4']:.1e}" if ref else " (accuracy not measured)"))
     return res
 
 

@@ -74,6 +74,14 @@ def faulty_scenario(tmp_path, extra="", t_learn=1.0):
     return f
 
 
+def without_times(d):
+    """A metrics.json's dict without CVODE's time split (``work.time_s``, per phase: measured times, as
+    ``wall_time_s`` is): what two runs of one scenario must agree on."""
+    if isinstance(d, dict):
+        return {k: without_times(v) for k, v in d.items() if k != "time_s"}
+    return d
+
+
 def cli(*args, cwd=None, timeout=300):
     """``python -m orchestrator ARGS`` in a fresh process, its output captured."""
     env = dict(os.environ)

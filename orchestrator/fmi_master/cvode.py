@@ -331,7 +331,9 @@ class ModelExchangeCVODE(ModelExchangeRK4):
         """Continue from a snapshot (after the FMUs' states and the bus are restored): CVODE restarts at its time
         from its states (bit for bit the uninterrupted run at an announced restart point)."""
         super().restore(d)
-        self.work[:] = d["work"]
+        work = np.asarray(d["work"], dtype=np.int64)  # a checkpoint of a build that counted less: the rest from 0
+        self.work[:] = 0
+        self.work[:min(len(work), len(self.work))] = work[:len(self.work)]
         self._restored = {"t": float(d["t"][0])}
         if self._loop is not None:
             self._loop.apply_restore()

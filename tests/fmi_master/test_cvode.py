@@ -341,6 +341,28 @@ def test_a_run_restored_at_a_quiet_point_is_the_uninterrupted_run(fleet, name):
             assert algo.work_summary()["restarts"] == 2  # at k and at the W_bar window's start
 
 
+def test_a_checkpoint_that_counted_less_work_restores(fleet):
+    """A snapshot of a build whose work had fewer counters (no time split) restores: its counters as they were, the
+    missing ones from 0, and the run goes on to the same bits."""
+    structure, models = fleet
+    h, K, k = 1e-3, 400, 137
+    with Execution(structure, models, "me") as ex:
+        ex.run(_algorithm(ex, "cvode", [k]), K, h, [])
+        uninterrupted = ex.bus.copy()
+    with Execution(structure, models, "me") as ex:
+        algo = _algorithm(ex, "cvode", [k])
+        ex.run(algo, k, h, [])
+        fmus, bus, snap = _saved(ex, algo)
+        counted = snap["work"][:13].copy()
+    snap["work"] = counted  # steps .. points, as the build before the time split counted
+    with Execution(structure, models, "me") as ex:
+        algo = _algorithm(ex, "cvode", [k])
+        algo.restore(snap)
+        assert np.array_equal(algo.work[:13], counted) and not algo.work[13:].any()
+        _resumed(ex, algo, (fmus, bus, snap), k, K, h)
+        assert np.array_equal(ex.bus, uninterrupted)
+
+
 def test_cvode_restored_elsewhere_restarts_there_within_its_tolerance(fleet):
     """Restored at a point that was not announced, CVODE restarts there: not the uninterrupted run's bits, but
     within its tolerance of them (rtol 1e-8: measured 8.9e-9 relative at worst)."""

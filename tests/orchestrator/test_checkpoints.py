@@ -1,9 +1,10 @@
 """Long runs that survive anything, tried as a user would with the real CLI: runs killed with -9 at random moments
 (during checkpoints too, several times in one run) and resumed until they finish give the uninterrupted run's files
-(CSV byte for byte, Parquet the same values in the same order, weights.npz bit for bit, metrics.json but its wall
-time) for the loops, stepping algorithms, interfaces, FMI versions, flavours, a fleet with sensors, the ablation and
-a Parquet fleet; SIGTERM, SIGUSR1 and SIGINT stop within seconds at a resumable checkpoint; corrupt, torn and
-mismatched checkpoints; an FMU that cannot serialise its state; a sweep's point resumed."""
+(CSV byte for byte, Parquet the same values in the same order, weights.npz bit for bit, metrics.json but its measured
+times: wall_time_s, CVODE's time_s) for the loops, stepping algorithms, interfaces, FMI versions, flavours, a fleet
+with sensors, the ablation and a Parquet fleet; SIGTERM, SIGUSR1 and SIGINT stop within seconds at a resumable
+checkpoint; corrupt, torn and mismatched checkpoints; an FMU that cannot serialise its state; a sweep's point
+resumed."""
 import json
 import random
 import signal
@@ -15,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ..helpers import GOOD, assert_cli_error, cli, unserialisable_fmu
+from ..helpers import GOOD, assert_cli_error, cli, unserialisable_fmu, without_times
 
 pytestmark = pytest.mark.integration
 
@@ -66,13 +67,6 @@ def kill_and_resume(out: Path, args, kills: int, rng: random.Random, during: boo
         return err
 
 
-def _without_times(d):
-    """A metrics.json's dict without CVODE's time split (``work.time_s``: measured times, as its wall time is)."""
-    if isinstance(d, dict):
-        return {k: _without_times(v) for k, v in d.items() if k != "time_s"}
-    return d
-
-
 def assert_same_run(ref: Path, out: Path, ignore=("wall_time_s",)) -> None:
     """The files of two runs as the issue says: CSV byte for byte, Parquet the same values in the same order,
     weights.npz bit for bit, metrics.json the same but its wall time and CVODE's time split (and what ``ignore``
@@ -84,7 +78,7 @@ def assert_same_run(ref: Path, out: Path, ignore=("wall_time_s",)) -> None:
     for name in names:
         a, b = ref / name, out / name
         if name == "metrics.json":
-            ma, mb = _without_times(json.loads(a.read_text())), _without_times(json.loads(b.read_text()))
+            ma, mb = without_times(json.loads(a.read_text())), without_times(json.loads(b.read_text()))
             for key in ignore:
                 ma.pop(key, None)
                 mb.pop(key, None)

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from ..helpers import assert_bad, cli
+from ..helpers import assert_bad, cli, without_times
 
 pytestmark = pytest.mark.integration
 SHORT = ["--t-learn", "3", "--window", "1.5", "--t-exp", "1", "--quiet", "--no-figures"]
@@ -23,8 +23,8 @@ def _same(a, b):
         assert filecmp.cmp(f, b / f.name, shallow=False), f.name
     ma, mb = (json.loads((d / "metrics.json").read_text()) for d in (a, b))
     assert all(k in ma and k in mb for k in KIND)
-    assert {k: v for k, v in ma.items() if "time" not in k and k not in KIND} == \
-        {k: v for k, v in mb.items() if "time" not in k and k not in KIND}
+    assert {k: v for k, v in without_times(ma).items() if "time" not in k and k not in KIND} == \
+        {k: v for k, v in without_times(mb).items() if "time" not in k and k not in KIND}
 
 
 @pytest.mark.long
