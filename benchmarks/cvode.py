@@ -5,7 +5,7 @@ runs of the CLI interleaved in one invocation.
     python benchmarks/cvode.py fleet [--vehicles 1024] [--t-learn 5] [--rounds R] [--rtol 1e-8] [--atol A]
                                      [--window W] [--no-reference] [--json FILE]
     python benchmarks/cvode.py precision [--vehicles 1024] [--t-learn 5] [--rounds R] [--plot FILE] [--json FILE]
-    python benchmarks/cvode.py norm [--vehicles 256] [--t-learn 5] [--rounds R]
+    python benchmarks/cvode.py norm [--vehicles 256] [--t-learn 5] [--rounds R] [--max-order Q]
     python benchmarks/cvode.py replot --json FILE --plot FILE
 
 ``paper``: ``cdl-cosim run paper --flavour native --interface-type me`` with ``--integrator rk4`` (the default),
@@ -39,7 +39,8 @@ of the two).
 this process (no observer, through the master's API) by RK4, by CVODE (Adams) with its norm per vehicle
 (``units="member"``, what ``--integrator cvode`` runs) and with CVODE's own norm, an RMS over every state
 (``units="all"``: one vehicle's error diluted by the fleet's size), and by CVODE's BDF with the norm per vehicle, R
-rounds interleaved, CPU and wall time, steps and right-hand sides (BDF's: with GMRES' difference quotients).
+rounds interleaved, CPU and wall time, steps and right-hand sides (BDF's: with GMRES' difference quotients);
+``--max-order Q`` caps CVODE's order (what a lower order saves or costs on a fleet's kinks).
 
 Every run's own ``wall_time_s`` (set-up and stepping, not Python's start) is the time; the machine's load (uptime) is
 printed with the figures: a shared machine's slow spells otherwise decide a ratio.
@@ -209,9 +210,8 @@ def fleet(a) -> dict:
     walls = {k: best(rounds, k) for k in sides}
     cpus = {k: best(rounds, k, "cpu_s") for k in sides}
     res = {"load": uptime(), "vehicles": a.vehicles, "t_learn": a.t_learn, "window": window, "rtol": a.rtol,
-           "atol": atol,
-           "wall_s": walls,
-           "cpu_s": cpus, "rounds": [{k: (r[k]["wall_time_s"], r[k]["cpu_s"]) for k in sides} for r in rounds],
+           "atol": atol, "wall_s": walls, "cpu_s": cpus,
+           "rounds": [{k: (r[k]["wall_time_s"], r[k]["cpu_s"]) for k in sides} for r in rounds],
            "rhs": {k: rhs(rounds[-1][k]) for k in sides}, "W_final_error": acc,
            "work": rounds[-1]["cvode"]["learning"]["work"]}
     print(f"\n{a.vehicles} vehicles, {a.t_learn:g} s of learning (W_bar window {window:g} s), fastest of {a.rounds} "
@@ -283,7 +283,7 @@ def norm(a) -> dict:
         for k, units in sides.items():
             with Execution(st, models, "me") as ex:
                 algo = ex.algorithm("rk4") if units is None else \
-                    ex.algorithm("cvode", rtol=a.rtol, method=units[0], units=units[1])
+                    ex.algorithm("cvode", rtol=a.rtol, method=units[0], units=units[1], max_order=a.max_order)
                 c0, w0 = time.process_time(), time.perf_counter()
                 ex.run(algo, K, h, [])
                 c, w = time.process_time() - c0, time.perf_counter() - w0
@@ -347,6 +347,8 @@ def main() -> int:
     ap.add_argument("--window", type=float, help="fleet: the W_bar window (default half the learning phase)")
     ap.add_argument("--no-reference", dest="reference", action="store_false",
                     help="fleet: the times only, no monolithic reference (long phases: its 1/4 ms takes hours)")
+    ap.add_argument("--max-order", type=int, default=0,
+                    help="norm: CVODE's largest order (CVodeSetMaxOrd; 0, its own: 12 for Adams, 5 for BDF)")
     ap.add_argument("--json", type=Path)
     ap.add_argument("--plot", type=Path)
     ap.add_argument("--only", choices=("paper", "fleet"), help="precision: one of its two cases")

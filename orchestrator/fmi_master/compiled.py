@@ -280,6 +280,8 @@ class CompiledLoop:
         self._pauses = [o for o in self.observers if hasattr(o, "next_point")]
         self._wanting = [o for o in self.observers if hasattr(o, "wants")]
         self.groups = [g for g in self.w.groups if len(self.w.groups[g])]
+        #: the instances in the loop's order (its instance index i)
+        self.members = [i for g in self.groups for i in self.w.system.members[g]]
         self._compile_instances()
         programs = self._compile_programs()
         self._exchanges, self._keep = self._compile_exchanges(self.w.functions)
@@ -287,23 +289,17 @@ class CompiledLoop:
         self._remote = REMOTE_FN(self._remote_half)
         self._compile_watch()
         self.L = self._loop(programs)
-        self._crash = crash.Plan(self._ops, self._op_kind, list(_KIND), _ROLE,
-                                 [i for g in self.groups for i in self.w.system.members[g]], self._fmi3, programs[2])
+        self._crash = crash.Plan(self._ops, self._op_kind, list(_KIND), _ROLE, self.members, self._fmi3, programs[2])
 
     def _compile_instances(self) -> None:
         """Each instance's component and the FMI functions of its group's binary, as arrays by instance."""
         w = self.w
         members = w.system.members
-        n = w.n_instances
-        comps = [getattr(i.component, "value", i.component) for g in self.groups for i in members[g]]
+        comps = [getattr(i.component, "value", i.component) for i in self.members]
         self._components = np.array(comps or [0], dtype=np.uint64)
         sizes = [len(w.groups[g]) for g in self.groups]
         first = [members[g][0] for g in self.groups]
-
-        def table(role):  # 0 (NULL) where a group's FMU has no such function (the step of model exchange)
-            return np.repeat(np.array([i.pointer(role) or 0 for i in first], dtype=np.uint64), sizes) \
-                if n else np.zeros(1, dtype=np.uint64)
-
+        table = self.functions
         self._get, self._set, self._step = (table(role) for role in ("get", "set", "step"))
         #: per instance: its functions are FMI 3.0's (called with their own signatures)
         self._fmi3 = np.repeat(np.array([i.FMI_VERSION == 3 for i in first], dtype=np.uint8), sizes)
@@ -580,10 +576,14 @@ class CompiledLoop:
         exc = FmuCallError(inst.name, inst.POINTERS[_ROLE.get(kind, "events")], status, inst.log)
         raise RunAborted.of(exc, t) from None
 
+    def functions(self, role: str) -> np.ndarray:
+        """Per instance (the loop's order) the address of its FMU's function of a role (``POINTERS``), its group's
+        binary's; 0 (NULL) where the FMU has none (the step of model exchange)."""
+        first = [self.w.system.members[g][0] for g in self.groups]
+        sizes = [len(self.w.groups[g]) for g in self.groups]
+        ptrs = [(i.pointer(role) if role in i.POINTERS else None) or 0 for i in first]
+        return np.repeat(np.array(ptrs, dtype=np.uint64), sizes) if self.members else np.zeros(1, dtype=np.uint64)
+
     def _instance(self, i: int):
-        """The instance of global index i (instances are numbered group by group)."""
-        for g in self.groups:
-            off = self.w.offset[g]
-            if off <= i < off + len(self.w.groups[g]):
-                return self.w.system.members[g][i - off]
-        raise IndexError(i)
+        """The instance of global index i (the loop's order: group by group)."""
+        return self.members[i]

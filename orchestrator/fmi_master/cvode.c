@@ -97,10 +97,9 @@ typedef struct {
 /* the work counted over the whole run (CVodeReInit sets CVODE's own counters back to zero) */
 enum { ST_STEPS, ST_RHS, ST_RHS_LS, ST_ERR_FAILS, ST_CONV_FAILS, ST_NL_ITERS, ST_LIN_ITERS, ST_G_EVALS,
        ST_RESTARTS, ST_STATE_EVENTS, ST_EVENTS, ST_STEP_EVENTS, ST_POINTS,
-       /* where the time went, in nanoseconds: the FMUs asked for right-hand sides and event indicators (inside
-        * CVODE's steps), CVODE's own work in its steps (the rest of them), the visited points (the interpolation,
-        * the FMUs settled there and the plan's communication, events included) */
-       ST_MODEL_NS, ST_SOLVER_NS, ST_POINTS_NS, ST_COUNT };
+       /* where the time went, in nanoseconds: in the FMUs asked for right-hand sides and event indicators, in
+        * CVODE's steps (those calls included), in the blocks (CVODE's steps included); the master splits them */
+       ST_MODEL_NS, ST_CVODE_NS, ST_BLOCK_NS, ST_COUNT };
 
 /* what stopped a block beyond loop.c's reasons (Loop.fail_kind) */
 enum { SOLVER_FAILED = 20, DERIVS_NOT_FINITE = 21, EVENT_ROWS = 22 };
@@ -168,6 +167,12 @@ typedef struct {
 /* the solver whose norm is evaluated: one at a time per process (set on every entry from the master) */
 static Cv* CURRENT;
 
+/* the breadcrumb before one of the FMI calls CVODE makes itself, not as an op of the plan: its code (0 after it) */
+static void crumb_call(Loop* L, int64_t code) {
+    L->crumb->op = NULL;
+    L->crumb->call = code;
+}
+
 /* one of the plan's extra programs, run as the step program */
 static int run_extra(Loop* L, const int64_t prog[2], double t) {
     int64_t first = L->program[STEP][0], count = L->program[STEP][1];
@@ -215,10 +220,9 @@ static int cv_roots(sunrealtype t, N_Vector y, sunrealtype* gout, void* data) {
     }
     for (int64_t i = 0; i < L->n_instances; i++) {
         if (!c->g_count[i]) continue;
-        L->crumb->op = NULL; /* a crash in the call below is named by its code */
-        L->crumb->call = c->indicators_site[i];
+        crumb_call(L, c->indicators_site[i]);
         int status = c->get_indicators[i](L->components[i], gout + c->g_first[i], (size_t)c->g_count[i]);
-        L->crumb->call = 0;
+        crumb_call(L, 0);
         if (FAILED(status)) {
             L->fail_kind = FMI_FAILED;
             L->fail_op = -1; /* fmi2GetEventIndicators: named by the master */
@@ -409,10 +413,9 @@ static int cv_init(Cv* c, Loop* L) {
 static int read_states(Cv* c, Loop* L) {
     for (int64_t i = 0; i < L->n_instances; i++) {
         if (!c->x_count[i]) continue;
-        L->crumb->op = NULL;
-        L->crumb->call = c->states_site[i];
+        crumb_call(L, c->states_site[i]);
         int status = c->get_states[i](L->components[i], c->Z + c->x_first[i], (size_t)c->x_count[i]);
-        L->crumb->call = 0;
+        crumb_call(L, 0);
         if (FAILED(status)) {
             L->fail_kind = FMI_FAILED;
             L->fail_op = -2; /* fmi2GetContinuousStates */
@@ -529,9 +532,9 @@ static int advance(Cv* c, Loop* L, double tk, int* stopped) {
         if (c->nan_steps >= NAN_STEPS) return solver_failed(c, L, -10, c->tn);
         double tret = c->tn;
         c->nan_seen = 0;
-        const int64_t t0 = now_ns(), model0 = c->stats[ST_MODEL_NS];
+        const int64_t t0 = now_ns();
         int flag = s->CVode(c->mem, c->tstop, c->y, &tret, CV_ONE_STEP);
-        c->stats[ST_SOLVER_NS] += now_ns() - t0 - (c->stats[ST_MODEL_NS] - model0);
+        c->stats[ST_CVODE_NS] += now_ns() - t0;
         if (flag < 0) return solver_failed(c, L, flag, tret);
         if (flag == CV_ROOT_RETURN) { /* found inside the step just taken: the step's end stays where it is */
             if (s->CVodeGetRootInfo(c->mem, c->root_info) != 0 || s->CVodeGetCurrentTime(c->mem, &c->tn) != 0)
@@ -615,10 +618,9 @@ static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uin
 CDL_EXPORT int64_t cdl_cvode_block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uint8_t* visit,
                                    const uint8_t* mask, double* rows) {
     CURRENT = c;
-    const int64_t t0 = now_ns(), inside0 = c->stats[ST_MODEL_NS] + c->stats[ST_SOLVER_NS];
+    const int64_t t0 = now_ns();
     const int64_t done = block(L, c, k0, k1, h, visit, mask, rows);
-    /* the block's time outside CVODE's steps: its points' */
-    c->stats[ST_POINTS_NS] += now_ns() - t0 - (c->stats[ST_MODEL_NS] + c->stats[ST_SOLVER_NS] - inside0);
+    c->stats[ST_BLOCK_NS] += now_ns() - t0;
     return done;
 }
 

@@ -66,10 +66,11 @@ DEFAULT_MAX_STEPS = 20000
 #: the work counted over a run, in the order of cvode.c's ST_*: steps, right-hand sides (CVODE's own, then the
 #: linear solver's difference quotients), error test failures, nonlinear convergence failures, nonlinear and linear
 #: iterations, event indicator evaluations, restarts, state events, event communications, step events requested,
-#: points visited; then where the time went (nanoseconds, :data:`TIMES`)
+#: points visited; then the time (nanoseconds) in the FMUs' right-hand sides and event indicators, in CVODE's steps
+#: (those included) and in the blocks (CVODE's steps included), which :data:`TIMES` splits
 WORK = ("steps", "rhs", "rhs_linear_solver", "error_test_failures", "convergence_failures", "nonlinear_iterations",
         "linear_iterations", "indicator_evaluations", "restarts", "state_events", "events", "step_events",
-        "points", "model_ns", "solver_ns", "points_ns")
+        "points", "model_ns", "cvode_ns", "block_ns")
 #: the run's time in the compiled loop, split (the work summary's ``time_s``, seconds): ``model``, the FMUs asked
 #: for right-hand sides and event indicators inside CVODE's steps; ``solver``, the rest of CVODE's steps (its
 #: vectors, norms, error tests); ``points``, the visited points (CVODE's interpolation there, the FMUs settled at the
@@ -331,9 +332,9 @@ class ModelExchangeCVODE(ModelExchangeRK4):
         """Continue from a snapshot (after the FMUs' states and the bus are restored): CVODE restarts at its time
         from its states (bit for bit the uninterrupted run at an announced restart point)."""
         super().restore(d)
-        work = np.asarray(d["work"], dtype=np.int64)  # a checkpoint of a build that counted less: the rest from 0
+        work = d["work"][:len(self.work)]  # a checkpoint of a build that counted less: the rest from 0
         self.work[:] = 0
-        self.work[:min(len(work), len(self.work))] = work[:len(self.work)]
+        self.work[:len(work)] = work
         self._restored = {"t": float(d["t"][0])}
         if self._loop is not None:
             self._loop.apply_restore()
@@ -342,7 +343,8 @@ class ModelExchangeCVODE(ModelExchangeRK4):
         """The run's work by name (WORK), with the method and tolerances, and where its time went (``time_s``:
         :data:`TIMES`, seconds; a resumed run's includes the time before its checkpoint)."""
         w = dict(zip(WORK, (int(x) for x in self._work_now())))
-        times = {name: w.pop(f"{name}_ns") * 1e-9 for name in TIMES}
+        model, cvode, block = (w.pop(f"{name}_ns") * 1e-9 for name in ("model", "cvode", "block"))
+        times = dict(zip(TIMES, (model, cvode - model, block - cvode)))
         return {"integrator": "cvode", "method": self.method, "rtol": self.rtol, "atol": self.atol,
                 "units": self.units, **w, "time_s": times}
 
@@ -411,22 +413,11 @@ class CvodeLoop(CompiledLoop):
         np.cumsum(g_count[:-1], out=self._g_first[1:])
         self._ng = int(a.indicators.sum())
         self._root_info = np.zeros(max(1, self._ng), dtype=np.intc)
-        first = [members[g][0] for g in self.groups]
-        sizes = [len(members[g]) for g in self.groups]
-
-        def table(role):
-            ptrs = []
-            for i in first:
-                p = i.pointer(role) if role in i.POINTERS else None
-                ptrs.append(p or 0)
-            return np.repeat(np.array(ptrs, dtype=np.uint64), sizes) if n else np.zeros(1, dtype=np.uint64)
-
-        self._get_states, self._get_indicators = table("get_states"), table("indicators")
+        self._get_states, self._get_indicators = self.functions("get_states"), self.functions("indicators")
         # the breadcrumb's code of those two calls on each instance (crash.py), for a crash inside one of them
-        insts = [i for g in self.groups for i in members[g]]
         self._states_site, self._indicators_site = (
-            np.array([crash.site(i.cid, i.POINTERS[role]) if i.POINTERS.get(role) else 0 for i in insts] or [0],
-                     dtype=np.int64) for role in ("get_states", "indicators"))
+            np.array([crash.site(i.cid, i.POINTERS[role]) if i.POINTERS.get(role) else 0 for i in self.members]
+                     or [0], dtype=np.int64) for role in ("get_states", "indicators"))
         if self._ng and not self._get_indicators[a.indicators > 0].all():
             raise BadInput("an FMU declares event indicators but exports no GetEventIndicators")
         if not self._get_states[self._x_count[:n] > 0].all():
