@@ -182,7 +182,10 @@ class FleetEvaluation:
     rows (points, vehicles, columns)). Vectorised over the whole fleet: one compiled call per block of points.
 
     With a ``sensor`` between plant and controller, tracking errors come from the true pose, not the
-    controller's.
+    controller's; and so they do with ``light`` (a variable-step run's): then between its recorded points the
+    evaluation reads state outputs alone (the plants' and observers' outputs, the references, the weights), so
+    that the integrator may settle the FMUs there and read only those (``light(ks)``, ``watch_light()``), not
+    evaluate the controllers' feedthrough; the errors are the controller's own, from the same pose.
     """
 
     _SIGNALS = {"x_e": ("controller", "x_e"), "y_e": ("controller", "y_e"), "v": ("plant", "v"),
@@ -192,7 +195,7 @@ class FleetEvaluation:
                 "theta_r": ("reference", "theta_r")}
 
     def __init__(self, wiring, recorded, steps: int, h: float, interval: float, duration: float, mu: np.ndarray,
-                 sigma: float, sensor: bool, sinks: Sequence = ()):
+                 sigma: float, sensor: bool, sinks: Sequence = (), light: bool = False):
         self.steps, self.h = steps, h
         self.every = record_every(h, interval)
         self.ix = {k: wiring.slots(*where) for k, where in self._SIGNALS.items()}
@@ -203,6 +206,8 @@ class FleetEvaluation:
             slots.setflags(write=False)  # the same slots every block: a block looks them up once (compiled.Block)
         self.bus = wiring.bus
         self.mu, self.sigma, self.sensor = mu, sigma, sensor
+        self.pose_errors = sensor or light  # x_e, y_e from the true pose, not read from the controller
+        self._light = light
         self.evaluator = PhaseEvaluator(self.n, duration)
         self.t_from = self.evaluator.t_from
         self.sinks = list(sinks)
@@ -223,6 +228,14 @@ class FleetEvaluation:
 
     def records(self, ks: np.ndarray) -> np.ndarray:
         return (ks % self.every == 0) | (ks == self.steps)
+
+    def watch_light(self) -> np.ndarray:
+        """What it reads at the points it wants light (``light``): the signals and the weights, no recorded row."""
+        return np.concatenate([self.weights.ravel()] + [v for k, v in self.ix.items() if k not in ("x_e", "y_e")])
+
+    def light(self, ks: np.ndarray) -> np.ndarray:
+        """The wanted points where it reads only :meth:`watch_light` (with ``light``: those it records no row at)."""
+        return ~self.records(ks) if self._light else np.zeros(len(ks), dtype=bool)
 
     def wants(self, ks: np.ndarray) -> np.ndarray:
         return self.records(ks) | (ks * self.h >= self.t_from)
@@ -246,7 +259,7 @@ class FleetEvaluation:
         def val(name):
             return block.values(self.ix[name], want)
 
-        if self.sensor:
+        if self.pose_errors:
             x_e, y_e = np.empty((len(ks), self.n)), np.empty((len(ks), self.n))
             body_errors_rows(val("x"), val("y"), val("theta"), val("x_r"), val("y_r"), val("theta_r"), x_e, y_e)
         else:
@@ -295,6 +308,12 @@ class DensePoints:
 
     def wants(self, ks: np.ndarray) -> np.ndarray:
         return ks * self.h >= self.t_from
+
+    def light(self, ks: np.ndarray) -> np.ndarray:  # it reads nothing: every point it wants may be light
+        return np.ones(len(ks), dtype=bool)
+
+    def watch_light(self) -> np.ndarray:
+        return np.zeros(0, dtype=np.int64)
 
     def observe(self, k: int, t: float) -> None:
         pass
@@ -399,7 +418,7 @@ def run_cosim_phase(
             if cvode else ex.algorithm(algorithm or sim.stepping)
         evaluation = FleetEvaluation(ex.wiring, structure.recorded, K, h, sim.output_interval, duration,
                                      centres(fleet.lattice), fleet.lattice.sigma, sensor,
-                                     sinks=[x for x in (memory, sink) if x is not None])
+                                     sinks=[x for x in (memory, sink) if x is not None], light=cvode)
         start = 0
         pause = None
         at = checkpoint.points(K, h) if checkpoint is not None else None

@@ -439,6 +439,8 @@ def work_line(w: dict) -> str:
     if t:
         line += (f"; {t['model']:.2f} s in the FMUs' right-hand sides, {t['solver']:.2f} s in CVODE's own work, "
                  f"{t['points']:.2f} s at the {w['points']:,} points visited")
+        if w.get("light_points"):
+            line += f" ({w['light_points']:,} of them light: the state outputs alone)"
     return line
 
 

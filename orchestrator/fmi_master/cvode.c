@@ -15,7 +15,9 @@
  * cdl_cvode_block runs points k0 .. k1-1 of the run's grid t = k h as cdl_loop_block does, but visits only the
  * points `visit` asks for (the ones an observer wants, a block's last one, the restart points): CVODE integrates to
  * each of them (dense output between its own steps, CV_NORMAL), the "settle" program puts the FMUs at that time
- * and solution and completes their integrator step, and the plan's communication (with its events) follows. Time
+ * and solution and completes their integrator step, and the plan's communication (with its events) follows, or at
+ * a light point (visit[k] == VISIT_LIGHT, no event due, no stop there) only the "light" program: the state
+ * outputs read, what the observers read there. Time
  * events and restart points are stop times (CVodeSetStopTime), state events are CVODE's roots; at each the FMUs
  * handle their event where it happened and CVODE restarts there (CVodeReInit, from the states the FMUs hold then).
  * CVODE takes one step at a time (CV_ONE_STEP, towards the next stop) and a point's value is its interpolation over
@@ -99,7 +101,13 @@ enum { ST_STEPS, ST_RHS, ST_RHS_LS, ST_ERR_FAILS, ST_CONV_FAILS, ST_NL_ITERS, ST
        ST_RESTARTS, ST_STATE_EVENTS, ST_EVENTS, ST_STEP_EVENTS, ST_POINTS,
        /* where the time went, in nanoseconds: in the FMUs asked for right-hand sides and event indicators, in
         * CVODE's steps (those calls included), in the blocks (CVODE's steps included); the master splits them */
-       ST_MODEL_NS, ST_CVODE_NS, ST_BLOCK_NS, ST_COUNT };
+       ST_MODEL_NS, ST_CVODE_NS, ST_BLOCK_NS,
+       /* the points visited light: the FMUs settled there and only their state outputs read (no event due, no stop,
+        * and every observer wanting the point reads state outputs alone there) */
+       ST_LIGHT_POINTS, ST_COUNT };
+
+/* what `visit` asks of a point: nothing, the whole communication, or the state outputs alone */
+enum { VISIT_NONE = 0, VISIT_FULL = 1, VISIT_LIGHT = 2 };
 
 /* what stopped a block beyond loop.c's reasons (Loop.fail_kind) */
 enum { SOLVER_FAILED = 20, DERIVS_NOT_FINITE = 21, EVENT_ROWS = 22 };
@@ -115,6 +123,9 @@ typedef struct {
     int64_t nx;
     double* Z;             /* the algorithm's Z: the solution at the last point reached (CVODE's output vector) */
     int64_t rhs[2], settle[2], evaluate[2], roots[2]; /* programs: (first op, number of ops) in Loop.ops */
+    int64_t light[2];                    /* the state outputs read (a light point's communication) */
+    const int64_t* light_slots;          /* the bus slots it writes: a light point's finiteness check */
+    int64_t n_light_slots;
     const get_derivs_fn* get_states;     /* per instance: fmi2GetContinuousStates (after an event) */
     const get_derivs_fn* get_indicators; /* per instance: fmi2GetEventIndicators */
     const int64_t* states_site;          /* per instance: the breadcrumb's code of each (crash.h's CdlCrumb.call): */
@@ -435,6 +446,20 @@ static int event_due_now(Loop* L) {
     return 0;
 }
 
+/* loop.c's bus_not_finite over some slots: those a light point read (the others hold what the last right-hand side,
+ * perhaps a trial CVODE rejected, left there) */
+static int slots_not_finite(Loop* L, const int64_t* slots, int64_t n, int64_t k) {
+    for (int64_t j = 0; j < n; j++) {
+        if (!isfinite(L->bus[slots[j]])) {
+            L->fail_kind = NOT_FINITE;
+            L->fail_slot = slots[j];
+            L->fail_k = k;
+            return 1;
+        }
+    }
+    return 0;
+}
+
 /* The FMUs put at time t on the solution in Z: their time, states and completed integrator step. */
 static int settle(Cv* c, Loop* L, double t) {
     if (run_extra(L, c->settle, t) != DONE) {
@@ -561,6 +586,7 @@ static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uin
     double* row = rows;
     for (int64_t k = k0; k < k1; k++) {
         if (!visit[k - k0] && !(k == 0 && !L->started)) continue; /* the run's first point always */
+        int light = 0;
         const double tk = (double)k * h;
         L->crumb->k = k; /* a crash inside an FMU names the point under way (crash.c) */
         int stopped = 0;
@@ -585,13 +611,16 @@ static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uin
             }
             if (settle(c, L, tk) != 0) return k - k0;
             int due = event_due_now(L);
+            /* a light point: the state outputs alone, what the observers read there; the FMUs' inputs stay as the
+             * last right-hand side left them (the next one sets them all) */
+            light = visit[k - k0] == VISIT_LIGHT && !due && !stopped;
             if (due) c->stats[ST_EVENTS] += 1;
-            if (run_program(L, COMMUNICATE, tk, 0.0) != DONE) {
+            if ((light ? run_extra(L, c->light, tk) : run_program(L, COMMUNICATE, tk, 0.0)) != DONE) {
                 c->fail_t = tk;
                 return k - k0;
             }
             c->t = tk;
-            if (due || (stopped && tk < c->t_end)) {
+            if (!light && (due || (stopped && tk < c->t_end))) {
                 if (read_states(c, L) != 0) {
                     c->fail_t = tk;
                     return k - k0;
@@ -601,7 +630,8 @@ static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uin
         }
         L->started = 0;
         c->stats[ST_POINTS] += 1;
-        if (bus_not_finite(L, k)) {
+        c->stats[ST_LIGHT_POINTS] += light;
+        if (light ? slots_not_finite(L, c->light_slots, c->n_light_slots, k) : bus_not_finite(L, k)) {
             c->fail_t = tk;
             return k - k0;
         }
@@ -610,7 +640,7 @@ static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uin
             row += L->n_watched;
         }
         /* a stop request ends the block after a visited point, where the run is at rest (loop.c's stop_after) */
-        if (L->stop && k < L->steps && stop_after(L, k)) return k - k0 + 1;
+        if (!light && L->stop && k < L->steps && stop_after(L, k)) return k - k0 + 1;
     }
     return k1 - k0;
 }

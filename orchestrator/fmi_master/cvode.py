@@ -5,8 +5,8 @@ instance's continuous states, its right-hand side one call into C.
 step: where RK4 has its four stages, CVODE has a *right-hand side* program (every instance's time, its states from
 CVODE's vector, the coupled reads, the Laplacian exchange and the feedthrough in their order, the derivatives into
 CVODE's vector), and three more: *settle* (the FMUs at a point's time and solution, their integrator step
-completed), *evaluate* (a communication without events, for the rows before an event) and *roots* (what the event
-indicators need). ``cvode.c`` (compiled with ``loop.c``, into a library of its own) runs them for CVODE with no Python
+completed), *evaluate* (a communication without events, for the rows before an event), *roots* (what the event
+indicators need) and *light* (the state outputs read). ``cvode.c`` (compiled with ``loop.c``, into a library of its own) runs them for CVODE with no Python
 per call, and runs the points of a block:
 
 * a point is visited only where an observer wants it (outside the metric windows: the recording interval;
@@ -15,6 +15,12 @@ per call, and runs the points of a block:
   happen there, as fmpy and OMSimulator call ``fmi2CompletedIntegratorStep`` (at output points, not after every
   internal step), so that the controllers' W_bar, the trapezoid of W_hat on the communication points, keeps the
   points it has with RK4: inside the W_bar window every point is visited;
+* a visited point is *light* where every observer that wants it reads only state outputs there (``light(ks)``,
+  ``watch_light()``: the fleet's evaluation between its recorded rows): the FMUs settled as at every point, and only
+  their state outputs read (the *light* program), no feedthrough evaluated and no input set; where an event is due,
+  at a stop time, a restart point and a block's last point (where a checkpoint or a stop may find the run) the whole
+  communication runs. The FMUs' states and the solution do not depend on it: the next right-hand side sets every
+  input again;
 * time events (the FMUs' next event times, snapped onto the grid within the event check's rounding) are stop times,
   state events CVODE's roots; at either the FMUs handle their event at its time (a row before and after it for an
   observer that records events, as fmpy records them) and CVODE restarts there (CVodeReInit from the states the FMUs
@@ -46,7 +52,7 @@ from cdl_fmu.toolchain import cache_root, find_compiler
 from . import compiled, crash
 from .compiled import _PY_RAISED, _REMOTE_FAILED, _STOPPED, Block, CompiledLoop
 from .errors import BadInput, FmuCallError, RunAborted
-from .master import Op, Plan, Wiring
+from .master import Op, Plan, Wiring, _read
 from .model_exchange import ModelExchangeRK4
 from .observers import StopCheck
 
@@ -67,10 +73,11 @@ DEFAULT_MAX_STEPS = 20000
 #: linear solver's difference quotients), error test failures, nonlinear convergence failures, nonlinear and linear
 #: iterations, event indicator evaluations, restarts, state events, event communications, step events requested,
 #: points visited; then the time (nanoseconds) in the FMUs' right-hand sides and event indicators, in CVODE's steps
-#: (those included) and in the blocks (CVODE's steps included), which :data:`TIMES` splits
+#: (those included) and in the blocks (CVODE's steps included), which :data:`TIMES` splits; last, the points visited
+#: light (only the state outputs read there: the module's docstring)
 WORK = ("steps", "rhs", "rhs_linear_solver", "error_test_failures", "convergence_failures", "nonlinear_iterations",
         "linear_iterations", "indicator_evaluations", "restarts", "state_events", "events", "step_events",
-        "points", "model_ns", "cvode_ns", "block_ns")
+        "points", "model_ns", "cvode_ns", "block_ns", "light_points")
 #: the run's time in the compiled loop, split (the work summary's ``time_s``, seconds): ``model``, the FMUs asked
 #: for right-hand sides and event indicators inside CVODE's steps; ``solver``, the rest of CVODE's steps (its
 #: vectors, norms, error tests); ``points``, the visited points (CVODE's interpolation there, the FMUs settled at the
@@ -121,7 +128,8 @@ class _Cv(ctypes.Structure):
     _fields_ = [("sun", _P), ("lmm", _I64), ("rtol", _D), ("atol", _D), ("max_steps", _I64), ("max_order", _I64),
                 ("fused", _I64), ("t_end", _D),
                 ("nx", _I64), ("Z", _P), ("rhs", _I64 * 2), ("settle", _I64 * 2), ("evaluate", _I64 * 2),
-                ("roots", _I64 * 2), ("get_states", _P), ("get_indicators", _P), ("states_site", _P),
+                ("roots", _I64 * 2), ("light", _I64 * 2), ("light_slots", _P), ("n_light_slots", _I64),
+                ("get_states", _P), ("get_indicators", _P), ("states_site", _P),
                 ("indicators_site", _P), ("x_first", _P), ("x_count", _P),
                 ("g_first", _P), ("g_count", _P), ("ng", _I64), ("seg_first", _P), ("seg_nx", _P), ("seg_m", _P),
                 ("seg_u0", _P), ("n_segments", _I64), ("n_units", _I64), ("unit_inv", _P), ("unit_acc", _P),
@@ -300,8 +308,9 @@ class ModelExchangeCVODE(ModelExchangeRK4):
             [Op("completed", n) for n in self.names]
         roots = (at_t + [Op("states", n, "stage") for n in self.stateful] + stage_evaluate) \
             if self.indicators.any() else []
+        light = [_read(n) for n in w.groups_with("so")]  # the state outputs: time and states alone decide them
         return Plan(prologue=rk4.prologue, communicate=rk4.communicate, step=tuple(rhs),
-                    extra=(tuple(settle), tuple(evaluate), tuple(roots)))
+                    extra=(tuple(settle), tuple(evaluate), tuple(roots), tuple(light)))
 
     def step(self, t: float, h: float) -> None:
         raise BadInput("cvode runs in the compiled loop only (not --loop interpreted)")
@@ -424,13 +433,23 @@ class CvodeLoop(CompiledLoop):
             raise BadInput("an FMU with continuous states exports no GetContinuousStates")
         self._restart = np.ascontiguousarray(a.restarts_at if len(a.restarts_at) else np.zeros(1, dtype=np.int64))
         self._event_rows = np.zeros((2, max(1, len(self.watched))))
+        lays = [w.layouts[g] for g in w.groups_with("so")]
+        self._light_slots = np.ascontiguousarray(np.concatenate(
+            [np.arange(lay.start["so"], lay.start["so"] + lay.m * lay.width("so")) for lay in lays] or
+            [np.zeros(0, dtype=np.int64)]).astype(np.int64))
+        #: the observers that may have a point visited light: those whose light slots are state outputs
+        state_out = np.zeros(len(w.bus) + 1, dtype=bool)
+        state_out[self._light_slots] = True
+        self._light = [o for o in self._wanting if hasattr(o, "light")
+                       and state_out[np.asarray(o.watch_light(), dtype=np.int64).ravel()].all()]
         c = self.cv = _Cv()
         c.sun = ctypes.cast(ctypes.pointer(self.sun), _P)
         c.lmm = 1 if a.method == "adams" else 2
         c.rtol, c.atol, c.max_steps, c.max_order, c.fused = a.rtol, a.atol, a.max_steps, a.max_order, int(a.fused)
         c.nx, c.Z = len(a.Z), a.Z.ctypes.data
-        for name, (start, count) in zip(("rhs", "settle", "evaluate", "roots"), self.programs[2:6]):
+        for name, (start, count) in zip(("rhs", "settle", "evaluate", "roots", "light"), self.programs[2:7]):
             getattr(c, name)[0], getattr(c, name)[1] = start, count
+        c.light_slots, c.n_light_slots = self._light_slots.ctypes.data, len(self._light_slots)
         c.get_states, c.get_indicators = self._get_states.ctypes.data, self._get_indicators.ctypes.data
         c.states_site, c.indicators_site = self._states_site.ctypes.data, self._indicators_site.ctypes.data
         c.x_first, c.x_count = x_first.ctypes.data, x_count.ctypes.data
@@ -495,12 +514,9 @@ class CvodeLoop(CompiledLoop):
             while k0 <= steps:
                 ks, mask = self._block(k0, len(rows), steps)
                 k1 = int(ks[-1]) + 1
-                visit = mask.copy()
-                visit[-1] = True  # a block ends at a quiet point
-                if len(restart):
-                    visit |= np.isin(ks, restart)
+                visit = self._visits(ks, mask, restart)
                 done = int(self.cvlib.cdl_cvode_block(ctypes.byref(self.L), ctypes.byref(c), k0, k1, h,
-                                                      visit.view(np.uint8).ctypes.data,
+                                                      visit.ctypes.data,
                                                       mask.view(np.uint8).ctypes.data, rows.ctypes.data))
                 self._crash.between()
                 stopped = self.L.fail_kind == _STOPPED
@@ -532,6 +548,20 @@ class CvodeLoop(CompiledLoop):
             if collecting:
                 gc.enable()
         return steps
+
+    def _visits(self, ks: np.ndarray, mask: np.ndarray, restart: np.ndarray) -> np.ndarray:
+        """What each point of a block asks (cvode.c's VISIT_*): 0 nothing; 1 the whole communication (a point an
+        observer wants whole, a block's last one, where the run is at rest, a restart point); 2 light, the FMUs
+        settled and only their state outputs read (a point every observer that wants it wants light: ``light(ks)``,
+        reading only ``watch_light()`` there, state outputs all)."""
+        full = np.zeros(len(ks), dtype=bool)
+        for o in self._wanting:
+            want = o.wants(ks)
+            full |= want & ~o.light(ks) if o in self._light else want
+        full[-1] = True  # a block ends at a quiet point
+        if len(restart):
+            full |= np.isin(ks, restart)
+        return np.where(full, 1, np.where(mask, 2, 0)).astype(np.uint8)
 
     def _raise_cvode(self) -> None:
         L, c = self.L, self.cv

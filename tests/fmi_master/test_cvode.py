@@ -291,6 +291,35 @@ def test_inside_a_w_bar_window_longer_than_the_metric_window_every_point_is_visi
     assert 25_001 <= res.work["points"] < 25_001 + 5 * 50 + 60  # the window, the 5 s before at 20 ms, block ends
 
 
+def test_a_fleet_s_metric_points_are_visited_light_and_its_results_are_those_of_whole_points(native_fmus,
+                                                                                            monkeypatch):
+    """A fleet's evaluation with cvode reads state outputs alone between its recorded rows (the tracking errors
+    from the true pose, not from the controllers' feedthrough): most points are visited light, and the metrics, the
+    weights and the recorded rows are the bits of a run whose evaluation reads the controllers at every point."""
+    from orchestrator import fleet as fleet_mod
+    from orchestrator.fmu_cache import load_models
+    from orchestrator.scenario import builtin, with_overrides
+
+    rs = with_overrides(builtin("pair"), flavour="native", interface_type="me", integrator="cvode", t_learn=2.0,
+                        wbar_window=1.0, t_exp=0.0)
+    models = load_models(rs, quiet=True)
+
+    def phase():
+        return fleet_mod.run_cosim_phase(rs, models, 2.0, learning=True, references=rs.reference)
+
+    light = phase()
+    plain = fleet_mod.FleetEvaluation.__init__
+    monkeypatch.setattr(fleet_mod.FleetEvaluation, "__init__",
+                        lambda self, *a, **k: plain(self, *a, **{**k, "light": False}))
+    whole = phase()
+    assert light.complete and whole.complete
+    assert whole.work["light_points"] == 0 and light.work["light_points"] > 0.9 * light.work["points"], light.work
+    np.testing.assert_equal(light.metrics, whole.metrics)
+    for name in ("W_final", "W_bar"):
+        assert np.array_equal(getattr(light, name), getattr(whole, name)), name
+    np.testing.assert_equal(light.series, whole.series)
+
+
 def _algorithm(ex, name, restarts=()):
     if name == "rk4":
         return ex.algorithm("feedthrough")
@@ -339,6 +368,73 @@ def test_a_run_restored_at_a_quiet_point_is_the_uninterrupted_run(fleet, name):
         assert np.array_equal(ex.bus, uninterrupted)
         if name == "cvode":
             assert algo.work_summary()["restarts"] == 2  # at k and at the W_bar window's start
+
+
+class _Watching:
+    """An observer that wants every point from ``t_from`` on and keeps its slots' values there; with ``light`` it
+    says it reads only those slots there (``light``, ``watch_light``), so CVODE may visit the points light."""
+
+    def __init__(self, slots, t_from: float, h: float, light: bool):
+        self.slots, self.t_from, self.h, self._light = np.asarray(slots, dtype=np.int64), t_from, h, light
+        self.ks, self.values = [], []
+
+    def watch(self):
+        return self.slots
+
+    def watch_light(self):
+        return self.slots
+
+    def wants(self, ks):
+        return ks * self.h >= self.t_from - 1e-9
+
+    def light(self, ks):
+        return np.full(len(ks), self._light)
+
+    def observe_block(self, block):
+        want = self.wants(block.ks)
+        self.ks.append(block.ks[want])
+        self.values.append(block.values(self.slots, want))
+
+    def seen(self):
+        return np.concatenate(self.ks), np.concatenate(self.values)
+
+
+def _watched_run(structure, models, slots, light: bool, K=600, h=1e-3):
+    with Execution(structure, models, "me") as ex:
+        algo = _algorithm(ex, "cvode")
+        o = _Watching(slots(ex.wiring), 0.2, h, light)
+        ex.run(algo, K, h, [o])
+        return o.seen(), ex.bus.copy(), algo.Z.copy(), algo.work_summary()
+
+
+def test_light_points_read_the_state_outputs_alone_and_change_nothing(fleet):
+    """An observer that reads only state outputs (the plants' poses, the observers' estimates, the weights) at the
+    points it wants: CVODE visits them light (the FMUs settled, those outputs read, no feedthrough evaluated), and
+    the values it sees, the solution and the bus at the end are the bits of the run that visits them whole."""
+    structure, models = fleet
+
+    def state_outputs(w):
+        return np.concatenate([w.slots("plant", "x"), w.slots("observer", "v_hat"), w.slots("controller", "W_hat[1,1]")])
+
+    (ks, seen), bus, Z, work = _watched_run(structure, models, state_outputs, light=True)
+    (ks_w, seen_w), bus_w, Z_w, work_w = _watched_run(structure, models, state_outputs, light=False)
+    assert np.array_equal(ks, ks_w) and len(ks) == 401
+    assert np.array_equal(seen, seen_w) and np.array_equal(Z, Z_w) and np.array_equal(bus, bus_w)
+    assert work_w["light_points"] == 0 and work["light_points"] >= 380, work  # block ends are visited whole
+    assert work["points"] == work_w["points"] and work["rhs"] == work_w["rhs"]
+
+
+def test_an_observer_reading_a_feedthrough_output_has_its_points_visited_whole(fleet):
+    """The torques depend on the controllers' inputs: an observer that says it reads them light gets its points
+    visited whole (the state outputs alone cannot give them), and sees what the plain run sees."""
+    structure, models = fleet
+
+    def torques(w):
+        return w.slots("controller", "tau_right")
+
+    (ks, seen), _, _, work = _watched_run(structure, models, torques, light=True)
+    (_, seen_w), _, _, _ = _watched_run(structure, models, torques, light=False)
+    assert work["light_points"] == 0 and np.array_equal(seen, seen_w) and len(ks) == 401
 
 
 def test_a_checkpoint_that_counted_less_work_restores(fleet):
