@@ -33,7 +33,8 @@ whatever it is).
 1, 0.5) and CVODE (Adams; BDF at every other tolerance) at rtol 1e-5 to 1e-10 (the fleet: 1e-6 to 1e-9), atol rtol /
 100, on the paper's learning phase (200 s) and on the fleet's (``--vehicles``, ``--t-learn``); each run in its own
 process, R rounds interleaved (``--rounds``), the fastest of each point its time (``--only paper|fleet``: one
-of the two).
+of the two; with ``--json`` naming an earlier invocation's file, the other case is kept from it, with its date, so
+that ``--plot`` still draws both).
 
 ``norm``: the integration alone, and what the error norm per vehicle costs: the fleet's learning phase integrated in
 this process (no observer, through the master's API) by RK4, by CVODE (Adams) with its norm per vehicle
@@ -257,6 +258,7 @@ def precision(a) -> dict:
             for p in points:
                 p["wall_s"], p["cpu_s"] = min(p["walls"]), min(p["cpus"])
             res["cases"][name] = points
+            res.setdefault("measured", {})[name] = time.strftime("%Y-%m-%d")
             for p in points:
                 print(f"  {name}: {p['method']} {p['param']:g}: error {p['error']:.2e}, {p['wall_s']:.2f} s, "
                       f"{p['rhs']:,} right-hand sides", flush=True)
@@ -359,6 +361,12 @@ def main() -> int:
         return 0
     print(f"cvode benchmark {a.what} on {os.cpu_count()} cores ({uptime()})", flush=True)
     res = {"paper": paper, "fleet": fleet, "precision": precision, "norm": norm}[a.what](a)
+    if a.what == "precision" and a.only and a.json and a.json.exists():  # the other case as measured before
+        old = json.loads(a.json.read_text())
+        for name in old.get("cases", {}):
+            if name not in res["cases"]:
+                res.setdefault("measured", {})[name] = old.get("measured", {}).get(name, "before")
+        res["cases"] = {**{k: res["cases"].get(k, v) for k, v in old.get("cases", {}).items()}, **res["cases"]}
     if a.json:
         a.json.write_text(json.dumps(res, indent=1))
     if a.what == "precision" and a.plot:
