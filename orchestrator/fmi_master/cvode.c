@@ -126,6 +126,7 @@ typedef struct {
     int64_t light[2];                    /* the state outputs read (a light point's communication) */
     const int64_t* light_slots;          /* the bus slots it writes: a light point's finiteness check */
     int64_t n_light_slots;
+    const uint8_t* light_col;            /* per watched slot: whether it is one of those (a light row's others: NaN) */
     const get_derivs_fn* get_states;     /* per instance: fmi2GetContinuousStates (after an event) */
     const get_derivs_fn* get_indicators; /* per instance: fmi2GetEventIndicators */
     const int64_t* states_site;          /* per instance: the breadcrumb's code of each (crash.h's CdlCrumb.call): */
@@ -460,6 +461,12 @@ static int slots_not_finite(Loop* L, const int64_t* slots, int64_t n, int64_t k)
     return 0;
 }
 
+/* A light point's row: the watched slots it read, NaN in the others (what the last right-hand side left there is
+ * no value of this point: an observer that reads one where it said it would not gets NaN, not a stale number) */
+static void capture_light(Loop* L, const Cv* c, double* row) {
+    for (int64_t j = 0; j < L->n_watched; j++) row[j] = c->light_col[j] ? L->bus[L->watched[j]] : NAN;
+}
+
 /* The FMUs put at time t on the solution in Z: their time, states and completed integrator step. */
 static int settle(Cv* c, Loop* L, double t) {
     if (run_extra(L, c->settle, t) != DONE) {
@@ -573,8 +580,9 @@ static int advance(Cv* c, Loop* L, double tk, int* stopped) {
 }
 
 /* Points k0 .. k1-1 (t = k h), visiting those where visit[k - k0]: CVODE to t_k, the FMUs settled there, the plan's
- * communication, a restart where an event happened or a stop was reached, the finiteness check of the bus and,
- * where mask[k - k0], the watched slots into the next row of `rows`. Returns the number of points done; Loop.fail_kind
+ * communication (at a light point, VISIT_LIGHT with no event due and no stop there, the state outputs read alone), a
+ * restart where an event happened or a stop was reached, the finiteness check of the bus (of the slots read, at a
+ * light point) and, where mask[k - k0], the watched slots into the next row of `rows`. Returns the number of points done; Loop.fail_kind
  * tells why a block ended early (EVENT_ROWS: an event's two rows are in event_rows, call again from the point
  * returned). */
 static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uint8_t* visit, const uint8_t* mask,
@@ -636,10 +644,13 @@ static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uin
             return k - k0;
         }
         if (mask[k - k0]) {
-            capture(L, row);
+            if (light)
+                capture_light(L, c, row);
+            else
+                capture(L, row);
             row += L->n_watched;
         }
-        /* a stop request ends the block after a visited point, where the run is at rest (loop.c's stop_after) */
+        /* a stop request ends the block after a point visited whole, where the run is at rest (loop.c's stop_after) */
         if (!light && L->stop && k < L->steps && stop_after(L, k)) return k - k0 + 1;
     }
     return k1 - k0;

@@ -4,10 +4,10 @@ instance's continuous states, its right-hand side one call into C.
 :class:`ModelExchangeCVODE` is :class:`~orchestrator.fmi_master.model_exchange.ModelExchangeRK4`'s plan with another
 step: where RK4 has its four stages, CVODE has a *right-hand side* program (every instance's time, its states from
 CVODE's vector, the coupled reads, the Laplacian exchange and the feedthrough in their order, the derivatives into
-CVODE's vector), and three more: *settle* (the FMUs at a point's time and solution, their integrator step
+CVODE's vector), and four more: *settle* (the FMUs at a point's time and solution, their integrator step
 completed), *evaluate* (a communication without events, for the rows before an event), *roots* (what the event
-indicators need) and *light* (the state outputs read). ``cvode.c`` (compiled with ``loop.c``, into a library of its own) runs them for CVODE with no Python
-per call, and runs the points of a block:
+indicators need) and *light* (the state outputs read). ``cvode.c`` (compiled with ``loop.c``, into a library of its
+own) runs them for CVODE with no Python per call, and runs the points of a block:
 
 * a point is visited only where an observer wants it (outside the metric windows: the recording interval;
   inside them: every point the metrics are defined on), where a block ends (a quiet point) and at a restart point;
@@ -129,6 +129,7 @@ class _Cv(ctypes.Structure):
                 ("fused", _I64), ("t_end", _D),
                 ("nx", _I64), ("Z", _P), ("rhs", _I64 * 2), ("settle", _I64 * 2), ("evaluate", _I64 * 2),
                 ("roots", _I64 * 2), ("light", _I64 * 2), ("light_slots", _P), ("n_light_slots", _I64),
+                ("light_col", _P),
                 ("get_states", _P), ("get_indicators", _P), ("states_site", _P),
                 ("indicators_site", _P), ("x_first", _P), ("x_count", _P),
                 ("g_first", _P), ("g_count", _P), ("ng", _I64), ("seg_first", _P), ("seg_nx", _P), ("seg_m", _P),
@@ -437,11 +438,16 @@ class CvodeLoop(CompiledLoop):
         self._light_slots = np.ascontiguousarray(np.concatenate(
             [np.arange(lay.start["so"], lay.start["so"] + lay.m * lay.width("so")) for lay in lays] or
             [np.zeros(0, dtype=np.int64)]).astype(np.int64))
-        #: the observers that may have a point visited light: those whose light slots are state outputs
+        #: the observers that may have a point visited light (by id): those whose light slots are state outputs;
+        #: none where an observer reads rows without saying which points it wants (it may read any of them)
         state_out = np.zeros(len(w.bus) + 1, dtype=bool)
         state_out[self._light_slots] = True
-        self._light = [o for o in self._wanting if hasattr(o, "light")
-                       and state_out[np.asarray(o.watch_light(), dtype=np.int64).ravel()].all()]
+        blind = any(hasattr(o, "watch") and not hasattr(o, "wants") for o in self.observers)
+        self._light = set() if blind else {
+            id(o) for o in self._wanting
+            if hasattr(o, "light") and state_out[np.asarray(o.watch_light(), dtype=np.int64).ravel()].all()}
+        self._light_col = np.ascontiguousarray(state_out[self.watched], dtype=np.uint8) if len(self.watched) \
+            else np.zeros(1, dtype=np.uint8)
         c = self.cv = _Cv()
         c.sun = ctypes.cast(ctypes.pointer(self.sun), _P)
         c.lmm = 1 if a.method == "adams" else 2
@@ -450,6 +456,7 @@ class CvodeLoop(CompiledLoop):
         for name, (start, count) in zip(("rhs", "settle", "evaluate", "roots", "light"), self.programs[2:7]):
             getattr(c, name)[0], getattr(c, name)[1] = start, count
         c.light_slots, c.n_light_slots = self._light_slots.ctypes.data, len(self._light_slots)
+        c.light_col = self._light_col.ctypes.data
         c.get_states, c.get_indicators = self._get_states.ctypes.data, self._get_indicators.ctypes.data
         c.states_site, c.indicators_site = self._states_site.ctypes.data, self._indicators_site.ctypes.data
         c.x_first, c.x_count = x_first.ctypes.data, x_count.ctypes.data
@@ -495,8 +502,9 @@ class CvodeLoop(CompiledLoop):
     def run(self, steps: int, h: float, start: int = 0) -> int:
         """Points ``start`` .. ``steps`` of step h (t = k h; points before ``start`` done, by this run or the one
         restored), every observer seeing every block (and every event, an observer that records events). A stop
-        request ends a block at its next visited point; a :class:`~orchestrator.fmi_master.observers.Pause`
-        observer's points are visited and end blocks (announce them as restart points for exact resumes)."""
+        request ends a block at its next point visited whole (not a light one); a
+        :class:`~orchestrator.fmi_master.observers.Pause` observer's points are visited and end blocks (announce them
+        as restart points for exact resumes)."""
         c, a = self.cv, self.algo
         c.t_end, c.h = steps * h, h
         rows = self._rows(steps, h)
@@ -557,7 +565,7 @@ class CvodeLoop(CompiledLoop):
         full = np.zeros(len(ks), dtype=bool)
         for o in self._wanting:
             want = o.wants(ks)
-            full |= want & ~o.light(ks) if o in self._light else want
+            full |= want & ~np.asarray(o.light(ks), dtype=bool) if id(o) in self._light else want
         full[-1] = True  # a block ends at a quiet point
         if len(restart):
             full |= np.isin(ks, restart)

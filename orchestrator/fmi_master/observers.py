@@ -99,7 +99,8 @@ class StopCheck:
 
     ``flag`` (a one-element int64 array, 0 while nobody asks for a stop: a signal handler writes its signal's number
     into it) lets the compiled loop stop between points, not only between blocks: it looks at the flag after every
-    point (running the interpreter's signal handlers first) and ends its block at the first point it finds it set.
+    point (running the interpreter's signal handlers first; CVODE's loop after every point it visits whole, not at a
+    light one) and ends its block at the first point it finds it set.
     With ``agree`` (``agree(value) -> the largest value over the processes of a distributed run``), the processes
     agree on the flag every ``every`` points, at the same points in every process (k a multiple of ``every``), so
     that all of them stop at the same point; ``check`` is then called only where they agreed."""

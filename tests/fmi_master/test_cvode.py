@@ -320,6 +320,32 @@ def test_a_fleet_s_metric_points_are_visited_light_and_its_results_are_those_of_
     np.testing.assert_equal(light.series, whole.series)
 
 
+def test_a_light_row_holds_nan_where_the_point_read_nothing(fleet):
+    """Beside a light observer of the poses, a recorder of the torques every 50 ms: at the recorder's points the
+    torques are there (visited whole), at the light points the torques' columns hold NaN, not what the last
+    right-hand side left on the bus."""
+    structure, models = fleet
+    K, h = 600, 1e-3
+
+    class Both(_Watching):
+        def observe_block(self, block):
+            super().observe_block(block)
+            self.other.append(block.values(self.tau, self.wants(block.ks)).copy())
+
+    with Execution(structure, models, "me") as ex:
+        algo = _algorithm(ex, "cvode")
+        o = Both(ex.wiring.slots("plant", "x"), 0.2, h, True)
+        o.tau, o.other = ex.wiring.slots("controller", "tau_right"), []
+        rec = Recorder(ex.bus, o.tau, [f"tau{j}" for j in range(len(o.tau))], K, h, 0.05)
+        ex.run(algo, K, h, [o, rec])
+    ks, tau = o.seen()[0], np.concatenate(o.other)
+    recorded = ks % 50 == 0
+    assert np.isfinite(tau[recorded]).all() and np.array_equal(tau[recorded], np.array(
+        [rec.series()[f"tau{j}"] for j in range(len(o.tau))]).T[-recorded.sum():])
+    light = np.isnan(tau).all(axis=1)
+    assert light.sum() >= 350 and not (light & recorded).any() and algo.work_summary()["light_points"] == light.sum()
+
+
 def _algorithm(ex, name, restarts=()):
     if name == "rk4":
         return ex.algorithm("feedthrough")
@@ -393,18 +419,28 @@ class _Watching:
     def observe_block(self, block):
         want = self.wants(block.ks)
         self.ks.append(block.ks[want])
-        self.values.append(block.values(self.slots, want))
+        self.values.append(block.values(self.slots, want).copy())  # a view of rows the next block reuses
 
     def seen(self):
         return np.concatenate(self.ks), np.concatenate(self.values)
 
 
-def _watched_run(structure, models, slots, light: bool, K=600, h=1e-3):
+def _watched_run(structure, models, slots, light: bool, K=600, h=1e-3, recorded: float = 0.0):
+    """A CVODE run of K points watched from 0.2 s on (with ``recorded``, a Recorder of the same slots at that
+    interval beside it): what the observer saw, the bus and the solution at the end, the work."""
     with Execution(structure, models, "me") as ex:
         algo = _algorithm(ex, "cvode")
-        o = _Watching(slots(ex.wiring), 0.2, h, light)
-        ex.run(algo, K, h, [o])
-        return o.seen(), ex.bus.copy(), algo.Z.copy(), algo.work_summary()
+        at = slots(ex.wiring)
+        o = _Watching(at, 0.2, h, light)
+        rec = [Recorder(ex.bus, at, [f"s{j}" for j in range(len(at))], K, h, recorded)] if recorded else []
+        ex.run(algo, K, h, [o, *rec])
+        got = o.seen()
+        if rec:  # the recorder's rows are the watcher's at the points both want
+            t = rec[0].series()["time"]
+            both = np.isin(got[0], np.round(t / h).astype(np.int64))
+            assert both.sum() > 0 and np.array_equal(got[1][both], np.array([rec[0].series()[f"s{j}"] for j in
+                                                                          range(len(at))]).T[-both.sum():])
+        return got, ex.bus.copy(), algo.Z.copy(), algo.work_summary()
 
 
 def test_light_points_read_the_state_outputs_alone_and_change_nothing(fleet):
@@ -414,7 +450,8 @@ def test_light_points_read_the_state_outputs_alone_and_change_nothing(fleet):
     structure, models = fleet
 
     def state_outputs(w):
-        return np.concatenate([w.slots("plant", "x"), w.slots("observer", "v_hat"), w.slots("controller", "W_hat[1,1]")])
+        return np.concatenate([w.slots("plant", "x"), w.slots("observer", "v_hat"),
+                               w.slots("controller", "W_hat[1,1]")])
 
     (ks, seen), bus, Z, work = _watched_run(structure, models, state_outputs, light=True)
     (ks_w, seen_w), bus_w, Z_w, work_w = _watched_run(structure, models, state_outputs, light=False)
@@ -422,6 +459,10 @@ def test_light_points_read_the_state_outputs_alone_and_change_nothing(fleet):
     assert np.array_equal(seen, seen_w) and np.array_equal(Z, Z_w) and np.array_equal(bus, bus_w)
     assert work_w["light_points"] == 0 and work["light_points"] >= 380, work  # block ends are visited whole
     assert work["points"] == work_w["points"] and work["rhs"] == work_w["rhs"]
+    # beside a recorder (every 10 ms) the points it wants are visited whole, the others still light
+    (ks_r, seen_r), bus_r, Z_r, work_r = _watched_run(structure, models, state_outputs, light=True, recorded=0.01)
+    assert np.array_equal(seen_r, seen) and np.array_equal(Z_r, Z) and np.array_equal(bus_r, bus)
+    assert work_r["light_points"] <= work["light_points"] - 30 and work_r["light_points"] >= 340, work_r
 
 
 def test_an_observer_reading_a_feedthrough_output_has_its_points_visited_whole(fleet):
