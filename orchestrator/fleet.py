@@ -184,8 +184,8 @@ class FleetEvaluation:
     With a ``sensor`` between plant and controller, tracking errors come from the true pose, not the
     controller's; and so they do with ``light`` (a variable-step run's): then between its recorded points the
     evaluation reads state outputs alone (the plants' and observers' outputs, the references, the weights), so
-    that the integrator may settle the FMUs there and read only those (``light(ks)``, ``watch_light()``), not
-    evaluate the controllers' feedthrough; the errors are the controller's own, from the same pose.
+    that the integrator may settle the FMUs there and read only those (``wants_light(ks)``, ``watch_light()``), not
+    evaluate the controllers' feedthrough; for the built-in controllers the errors are their own, bit for bit.
     """
 
     _SIGNALS = {"x_e": ("controller", "x_e"), "y_e": ("controller", "y_e"), "v": ("plant", "v"),
@@ -205,9 +205,9 @@ class FleetEvaluation:
         for slots in (*self.ix.values(), self.weights, self.rec):
             slots.setflags(write=False)  # the same slots every block: a block looks them up once (compiled.Block)
         self.bus = wiring.bus
-        self.mu, self.sigma, self.sensor = mu, sigma, sensor
-        self.pose_errors = sensor or light  # x_e, y_e from the true pose, not read from the controller
-        self._light = light
+        self.mu, self.sigma = mu, sigma
+        self.errors_from_pose = sensor or light  # x_e, y_e from the true pose, not read from the controller
+        self.light = light
         self.evaluator = PhaseEvaluator(self.n, duration)
         self.t_from = self.evaluator.t_from
         self.sinks = list(sinks)
@@ -230,12 +230,12 @@ class FleetEvaluation:
         return (ks % self.every == 0) | (ks == self.steps)
 
     def watch_light(self) -> np.ndarray:
-        """What it reads at the points it wants light (``light``): the signals and the weights, no recorded row."""
+        """What it reads at the points it wants light: the signals and the weights, no recorded row."""
         return np.concatenate([self.weights.ravel()] + [v for k, v in self.ix.items() if k not in ("x_e", "y_e")])
 
-    def light(self, ks: np.ndarray) -> np.ndarray:
+    def wants_light(self, ks: np.ndarray) -> np.ndarray:
         """The wanted points where it reads only :meth:`watch_light` (with ``light``: those it records no row at)."""
-        return ~self.records(ks) if self._light else np.zeros(len(ks), dtype=bool)
+        return ~self.records(ks) if self.light else np.zeros(len(ks), dtype=bool)
 
     def wants(self, ks: np.ndarray) -> np.ndarray:
         return self.records(ks) | (ks * self.h >= self.t_from)
@@ -259,7 +259,7 @@ class FleetEvaluation:
         def val(name):
             return block.values(self.ix[name], want)
 
-        if self.pose_errors:
+        if self.errors_from_pose:
             x_e, y_e = np.empty((len(ks), self.n)), np.empty((len(ks), self.n))
             body_errors_rows(val("x"), val("y"), val("theta"), val("x_r"), val("y_r"), val("theta_r"), x_e, y_e)
         else:
@@ -309,7 +309,7 @@ class DensePoints:
     def wants(self, ks: np.ndarray) -> np.ndarray:
         return ks * self.h >= self.t_from
 
-    def light(self, ks: np.ndarray) -> np.ndarray:  # it reads nothing: every point it wants may be light
+    def wants_light(self, ks: np.ndarray) -> np.ndarray:  # it reads nothing: every point it wants may be light
         return np.ones(len(ks), dtype=bool)
 
     def watch_light(self) -> np.ndarray:

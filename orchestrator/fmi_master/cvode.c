@@ -126,7 +126,7 @@ typedef struct {
     int64_t light[2];                    /* the state outputs read (a light point's communication) */
     const int64_t* light_slots;          /* the bus slots it writes: a light point's finiteness check */
     int64_t n_light_slots;
-    const uint8_t* light_col;            /* per watched slot: whether it is one of those (a light row's others: NaN) */
+    const uint8_t* watched_state_out;    /* per watched slot: whether it is one of those (a light row's others: NaN) */
     const get_derivs_fn* get_states;     /* per instance: fmi2GetContinuousStates (after an event) */
     const get_derivs_fn* get_indicators; /* per instance: fmi2GetEventIndicators */
     const int64_t* states_site;          /* per instance: the breadcrumb's code of each (crash.h's CdlCrumb.call): */
@@ -464,7 +464,7 @@ static int slots_not_finite(Loop* L, const int64_t* slots, int64_t n, int64_t k)
 /* A light point's row: the watched slots it read, NaN in the others (what the last right-hand side left there is
  * no value of this point: an observer that reads one where it said it would not gets NaN, not a stale number) */
 static void capture_light(Loop* L, const Cv* c, double* row) {
-    for (int64_t j = 0; j < L->n_watched; j++) row[j] = c->light_col[j] ? L->bus[L->watched[j]] : NAN;
+    for (int64_t j = 0; j < L->n_watched; j++) row[j] = c->watched_state_out[j] ? L->bus[L->watched[j]] : NAN;
 }
 
 /* The FMUs put at time t on the solution in Z: their time, states and completed integrator step. */
@@ -628,7 +628,7 @@ static int64_t block(Loop* L, Cv* c, int64_t k0, int64_t k1, double h, const uin
                 return k - k0;
             }
             c->t = tk;
-            if (!light && (due || (stopped && tk < c->t_end))) {
+            if (due || (stopped && tk < c->t_end)) { /* never at a light point */
                 if (read_states(c, L) != 0) {
                     c->fail_t = tk;
                     return k - k0;

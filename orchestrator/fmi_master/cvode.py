@@ -15,7 +15,7 @@ own) runs them for CVODE with no Python per call, and runs the points of a block
   happen there, as fmpy and OMSimulator call ``fmi2CompletedIntegratorStep`` (at output points, not after every
   internal step), so that the controllers' W_bar, the trapezoid of W_hat on the communication points, keeps the
   points it has with RK4: inside the W_bar window every point is visited;
-* a visited point is *light* where every observer that wants it reads only state outputs there (``light(ks)``,
+* a visited point is *light* where every observer that wants it reads only state outputs there (``wants_light(ks)``,
   ``watch_light()``: the fleet's evaluation between its recorded rows): the FMUs settled as at every point, and only
   their state outputs read (the *light* program), no feedthrough evaluated and no input set; where an event is due,
   at a stop time, a restart point and a block's last point (where a checkpoint or a stop may find the run) the whole
@@ -86,6 +86,8 @@ TIMES = ("model", "solver", "points")
 
 #: cvode.c's Loop.fail_kind beyond loop.c's
 _SOLVER_FAILED, _DERIVS_NOT_FINITE, _EVENT_ROWS = 20, 21, 22
+#: what a point asks of cvode.c's block (its VISIT_*): the whole communication, or the state outputs alone
+_VISIT_FULL, _VISIT_LIGHT = 1, 2
 
 #: CVODE's return flags (cvode.h) and what they mean, for the one line of a failure
 FLAGS = {-1: "too much work (more than max_steps of CVODE's steps between two points)",
@@ -129,7 +131,7 @@ class _Cv(ctypes.Structure):
                 ("fused", _I64), ("t_end", _D),
                 ("nx", _I64), ("Z", _P), ("rhs", _I64 * 2), ("settle", _I64 * 2), ("evaluate", _I64 * 2),
                 ("roots", _I64 * 2), ("light", _I64 * 2), ("light_slots", _P), ("n_light_slots", _I64),
-                ("light_col", _P),
+                ("watched_state_out", _P),
                 ("get_states", _P), ("get_indicators", _P), ("states_site", _P),
                 ("indicators_site", _P), ("x_first", _P), ("x_count", _P),
                 ("g_first", _P), ("g_count", _P), ("ng", _I64), ("seg_first", _P), ("seg_nx", _P), ("seg_m", _P),
@@ -434,20 +436,18 @@ class CvodeLoop(CompiledLoop):
             raise BadInput("an FMU with continuous states exports no GetContinuousStates")
         self._restart = np.ascontiguousarray(a.restarts_at if len(a.restarts_at) else np.zeros(1, dtype=np.int64))
         self._event_rows = np.zeros((2, max(1, len(self.watched))))
-        lays = [w.layouts[g] for g in w.groups_with("so")]
-        self._light_slots = np.ascontiguousarray(np.concatenate(
-            [np.arange(lay.start["so"], lay.start["so"] + lay.m * lay.width("so")) for lay in lays] or
-            [np.zeros(0, dtype=np.int64)]).astype(np.int64))
+        #: the bus slots the light program reads: every group's state outputs
+        self._state_out = np.ascontiguousarray(w.segment_slots("so"))
+        state_out = np.zeros(len(w.bus), dtype=bool)
+        state_out[self._state_out] = True
         #: the observers that may have a point visited light (by id): those whose light slots are state outputs;
         #: none where an observer reads rows without saying which points it wants (it may read any of them)
-        state_out = np.zeros(len(w.bus) + 1, dtype=bool)
-        state_out[self._light_slots] = True
         blind = any(hasattr(o, "watch") and not hasattr(o, "wants") for o in self.observers)
         self._light = set() if blind else {
             id(o) for o in self._wanting
-            if hasattr(o, "light") and state_out[np.asarray(o.watch_light(), dtype=np.int64).ravel()].all()}
-        self._light_col = np.ascontiguousarray(state_out[self.watched], dtype=np.uint8) if len(self.watched) \
-            else np.zeros(1, dtype=np.uint8)
+            if hasattr(o, "wants_light") and state_out[np.asarray(o.watch_light(), dtype=np.int64).ravel()].all()}
+        self._watched_state_out = np.ascontiguousarray(state_out[self.watched], dtype=np.uint8) \
+            if len(self.watched) else np.zeros(1, dtype=np.uint8)
         c = self.cv = _Cv()
         c.sun = ctypes.cast(ctypes.pointer(self.sun), _P)
         c.lmm = 1 if a.method == "adams" else 2
@@ -455,8 +455,8 @@ class CvodeLoop(CompiledLoop):
         c.nx, c.Z = len(a.Z), a.Z.ctypes.data
         for name, (start, count) in zip(("rhs", "settle", "evaluate", "roots", "light"), self.programs[2:7]):
             getattr(c, name)[0], getattr(c, name)[1] = start, count
-        c.light_slots, c.n_light_slots = self._light_slots.ctypes.data, len(self._light_slots)
-        c.light_col = self._light_col.ctypes.data
+        c.light_slots, c.n_light_slots = self._state_out.ctypes.data, len(self._state_out)
+        c.watched_state_out = self._watched_state_out.ctypes.data
         c.get_states, c.get_indicators = self._get_states.ctypes.data, self._get_indicators.ctypes.data
         c.states_site, c.indicators_site = self._states_site.ctypes.data, self._indicators_site.ctypes.data
         c.x_first, c.x_count = x_first.ctypes.data, x_count.ctypes.data
@@ -560,16 +560,16 @@ class CvodeLoop(CompiledLoop):
     def _visits(self, ks: np.ndarray, mask: np.ndarray, restart: np.ndarray) -> np.ndarray:
         """What each point of a block asks (cvode.c's VISIT_*): 0 nothing; 1 the whole communication (a point an
         observer wants whole, a block's last one, where the run is at rest, a restart point); 2 light, the FMUs
-        settled and only their state outputs read (a point every observer that wants it wants light: ``light(ks)``,
-        reading only ``watch_light()`` there, state outputs all)."""
+        settled and only their state outputs read (a point every observer that wants it wants light:
+        ``wants_light(ks)``, reading only ``watch_light()`` there, state outputs all)."""
         full = np.zeros(len(ks), dtype=bool)
         for o in self._wanting:
             want = o.wants(ks)
-            full |= want & ~np.asarray(o.light(ks), dtype=bool) if id(o) in self._light else want
+            full |= want & ~np.asarray(o.wants_light(ks), dtype=bool) if id(o) in self._light else want
         full[-1] = True  # a block ends at a quiet point
         if len(restart):
             full |= np.isin(ks, restart)
-        return np.where(full, 1, np.where(mask, 2, 0)).astype(np.uint8)
+        return np.where(full, _VISIT_FULL, np.where(mask, _VISIT_LIGHT, 0)).astype(np.uint8)
 
     def _raise_cvode(self) -> None:
         L, c = self.L, self.cv

@@ -304,6 +304,13 @@ class Wiring:
     def segments(self, group: str):
         return self.layouts[group]
 
+    def segment_slots(self, segment: str) -> np.ndarray:
+        """The bus slots of ``segment`` (``so``, ``fo``, ``in``) of every instance, in group order (a group's
+        members' segments are consecutive)."""
+        runs = [np.arange(lay.start[segment], lay.start[segment] + lay.m * lay.width(segment), dtype=np.int64)
+                for lay in self.layouts.values()]
+        return np.concatenate(runs) if runs else np.zeros(0, dtype=np.int64)
+
     def groups_with(self, segment: str) -> List[str]:
         """The groups whose instances have a ``segment`` (outputs read, inputs written), in group order."""
         return [name for name, lay in self.layouts.items() if lay.m and lay.width(segment)]

@@ -398,7 +398,7 @@ def test_a_run_restored_at_a_quiet_point_is_the_uninterrupted_run(fleet, name):
 
 class _Watching:
     """An observer that wants every point from ``t_from`` on and keeps its slots' values there; with ``light`` it
-    says it reads only those slots there (``light``, ``watch_light``), so CVODE may visit the points light."""
+    says it reads only those slots there (``wants_light``, ``watch_light``), so CVODE may visit the points light."""
 
     def __init__(self, slots, t_from: float, h: float, light: bool):
         self.slots, self.t_from, self.h, self._light = np.asarray(slots, dtype=np.int64), t_from, h, light
@@ -413,7 +413,7 @@ class _Watching:
     def wants(self, ks):
         return ks * self.h >= self.t_from - 1e-9
 
-    def light(self, ks):
+    def wants_light(self, ks):
         return np.full(len(ks), self._light)
 
     def observe_block(self, block):
