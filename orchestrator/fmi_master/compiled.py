@@ -522,8 +522,10 @@ class CompiledLoop:
                 k1 = at + 1
         ks = np.arange(k0, k1)
         mask = np.zeros(k1 - k0, dtype=bool)
-        for o in self._wanting:
-            mask |= o.wants(ks)
+        #: each wanting observer's mask of this block (CVODE's visits read them again)
+        self._wants = [o.wants(ks) for o in self._wanting]
+        for want in self._wants:
+            mask |= want
         return ks, mask
 
     def _watch_stops(self, steps: int) -> None:

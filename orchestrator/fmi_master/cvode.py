@@ -563,8 +563,7 @@ class CvodeLoop(CompiledLoop):
         settled and only their state outputs read (a point every observer that wants it wants light:
         ``wants_light(ks)``, reading only ``watch_light()`` there, state outputs all)."""
         full = np.zeros(len(ks), dtype=bool)
-        for o in self._wanting:
-            want = o.wants(ks)
+        for o, want in zip(self._wanting, self._wants):  # the block's masks, as _block found them
             full |= want & ~np.asarray(o.wants_light(ks), dtype=bool) if id(o) in self._light else want
         full[-1] = True  # a block ends at a quiet point
         if len(restart):
